@@ -1,0 +1,1 @@
+"""Checkerboard camera calibration: pure core (detect, calibrate, quality) and QWizard pages."""

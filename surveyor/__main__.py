@@ -1,0 +1,5 @@
+import sys
+
+from surveyor.cli import main
+
+sys.exit(main())

@@ -1,0 +1,63 @@
+"""The ``surveyor`` command line: one entry point, one sub-command module each.
+
+Errors a person can fix (:class:`~surveyor.errors.UserInputError`) print one line on stderr and
+exit with code 2; no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from surveyor import __version__
+from surveyor.errors import UserInputError
+
+# Each module defines ``register(subparsers)`` adding its parser(s) with ``func=handler``.
+# A module that is missing (work in progress) is skipped so the others keep working.
+COMMAND_MODULES = (
+    "surveyor.commands.gui",
+    "surveyor.commands.demo",
+    "surveyor.commands.calibrate",
+    "surveyor.commands.board",
+    "surveyor.commands.project",
+    "surveyor.commands.localize",
+    "surveyor.commands.devices",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="surveyor",
+        description="Build and check visual indoor-positioning reference databases.",
+    )
+    parser.add_argument("--version", action="version", version=f"surveyor {__version__}")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as error:
+            if error.name != name:
+                raise
+            continue
+        module.register(subparsers)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        args = parser.parse_args(["gui", *(argv or [])])
+    try:
+        return int(args.func(args) or 0)
+    except UserInputError as error:
+        print(f"surveyor: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("surveyor: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

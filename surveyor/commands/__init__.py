@@ -1,0 +1,1 @@
+"""Sub-commands of ``surveyor``; each module has ``register(subparsers)``."""

@@ -1,0 +1,1 @@
+"""Devices: camera, rangefinder, phone attitude, HID trigger. Pure Python (no Qt)."""

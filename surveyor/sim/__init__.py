@@ -1,0 +1,1 @@
+"""The virtual building: scene, ray-casting renderer and virtual sensors (no Qt)."""

@@ -1,0 +1,1 @@
+"""Qt widgets and tabs only; all maths lives in the pure core."""
