@@ -1,0 +1,253 @@
+"""Local features (ORB, SIFT), their compact serialisation, and descriptor matching.
+
+Keypoints are kept as plain arrays (not ``cv2.KeyPoint`` objects) so they serialise cheaply,
+vectorise, and can be cached in the project file as one BLOB per image.
+"""
+
+from __future__ import annotations
+
+import io
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from surveyor.errors import UserInputError
+
+DETECTORS: tuple[str, ...] = ("orb", "sift")
+MATCHERS: tuple[str, ...] = ("bf", "flann")
+FORMAT_VERSION = 1
+_MAGIC = "surveyor-features"
+
+
+@dataclass(frozen=True, eq=False)
+class Features:
+    """Keypoints and descriptors of one image.
+
+    Attributes
+    ----------
+    keypoints:
+        ``(N, 2)`` float32 pixel coordinates ``(u, v)`` in the distorted image.
+    size, angle, response:
+        ``(N,)`` float32 keypoint diameter (px), orientation (deg), detector response.
+    octave:
+        ``(N,)`` int32 pyramid octave as OpenCV packs it.
+    descriptors:
+        ``(N, 32)`` uint8 for ORB, ``(N, 128)`` float32 for SIFT.
+    detector:
+        ``"orb"`` or ``"sift"``.
+    image_size:
+        ``(width, height)`` of the image the features come from.
+    """
+
+    keypoints: np.ndarray
+    size: np.ndarray
+    angle: np.ndarray
+    response: np.ndarray
+    octave: np.ndarray
+    descriptors: np.ndarray
+    detector: str
+    image_size: tuple[int, int] = field(default=(0, 0))
+
+    def __len__(self) -> int:
+        return int(self.keypoints.shape[0])
+
+    @classmethod
+    def empty(cls, detector: str, image_size: tuple[int, int] = (0, 0)) -> Features:
+        """Features of an image where nothing was detected."""
+        width = 32 if detector == "orb" else 128
+        dtype = np.uint8 if detector == "orb" else np.float32
+        zero = np.zeros(0, np.float32)
+        return cls(
+            np.zeros((0, 2), np.float32), zero, zero, zero, np.zeros(0, np.int32),
+            np.zeros((0, width), dtype), detector, image_size,
+        )
+
+    def to_bytes(self) -> bytes:
+        """Serialise to a compact, versioned ``.npz`` byte string (no pickle)."""
+        buffer = io.BytesIO()
+        np.savez(
+            buffer,
+            magic=np.array(_MAGIC),
+            version=np.array(FORMAT_VERSION, np.int32),
+            detector=np.array(self.detector),
+            image_size=np.asarray(self.image_size, np.int32),
+            keypoints=self.keypoints, size=self.size, angle=self.angle,
+            response=self.response, octave=self.octave, descriptors=self.descriptors,
+        )
+        return buffer.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> Features:
+        """Inverse of :meth:`to_bytes`; raises :class:`UserInputError` on foreign or newer data."""
+        try:
+            with np.load(io.BytesIO(data), allow_pickle=False) as z:
+                if str(z["magic"]) != _MAGIC:
+                    raise UserInputError("not a Surveyor feature blob")
+                version = int(z["version"])
+                if version > FORMAT_VERSION:
+                    raise UserInputError(
+                        f"feature blob version {version} is newer than this Surveyor ({FORMAT_VERSION})"
+                    )
+                size = z["image_size"]
+                return cls(
+                    z["keypoints"], z["size"], z["angle"], z["response"], z["octave"],
+                    z["descriptors"], str(z["detector"]), (int(size[0]), int(size[1])),
+                )
+        except (ValueError, KeyError, OSError) as error:
+            raise UserInputError(f"corrupt feature blob: {error}") from error
+
+    def to_cv_keypoints(self) -> list[cv2.KeyPoint]:
+        """The keypoints as ``cv2.KeyPoint`` objects (for drawing)."""
+        return [
+            cv2.KeyPoint(float(u), float(v), float(s), float(a), float(r), int(o))
+            for (u, v), s, a, r, o in zip(
+                self.keypoints, self.size, self.angle, self.response, self.octave, strict=True
+            )
+        ]
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    """Validate an image and return it as 8-bit single channel.
+
+    Raises
+    ------
+    UserInputError
+        ``None``, empty, wrong dtype or wrong number of channels.
+    """
+    if image is None:
+        raise UserInputError("no image (None): the file may be missing or unreadable")
+    image = np.asarray(image)
+    if image.size == 0 or image.ndim not in (2, 3):
+        raise UserInputError(f"not an image: shape {image.shape}")
+    if image.dtype != np.uint8:
+        if image.dtype == np.uint16:
+            image = (image >> 8).astype(np.uint8)
+        else:
+            raise UserInputError(f"images must be 8-bit (uint8), got {image.dtype}")
+    if image.ndim == 3:
+        channels = image.shape[2]
+        if channels == 1:
+            image = image[:, :, 0]
+        elif channels == 3:
+            image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        elif channels == 4:
+            image = cv2.cvtColor(image, cv2.COLOR_BGRA2GRAY)
+        else:
+            raise UserInputError(f"images need 1, 3 or 4 channels, got {channels}")
+    return np.ascontiguousarray(image)
+
+
+def _detector(detector: str, max_features: int):
+    if detector == "orb":
+        # FAST threshold lowered a little so low-contrast indoor walls still give keypoints.
+        return cv2.ORB_create(nfeatures=max_features, scaleFactor=1.2, nlevels=8, fastThreshold=12)
+    if detector == "sift":
+        return cv2.SIFT_create(nfeatures=max_features)
+    raise UserInputError(f"unknown feature detector {detector!r}; choose one of {', '.join(DETECTORS)}")
+
+
+def extract_features(
+    image: np.ndarray,
+    detector: str = "orb",
+    max_features: int = 2000,
+    mask: np.ndarray | None = None,
+) -> Features:
+    """Detect keypoints and compute descriptors.
+
+    Parameters
+    ----------
+    image:
+        ``(H, W)`` gray or ``(H, W, 3)`` BGR uint8 image.
+    detector:
+        ``"orb"`` (fast, binary, default) or ``"sift"`` (slower, better for relative pose).
+    max_features:
+        Upper bound on the number of keypoints kept (strongest first).
+    mask:
+        Optional ``(H, W)`` uint8 mask, non-zero where features may be detected.
+
+    Returns
+    -------
+    Features
+        Possibly empty (a texture-less image gives zero keypoints, not an error).
+    """
+    if max_features <= 0:
+        raise UserInputError(f"max_features must be positive, got {max_features}")
+    gray = to_gray(image)
+    algo = _detector(detector, max_features)
+    keypoints, descriptors = algo.detectAndCompute(gray, mask)
+    size = (gray.shape[1], gray.shape[0])
+    if descriptors is None or not keypoints:
+        return Features.empty(detector, size)
+    return Features(
+        keypoints=np.array([k.pt for k in keypoints], np.float32).reshape(-1, 2),
+        size=np.array([k.size for k in keypoints], np.float32),
+        angle=np.array([k.angle for k in keypoints], np.float32),
+        response=np.array([k.response for k in keypoints], np.float32),
+        octave=np.array([k.octave for k in keypoints], np.int32),
+        descriptors=np.ascontiguousarray(descriptors),
+        detector=detector,
+        image_size=size,
+    )
+
+
+def _matcher(detector: str, method: str):
+    binary = detector == "orb"
+    if method == "bf":
+        return cv2.BFMatcher(cv2.NORM_HAMMING if binary else cv2.NORM_L2)
+    if method == "flann":
+        if binary:
+            # LSH index for binary descriptors (FLANN_INDEX_LSH = 6).
+            index = {"algorithm": 6, "table_number": 6, "key_size": 12, "multi_probe_level": 1}
+        else:
+            index = {"algorithm": 1, "trees": 4}  # FLANN_INDEX_KDTREE
+        return cv2.FlannBasedMatcher(index, {"checks": 50})
+    raise UserInputError(f"unknown matcher {method!r}; choose one of {', '.join(MATCHERS)}")
+
+
+def match_features(
+    a: Features,
+    b: Features,
+    method: str = "bf",
+    ratio: float = 0.8,
+    cross_check: bool = True,
+) -> np.ndarray:
+    """Match descriptors of ``a`` against ``b``.
+
+    Hamming distance for ORB, L2 for SIFT; Lowe's ratio test (best / second best < ``ratio``);
+    with ``cross_check`` a pair is kept only if it is also the best match from ``b`` to ``a``
+    (mutual nearest neighbours), which removes most many-to-one matches.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(M, 2)`` int32 index pairs ``(index in a, index in b)``, possibly empty.
+    """
+    if a.detector != b.detector:
+        raise UserInputError(f"cannot match {a.detector} features against {b.detector} features")
+    if not 0.0 < ratio <= 1.0:
+        raise UserInputError(f"ratio must be in (0, 1], got {ratio}")
+    empty = np.zeros((0, 2), np.int32)
+    if len(a) < 2 or len(b) < 2:
+        return empty
+    matcher = _matcher(a.detector, method)
+    knn = matcher.knnMatch(a.descriptors, b.descriptors, k=2)
+    pairs = []
+    for candidates in knn:
+        # A lone candidate (tiny train set) has no second best to test against: keep it.
+        if len(candidates) == 1 or (
+            len(candidates) == 2 and candidates[0].distance < ratio * candidates[1].distance
+        ):
+            pairs.append((candidates[0].queryIdx, candidates[0].trainIdx))
+    if not pairs:
+        return empty
+    result = np.array(pairs, np.int32)
+    if cross_check:
+        reverse = matcher.match(b.descriptors, a.descriptors)
+        best_back = np.full(len(b), -1, np.int64)
+        for m in reverse:
+            best_back[m.queryIdx] = m.trainIdx
+        result = result[best_back[result[:, 1]] == result[:, 0]]
+    # One a-keypoint per b-keypoint even without cross-check (FLANN/LSH can repeat).
+    _, first = np.unique(result[:, 1], return_index=True)
+    return result[np.sort(first)]

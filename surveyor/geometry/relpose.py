@@ -1,0 +1,318 @@
+"""Relative pose of a query camera with respect to a reference camera (essential matrix).
+
+Convention (pinned by tests)
+----------------------------
+:class:`RelativePose` ``R``, ``t`` map **reference** camera coordinates to **query** camera
+coordinates::
+
+    x_query = R @ x_ref + t          (OpenCV's recoverPose with points1 = reference)
+
+so the query camera centre in the reference frame is ``-R.T @ t`` (unit length: the scale is
+unknown), its direction in the world is ``R_wc_ref @ (-R.T @ t)``, and the query attitude is
+``R_wc_query = R_wc_ref @ R.T``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from surveyor.errors import UserInputError
+from surveyor.geometry.camera import CameraModel
+from surveyor.geometry.features import Features, match_features
+
+ESTIMATORS: dict[str, int] = {"ransac": cv2.RANSAC, "lmeds": cv2.LMEDS, "magsac": cv2.USAC_MAGSAC}
+
+
+@dataclass
+class RelativePose:
+    """Result of :func:`estimate_relative_pose`.
+
+    Attributes
+    ----------
+    success:
+        ``True`` only for a confident pose: enough inliers, enough parallax, not explained by a
+        single homography (near-planar or pure-rotation pairs are *not* confident).
+    reason:
+        Why ``success`` is ``False`` (``None`` on success).
+    R, t:
+        ``(3, 3)`` rotation and ``(3,)`` unit translation, ``x_query = R x_ref + t``; set whenever
+        an essential matrix was found, even for degenerate pairs (``degenerate`` tells), else ``None``.
+    matches:
+        ``(M, 2)`` index pairs ``(query keypoint, reference keypoint)``.
+    inlier_mask:
+        ``(M,)`` bool, inliers of the essential matrix that passed the cheirality check.
+    n_matches, inliers:
+        ``M`` and the number of inliers.
+    degenerate:
+        The pair was judged near-planar or without parallax.
+    homography_ratio:
+        Share of the essential-matrix inliers that one homography also explains (1 = planar/rotation).
+    parallax_deg:
+        Median angle between corresponding rays after removing the rotation (degrees).
+    direction_sigma_deg, rotation_sigma_deg:
+        First-order standard deviations (degrees) of the translation direction and the rotation,
+        from the inliers' residuals (:func:`pose_uncertainty`).
+    confidence:
+        Heuristic quality in [0, 1] (inlier count, planarity and parallax combined).
+    estimator, estimator_used:
+        Requested estimator and the one that produced the result (``"magsac"`` after a retry).
+    solvepoly_retries:
+        1 if OpenCV's ``solvePoly`` failure forced a retry with USAC_MAGSAC, else 0.
+    """
+
+    success: bool
+    reason: str | None
+    R: np.ndarray | None
+    t: np.ndarray | None
+    matches: np.ndarray
+    inlier_mask: np.ndarray
+    n_matches: int
+    inliers: int
+    estimator: str
+    estimator_used: str
+    degenerate: bool = False
+    homography_ratio: float = float("nan")
+    parallax_deg: float = float("nan")
+    confidence: float = 0.0
+    direction_sigma_deg: float = float("nan")
+    rotation_sigma_deg: float = float("nan")
+    solvepoly_retries: int = 0
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def usable(self) -> bool:
+        """An ``R``/``t`` exists (possibly from a degenerate, not-confident pair)."""
+        return self.R is not None
+
+    def query_direction_ref(self) -> np.ndarray:
+        """Unit direction from the reference centre to the query centre, reference frame."""
+        if self.R is None or self.t is None:
+            raise ValueError("no pose")
+        return -self.R.T @ self.t
+
+    @property
+    def inlier_matches(self) -> np.ndarray:
+        return self.matches[self.inlier_mask]
+
+
+def normalized_points(points_px: np.ndarray, camera: CameraModel) -> np.ndarray:
+    """Undistort pixel points to the normalised image plane (``z = 1``), ``(N, 2)`` float64."""
+    points = np.asarray(points_px, np.float64).reshape(-1, 1, 2)
+    if points.shape[0] == 0:
+        return np.zeros((0, 2))
+    return cv2.undistortPoints(points, camera.K, camera.dist_array).reshape(-1, 2)
+
+
+def _failure(reason: str, matches: np.ndarray, estimator: str, **extra) -> RelativePose:
+    return RelativePose(
+        success=False, reason=reason, R=None, t=None, matches=matches,
+        inlier_mask=np.zeros(len(matches), bool), n_matches=len(matches), inliers=0,
+        estimator=estimator, estimator_used=extra.pop("estimator_used", estimator), **extra,
+    )
+
+
+def _find_essential(p_ref, p_q, method: int, threshold: float, seed: int):
+    cv2.setRNGSeed(seed)
+    return cv2.findEssentialMat(p_ref, p_q, np.eye(3), method=method, prob=0.999,
+                                threshold=threshold, maxIters=2000)
+
+
+def estimate_relative_pose(
+    query_feats: Features,
+    query_cam: CameraModel,
+    ref_feats: Features,
+    ref_cam: CameraModel,
+    estimator: str = "ransac",
+    seed: int = 0,
+    matches: np.ndarray | None = None,
+    threshold_px: float = 1.0,
+    ratio: float = 0.8,
+    min_matches: int = 15,
+    min_inliers: int = 12,
+    min_parallax_deg: float = 0.5,
+    max_homography_ratio: float = 0.85,
+    max_direction_sigma_deg: float = 0.3,
+) -> RelativePose:
+    """Estimate the relative pose of a query image with respect to a reference image.
+
+    Each side is undistorted with its own intrinsics, the essential matrix is fitted on the
+    normalised points (identity camera matrix), ``recoverPose`` keeps the cheirality-consistent
+    decomposition, and a homography fit on the same inliers flags near-planar / pure-rotation
+    pairs.
+
+    Parameters
+    ----------
+    query_feats, ref_feats:
+        Features of the two images (same detector).
+    query_cam, ref_cam:
+        Their cameras (may differ).
+    estimator:
+        ``"ransac"``, ``"lmeds"`` or ``"magsac"`` (USAC_MAGSAC).
+    seed:
+        Seed of OpenCV's RNG, set before each robust fit: results are deterministic.
+    matches:
+        Precomputed ``(M, 2)`` (query, reference) index pairs; matched here if ``None``.
+    threshold_px:
+        Inlier threshold in pixels (converted to normalised units with the mean focal length).
+    min_matches, min_inliers:
+        Below these the result is a failure value.
+    min_parallax_deg:
+        A median de-rotated ray angle below this is "pure rotation / tiny parallax".
+    max_homography_ratio:
+        If one homography explains more than this share of the inliers, the pair is near-planar
+        (or a rotation) and the essential matrix is unreliable: flagged degenerate.
+    max_direction_sigma_deg:
+        Flag the pair degenerate when the first-order standard deviation of the translation
+        direction (from the inliers' Sampson residuals, see :func:`pose_uncertainty`) exceeds
+        this. Board-dominated (near-planar) pairs have a well-fitting but ill-conditioned
+        essential matrix: many inliers, yet the direction is barely constrained.
+
+    Returns
+    -------
+    RelativePose
+        Always; see its attributes for the convention and the failure reasons.
+    """
+    if estimator not in ESTIMATORS:
+        raise UserInputError(f"unknown pose estimator {estimator!r}; choose one of {', '.join(ESTIMATORS)}")
+    if matches is None:
+        matches = match_features(query_feats, ref_feats, ratio=ratio)
+    matches = np.asarray(matches, np.int32).reshape(-1, 2)
+    if len(matches) < max(min_matches, 5):
+        return _failure(f"too few matches ({len(matches)} < {max(min_matches, 5)})", matches, estimator)
+    p_q = normalized_points(query_feats.keypoints[matches[:, 0]], query_cam)
+    p_ref = normalized_points(ref_feats.keypoints[matches[:, 1]], ref_cam)
+    focal = 0.25 * (query_cam.fx + query_cam.fy + ref_cam.fx + ref_cam.fy)
+    threshold = threshold_px / focal
+
+    used, retries = estimator, 0
+    try:
+        E, mask = _find_essential(p_ref, p_q, ESTIMATORS[estimator], threshold, seed)
+    except cv2.error as error:
+        # OpenCV 5.1's 5-point solver raises "solvePoly" on some pairs under RANSAC/LMedS
+        # (deterministic); USAC_MAGSAC does not. Retry and count it.
+        if estimator == "magsac":
+            return _failure(f"essential matrix failed: {error.err}", matches, estimator)
+        used, retries = "magsac", 1
+        try:
+            E, mask = _find_essential(p_ref, p_q, cv2.USAC_MAGSAC, threshold, seed)
+        except cv2.error as error2:
+            return _failure(f"essential matrix failed: {error2.err}", matches, estimator,
+                            estimator_used=used, solvepoly_retries=retries)
+    if E is None or mask is None or E.shape[0] < 3 or int(mask.sum()) < 5:
+        return _failure("no essential matrix (no inliers)", matches, estimator,
+                        estimator_used=used, solvepoly_retries=retries)
+
+    # Several candidate E stacked (5-point solutions): keep the one recoverPose likes best.
+    best = None
+    for i in range(E.shape[0] // 3):
+        cand = E[3 * i: 3 * i + 3]
+        n_good, R, t, pose_mask = cv2.recoverPose(cand, p_ref, p_q, np.eye(3), mask=mask.copy())
+        if best is None or n_good > best[0]:
+            best = (n_good, R, t.reshape(3), pose_mask.reshape(-1).astype(bool))
+    n_good, R, t, inlier_mask = best
+    extra = {"estimator_used": used, "solvepoly_retries": retries}
+    if n_good < min_inliers:
+        result = _failure(f"too few inliers ({n_good} < {min_inliers})", matches, estimator, **extra)
+        result.inliers = int(n_good)
+        return result
+
+    # Parallax: angle between the query ray and the rotated reference ray of each inlier.
+    b_ref = np.c_[p_ref[inlier_mask], np.ones(n_good)]
+    b_q = np.c_[p_q[inlier_mask], np.ones(n_good)]
+    rotated = b_ref @ R.T
+    cosang = np.sum(rotated * b_q, 1) / (np.linalg.norm(rotated, axis=1) * np.linalg.norm(b_q, axis=1))
+    parallax = float(np.degrees(np.median(np.arccos(np.clip(cosang, -1.0, 1.0)))))
+
+    # Homography on the essential inliers, same threshold: near-planar or rotation-only pairs.
+    cv2.setRNGSeed(seed)
+    H, h_mask = cv2.findHomography(p_ref[inlier_mask], p_q[inlier_mask], cv2.RANSAC, threshold)
+    h_ratio = float(h_mask.sum()) / n_good if H is not None else 0.0
+
+    sigma_t, sigma_r = pose_uncertainty(R, t, p_ref[inlier_mask], p_q[inlier_mask], 0.25 / focal)
+
+    reasons = []
+    if not sigma_t <= max_direction_sigma_deg:
+        reasons.append(
+            f"ill-conditioned direction (σ {sigma_t:.2f}° > {max_direction_sigma_deg}°, near-planar scene?)"
+        )
+    if parallax < min_parallax_deg:
+        reasons.append(f"pure rotation / tiny parallax (median {parallax:.2f}° < {min_parallax_deg}°)")
+    if h_ratio > max_homography_ratio:
+        reasons.append(
+            f"near-planar scene: one homography explains {100 * h_ratio:.0f} % of the inliers"
+        )
+    confidence = (
+        (1.0 - math.exp(-n_good / 60.0))
+        * min(1.0, max(0.0, (1.0 - h_ratio) / (1.0 - max_homography_ratio) / 2.0))
+        * min(1.0, parallax / (4.0 * min_parallax_deg))
+        * min(1.0, max_direction_sigma_deg / max(sigma_t, 1e-9))
+    )
+    return RelativePose(
+        success=not reasons, reason="; ".join(reasons) or None, R=R, t=t / np.linalg.norm(t),
+        matches=matches, inlier_mask=inlier_mask, n_matches=len(matches), inliers=int(n_good),
+        estimator=estimator, estimator_used=used, degenerate=bool(reasons),
+        homography_ratio=h_ratio, parallax_deg=parallax, confidence=float(confidence),
+        direction_sigma_deg=sigma_t, rotation_sigma_deg=sigma_r,
+        solvepoly_retries=retries,
+    )
+
+
+def rotation_angle_deg(R: np.ndarray) -> float:
+    """Angle of a rotation matrix in degrees (geodesic distance to identity)."""
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _sampson(E: np.ndarray, x_ref: np.ndarray, x_q: np.ndarray) -> np.ndarray:
+    """Signed Sampson distances (normalised units) of ``x_q^T E x_ref = 0``; ``(N, 3)`` inputs."""
+    ex = x_ref @ E.T
+    etx = x_q @ E
+    den = np.sqrt(ex[:, 0] ** 2 + ex[:, 1] ** 2 + etx[:, 0] ** 2 + etx[:, 1] ** 2)
+    return np.sum(x_q * ex, axis=1) / np.maximum(den, 1e-15)
+
+
+def pose_uncertainty(
+    R: np.ndarray, t: np.ndarray, p_ref: np.ndarray, p_q: np.ndarray, sigma_floor: float
+) -> tuple[float, float]:
+    """First-order standard deviations of a relative pose, in degrees.
+
+    The pose is perturbed on its 5-DoF manifold (rotation vector, two directions orthogonal to
+    ``t``), the Jacobian of the Sampson residuals of the inliers is taken numerically and the
+    covariance is ``σ² (JᵀJ)⁻¹`` with ``σ`` the residuals' RMS (at least ``sigma_floor``,
+    normalised units). Returns ``(σ of the translation direction, σ of the rotation)``;
+    ``inf`` when the system is singular.
+    """
+    x_ref = np.c_[p_ref, np.ones(len(p_ref))]
+    x_q = np.c_[p_q, np.ones(len(p_q))]
+    t = t / np.linalg.norm(t)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(t[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    b1 = np.cross(t, helper)
+    b1 /= np.linalg.norm(b1)
+    b2 = np.cross(t, b1)
+
+    def residuals(p: np.ndarray) -> np.ndarray:
+        dR, _ = cv2.Rodrigues(p[:3])
+        t2 = t + p[3] * b1 + p[4] * b2
+        return _sampson(_skew(t2 / np.linalg.norm(t2)) @ (dR @ R), x_ref, x_q)
+
+    r0 = residuals(np.zeros(5))
+    sigma = max(float(np.sqrt(np.mean(r0**2))), sigma_floor)
+    step = 1e-6
+    J = np.empty((len(r0), 5))
+    for i in range(5):
+        d = np.zeros(5)
+        d[i] = step
+        J[:, i] = (residuals(d) - r0) / step
+    try:
+        cov = np.linalg.inv(J.T @ J) * sigma**2
+    except np.linalg.LinAlgError:
+        return float("inf"), float("inf")
+    diag = np.clip(np.diag(cov), 0.0, None)
+    return float(np.degrees(np.sqrt(diag[3:].sum()))), float(np.degrees(np.sqrt(diag[:3].sum())))
