@@ -1,0 +1,660 @@
+"""Image retrieval: which reference images show the same place as a query.
+
+Three pieces, composed by the localization pipeline:
+
+* :func:`match_count_retrieval` — the paper's way (§3.2, §4.4): brute-force matching with Lowe's
+  ratio test against every reference, ranked by the number of good matches. Its cost is linear in
+  the database (about one full descriptor matching per reference); it is the baseline.
+* :class:`RetrievalIndex` — a bag of visual words (Nistér & Stewénius' vocabulary tree) with
+  TF-IDF weights and an inverted file. A query costs one descent of the tree per descriptor
+  (``branching × depth`` distances, independent of the database) plus one visit of the postings of
+  its words, so it grows slowly with the database. Binary descriptors (ORB) are clustered by
+  k-majority in Hamming space, float descriptors (SIFT) by k-means on RootSIFT.
+* :func:`verify_candidates` — geometric verification of a shortlist: ratio-test matches plus the
+  inliers of a fundamental matrix (pixel coordinates, so no intrinsics are needed), re-ranked by
+  inlier count. The matches are returned so that the pose stage can reuse them.
+
+Descriptors are ``(N, D)`` arrays: ``uint8`` bytes for ``"orb"`` (Hamming distance), ``float32``
+for ``"sift"`` (L2 distance). Keypoints are ``(N, 2)`` pixel coordinates.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import NamedTuple, Protocol
+
+import cv2
+import numpy as np
+
+from surveyor.errors import UserInputError
+
+__all__ = [
+    "Candidate",
+    "FeatureSet",
+    "RetrievalIndex",
+    "VerifiedCandidate",
+    "match_count_retrieval",
+    "ratio_test_matches",
+    "verify_candidates",
+]
+
+#: Detector names and whether their descriptors are binary (Hamming) or float (L2).
+_BINARY = {"orb": True, "sift": False}
+_FORMAT_VERSION = 1
+# Distances are computed in chunks of about this many bytes of gathered centres, so that training
+# on 10^5 descriptors or a flat vocabulary of 10^4 words does not allocate gigabytes.
+_CHUNK_BYTES = 1 << 24
+
+
+class Candidate(NamedTuple):
+    """One retrieved reference: its index in the database and a similarity score (higher = better)."""
+
+    reference_index: int
+    score: float
+
+
+class FeatureSet(Protocol):
+    """What retrieval needs of an image's features (``surveyor.geometry.features.Features`` fits)."""
+
+    @property
+    def keypoints(self) -> np.ndarray: ...  # (N, 2) float32 pixels
+
+    @property
+    def descriptors(self) -> np.ndarray: ...  # (N, D)
+
+
+@dataclass(frozen=True)
+class VerifiedCandidate:
+    """A shortlist entry after geometric verification.
+
+    Attributes
+    ----------
+    reference_index:
+        Index of the reference in the database.
+    score:
+        Retrieval score the candidate came with.
+    matches:
+        Number of ratio-test matches.
+    inliers:
+        Number of matches consistent with the fundamental matrix (0 when it could not be fitted).
+    pairs:
+        ``(matches, 2)`` int32: query descriptor index, reference descriptor index.
+    inlier_mask:
+        ``(matches,)`` bool: which of ``pairs`` are fundamental-matrix inliers.
+    """
+
+    reference_index: int
+    score: float
+    matches: int
+    inliers: int
+    pairs: np.ndarray
+    inlier_mask: np.ndarray
+
+
+# --------------------------------------------------------------------------- input checking
+
+
+def _detector_is_binary(detector: str) -> bool:
+    try:
+        return _BINARY[detector.lower()]
+    except (KeyError, AttributeError):
+        raise UserInputError(
+            f"unknown detector {detector!r}: expected one of {', '.join(sorted(_BINARY))}"
+        ) from None
+
+
+def _check_descriptors(descriptors: np.ndarray | None, binary: bool, what: str) -> np.ndarray:
+    """Return ``descriptors`` as a C-contiguous ``(N, D)`` array of the detector's dtype.
+
+    ``None`` (what OpenCV returns for an image without keypoints) becomes an empty array.
+    """
+    dtype = np.uint8 if binary else np.float32
+    if descriptors is None:
+        return np.zeros((0, 0), dtype)
+    d = np.asarray(descriptors)
+    if d.size == 0:
+        return np.zeros((0, d.shape[1] if d.ndim == 2 else 0), dtype)
+    if d.ndim != 2:
+        raise UserInputError(f"{what}: descriptors must be an (N, D) array, got shape {d.shape}")
+    if binary and d.dtype != np.uint8:
+        raise UserInputError(f"{what}: binary (ORB) descriptors must be uint8, got {d.dtype}")
+    if not binary and not np.issubdtype(d.dtype, np.floating):
+        raise UserInputError(f"{what}: SIFT descriptors must be floating point, got {d.dtype}")
+    return np.ascontiguousarray(d, dtype=dtype)
+
+
+def _check_k(k: int) -> int:
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
+        raise UserInputError(f"k must be a positive integer, got {k!r}")
+    return int(k)
+
+
+def _top(scores: np.ndarray, k: int) -> list[Candidate]:
+    """The ``k`` best entries of ``scores``, best first; ties go to the lower index."""
+    k = min(k, len(scores))
+    if k == 0:
+        return []
+    # Stable sort on -score keeps ties in index order, so results do not depend on argpartition.
+    order = np.argsort(-scores, kind="stable")[:k]
+    return [Candidate(int(i), float(scores[i])) for i in order]
+
+
+# --------------------------------------------------------------------------- matching
+
+
+def ratio_test_matches(
+    query_descriptors: np.ndarray,
+    reference_descriptors: np.ndarray,
+    detector: str = "orb",
+    ratio: float = 0.8,
+    matcher: cv2.DescriptorMatcher | None = None,
+) -> np.ndarray:
+    """Brute-force 2-nearest-neighbour matching with Lowe's ratio test.
+
+    Parameters
+    ----------
+    query_descriptors, reference_descriptors:
+        ``(N, D)`` and ``(M, D)`` descriptors of one detector.
+    detector:
+        ``"orb"`` (Hamming distance) or ``"sift"`` (L2).
+    ratio:
+        A match is kept when its distance is below ``ratio`` times the second-best distance.
+    matcher:
+        A ``cv2.BFMatcher`` to reuse (saves its construction in tight loops).
+
+    Returns
+    -------
+    ``(K, 2)`` int32 array of (query index, reference index) pairs.
+    """
+    binary = _detector_is_binary(detector)
+    q = _check_descriptors(query_descriptors, binary, "query")
+    r = _check_descriptors(reference_descriptors, binary, "reference")
+    if len(q) == 0 or len(r) < 2:
+        return np.zeros((0, 2), np.int32)
+    if matcher is None:
+        matcher = cv2.BFMatcher(cv2.NORM_HAMMING if binary else cv2.NORM_L2)
+    knn = matcher.knnMatch(q, r, k=2)
+    pairs = [
+        (m[0].queryIdx, m[0].trainIdx) for m in knn if len(m) == 2 and m[0].distance < ratio * m[1].distance
+    ]
+    return np.array(pairs, np.int32).reshape(-1, 2)
+
+
+def match_count_retrieval(
+    query_descriptors: np.ndarray,
+    reference_descriptor_sets: Sequence[np.ndarray],
+    k: int,
+    detector: str = "orb",
+    ratio: float = 0.8,
+) -> list[Candidate]:
+    """The paper's retrieval: rank every reference by its number of ratio-test matches.
+
+    Parameters
+    ----------
+    query_descriptors:
+        ``(N, D)`` descriptors of the query image.
+    reference_descriptor_sets:
+        One ``(M_i, D)`` descriptor array per reference image.
+    k:
+        Number of references to return; clamped to the database size.
+    detector:
+        ``"orb"`` or ``"sift"``.
+    ratio:
+        Lowe's ratio.
+
+    Returns
+    -------
+    Up to ``k`` :class:`Candidate`, best first, score = number of good matches; an empty list
+    when the query has no descriptors or the database is empty.
+    """
+    k = _check_k(k)
+    binary = _detector_is_binary(detector)
+    q = _check_descriptors(query_descriptors, binary, "query")
+    if len(q) == 0 or len(reference_descriptor_sets) == 0:
+        return []
+    matcher = cv2.BFMatcher(cv2.NORM_HAMMING if binary else cv2.NORM_L2)
+    counts = np.array(
+        [
+            len(
+                ratio_test_matches(
+                    q, _check_descriptors(r, binary, f"reference {i}"), detector, ratio, matcher
+                )
+            )
+            for i, r in enumerate(reference_descriptor_sets)
+        ],
+        dtype=np.float64,
+    )
+    return _top(counts, k)
+
+
+# --------------------------------------------------------------------------- vocabulary tree
+
+if hasattr(np, "bitwise_count"):  # numpy >= 2.0
+
+    def _popcount_rows(x: np.ndarray) -> np.ndarray:
+        """Number of set bits along the last axis of a uint64/uint8 array."""
+        return np.bitwise_count(x).sum(axis=-1, dtype=np.int32)
+
+else:  # pragma: no cover - numpy 1.26
+    _POPCOUNT8 = np.array([bin(i).count("1") for i in range(256)], np.uint8)
+
+    def _popcount_rows(x: np.ndarray) -> np.ndarray:
+        return _POPCOUNT8[x.view(np.uint8)].sum(axis=-1, dtype=np.int32)
+
+
+def _root_sift(descriptors: np.ndarray) -> np.ndarray:
+    """RootSIFT (Arandjelović & Zisserman 2012): L1-normalise, then square root (Hellinger kernel)."""
+    d = np.abs(descriptors.astype(np.float32, copy=False))
+    d = d / np.maximum(d.sum(axis=1, keepdims=True), 1e-12)
+    return np.sqrt(d)
+
+
+class _Vocabulary:
+    """A hierarchical k-means (k-majority for binary descriptors) tree of ``branching ** depth`` words.
+
+    ``levels[l]`` holds the ``branching ** (l + 1)`` centres of level ``l``; the children of node
+    ``n`` of the level above are rows ``n * branching ... n * branching + branching - 1``.
+    Binary centres are stored as packed bytes (viewed as uint64 when ``D % 8 == 0`` so Hamming
+    distances take a quarter of the popcounts).
+    """
+
+    def __init__(self, levels: list[np.ndarray], branching: int, binary: bool) -> None:
+        self.levels = levels
+        self.branching = branching
+        self.binary = binary
+
+    @property
+    def size(self) -> int:
+        return self.branching ** len(self.levels)
+
+    @property
+    def width(self) -> int:
+        return self.levels[0].shape[1]
+
+    def _prepare(self, x: np.ndarray) -> np.ndarray:
+        if self.binary and x.shape[1] % 8 == 0:
+            return x.view(np.uint64)
+        return x
+
+    def _distances(self, x: np.ndarray, centres: np.ndarray) -> np.ndarray:
+        """``(n, b)`` distances between rows ``x`` (n, D) and their candidate centres (n, b, D)."""
+        if self.binary:
+            return _popcount_rows(np.bitwise_xor(x[:, None, :], centres))
+        diff = centres - x[:, None, :]
+        return np.einsum("nbd,nbd->nb", diff, diff)
+
+    def _descend(self, x: np.ndarray, node: np.ndarray, centres: np.ndarray) -> np.ndarray:
+        """Nearest child (row of ``centres``) of each row's current ``node``, chunked."""
+        b = self.branching
+        out = np.empty(len(x), np.int64)
+        step = max(1, _CHUNK_BYTES // (b * x.shape[1] * x.itemsize))
+        offsets = np.arange(b)
+        for s in range(0, len(x), step):
+            cand = node[s : s + step, None] * b + offsets
+            d = self._distances(x[s : s + step], centres[cand])
+            out[s : s + step] = cand[np.arange(len(cand)), np.argmin(d, axis=1)]
+        return out
+
+    def words(self, descriptors: np.ndarray) -> np.ndarray:
+        """Leaf word of each descriptor, ``(N,)`` int64 in ``[0, size)``."""
+        x = self._prepare(descriptors)
+        node = np.zeros(len(x), np.int64)
+        for centres in self.levels:
+            node = self._descend(x, node, self._prepare(centres))
+        return node
+
+    @classmethod
+    def train(
+        cls,
+        descriptors: np.ndarray,
+        branching: int,
+        depth: int,
+        binary: bool,
+        iterations: int,
+        rng: np.random.Generator,
+    ) -> _Vocabulary:
+        """Hierarchical Lloyd iterations, all nodes of one level at once (vectorised, no recursion)."""
+        n, dim = descriptors.shape
+        b = branching
+        voc = cls([], b, binary)
+        x = voc._prepare(descriptors)
+        # Centre updates: majority vote per bit for binary descriptors, mean for float ones.
+        values = np.unpackbits(descriptors, axis=1) if binary else descriptors.astype(np.float64)
+        node = np.zeros(n, np.int64)
+        offsets = np.arange(b)
+        for level in range(depth):
+            n_nodes = b**level
+            # Initialise each node's b children with b distinct random members (cycled when the
+            # node has fewer); children of an empty node copy their parent (they stay unused).
+            counts = np.bincount(node, minlength=n_nodes)
+            order = np.lexsort((rng.random(n), node))
+            starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
+            pick = starts[:, None] + offsets[None, :] % np.maximum(counts, 1)[:, None]
+            centres = descriptors[order[np.minimum(pick, n - 1)]].reshape(n_nodes * b, dim).copy()
+            empty = np.flatnonzero(counts == 0)
+            if len(empty):
+                centres.reshape(n_nodes, b, dim)[empty] = voc.levels[-1][empty][:, None, :]
+            child = None
+            for _ in range(iterations):
+                new_child = voc._descend(x, node, voc._prepare(centres))
+                if child is not None and np.array_equal(new_child, child):
+                    break
+                child = new_child
+                centres = cls._update(centres, values, child, binary)
+            voc.levels.append(centres)
+            node = voc._descend(x, node, voc._prepare(centres))
+        return voc
+
+    @staticmethod
+    def _update(centres: np.ndarray, values: np.ndarray, child: np.ndarray, binary: bool) -> np.ndarray:
+        counts = np.bincount(child, minlength=len(centres))
+        filled = np.flatnonzero(counts)
+        order = np.argsort(child, kind="stable")
+        starts = np.concatenate(([0], np.cumsum(counts[filled])[:-1]))
+        sums = np.add.reduceat(values[order], starts, axis=0, dtype=np.float64)
+        out = centres.copy()
+        if binary:
+            # Ties (exactly half the members set) resolve to 0; any fixed rule keeps it deterministic.
+            out[filled] = np.packbits(sums * 2 > counts[filled, None], axis=1)
+        else:
+            out[filled] = (sums / counts[filled, None]).astype(centres.dtype)
+        return out
+
+
+# --------------------------------------------------------------------------- the index
+
+
+def _bag(words: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted distinct words and their counts (the term frequencies of one image)."""
+    uniq, counts = np.unique(words, return_counts=True)
+    return uniq.astype(np.int32), counts.astype(np.float32)
+
+
+class RetrievalIndex:
+    """Bag-of-visual-words index with TF-IDF weights and an inverted file.
+
+    Build it with :meth:`build` (trains the vocabulary on the reference descriptors), extend it with
+    :meth:`add`, ask it with :meth:`query`, store it with :meth:`to_bytes` / :meth:`from_bytes`.
+
+    Scoring: ``"l1"`` (default) is the histogram intersection of L1-normalised TF-IDF vectors, i.e.
+    ``1 - ||q - d||_1 / 2`` as in Nistér & Stewénius 2006; ``"l2"`` is their cosine. Both lie in
+    ``[0, 1]`` and only the postings of the query's words are visited.
+
+    The IDF weights ``log(N / n_w)`` follow the database: after :meth:`add` they are recomputed (lazily,
+    on the next query), so an index grown by :meth:`add` scores like one built on all images at once
+    with the same vocabulary.
+    """
+
+    def __init__(self, vocabulary: _Vocabulary, detector: str, scoring: str = "l1") -> None:
+        if scoring not in ("l1", "l2"):
+            raise UserInputError(f"scoring must be 'l1' or 'l2', got {scoring!r}")
+        self._voc = vocabulary
+        self.detector = detector.lower()
+        self.scoring = scoring
+        self._docs: list[tuple[np.ndarray, np.ndarray]] = []
+        self._dirty = True
+        #: Postings visited by the last :meth:`query` (a machine-independent measure of its cost).
+        self.last_postings_visited = 0
+
+    # ---- construction
+
+    @classmethod
+    def build(
+        cls,
+        descriptor_sets: Sequence[np.ndarray],
+        detector: str = "orb",
+        vocabulary_size: int = 4096,
+        branching: int = 8,
+        *,
+        scoring: str = "l1",
+        iterations: int = 8,
+        max_training_descriptors: int = 100_000,
+        rng: np.random.Generator | int | None = None,
+    ) -> RetrievalIndex:
+        """Train a vocabulary on reference descriptors and index those references.
+
+        Parameters
+        ----------
+        descriptor_sets:
+            One ``(M_i, D)`` array per reference image (an empty or ``None`` entry is allowed: that
+            reference can never be retrieved). Reference ``i`` gets index ``i``.
+        detector:
+            ``"orb"`` or ``"sift"`` (SIFT descriptors are turned into RootSIFT).
+        vocabulary_size:
+            Wanted number of visual words; rounded up to a power of ``branching``
+            (the tree depth is ``ceil(log_branching(vocabulary_size))``).
+        branching:
+            Children per tree node; ``branching >= vocabulary_size`` gives a flat vocabulary.
+        scoring:
+            ``"l1"`` or ``"l2"``, see the class docstring.
+        iterations:
+            Lloyd iterations per tree level (stops early when assignments no longer change).
+        max_training_descriptors:
+            Training uses a random subset of at most this many descriptors.
+        rng:
+            Seed or ``numpy.random.Generator``; the same seed gives the same index.
+        """
+        binary = _detector_is_binary(detector)
+        if vocabulary_size < 2 or branching < 2:
+            raise UserInputError("vocabulary_size and branching must be at least 2")
+        sets = [_check_descriptors(d, binary, f"reference {i}") for i, d in enumerate(descriptor_sets)]
+        nonempty = [d for d in sets if len(d)]
+        if not nonempty:
+            raise UserInputError("cannot build a retrieval index: no reference has any descriptors")
+        widths = {d.shape[1] for d in nonempty}
+        if len(widths) != 1:
+            raise UserInputError(f"reference descriptors have different widths: {sorted(widths)}")
+        rng = np.random.default_rng(rng)
+        train = np.concatenate(nonempty)
+        if not binary:
+            train = _root_sift(train)
+        if len(train) > max_training_descriptors:
+            train = train[np.sort(rng.choice(len(train), max_training_descriptors, replace=False))]
+        branching = min(branching, vocabulary_size)
+        depth = max(1, math.ceil(math.log(vocabulary_size) / math.log(branching) - 1e-9))
+        voc = _Vocabulary.train(train, branching, depth, binary, iterations, rng)
+        index = cls(voc, detector, scoring)
+        for d in sets:
+            index.add(d)
+        return index
+
+    def add(self, descriptors: np.ndarray | None) -> int:
+        """Append one reference image; returns its index. The vocabulary is not retrained."""
+        self._docs.append(self._bag_of(descriptors, f"reference {len(self._docs)}"))
+        self._dirty = True
+        return len(self._docs) - 1
+
+    def __len__(self) -> int:
+        return len(self._docs)
+
+    @property
+    def vocabulary_size(self) -> int:
+        return self._voc.size
+
+    # ---- querying
+
+    def _bag_of(self, descriptors: np.ndarray | None, what: str) -> tuple[np.ndarray, np.ndarray]:
+        binary = self._voc.binary
+        d = _check_descriptors(descriptors, binary, what)
+        if len(d) == 0:
+            return np.zeros(0, np.int32), np.zeros(0, np.float32)
+        if d.shape[1] != self._voc.width:
+            raise UserInputError(
+                f"{what}: descriptors are {d.shape[1]} wide, the vocabulary was trained on {self._voc.width}"
+            )
+        if not binary:
+            d = _root_sift(d)
+        return _bag(self._voc.words(d))
+
+    def _normalise(self, w: np.ndarray, doc: np.ndarray | None, n_docs: int) -> np.ndarray:
+        """Divide weights by their per-document norm (``doc`` maps entries to documents)."""
+        if doc is None:
+            norm = np.abs(w).sum() if self.scoring == "l1" else np.sqrt((w * w).sum())
+            return w / norm if norm > 0 else w
+        p = w if self.scoring == "l1" else w * w
+        norm = np.bincount(doc, weights=p, minlength=n_docs)
+        if self.scoring == "l2":
+            norm = np.sqrt(norm)
+        return w / np.where(norm > 0, norm, 1.0)[doc]
+
+    def _rebuild(self) -> None:
+        """Inverted file in CSR form: the postings of word ``w`` are ``[ptr[w], ptr[w + 1])``."""
+        n_docs = len(self._docs)
+        words = np.concatenate([w for w, _ in self._docs]) if n_docs else np.zeros(0, np.int32)
+        tf = np.concatenate([c for _, c in self._docs]) if n_docs else np.zeros(0, np.float32)
+        doc = np.repeat(np.arange(n_docs, dtype=np.int32), [len(w) for w, _ in self._docs])
+        df = np.bincount(words, minlength=self._voc.size)
+        self._idf = np.where(df > 0, np.log(max(n_docs, 1) / np.maximum(df, 1)), 0.0).astype(np.float32)
+        weights = self._normalise(tf * self._idf[words], doc, n_docs).astype(np.float32)
+        order = np.argsort(words, kind="stable")
+        self._post_doc = doc[order]
+        self._post_w = weights[order]
+        self._ptr = np.concatenate(([0], np.cumsum(df))).astype(np.int64)
+        self._dirty = False
+
+    def scores(self, descriptors: np.ndarray | None) -> np.ndarray:
+        """Similarity of the query to every reference, ``(len(self),)`` float64 in ``[0, 1]``."""
+        if self._dirty:
+            self._rebuild()
+        words, tf = self._bag_of(descriptors, "query")
+        q = self._normalise(tf * self._idf[words], None, 1)
+        keep = q > 0  # words in no reference (or in all of them: idf 0) cannot change a score
+        words, q = words[keep], q[keep]
+        starts, ends = self._ptr[words], self._ptr[words + 1]
+        lengths = ends - starts
+        total = int(lengths.sum())
+        self.last_postings_visited = total
+        if total == 0:
+            return np.zeros(len(self._docs))
+        # Flat indices of all postings of the query's words, without a Python loop.
+        idx = np.repeat(starts - np.concatenate(([0], np.cumsum(lengths)[:-1])), lengths) + np.arange(total)
+        qw = np.repeat(q, lengths)
+        dw = self._post_w[idx]
+        contrib = np.minimum(qw, dw) if self.scoring == "l1" else qw * dw
+        return np.bincount(self._post_doc[idx], weights=contrib, minlength=len(self._docs))
+
+    def query(self, descriptors: np.ndarray | None, k: int) -> list[Candidate]:
+        """The ``k`` most similar references, best first.
+
+        ``k`` larger than the database is clamped to its size; ``k < 1`` is a
+        :class:`~surveyor.errors.UserInputError`. A query without descriptors, or one sharing no
+        informative word with any reference, returns an empty list (nothing was retrieved).
+        """
+        k = _check_k(k)
+        s = self.scores(descriptors)
+        if not np.any(s > 0):
+            return []
+        return _top(s, k)
+
+    # ---- serialisation
+
+    def to_bytes(self) -> bytes:
+        """Serialise vocabulary and inverted file (``numpy.savez``, no pickle)."""
+        lengths = np.array([len(w) for w, _ in self._docs], np.int64)
+        arrays = {
+            "meta": np.array(
+                [_FORMAT_VERSION, self._voc.branching, len(self._voc.levels), int(self._voc.binary)], np.int64
+            ),
+            "detector": np.array(self.detector),
+            "scoring": np.array(self.scoring),
+            "doc_lengths": lengths,
+            "doc_words": np.concatenate([w for w, _ in self._docs]) if self._docs else np.zeros(0, np.int32),
+            "doc_tf": np.concatenate([c for _, c in self._docs]) if self._docs else np.zeros(0, np.float32),
+        }
+        arrays.update({f"level{i}": c for i, c in enumerate(self._voc.levels)})
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **arrays)
+        return buf.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> RetrievalIndex:
+        """Inverse of :meth:`to_bytes`; a corrupt or foreign blob is a UserInputError."""
+        try:
+            with np.load(io.BytesIO(data), allow_pickle=False) as z:
+                version, branching, depth, binary = (int(v) for v in z["meta"])
+                if version != _FORMAT_VERSION:
+                    raise UserInputError(f"retrieval index format {version} is not supported")
+                levels = [z[f"level{i}"] for i in range(depth)]
+                index = cls(
+                    _Vocabulary(levels, branching, bool(binary)), str(z["detector"]), str(z["scoring"])
+                )
+                bounds = np.cumsum(z["doc_lengths"])[:-1]
+                index._docs = (
+                    list(zip(np.split(z["doc_words"], bounds), np.split(z["doc_tf"], bounds), strict=True))
+                    if len(z["doc_lengths"])
+                    else []
+                )
+        except UserInputError:
+            raise
+        except Exception as exc:  # zip/npz/key errors: all mean "not an index blob"
+            raise UserInputError(f"not a retrieval index: {exc}") from None
+        return index
+
+
+# --------------------------------------------------------------------------- geometric verification
+
+
+def verify_candidates(
+    query: FeatureSet,
+    references: Sequence[FeatureSet],
+    candidates: Sequence[Candidate | int],
+    k: int,
+    detector: str = "orb",
+    *,
+    ratio: float = 0.8,
+    ransac_threshold_px: float = 3.0,
+    confidence: float = 0.99,
+    min_matches: int = 8,
+) -> list[VerifiedCandidate]:
+    """Re-rank a retrieval shortlist by geometric consistency and keep the best ``k``.
+
+    For each candidate: ratio-test matches, then a fundamental matrix by RANSAC on pixel
+    coordinates (no intrinsics needed, so query and reference cameras may differ; OpenCV's RANSAC
+    here is seeded internally, so results are deterministic). Candidates are ordered by inlier
+    count, then match count, then their retrieval order.
+
+    Parameters
+    ----------
+    query:
+        Query features (``keypoints`` (N, 2) pixels, ``descriptors`` (N, D)).
+    references:
+        Features of every reference; ``candidates`` index into it.
+    candidates:
+        The shortlist (:class:`Candidate` or plain indices), usually ``index.query(d, m)`` with
+        ``m > k``.
+    k:
+        How many to keep (clamped to the shortlist length).
+    ratio, ransac_threshold_px, confidence:
+        Lowe's ratio; RANSAC inlier threshold in pixels and confidence.
+    min_matches:
+        Below this many matches (at least 8) no fundamental matrix is fitted and inliers are 0.
+
+    Returns
+    -------
+    Up to ``k`` :class:`VerifiedCandidate`, best first.
+    """
+    k = _check_k(k)
+    binary = _detector_is_binary(detector)
+    matcher = cv2.BFMatcher(cv2.NORM_HAMMING if binary else cv2.NORM_L2)
+    q_kp = np.asarray(query.keypoints, np.float32).reshape(-1, 2)
+    out = []
+    for rank, cand in enumerate(candidates):
+        idx, score = (cand.reference_index, cand.score) if isinstance(cand, Candidate) else (int(cand), 0.0)
+        if not 0 <= idx < len(references):
+            raise UserInputError(f"candidate {idx} is not a reference index (0..{len(references) - 1})")
+        ref = references[idx]
+        pairs = ratio_test_matches(query.descriptors, ref.descriptors, detector, ratio, matcher)
+        mask = np.zeros(len(pairs), bool)
+        if len(pairs) >= max(min_matches, 8):
+            r_kp = np.asarray(ref.keypoints, np.float32).reshape(-1, 2)
+            _, m = cv2.findFundamentalMat(
+                q_kp[pairs[:, 0]], r_kp[pairs[:, 1]], cv2.FM_RANSAC, ransac_threshold_px, confidence
+            )
+            if m is not None and len(m) == len(pairs):
+                mask = m.ravel().astype(bool)
+        out.append((rank, VerifiedCandidate(idx, float(score), len(pairs), int(mask.sum()), pairs, mask)))
+    out.sort(key=lambda rv: (-rv[1].inliers, -rv[1].matches, rv[0]))
+    return [v for _, v in out[:k]]
