@@ -1,0 +1,199 @@
+"""Plain records going into and coming out of the project file (no SQL, no Qt)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from surveyor.geometry.camera import CameraModel
+
+ROLES = ("reference", "query")
+
+
+@dataclass(frozen=True)
+class SensorSample:
+    """One raw sensor reading.
+
+    Attributes
+    ----------
+    sensor:
+        ``"accelerometer"`` (m/s²), ``"magnetometer"`` (µT), ``"gyroscope"`` (rad/s),
+        ``"rangefinder"`` (m, in ``x``) or another name; units are SI as the devices layer gives them.
+    t:
+        Time in seconds (the devices layer's monotonic clock or Unix time; one clock per session).
+    x, y, z:
+        The three axes (``y``/``z`` are ``None`` for scalar sensors).
+    source:
+        Device URL it came from.
+    """
+
+    sensor: str
+    t: float
+    x: float | None
+    y: float | None = None
+    z: float | None = None
+    source: str = ""
+
+
+@dataclass
+class NewCapture:
+    """Everything one shot stores; :meth:`db.Survey.add_capture` writes it in ONE transaction.
+
+    Attributes
+    ----------
+    name:
+        Unique image name in the survey, e.g. ``"P05_h3.jpg"``.
+    image:
+        The original encoded image bytes (JPEG/PNG/...), stored unchanged with their SHA-256.
+    camera_id:
+        Row of :meth:`db.Survey.add_camera`.
+    position:
+        Camera centre ``C_w`` in world metres, shape (3,).
+    rotation_wc:
+        ``R_wc`` (camera → world), shape (3, 3).
+    role:
+        ``"reference"`` or ``"query"``.
+    point_label, heading:
+        Grid point label (on ``floor_id``, or the only/first floor) and heading 1…8, or ``None``.
+    euler_deg:
+        The paper's (α, β, γ) in degrees; computed from ``rotation_wc`` when ``None``.
+    rangefinder, quality:
+        JSON-able dicts: rangefinder readings (metres) and quality scores/flags at the shutter.
+    sensor_samples:
+        Raw accelerometer/magnetometer/... samples around the shot.
+    features:
+        Detector name → ``Features.to_bytes()``, cached with the capture.
+    """
+
+    name: str
+    image: bytes
+    camera_id: int
+    position: Sequence[float] | np.ndarray
+    rotation_wc: Sequence[Sequence[float]] | np.ndarray
+    role: str = "reference"
+    floor_id: int | None = None
+    point_label: str | None = None
+    heading: int | None = None
+    calibration_id: int | None = None
+    euler_deg: Sequence[float] | None = None
+    rangefinder: Mapping = field(default_factory=dict)
+    quality: Mapping = field(default_factory=dict)
+    operator: str = ""
+    captured_at: str | None = None
+    source: str = ""
+    sensor_samples: Sequence[SensorSample] = ()
+    features: Mapping[str, bytes] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Capture:
+    """A stored capture (without its image bytes: :meth:`db.Survey.image_bytes` reads those).
+
+    ``position`` is ``C_w`` in metres, shape (3,); ``rotation_wc`` is ``R_wc``, shape (3, 3);
+    ``euler_deg`` the paper's (α, β, γ) in degrees.
+    """
+
+    id: int
+    name: str
+    role: str
+    floor_id: int | None
+    point_id: int | None
+    point_label: str | None
+    heading: int | None
+    camera_id: int
+    calibration_id: int | None
+    image_id: int
+    position: np.ndarray
+    rotation_wc: np.ndarray
+    euler_deg: tuple[float, float, float] | None
+    rangefinder: dict
+    quality: dict
+    operator: str
+    captured_at: str
+    source: str
+    image_sha256: str
+    image_format: str
+    image_size_bytes: int
+    width: int
+    height: int
+
+
+@dataclass(frozen=True)
+class CameraRecord:
+    """A stored camera: its id, unique name, COLMAP-style model name and intrinsics."""
+
+    id: int
+    name: str
+    model: str
+    camera: CameraModel
+    device_url: str | None
+
+
+@dataclass(frozen=True)
+class GridPointRecord:
+    """A stored grid point: planned position and, once surveyed, the measured one (metres)."""
+
+    id: int
+    floor_id: int
+    label: str
+    kind: str
+    planned: np.ndarray
+    measured: np.ndarray | None
+
+
+@dataclass(frozen=True)
+class CalibrationRecord:
+    """A stored calibration (the calibration result of the wizard / `surveyor calibrate`)."""
+
+    id: int
+    camera_id: int
+    created_at: str
+    camera: CameraModel
+    rms: float | None
+    mean_error: float | None
+    per_view_error: dict[str, float]
+    used: list[str]
+    rejected: dict[str, str]
+    board: tuple[int, int] | None
+    square_mm: float | None
+    std_intrinsics: dict[str, float]
+    accepted: bool
+    source: str
+
+    def to_json(self) -> dict:
+        """The calibration in the ``surveyor calibrate --json`` format of ``cli-json.md``."""
+        camera = self.camera
+        return {
+            "image_size": [camera.width, camera.height],
+            "corners": list(self.board) if self.board else None,
+            "square_mm": self.square_mm,
+            "camera_matrix": camera.K.tolist(),
+            "fx": camera.fx, "fy": camera.fy, "cx": camera.cx, "cy": camera.cy,
+            "dist": list(camera.dist),
+            "rms": self.rms,
+            "mean_error": self.mean_error,
+            "per_view_error": dict(self.per_view_error),
+            "used": list(self.used),
+            "rejected": dict(self.rejected),
+            "std_intrinsics": dict(self.std_intrinsics),
+            "accepted": self.accepted,
+        }
+
+
+@dataclass(frozen=True)
+class ResultRow:
+    """One per-query, per-method result of a localization run (metres, milliseconds).
+
+    ``estimate``/``truth`` are (3,) or ``None``; ``error`` says why there is no estimate.
+    """
+
+    query: str
+    method: str
+    estimate: Sequence[float] | None
+    truth: Sequence[float] | None = None
+    capture_id: int | None = None
+    error: str | None = None
+    timings_ms: Mapping[str, float] = field(default_factory=dict)
+    data: Mapping = field(default_factory=dict)
