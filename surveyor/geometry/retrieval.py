@@ -24,20 +24,19 @@ import io
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple, Protocol
+from typing import NamedTuple
 
 import cv2
 import numpy as np
 
 from surveyor.errors import UserInputError
+from surveyor.geometry.features import Features, match_features
 
 __all__ = [
     "Candidate",
-    "FeatureSet",
     "RetrievalIndex",
     "VerifiedCandidate",
     "match_count_retrieval",
-    "ratio_test_matches",
     "verify_candidates",
 ]
 
@@ -54,16 +53,6 @@ class Candidate(NamedTuple):
 
     reference_index: int
     score: float
-
-
-class FeatureSet(Protocol):
-    """What retrieval needs of an image's features (``surveyor.geometry.features.Features`` fits)."""
-
-    @property
-    def keypoints(self) -> np.ndarray: ...  # (N, 2) float32 pixels
-
-    @property
-    def descriptors(self) -> np.ndarray: ...  # (N, D)
 
 
 @dataclass(frozen=True)
@@ -142,45 +131,7 @@ def _top(scores: np.ndarray, k: int) -> list[Candidate]:
     return [Candidate(int(i), float(scores[i])) for i in order]
 
 
-# --------------------------------------------------------------------------- matching
-
-
-def ratio_test_matches(
-    query_descriptors: np.ndarray,
-    reference_descriptors: np.ndarray,
-    detector: str = "orb",
-    ratio: float = 0.8,
-    matcher: cv2.DescriptorMatcher | None = None,
-) -> np.ndarray:
-    """Brute-force 2-nearest-neighbour matching with Lowe's ratio test.
-
-    Parameters
-    ----------
-    query_descriptors, reference_descriptors:
-        ``(N, D)`` and ``(M, D)`` descriptors of one detector.
-    detector:
-        ``"orb"`` (Hamming distance) or ``"sift"`` (L2).
-    ratio:
-        A match is kept when its distance is below ``ratio`` times the second-best distance.
-    matcher:
-        A ``cv2.BFMatcher`` to reuse (saves its construction in tight loops).
-
-    Returns
-    -------
-    ``(K, 2)`` int32 array of (query index, reference index) pairs.
-    """
-    binary = _detector_is_binary(detector)
-    q = _check_descriptors(query_descriptors, binary, "query")
-    r = _check_descriptors(reference_descriptors, binary, "reference")
-    if len(q) == 0 or len(r) < 2:
-        return np.zeros((0, 2), np.int32)
-    if matcher is None:
-        matcher = cv2.BFMatcher(cv2.NORM_HAMMING if binary else cv2.NORM_L2)
-    knn = matcher.knnMatch(q, r, k=2)
-    pairs = [
-        (m[0].queryIdx, m[0].trainIdx) for m in knn if len(m) == 2 and m[0].distance < ratio * m[1].distance
-    ]
-    return np.array(pairs, np.int32).reshape(-1, 2)
+# --------------------------------------------------------------------------- the paper's retrieval
 
 
 def match_count_retrieval(
@@ -215,18 +166,15 @@ def match_count_retrieval(
     q = _check_descriptors(query_descriptors, binary, "query")
     if len(q) == 0 or len(reference_descriptor_sets) == 0:
         return []
+    # Only counts are needed here, not pairs, so this does not go through match_features (which
+    # also cross-checks): the paper ranks by plain ratio-test matches.
     matcher = cv2.BFMatcher(cv2.NORM_HAMMING if binary else cv2.NORM_L2)
-    counts = np.array(
-        [
-            len(
-                ratio_test_matches(
-                    q, _check_descriptors(r, binary, f"reference {i}"), detector, ratio, matcher
-                )
-            )
-            for i, r in enumerate(reference_descriptor_sets)
-        ],
-        dtype=np.float64,
-    )
+    counts = np.zeros(len(reference_descriptor_sets))
+    for i, ref in enumerate(reference_descriptor_sets):
+        r = _check_descriptors(ref, binary, f"reference {i}")
+        if len(r) >= 2:
+            knn = matcher.knnMatch(q, r, k=2)
+            counts[i] = sum(1 for m in knn if len(m) == 2 and m[0].distance < ratio * m[1].distance)
     return _top(counts, k)
 
 
@@ -354,7 +302,8 @@ class _Vocabulary:
         filled = np.flatnonzero(counts)
         order = np.argsort(child, kind="stable")
         starts = np.concatenate(([0], np.cumsum(counts[filled])[:-1]))
-        sums = np.add.reduceat(values[order], starts, axis=0, dtype=np.float64)
+        # int32 accumulation of the unpacked bits is 4x faster than float64; floats stay float64.
+        sums = np.add.reduceat(values[order], starts, axis=0, dtype=np.int32 if binary else np.float64)
         out = centres.copy()
         if binary:
             # Ties (exactly half the members set) resolve to 0; any fixed rule keeps it deterministic.
@@ -598,28 +547,29 @@ class RetrievalIndex:
 
 
 def verify_candidates(
-    query: FeatureSet,
-    references: Sequence[FeatureSet],
+    query: Features,
+    references: Sequence[Features],
     candidates: Sequence[Candidate | int],
     k: int,
-    detector: str = "orb",
     *,
     ratio: float = 0.8,
+    cross_check: bool = True,
     ransac_threshold_px: float = 3.0,
     confidence: float = 0.99,
     min_matches: int = 8,
 ) -> list[VerifiedCandidate]:
     """Re-rank a retrieval shortlist by geometric consistency and keep the best ``k``.
 
-    For each candidate: ratio-test matches, then a fundamental matrix by RANSAC on pixel
-    coordinates (no intrinsics needed, so query and reference cameras may differ; OpenCV's RANSAC
-    here is seeded internally, so results are deterministic). Candidates are ordered by inlier
-    count, then match count, then their retrieval order.
+    For each candidate: :func:`~surveyor.geometry.features.match_features` (the matcher the pose
+    stage uses, so it can reuse ``pairs``), then a fundamental matrix by RANSAC on pixel
+    coordinates (no intrinsics needed, so query and reference cameras may differ; OpenCV seeds this
+    RANSAC internally, so results are deterministic). Candidates are ordered by inlier count, then
+    match count, then their retrieval order.
 
     Parameters
     ----------
     query:
-        Query features (``keypoints`` (N, 2) pixels, ``descriptors`` (N, D)).
+        Query features.
     references:
         Features of every reference; ``candidates`` index into it.
     candidates:
@@ -627,8 +577,10 @@ def verify_candidates(
         ``m > k``.
     k:
         How many to keep (clamped to the shortlist length).
-    ratio, ransac_threshold_px, confidence:
-        Lowe's ratio; RANSAC inlier threshold in pixels and confidence.
+    ratio, cross_check:
+        Passed to ``match_features``.
+    ransac_threshold_px, confidence:
+        RANSAC inlier threshold (pixels) and confidence.
     min_matches:
         Below this many matches (at least 8) no fundamental matrix is fitted and inliers are 0.
 
@@ -637,21 +589,21 @@ def verify_candidates(
     Up to ``k`` :class:`VerifiedCandidate`, best first.
     """
     k = _check_k(k)
-    binary = _detector_is_binary(detector)
-    matcher = cv2.BFMatcher(cv2.NORM_HAMMING if binary else cv2.NORM_L2)
-    q_kp = np.asarray(query.keypoints, np.float32).reshape(-1, 2)
     out = []
     for rank, cand in enumerate(candidates):
         idx, score = (cand.reference_index, cand.score) if isinstance(cand, Candidate) else (int(cand), 0.0)
         if not 0 <= idx < len(references):
             raise UserInputError(f"candidate {idx} is not a reference index (0..{len(references) - 1})")
         ref = references[idx]
-        pairs = ratio_test_matches(query.descriptors, ref.descriptors, detector, ratio, matcher)
+        pairs = match_features(query, ref, ratio=ratio, cross_check=cross_check)
         mask = np.zeros(len(pairs), bool)
         if len(pairs) >= max(min_matches, 8):
-            r_kp = np.asarray(ref.keypoints, np.float32).reshape(-1, 2)
             _, m = cv2.findFundamentalMat(
-                q_kp[pairs[:, 0]], r_kp[pairs[:, 1]], cv2.FM_RANSAC, ransac_threshold_px, confidence
+                query.keypoints[pairs[:, 0]],
+                ref.keypoints[pairs[:, 1]],
+                cv2.FM_RANSAC,
+                ransac_threshold_px,
+                confidence,
             )
             if m is not None and len(m) == len(pairs):
                 mask = m.ravel().astype(bool)
