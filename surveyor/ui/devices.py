@@ -1,0 +1,175 @@
+"""The device hub: opens the four devices by URL and turns their callbacks into Qt signals.
+
+Devices run their own I/O threads (``surveyor.devices``); their callbacks arrive on those threads,
+so every callback here only emits a signal, which Qt queues to the main thread. The GUI thread
+only ever calls the devices' non-blocking accessors (``latest()``, ``samples(since)``); blocking
+calls (``read_frame``, ``capture_still``, ``measure_distance_m``) run in workers.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+
+from PySide6.QtCore import QObject, QTimer, Signal, Slot
+
+from surveyor.errors import UserInputError
+
+log = logging.getLogger(__name__)
+
+KINDS = ("camera", "rangefinder", "phone", "trigger")
+
+
+class DeviceHub(QObject):
+    """Owns the open devices.
+
+    Parameters
+    ----------
+    settings:
+        The :class:`~surveyor.ui.context.SettingsModel` with the device URLs.
+    demo:
+        Open every device as ``virtual:`` (and the trigger as ``keys:``), driven by one shared
+        virtual operator pose in one virtual building.
+    options:
+        ``camera_size=(w, h)`` renders the virtual camera smaller (tests), ``seed`` seeds the
+        virtual building and sensor noise.
+
+    Signals
+    -------
+    status_changed(str, str, str):
+        kind, state, reason (queued from the device thread).
+    samples(list):
+        New phone :class:`~surveyor.devices.base.SensorSample` objects since the last poll.
+    distance(object):
+        A new :class:`~surveyor.devices.base.DistanceReading`.
+    pressed(str):
+        The shutter remote was pressed (the key name).
+    """
+
+    status_changed = Signal(str, str, str)
+    samples = Signal(list)
+    distance = Signal(object)
+    pressed = Signal(str)
+    reading_text = Signal(str, str, float)  # kind, text, age reference (time.monotonic)
+
+    def __init__(self, settings, *, demo: bool = False, options: dict | None = None,
+                 parent: QObject | None = None) -> None:
+        super().__init__(parent)
+        self.settings = settings
+        self.demo = demo
+        self.options = dict(options or {})
+        self.devices: dict[str, object] = {}
+        self.errors: dict[str, str] = {}
+        self.operator = None
+        self.building = None
+        self.camera_model = None
+        self._removers: list = []
+        self._since = 0.0
+        self._last_distance_t = -math.inf
+        self._poll = QTimer(self)
+        self._poll.setInterval(100)
+        self._poll.timeout.connect(self._poll_devices)
+        self.status_changed.connect(self._log_status)
+
+    # -- life cycle ----------------------------------------------------------------------
+    def url_for(self, kind: str) -> str:
+        if self.demo:
+            return "keys:" if kind == "trigger" else "virtual:"
+        return getattr(self.settings.value, f"{kind}_url")
+
+    def start(self) -> None:
+        """Open every device (each connects in the background) and start polling."""
+        self.close_all()
+        context = self._device_context()
+        for kind in KINDS:
+            url = self.url_for(kind)
+            try:
+                from surveyor.devices import open_device
+
+                device = open_device(kind, url, **context)
+            except (UserInputError, ImportError, OSError) as error:
+                self.errors[kind] = str(error)
+                log.warning("%s %s: %s", kind, url, error)
+                self.status_changed.emit(kind, "error", str(error))
+                continue
+            self.devices[kind] = device
+            self._watch(kind, device)
+        self._since = time.time()
+        self._poll.start()
+
+    def _device_context(self) -> dict:
+        context: dict = {}
+        if any(self.url_for(kind).startswith("virtual:") for kind in KINDS):
+            from surveyor.ui.demo_world import make_virtual_world
+
+            world = make_virtual_world(self.options)
+            self.building, self.operator, self.camera_model = world.building, world.operator, world.camera
+            context.update(building=world.building, operator=world.operator, camera_model=world.camera,
+                           rng=world.rng)
+        declination = math.radians(self.settings.value.declination_deg)
+        context["declination_rad"] = declination
+        return context
+
+    def _watch(self, kind: str, device) -> None:
+        status = device.status
+        self.status_changed.emit(kind, status.state.value, status.reason)
+        self._removers.append(device.add_status_callback(
+            lambda s, k=kind: self.status_changed.emit(k, s.state.value, s.reason)))
+        if kind == "trigger" and hasattr(device, "add_press_callback"):
+            self._removers.append(device.add_press_callback(lambda event: self.pressed.emit(event.key)))
+
+    def close_all(self) -> None:
+        """Close every device (joins their threads) and stop polling."""
+        self._poll.stop()
+        for remove in self._removers:
+            remove()
+        self._removers.clear()
+        for kind, device in list(self.devices.items()):
+            try:
+                device.close()
+            except Exception as error:  # closing must never stop the others from closing
+                log.warning("closing %s: %s", kind, error)
+        self.devices.clear()
+
+    def get(self, kind: str):
+        """The open device of ``kind`` or ``None``."""
+        return self.devices.get(kind)
+
+    # -- status bar --------------------------------------------------------------------------
+    def bind_status(self, status_bar) -> None:
+        """Show states and readings in a :class:`~surveyor.ui.status.DeviceStatusBar`."""
+        indicators = status_bar.indicators
+        self.status_changed.connect(lambda kind, state, reason: indicators[kind].set_state(state, reason))
+        self.reading_text.connect(lambda kind, text, t: indicators[kind].set_reading(text, t))
+
+    def note_frame(self, fps: float) -> None:
+        """Called by the preview when frames arrive, so the camera's status shows its rate."""
+        self.reading_text.emit("camera", f"{fps:.0f} fps", time.monotonic())
+
+    @Slot(str, str, str)
+    def _log_status(self, kind: str, state: str, reason: str) -> None:
+        log.info("%s %s%s", kind, state, f" ({reason})" if reason else "")
+
+    # -- polling (non-blocking accessors only) -------------------------------------------------
+    def _poll_devices(self) -> None:
+        phone = self.devices.get("phone")
+        if phone is not None:
+            try:
+                new = phone.samples(self._since)
+            except Exception as error:  # a failing source shows in its status, not as a crash
+                log.debug("phone samples: %s", error)
+                new = []
+            if new:
+                self._since = new[-1].t
+                self.samples.emit(new)
+                age = time.time() - new[-1].t
+                self.reading_text.emit("phone", f"{len(new)} samples", time.monotonic() - age)
+        rangefinder = self.devices.get("rangefinder")
+        if rangefinder is not None:
+            reading = rangefinder.latest()
+            if reading is not None and reading.timestamp > self._last_distance_t:
+                self._last_distance_t = reading.timestamp
+                self.distance.emit(reading)
+                age = time.time() - reading.timestamp
+                self.reading_text.emit("rangefinder", f"{reading.distance_m:.3f} m", time.monotonic() - age)

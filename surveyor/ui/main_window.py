@@ -1,0 +1,305 @@
+"""The main window: menus, tabs (each its own small widget), docks, status bar.
+
+The window only assembles and routes; every tab owns its own model and background runner. It
+knows three things about a tab: its title, its :class:`~surveyor.ui.worker.TaskRunner` objects
+(to cancel them at close) and an optional ``shutdown()``.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from pathlib import Path
+
+from PySide6.QtCore import QByteArray, Qt, QTimer, Signal
+from PySide6.QtGui import QAction, QCloseEvent, QKeySequence
+from PySide6.QtWidgets import (
+    QApplication,
+    QFileDialog,
+    QMainWindow,
+    QMessageBox,
+    QTabWidget,
+    QWidget,
+)
+
+from surveyor.errors import UserInputError
+from surveyor.ui.context import AppContext
+from surveyor.ui.log_dock import LogDock
+from surveyor.ui.messages import show_error
+from surveyor.ui.settings import layout_settings
+from surveyor.ui.status import DeviceStatusBar
+from surveyor.ui.worker import TaskRunner
+
+log = logging.getLogger(__name__)
+
+PROJECT_FILTER = "Survey projects (*.survey);;All files (*)"
+
+
+class MainWindow(QMainWindow):
+    """The Surveyor workstation.
+
+    Parameters
+    ----------
+    context:
+        Settings, project and devices (see :class:`~surveyor.ui.context.AppContext`).
+    settings_dir:
+        Where ``layout.ini`` (window geometry, dock state) and ``surveyor.log`` live.
+    tab_factories:
+        ``[(title, factory(context) -> QWidget), …]``; the default is the five survey tabs.
+    """
+
+    #: Emitted after the tabs were told about a newly opened / created / closed project.
+    project_changed = Signal()
+
+    def __init__(self, context: AppContext, settings_dir: Path,
+                 tab_factories: list[tuple[str, Callable[[AppContext], QWidget]]] | None = None) -> None:
+        super().__init__()
+        self.setObjectName("mainWindow")
+        self.context = context
+        self.settings_dir = Path(settings_dir)
+        #: Asked before closing with work running; tests replace it (``lambda text: True``).
+        self.confirm: Callable[[str], bool] = self._ask
+        self.setStatusBar(DeviceStatusBar(self))
+        self.log_dock = LogDock(self.settings_dir / "surveyor.log", self)
+        self.addDockWidget(Qt.DockWidgetArea.BottomDockWidgetArea, self.log_dock)
+        self.tabs = QTabWidget(self)
+        self.tabs.setObjectName("tabs")
+        self.tabs.setDocumentMode(True)
+        self.setCentralWidget(self.tabs)
+        if tab_factories is None:
+            from surveyor.ui.tabs import default_tabs
+
+            tab_factories = default_tabs()
+        self.tab_by_name: dict[str, QWidget] = {}
+        for title, factory in tab_factories:
+            widget = factory(context)
+            self.tabs.addTab(widget, title)
+            self.tab_by_name[widget.objectName() or title] = widget
+            if hasattr(widget, "request_tab"):
+                widget.request_tab.connect(self.show_tab)
+        self._build_menus()
+        project = context.project
+        if hasattr(project, "changed"):
+            project.changed.connect(self._update_title)
+        if hasattr(context.devices, "bind_status"):
+            context.devices.bind_status(self.statusBar())
+        self._restore_layout()
+        self._update_title()
+        self._closing = False
+
+    # -- menus ---------------------------------------------------------------------------
+    def _action(self, menu, text: str, slot, shortcut: QKeySequence | str | None = None,
+                name: str = "") -> QAction:
+        action = QAction(text, self)
+        if shortcut is not None:
+            action.setShortcut(QKeySequence(shortcut))
+        if name:
+            action.setObjectName(name)
+        action.triggered.connect(slot)
+        menu.addAction(action)
+        return action
+
+    def _build_menus(self) -> None:
+        bar = self.menuBar()
+        file_menu = bar.addMenu("&File")
+        self._action(file_menu, "&New project…", self.new_project_dialog, QKeySequence.StandardKey.New,
+                     "actionNew")
+        self._action(file_menu, "&Open project…", self.open_project_dialog, QKeySequence.StandardKey.Open,
+                     "actionOpen")
+        self.recent_menu = file_menu.addMenu("Open &recent")
+        self.recent_menu.aboutToShow.connect(self._fill_recent)
+        self._fill_recent()
+        self._action(file_menu, "&Close project", self.close_project, "Ctrl+W", "actionCloseProject")
+        file_menu.addSeparator()
+        self._action(file_menu, "&Settings…", self.open_settings, QKeySequence.StandardKey.Preferences,
+                     "actionSettings")
+        file_menu.addSeparator()
+        self._action(file_menu, "&Quit", self.close, QKeySequence.StandardKey.Quit, "actionQuit")
+
+        tools = bar.addMenu("&Tools")
+        self._action(tools, "&Calibrate camera…", self.open_calibration, "Ctrl+K", "actionCalibrate")
+
+        view = bar.addMenu("&View")
+        for index in range(self.tabs.count()):
+            # Alt+1…5 switch tabs with one hand (Ctrl+digits clash with the plan view's zoom).
+            self._action(view, self.tabs.tabText(index),
+                         lambda _=False, i=index: self.tabs.setCurrentIndex(i), f"Alt+{index + 1}")
+        view.addSeparator()
+        view.addAction(self.log_dock.toggleViewAction())
+
+    def _fill_recent(self) -> None:
+        self.recent_menu.clear()
+        recent = self.context.settings.value.recent_files
+        for path in recent:
+            action = self.recent_menu.addAction(path)
+            action.triggered.connect(lambda _=False, p=path: self.open_project(Path(p)))
+        self.recent_menu.setEnabled(bool(recent))
+
+    # -- project -------------------------------------------------------------------------
+    def new_project_dialog(self) -> None:
+        path, _ = QFileDialog.getSaveFileName(self, "New survey project", "", PROJECT_FILTER)
+        if path:
+            if not path.endswith(".survey"):
+                path += ".survey"
+            self.create_project(Path(path))
+
+    def open_project_dialog(self) -> None:
+        path, _ = QFileDialog.getOpenFileName(self, "Open survey project", "", PROJECT_FILTER)
+        if path:
+            self.open_project(Path(path))
+
+    def create_project(self, path: Path, *, demo_site: bool = False) -> bool:
+        """Create a new project file at ``path`` and open it; ``False`` (after a dialog) on error."""
+        return self._with_project(lambda: self.context.project.create(path, demo_site=demo_site), path,
+                                  "Cannot create the project")
+
+    def open_project(self, path: Path) -> bool:
+        """Open ``path``; a foreign or newer file gives a readable dialog and ``False``."""
+        return self._with_project(lambda: self.context.project.open(path), path, "Cannot open the project")
+
+    def _with_project(self, action: Callable[[], None], path: Path, title: str) -> bool:
+        if not self._stop_all_work("Opening another project stops the running work. Continue?"):
+            return False
+        try:
+            action()
+        except (UserInputError, OSError) as error:
+            show_error(self, title, error)
+            return False
+        settings = self.context.settings
+        settings.value.add_recent(path)
+        try:
+            settings.replace(settings.value)
+        except (UserInputError, OSError) as error:
+            log.warning("could not save the recent-file list: %s", error)
+        log.info("project %s", path)
+        self.project_changed.emit()
+        return True
+
+    def close_project(self) -> None:
+        if self._stop_all_work("Closing the project stops the running work. Continue?"):
+            self.context.project.close()
+            self.project_changed.emit()
+
+    def _update_title(self) -> None:
+        path = getattr(self.context.project, "path", None)
+        name = Path(path).name if path else "no project"
+        demo = " — demo (virtual building)" if self.context.demo else ""
+        # There is never unsaved state: every capture is committed the moment it is taken.
+        self.setWindowTitle(f"{name} — Surveyor{demo}")
+
+    # -- dialogs -------------------------------------------------------------------------
+    def open_settings(self) -> None:
+        from surveyor.ui.settings_dialog import SettingsDialog
+
+        dialog = SettingsDialog(self.context.settings.value, self)
+        dialog.accepted_settings.connect(self._apply_settings)
+        dialog.open()
+
+    def _apply_settings(self, settings) -> None:
+        try:
+            self.context.settings.replace(settings)
+        except (UserInputError, OSError) as error:
+            show_error(self, "Settings not saved", error)
+
+    def open_calibration(self) -> None:
+        try:
+            from calib_wizard.ui import CalibrationWizard
+        except ImportError as error:
+            show_error(self, "Calibration", f"The calibration wizard is not available ({error}).")
+            return
+        wizard = _make_wizard(CalibrationWizard, self)
+        wizard.setAttribute(Qt.WidgetAttribute.WA_DeleteOnClose)
+        wizard.finished.connect(lambda _result: self.context.project.changed.emit())
+        wizard.open()
+
+    def show_tab(self, name: str) -> None:
+        widget = self.tab_by_name.get(name)
+        if widget is not None:
+            self.tabs.setCurrentWidget(widget)
+
+    # -- running work --------------------------------------------------------------------
+    def runners(self) -> list[TaskRunner]:
+        found: list[TaskRunner] = []
+        for index in range(self.tabs.count()):
+            widget = self.tabs.widget(index)
+            if hasattr(widget, "runners"):
+                found.extend(widget.runners())
+        return found
+
+    def busy(self) -> bool:
+        return any(runner.busy() for runner in self.runners())
+
+    def _stop_all_work(self, question: str) -> bool:
+        running = [r for r in self.runners() if r.is_running()]
+        if not running:
+            return True
+        names = ", ".join(sorted({r.name for r in running}))
+        if not self.confirm(f"{question}\n\nRunning: {names}"):
+            return False
+        for runner in running:
+            runner.cancel()
+        for runner in running:
+            runner.wait()
+        QApplication.processEvents()  # deliver the "cancelled" signals to the tabs
+        return True
+
+    def _ask(self, text: str) -> bool:
+        answer = QMessageBox.question(self, "Surveyor", text,
+                                      QMessageBox.StandardButton.Yes | QMessageBox.StandardButton.No,
+                                      QMessageBox.StandardButton.No)
+        return answer == QMessageBox.StandardButton.Yes
+
+    def closeEvent(self, event: QCloseEvent) -> None:
+        if not self._stop_all_work("Work is still running. Stop it and quit?"):
+            event.ignore()
+            return
+        self._closing = True
+        for index in range(self.tabs.count()):
+            widget = self.tabs.widget(index)
+            if hasattr(widget, "shutdown"):
+                widget.shutdown()
+        for runner in self.runners():
+            runner.shutdown()
+        if hasattr(self.context.devices, "close_all"):
+            self.context.devices.close_all()
+        self.statusBar().stop()
+        self._save_layout()
+        self.context.project.close()
+        self.log_dock.detach()
+        event.accept()
+
+    # -- layout ----------------------------------------------------------------------------
+    def _restore_layout(self) -> None:
+        store = layout_settings(self.settings_dir)
+        geometry = store.value("geometry")
+        if isinstance(geometry, QByteArray):
+            self.restoreGeometry(geometry)
+        else:
+            self.resize(1400, 900)
+        state = store.value("state")
+        if isinstance(state, QByteArray):
+            self.restoreState(state)
+        tab = store.value("tab")
+        if tab is not None:
+            self.tabs.setCurrentIndex(int(tab))
+
+    def _save_layout(self) -> None:
+        store = layout_settings(self.settings_dir)
+        store.setValue("geometry", self.saveGeometry())
+        store.setValue("state", self.saveState())
+        store.setValue("tab", self.tabs.currentIndex())
+        store.sync()
+
+
+def _make_wizard(cls, window: MainWindow):
+    """Build the calibration wizard with whatever of the project it accepts."""
+    project = window.context.project
+    try:
+        return cls(project=getattr(project, "store", None), parent=window)
+    except TypeError:
+        return cls(window)
+
+
+def run_later(fn: Callable[[], None]) -> None:
+    """Run ``fn`` once the event loop turns (used to open a file after the window shows)."""
+    QTimer.singleShot(0, fn)

@@ -1,0 +1,100 @@
+"""The status bar: each device's state, its last reading and the reading's age."""
+
+from __future__ import annotations
+
+import time
+
+from PySide6.QtCore import QTimer
+from PySide6.QtWidgets import QLabel, QStatusBar, QWidget
+
+#: Background colours by condition (readable on light and dark themes with black text).
+COLOURS = {"ok": "#c8f0c8", "stale": "#ffe08a", "error": "#ffb3b3", "idle": "#e0e0e0"}
+DEVICE_KINDS = ("camera", "rangefinder", "phone", "trigger")
+
+
+class DeviceIndicator(QLabel):
+    """``camera: ready · 20.1 fps · 0.1 s`` with a background colour by condition.
+
+    Parameters
+    ----------
+    kind:
+        Device kind shown as the label's prefix.
+    stale_after_s:
+        A reading older than this (seconds) is shown as stale (yellow); ``None`` never goes stale
+        (the trigger only reports when pressed).
+    """
+
+    def __init__(self, kind: str, stale_after_s: float | None = 2.0, parent: QWidget | None = None) -> None:
+        super().__init__(parent)
+        self.kind = kind
+        self.setObjectName(f"status_{kind}")
+        self.stale_after_s = stale_after_s
+        self.state = "disconnected"
+        self.reason = ""
+        self.reading = ""
+        self.reading_time: float | None = None  # time.monotonic() of the last reading
+        self.setMargin(2)
+        self.refresh()
+
+    def set_state(self, state: str, reason: str = "") -> None:
+        self.state, self.reason = state, reason
+        self.refresh()
+
+    def set_reading(self, text: str, timestamp: float | None = None) -> None:
+        """Record a reading; ``timestamp`` is ``time.monotonic()`` seconds (now when ``None``)."""
+        self.reading = text
+        self.reading_time = time.monotonic() if timestamp is None else timestamp
+        self.refresh()
+
+    def age_s(self) -> float | None:
+        return None if self.reading_time is None else max(0.0, time.monotonic() - self.reading_time)
+
+    def condition(self) -> str:
+        """``ok``, ``stale``, ``error`` or ``idle`` (not connected)."""
+        if self.state == "error":
+            return "error"
+        if self.state in ("disconnected", "connecting"):
+            return "idle"
+        age = self.age_s()
+        if self.stale_after_s is not None and (age is None or age > self.stale_after_s):
+            return "stale"
+        return "ok"
+
+    def refresh(self) -> None:
+        parts = [f"{self.kind}: {self.state}"]
+        if self.reading:
+            parts.append(self.reading)
+        age = self.age_s()
+        if age is not None:
+            parts.append(f"{age:.1f} s ago" if age >= 0.05 else "now")
+        self.setText(" · ".join(parts))
+        condition = self.condition()
+        self.setStyleSheet(f"QLabel {{ background: {COLOURS[condition]}; color: black; border-radius: 3px }}")
+        tip = f"{self.kind} is {self.state}"
+        if self.reason:
+            tip += f": {self.reason}"
+        self.setToolTip(tip)
+
+
+class DeviceStatusBar(QStatusBar):
+    """A status bar with one :class:`DeviceIndicator` per device kind, refreshed twice a second."""
+
+    def __init__(self, parent: QWidget | None = None) -> None:
+        super().__init__(parent)
+        self.setObjectName("statusBar")
+        self.indicators: dict[str, DeviceIndicator] = {}
+        for kind in DEVICE_KINDS:
+            indicator = DeviceIndicator(kind, None if kind == "trigger" else 2.0, self)
+            self.indicators[kind] = indicator
+            self.addPermanentWidget(indicator)
+        self._timer = QTimer(self)
+        self._timer.setInterval(500)
+        self._timer.timeout.connect(self._tick)
+        self._timer.start()
+
+    def _tick(self) -> None:
+        for indicator in self.indicators.values():
+            indicator.refresh()
+
+    def stop(self) -> None:
+        self._timer.stop()
