@@ -109,16 +109,25 @@ def normalized_points(points_px: np.ndarray, camera: CameraModel) -> np.ndarray:
 
 def _failure(reason: str, matches: np.ndarray, estimator: str, **extra) -> RelativePose:
     return RelativePose(
-        success=False, reason=reason, R=None, t=None, matches=matches,
-        inlier_mask=np.zeros(len(matches), bool), n_matches=len(matches), inliers=0,
-        estimator=estimator, estimator_used=extra.pop("estimator_used", estimator), **extra,
+        success=False,
+        reason=reason,
+        R=None,
+        t=None,
+        matches=matches,
+        inlier_mask=np.zeros(len(matches), bool),
+        n_matches=len(matches),
+        inliers=0,
+        estimator=estimator,
+        estimator_used=extra.pop("estimator_used", estimator),
+        **extra,
     )
 
 
 def _find_essential(p_ref, p_q, method: int, threshold: float, seed: int):
     cv2.setRNGSeed(seed)
-    return cv2.findEssentialMat(p_ref, p_q, np.eye(3), method=method, prob=0.999,
-                                threshold=threshold, maxIters=2000)
+    return cv2.findEssentialMat(
+        p_ref, p_q, np.eye(3), method=method, prob=0.999, threshold=threshold, maxIters=2000
+    )
 
 
 def estimate_relative_pose(
@@ -200,16 +209,26 @@ def estimate_relative_pose(
         try:
             E, mask = _find_essential(p_ref, p_q, cv2.USAC_MAGSAC, threshold, seed)
         except cv2.error as error2:
-            return _failure(f"essential matrix failed: {error2.err}", matches, estimator,
-                            estimator_used=used, solvepoly_retries=retries)
+            return _failure(
+                f"essential matrix failed: {error2.err}",
+                matches,
+                estimator,
+                estimator_used=used,
+                solvepoly_retries=retries,
+            )
     if E is None or mask is None or E.shape[0] < 3 or int(mask.sum()) < 5:
-        return _failure("no essential matrix (no inliers)", matches, estimator,
-                        estimator_used=used, solvepoly_retries=retries)
+        return _failure(
+            "no essential matrix (no inliers)",
+            matches,
+            estimator,
+            estimator_used=used,
+            solvepoly_retries=retries,
+        )
 
     # Several candidate E stacked (5-point solutions): keep the one recoverPose likes best.
     best = None
     for i in range(E.shape[0] // 3):
-        cand = E[3 * i: 3 * i + 3]
+        cand = E[3 * i : 3 * i + 3]
         n_good, R, t, pose_mask = cv2.recoverPose(cand, p_ref, p_q, np.eye(3), mask=mask.copy())
         if best is None or n_good > best[0]:
             best = (n_good, R, t.reshape(3), pose_mask.reshape(-1).astype(bool))
@@ -242,9 +261,7 @@ def estimate_relative_pose(
     if parallax < min_parallax_deg:
         reasons.append(f"pure rotation / tiny parallax (median {parallax:.2f}° < {min_parallax_deg}°)")
     if h_ratio > max_homography_ratio:
-        reasons.append(
-            f"near-planar scene: one homography explains {100 * h_ratio:.0f} % of the inliers"
-        )
+        reasons.append(f"near-planar scene: one homography explains {100 * h_ratio:.0f} % of the inliers")
     confidence = (
         (1.0 - math.exp(-n_good / 60.0))
         * min(1.0, max(0.0, (1.0 - h_ratio) / (1.0 - max_homography_ratio) / 2.0))
@@ -252,18 +269,24 @@ def estimate_relative_pose(
         * min(1.0, max_direction_sigma_deg / max(sigma_t, 1e-9))
     )
     return RelativePose(
-        success=not reasons, reason="; ".join(reasons) or None, R=R, t=t / np.linalg.norm(t),
-        matches=matches, inlier_mask=inlier_mask, n_matches=len(matches), inliers=int(n_good),
-        estimator=estimator, estimator_used=used, degenerate=bool(reasons),
-        homography_ratio=h_ratio, parallax_deg=parallax, confidence=float(confidence),
-        direction_sigma_deg=sigma_t, rotation_sigma_deg=sigma_r,
+        success=not reasons,
+        reason="; ".join(reasons) or None,
+        R=R,
+        t=t / np.linalg.norm(t),
+        matches=matches,
+        inlier_mask=inlier_mask,
+        n_matches=len(matches),
+        inliers=int(n_good),
+        estimator=estimator,
+        estimator_used=used,
+        degenerate=bool(reasons),
+        homography_ratio=h_ratio,
+        parallax_deg=parallax,
+        confidence=float(confidence),
+        direction_sigma_deg=sigma_t,
+        rotation_sigma_deg=sigma_r,
         solvepoly_retries=retries,
     )
-
-
-def rotation_angle_deg(R: np.ndarray) -> float:
-    """Angle of a rotation matrix in degrees (geodesic distance to identity)."""
-    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -316,3 +339,180 @@ def pose_uncertainty(
         return float("inf"), float("inf")
     diag = np.clip(np.diag(cov), 0.0, None)
     return float(np.degrees(np.sqrt(diag[3:].sum()))), float(np.degrees(np.sqrt(diag[:3].sum())))
+
+
+@dataclass(frozen=True)
+class PairStructure:
+    """Metric 3D points triangulated between two references whose centres are known.
+
+    Attributes
+    ----------
+    ref_a, ref_b:
+        Identifiers of the two references (``a`` is the anchor frame).
+    keypoint_index:
+        ``(P,)`` keypoint indices in reference ``a``'s features.
+    points_a:
+        ``(P, 3)`` points in reference ``a``'s camera frame, metres.
+    baseline_m:
+        ``|C_b − C_a|`` from the labels, which fixes the scale.
+    direction_error_deg:
+        Angle between the essential-matrix baseline direction and the labelled one (in ``a``).
+    """
+
+    ref_a: object
+    ref_b: object
+    keypoint_index: np.ndarray
+    points_a: np.ndarray
+    baseline_m: float
+    direction_error_deg: float
+
+
+def reference_pair_structure(
+    feats_a: Features,
+    cam_a: CameraModel,
+    C_a: np.ndarray,
+    R_wc_a: np.ndarray,
+    feats_b: Features,
+    cam_b: CameraModel,
+    C_b: np.ndarray,
+    ref_a: object = 0,
+    ref_b: object = 1,
+    estimator: str = "ransac",
+    seed: int = 0,
+    max_direction_error_deg: float = 12.0,
+    min_triangulation_deg: float = 1.0,
+    max_reprojection_px: float = 1.5,
+) -> PairStructure | None:
+    """Triangulate metric structure between references ``a`` and ``b``.
+
+    Their relative pose comes from the images (the labelled attitudes are too noisy, a few
+    degrees, for triangulation); the labelled centres give the scale (``|C_b − C_a|``) and a
+    sanity check: the image baseline direction must agree with the labelled one within
+    ``max_direction_error_deg`` (a scale-free angle). Points are kept when in front of both
+    cameras, reprojecting within ``max_reprojection_px`` and seen under at least
+    ``min_triangulation_deg``.
+
+    Returns ``None`` when the pair gives no trustworthy structure.
+    """
+    baseline = float(np.linalg.norm(np.asarray(C_b, float) - np.asarray(C_a, float)))
+    if not np.isfinite(baseline) or baseline < 1e-3:
+        return None
+    # Reference b plays the "query" role: x_b = R x_a + t.
+    pose = estimate_relative_pose(feats_b, cam_b, feats_a, cam_a, estimator=estimator, seed=seed)
+    if pose.R is None or pose.inliers < 20:
+        return None
+    labelled = np.asarray(R_wc_a, float).T @ (np.asarray(C_b, float) - np.asarray(C_a, float)) / baseline
+    err = float(np.degrees(np.arccos(np.clip(labelled @ pose.query_direction_ref(), -1.0, 1.0))))
+    if err > max_direction_error_deg:
+        return None
+    m = pose.inlier_matches
+    p_b = normalized_points(feats_b.keypoints[m[:, 0]], cam_b)
+    p_a = normalized_points(feats_a.keypoints[m[:, 1]], cam_a)
+    P_a = np.hstack([np.eye(3), np.zeros((3, 1))])
+    P_b = np.hstack([pose.R, (pose.t * baseline).reshape(3, 1)])
+    X = cv2.triangulatePoints(P_a, P_b, p_a.T, p_b.T)
+    X = (X[:3] / X[3]).T
+    X_b = X @ pose.R.T + pose.t * baseline
+    with np.errstate(divide="ignore", invalid="ignore"):
+        reproj_a = np.linalg.norm(X[:, :2] / X[:, 2:3] - p_a, axis=1)
+        reproj_b = np.linalg.norm(X_b[:, :2] / X_b[:, 2:3] - p_b, axis=1)
+        ray_b = X - (-pose.R.T @ pose.t * baseline)
+        cos_tri = np.sum(X * ray_b, 1) / (np.linalg.norm(X, axis=1) * np.linalg.norm(ray_b, axis=1))
+    focal = 0.5 * (cam_a.fx + cam_a.fy)
+    good = (
+        (X[:, 2] > 0)
+        & (X_b[:, 2] > 0)
+        & (np.maximum(reproj_a, reproj_b) * focal < max_reprojection_px)
+        & (np.degrees(np.arccos(np.clip(cos_tri, -1.0, 1.0))) > min_triangulation_deg)
+    )
+    if good.sum() < 12:
+        return None
+    return PairStructure(ref_a, ref_b, m[good, 1].copy(), X[good], baseline, err)
+
+
+@dataclass(frozen=True)
+class PnPPose:
+    """A query pose from PnP against a :class:`PairStructure` (world frame).
+
+    Attributes
+    ----------
+    C_w:
+        ``(3,)`` query camera centre, metres.
+    R_wc:
+        ``(3, 3)`` query attitude.
+    inliers, correspondences:
+        PnP inliers and 2D–3D correspondences tried.
+    reprojection_px:
+        RMS reprojection error of the inliers, pixels.
+    ref_a, ref_b:
+        The structure's references.
+    """
+
+    C_w: np.ndarray
+    R_wc: np.ndarray
+    inliers: int
+    correspondences: int
+    reprojection_px: float
+    ref_a: object
+    ref_b: object
+
+
+def pnp_pose(
+    query_feats: Features,
+    query_cam: CameraModel,
+    query_matches_a: np.ndarray,
+    structure: PairStructure,
+    C_a: np.ndarray,
+    R_wc_a: np.ndarray,
+    seed: int = 0,
+    threshold_px: float = 2.0,
+    min_inliers: int = 12,
+) -> PnPPose | None:
+    """Full 6-DoF query pose from 2D–3D correspondences with a reference pair's structure.
+
+    ``query_matches_a`` are ``(M, 2)`` (query keypoint, reference-``a`` keypoint) matches; those
+    whose reference keypoint was triangulated give the correspondences. ``None`` if fewer than
+    ``min_inliers`` survive PnP-RANSAC.
+    """
+    lookup = np.full(int(structure.keypoint_index.max()) + 1, -1, np.int64)
+    lookup[structure.keypoint_index] = np.arange(len(structure.keypoint_index))
+    m = np.asarray(query_matches_a).reshape(-1, 2)
+    m = m[m[:, 1] < len(lookup)]
+    idx = lookup[m[:, 1]]
+    keep = idx >= 0
+    if keep.sum() < max(min_inliers, 6):
+        return None
+    obj = structure.points_a[idx[keep]]
+    img = normalized_points(query_feats.keypoints[m[keep, 0]], query_cam)
+    focal = 0.5 * (query_cam.fx + query_cam.fy)
+    cv2.setRNGSeed(seed)
+    ok, rvec, tvec, inl = cv2.solvePnPRansac(
+        obj,
+        img,
+        np.eye(3),
+        None,
+        iterationsCount=300,
+        reprojectionError=threshold_px / focal,
+        confidence=0.999,
+        flags=cv2.SOLVEPNP_EPNP,
+    )
+    if not ok or inl is None or len(inl) < min_inliers:
+        return None
+    inl = inl.reshape(-1)
+    rvec, tvec = cv2.solvePnPRefineLM(obj[inl], img[inl], np.eye(3), None, rvec, tvec)
+    R_qa, _ = cv2.Rodrigues(rvec)
+    proj = obj[inl] @ R_qa.T + tvec.reshape(3)
+    if (proj[:, 2] <= 0).any():
+        return None
+    rms = float(np.sqrt(np.mean(np.sum((proj[:, :2] / proj[:, 2:3] - img[inl]) ** 2, 1)))) * focal
+    C_q_a = -R_qa.T @ tvec.reshape(3)
+    R_wc_a = np.asarray(R_wc_a, float)
+    return PnPPose(
+        np.asarray(C_a, float) + R_wc_a @ C_q_a,
+        R_wc_a @ R_qa.T,
+        len(inl),
+        int(keep.sum()),
+        rms,
+        structure.ref_a,
+        structure.ref_b,
+    )
