@@ -24,8 +24,19 @@ def _pose_towards(C_ref, R_wc_ref, C_q, R_wc_q, inliers=100):
     t = R_wc_q.T @ (C_ref - C_q)
     t = t / np.linalg.norm(t)
     m = np.zeros((inliers, 2), np.int32)
-    return RelativePose(True, None, R, t, m, np.ones(inliers, bool), inliers, inliers, "ransac", "ransac",
-                        direction_sigma_deg=0.2)
+    return RelativePose(
+        True,
+        None,
+        R,
+        t,
+        m,
+        np.ones(inliers, bool),
+        inliers,
+        inliers,
+        "ransac",
+        "ransac",
+        direction_sigma_deg=0.2,
+    )
 
 
 def _pairs(centres, C_q=QUERY, yaw_q=0.3):
@@ -84,7 +95,10 @@ def test_rank_deficient_cases():
     assert np.allclose(par.point, [11.0, 0, 1])
     # Two crossing lines: their intersection, unique.
     two = least_squares_point(
-        [WorldLine(np.zeros(3), np.array([1.0, 0, 0])), WorldLine(np.array([1.0, -1, 0]), np.array([0, 1.0, 0]))]
+        [
+            WorldLine(np.zeros(3), np.array([1.0, 0, 0])),
+            WorldLine(np.array([1.0, -1, 0]), np.array([0, 1.0, 0])),
+        ]
     )
     assert two.unique and np.allclose(two.point, [1, 0, 0])
     assert floor_intersection(WorldLine(np.zeros(3), d), WorldLine(np.ones(3), d)) is None
@@ -101,7 +115,7 @@ def test_ours_with_nearly_collinear_opposite_rays():
 
 
 def test_ours_drops_line_behind_reference_and_bad_rotation():
-    pairs, R_q = _pairs(REFS + [(2.4, 1.2, 1.5)])
+    pairs, R_q = _pairs([*REFS, (2.4, 1.2, 1.5)])
     # Flip one line: the query now lies behind that reference (s < 0).
     bad = pairs[3].pose
     bad.t = -bad.t
@@ -109,7 +123,7 @@ def test_ours_drops_line_behind_reference_and_bad_rotation():
     assert not res.used[3]
     assert np.linalg.norm(res.position - QUERY) < 0.01
     # A pair whose rotation disagrees with the phone prior by 30 degrees is not trusted.
-    pairs2, R_q = _pairs(REFS + [(2.4, 1.2, 1.5)])
+    pairs2, R_q = _pairs([*REFS, (2.4, 1.2, 1.5)])
     pairs2[3].pose.R = pairs2[3].pose.R @ look_rotation(0.5, 0).T @ look_rotation(0.0, 0)
     res2 = solve("ours", pairs2, prior_R_wc=R_q)
     assert not res2.used[3]
