@@ -1,0 +1,223 @@
+"""Ray casting against axis-aligned rectangles, and texture sampling with mip levels.
+
+The scene is a list of :class:`Surface` rectangles, each perpendicular to a world axis and
+visible from one side (its normal). Casting is analytic: per axis and facing side, the ray
+parameter to each plane, then a range test on the two other coordinates. Pixels of one camera
+share their ray directions in the camera frame (:func:`camera_rays`, cached), so a render is a
+rotation of the cached rays, the cast and one ``cv2.remap`` per (surface, mip level).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from surveyor.geometry.camera import CameraModel
+from surveyor.sim.textures import MIP_LEVELS, Texture
+
+#: Sharpening bias on the mip level: ``-0.5`` trades a little aliasing at grazing angles for
+#: less blur (the level follows the footprint's long axis, which over-blurs across it).
+MIP_BIAS = -0.5
+_MIN_COS = 0.03
+
+
+@dataclass(frozen=True, eq=False)
+class Surface:
+    """A textured, one-sided, axis-aligned rectangle.
+
+    Attributes
+    ----------
+    name:
+        Human-readable, e.g. ``"corridor south wall"``.
+    axis:
+        Index (0, 1, 2 = X, Y, Z) of the world axis the rectangle is perpendicular to.
+    sign:
+        ``+1`` or ``-1``: the visible side's normal is ``sign · e_axis``.
+    coord:
+        The plane's coordinate on ``axis`` (metres).
+    lo, hi:
+        Extent on the two other axes in increasing axis order (metres), e.g. for ``axis = 0``:
+        ``lo = (y_min, z_min)``, ``hi = (y_max, z_max)``.
+    origin, u, v:
+        Texture frame: texel ``(col, row)`` sits at ``origin + (col + ½)·τ·u + (row + ½)·τ·v``
+        (``τ`` = texel size); ``u`` and ``v`` are unit world vectors in the plane.
+    texture:
+        The surface's mip-mapped texture.
+    shade:
+        Constant brightness factor of the surface (stands in for light direction).
+    """
+
+    name: str
+    axis: int
+    sign: int
+    coord: float
+    lo: tuple[float, float]
+    hi: tuple[float, float]
+    origin: tuple[float, float, float]
+    u: tuple[float, float, float]
+    v: tuple[float, float, float]
+    texture: Texture
+    shade: float = 1.0
+
+    @property
+    def normal(self) -> np.ndarray:
+        n = np.zeros(3)
+        n[self.axis] = self.sign
+        return n
+
+
+@functools.lru_cache(maxsize=16)
+def camera_rays(camera: CameraModel) -> tuple[np.ndarray, np.ndarray]:
+    """Unit ray directions (camera frame) of every pixel, and each pixel's angular size.
+
+    Returns
+    -------
+    rays:
+        float64 ``(H·W, 3)``, row-major over the image, through pixel centres ``(u, v)`` with
+        integer ``u, v`` (OpenCV's convention), lens distortion inverted.
+    pixel_angle:
+        float32 ``(H·W,)``: the larger angular pixel pitch (radians) at that pixel, from the
+        spacing of neighbouring rays (distortion included); sets the mip level.
+    """
+    u, v = np.meshgrid(np.arange(camera.width, dtype=np.float64), np.arange(camera.height, dtype=np.float64))
+    pixels = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
+    # The iterative inverse with a tight criterion: the default 5 iterations leave tenths of a
+    # pixel at the corners of strongly distorted lenses such as the paper's.
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
+    if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4.x spells the criteria variant this way
+        normalised = cv2.undistortPointsIter(pixels, camera.K, camera.dist_array, None, None, criteria)
+    else:
+        normalised = cv2.undistortPoints(pixels, camera.K, camera.dist_array, R=None, P=None,
+                                         criteria=criteria)
+    xy = normalised.reshape(-1, 2)
+    rays = np.column_stack([xy, np.ones(len(xy))])
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    grid = rays.reshape(camera.height, camera.width, 3)
+    du = np.linalg.norm(np.gradient(grid, axis=1), axis=2)
+    dv = np.linalg.norm(np.gradient(grid, axis=0), axis=2)
+    pixel_angle = np.maximum(du, dv).astype(np.float32).ravel()
+    rays.setflags(write=False)
+    pixel_angle.setflags(write=False)
+    return rays, pixel_angle
+
+
+class SceneGeometry:
+    """The surfaces of a scene packed for vectorised casting."""
+
+    def __init__(self, surfaces: list[Surface]) -> None:
+        if not surfaces:
+            raise ValueError("a scene needs at least one surface")
+        self.surfaces = list(surfaces)
+        self.axis = np.array([s.axis for s in surfaces])
+        self.sign = np.array([s.sign for s in surfaces])
+        self.coord = np.array([s.coord for s in surfaces], np.float64)
+        self.lo = np.array([s.lo for s in surfaces], np.float64)
+        self.hi = np.array([s.hi for s in surfaces], np.float64)
+        self.origin = np.array([s.origin for s in surfaces], np.float64)
+        self.u = np.array([s.u for s in surfaces], np.float64)
+        self.v = np.array([s.v for s in surfaces], np.float64)
+        self.texel = np.array([s.texture.texel_m for s in surfaces], np.float32)
+        self.shade = np.array([s.shade for s in surfaces], np.float32)
+
+    def cast(self, origin: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """First hit of rays from one origin.
+
+        Parameters
+        ----------
+        origin:
+            ``(3,)`` world point, metres.
+        dirs:
+            ``(N, 3)`` world directions (any length; ``t`` is in units of their length).
+
+        Returns
+        -------
+        t:
+            float64 ``(N,)`` ray parameter of the hit, ``inf`` where nothing is hit.
+        index:
+            int32 ``(N,)`` surface index, ``-1`` where nothing is hit.
+        """
+        origin = np.asarray(origin, np.float64)
+        n = len(dirs)
+        t_best = np.full(n, np.inf)
+        idx_best = np.full(n, -1, np.int32)
+        # Only planes the origin is in front of can be seen, and only by rays heading towards them.
+        in_front = (origin[self.axis] - self.coord) * self.sign > 0
+        for axis in range(3):
+            others = [a for a in range(3) if a != axis]
+            d_axis = dirs[:, axis]
+            for sign in (1, -1):
+                group = np.flatnonzero(in_front & (self.axis == axis) & (self.sign == sign))
+                if not len(group):
+                    continue
+                rays = np.flatnonzero(d_axis * sign < 0)
+                if not len(rays):
+                    continue
+                inv = 1.0 / d_axis[rays]
+                d1, d2 = dirs[rays, others[0]], dirs[rays, others[1]]
+                for k in group:
+                    t = (self.coord[k] - origin[axis]) * inv
+                    q1 = origin[others[0]] + t * d1
+                    q2 = origin[others[1]] + t * d2
+                    ok = ((q1 >= self.lo[k, 0]) & (q1 <= self.hi[k, 0]) & (q2 >= self.lo[k, 1])
+                          & (q2 <= self.hi[k, 1]) & (t < t_best[rays]))
+                    hit = rays[ok]
+                    t_best[hit] = t[ok]
+                    idx_best[hit] = k
+        return t_best, idx_best
+
+    def shade_pixels(self, origin: np.ndarray, dirs: np.ndarray, t: np.ndarray, index: np.ndarray,
+                     pixel_angle: np.ndarray) -> np.ndarray:
+        """Colour of every hit: trilinear (mip) texture lookup times the surface shade.
+
+        ``dirs`` must be unit vectors here (the footprint uses ``t`` as a distance).
+        Returns float32 ``(N, 3)`` BGR in grey levels; misses are black.
+        """
+        out = np.zeros((len(dirs), 3), np.float32)
+        hit = np.flatnonzero(index >= 0)
+        if not len(hit):
+            return out
+        k = index[hit]
+        p = origin + t[hit, None] * dirs[hit]
+        rel = p - self.origin[k]
+        s = np.einsum("ij,ij->i", rel, self.u[k]).astype(np.float32)
+        r = np.einsum("ij,ij->i", rel, self.v[k]).astype(np.float32)
+        cos = np.maximum(np.abs(dirs[hit, self.axis[k]]), _MIN_COS).astype(np.float32)
+        footprint = t[hit].astype(np.float32) * pixel_angle[hit] / cos
+        level = np.clip(np.log2(np.maximum(footprint / self.texel[k], 1e-6)) + MIP_BIAS, 0, MIP_LEVELS)
+        level0 = np.minimum(level.astype(np.int16), MIP_LEVELS - 1)
+        frac = (level - level0)[:, None]
+        key = k.astype(np.int32) * (MIP_LEVELS + 1) + level0
+        order = np.argsort(key, kind="stable")
+        bounds = np.flatnonzero(np.diff(key[order])) + 1
+        colour = np.empty((len(hit), 3), np.float32)
+        for chunk in np.split(order, bounds):
+            surface = self.surfaces[k[chunk[0]]]
+            lev = int(level0[chunk[0]])
+            samples = []
+            for lv in (lev, lev + 1):
+                scale = np.float32(1.0 / (surface.texture.texel_m * 2**lv))
+                samples.append(_sample(surface.texture.levels[lv], s[chunk] * scale - 0.5,
+                                       r[chunk] * scale - 0.5))
+            f = frac[chunk]
+            colour[chunk] = samples[0] * (1 - f) + samples[1] * f
+        out[hit] = colour * self.shade[k, None]
+        return out
+
+
+_REMAP_WIDTH = 4096  # cv2.remap needs maps narrower than SHRT_MAX: sample points in rows of this
+
+
+def _sample(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Bilinear samples of a BGR ``image`` at float32 texel coordinates; float32 ``(n, 3)``."""
+    n = len(x)
+    rows = -(-n // _REMAP_WIDTH)
+    width = min(n, _REMAP_WIDTH)
+    map_x = np.zeros(rows * width, np.float32)
+    map_y = np.zeros(rows * width, np.float32)
+    map_x[:n], map_y[:n] = x, y
+    out = cv2.remap(image, map_x.reshape(rows, width), map_y.reshape(rows, width), cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(-1, 3)[:n].astype(np.float32)
