@@ -99,14 +99,16 @@ def test_steadiness_wrap_and_counts():
     yaw = math.pi
     steady = [[yaw - 0.002, 0.0, 0.0], [-yaw + 0.002, 0.001, 0.0], [yaw, 0.0, 0.001]]
     assert attitude_spread_deg(steady) < 0.3  # samples either side of ±180° are close
-    assert check_steadiness(steady, SETTINGS).verdict == Verdict.PASS
+    assert check_steadiness(attitude_spread_deg(steady), SETTINGS).verdict == Verdict.PASS
     shaky = [[0.0, 0.0, 0.0], [math.radians(4), 0.0, 0.0], [math.radians(8), 0.0, 0.0]]
-    assert check_steadiness(shaky, SETTINGS).verdict == Verdict.FAIL
-    assert check_steadiness(shaky, SETTINGS).reason == "hold still"
-    one = check_steadiness([[0.0, 0.0, 0.0]], SETTINGS)
-    assert one.verdict == Verdict.WARN and math.isnan(one.value)
+    assert attitude_spread_deg(shaky) == pytest.approx(4.0, abs=0.01)
+    assert check_steadiness(attitude_spread_deg(shaky), SETTINGS).verdict == Verdict.FAIL
+    assert check_steadiness(2.0, SETTINGS).reason == "hold still"
+    assert math.isnan(attitude_spread_deg([[0.0, 0.0, 0.0]]))
+    one = check_steadiness(math.nan, SETTINGS)
+    assert one.verdict == Verdict.WARN and one.reason == "attitude not steady yet"
     with_nan = [[0.0, 0.0, 0.0], [math.nan, 0, 0], [0.001, 0, 0]]
-    assert check_steadiness(with_nan, SETTINGS).verdict == Verdict.PASS
+    assert attitude_spread_deg(with_nan) < 0.1
 
 
 def test_level_age_and_position():
@@ -126,7 +128,7 @@ def test_level_age_and_position():
 
 def test_report_combines_and_round_trips():
     report = assess_capture(
-        attitude_samples_rad=[[0, 0, 0], [0.001, 0, 0]], yaw_rad=math.radians(30), pitch_rad=0.0,
+        spread_deg=0.2, yaw_rad=math.radians(30), pitch_rad=0.0,
         roll_rad=0.0, target_heading=1, reading_ages_s={"rangefinder": 40.0, "phone": 0.1},
         deviation_m=[0.0, 0.0, 0.0])
     assert report.verdict == Verdict.FAIL

@@ -333,15 +333,18 @@ def attitude_spread_deg(samples_rad: np.ndarray | Sequence[Sequence[float]]) -> 
     return math.degrees(float(np.abs(dev).max()))
 
 
-def check_steadiness(samples_rad: np.ndarray | Sequence[Sequence[float]], settings: QualitySettings) -> Check:
-    """"Hold still": the attitude spread over the hold window (samples (N, 3) yaw, pitch, roll, rad)."""
-    spread = attitude_spread_deg(samples_rad)
-    if not math.isfinite(spread):
-        return _check("steadiness", Verdict.WARN, spread, "°", "attitude not steady yet",
-                      "fewer than 2 attitude samples in the hold window: cannot judge steadiness")
-    verdict = _grade_high(spread, settings.steadiness_warn_deg, settings.steadiness_fail_deg)
-    return _check("steadiness", verdict, spread, "°", "hold still",
-                  f"attitude moved {spread:.1f}° while holding (warn above "
+def check_steadiness(spread_deg: float, settings: QualitySettings) -> Check:
+    """"Hold still": the attitude spread (degrees) over the hold window; NaN = not enough samples.
+
+    The spread comes from the phone source (its estimate's ``spread_rad``) or from
+    :func:`attitude_spread_deg` over recent samples.
+    """
+    if not math.isfinite(spread_deg):
+        return _check("steadiness", Verdict.WARN, spread_deg, "°", "attitude not steady yet",
+                      "not enough attitude samples in the hold window to judge steadiness")
+    verdict = _grade_high(spread_deg, settings.steadiness_warn_deg, settings.steadiness_fail_deg)
+    return _check("steadiness", verdict, spread_deg, "°", "hold still",
+                  f"attitude moved {spread_deg:.1f}° while holding (warn above "
                   f"{settings.steadiness_warn_deg:g}°, fail above {settings.steadiness_fail_deg:g}°)")
 
 
@@ -397,7 +400,7 @@ def check_position(deviation_m: np.ndarray | Sequence[float] | float, settings: 
 
 
 def assess_capture(settings: QualitySettings | None = None, *, image: np.ndarray | None = None,
-                   attitude_samples_rad: np.ndarray | Sequence[Sequence[float]] | None = None,
+                   spread_deg: float | None = None,
                    yaw_rad: float | None = None, pitch_rad: float | None = None,
                    roll_rad: float | None = None, target_heading: int | None = None,
                    reading_ages_s: Mapping[str, float | None] | None = None,
@@ -409,8 +412,8 @@ def assess_capture(settings: QualitySettings | None = None, *, image: np.ndarray
     ----------
     image:
         The shot (H×W or H×W×3 BGR).
-    attitude_samples_rad:
-        Shape (N, 3) yaw, pitch, roll in radians over the hold window.
+    spread_deg:
+        Attitude spread over the hold window, degrees (see :func:`attitude_spread_deg`).
     yaw_rad, pitch_rad, roll_rad:
         The attitude at the shutter (radians; yaw counter-clockwise from +X_w).
     target_heading:
@@ -428,8 +431,8 @@ def assess_capture(settings: QualitySettings | None = None, *, image: np.ndarray
         metrics = measure_image(image, settings)
         checks += [check_sharpness(metrics, settings), check_exposure(metrics, settings),
                    check_features(metrics, settings)]
-    if attitude_samples_rad is not None:
-        checks.append(check_steadiness(attitude_samples_rad, settings))
+    if spread_deg is not None:
+        checks.append(check_steadiness(spread_deg, settings))
     if yaw_rad is not None and target_heading is not None:
         checks.append(check_heading(yaw_rad, target_heading, settings))
     if pitch_rad is not None and roll_rad is not None:
