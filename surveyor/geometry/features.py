@@ -59,8 +59,14 @@ class Features:
         dtype = np.uint8 if detector == "orb" else np.float32
         zero = np.zeros(0, np.float32)
         return cls(
-            np.zeros((0, 2), np.float32), zero, zero, zero, np.zeros(0, np.int32),
-            np.zeros((0, width), dtype), detector, image_size,
+            np.zeros((0, 2), np.float32),
+            zero,
+            zero,
+            zero,
+            np.zeros(0, np.int32),
+            np.zeros((0, width), dtype),
+            detector,
+            image_size,
         )
 
     def to_bytes(self) -> bytes:
@@ -72,8 +78,12 @@ class Features:
             version=np.array(FORMAT_VERSION, np.int32),
             detector=np.array(self.detector),
             image_size=np.asarray(self.image_size, np.int32),
-            keypoints=self.keypoints, size=self.size, angle=self.angle,
-            response=self.response, octave=self.octave, descriptors=self.descriptors,
+            keypoints=self.keypoints,
+            size=self.size,
+            angle=self.angle,
+            response=self.response,
+            octave=self.octave,
+            descriptors=self.descriptors,
         )
         return buffer.getvalue()
 
@@ -91,8 +101,14 @@ class Features:
                     )
                 size = z["image_size"]
                 return cls(
-                    z["keypoints"], z["size"], z["angle"], z["response"], z["octave"],
-                    z["descriptors"], str(z["detector"]), (int(size[0]), int(size[1])),
+                    z["keypoints"],
+                    z["size"],
+                    z["angle"],
+                    z["response"],
+                    z["octave"],
+                    z["descriptors"],
+                    str(z["detector"]),
+                    (int(size[0]), int(size[1])),
                 )
         except (ValueError, KeyError, OSError) as error:
             raise UserInputError(f"corrupt feature blob: {error}") from error
