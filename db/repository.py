@@ -564,6 +564,11 @@ class Survey:
                             (capture_id, detector))
         return None if data is None else bytes(data)
 
+    def features_of(self, capture_id: int) -> dict[str, bytes]:
+        """Detector → cached feature bytes of one capture."""
+        return {detector: bytes(data) for detector, data in self.conn.execute(
+            "SELECT detector, data FROM features WHERE capture_id=?", (capture_id,))}
+
     def features_for(self, detector: str) -> dict[int, bytes]:
         """Capture id → cached feature bytes for ``detector`` (one query)."""
         return {cid: bytes(data) for cid, data in self.conn.execute(
@@ -721,6 +726,41 @@ def create_survey(path: str | os.PathLike, *, site: str = "site", floor: str = "
     return open_survey(path)
 
 
-def is_damage(error: BaseException) -> bool:
-    """Whether an exception means the file itself is damaged (not a bug in the caller)."""
-    return isinstance(error, sqlite3.DatabaseError) and not isinstance(error, sqlite3.ProgrammingError)
+@contextlib.contextmanager
+def damage_as_user_error(path: str | os.PathLike) -> Iterator[None]:
+    """Turn SQLite's "malformed/not a database" errors met while working on ``path`` into one clear
+    :class:`UserInputError` (a damaged file is the user's data problem, not a crash)."""
+    try:
+        yield
+    except sqlite3.DatabaseError as error:
+        if isinstance(error, sqlite3.ProgrammingError | sqlite3.InterfaceError):
+            raise
+        raise UserInputError(f"{path}: damaged survey file ({error})") from None
+
+
+
+@contextlib.contextmanager
+def writing_survey(path: str | os.PathLike, *, site: str = "site", floor: str = "floor") -> Iterator[Survey]:
+    """A survey to write a batch into, all or nothing.
+
+    An existing file is opened and the whole block runs in one transaction (rolled back on error).
+    A new file is built under a temporary name and moved into place only when the block succeeds,
+    so a failed import never leaves a file behind.
+    """
+    path = Path(path)
+    if path.exists():
+        with open_survey(path) as survey, survey.transaction():
+            yield survey
+        return
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.new")
+    survey = create_survey(tmp, site=site, floor=floor, overwrite=True)
+    try:
+        with survey.transaction():
+            yield survey
+        survey.close()
+        os.replace(tmp, path)
+    except BaseException:
+        survey.close()
+        for p in (tmp, Path(f"{tmp}-wal"), Path(f"{tmp}-shm")):
+            p.unlink(missing_ok=True)
+        raise

@@ -1,0 +1,207 @@
+"""Pose CSV files ↔ survey files, and the query CSV of ``surveyor evaluate``.
+
+Columns: ``image,x,y,z`` (camera centre, metres) plus optionally either ``roll,pitch,yaw`` (the
+paper's Euler angles α, β, γ in degrees, ``R_wc = Rx(α) Ry(β) Rz(γ)`` of Eq. 5) or ``qw,qx,qy,qz``
+(the camera-to-world rotation ``R_wc`` as a unit quaternion). When both are present the quaternion
+is used (it is exact). Optional: ``role`` (reference/query), ``point`` (grid point label),
+``heading`` (1…8). Image paths are relative to the CSV's folder unless an images folder is given.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from db.colmap import _read_image_file, _write_atomic
+from db.models import ROLES, NewCapture
+from db.repository import Survey, open_survey, writing_survey
+from surveyor.errors import UserInputError
+from surveyor.geometry.attitude import (
+    euler_to_matrix,
+    matrix_to_euler,
+    matrix_to_quaternion,
+    quaternion_to_matrix,
+)
+from surveyor.geometry.camera import CameraModel
+
+EULER = ("roll", "pitch", "yaw")
+QUATERNION = ("qw", "qx", "qy", "qz")
+
+
+@dataclass(frozen=True)
+class PoseRow:
+    """One CSV row: image name and file, ``C_w`` (3,) metres, ``R_wc`` (3, 3) or ``None``."""
+
+    line: int
+    name: str
+    path: Path
+    position: np.ndarray
+    rotation_wc: np.ndarray | None
+    role: str
+    point: str | None
+    heading: int | None
+
+
+def read_pose_csv(csv_path: str | Path, images_dir: str | Path | None = None, *,
+                  require_attitude: bool = True) -> list[PoseRow]:
+    """Parse and validate a pose CSV (see the module docstring).
+
+    Raises
+    ------
+    UserInputError
+        Missing file or columns, non-numeric or non-finite values, duplicate image names, a
+        quaternion of zero length, a bad role/heading. The message names the line and column.
+    """
+    csv_path = Path(csv_path)
+    base = Path(images_dir) if images_dir is not None else csv_path.parent
+    try:
+        text = csv_path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise UserInputError(f"{csv_path}: no such CSV file") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise UserInputError(f"{csv_path}: cannot read ({error})") from None
+    reader = csv.DictReader(io.StringIO(text))
+    columns = [c.strip() for c in (reader.fieldnames or [])]
+    reader.fieldnames = columns
+    missing = [c for c in ("image", "x", "y", "z") if c not in columns]
+    if missing:
+        raise UserInputError(f"{csv_path}: missing column(s) {', '.join(missing)} "
+                             f"(needs image,x,y,z; found {','.join(columns) or 'nothing'})")
+    has_q = all(c in columns for c in QUATERNION)
+    has_e = all(c in columns for c in EULER)
+    if require_attitude and not (has_q or has_e):
+        raise UserInputError(f"{csv_path}: needs attitude columns roll,pitch,yaw (degrees) or qw,qx,qy,qz")
+
+    def number(row: dict, column: str, line: int) -> float:
+        raw = (row.get(column) or "").strip()
+        try:
+            value = float(raw)
+        except ValueError:
+            raise UserInputError(
+                f"{csv_path} line {line}: column {column!r} is not a number: {raw!r}") from None
+        if not math.isfinite(value):
+            raise UserInputError(f"{csv_path} line {line}: column {column!r} is not finite: {raw!r}")
+        return value
+
+    rows: list[PoseRow] = []
+    seen: dict[str, int] = {}
+    for line, row in enumerate(reader, start=2):
+        if None in row:
+            raise UserInputError(f"{csv_path} line {line}: more values than columns")
+        name = (row.get("image") or "").strip()
+        if not name:
+            if not any((v or "").strip() for v in row.values()):
+                continue  # blank line
+            raise UserInputError(f"{csv_path} line {line}: empty image name")
+        if name in seen:
+            raise UserInputError(f"{csv_path} line {line}: duplicate image name {name!r} (first on line "
+                                 f"{seen[name]})")
+        seen[name] = line
+        position = np.array([number(row, c, line) for c in ("x", "y", "z")])
+        rotation = None
+        if has_q:
+            q = [number(row, c, line) for c in QUATERNION]
+            try:
+                rotation = quaternion_to_matrix(q)
+            except ValueError as error:
+                raise UserInputError(f"{csv_path} line {line}: {error}") from None
+        elif has_e:
+            rotation = euler_to_matrix(*(math.radians(number(row, c, line)) for c in EULER))
+        role = (row.get("role") or "reference").strip() or "reference"
+        if role not in ROLES:
+            raise UserInputError(f"{csv_path} line {line}: role must be reference or query, got {role!r}")
+        point = (row.get("point") or "").strip() or None
+        heading = None
+        if (row.get("heading") or "").strip():
+            heading = number(row, "heading", line)
+            if heading not in range(1, 9):
+                raise UserInputError(f"{csv_path} line {line}: heading must be 1…8, got {row['heading']!r}")
+            heading = int(heading)
+        rows.append(PoseRow(line, name, base / name, position, rotation, role, point, heading))
+    if not rows:
+        raise UserInputError(f"{csv_path}: no rows")
+    return rows
+
+
+def import_csv(csv_path: str | Path, db_path: str | Path, intrinsics: CameraModel, *,
+               images_dir: str | Path | None = None, camera_name: str = "csv-camera",
+               intrinsics_source: str = "") -> int:
+    """Import a pose CSV into ``db_path`` (created if missing); returns the number of captures.
+
+    All rows, image files (they must decode) and name clashes are checked before the first write;
+    the write is one transaction. Grid points named in a ``point`` column are created at the
+    first capture's position when the survey does not have them yet.
+    """
+    rows = read_pose_csv(csv_path, images_dir)
+    data = {row.name: _read_image_file(row.path, row.name) for row in rows}
+    if Path(db_path).exists():
+        with open_survey(db_path, readonly=True) as survey:
+            clash = sorted(survey.capture_names() & set(data))
+        if clash:
+            raise UserInputError(f"{db_path}: already holds captures named {', '.join(clash[:5])}"
+                                 + (" …" if len(clash) > 5 else ""))
+    with writing_survey(db_path) as survey:
+        camera_id = survey.add_camera(intrinsics, name=_unique(survey, camera_name))
+        calibration_id = survey.add_calibration(
+            image_size=intrinsics.size, fx=intrinsics.fx, fy=intrinsics.fy, cx=intrinsics.cx,
+            cy=intrinsics.cy, dist=intrinsics.dist, camera_id=camera_id, accepted=True,
+            source=intrinsics_source)
+        labels = {p.label for p in survey.grid_points(survey.default_floor_id())}
+        for row in rows:
+            if row.point is not None and row.point not in labels:
+                survey.add_grid_point(row.point, *row.position, kind="imported")
+                labels.add(row.point)
+            survey.add_capture(NewCapture(
+                name=row.name, image=data[row.name], camera_id=camera_id, calibration_id=calibration_id,
+                position=row.position, rotation_wc=row.rotation_wc, role=row.role,
+                point_label=row.point, heading=row.heading, source=f"csv:{csv_path}"))
+    return len(rows)
+
+
+def _unique(survey: Survey, base: str) -> str:
+    taken = {c.name for c in survey.cameras()}
+    name, n = base, 2
+    while name in taken:
+        name, n = f"{base}-{n}", n + 1
+    return name
+
+
+def export_csv(survey: Survey, out_dir: str | Path, *, role: str | None = None,
+               write_images: bool = True) -> Path:
+    """Write ``OUT_DIR/poses.csv`` (+ ``intrinsics.json`` per camera, images beside the CSV).
+
+    Columns ``image,x,y,z,qw,qx,qy,qz,roll,pitch,yaw,role,point,heading,camera``; floats with
+    ``repr`` so the round trip is exact.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(["image", "x", "y", "z", *QUATERNION, *EULER, "role", "point", "heading", "camera"])
+    cameras = {c.id: c for c in survey.cameras()}
+    for capture in survey.captures(role):
+        q = matrix_to_quaternion(capture.rotation_wc)
+        euler = np.degrees(matrix_to_euler(capture.rotation_wc))
+        writer.writerow([capture.name, *(repr(float(v)) for v in (*capture.position, *q, *euler)),
+                         capture.role, capture.point_label or "", capture.heading or "",
+                         cameras[capture.camera_id].name])
+        if write_images:
+            target = out_dir / capture.name
+            target.parent.mkdir(parents=True, exist_ok=True)
+            _write_atomic(target, survey.image_bytes(capture.id))
+    for record in cameras.values():
+        cam = record.camera
+        payload = {"image_size": [cam.width, cam.height], "camera_matrix": cam.K.tolist(), "fx": cam.fx,
+                   "fy": cam.fy, "cx": cam.cx, "cy": cam.cy, "dist": list(cam.dist)}
+        _write_atomic(out_dir / f"intrinsics-{record.name}.json",
+                      (json.dumps(payload, indent=1) + "\n").encode())
+    path = out_dir / "poses.csv"
+    _write_atomic(path, buffer.getvalue().encode())
+    return path
+

@@ -1,0 +1,166 @@
+"""``surveyor import colmap|csv``, ``export colmap|csv`` and ``db info|check|merge|upgrade``.
+
+Thin: parse arguments, call :mod:`db`, print. Bad input raises :class:`UserInputError` (exit 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from db import open_survey
+from db.check import check_survey
+from db.colmap import export_colmap, import_colmap
+from db.csvio import export_csv, import_csv
+from db.intrinsics import load_intrinsics
+from db.merge import merge_surveys
+from db.repository import damage_as_user_error
+from surveyor.errors import UserInputError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    imp = subparsers.add_parser("import", help="import a COLMAP text model or a pose CSV into a survey file")
+    imp_sub = imp.add_subparsers(dest="format", metavar="FORMAT", required=True)
+    colmap = imp_sub.add_parser("colmap", help="COLMAP text model (cameras.txt, images.txt)")
+    colmap.add_argument("model_dir", metavar="MODEL_DIR", type=Path)
+    colmap.add_argument("--images", required=True, type=Path, metavar="DIR", help="folder of the images")
+    colmap.add_argument("--db", required=True, type=Path, metavar="FILE",
+                        help="survey file (created if missing)")
+    colmap.add_argument("--role", choices=("reference", "query"), default="reference")
+    colmap.set_defaults(func=_import_colmap)
+    csv_parser = imp_sub.add_parser("csv", help="pose CSV: image,x,y,z + roll,pitch,yaw or qw,qx,qy,qz")
+    csv_parser.add_argument("csv", metavar="POSES.csv", type=Path)
+    csv_parser.add_argument("--images", type=Path, metavar="DIR", help="image folder (default: the CSV's)")
+    csv_parser.add_argument("--intrinsics", required=True, type=Path, metavar="FILE",
+                            help="calibration JSON, OpenCV FileStorage YAML or ROS camera_info YAML")
+    csv_parser.add_argument("--db", required=True, type=Path, metavar="FILE")
+    csv_parser.set_defaults(func=_import_csv)
+
+    exp = subparsers.add_parser("export", help="export a survey file as a COLMAP text model or a pose CSV")
+    exp.add_argument("format", choices=("colmap", "csv"))
+    exp.add_argument("--db", required=True, type=Path, metavar="FILE")
+    exp.add_argument("out_dir", metavar="OUT_DIR", type=Path)
+    exp.add_argument("--role", choices=("reference", "query"), default=None, help="only these captures")
+    exp.add_argument("--no-images", action="store_true", help="write the model/CSV only")
+    exp.set_defaults(func=_export)
+
+    dbp = subparsers.add_parser("db", help="inspect, check, merge or upgrade survey files")
+    db_sub = dbp.add_subparsers(dest="action", metavar="ACTION", required=True)
+    info = db_sub.add_parser("info", help="counts, sites, calibrations, size")
+    info.add_argument("file", metavar="FILE", type=Path)
+    info.add_argument("--json", type=Path, metavar="OUT")
+    info.set_defaults(func=_info)
+    check = db_sub.add_parser("check", help="integrity + consistency (hashes, foreign keys, poses)")
+    check.add_argument("file", metavar="FILE", type=Path)
+    check.set_defaults(func=_check)
+    merge = db_sub.add_parser("merge", help="merge surveys into a new file; conflicts are reported")
+    merge.add_argument("out", metavar="OUT", type=Path)
+    merge.add_argument("inputs", metavar="IN", type=Path, nargs="+")
+    merge.add_argument("--rename", action="store_true",
+                       help="keep both sides of a conflict, renaming the later one LABEL@INPUT")
+    merge.set_defaults(func=_merge)
+    upgrade = db_sub.add_parser("upgrade", help="migrate an older survey file to this program's schema")
+    upgrade.add_argument("file", metavar="FILE", type=Path)
+    upgrade.set_defaults(func=_upgrade)
+
+
+def _import_colmap(args: argparse.Namespace) -> int:
+    with damage_as_user_error(args.db):
+        summary = import_colmap(args.model_dir, args.images, args.db, role=args.role)
+    print(f"imported {summary.captures} images, {summary.cameras} camera(s) into {args.db}; "
+          f"{summary.units_note}")
+    return 0
+
+
+def _import_csv(args: argparse.Namespace) -> int:
+    intrinsics = load_intrinsics(args.intrinsics)
+    with damage_as_user_error(args.db):
+        n = import_csv(args.csv, args.db, intrinsics, images_dir=args.images,
+                       intrinsics_source=str(args.intrinsics))
+    print(f"imported {n} images into {args.db}")
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    if args.out_dir.exists() and not args.out_dir.is_dir():
+        raise UserInputError(f"{args.out_dir}: exists and is not a folder")
+    with damage_as_user_error(args.db), open_survey(args.db, readonly=True) as survey:
+        if args.format == "colmap":
+            n = export_colmap(survey, args.out_dir, role=args.role, write_images=not args.no_images)
+            print(f"wrote a COLMAP text model of {n} images to {args.out_dir}")
+        else:
+            path = export_csv(survey, args.out_dir, role=args.role, write_images=not args.no_images)
+            print(f"wrote {path}")
+    return 0
+
+
+def survey_info(path: Path) -> dict:
+    """What ``surveyor db info`` reports, as a dict (also its ``--json``)."""
+    with damage_as_user_error(path), open_survey(path, readonly=True) as survey:
+        size = path.stat().st_size + sum(p.stat().st_size for p in (Path(f"{path}-wal"),) if p.exists())
+        return {
+            "file": str(path),
+            "size_bytes": size,
+            "meta": survey.meta(),
+            "counts": survey.counts(),
+            "sites": [s["name"] for s in survey.sites()],
+            "floors": [f"{f['site']}/{f['name']}" for f in survey.floors()],
+            "cameras": [{"id": c.id, "name": c.name, "model": c.model, **c.camera.to_dict()}
+                        for c in survey.cameras()],
+            "calibrations": [{"id": c.id, "camera_id": c.camera_id, "created_at": c.created_at,
+                              "rms": c.rms, "mean_error": c.mean_error, "accepted": c.accepted,
+                              "views": len(c.used)} for c in survey.calibrations()],
+        }
+
+
+def _info(args: argparse.Namespace) -> int:
+    info = survey_info(args.file)
+    counts = info["counts"]
+    print(f"{info['file']}: {info['size_bytes'] / 1e6:.1f} MB, schema {info['meta']['schema_version']}, "
+          f"last written by surveyor {info['meta'].get('program_version', '?')}")
+    print(f"  sites: {', '.join(info['sites'])}; floors: {', '.join(info['floors'])}")
+    print(f"  captures: {counts['captures']} ({counts['references']} references, "
+          f"{counts['queries']} queries), "
+          f"grid points: {counts['grid_points']}, sensor samples: {counts['sensor_samples']}")
+    print(f"  cameras: {counts['cameras']}, calibrations: {counts['calibrations']}, "
+          f"cached features: {counts['features']}, runs: {counts['runs']}")
+    for cal in info["calibrations"]:
+        rms = "—" if cal["rms"] is None else f"{cal['rms']:.3f} px"
+        print(f"    calibration {cal['id']} (camera {cal['camera_id']}): rms {rms}, "
+              f"{'accepted' if cal['accepted'] else 'not accepted'}")
+    if args.json:
+        args.json.write_text(json.dumps(info, indent=1) + "\n")
+    return 0
+
+
+def _check(args: argparse.Namespace) -> int:
+    with damage_as_user_error(args.file), open_survey(args.file, readonly=True) as survey:
+        report = check_survey(survey)
+    checked = ", ".join(f"{n} {what}" for what, n in report.checked.items() if what != "foreign_keys")
+    if report.ok:
+        print(f"{args.file}: ok (integrity, foreign keys, {checked})")
+        return 0
+    for problem in report.problems:
+        print(f"  {problem}")
+    raise UserInputError(f"{args.file}: damaged survey file, {len(report.problems)} problem(s): "
+                         f"{report.problems[0]}")
+
+
+def _merge(args: argparse.Namespace) -> int:
+    for path in args.inputs:
+        if path.resolve() == args.out.resolve():
+            raise UserInputError(f"{args.out}: the output cannot also be an input")
+    with damage_as_user_error(args.out):
+        report = merge_surveys(args.out, args.inputs, rename=args.rename)
+    print(f"merged {len(report.inputs)} surveys into {args.out}: {report.captures} captures, "
+          f"{report.grid_points} grid points, {report.duplicates_skipped} identical captures skipped")
+    for line in report.renamed:
+        print(f"  renamed: {line}")
+    return 0
+
+
+def _upgrade(args: argparse.Namespace) -> int:
+    with damage_as_user_error(args.file), open_survey(args.file) as survey:
+        print(f"{args.file}: schema {survey.meta()['schema_version']}")
+    return 0
