@@ -218,6 +218,13 @@ def whiteboard(rng: np.random.Generator, rows: int, cols: int) -> np.ndarray:
     return img
 
 
+def _paste(dst: np.ndarray, src: np.ndarray, row: int, col: int) -> None:
+    """Copy ``src`` into ``dst`` at ``(row, col)``, clipped to ``dst``."""
+    r1, c1 = min(row + src.shape[0], dst.shape[0]), min(col + src.shape[1], dst.shape[1])
+    if r1 > row >= 0 and c1 > col >= 0:
+        dst[row:r1, col:c1] = src[: r1 - row, : c1 - col]
+
+
 def door(rng: np.random.Generator, rows: int, cols: int, texel_m: float) -> np.ndarray:
     """A wooden door in its frame: grain, panels, a handle and a room-number plate."""
     grain = fractal_noise(rng, rows, cols, 40, 4, stretch=(12.0, 1.0))
@@ -238,15 +245,8 @@ def door(rng: np.random.Generator, rows: int, cols: int, texel_m: float) -> np.n
     cv2.circle(img, (hx, handle_y), int(0.03 / texel_m), (160, 160, 165), -1, cv2.LINE_AA)
     plate_w, plate_h = int(0.22 / texel_m), int(0.10 / texel_m)
     py0 = rows - int(1.65 / texel_m)
-    img[py0:py0 + plate_h, (cols - plate_w) // 2:(cols + plate_w) // 2] = sign(rng, plate_h, plate_w // 2 * 2)
+    _paste(img, sign(rng, max(plate_h, 2), max(plate_w, 2)), py0, (cols - plate_w) // 2)
     return img
-
-
-def _paste(dst: np.ndarray, src: np.ndarray, row: int, col: int) -> None:
-    """Copy ``src`` into ``dst`` at ``(row, col)``, clipped to ``dst``."""
-    r1, c1 = min(row + src.shape[0], dst.shape[0]), min(col + src.shape[1], dst.shape[1])
-    if r1 > row >= 0 and c1 > col >= 0:
-        dst[row:r1, col:c1] = src[: r1 - row, : c1 - col]
 
 
 def wall(rng: np.random.Generator, width_m: float, height_m: float, texel_m: float,
