@@ -47,8 +47,9 @@ def test_labels():
         make_labels(2, style="roman")
 
 
-def test_paper_dense_block_layout():
-    block = paper_dense_block((10.0, 2.0))
+@pytest.mark.parametrize("along", ["x", "y"])
+def test_paper_dense_block_layout(along):
+    block = paper_dense_block((10.0, 2.0), along=along)
     assert len(block) == 24
     by_label = {p.label: p for p in block}
     assert block[0].label == "a" and block[-1].label == "x"
@@ -57,9 +58,15 @@ def test_paper_dense_block_layout():
     for label in "hjln":
         p = by_label[label]
         assert math.hypot(p.x - k.x, p.y - k.y) == pytest.approx(0.6)
-    # Test points on the centre line.
-    np.testing.assert_allclose([by_label[c].x for c in "ehknqt"], 10.6)
+    # Test points on the centre line; the block is 4.2 m along the corridor.
+    across, along_values = ("y", "x") if along == "x" else ("x", "y")
+    np.testing.assert_allclose([getattr(by_label[c], across) for c in "ehknqt"],
+                               getattr(by_label["b"], across))
+    assert max(getattr(p, along_values) for p in block) - min(getattr(p, along_values) for p in block) \
+        == pytest.approx(4.2)
     assert all(p.kind == "dense" for p in block)
+    with pytest.raises(UserInputError):
+        paper_dense_block(along="z")
 
 
 def test_rectangular_block_and_line():

@@ -16,7 +16,7 @@ def step_lengths(points):
 
 def test_dense_block_serpentine_never_jumps():
     # 3 across (X) × 8 along (Y): rows run along Y, three of them, alternating direction.
-    walked = walk_points(GridPlan(paper_dense_block()))
+    walked = walk_points(GridPlan(paper_dense_block(along="y")))
     assert len(walked) == 24 and len({p.label for p in walked}) == 24
     assert max(step_lengths(walked)) == pytest.approx(0.6)
     # Up the first column a…v, one step across to w, back down.
@@ -35,7 +35,8 @@ def test_rows_along_the_longer_side():
 
 def test_blocks_chain_from_the_nearer_end():
     corridor = line_of_points((0, 0), (10.8, 0))  # C01 at x=0 … C04 at x=10.8
-    dense = [GridPoint(p.label, p.x + 11.0, p.y, kind="dense") for p in paper_dense_block((0, -0.6))]
+    dense = [GridPoint(p.label, p.x + 11.0, p.y, kind="dense")
+             for p in paper_dense_block((0, -0.6), along="y")]
     walked = walk_points(GridPlan(corridor + dense))
     assert [p.label for p in walked[:4]] == ["C01", "C02", "C03", "C04"]
     assert walked[4].kind == "dense" and math.hypot(walked[4].x - 10.8, walked[4].y) < 1.5

@@ -164,15 +164,21 @@ def rectangular_block(origin_xy: Sequence[float], n_x: int, n_y: int, spacing_m:
 
 
 def paper_dense_block(origin_xy: Sequence[float] = (0.0, 0.0), z: float = DEFAULT_CAMERA_HEIGHT_M,
-                      prefix: str = "") -> list[GridPoint]:
-    """The paper's scene-II block: 3 across (X) × 8 along the corridor (Y) at 0.6 m, ``a…x``.
+                      prefix: str = "", along: str = "x") -> list[GridPoint]:
+    """The paper's scene-II block: 8 along the corridor × 3 across at 0.6 m, labelled ``a…x``.
 
-    Labels run across the corridor first, so ``k`` is on the centre line with ``j``/``l`` beside
-    it and ``h``/``n`` 0.6 m before and after it, as in the paper's Fig. 19a; the test points
-    ``e, h, k, n, q, t`` are all on the centre line (X = origin + 0.6 m).
+    ``along`` is the corridor's world axis (``"x"``: the virtual building's corridor runs along
+    +X). Labels run across the corridor first, from ``origin_xy`` growing along +X and +Y, so
+    ``k`` is on the centre line with ``j``/``l`` beside it and ``h``/``n`` 0.6 m before and after
+    it, as in the paper's Fig. 19a; the test points ``e, h, k, n, q, t`` are all on the centre line.
     """
-    return rectangular_block(origin_xy, 3, 8, DENSE_SPACING_M, z=z, kind="dense",
-                             labels=make_labels(24, prefix=prefix, start=0, style="letters"))
+    if along not in ("x", "y"):
+        raise UserInputError(f"the block runs along 'x' or 'y', got {along!r}")
+    labels = make_labels(24, prefix=prefix, start=0, style="letters")
+    if along == "x":
+        return rectangular_block(origin_xy, 8, 3, DENSE_SPACING_M, z=z, kind="dense", labels=labels,
+                                 x_first=False)
+    return rectangular_block(origin_xy, 3, 8, DENSE_SPACING_M, z=z, kind="dense", labels=labels)
 
 
 def line_of_points(start_xy: Sequence[float], end_xy: Sequence[float],
