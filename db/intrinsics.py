@@ -95,8 +95,10 @@ def _from_filestorage(path: Path, text: str) -> CameraModel:
         K = first(_K_KEYS)
         dist = first(_DIST_KEYS)
         storage.release()
-    except cv2.error as error:
-        raise UserInputError(f"{path}: cannot parse as YAML/XML ({error.err})") from None
+    except (cv2.error, SystemError) as error:
+        # OpenCV's Python binding sometimes wraps a parse error in SystemError.
+        reason = getattr(error, "err", None) or getattr(error.__cause__, "err", None) or "syntax error"
+        raise UserInputError(f"{path}: cannot parse as YAML/XML ({reason})") from None
     return _camera(path, size, K, dist)
 
 
