@@ -1,0 +1,392 @@
+"""Checkerboard corner detection: robust, refined, time-limited, order-independent.
+
+Per image (:func:`detect_board`):
+
+1. ``findChessboardCornersSB`` with ``CALIB_CB_NORMALIZE_IMAGE`` (the sector-based detector;
+   handles blur and noise);
+2. if it fails, the classic ``findChessboardCorners`` (measured on the shared Bouguet sets: SB
+   alone misses the close, strongly distorted views, the classic detector finds them);
+3. ``cornerSubPix`` with a half-window of 20 % of the smallest corner spacing in that image. A
+   fixed (11, 11) window doubles the RMS on 640×480 images (it reaches the neighbouring corners);
+   a window scaled to the spacing is right at any resolution and distance.
+
+A cheap probe (``findChessboardCornersSBWithMeta`` with ``CALIB_CB_LARGER``) also reports the
+size of the board actually visible, so a wrong ``--corners`` gets a suggestion
+(:func:`suggest_board_size`).
+
+Many images (:func:`detect_images`) run in worker *processes* with a per-image time limit: the
+detectors can run for minutes on some images, and a process, unlike a thread, can be stopped.
+Results come back in input order whatever order the workers finish in.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import time
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from multiprocessing.connection import wait
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from calib_wizard.board import Board, describe_size
+from surveyor.errors import UserInputError
+from surveyor.progress import Progress, report
+
+#: Image suffixes a folder source picks up (case-insensitive).
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp")
+
+#: cornerSubPix half-window as a fraction of the smallest corner spacing (see module docstring).
+SUBPIX_FRACTION = 0.2
+_SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.01)
+# Measured on the shared sets: NORMALIZE_IMAGE finds all 26 views at ≈40 ms each; EXHAUSTIVE and
+# ACCURACY cost 3-4× the time and find fewer (cornerSubPix refines afterwards anyway).
+_SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE
+_CLASSIC_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+
+#: Default per-image time limit of :func:`detect_images`, seconds.
+DEFAULT_TIME_LIMIT_S = 20.0
+
+
+@dataclass
+class Detection:
+    """The outcome of looking for the board in one image.
+
+    Attributes
+    ----------
+    name:
+        Display name (the file name for files); views are identified by it.
+    corners:
+        Refined inner corners, shape ``(rows * cols, 2)``, float32, pixels; ``None`` if not found.
+    image_size:
+        ``(width, height)`` in pixels, ``None`` if the image could not be read.
+    method:
+        ``"sb"`` or ``"classic"`` (which detector found it), ``""`` if none did.
+    reason:
+        Why there are no corners (``""`` when found).
+    seconds:
+        Wall time spent on this image.
+    visible_size:
+        ``(cols, rows)`` of the board the probe saw, larger side first, or ``None``.
+    source:
+        The file path, if the image came from a file.
+    """
+
+    name: str
+    corners: np.ndarray | None
+    image_size: tuple[int, int] | None
+    method: str = ""
+    reason: str = ""
+    seconds: float = 0.0
+    visible_size: tuple[int, int] | None = None
+    source: str | None = field(default=None, repr=False)
+
+    @property
+    def found(self) -> bool:
+        return self.corners is not None
+
+
+def read_gray(path: str | os.PathLike) -> np.ndarray:
+    """Read an image file as 8-bit grey, shape ``(H, W)``.
+
+    Raises
+    ------
+    UserInputError
+        If the file is missing or does not decode (corrupt, truncated, not an image).
+    """
+    path = Path(path)
+    try:
+        data = np.fromfile(path, np.uint8)
+    except OSError as error:
+        raise UserInputError(f"{path.name}: cannot read ({error.strerror or error})") from None
+    image = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE) if data.size else None
+    if image is None:
+        raise UserInputError(f"{path.name}: not a readable image (corrupt or unsupported)")
+    return image
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    """8-bit single-channel view of ``image`` (grey, BGR or BGRA)."""
+    if image.ndim == 3:
+        code = cv2.COLOR_BGRA2GRAY if image.shape[2] == 4 else cv2.COLOR_BGR2GRAY
+        image = cv2.cvtColor(image, code)
+    if image.dtype != np.uint8:
+        image = cv2.normalize(image, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    return image
+
+
+def min_corner_spacing(corners: np.ndarray, board: Board) -> float:
+    """Smallest distance between neighbouring corners, pixels. ``corners``: ``(N, 2)``."""
+    grid = np.asarray(corners, np.float64).reshape(board.rows, board.cols, 2)
+    along = np.linalg.norm(np.diff(grid, axis=1), axis=2)
+    across = np.linalg.norm(np.diff(grid, axis=0), axis=2)
+    return float(min(along.min(), across.min()))
+
+
+def subpix_window(corners: np.ndarray, board: Board) -> int:
+    """cornerSubPix half-window for this view: 20 % of the smallest spacing, at least 2 px."""
+    return max(2, round(SUBPIX_FRACTION * min_corner_spacing(corners, board)))
+
+
+def refine_corners(gray: np.ndarray, corners: np.ndarray, board: Board) -> np.ndarray:
+    """Sub-pixel refinement with the spacing-scaled window; returns ``(N, 2)`` float32."""
+    half = subpix_window(corners, board)
+    refined = cv2.cornerSubPix(
+        gray, np.ascontiguousarray(corners, np.float32).reshape(-1, 1, 2), (half, half), (-1, -1),
+        _SUBPIX_CRITERIA,
+    )
+    return refined.reshape(-1, 2)
+
+
+def probe_visible_size(gray: np.ndarray) -> tuple[int, int] | None:
+    """Size of the checkerboard visible in ``gray`` (inner corners, larger first), or None.
+
+    Uses the SB detector's "larger than the pattern" mode from a 3×3 seed: fast (≈30 ms at
+    640×480) and independent of the size the user entered.
+    """
+    try:
+        found, _, meta = cv2.findChessboardCornersSBWithMeta(gray, (3, 3), cv2.CALIB_CB_LARGER)
+    except cv2.error:
+        return None
+    if not found or meta is None:
+        return None
+    a, b = meta.shape[:2]
+    return (max(a, b), min(a, b))
+
+
+def detect_board(
+    gray: np.ndarray, board: Board, *, name: str = "image", probe: bool = True, fast: bool = False
+) -> Detection:
+    """Find and refine the board's inner corners in one grey image.
+
+    Parameters
+    ----------
+    gray:
+        ``(H, W)`` uint8 (colour is converted).
+    board:
+        The board to look for.
+    probe:
+        Also report the visible board size (for the wrong-size suggestion).
+    fast:
+        Live-preview mode: the SB detector without the exhaustive search and no classic
+        fallback (tens of milliseconds per frame instead of up to a second).
+    """
+    start = time.perf_counter()
+    gray = to_gray(gray)
+    height, width = gray.shape[:2]
+    corners, method = None, ""
+    found, raw = cv2.findChessboardCornersSB(gray, board.pattern_size, flags=0 if fast else _SB_FLAGS)
+    if found:
+        corners, method = raw, "sb"
+    elif not fast:
+        found, raw = cv2.findChessboardCorners(gray, board.pattern_size, flags=_CLASSIC_FLAGS)
+        if found:
+            corners, method = raw, "classic"
+    reason = ""
+    if corners is not None:
+        corners = refine_corners(gray, corners, board)
+    else:
+        reason = f"board not found ({board.cols}×{board.rows} inner corners)"
+    visible = probe_visible_size(gray) if probe else None
+    return Detection(
+        name=name, corners=corners, image_size=(width, height), method=method, reason=reason,
+        seconds=time.perf_counter() - start, visible_size=visible,
+    )
+
+
+def detect_file(path: str | os.PathLike, board: Board, *, probe: bool = True) -> Detection:
+    """:func:`detect_board` on a file; unreadable files give a Detection with the reason."""
+    path = Path(path)
+    start = time.perf_counter()
+    try:
+        gray = read_gray(path)
+    except UserInputError as error:
+        return Detection(path.name, None, None, reason=str(error).split(": ", 1)[-1],
+                         seconds=time.perf_counter() - start, source=str(path))
+    detection = detect_board(gray, board, name=path.name, probe=probe)
+    detection.source = str(path)
+    return detection
+
+
+def list_images(paths: Sequence[str | os.PathLike]) -> list[Path]:
+    """Expand files and folders into image files, sorted by name within each folder.
+
+    Raises
+    ------
+    UserInputError
+        If a path does not exist or nothing that looks like an image is found.
+    """
+    files: list[Path] = []
+    for raw in paths:
+        path = Path(raw)
+        if path.is_dir():
+            files.extend(sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES))
+        elif path.is_file():
+            files.append(path)
+        else:
+            raise UserInputError(f"{path}: no such file or folder")
+    if not files:
+        shown = ", ".join(str(p) for p in paths) or "(nothing given)"
+        raise UserInputError(f"no images found in {shown} (looked for {', '.join(IMAGE_SUFFIXES)})")
+    return files
+
+
+# --- many images, in worker processes with a time limit ------------------------------------------
+
+
+def _serve(conn) -> None:
+    """Worker process loop: receive ``(index, path, board_tuple, probe)``, send the Detection."""
+    conn.send("ready")  # the time limit starts counting only once imports are done
+    while True:
+        try:
+            job = conn.recv()
+        except EOFError:
+            return
+        if job is None:
+            return
+        index, path, board_args, probe = job
+        conn.send((index, detect_file(path, Board(*board_args), probe=probe)))
+
+
+class _Worker:
+    def __init__(self, context) -> None:
+        self.conn, child = context.Pipe()
+        self.process = context.Process(target=_serve, args=(child,), daemon=True)
+        self.process.start()
+        child.close()
+        self.job: tuple[int, Path] | None = None
+        self.started = 0.0
+        self.ready = False
+
+    def submit(self, index: int, path: Path, board: Board, probe: bool) -> None:
+        self.conn.send((index, str(path), (board.cols, board.rows, board.square_mm), probe))
+        self.job, self.started = (index, path), time.perf_counter()
+
+    def stop(self, kill: bool = False) -> None:
+        if kill:
+            self.process.kill()
+        else:
+            try:
+                self.conn.send(None)
+            except (BrokenPipeError, OSError):
+                self.process.kill()
+        self.process.join(timeout=5)
+        self.conn.close()
+
+
+def detect_images(
+    paths: Sequence[str | os.PathLike],
+    board: Board,
+    *,
+    time_limit_s: float | None = DEFAULT_TIME_LIMIT_S,
+    workers: int | None = None,
+    probe: bool = True,
+    progress: Progress | None = None,
+) -> list[Detection]:
+    """Detect the board in many image files; one :class:`Detection` per path, in input order.
+
+    Parameters
+    ----------
+    paths:
+        Image files (see :func:`list_images` to expand folders).
+    time_limit_s:
+        Per-image limit in seconds; an image over it is given up with that reason and its worker
+        process is killed and replaced. ``None`` runs everything in this process, unlimited.
+    workers:
+        Worker processes (default: CPU count, at most the number of images).
+    progress:
+        Progress and cancellation; on cancel the workers are killed and ``Cancelled`` raised.
+    """
+    paths = [Path(p) for p in paths]
+    results: list[Detection | None] = [None] * len(paths)
+    if time_limit_s is None:
+        for index, path in enumerate(paths):
+            report(progress, index / max(len(paths), 1), f"detecting {path.name}")
+            results[index] = detect_file(path, board, probe=probe)
+        report(progress, 1.0, "detection done")
+        return [r for r in results if r is not None]
+
+    # spawn, not fork: the GUI calls this from a worker thread of a process that has Qt threads.
+    context = multiprocessing.get_context("spawn")
+    n_workers = max(1, min(workers or os.cpu_count() or 1, len(paths)))
+    pending = list(enumerate(paths))[::-1]
+    pool = [_Worker(context) for _ in range(n_workers)]
+    done = 0
+    try:
+        while done < len(paths):
+            for worker in pool:
+                if worker.ready and worker.job is None and pending:
+                    worker.submit(*pending.pop(), board, probe)
+            ready = wait([w.conn for w in pool if w.job is not None or not w.ready], timeout=0.1)
+            for slot, worker in enumerate(pool):
+                if not worker.ready:
+                    if worker.conn in ready:
+                        worker.ready = worker.conn.recv() == "ready"
+                    continue
+                if worker.job is None:
+                    continue
+                index, path = worker.job
+                if worker.conn in ready:
+                    try:
+                        got_index, detection = worker.conn.recv()
+                    except (EOFError, OSError):  # the worker died (e.g. a crash inside OpenCV)
+                        got_index = index
+                        detection = Detection(path.name, None, None, reason="the detector crashed",
+                                              source=str(path))
+                        pool[slot] = _replace(worker, context)
+                    results[got_index] = detection
+                elif time.perf_counter() - worker.started > time_limit_s:
+                    results[index] = Detection(
+                        path.name, None, None, reason=f"detector gave up after {time_limit_s:g} s",
+                        seconds=time.perf_counter() - worker.started, source=str(path),
+                    )
+                    pool[slot] = _replace(worker, context)
+                else:
+                    continue
+                worker.job = None
+                done += 1
+                report(progress, done / len(paths), f"detected {done} of {len(paths)}: {path.name}")
+            if progress is not None:
+                progress.check()
+    except BaseException:
+        for worker in pool:
+            worker.stop(kill=True)
+        raise
+    for worker in pool:
+        worker.stop()
+    return [r for r in results if r is not None]
+
+
+def _replace(worker: _Worker, context) -> _Worker:
+    worker.stop(kill=True)
+    return _Worker(context)
+
+
+# --- the wrong-size suggestion ----------------------------------------------------------------
+
+
+def suggest_board_size(detections: Sequence[Detection], board: Board) -> str | None:
+    """A message when the images show another board size than ``board``, else None.
+
+    The board size most often seen by the probe wins; the message says in how many images, e.g.
+    ``"found 9×6 inner corners (10×7 squares) in 12 of 13 images; you entered 7×6"``.
+    """
+    readable = [d for d in detections if d.image_size is not None]
+    votes = Counter(d.visible_size for d in readable if d.visible_size is not None)
+    if not votes:
+        return None
+    (cols, rows), count = votes.most_common(1)[0]
+    if board.same_size(cols, rows):
+        return None
+    # A partial view of the right board probes smaller; only a size seen at least as often as the
+    # entered one found the board is worth suggesting.
+    if count < sum(d.found for d in readable):
+        return None
+    return (
+        f"found {describe_size(cols, rows)} in {count} of {len(readable)} images; "
+        f"you entered {board.cols}×{board.rows}"
+    )
