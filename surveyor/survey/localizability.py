@@ -1,0 +1,241 @@
+"""The localizability check: leave-one-out localization of every reference with the real solver.
+
+Before leaving the building the team wants proof that the database localizes well. Each
+reference image is treated as a query and localized against the *other* references with the
+same :class:`~surveyor.geometry.pipeline.Localizer` users get; its labelled position is the
+truth. The per-capture error vectors go on the plan as arrows, the summary
+(:mod:`surveyor.survey.evaluation`) into the coverage report.
+
+By default a whole grid point is left out (``leave_out="point"``): the other headings at the same
+point share the query's camera centre, so against them the relative pose is a pure rotation with
+no usable baseline, and a real user is never exactly at a reference point either. With
+``leave_out="capture"`` only the image itself is left out.
+
+:func:`run_localizability` is a long task: it reports to a
+:class:`~surveyor.progress.Progress` and stops (raising
+:class:`~surveyor.progress.Cancelled`) at the next query once cancelled.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from surveyor.errors import UserInputError
+from surveyor.geometry.pipeline import LocalizationResult, Localizer, LocalizerParams, ReferenceView
+from surveyor.progress import Progress, report
+from surveyor.survey.evaluation import Evaluation, MethodSummary, collect
+
+LEAVE_OUT = ("point", "capture")
+
+LocalizerFactory = Callable[[Sequence[ReferenceView], LocalizerParams], Localizer]
+
+
+@dataclass
+class SurveyReference:
+    """A reference of the survey as the check needs it.
+
+    Attributes
+    ----------
+    view:
+        The reference (features, camera, labelled ``R_wc`` and ``C_w``); its ``C_w`` is the truth.
+    image:
+        The image (H×W×3 uint8) or a function returning it (loaded only when its turn comes).
+    point:
+        Grid point label, used to leave the whole point out (``None``: on its own).
+    heading:
+        1…8 or ``None``.
+    """
+
+    view: ReferenceView
+    image: np.ndarray | Callable[[], np.ndarray]
+    point: str | None = None
+    heading: int | None = None
+
+    def load_image(self) -> np.ndarray:
+        return self.image() if callable(self.image) else self.image
+
+
+@dataclass(frozen=True)
+class LooEntry:
+    """The leave-one-out localization of one reference.
+
+    Attributes
+    ----------
+    id, name, point, heading:
+        Which reference.
+    truth:
+        ``(3,)`` labelled position, metres.
+    results:
+        Method → :class:`~surveyor.geometry.pipeline.LocalizationResult`.
+    """
+
+    id: object
+    name: str
+    point: str | None
+    heading: int | None
+    truth: np.ndarray
+    results: dict[str, LocalizationResult]
+
+    def error_vector(self, method: str) -> np.ndarray:
+        """Estimate minus truth, ``(3,)`` metres; NaN when not localized."""
+        result = self.results.get(method)
+        if result is None or result.position is None:
+            return np.full(3, np.nan)
+        return np.asarray(result.position, dtype=np.float64) - self.truth
+
+
+@dataclass(frozen=True)
+class LocalizabilityReport:
+    """The outcome of :func:`run_localizability`.
+
+    Attributes
+    ----------
+    entries:
+        One per reference, in input order.
+    method:
+        The method whose numbers the summary shows (the localizer's default).
+    evaluation:
+        Per-method errors and summaries (``surveyor evaluate`` numbers).
+    leave_out:
+        ``"point"`` or ``"capture"``.
+    """
+
+    entries: tuple[LooEntry, ...]
+    method: str
+    evaluation: Evaluation
+    leave_out: str
+
+    @property
+    def methods(self) -> list[str]:
+        return list(self.evaluation.estimates)
+
+    def summary(self, method: str | None = None) -> MethodSummary:
+        """Error statistics (metres) of ``method`` (default: the report's method)."""
+        return self.evaluation.summaries()[method or self.method]
+
+    def error_vectors(self, method: str | None = None) -> np.ndarray:
+        """``(N, 3)`` estimate − truth per reference, metres (NaN rows for failures)."""
+        method = method or self.method
+        return np.array([e.error_vector(method) for e in self.entries]).reshape(-1, 3)
+
+    def errors_3d(self, method: str | None = None) -> np.ndarray:
+        """``(N,)`` 3D error per reference, metres (NaN for failures), for the CDF."""
+        return np.linalg.norm(self.error_vectors(method), axis=1)
+
+    def failures(self, method: str | None = None) -> list[tuple[LooEntry, str]]:
+        """References that could not be localized, with the reason."""
+        method = method or self.method
+        return [(e, e.results[method].error or "not localized") for e in self.entries
+                if e.results[method].position is None]
+
+    def worst(self, count: int = 10, method: str | None = None) -> list[tuple[LooEntry, float]]:
+        """The ``count`` largest errors (failures first, as infinite), for the report's table."""
+        errors = self.errors_3d(method)
+        ranked = sorted(zip(self.entries, errors, strict=True),
+                        key=lambda pair: -math.inf if not math.isfinite(pair[1]) else -pair[1])
+        return [(e, float(err)) for e, err in ranked[:count]]
+
+    def coverage_summary(self) -> dict[str, float]:
+        """``{"mean_3d", "p90_3d"}`` of the report's method: the coverage JSON's ``localizability``."""
+        s = self.summary()
+        return {"mean_3d": s.mean_3d, "p90_3d": s.p90_3d, "median_3d": s.median_3d,
+                "failures": float(s.failures), "n": float(s.n)}
+
+    def to_json(self) -> dict[str, object]:
+        """The ``surveyor evaluate --leave-one-out --json`` object plus per-capture details."""
+        data = self.evaluation.to_json()
+        data["leave_out"] = self.leave_out
+        for row, entry in zip(data["per_query"], self.entries, strict=True):  # type: ignore[arg-type]
+            row.update(id=entry.id if isinstance(entry.id, int | str) else str(entry.id),
+                       point=entry.point, heading=entry.heading,
+                       errors={m: r.error for m, r in entry.results.items() if r.error})
+        return data
+
+
+def _groups(references: Sequence[SurveyReference], leave_out: str) -> list[list[int]]:
+    """Indices of the references left out together, in input order of first appearance."""
+    groups: dict[object, list[int]] = {}
+    for i, ref in enumerate(references):
+        key = ("point", ref.point) if leave_out == "point" and ref.point is not None else ("capture", i)
+        groups.setdefault(key, []).append(i)
+    return list(groups.values())
+
+
+def run_localizability(references: Sequence[SurveyReference], params: LocalizerParams | None = None,
+                       progress: Progress | None = None, *, leave_out: str = "point",
+                       methods: Sequence[str] | None = None, use_phone_attitude: bool = True,
+                       localizer_factory: LocalizerFactory = Localizer) -> LocalizabilityReport:
+    """Localize every reference from the others and measure the errors.
+
+    Parameters
+    ----------
+    references:
+        The survey's references (at least two groups).
+    params:
+        Localizer parameters (k, method, features, pose estimator, …).
+    progress:
+        Reports once per reference; cancelling stops before the next one (raises ``Cancelled``).
+    leave_out:
+        ``"point"`` (all captures of the query's grid point) or ``"capture"``.
+    methods:
+        Methods to evaluate (one set of pair poses serves all); default the params' method.
+    use_phone_attitude:
+        Pass the reference's labelled attitude (its phone's e-compass) as the query's prior,
+        as a user's phone would give it.
+    localizer_factory:
+        Builds the localizer over the remaining references (tests inject a fake).
+
+    Raises
+    ------
+    UserInputError
+        Fewer than two groups, or an unknown ``leave_out``.
+    """
+    if leave_out not in LEAVE_OUT:
+        raise UserInputError(f"leave_out must be one of {', '.join(LEAVE_OUT)}, got {leave_out!r}")
+    params = (params or LocalizerParams()).validated()
+    methods = tuple(methods or (params.method,))
+    groups = _groups(references, leave_out)
+    if len(groups) < 2:
+        raise UserInputError("the localizability check needs references at two or more grid points")
+    total = len(references)
+    results: list[dict[str, LocalizationResult] | None] = [None] * total
+    done = 0
+    report(progress, 0.0, f"leave-one-{leave_out}-out over {total} references")
+    for group in groups:
+        left_out = set(group)
+        others = [r.view for i, r in enumerate(references) if i not in left_out]
+        localizer = None
+        reason = ""
+        if len(others) < params.k:
+            reason = f"only {len(others)} other references for k = {params.k}"
+        else:
+            try:
+                localizer = localizer_factory(others, params)
+            except UserInputError as error:
+                reason = f"cannot build the localizer without this {leave_out}: {error}"
+        for i in group:
+            ref = references[i]
+            report(progress, done / total, f"localizing {ref.view.name} ({done + 1}/{total})")
+            if localizer is None:
+                results[i] = {m: _failed(ref.view.name, m, reason) for m in methods}
+            else:
+                prior = ref.view.R_wc if use_phone_attitude else None
+                results[i] = localizer.localize_all(ref.load_image(), ref.view.camera, prior_R_wc=prior,
+                                                    name=ref.view.name, methods=methods)
+            done += 1
+    report(progress, 1.0, f"localized {total} references")
+    per_ref = [r for r in results if r is not None]
+    truths = [np.asarray(r.view.C_w, dtype=np.float64).reshape(3) for r in references]
+    evaluation = collect([r.view.name for r in references], truths, per_ref, default_method=methods[0])
+    entries = tuple(LooEntry(r.view.id, r.view.name, r.point, r.heading, truth, res)
+                    for r, truth, res in zip(references, truths, per_ref, strict=True))
+    return LocalizabilityReport(entries, methods[0], evaluation, leave_out)
+
+
+def _failed(name: str, method: str, reason: str) -> LocalizationResult:
+    return LocalizationResult(name, None, None, method, None, [], math.nan, 0.0, math.nan,
+                              {"total": 0.0}, error=reason)
