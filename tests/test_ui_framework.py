@@ -17,16 +17,22 @@ from surveyor.ui.settings import AppSettings, SettingsStore
 from surveyor.ui.worker import TaskRunner
 
 # Qt warnings fail these tests; the offscreen platform's own notice about size hints is not ours.
-pytestmark = [pytest.mark.gui, pytest.mark.qt_log_level_fail("WARNING"),
-              pytest.mark.qt_log_ignore("propagateSizeHints")]
+pytestmark = [
+    pytest.mark.gui,
+    pytest.mark.qt_log_level_fail("WARNING"),
+    pytest.mark.qt_log_ignore("propagateSizeHints"),
+]
 
 
 @pytest.fixture(autouse=True)
 def no_leaked_python_threads():
     before = set(threading.enumerate())
     yield
-    leaked = [t for t in threading.enumerate() if t not in before and t.is_alive()
-              and not isinstance(t, threading._DummyThread)]
+    leaked = [
+        t
+        for t in threading.enumerate()
+        if t not in before and t.is_alive() and not isinstance(t, threading._DummyThread)
+    ]
     assert not leaked, leaked
 
 

@@ -23,8 +23,9 @@ def make_application():
     return app
 
 
-def build_window(*, settings_dir: Path, demo: bool = False, options: dict | None = None,
-                 synchronous: bool = False):
+def build_window(
+    *, settings_dir: Path, demo: bool = False, options: dict | None = None, synchronous: bool = False
+):
     """Assemble a :class:`~surveyor.ui.main_window.MainWindow` with its services (not shown).
 
     Parameters
@@ -54,16 +55,21 @@ def build_window(*, settings_dir: Path, demo: bool = False, options: dict | None
     settings_model = SettingsModel(store, settings)
     project = ProjectModel()
     devices = DeviceHub(settings_model, demo=demo, options=options or {})
-    context = AppContext(settings_model, project, devices, demo=demo, synchronous=synchronous,
-                         options=options or {})
+    context = AppContext(
+        settings_model, project, devices, demo=demo, synchronous=synchronous, options=options or {}
+    )
     window = MainWindow(context, settings_dir)
     devices.setParent(window)
     project.setParent(window)
     return window
 
 
-def run_gui(db: Path | None = None, demo: bool = False, screenshot_dir: Path | None = None,
-            config_dir: Path | None = None) -> int:
+def run_gui(
+    db: Path | None = None,
+    demo: bool = False,
+    screenshot_dir: Path | None = None,
+    config_dir: Path | None = None,
+) -> int:
     """The ``surveyor gui`` command; returns the exit code."""
     from surveyor.ui.settings import default_settings_dir
 

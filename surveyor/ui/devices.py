@@ -53,8 +53,9 @@ class DeviceHub(QObject):
     pressed = Signal(str)
     reading_text = Signal(str, str, float)  # kind, text, age reference (time.monotonic)
 
-    def __init__(self, settings, *, demo: bool = False, options: dict | None = None,
-                 parent: QObject | None = None) -> None:
+    def __init__(
+        self, settings, *, demo: bool = False, options: dict | None = None, parent: QObject | None = None
+    ) -> None:
         super().__init__(parent)
         self.settings = settings
         self.demo = demo
@@ -105,8 +106,9 @@ class DeviceHub(QObject):
 
             world = make_virtual_world(self.options)
             self.building, self.operator, self.camera_model = world.building, world.operator, world.camera
-            context.update(building=world.building, operator=world.operator, camera_model=world.camera,
-                           rng=world.rng)
+            context.update(
+                building=world.building, operator=world.operator, camera_model=world.camera, rng=world.rng
+            )
         declination = math.radians(self.settings.value.declination_deg)
         context["declination_rad"] = declination
         return context
@@ -114,8 +116,9 @@ class DeviceHub(QObject):
     def _watch(self, kind: str, device) -> None:
         status = device.status
         self.status_changed.emit(kind, status.state.value, status.reason)
-        self._removers.append(device.add_status_callback(
-            lambda s, k=kind: self.status_changed.emit(k, s.state.value, s.reason)))
+        self._removers.append(
+            device.add_status_callback(lambda s, k=kind: self.status_changed.emit(k, s.state.value, s.reason))
+        )
         if kind == "trigger" and hasattr(device, "add_press_callback"):
             self._removers.append(device.add_press_callback(lambda event: self.pressed.emit(event.key)))
 

@@ -51,8 +51,12 @@ class MainWindow(QMainWindow):
     #: Emitted after the tabs were told about a newly opened / created / closed project.
     project_changed = Signal()
 
-    def __init__(self, context: AppContext, settings_dir: Path,
-                 tab_factories: list[tuple[str, Callable[[AppContext], QWidget]]] | None = None) -> None:
+    def __init__(
+        self,
+        context: AppContext,
+        settings_dir: Path,
+        tab_factories: list[tuple[str, Callable[[AppContext], QWidget]]] | None = None,
+    ) -> None:
         super().__init__()
         self.setObjectName("mainWindow")
         self.context = context
@@ -88,8 +92,9 @@ class MainWindow(QMainWindow):
         self._closing = False
 
     # -- menus ---------------------------------------------------------------------------
-    def _action(self, menu, text: str, slot, shortcut: QKeySequence | str | None = None,
-                name: str = "") -> QAction:
+    def _action(
+        self, menu, text: str, slot, shortcut: QKeySequence | str | None = None, name: str = ""
+    ) -> QAction:
         action = QAction(text, self)
         if shortcut is not None:
             action.setShortcut(QKeySequence(shortcut))
@@ -102,17 +107,24 @@ class MainWindow(QMainWindow):
     def _build_menus(self) -> None:
         bar = self.menuBar()
         file_menu = bar.addMenu("&File")
-        self._action(file_menu, "&New project…", self.new_project_dialog, QKeySequence.StandardKey.New,
-                     "actionNew")
-        self._action(file_menu, "&Open project…", self.open_project_dialog, QKeySequence.StandardKey.Open,
-                     "actionOpen")
+        self._action(
+            file_menu, "&New project…", self.new_project_dialog, QKeySequence.StandardKey.New, "actionNew"
+        )
+        self._action(
+            file_menu, "&Open project…", self.open_project_dialog, QKeySequence.StandardKey.Open, "actionOpen"
+        )
         self.recent_menu = file_menu.addMenu("Open &recent")
         self.recent_menu.aboutToShow.connect(self._fill_recent)
         self._fill_recent()
         self._action(file_menu, "&Close project", self.close_project, "Ctrl+W", "actionCloseProject")
         file_menu.addSeparator()
-        self._action(file_menu, "&Settings…", self.open_settings, QKeySequence.StandardKey.Preferences,
-                     "actionSettings")
+        self._action(
+            file_menu,
+            "&Settings…",
+            self.open_settings,
+            QKeySequence.StandardKey.Preferences,
+            "actionSettings",
+        )
         file_menu.addSeparator()
         self._action(file_menu, "&Quit", self.close, QKeySequence.StandardKey.Quit, "actionQuit")
 
@@ -122,8 +134,12 @@ class MainWindow(QMainWindow):
         view = bar.addMenu("&View")
         for index in range(self.tabs.count()):
             # Alt+1…5 switch tabs with one hand (Ctrl+digits clash with the plan view's zoom).
-            self._action(view, self.tabs.tabText(index),
-                         lambda _=False, i=index: self.tabs.setCurrentIndex(i), f"Alt+{index + 1}")
+            self._action(
+                view,
+                self.tabs.tabText(index),
+                lambda _=False, i=index: self.tabs.setCurrentIndex(i),
+                f"Alt+{index + 1}",
+            )
         view.addSeparator()
         view.addAction(self.log_dock.toggleViewAction())
 
@@ -150,8 +166,9 @@ class MainWindow(QMainWindow):
 
     def create_project(self, path: Path, *, demo_site: bool = False) -> bool:
         """Create a new project file at ``path`` and open it; ``False`` (after a dialog) on error."""
-        return self._with_project(lambda: self.context.project.create(path, demo_site=demo_site), path,
-                                  "Cannot create the project")
+        return self._with_project(
+            lambda: self.context.project.create(path, demo_site=demo_site), path, "Cannot create the project"
+        )
 
     def open_project(self, path: Path) -> bool:
         """Open ``path``; a foreign or newer file gives a readable dialog and ``False``."""
@@ -244,9 +261,13 @@ class MainWindow(QMainWindow):
         return True
 
     def _ask(self, text: str) -> bool:
-        answer = QMessageBox.question(self, "Surveyor", text,
-                                      QMessageBox.StandardButton.Yes | QMessageBox.StandardButton.No,
-                                      QMessageBox.StandardButton.No)
+        answer = QMessageBox.question(
+            self,
+            "Surveyor",
+            text,
+            QMessageBox.StandardButton.Yes | QMessageBox.StandardButton.No,
+            QMessageBox.StandardButton.No,
+        )
         return answer == QMessageBox.StandardButton.Yes
 
     def closeEvent(self, event: QCloseEvent) -> None:

@@ -39,6 +39,7 @@ class ProjectModel(QObject):
         self.store = None  # db.Survey
         self.path: Path | None = None
         self.floor_id: int | None = None
+        self._session_plan = None
 
     # -- life cycle ----------------------------------------------------------------------
     @property
@@ -82,6 +83,7 @@ class ProjectModel(QObject):
         self.captures_changed.emit(None)
 
     def close(self) -> None:
+        self._session_plan = None
         if self.store is not None:
             self.store.close()
             self.store, self.path, self.floor_id = None, None, None
@@ -96,8 +98,10 @@ class ProjectModel(QObject):
 
         if self.store is None:
             return GridPlan()
-        return GridPlan(GridPoint(r.label, *map(float, r.planned), kind=r.kind)
-                        for r in self.store.grid_points(self.floor_id))
+        return GridPlan(
+            GridPoint(r.label, *map(float, r.planned), kind=r.kind)
+            for r in self.store.grid_points(self.floor_id)
+        )
 
     def floor(self) -> dict | None:
         if self.store is None:
@@ -113,9 +117,72 @@ class ProjectModel(QObject):
         self.require().add_grid_points(list(points), floor_id=self.floor_id)
         self.points_changed.emit()
 
+    def update_point(self, label: str, **changes) -> None:
+        """Change a stored point's label / planned coordinates / kind (validated by the plan first)."""
+        plan = self.grid_plan()
+        plan.update(label, **changes)  # raises UserInputError for a bad value or a duplicate label
+        update = getattr(self.require(), "update_grid_point", None)
+        if update is None:
+            raise UserInputError("this version of the project file cannot change stored grid points")
+        update(label, floor_id=self.floor_id, **changes)
+        self.points_changed.emit()
+
     def add_capture(self, new_capture) -> int:
         """Commit one capture (one transaction) and tell the tabs."""
         store = self.require()
         capture_id = store.add_capture(new_capture)
         self.captures_changed.emit(store.capture(capture_id))
         return capture_id
+
+    # -- floor plan ------------------------------------------------------------------------
+    def floor_plan(self):
+        """``(image BGR ndarray or None, FloorPlan or None)`` of the current floor."""
+        import cv2
+        import numpy as np
+
+        from surveyor.survey.plan import FloorPlan
+
+        floor = self.floor()
+        if floor is None:
+            return None, None
+        if self._session_plan is not None:
+            return self._session_plan
+        data = self.store.floor_plan(self.floor_id)
+        if data is None:
+            return None, None
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        if image is None or not floor.get("scale_px_per_m"):
+            return image, None
+        import math
+
+        plan = FloorPlan(
+            (image.shape[1], image.shape[0]),
+            float(floor["scale_px_per_m"]),
+            (float(floor["origin_px_x"]), float(floor["origin_px_y"])),
+            math.radians(float(floor["rotation_deg"])),
+        )
+        return image, plan
+
+    def set_floor_plan(self, image, plan) -> None:
+        """Use ``image`` (BGR) placed by ``plan`` (a :class:`~surveyor.survey.plan.FloorPlan`) here."""
+        import cv2
+
+        store = self.require()
+        ok, encoded = cv2.imencode(".png", image)
+        if not ok:
+            raise UserInputError("cannot encode the floor-plan image")
+        update = getattr(store, "set_floor_plan", None)
+        if update is None:
+            # The project-file API cannot change a floor's plan yet: keep it for this session.
+            log.warning("the floor plan is kept for this session only (the project file cannot store it yet)")
+            self._session_plan = (image, plan)
+        else:
+            update(
+                self.floor_id,
+                plan_image=encoded.tobytes(),
+                scale_px_per_m=plan.scale_px_per_m,
+                origin_px=plan.origin_px,
+                rotation_deg=plan.to_dict()["rotation_deg"],
+            )
+            self._session_plan = None
+        self.points_changed.emit()

@@ -107,8 +107,11 @@ def _coerce(key: str, hint: Any, value: Any) -> Any:
         return float(value)
     if hint is str and isinstance(value, str):
         return value
-    if (getattr(hint, "__origin__", None) is list and isinstance(value, list)
-            and all(isinstance(v, str) for v in value)):
+    if (
+        getattr(hint, "__origin__", None) is list
+        and isinstance(value, list)
+        and all(isinstance(v, str) for v in value)
+    ):
         return list(value)
     raise UserInputError(f"setting {key} has the wrong type: {value!r}")
 

@@ -32,8 +32,15 @@ class _Bridge(QObject):
 
 
 class _Task(QRunnable):
-    def __init__(self, generation: int, fn: Callable[..., Any], args: tuple, kwargs: dict,
-                 progress: Progress, bridge: _Bridge) -> None:
+    def __init__(
+        self,
+        generation: int,
+        fn: Callable[..., Any],
+        args: tuple,
+        kwargs: dict,
+        progress: Progress,
+        bridge: _Bridge,
+    ) -> None:
         super().__init__()
         self.setAutoDelete(True)
         self._generation = generation
@@ -45,8 +52,9 @@ class _Task(QRunnable):
         _execute(self._generation, self._fn, self._args, self._kwargs, self._progress, self._bridge)
 
 
-def _execute(generation: int, fn: Callable[..., Any], args: tuple, kwargs: dict,
-             progress: Progress, bridge: _Bridge) -> None:
+def _execute(
+    generation: int, fn: Callable[..., Any], args: tuple, kwargs: dict, progress: Progress, bridge: _Bridge
+) -> None:
     try:
         progress.check()
         result = fn(*args, progress=progress, **kwargs)

@@ -1,11 +1,477 @@
-"""The localization tab."""
+"""Localization: localize query images against the project's references, one or a whole batch.
+
+The tab's model is :class:`LocalizationModel` (parameters, queries, the last results); the
+localizer is built and run on the tab's worker by the pure jobs in :mod:`surveyor.ui.jobs`.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import csv
+import logging
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+from PySide6.QtCore import QSize, Qt
+from PySide6.QtGui import QIcon, QImage, QPixmap
+from PySide6.QtWidgets import (
+    QComboBox,
+    QDoubleSpinBox,
+    QFileDialog,
+    QFormLayout,
+    QGroupBox,
+    QHBoxLayout,
+    QLabel,
+    QListWidget,
+    QListWidgetItem,
+    QPushButton,
+    QSpinBox,
+    QSplitter,
+    QTableWidget,
+    QTableWidgetItem,
+    QTabWidget,
+    QVBoxLayout,
+    QWidget,
+)
+
+from surveyor.errors import UserInputError
+from surveyor.geometry.features import DETECTORS
+from surveyor.geometry.methods import DEFAULT_METHOD, METHODS
+from surveyor.geometry.pipeline import LocalizerParams
+from surveyor.geometry.relpose import ESTIMATORS
+from surveyor.survey.evaluation import collect, position_errors
+from surveyor.ui import jobs
 from surveyor.ui.context import AppContext
-from surveyor.ui.tabs.base import Tab
+from surveyor.ui.plan_view import PlanView
+from surveyor.ui.plots import METHOD_COLOURS, CdfPlot, SideView
+from surveyor.ui.tabs.base import ProgressRow, Tab
+
+log = logging.getLogger(__name__)
+
+ALL_METHODS = "all methods"
+THUMB = QSize(128, 96)
+
+
+def to_pixmap(image: np.ndarray, size: QSize | None = None) -> QPixmap:
+    """A BGR/gray uint8 image as a QPixmap (optionally scaled to fit ``size``)."""
+    if image.ndim == 2:
+        image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+    rgb = np.ascontiguousarray(image[:, :, ::-1])
+    h, w = rgb.shape[:2]
+    qimage = QImage(rgb.data, w, h, 3 * w, QImage.Format.Format_RGB888).copy()
+    pixmap = QPixmap.fromImage(qimage)
+    if size is not None:
+        pixmap = pixmap.scaled(
+            size, Qt.AspectRatioMode.KeepAspectRatio, Qt.TransformationMode.SmoothTransformation
+        )
+    return pixmap
+
+
+@dataclass
+class LocalizationModel:
+    """What the tab shows: the parameters, the queries and the results (pure state)."""
+
+    params: LocalizerParams = field(default_factory=LocalizerParams)
+    methods: tuple[str, ...] = (DEFAULT_METHOD,)
+    queries: list[jobs.Query] = field(default_factory=list)
+    results: list[dict] = field(default_factory=list)  # per query: {method: LocalizationResult}
+    localizer: object | None = None
+    localizer_key: tuple | None = None  # (params, reference count) the localizer was built for
+
+    def evaluation(self):
+        """An :class:`~surveyor.survey.evaluation.Evaluation` of the queries that have a truth."""
+        rows = [(q, r) for q, r in zip(self.queries, self.results, strict=False) if q.truth is not None]
+        if not rows:
+            return None
+        return collect(
+            [q.name for q, _ in rows], [q.truth for q, _ in rows], [r for _, r in rows], self.params.method
+        )
 
 
 class LocalizationTab(Tab):
+    """Query images → retrieved references, lines, estimate, timings; batch CDF and table."""
+
     def __init__(self, context: AppContext) -> None:
         super().__init__(context, "localizationTab")
+        self.model = LocalizationModel()
+        self._pending: str | None = None  # what runs after the localizer is built
+
+        # -- inputs
+        inputs = QGroupBox("Queries")
+        inputs_layout = QVBoxLayout(inputs)
+        buttons = QHBoxLayout()
+        for text, slot in (
+            ("Images…", self._open_images),
+            ("Folder…", self._open_folder),
+            ("CSV with truth…", self._open_csv),
+            ("Live camera", self.grab_live),
+        ):
+            button = QPushButton(text)
+            button.clicked.connect(slot)
+            buttons.addWidget(button)
+        inputs_layout.addLayout(buttons)
+        self.query_list = QListWidget(objectName="queryList")
+        self.query_list.currentRowChanged.connect(self.show_result)
+        inputs_layout.addWidget(self.query_list)
+
+        params = QGroupBox("Solver")
+        form = QFormLayout(params)
+        self.method = QComboBox(objectName="method")
+        self.method.addItems([*METHODS, ALL_METHODS])
+        self.method.setCurrentText(DEFAULT_METHOD)
+        self.k = QSpinBox(objectName="k", minimum=1, maximum=20, value=3)
+        self.threshold = QDoubleSpinBox(
+            objectName="threshold", decimals=2, minimum=0.01, maximum=10.0, value=0.3, suffix=" m"
+        )
+        self.features = QComboBox(objectName="features")
+        self.features.addItems(list(DETECTORS))
+        self.pose = QComboBox(objectName="pose")
+        self.pose.addItems(list(ESTIMATORS))
+        form.addRow("Method", self.method)
+        form.addRow("k (references)", self.k)
+        form.addRow("tds threshold", self.threshold)
+        form.addRow("Features (pose)", self.features)
+        form.addRow("Pose estimator", self.pose)
+        self.run_button = QPushButton("Localize all queries (Ctrl+L)", objectName="localizeButton")
+        self.run_button.setShortcut("Ctrl+L")
+        self.run_button.clicked.connect(self.localize)
+        form.addRow(self.run_button)
+        self.progress_row = ProgressRow(self.runner)
+        form.addRow(self.progress_row)
+
+        self.result_label = QLabel("no result yet", objectName="resultLabel")
+        self.result_label.setWordWrap(True)
+        self.result_label.setTextInteractionFlags(Qt.TextInteractionFlag.TextSelectableByMouse)
+        self.thumbs = QListWidget(objectName="retrievedList")
+        self.thumbs.setViewMode(QListWidget.ViewMode.IconMode)
+        self.thumbs.setIconSize(THUMB)
+        self.thumbs.setFlow(QListWidget.Flow.LeftToRight)
+        self.thumbs.setWrapping(False)
+        self.thumbs.setFixedHeight(THUMB.height() + 48)
+        left = QWidget()
+        left_layout = QVBoxLayout(left)
+        left_layout.addWidget(inputs, 1)
+        left_layout.addWidget(params)
+        left_layout.addWidget(QLabel("Result"))
+        left_layout.addWidget(self.result_label)
+
+        # -- views
+        self.view = PlanView(title="Estimate (★), references (■), rays to the estimate, truth (×)")
+        self.side = SideView()
+        self.cdf = CdfPlot("Batch: error CDF per method (solid 3D, dashed 2D)")
+        self.table = QTableWidget(objectName="methodTable")
+        self.table.setColumnCount(8)
+        self.table.setHorizontalHeaderLabels(
+            [
+                "method",
+                "n",
+                "fail",
+                "mean 3D (m)",
+                "median 3D (m)",
+                "90 % 3D (m)",
+                "median 2D (m)",
+                "ms/query",
+            ]
+        )
+        self.table.verticalHeader().setVisible(False)
+        batch = QWidget()
+        batch_layout = QVBoxLayout(batch)
+        batch_layout.addWidget(self.cdf, 2)
+        batch_layout.addWidget(self.table, 1)
+        export = QHBoxLayout()
+        for text, slot in (
+            ("Export CSV…", self._export_csv_dialog),
+            ("Export PNG…", self._export_png_dialog),
+        ):
+            button = QPushButton(text)
+            button.clicked.connect(slot)
+            export.addWidget(button)
+        export.addStretch(1)
+        batch_layout.addLayout(export)
+        self.views = QTabWidget(objectName="localizationViews")
+        single = QWidget()
+        single_layout = QVBoxLayout(single)
+        single_split = QSplitter(Qt.Orientation.Horizontal)
+        single_split.addWidget(self.view)
+        single_split.addWidget(self.side)
+        single_split.setSizes([600, 400])
+        single_layout.addWidget(single_split, 1)
+        single_layout.addWidget(QLabel("Retrieved references (inliers)"))
+        single_layout.addWidget(self.thumbs)
+        self.views.addTab(single, "Query")
+        self.views.addTab(batch, "Batch")
+
+        splitter = QSplitter(Qt.Orientation.Horizontal)
+        splitter.addWidget(left)
+        splitter.addWidget(self.views)
+        splitter.setSizes([380, 1000])
+        QVBoxLayout(self).addWidget(splitter)
+
+        self.runner.succeeded.connect(self._on_result)
+        self.runner.failed.connect(lambda error: self.error("Localization", error))
+        context.project.captures_changed.connect(self._invalidate)
+        context.project.changed.connect(self._project_changed)
+
+    # -- parameters ----------------------------------------------------------------------
+    def params(self) -> LocalizerParams:
+        method = self.method.currentText()
+        return replace(
+            self.model.params,
+            method=DEFAULT_METHOD if method == ALL_METHODS else method,
+            k=self.k.value(),
+            threshold_m=self.threshold.value(),
+            features=self.features.currentText(),
+            pose=self.pose.currentText(),
+        ).validated()
+
+    def methods(self) -> tuple[str, ...]:
+        method = self.method.currentText()
+        return tuple(METHODS) if method == ALL_METHODS else (method,)
+
+    def _invalidate(self, _capture=None) -> None:
+        self.model.localizer = None
+        self.model.localizer_key = None
+
+    def _project_changed(self) -> None:
+        self._invalidate()
+        self.set_queries([])
+
+    # -- queries ---------------------------------------------------------------------------
+    def set_queries(self, queries: list[jobs.Query]) -> None:
+        self.model.queries = list(queries)
+        self.model.results = []
+        self.query_list.clear()
+        for query in queries:
+            item = QListWidgetItem(QIcon(to_pixmap(query.image, THUMB)), query.name)
+            self.query_list.addItem(item)
+        self.query_list.setIconSize(QSize(64, 48))
+        self.result_label.setText(f"{len(queries)} queries loaded — press Localize")
+
+    def _load(self, loader, *args) -> None:
+        try:
+            self.set_queries(loader(*args))
+        except UserInputError as error:
+            self.error("Open queries", error)
+
+    def _open_images(self) -> None:
+        paths, _ = QFileDialog.getOpenFileNames(self, "Query images", "", "Images (*.png *.jpg *.jpeg *.bmp)")
+        if paths:
+            self._load(jobs.queries_from_files, [Path(p) for p in paths])
+
+    def _open_folder(self) -> None:
+        folder = QFileDialog.getExistingDirectory(self, "Folder of query images")
+        if folder:
+            self._load(jobs.queries_from_folder, Path(folder))
+
+    def _open_csv(self) -> None:
+        path, _ = QFileDialog.getOpenFileName(
+            self, "Queries with ground truth", "", "CSV (image,x,y,z) (*.csv)"
+        )
+        if path:
+            self._load(jobs.queries_from_csv, Path(path))
+
+    def grab_live(self) -> None:
+        """Use the current live camera frame (the Capture tab's preview) as a query."""
+        frame = getattr(self.context.devices, "last_frame", None)
+        if frame is None:
+            self.error("Live camera", "no live frame yet: the camera is not streaming")
+            return
+        prior = getattr(self.context.devices, "last_attitude", None)
+        self.set_queries(
+            [*self.model.queries, jobs.Query(f"live_{len(self.model.queries) + 1}.png", frame, None, prior)]
+        )
+
+    # -- running ---------------------------------------------------------------------------
+    def localize(self) -> None:
+        """Build the localizer if needed (in the background), then localize every query."""
+        try:
+            params = self.params()
+            if not self.model.queries:
+                raise UserInputError("open query images first (or a CSV with ground truth)")
+            path = self.context.project.require().path
+        except UserInputError as error:
+            self.error("Localization", error)
+            return
+        key = (params, len(self.context.project.captures("reference")))
+        if self.model.localizer is None or self.model.localizer_key != key:
+            self._pending = "localize"
+            self.model.localizer_key = key
+            self.runner.submit(jobs.build_localizer, Path(path), params, name="loading references")
+            return
+        self._run_queries()
+
+    def _run_queries(self) -> None:
+        self._pending = "results"
+        camera = self._query_camera()
+        self.runner.submit(
+            jobs.localize_queries,
+            self.model.localizer,
+            camera,
+            list(self.model.queries),
+            self.methods(),
+            name="localizing",
+        )
+
+    def _query_camera(self):
+        """Intrinsics of the query images: the project's first camera (the survey camera)."""
+        cameras = self.context.project.require().cameras()
+        if not cameras:
+            raise UserInputError("the project has no camera")
+        return cameras[0].camera
+
+    def _on_result(self, result) -> None:
+        if self._pending == "localize":
+            self.model.localizer = result
+            self._run_queries()
+            return
+        self.model.results = result
+        self.show_batch()
+        row = max(self.query_list.currentRow(), 0)
+        self.query_list.setCurrentRow(row)
+        self.show_result(row)
+
+    # -- showing ---------------------------------------------------------------------------
+    def current_result(self, row: int | None = None):
+        """The shown query's result for the chosen method (or the default method)."""
+        row = self.query_list.currentRow() if row is None else row
+        if not 0 <= row < len(self.model.results):
+            return None
+        per_method = self.model.results[row]
+        return per_method.get(self.params().method) or next(iter(per_method.values()))
+
+    def show_result(self, row: int) -> None:
+        result = self.current_result(row)
+        if result is None:
+            return
+        query = self.model.queries[row]
+        if result.ok:
+            p = result.position
+            text = (
+                f"<b>{result.query}</b>: x = {p[0]:.3f} m, y = {p[1]:.3f} m, z = {p[2]:.3f} m<br>"
+                f"method {result.method} (used {result.method_used}), residual {result.residual_m:.3f} m"
+            )
+            if query.truth is not None:
+                e3, e2 = position_errors(p, query.truth)
+                text += f"<br>error {e3[0]:.3f} m (3D), {e2[0]:.3f} m (2D)"
+        else:
+            text = f"<b>{result.query}</b>: not localized — {result.error}"
+        timings = " · ".join(f"{k} {v:.0f} ms" for k, v in result.timings_ms.items())
+        self.result_label.setText(f"{text}<br>timings: {timings}")
+        self._draw(result, query)
+
+    def _draw(self, result, query) -> None:
+        used = [r for r in result.retrieved if r.used] or result.retrieved
+        refs = np.array([r.position for r in used], dtype=np.float64).reshape(-1, 3)
+        estimate = None if result.position is None else np.asarray(result.position, dtype=np.float64)
+        # The solver's result lists the references it used; the rays are drawn from each of them to
+        # the estimate (the result does not carry the lines themselves).
+        directions = (estimate - refs) if estimate is not None else np.zeros_like(refs)
+        length = (
+            float(np.max(np.linalg.norm(directions, axis=1))) if len(refs) and estimate is not None else 1.0
+        )
+        self.view.set_lines(refs[:, :2], directions[:, :2], length_m=max(length, 0.1))
+        per_method = self.model.results[self.query_list.currentRow()] if self.model.results else {}
+        estimates = {m: r.position for m, r in per_method.items() if r.ok}
+        self.view.set_estimates(estimates, METHOD_COLOURS, None if query.truth is None else query.truth)
+        self.side.set_scene(refs, directions, estimate, query.truth, length_m=max(length, 0.1))
+        self._fit(refs, estimate, query.truth)
+        self.thumbs.clear()
+        store = self.context.project.store
+        for ref in result.retrieved:
+            icon = QIcon()
+            if store is not None and isinstance(ref.id, int):
+                with contextlib.suppress(KeyError):  # a reference deleted since: no thumbnail
+                    icon = QIcon(to_pixmap(store.image(ref.id), THUMB))
+            mark = "" if ref.used else " (not used)"
+            self.thumbs.addItem(QListWidgetItem(icon, f"{ref.name}\n{ref.inliers} inliers{mark}"))
+
+    def _fit(self, refs, estimate, truth) -> None:
+        pts = [refs[:, :2]] + [np.asarray(p)[:2].reshape(1, 2) for p in (estimate, truth) if p is not None]
+        xy = np.vstack(pts) if pts else np.zeros((0, 2))
+        if len(xy):
+            lo, hi = xy.min(axis=0) - 1.0, xy.max(axis=0) + 1.0
+            self.view.focus((lo[0], hi[0]), (lo[1], hi[1]))
+
+    def show_batch(self) -> None:
+        evaluation = self.model.evaluation()
+        if evaluation is None:
+            self.table.setRowCount(0)
+            self.cdf.set_errors({})
+            return
+        summaries = evaluation.summaries()
+        errors = {}
+        for method in evaluation.estimates:
+            e3, e2 = evaluation.errors(method)
+            errors[f"{method} 3D"] = e3
+            errors[f"{method} 2D"] = e2
+        self.cdf.set_errors(errors)
+        self.table.setRowCount(len(summaries))
+        for row, (method, s) in enumerate(summaries.items()):
+            values = [method, s.n, s.failures, s.mean_3d, s.median_3d, s.p90_3d, s.median_2d, s.mean_ms]
+            for col, value in enumerate(values):
+                text = (
+                    f"{value:.3f}"
+                    if isinstance(value, float) and col < 7
+                    else (f"{value:.0f}" if isinstance(value, float) else str(value))
+                )
+                if isinstance(value, float) and not math.isfinite(value):
+                    text = "–"
+                self.table.setItem(row, col, QTableWidgetItem(text))
+        self.table.resizeColumnsToContents()
+
+    # -- export ----------------------------------------------------------------------------
+    def export_csv(self, path: Path) -> None:
+        """Per query and method: estimate, truth and errors (metres), total time (ms)."""
+        with open(path, "w", newline="", encoding="utf-8") as handle:
+            writer = csv.writer(handle)
+            writer.writerow(
+                [
+                    "query",
+                    "method",
+                    "x",
+                    "y",
+                    "z",
+                    "truth_x",
+                    "truth_y",
+                    "truth_z",
+                    "error_3d_m",
+                    "error_2d_m",
+                    "total_ms",
+                    "error",
+                ]
+            )
+            for query, per_method in zip(self.model.queries, self.model.results, strict=False):
+                for method, r in per_method.items():
+                    p = r.position if r.ok else [math.nan] * 3
+                    t = query.truth if query.truth is not None else [math.nan] * 3
+                    e3, e2 = position_errors(p, t)
+                    writer.writerow(
+                        [
+                            query.name,
+                            method,
+                            *map(float, p),
+                            *map(float, t),
+                            e3[0],
+                            e2[0],
+                            r.timings_ms.get("total", math.nan),
+                            r.error or "",
+                        ]
+                    )
+        log.info("wrote %s", path)
+
+    def export_png(self, path: Path) -> None:
+        self.cdf.grab().save(str(path))
+        log.info("wrote %s", path)
+
+    def _export_csv_dialog(self) -> None:
+        path, _ = QFileDialog.getSaveFileName(self, "Export results", "localization.csv", "CSV (*.csv)")
+        if path:
+            self.export_csv(Path(path))
+
+    def _export_png_dialog(self) -> None:
+        path, _ = QFileDialog.getSaveFileName(self, "Export CDF plot", "localization_cdf.png", "PNG (*.png)")
+        if path:
+            self.export_png(Path(path))
