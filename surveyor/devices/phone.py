@@ -1,0 +1,303 @@
+"""Phone attitude sources: the sample buffer, validation, clock mapping and attitude estimation.
+
+Every source (network streams in :mod:`.phone_net`, logs in :mod:`.phone_file`, the virtual
+phone in :mod:`.virtual`) feeds :meth:`PhoneSourceBase._add_sample` with Android-axes samples
+(accelerometer = specific force with gravity, m/s²; magnetometer µT). Samples that are NaN or
+absurd (|acc| far from g, a zero or huge field) are counted in ``rejects`` and dropped.
+
+:func:`estimate_attitude` turns the samples around the shutter time into the camera's ``R_wc``:
+the component-wise median of each sensor in the window (robust to a bump), the AN4248 e-compass
+of :func:`surveyor.geometry.attitude.camera_attitude_from_phone`, and the spread of the
+per-sample attitudes around it; a spread above the tolerance sets ``hold_still``.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+import threading
+from collections import deque
+
+import numpy as np
+
+from surveyor.devices.base import (
+    AttitudeEstimate,
+    Clock,
+    DeviceBase,
+    SensorSample,
+    StaleReadingError,
+)
+from surveyor.errors import UserInputError
+from surveyor.geometry.attitude import (
+    MOUNTS,
+    STANDARD_GRAVITY,
+    camera_attitude_from_phone,
+    rotation_angle_between,
+    yaw_pitch_roll,
+)
+
+ACC_TOLERANCE_MPS2 = 3.0
+"""A sample whose |acc| differs from g by more than this is rejected (a bump, not gravity)."""
+FIELD_RANGE_UT = (5.0, 200.0)
+"""Plausible magnetic field magnitudes (the Earth's is 25–65 µT; indoors it varies)."""
+
+
+def check_sample(sensor: str, xyz: tuple[float, float, float]) -> str | None:
+    """The reason a sample is absurd, or None."""
+    if not all(math.isfinite(v) for v in xyz):
+        return "non-finite sample"
+    norm = math.sqrt(sum(v * v for v in xyz))
+    if sensor == "acc":
+        if abs(norm - STANDARD_GRAVITY) > ACC_TOLERANCE_MPS2:
+            return "|acc| far from g"
+    elif norm < FIELD_RANGE_UT[0]:
+        return "magnetic field near zero"
+    elif norm > FIELD_RANGE_UT[1]:
+        return "magnetic field too strong"
+    return None
+
+
+class ClockSync:
+    """Maps a phone's clock onto the host clock: ``host = phone + offset``.
+
+    The offset is the minimum of ``arrival − phone_time`` over the last ``window_s`` of
+    arrivals (the least-delayed sample bounds the offset best). A jump of more than ``reset_s``
+    (the phone restarted its experiment, or its clock was set) starts over.
+    """
+
+    def __init__(self, window_s: float = 10.0, reset_s: float = 5.0) -> None:
+        self.window_s = window_s
+        self.reset_s = reset_s
+        self._history: deque[tuple[float, float]] = deque()
+
+    def to_host(self, phone_t: float, arrival: float) -> float:
+        candidate = arrival - phone_t
+        if self._history and abs(candidate - self.offset) > self.reset_s:
+            self._history.clear()
+        while self._history and self._history[0][0] < arrival - self.window_s:
+            self._history.popleft()
+        self._history.append((arrival, candidate))
+        return phone_t + self.offset
+
+    @property
+    def offset(self) -> float:
+        return min(c for _, c in self._history) if self._history else 0.0
+
+    def reset(self) -> None:
+        self._history.clear()
+
+
+class _Series:
+    """Time-sorted samples of one sensor (times may arrive slightly out of order)."""
+
+    def __init__(self) -> None:
+        self.t: list[float] = []
+        self.xyz: list[tuple[float, float, float]] = []
+
+    def add(self, t: float, xyz: tuple[float, float, float]) -> None:
+        if not self.t or t >= self.t[-1]:
+            self.t.append(t)
+            self.xyz.append(xyz)
+        else:
+            i = bisect.bisect_right(self.t, t)
+            self.t.insert(i, t)
+            self.xyz.insert(i, xyz)
+
+    def drop_before(self, t: float) -> None:
+        i = bisect.bisect_left(self.t, t)
+        if i:
+            del self.t[:i]
+            del self.xyz[:i]
+
+    def window(self, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
+        i, j = bisect.bisect_left(self.t, t0), bisect.bisect_right(self.t, t1)
+        return np.asarray(self.t[i:j], np.float64), np.asarray(self.xyz[i:j], np.float64).reshape(-1, 3)
+
+
+def estimate_attitude(
+    t: float,
+    acc_t: np.ndarray,
+    acc: np.ndarray,
+    mag_t: np.ndarray,
+    mag: np.ndarray,
+    *,
+    mount: str | np.ndarray = "rear-portrait",
+    declination_rad: float = 0.0,
+    x_axis_bearing_rad: float = 0.0,
+    hold_still_rad: float = math.radians(2.0),
+    min_samples: int = 3,
+) -> AttitudeEstimate:
+    """The camera attitude from the phone samples of one window.
+
+    Parameters
+    ----------
+    t:
+        The instant the estimate is for (s).
+    acc_t, acc:
+        ``(n,)`` times and ``(n, 3)`` Android accelerometer samples (m/s²).
+    mag_t, mag:
+        ``(m,)`` times and ``(m, 3)`` calibrated magnetometer samples (µT).
+    mount, declination_rad, x_axis_bearing_rad:
+        See :func:`surveyor.geometry.attitude.camera_attitude_from_phone`.
+    hold_still_rad:
+        Spread above which ``hold_still`` is set.
+    min_samples:
+        Fewer samples of either sensor raise :class:`StaleReadingError`.
+    """
+    if len(acc) < min_samples or len(mag) < min_samples:
+        raise StaleReadingError(
+            f"too few phone samples around the shutter: {len(acc)} accelerometer, {len(mag)} magnetometer"
+        )
+    acc_median = np.median(acc, axis=0)
+    mag_median = np.median(mag, axis=0)
+    try:
+        R_wc = camera_attitude_from_phone(acc_median, mag_median, mount, declination_rad, x_axis_bearing_rad)
+    except ValueError as error:  # field parallel to gravity etc.
+        raise StaleReadingError(f"no attitude from these samples: {error}") from None
+    # Per-sample attitudes: each accelerometer sample with the magnetometer sample nearest in time.
+    nearest = np.clip(np.searchsorted(mag_t, acc_t), 0, len(mag_t) - 1)
+    earlier = np.clip(nearest - 1, 0, len(mag_t) - 1)
+    use_earlier = np.abs(mag_t[earlier] - acc_t) < np.abs(mag_t[nearest] - acc_t)
+    partner = np.where(use_earlier, earlier, nearest)
+    angles = []
+    for a, m in zip(acc, mag[partner], strict=True):
+        try:
+            R_i = camera_attitude_from_phone(a, m, mount, declination_rad, x_axis_bearing_rad)
+        except ValueError:
+            continue
+        angles.append(rotation_angle_between(R_wc, R_i))
+    spread = float(np.sqrt(np.mean(np.square(angles)))) if angles else math.inf
+    yaw, pitch, roll = yaw_pitch_roll(R_wc)
+    return AttitudeEstimate(
+        t=t,
+        R_wc=R_wc,
+        roll_rad=roll,
+        pitch_rad=pitch,
+        yaw_rad=yaw,
+        spread_rad=spread,
+        hold_still=spread > hold_still_rad,
+        n_acc=len(acc),
+        n_mag=len(mag),
+        g_norm_mps2=float(np.linalg.norm(acc_median)),
+        field_uT=float(np.linalg.norm(mag_median)),
+    )
+
+
+class PhoneSourceBase(DeviceBase):
+    """Buffer + validation + :meth:`attitude_at` shared by all phone sources.
+
+    Parameters
+    ----------
+    mount:
+        Camera → phone rotation ``R_pc`` (or a name in ``attitude.MOUNTS``).
+    declination_rad, x_axis_bearing_rad:
+        Per-site settings (magnetic declination; compass bearing of world +X).
+    hold_still_rad:
+        Spread tolerance for the ``hold_still`` flag.
+    buffer_s:
+        How much history is kept (s).
+    """
+
+    kind = "phone"
+
+    def __init__(
+        self,
+        url: str,
+        clock: Clock | None = None,
+        *,
+        mount: str | np.ndarray = "rear-portrait",
+        declination_rad: float = 0.0,
+        x_axis_bearing_rad: float = 0.0,
+        hold_still_rad: float = math.radians(2.0),
+        buffer_s: float = 120.0,
+    ) -> None:
+        super().__init__(url, clock)
+        self.mount = mount
+        self.declination_rad = declination_rad
+        self.x_axis_bearing_rad = x_axis_bearing_rad
+        self.hold_still_rad = hold_still_rad
+        self.buffer_s = buffer_s
+        self._lock = threading.Lock()
+        self._series = {"acc": _Series(), "mag": _Series()}
+        self.accepted = 0
+
+    def _add_sample(self, sensor: str, t: float, xyz: tuple[float, float, float]) -> bool:
+        """Validate and store one sample (host time ``t``); False when it was rejected."""
+        reason = check_sample(sensor, xyz)
+        if reason is not None:
+            self.rejects.reject(reason, f"{sensor} {xyz}")
+            return False
+        with self._lock:
+            series = self._series[sensor]
+            series.add(t, (float(xyz[0]), float(xyz[1]), float(xyz[2])))
+            if len(series.t) % 256 == 0:
+                series.drop_before(series.t[-1] - self.buffer_s)
+            self.accepted += 1
+        return True
+
+    def newest_t(self) -> float:
+        """Time of the newest sample of the sensor that lags most (−inf when one has none)."""
+        with self._lock:
+            return min((s.t[-1] if s.t else -math.inf) for s in self._series.values())
+
+    def samples(self, since: float) -> list[SensorSample]:
+        """All samples with ``t > since``, oldest first (both sensors interleaved)."""
+        out: list[SensorSample] = []
+        with self._lock:
+            for sensor, series in self._series.items():
+                i = bisect.bisect_right(series.t, since)
+                out.extend(
+                    SensorSample(t, sensor, xyz) for t, xyz in zip(series.t[i:], series.xyz[i:], strict=True)
+                )
+        out.sort(key=lambda sample: sample.t)
+        return out
+
+    def attitude_at(self, t: float, window_s: float = 0.6) -> AttitudeEstimate:
+        """The camera attitude from the samples in ``[t − window_s/2, t + window_s/2]``.
+
+        Raises :class:`StaleReadingError` when the window holds fewer than 3 samples of either
+        sensor (the phone stopped streaming, or the samples have not arrived yet).
+        """
+        half = window_s / 2.0
+        with self._lock:
+            acc_t, acc = self._series["acc"].window(t - half, t + half)
+            mag_t, mag = self._series["mag"].window(t - half, t + half)
+        return estimate_attitude(
+            t,
+            acc_t,
+            acc,
+            mag_t,
+            mag,
+            mount=self.mount,
+            declination_rad=self.declination_rad,
+            x_axis_bearing_rad=self.x_axis_bearing_rad,
+            hold_still_rad=self.hold_still_rad,
+        )
+
+
+PHONE_PARAMS = frozenset({"mount", "declination_deg", "x_axis_bearing_deg", "hold_still_deg"})
+"""URL parameters every phone source takes (angles in degrees, as at the user interface)."""
+
+
+def phone_options(url, context: dict) -> dict:
+    """Keyword arguments for :class:`PhoneSourceBase` from URL parameters and the context.
+
+    The context (the site's settings) wins over nothing, the URL wins over the context.
+    """
+    options = {
+        "mount": context.get("R_pc", context.get("mount", "rear-portrait")),
+        "declination_rad": context.get("declination_rad", 0.0),
+        "x_axis_bearing_rad": context.get("x_axis_bearing_rad", 0.0),
+    }
+    if "mount" in url.params:
+        if url.params["mount"] not in MOUNTS:
+            raise UserInputError(
+                f"{url.text}: unknown mount {url.params['mount']!r} (known: {', '.join(MOUNTS)})"
+            )
+        options["mount"] = url.params["mount"]
+    if "declination_deg" in url.params:
+        options["declination_rad"] = math.radians(url.get_float("declination_deg", 0.0))
+    if "x_axis_bearing_deg" in url.params:
+        options["x_axis_bearing_rad"] = math.radians(url.get_float("x_axis_bearing_deg", 0.0))
+    options["hold_still_rad"] = math.radians(url.get_float("hold_still_deg", 2.0))
+    return options
