@@ -167,6 +167,17 @@ class Survey:
         """The ``meta`` table: ``application``, ``schema_version``, ``program_version``, ``created_with``."""
         return dict(self.conn.execute("SELECT key, value FROM meta").fetchall())
 
+    def set_setting(self, key: str, value) -> None:
+        """Store a JSON-able survey-wide setting (e.g. ``"localizer"``: default solver parameters)."""
+        with self.transaction():
+            self.conn.execute("INSERT OR REPLACE INTO meta(key, value) VALUES (?, ?)",
+                              (f"setting:{key}", _json(value)))
+
+    def setting(self, key: str, default=None):
+        """A setting stored by :meth:`set_setting`, or ``default``."""
+        raw = self._scalar("SELECT value FROM meta WHERE key=?", (f"setting:{key}",))
+        return default if raw is None else json.loads(raw)
+
     def counts(self) -> dict[str, int]:
         """Rows per table (sites, floors, cameras, calibrations, grid_points, captures, …)."""
         tables = ("sites", "floors", "cameras", "calibrations", "calibration_images", "grid_points",

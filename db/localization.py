@@ -1,0 +1,163 @@
+"""Localization over a survey file: references with cached features, query cameras, runs.
+
+The glue between the project file and the solver (:mod:`surveyor.geometry.pipeline`) used by
+``surveyor localize``, ``evaluate`` and ``coverage`` (and available to the GUI): reference features
+are extracted once and cached in the file's ``features`` table, so a second run extracts none.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from db.models import Capture, ResultRow
+from db.repository import Survey
+from surveyor.errors import UserInputError
+from surveyor.geometry.camera import CameraModel
+from surveyor.geometry.features import Features, extract_features
+from surveyor.geometry.pipeline import LocalizationResult, LocalizerParams, ReferenceView
+from surveyor.progress import Progress, report
+from surveyor.survey.localizability import SurveyReference
+
+#: Fields of :class:`LocalizerParams` a survey's ``"localizer"`` setting may override.
+SETTABLE = ("k", "method", "threshold_m", "features", "retrieval_features", "pose", "seed", "max_features")
+
+
+def survey_params(survey: Survey, **overrides) -> LocalizerParams:
+    """Localizer parameters: the defaults, then the survey's ``"localizer"`` setting, then ``overrides``.
+
+    ``overrides`` with value ``None`` are ignored (an option the user did not give).
+    """
+    stored = survey.setting("localizer", {}) or {}
+    unknown = set(stored) - set(SETTABLE)
+    if unknown:
+        raise UserInputError(f"{survey.path}: unknown localizer setting(s) {', '.join(sorted(unknown))}")
+    values = {**stored, **{k: v for k, v in overrides.items() if v is not None}}
+    return dataclasses.replace(LocalizerParams(), **values).validated()
+
+
+@dataclass
+class FeatureStats:
+    """How many reference feature sets came from the cache and how many were extracted."""
+
+    cached: int = 0
+    extracted: int = 0
+
+
+def load_references(survey: Survey, detectors: Sequence[str], *, max_features: int = 2000,
+                    progress: Progress | None = None, captures: Sequence[Capture] | None = None,
+                    ) -> tuple[list[ReferenceView], FeatureStats]:
+    """Reference views of the survey with features for ``detectors``, cached in the file.
+
+    Features missing from the cache (or unreadable) are extracted from the stored image and
+    written back, one short transaction per capture (a concurrent GUI keeps writing meanwhile).
+
+    Returns
+    -------
+    (views, stats)
+        One :class:`ReferenceView` per reference capture (``id`` = capture id), and the counts.
+    """
+    captures = list(captures if captures is not None else survey.captures("reference"))
+    if not captures:
+        raise UserInputError(f"{survey.path}: no reference captures to localize against")
+    detectors = tuple(dict.fromkeys(detectors))
+    cache = {d: survey.features_for(d) for d in detectors}
+    cameras: dict[int, CameraModel] = {}
+    stats = FeatureStats()
+    views = []
+    for i, capture in enumerate(captures):
+        report(progress, i / len(captures), f"features of {capture.name}")
+        features: dict[str, Features] = {}
+        image = None
+        for detector in detectors:
+            blob = cache[detector].get(capture.id)
+            feats = None
+            if blob is not None:
+                try:
+                    feats = Features.from_bytes(blob)
+                    stats.cached += 1
+                except UserInputError:
+                    feats = None  # a stale/foreign cache entry: extract again
+            if feats is None:
+                if image is None:
+                    image = survey.image(capture.id)
+                    if image is None:
+                        raise UserInputError(f"{survey.path}: stored image of {capture.name} does not decode")
+                feats = extract_features(image, detector, max_features)
+                survey.put_features(capture.id, detector, feats.to_bytes(), len(feats))
+                stats.extracted += 1
+            features[detector] = feats
+        if capture.camera_id not in cameras:
+            cameras[capture.camera_id] = survey.camera(capture.camera_id)
+        views.append(ReferenceView(capture.id, capture.name, cameras[capture.camera_id], capture.rotation_wc,
+                                   capture.position, features))
+    report(progress, 1.0, f"{len(views)} references ready ({stats.extracted} feature sets extracted)")
+    return views, stats
+
+
+def read_image(path: Path, name: str | None = None) -> np.ndarray:
+    """Decode a query image file (BGR); :class:`UserInputError` if missing or undecodable."""
+    name = name or str(path)
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except FileNotFoundError:
+        raise UserInputError(f"{name}: no such image file") from None
+    except OSError as error:
+        raise UserInputError(f"{name}: cannot read ({error.strerror})") from None
+    image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+    if image is None:
+        raise UserInputError(f"{name}: not a readable image (it does not decode)")
+    return image
+
+
+def query_camera(survey: Survey, width: int, height: int,
+                 intrinsics: CameraModel | None = None) -> CameraModel:
+    """Intrinsics for a ``width × height`` query: the given ones (rescaled if the lens is the same
+    at another resolution), else the survey camera of that size, else a same-aspect survey camera
+    rescaled.
+
+    Raises
+    ------
+    UserInputError
+        No camera of the survey fits and no intrinsics were given.
+    """
+    candidates = [intrinsics] if intrinsics is not None else [c.camera for c in survey.cameras()]
+    for camera in candidates:
+        if camera.size == (width, height):
+            return camera
+    for camera in candidates:
+        if math.isclose(camera.width / camera.height, width / height, rel_tol=1e-3):
+            return camera.scaled(width, height)
+    raise UserInputError(f"no intrinsics for a {width}×{height} query image; give --intrinsics FILE")
+
+
+def to_result_rows(name: str, results: Mapping[str, LocalizationResult], truth=None,
+                   capture_id: int | None = None) -> list[ResultRow]:
+    """Per-method :class:`ResultRow` records of one query for :meth:`Survey.add_run`."""
+    return [ResultRow(query=name, method=m, estimate=r.position, truth=truth, capture_id=capture_id,
+                      error=r.error, timings_ms=r.timings_ms,
+                      data={"method_used": r.method_used, "residual_m": r.to_json()["residual_m"],
+                            "retrieved": [x.to_json() for x in r.retrieved]})
+            for m, r in results.items()]
+
+
+def survey_references(survey: Survey, views: Sequence[ReferenceView],
+                      captures: Sequence[Capture]) -> list[SurveyReference]:
+    """The leave-one-out inputs: views plus lazily decoded images and their grid point/heading."""
+    by_id = {c.id: c for c in captures}
+
+    def loader(capture_id: int):
+        return lambda: survey.image(capture_id)
+
+    return [SurveyReference(v, loader(v.id), by_id[v.id].point_label, by_id[v.id].heading) for v in views]
+
+
+def params_json(params: LocalizerParams) -> dict:
+    """The run parameters as stored with a run (the settable fields)."""
+    return {k: getattr(params, k) for k in SETTABLE}
