@@ -94,9 +94,14 @@ class Renderer:
 
     def project(self, rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
         """True inner-corner positions ``(N, 2)`` px for the pose."""
-        projected, _ = cv2.projectPoints(self.board.object_points().astype(np.float64), rvec, tvec,
-                                         self.camera.K, self.camera.dist_array)
-        return projected.reshape(-1, 2)
+        return project_corners(self.camera, self.board, rvec, tvec)
+
+
+def project_corners(camera: CameraModel, board: Board, rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
+    """Inner corners of ``board`` at pose ``rvec``/``tvec`` (mm) in ``camera``, ``(N, 2)`` px."""
+    projected, _ = cv2.projectPoints(board.object_points().astype(np.float64), rvec, tvec,
+                                     camera.K, camera.dist_array)
+    return projected.reshape(-1, 2)
 
 
 #: The paper's pattern (§2.2): board at the four corners and the centre of the image ...
@@ -140,9 +145,7 @@ def paper_poses(camera: CameraModel, board: Board, *, tilt_deg: float = 30.0, fi
                 v = camera.height * (0.5 + shrink * (fv - 0.5 + rng.uniform(-0.02, 0.02)))
                 ray = np.array([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, 1.0])
                 tvec = ray * distance - rotation @ centre_b
-                corners, _ = cv2.projectPoints(board.object_points().astype(np.float64), rvec, tvec,
-                                               camera.K, camera.dist_array)
-                corners = corners.reshape(-1, 2)
+                corners = project_corners(camera, board, rvec, tvec)
                 margin = board.square_mm * camera.fx / distance  # one square of margin
                 inside = ((corners >= margin) & (corners <= np.array(camera.size) - margin)).all()
                 if inside:

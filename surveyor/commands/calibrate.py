@@ -33,7 +33,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--json", type=Path, metavar="OUT", help="write the result as JSON (cli-json format)")
     parser.add_argument("--yaml", type=Path, metavar="OUT", help="write OpenCV FileStorage YAML")
     parser.add_argument("--ros-yaml", type=Path, metavar="OUT", help="write a ROS camera_info YAML")
-    parser.add_argument("--db", type=Path, metavar="FILE", help="save into this project file (*.survey)")
+    parser.add_argument("--db", type=Path, metavar="FILE",
+                        help="save into this project file (*.survey; created if missing)")
     parser.add_argument("--camera-name", default="camera", help="camera name in the project file")
     parser.add_argument("--model", choices=MODELS, default="auto", help="distortion model (default: auto)")
     parser.add_argument("--no-reject", action="store_true", help="keep outlier views")
@@ -100,10 +101,10 @@ def handler(args: argparse.Namespace) -> int:
         io.write_ros_yaml(result, args.ros_yaml, camera_name=args.camera_name)
     if args.db:
         from calib_wizard.store import save_calibration
-        from db import open_survey
+        from db import create_survey, open_survey
 
         images = [(f.name, f.read_bytes()) for f in files]
-        with open_survey(args.db) as survey:
+        with (open_survey(args.db) if args.db.exists() else create_survey(args.db)) as survey:
             calibration_id = save_calibration(survey, result, images, camera_name=args.camera_name)
         print(f"saved as calibration {calibration_id} in {args.db}")
     return 0
