@@ -93,6 +93,7 @@ class QualitySettings:
     orb_max_features: int = 1500
     features_warn: int = 300
     features_fail: int = 80
+    hold_window_s: float = 1.0
     steadiness_warn_deg: float = 1.0
     steadiness_fail_deg: float = 3.0
     heading_warn_deg: float = 5.0
