@@ -259,8 +259,8 @@ class AttitudeEstimate:
         3×3 rotation camera → world (``x_w = R_wc @ x_c + C_w``), true north with the site's
         declination applied.
     roll_rad, pitch_rad, yaw_rad:
-        AN4248 angles of the camera-pointing frame: rotation about the optical axis, elevation of
-        the optical axis, and its heading clockwise from north.
+        :func:`surveyor.geometry.attitude.yaw_pitch_roll` of ``R_wc``: azimuth of the optical
+        axis counter-clockwise from +X_w, its elevation (positive up), rotation about it.
     spread_rad:
         RMS angle between the per-sample attitudes and ``R_wc``: how much the phone moved.
     hold_still:
@@ -353,6 +353,10 @@ class PhoneAttitudeSource(Device, Protocol):
 
     def samples(self, since: float) -> list[SensorSample]:
         """All buffered samples with ``t > since`` (host clock), oldest first."""
+        ...
+
+    def newest_t(self) -> float:
+        """Time of the newest sample of the sensor that lags most (wait for it to pass ``t + window_s/2``)."""
         ...
 
     def attitude_at(self, t: float, window_s: float = 0.6) -> AttitudeEstimate:

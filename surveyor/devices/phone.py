@@ -142,12 +142,18 @@ def estimate_attitude(
     hold_still_rad:
         Spread above which ``hold_still`` is set.
     min_samples:
-        Fewer samples of either sensor raise :class:`StaleReadingError`.
+        Fewer samples of either sensor raise :class:`StaleReadingError`, and so do samples that
+        lie all before or all after ``t``.
     """
     if len(acc) < min_samples or len(mag) < min_samples:
         raise StaleReadingError(
             f"too few phone samples around the shutter: {len(acc)} accelerometer, {len(mag)} magnetometer"
         )
+    for name, times in (("accelerometer", acc_t), ("magnetometer", mag_t)):
+        # Samples only before (or only after) the shutter mean the stream stopped (or started)
+        # inside the window: they do not describe the moment of the capture.
+        if times.min() > t or times.max() < t:
+            raise StaleReadingError(f"the {name} samples do not bracket the shutter time (stream gap)")
     acc_median = np.median(acc, axis=0)
     mag_median = np.median(mag, axis=0)
     try:
