@@ -383,28 +383,31 @@ class Localizer:
             )
         return self._structures[key]
 
+    def pnp_for_pair(
+        self, query_feats: Features, camera: CameraModel, pa: PairEvidence, pb: PairEvidence
+    ) -> PnPPose | None:
+        """6-DoF query pose by PnP against the metric structure of references ``pa``, ``pb``.
+
+        The anchor is the reference with more query inliers (its matches are the more
+        trustworthy 2D–2D links to the triangulated points).
+        """
+        if pb.pose.inliers > pa.pose.inliers:
+            pa, pb = pb, pa
+        if len(pa.pose.matches) == 0 or pa.ref_id == pb.ref_id:
+            return None
+        s = self.structure(pa.ref_id, pb.ref_id)
+        if s is None:
+            return None
+        return pnp_pose(query_feats, camera, pa.pose.matches, s, pa.C_w, pa.R_wc, seed=self.params.seed)
+
     def pnp_estimates(
         self, query_feats: Features, camera: CameraModel, pairs: Sequence[PairEvidence]
     ) -> list[PnPPose]:
-        """6-DoF query poses by PnP against the structure of each pair of retrieved references.
-
-        The anchor of each reference pair is the one with more query inliers (its matches are
-        the more trustworthy 2D–2D links to the 3D points).
-        """
+        """:meth:`pnp_for_pair` over every pair of retrieved references (successes only)."""
         out = []
         for i in range(len(pairs)):
             for j in range(i + 1, len(pairs)):
-                pa, pb = pairs[i], pairs[j]
-                if pb.pose.inliers > pa.pose.inliers:
-                    pa, pb = pb, pa
-                if len(pa.pose.matches) == 0 or pa.ref_id == pb.ref_id:
-                    continue
-                s = self.structure(pa.ref_id, pb.ref_id)
-                if s is None:
-                    continue
-                est = pnp_pose(
-                    query_feats, camera, pa.pose.matches, s, pa.C_w, pa.R_wc, seed=self.params.seed
-                )
+                est = self.pnp_for_pair(query_feats, camera, pairs[i], pairs[j])
                 if est is not None:
                     out.append(est)
         return out

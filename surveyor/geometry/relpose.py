@@ -144,7 +144,8 @@ def estimate_relative_pose(
     min_inliers: int = 12,
     min_parallax_deg: float = 0.5,
     max_homography_ratio: float = 0.85,
-    max_direction_sigma_deg: float = 0.3,
+    max_direction_sigma_deg: float = 0.25,
+    planar_share: float = 0.45,
 ) -> RelativePose:
     """Estimate the relative pose of a query image with respect to a reference image.
 
@@ -174,11 +175,13 @@ def estimate_relative_pose(
     max_homography_ratio:
         If one homography explains more than this share of the inliers, the pair is near-planar
         (or a rotation) and the essential matrix is unreliable: flagged degenerate.
-    max_direction_sigma_deg:
+    max_direction_sigma_deg, planar_share:
         Flag the pair degenerate when the first-order standard deviation of the translation
         direction (from the inliers' Sampson residuals, see :func:`pose_uncertainty`) exceeds
-        this. Board-dominated (near-planar) pairs have a well-fitting but ill-conditioned
-        essential matrix: many inliers, yet the direction is barely constrained.
+        ``max_direction_sigma_deg`` while more than ``planar_share`` of the inliers lie on one
+        plane (or exceeds five times it regardless). Board-dominated (near-planar) pairs have a
+        well-fitting but ill-conditioned essential matrix: many inliers, a barely constrained
+        direction.
 
     Returns
     -------
@@ -235,9 +238,26 @@ def estimate_relative_pose(
     n_good, R, t, inlier_mask = best
     extra = {"estimator_used": used, "solvepoly_retries": retries}
     if n_good < min_inliers:
-        result = _failure(f"too few inliers ({n_good} < {min_inliers})", matches, estimator, **extra)
+        # Distinguish a rotation-only / flat pair (one homography explains the matches) from
+        # plain bad matches: both fail, but the reason tells the operator what to do.
+        cv2.setRNGSeed(seed)
+        H, h_mask = cv2.findHomography(p_ref, p_q, cv2.RANSAC, threshold)
+        h_share = float(h_mask.sum()) / len(matches) if H is not None else 0.0
+        if h_share > 0.8:
+            reason = (
+                f"pure rotation or flat scene: one homography explains {100 * h_share:.0f} % of the matches"
+            )
+        else:
+            reason = f"too few inliers ({n_good} < {min_inliers})"
+        result = _failure(reason, matches, estimator, **extra)
         result.inliers = int(n_good)
+        result.degenerate = h_share > 0.8
+        result.homography_ratio = h_share
         return result
+
+    # OpenCV keeps the best minimal-sample model; a few Gauss-Newton steps on the inliers'
+    # Sampson errors recover the accuracy the inliers hold.
+    R, t = refine_pose(R, t, p_ref[inlier_mask], p_q[inlier_mask])
 
     # Parallax: angle between the query ray and the rotated reference ray of each inlier.
     b_ref = np.c_[p_ref[inlier_mask], np.ones(n_good)]
@@ -254,9 +274,13 @@ def estimate_relative_pose(
     sigma_t, sigma_r = pose_uncertainty(R, t, p_ref[inlier_mask], p_q[inlier_mask], 0.25 / focal)
 
     reasons = []
-    if not sigma_t <= max_direction_sigma_deg:
+    # Near-planar: a dominant plane holds many inliers AND the direction is weakly constrained
+    # (board-dominated stereo pairs: σ ≈ 0.29–0.6° with 47–68 % on one plane, good ones ≤ 0.18°).
+    # Either alone is common in good pairs (a textured wall; a long baseline far away).
+    if not sigma_t <= max_direction_sigma_deg * (1.0 if h_ratio > planar_share else 5.0):
         reasons.append(
-            f"ill-conditioned direction (σ {sigma_t:.2f}° > {max_direction_sigma_deg}°, near-planar scene?)"
+            f"ill-conditioned direction (σ {sigma_t:.2f}°, {100 * h_ratio:.0f} % on one plane): "
+            "near-planar scene"
         )
     if parallax < min_parallax_deg:
         reasons.append(f"pure rotation / tiny parallax (median {parallax:.2f}° < {min_parallax_deg}°)")
@@ -301,6 +325,61 @@ def _sampson(E: np.ndarray, x_ref: np.ndarray, x_q: np.ndarray) -> np.ndarray:
     return np.sum(x_q * ex, axis=1) / np.maximum(den, 1e-15)
 
 
+def _pose_frame(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unit ``t`` and two unit vectors orthogonal to it (the tangent plane of the direction)."""
+    t = t / np.linalg.norm(t)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(t[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    b1 = np.cross(t, helper)
+    b1 /= np.linalg.norm(b1)
+    return t, b1, np.cross(t, b1)
+
+
+def _perturbed(R: np.ndarray, t: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pose moved by ``p`` = (rotation vector (3), tangent step of the direction (2))."""
+    t, b1, b2 = _pose_frame(t)
+    dR, _ = cv2.Rodrigues(p[:3])
+    t2 = t + p[3] * b1 + p[4] * b2
+    return dR @ R, t2 / np.linalg.norm(t2)
+
+
+def _sampson_jacobian(R, t, x_ref, x_q, step: float = 1e-6):
+    r0 = _sampson(_skew(t) @ R, x_ref, x_q)
+    J = np.empty((len(r0), 5))
+    for i in range(5):
+        d = np.zeros(5)
+        d[i] = step
+        R2, t2 = _perturbed(R, t, d)
+        J[:, i] = (_sampson(_skew(t2) @ R2, x_ref, x_q) - r0) / step
+    return r0, J
+
+
+def refine_pose(
+    R: np.ndarray, t: np.ndarray, p_ref: np.ndarray, p_q: np.ndarray, iterations: int = 5
+) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Newton refinement of a relative pose on inlier Sampson errors (normalised points).
+
+    Steps that do not lower the squared error are rejected, so the result is never worse.
+    """
+    x_ref = np.c_[p_ref, np.ones(len(p_ref))]
+    x_q = np.c_[p_q, np.ones(len(p_q))]
+    t = t / np.linalg.norm(t)
+    if len(p_ref) < 6:
+        return R, t
+    for _ in range(iterations):
+        r0, J = _sampson_jacobian(R, t, x_ref, x_q)
+        try:
+            step = np.linalg.lstsq(J, -r0, rcond=None)[0]
+        except np.linalg.LinAlgError:
+            break
+        R2, t2 = _perturbed(R, t, step)
+        if np.sum(_sampson(_skew(t2) @ R2, x_ref, x_q) ** 2) >= np.sum(r0**2):
+            break
+        R, t = R2, t2
+        if np.linalg.norm(step) < 1e-9:
+            break
+    return R, t
+
+
 def pose_uncertainty(
     R: np.ndarray, t: np.ndarray, p_ref: np.ndarray, p_q: np.ndarray, sigma_floor: float
 ) -> tuple[float, float]:
@@ -314,25 +393,8 @@ def pose_uncertainty(
     """
     x_ref = np.c_[p_ref, np.ones(len(p_ref))]
     x_q = np.c_[p_q, np.ones(len(p_q))]
-    t = t / np.linalg.norm(t)
-    helper = np.array([1.0, 0.0, 0.0]) if abs(t[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    b1 = np.cross(t, helper)
-    b1 /= np.linalg.norm(b1)
-    b2 = np.cross(t, b1)
-
-    def residuals(p: np.ndarray) -> np.ndarray:
-        dR, _ = cv2.Rodrigues(p[:3])
-        t2 = t + p[3] * b1 + p[4] * b2
-        return _sampson(_skew(t2 / np.linalg.norm(t2)) @ (dR @ R), x_ref, x_q)
-
-    r0 = residuals(np.zeros(5))
+    r0, J = _sampson_jacobian(R, t / np.linalg.norm(t), x_ref, x_q)
     sigma = max(float(np.sqrt(np.mean(r0**2))), sigma_floor)
-    step = 1e-6
-    J = np.empty((len(r0), 5))
-    for i in range(5):
-        d = np.zeros(5)
-        d[i] = step
-        J[:, i] = (residuals(d) - r0) / step
     try:
         cov = np.linalg.inv(J.T @ J) * sigma**2
     except np.linalg.LinAlgError:

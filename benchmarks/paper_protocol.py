@@ -1,0 +1,250 @@
+"""The paper's §4 protocol on the virtual hall (``python -m benchmarks.paper_protocol``).
+
+Test points Pos_e, h, k, n, q, t of the 24-point dense block; for each test point and each of the
+8 headings one query (benchmark-world jitter and noise, DESIGN.md); the "retrieved" triples are
+all C(ξ, 3) triples of the ξ surrounding points at the query's heading (Table 2: ξ = 4, 8, 10, 14
+for Pos_k; ξ = 8 for all six points: 6 × 56 × 8 = 2688 trials). Every method × every pose
+estimator is evaluated (Table 4 rows). Pair poses, reference-pair structures and PnP results are
+cached, so the combinatorics cost only solves.
+
+Writes ``benchmarks/results/paper_protocol[_quick].md`` and ``.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from surveyor.geometry.methods import METHODS, solve_all
+from surveyor.geometry.pipeline import Localizer, LocalizerParams
+from surveyor.sim.building import TEST_POINTS, VirtualBuilding
+from surveyor.survey.demo import (
+    BENCHMARK_NOISE,
+    label_errors,
+    query_captures,
+    reference_views,
+    survey_captures,
+    virtual_world,
+)
+from surveyor.survey.evaluation import format_table, position_errors, summarize
+from surveyor.survey.plan import HEADINGS, heading_yaw
+
+RESULTS = Path(__file__).resolve().parent / "results"
+ESTIMATORS = ("ransac", "lmeds", "magsac")
+#: The paper's Table 4 mean 3D errors (m) by (method, estimator); top-1 is ORB retrieval.
+PAPER_TABLE4 = {
+    ("top1", None): 1.887,
+    ("ndis", "lmeds"): 1.431,
+    ("ndis", "ransac"): 1.335,
+    ("dis", "lmeds"): 1.062,
+    ("dis", "ransac"): 0.878,
+    ("rlm", "lmeds"): 0.540,
+    ("rlm", "ransac"): 0.488,
+    ("tds", "lmeds"): 0.319,
+    ("tds", "ransac"): 0.315,
+}
+#: The paper's Table 2 (Pos_k): ξ → (90 % 2D, 90 % 3D) errors of 3D RLM-TDS.
+PAPER_TABLE2 = {4: (0.27, 0.32), 8: (0.54, 0.54), 10: (0.62, 0.63), 14: (0.79, 0.79)}
+XI_RADIUS = {4: 0.61, 8: 0.86, 10: 1.21, 14: 1.35}
+
+
+def neighbours(points, label: str, xi: int) -> list[int]:
+    """Indices of the ξ block points surrounding ``label`` (by distance, as in Fig. 19)."""
+    centre = next(p for p in points if p.label == label).position
+    d = [np.linalg.norm(p.position[:2] - centre[:2]) for p in points]
+    idx = [i for i, di in enumerate(d) if 1e-6 < di <= XI_RADIUS[xi]]
+    if len(idx) != xi:
+        raise RuntimeError(f"{label}: {len(idx)} points within {XI_RADIUS[xi]} m, expected {xi}")
+    return idx
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="Pos_k only, 4 headings, ξ = 8, RANSAC")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--features",
+        default="orb",
+        choices=("orb", "sift"),
+        help="pose features (default ORB, as the paper's Table 4)",
+    )
+    ap.add_argument("--estimators", default=",".join(ESTIMATORS))
+    args = ap.parse_args(argv)
+    t_start = time.perf_counter()
+    estimators = ("ransac",) if args.quick else tuple(args.estimators.split(","))
+    test_points = ("k",) if args.quick else TEST_POINTS
+    headings = (1, 3, 5, 7) if args.quick else HEADINGS
+    xis = (8,) if args.quick else (4, 8, 10, 14)
+    noise = BENCHMARK_NOISE
+    print(f"benchmark world noise: {noise.describe()}")
+
+    world = virtual_world(args.seed)
+    rng = np.random.default_rng(args.seed)
+    points = VirtualBuilding.dense_block()
+    label_index = {p.label: i for i, p in enumerate(points)}
+    need = set()
+    for tp in test_points:
+        need |= set(neighbours(points, tp, 8 if tp != "k" else max(xis)))
+    ref_points = [points[i] for i in sorted(need)]
+    print(f"rendering {len(ref_points) * len(headings)} reference captures ...", flush=True)
+    refs = survey_captures(world, ref_points, headings, rng)
+    print(f"labels vs truth: {label_errors(refs)}", flush=True)
+    views = reference_views(refs, tuple(dict.fromkeys(("orb", args.features))))
+    ref_of = {(c.point, c.heading): i for i, c in enumerate(refs)}
+
+    q_pos, q_yaw, q_lab, q_head = [], [], [], []
+    for tp in test_points:
+        for h in headings:
+            q_pos.append(points[label_index[tp]].position)
+            q_yaw.append(heading_yaw(h))
+            q_lab.append(f"{tp}_h{h}")
+            q_head.append(h)
+    queries = query_captures(world, q_pos, q_yaw, rng, labels=q_lab, headings=q_head)
+    t_data = time.perf_counter() - t_start
+    print(f"{len(refs)} references, {len(queries)} queries in {t_data:.0f} s", flush=True)
+
+    localizers = {
+        e: Localizer(views, LocalizerParams(features=args.features, pose=e, seed=args.seed))
+        for e in estimators
+    }
+    qfeats = []
+    for q in queries:
+        feats = localizers[estimators[0]].query_features(q.image)
+        qfeats.append(feats[args.features])
+
+    # trials[(xi, estimator)] = list of (query index, {method: position})
+    trials: dict[tuple[int, str], list] = {}
+    pose_cache: dict = {}
+    pnp_cache: dict = {}
+    solve_ms: dict[str, list] = {m: [] for m in METHODS}
+    pose_ms = []
+    retries = failures_pose = n_poses = 0
+    for est in estimators:
+        loc = localizers[est]
+        for qi, q in enumerate(queries):
+            tp, h = q.point.split("_h")[0], q.heading
+            for xi in xis:
+                if tp != "k" and xi != 8:
+                    continue
+                nb = [ref_of[(points[i].label, h)] for i in neighbours(points, tp, xi)]
+                for ri in nb:
+                    if (est, qi, ri) not in pose_cache:
+                        t0 = time.perf_counter()
+                        pose_cache[(est, qi, ri)] = loc.pair_pose(qfeats[qi], q.camera, ri)
+                        pose_ms.append(1000 * (time.perf_counter() - t0))
+                        n_poses += 1
+                        retries += pose_cache[(est, qi, ri)].solvepoly_retries
+                        failures_pose += not pose_cache[(est, qi, ri)].usable
+                out = trials.setdefault((xi, est), [])
+                for triple in itertools.combinations(nb, 3):
+                    # Retrieval order as match counting would rank them (most matches first).
+                    order = sorted(triple, key=lambda r: -pose_cache[(est, qi, r)].n_matches)
+                    pairs = loc.evidence(
+                        order,
+                        [pose_cache[(est, qi, r)] for r in order],
+                        [pose_cache[(est, qi, r)].n_matches for r in order],
+                    )
+                    pnp = []
+                    for a, b in itertools.combinations(range(3), 2):
+                        key = (est, qi, min(order[a], order[b]), max(order[a], order[b]))
+                        if key not in pnp_cache:
+                            pnp_cache[key] = loc.pnp_for_pair(qfeats[qi], q.camera, pairs[a], pairs[b])
+                        if pnp_cache[key] is not None:
+                            pnp.append(pnp_cache[key])
+                    res = solve_all(pairs, q.R_wc, loc.params.solver_params(), pnp)
+                    for m, r in res.items():
+                        solve_ms[m].append(r.solve_ms)
+                    out.append((qi, {m: (r.position, r.method_used) for m, r in res.items()}))
+        print(f"{est}: done ({time.perf_counter() - t_start:.0f} s)", flush=True)
+
+    truths = np.array([q.true_position for q in queries])
+    report = {
+        "noise": noise.describe(),
+        "features": args.features,
+        "seed": args.seed,
+        "quick": args.quick,
+        "labels": label_errors(refs),
+        "pair_poses": n_poses,
+        "pose_failures": failures_pose,
+        "solvepoly_retries": retries,
+        "pose_ms_median": float(np.median(pose_ms)),
+        "solve_ms_mean": {m: float(np.mean(v)) for m, v in solve_ms.items()},
+        "results": {},
+    }
+    md = [
+        f"# Paper protocol (§4) on the virtual hall{' — quick' if args.quick else ''}",
+        "",
+        f"Command: `python -m benchmarks.paper_protocol{' --quick' if args.quick else ''}"
+        f"{'' if args.features == 'orb' else ' --features ' + args.features}`  ",
+        f"Noise: {noise.describe()}  ",
+        f"Pose features: {args.features}; labels vs truth: "
+        + ", ".join(f"{k} {v:.3f}" for k, v in report["labels"].items())
+        + "  ",
+        f"Pair poses: {n_poses} (median {report['pose_ms_median']:.0f} ms), failures {failures_pose}, "
+        f"solvePoly retries {retries}",
+        "",
+    ]
+    for (xi, est), rows in sorted(trials.items()):
+        tp_set = sorted({queries[qi].point.split("_h")[0] for qi, _ in rows})
+        summ = {}
+        used = {}
+        for m in METHODS:
+            est_pos = np.array([np.full(3, np.nan) if r[m][0] is None else r[m][0] for _, r in rows])
+            e3, e2 = position_errors(est_pos, truths[[qi for qi, _ in rows]])
+            summ[m] = summarize(e3, e2)
+            used[m] = dict(zip(*np.unique([r[m][1] for _, r in rows], return_counts=True), strict=True))
+        paper = {m: PAPER_TABLE4[(m, est)] for m in METHODS if (m, est) in PAPER_TABLE4}
+        if est == "ransac":
+            paper["top1"] = PAPER_TABLE4[("top1", None)]
+        title = f"## ξ = {xi}, {est.upper()}, test points {','.join(tp_set)}: {len(rows)} trials"
+        table = format_table(summ, "", paper)
+        print(title + "\n" + table + "\n", flush=True)
+        md += [title, "", "```", table, "```", ""]
+        report["results"][f"xi{xi}_{est}"] = {
+            "trials": len(rows),
+            "test_points": tp_set,
+            "methods": {m: s.to_json() for m, s in summ.items()},
+            "method_used": {m: {str(k): int(v) for k, v in used[m].items()} for m in METHODS},
+            "paper_mean_3d": paper,
+        }
+    # Table 2: Pos_k only, per ξ (RANSAC).
+    if "ransac" in estimators:
+        md += [
+            "## Table 2 (Pos_k, RANSAC): 90 % errors by source range ξ",
+            "",
+            "| ξ | trials | tds p90 2D | tds p90 3D | ours p90 2D | ours p90 3D | paper p90 2D | paper p90 3D |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for xi in xis:
+            rows = [(qi, r) for qi, r in trials[(xi, "ransac")] if queries[qi].point.startswith("k_")]
+            line = [str(xi), str(len(rows))]
+            for m in ("tds", "ours"):
+                est_pos = np.array([np.full(3, np.nan) if r[m][0] is None else r[m][0] for _, r in rows])
+                e3, e2 = position_errors(est_pos, truths[[qi for qi, _ in rows]])
+                s = summarize(e3, e2)
+                line += [f"{s.p90_2d:.3f}", f"{s.p90_3d:.3f}"]
+            line += [f"{PAPER_TABLE2[xi][0]:.2f}", f"{PAPER_TABLE2[xi][1]:.2f}"]
+            md.append("| " + " | ".join(line) + " |")
+        md.append("")
+    report["seconds"] = time.perf_counter() - t_start
+    md.append(f"Total time {report['seconds']:.0f} s on this machine.")
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    stem = (
+        "paper_protocol"
+        + ("_quick" if args.quick else "")
+        + ("" if args.features == "orb" else f"_{args.features}")
+    )
+    (RESULTS / f"{stem}.md").write_text("\n".join(md) + "\n")
+    (RESULTS / f"{stem}.json").write_text(json.dumps(report, indent=2))
+    print(f"wrote {RESULTS / stem}.md/.json in {report['seconds']:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,75 @@
+"""Features: extraction, validation, serialisation, matching."""
+
+import cv2
+import numpy as np
+import pytest
+
+from surveyor.errors import UserInputError
+from surveyor.geometry.features import Features, extract_features, match_features
+
+
+def _texture(seed=0, size=(240, 320)):
+    rng = np.random.default_rng(seed)
+    img = cv2.resize(rng.integers(0, 256, (size[0] // 8, size[1] // 8), dtype=np.uint8), size[::-1],
+                     interpolation=cv2.INTER_NEAREST)
+    return cv2.GaussianBlur(img, (3, 3), 0)
+
+
+@pytest.mark.parametrize("detector", ["orb", "sift"])
+def test_extract_gray_and_bgr(detector):
+    gray = _texture()
+    a = extract_features(gray, detector, 300)
+    b = extract_features(cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR), detector, 300)
+    assert 50 < len(a) <= 300 + 10
+    assert a.keypoints.shape == (len(a), 2) and a.keypoints.dtype == np.float32
+    assert a.descriptors.shape[0] == len(a)
+    assert a.descriptors.dtype == (np.uint8 if detector == "orb" else np.float32)
+    assert np.allclose(a.keypoints, b.keypoints)
+    assert a.image_size == (320, 240)
+
+
+def test_bad_images():
+    for bad in (None, np.zeros((0, 0), np.uint8), np.zeros((10, 10), np.float32), np.zeros((4, 4, 2), np.uint8)):
+        with pytest.raises(UserInputError):
+            extract_features(bad)
+    with pytest.raises(UserInputError):
+        extract_features(_texture(), "surf")
+    flat = extract_features(np.full((120, 160), 128, np.uint8))
+    assert len(flat) == 0 and flat.descriptors.shape == (0, 32)
+
+
+@pytest.mark.parametrize("detector", ["orb", "sift"])
+def test_bytes_round_trip(detector):
+    f = extract_features(_texture(1), detector, 200)
+    g = Features.from_bytes(f.to_bytes())
+    for name in ("keypoints", "size", "angle", "response", "octave", "descriptors"):
+        assert np.array_equal(getattr(f, name), getattr(g, name))
+    assert g.detector == detector and g.image_size == f.image_size
+    empty = Features.from_bytes(Features.empty("orb").to_bytes())
+    assert len(empty) == 0
+    with pytest.raises(UserInputError):
+        Features.from_bytes(b"garbage")
+
+
+@pytest.mark.parametrize(("detector", "method"), [("orb", "bf"), ("orb", "flann"), ("sift", "bf"), ("sift", "flann")])
+def test_match_shifted_image(detector, method):
+    big = _texture(2, (260, 340))
+    img, shifted = big[:240, :320], big[5:245, 9:329]  # the scene moves by (-9, -5) px
+    a = extract_features(img, detector, 400)
+    b = extract_features(shifted, detector, 400)
+    m = match_features(a, b, method=method)
+    assert m.shape[1] == 2 and len(m) > 30
+    d = b.keypoints[m[:, 1]] - a.keypoints[m[:, 0]]
+    good = np.linalg.norm(d - [-9, -5], axis=1) < 1.5
+    assert good.mean() > 0.85
+    assert len(np.unique(m[:, 1])) == len(m)  # one-to-one
+
+
+def test_match_validation():
+    a = extract_features(_texture(), "orb", 100)
+    s = extract_features(_texture(), "sift", 100)
+    with pytest.raises(UserInputError):
+        match_features(a, s)
+    with pytest.raises(UserInputError):
+        match_features(a, a, ratio=1.5)
+    assert match_features(a, Features.empty("orb")).shape == (0, 2)
