@@ -218,7 +218,8 @@ def main(argv: list[str] | None = None) -> int:
         md += [
             "## Table 2 (Pos_k, RANSAC): 90 % errors by source range ξ",
             "",
-            "| ξ | trials | tds p90 2D | tds p90 3D | ours p90 2D | ours p90 3D | paper p90 2D | paper p90 3D |",
+            "| ξ | trials | tds p90 2D | tds p90 3D | ours p90 2D | ours p90 3D "
+            "| paper tds p90 2D | paper tds p90 3D |",
             "|---|---|---|---|---|---|---|---|",
         ]
         for xi in xis:

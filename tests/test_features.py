@@ -10,8 +10,11 @@ from surveyor.geometry.features import Features, extract_features, match_feature
 
 def _texture(seed=0, size=(240, 320)):
     rng = np.random.default_rng(seed)
-    img = cv2.resize(rng.integers(0, 256, (size[0] // 8, size[1] // 8), dtype=np.uint8), size[::-1],
-                     interpolation=cv2.INTER_NEAREST)
+    img = cv2.resize(
+        rng.integers(0, 256, (size[0] // 8, size[1] // 8), dtype=np.uint8),
+        size[::-1],
+        interpolation=cv2.INTER_NEAREST,
+    )
     return cv2.GaussianBlur(img, (3, 3), 0)
 
 
@@ -29,7 +32,12 @@ def test_extract_gray_and_bgr(detector):
 
 
 def test_bad_images():
-    for bad in (None, np.zeros((0, 0), np.uint8), np.zeros((10, 10), np.float32), np.zeros((4, 4, 2), np.uint8)):
+    for bad in (
+        None,
+        np.zeros((0, 0), np.uint8),
+        np.zeros((10, 10), np.float32),
+        np.zeros((4, 4, 2), np.uint8),
+    ):
         with pytest.raises(UserInputError):
             extract_features(bad)
     with pytest.raises(UserInputError):
@@ -51,7 +59,9 @@ def test_bytes_round_trip(detector):
         Features.from_bytes(b"garbage")
 
 
-@pytest.mark.parametrize(("detector", "method"), [("orb", "bf"), ("orb", "flann"), ("sift", "bf"), ("sift", "flann")])
+@pytest.mark.parametrize(
+    ("detector", "method"), [("orb", "bf"), ("orb", "flann"), ("sift", "bf"), ("sift", "flann")]
+)
 def test_match_shifted_image(detector, method):
     big = _texture(2, (260, 340))
     img, shifted = big[:240, :320], big[5:245, 9:329]  # the scene moves by (-9, -5) px
