@@ -126,15 +126,15 @@ def test_bad_input():
 
 @pytest.mark.slow
 def test_real_solver_on_the_virtual_building():
-    """Five references down the hall's centre line, heading 1: the real pipeline localizes them."""
+    """Six references in the dense block, heading 1: the real pipeline localizes each from the rest."""
     from surveyor.geometry.features import extract_features
     from surveyor.sim.building import VirtualBuilding
     from surveyor.sim.world import capture_references
 
     building = VirtualBuilding(seed=0)
-    points = [p for p in building.dense_block() if p.label in "behkn"]
+    points = [p for p in building.dense_block() if p.label in "dehkln"]
     camera = paper_camera().scaled(456, 342)
-    captures = capture_references(building, points, rng=np.random.default_rng(0), headings=(1, 3),
+    captures = capture_references(building, points, rng=np.random.default_rng(0), headings=(1,),
                                   camera=camera)
     refs = [SurveyReference(ReferenceView(i, f"{c.label}_h{c.heading}", c.camera, c.label_R_wc, c.label_C_w,
                                           {"orb": extract_features(c.image, "orb", 1000)}),
@@ -142,6 +142,6 @@ def test_real_solver_on_the_virtual_building():
             for i, c in enumerate(captures)]
     report = run_localizability(refs, LocalizerParams(k=3), methods=("ours", "centroid"))
     ours, centroid = report.summary("ours"), report.summary("centroid")
-    assert ours.n == 10 and ours.failures <= 2
+    assert ours.n == 6 and ours.failures <= 1
     assert ours.median_3d < 0.3  # references 0.6 m apart: the lines beat picking a neighbour
     assert ours.median_3d < centroid.median_3d

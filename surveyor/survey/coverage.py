@@ -17,6 +17,7 @@ import math
 from collections.abc import Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
+from numbers import Integral, Real
 
 from surveyor.errors import UserInputError
 from surveyor.survey.plan import HEADINGS, GridPlan, GridPoint
@@ -163,15 +164,22 @@ class CoverageReport:
         return (f"{self.count(CellState.GOOD)}/{n} good ({100 * self.complete:.0f} %), "
                 f"{self.count(CellState.POOR)} poor, {self.count(CellState.MISSING)} missing")
 
-    def to_json(self, localizability: Mapping[str, float] | None = None) -> dict[str, object]:
+    def to_json(self, localizability: Mapping[str, object] | None = None) -> dict[str, object]:
         """The ``surveyor coverage --json`` object (protocols/cli-json.md) plus extra fields.
 
         ``localizability`` is the ``{"mean_3d", "p90_3d"}`` summary of a leave-one-out run, or
         ``None`` when none was run. Poor captures without a stored id list ``point`` and
         ``heading`` so they can still be found.
         """
-        def num(value: object) -> float | None:
-            return float(value) if isinstance(value, int | float) and math.isfinite(value) else None
+        def value(v: object) -> object:
+            """JSON-safe: NaN/inf become null, numpy numbers plain Python ones."""
+            if isinstance(v, bool | str) or v is None:
+                return v
+            if isinstance(v, Integral):
+                return int(v)
+            if isinstance(v, Real):
+                return float(v) if math.isfinite(v) else None
+            return v
 
         return {
             "points": len(self.points),
@@ -181,7 +189,7 @@ class CoverageReport:
             "poor": [{"capture": c.capture.capture_id if c.capture else None, "point": c.target.label,
                       "heading": c.target.heading, "reasons": list(c.reasons)} for c in self.poor],
             "localizability": None if localizability is None else {
-                k: num(v) for k, v in localizability.items()},
+                k: value(v) for k, v in localizability.items()},
             "good": self.count(CellState.GOOD),
             "captured": self.captured,
             "unplanned": [{"capture": u.capture_id, "point": u.point, "heading": u.heading}

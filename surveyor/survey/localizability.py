@@ -139,11 +139,11 @@ class LocalizabilityReport:
                         key=lambda pair: -math.inf if not math.isfinite(pair[1]) else -pair[1])
         return [(e, float(err)) for e, err in ranked[:count]]
 
-    def coverage_summary(self) -> dict[str, float]:
-        """``{"mean_3d", "p90_3d"}`` of the report's method: the coverage JSON's ``localizability``."""
+    def coverage_summary(self) -> dict[str, float | int | str]:
+        """The coverage JSON's ``localizability``: ``mean_3d``, ``p90_3d`` (m) plus details."""
         s = self.summary()
         return {"mean_3d": s.mean_3d, "p90_3d": s.p90_3d, "median_3d": s.median_3d,
-                "failures": float(s.failures), "n": float(s.n)}
+                "failures": s.failures, "n": s.n, "method": self.method, "leave_out": self.leave_out}
 
     def to_json(self) -> dict[str, object]:
         """The ``surveyor evaluate --leave-one-out --json`` object plus per-capture details."""
