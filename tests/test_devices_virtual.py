@@ -25,8 +25,9 @@ def building():
 def test_ecompass_from_live_samples_matches_the_true_attitude(building):
     clock = ManualClock(1000.0)
     operator = VirtualOperatorPose()
-    phone = open_device("phone", "virtual:", building=building, operator=operator, clock=clock,
-                        rng=np.random.default_rng(3))
+    phone = open_device(
+        "phone", "virtual:", building=building, operator=operator, clock=clock, rng=np.random.default_rng(3)
+    )
     rng = np.random.default_rng(4)
     errors = []
     for _ in range(40):
@@ -63,8 +64,15 @@ def test_virtual_rangefinder_reads_the_ray_cast_and_drops_out(building):
     clock = ManualClock(0.0)
     operator = VirtualOperatorPose(look_rotation(0.0), (2.0, 0.0, 1.5))
     faults = FaultSchedule(((5.0, 7.0),))
-    rf = open_device("rangefinder", "virtual:", building=building, operator=operator, clock=clock,
-                     rng=np.random.default_rng(0), faults=faults)
+    rf = open_device(
+        "rangefinder",
+        "virtual:",
+        building=building,
+        operator=operator,
+        clock=clock,
+        rng=np.random.default_rng(0),
+        faults=faults,
+    )
     truth = building.cast_ray((2.0, 0.0, 1.5), (1.0, 0.0, 0.0))
     assert rf.measure_distance_m().distance_m == pytest.approx(truth, abs=0.01)
     clock.sleep(5.5)
@@ -82,13 +90,28 @@ def test_capture_soak_ten_minutes_with_random_dropouts(building):
     operator = VirtualOperatorPose(look_rotation(0.3, -0.05), (6.0, 0.2, 1.5))
     rf_faults = FaultSchedule.random(rng, clock.now(), 620.0, mean_up_s=30.0, down_s=(0.5, 6.0))
     phone_faults = FaultSchedule.random(rng, clock.now(), 620.0, mean_up_s=30.0, down_s=(0.5, 6.0))
-    rf = open_device("rangefinder", "virtual:", building=building, operator=operator, clock=clock,
-                     rng=np.random.default_rng(1), faults=rf_faults)
-    phone = open_device("phone", "virtual:", building=building, operator=operator, clock=clock,
-                        rng=np.random.default_rng(2), faults=phone_faults)
+    rf = open_device(
+        "rangefinder",
+        "virtual:",
+        building=building,
+        operator=operator,
+        clock=clock,
+        rng=np.random.default_rng(1),
+        faults=rf_faults,
+    )
+    phone = open_device(
+        "phone",
+        "virtual:",
+        building=building,
+        operator=operator,
+        clock=clock,
+        rng=np.random.default_rng(2),
+        faults=phone_faults,
+    )
     rf.start_continuous()
-    result = run_capture_loop(rf, phone, clock, n_captures=600, interval_s=1.0, max_distance_age_s=0.5,
-                              window_s=0.6)
+    result = run_capture_loop(
+        rf, phone, clock, n_captures=600, interval_s=1.0, max_distance_age_s=0.5, window_s=0.6
+    )
     assert len(result.stored) + len(result.dropped) == 600
     assert 0 < len(result.dropped) < 300 and len(result.stored) > 300
     assert clock.now() - 10_000.0 == pytest.approx(600.0, abs=2.0)  # nothing waited unboundedly

@@ -343,8 +343,7 @@ class Rangefinder(Device, Protocol):
         """The newest reading, or None if there is none younger than ``max_age_s``."""
         ...
 
-    def add_reading_callback(self, callback: Callable[[DistanceReading], None]) -> Callable[[], None]:
-        ...
+    def add_reading_callback(self, callback: Callable[[DistanceReading], None]) -> Callable[[], None]: ...
 
 
 @runtime_checkable
@@ -373,8 +372,7 @@ class Trigger(Device, Protocol):
 
     debounce_s: float
 
-    def add_press_callback(self, callback: Callable[[TriggerEvent], None]) -> Callable[[], None]:
-        ...
+    def add_press_callback(self, callback: Callable[[TriggerEvent], None]) -> Callable[[], None]: ...
 
 
 @dataclass

@@ -70,13 +70,20 @@ class ClockSync:
         self.reset_s = reset_s
         self._history: deque[tuple[float, float]] = deque()
 
-    def to_host(self, phone_t: float, arrival: float) -> float:
-        candidate = arrival - phone_t
+    def observe(self, newest_phone_t: float, arrival: float) -> None:
+        """Record that a batch whose newest sample has ``newest_phone_t`` arrived at ``arrival``.
+
+        Call once per batch, before :meth:`to_host` for its samples, so that one batch is mapped
+        with one offset (per-sample updates would squeeze the batch's times together).
+        """
+        candidate = arrival - newest_phone_t
         if self._history and abs(candidate - self.offset) > self.reset_s:
             self._history.clear()
         while self._history and self._history[0][0] < arrival - self.window_s:
             self._history.popleft()
         self._history.append((arrival, candidate))
+
+    def to_host(self, phone_t: float) -> float:
         return phone_t + self.offset
 
     @property

@@ -144,9 +144,14 @@ class PhyphoxSource(_StreamingSource):
             self.sync.reset()
         self._session = status.get("session")
         buffers = reply.get("buffer", {})
-        accepted = 0
+        batches = {}
         for kind, (t_name, *axes) in self._buffers.items():
-            columns = [buffers.get(name, {}).get("buffer", []) for name in (t_name, *axes)]
+            batches[kind] = [buffers.get(name, {}).get("buffer", []) for name in (t_name, *axes)]
+        newest = [t for columns in batches.values() for t in columns[0][-1:] if t is not None]
+        if newest:
+            self.sync.observe(max(newest), arrival)
+        accepted = 0
+        for kind, columns in batches.items():
             n = min(len(c) for c in columns)
             for i in range(n):
                 values = [columns[c][i] for c in range(4)]
@@ -157,7 +162,7 @@ class PhyphoxSource(_StreamingSource):
                 if not math.isnan(self._after[kind]) and phone_t <= self._after[kind]:
                     continue  # already have it
                 self._after[kind] = phone_t
-                accepted += self._add_sample(kind, self.sync.to_host(phone_t, arrival), (x, y, z))
+                accepted += self._add_sample(kind, self.sync.to_host(phone_t), (x, y, z))
         if status.get("measuring") is False:
             self._set_status(DeviceState.ERROR, "phyphox is not measuring (press ▶ on the phone)")
         else:
@@ -266,6 +271,10 @@ class SensorLoggerReceiver(_StreamingSource):
             self.rejects.reject("bad message", body[:80].decode("utf-8", "replace"))
             return False
         self.messages += 1
+        times = [item.get("time") for item in payload if isinstance(item, dict)]
+        times = [t for t in times if isinstance(t, int)]
+        if times:
+            self.sync.observe(max(times) * 1e-9, arrival)
         accepted = 0
         for item in payload:
             try:
@@ -281,7 +290,7 @@ class SensorLoggerReceiver(_StreamingSource):
                 continue
             if kind == "acc" and self.ios:
                 xyz = (-xyz[0], -xyz[1], -xyz[2])
-            accepted += self._add_sample(kind, self.sync.to_host(phone_t, arrival), xyz)
+            accepted += self._add_sample(kind, self.sync.to_host(phone_t), xyz)
         self._arrived(accepted)
         return True
 
@@ -372,29 +381,38 @@ class SensorStreamReceiver(_StreamingSource):
             self._socket = None
 
     def _serve_once(self) -> None:
+        datagrams = []
         try:
-            data, _ = self._socket.recvfrom(65536)
-        except TimeoutError:
-            data = b""
-        if data:
-            self._receive(data)
+            datagrams.append(self._socket.recvfrom(65536)[0])
+            # Drain what else is queued: one batch is mapped onto the host clock with one offset.
+            self._socket.setblocking(False)
+            while len(datagrams) < 1000:
+                datagrams.append(self._socket.recvfrom(65536)[0])
+        except (TimeoutError, BlockingIOError):
+            pass
+        finally:
+            self._socket.settimeout(0.1)
+        if datagrams:
+            self._receive(b"\n".join(datagrams))
         self._watch_silence(f"listening on UDP port {self.port}, waiting for SensorStream")
 
     def _receive(self, data: bytes) -> None:
         arrival = self.clock()
-        accepted = 0
+        lines = []
         for line in data.decode("ascii", "replace").splitlines():
             if not line.strip():
                 continue
             try:
-                phone_t, sensors = parse_sensorstream_line(line)
+                lines.append(parse_sensorstream_line(line))
             except (ValueError, IndexError) as error:
                 self.rejects.reject("bad line", f"{error}: {line[:60]}")
-                continue
-            host_t = self.sync.to_host(phone_t, arrival)
+        if lines:
+            self.sync.observe(max(phone_t for phone_t, _ in lines), arrival)
+        accepted = 0
+        for phone_t, sensors in lines:
             for sensor_id, kind in _SENSORSTREAM_KIND.items():
                 if sensor_id in sensors:
-                    accepted += self._add_sample(kind, host_t, sensors[sensor_id])
+                    accepted += self._add_sample(kind, self.sync.to_host(phone_t), sensors[sensor_id])
         self._arrived(accepted)
 
 

@@ -372,14 +372,15 @@ def open_virtual_phone(url: DeviceURL, **context) -> VirtualPhoneSource:
     from surveyor.sim.world import BENCHMARK_NOISE, make_phone
 
     url.check_params(_VIRTUAL_PARAMS | PHONE_PARAMS)
-    c = _common(url, context)
     site = BENCHMARK_NOISE.site
     context = {
         "declination_rad": site.declination_rad,
         "x_axis_bearing_rad": site.x_axis_bearing_rad,
         **context,
     }
-    phone = make_phone(c["building"], c["rng"], mount=phone_options(url, context)["mount"])
+    options = phone_options(url, context)  # validates before the (slow) default building is built
+    c = _common(url, context)
+    phone = make_phone(c["building"], c["rng"], mount=options["mount"])
     return VirtualPhoneSource(
         url.text,
         c["operator"],
@@ -388,5 +389,5 @@ def open_virtual_phone(url: DeviceURL, **context) -> VirtualPhoneSource:
         clock=c["clock"],
         faults=c["faults"],
         tick_s=c["tick_s"],
-        **phone_options(url, context),
+        **options,
     )
