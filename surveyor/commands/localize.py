@@ -122,6 +122,17 @@ def _check_outputs(args) -> None:
             raise UserInputError(f"--{option} {path}: no such folder {path.parent}")
 
 
+def _references(survey, params):
+    """The reference captures, refused before any write when there are too few for ``k``."""
+    references = survey.captures("reference")
+    if not references:
+        raise UserInputError(f"{survey.path}: no reference captures to localize against")
+    if params.k > len(references):
+        raise UserInputError(f"k = {params.k} is larger than the {len(references)} references "
+                             f"of {survey.path}")
+    return references
+
+
 def _localize(args: argparse.Namespace) -> int:
     _check_outputs(args)
     intrinsics = load_intrinsics(args.intrinsics) if args.intrinsics else None
@@ -129,9 +140,11 @@ def _localize(args: argparse.Namespace) -> int:
     progress = _terminal_progress()
     with damage_as_user_error(args.db), open_survey(args.db) as survey:
         params = _params(survey, args)
+        references = _references(survey, params)
         cameras = [query_camera(survey, im.shape[1], im.shape[0], intrinsics) for _, im in images]
         views, stats = load_references(survey, {params.features, params.retrieval_features},
-                                       max_features=params.max_features, progress=progress.sub(0, 0.5))
+                                       max_features=params.max_features, progress=progress.sub(0, 0.5),
+                                       captures=references)
         localizer = Localizer(views, params)
         results = []
         for (name, image), camera in zip(images, cameras, strict=True):
@@ -172,7 +185,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     with damage_as_user_error(args.db), open_survey(args.db) as survey:
         params = _params(survey, args)
         detectors = {params.features, params.retrieval_features}
-        references = survey.captures("reference")
+        references = _references(survey, params)
         views, stats = load_references(survey, detectors, max_features=params.max_features,
                                        progress=progress.sub(0, 0.3), captures=references)
         if args.queries:

@@ -1,0 +1,204 @@
+"""``surveyor localize``, ``evaluate`` and ``coverage`` on a small virtual survey file."""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+import db.localization
+from db import create_survey, open_survey
+from db.virtual import add_virtual_captures
+from surveyor.cli import main
+from surveyor.geometry.camera import paper_camera
+from surveyor.geometry.features import extract_features
+from surveyor.geometry.methods import METHODS
+from surveyor.geometry.pipeline import Localizer, LocalizerParams, ReferenceView
+from surveyor.sim.building import VirtualBuilding
+from surveyor.survey.demo import query_captures, survey_captures, virtual_world
+from surveyor.survey.plan import heading_yaw
+
+HEADINGS = (1, 3, 5, 7)
+
+
+@pytest.fixture(scope="module")
+def virtual_survey(tmp_path_factory):
+    """3 grid points × 4 headings of the virtual hall at half resolution, plus 2 off-grid queries."""
+    root = tmp_path_factory.mktemp("virtual")
+    world = virtual_world(0, camera=paper_camera().scaled(456, 342))
+    rng = np.random.default_rng(0)
+    points = VirtualBuilding.dense_block()[:3]
+    refs = survey_captures(world, points, HEADINGS, rng)
+    off_grid = [(points[0].x + 0.3, points[0].y + 0.3), (points[1].x + 0.3, points[1].y)]
+    queries = query_captures(world, off_grid, [heading_yaw(1), heading_yaw(3)], rng)
+    path = root / "v.survey"
+    with create_survey(path, site="virtual hall", floor="ground") as survey:
+        add_virtual_captures(survey, refs)
+    qdir = root / "queries"
+    qdir.mkdir()
+    import cv2
+
+    rows = []
+    for q in queries:
+        cv2.imwrite(str(qdir / f"{q.name}.png"), q.image)
+        rows.append([f"{q.name}.png", *q.true_position])
+    with open(qdir / "truth.csv", "w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["image", "x", "y", "z"])
+        writer.writerows(rows)
+    return path, qdir, refs, queries
+
+
+@pytest.fixture
+def survey_copy(virtual_survey, tmp_path):
+    path, qdir, refs, queries = virtual_survey
+    copy = tmp_path / "v.survey"
+    shutil.copy(path, copy)
+    return copy, qdir, refs, queries
+
+
+def run(capsys, *argv):
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def digest(path):
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@pytest.fixture
+def extraction_counter(monkeypatch):
+    calls = []
+
+    def counting(image, detector, max_features=2000):
+        calls.append(detector)
+        return extract_features(image, detector, max_features)
+
+    monkeypatch.setattr(db.localization, "extract_features", counting)
+    return calls
+
+
+def test_localize_caches_reference_features_and_writes_cli_json(capsys, survey_copy, tmp_path,
+                                                                 extraction_counter):
+    path, qdir, refs, queries = survey_copy
+    images = [qdir / f"{q.name}.png" for q in queries]
+    code, out, err = run(capsys, "localize", "--db", path, *images, "--json", tmp_path / "loc.json")
+    assert code == 0, err
+    assert len(extraction_counter) == len(refs)  # first run: every reference, ORB only
+    assert f"features: 0 cached, {len(refs)} extracted" in out
+    extraction_counter.clear()
+    code, out, err = run(capsys, "localize", "--db", path, *images, "--json", tmp_path / "loc2.json")
+    assert code == 0, err
+    assert extraction_counter == []  # second run: no reference feature extraction at all
+    assert f"features: {len(refs)} cached, 0 extracted" in out
+
+    data = json.loads((tmp_path / "loc.json").read_text())
+    assert [d["query"] for d in data] == [image.name for image in images]
+    with open_survey(path, readonly=True) as survey:
+        capture_ids = {c.name: c.id for c in survey.captures()}
+        assert len(survey.runs("localize")) == 2
+        assert len(survey.results(survey.runs("localize")[0]["id"])) == len(images)
+    for entry, query in zip(data, queries, strict=True):
+        for key in ("position", "rotation_wc", "method", "method_used", "retrieved", "residual_m",
+                    "timings_ms", "error"):
+            assert key in entry
+        assert entry["error"] is None
+        assert set(entry["timings_ms"]) >= {"features", "retrieval", "pose", "solve", "total"}
+        assert np.linalg.norm(np.subtract(entry["position"], query.true_position)) < 0.5
+        assert all(r["id"] == capture_ids[r["name"]] for r in entry["retrieved"])
+    # Same numbers on the second (cached) run.
+    again = json.loads((tmp_path / "loc2.json").read_text())
+    assert [d["position"] for d in again] == [d["position"] for d in data]
+
+
+def test_localize_matches_the_solver_run_directly(capsys, survey_copy, tmp_path):
+    path, qdir, _refs, queries = survey_copy
+    code, _, err = run(capsys, "localize", "--db", path, qdir / f"{queries[0].name}.png", "--method", "tds",
+                       "--json", tmp_path / "loc.json")
+    assert code == 0, err
+    with open_survey(path, readonly=True) as survey:
+        views = [ReferenceView(c.id, c.name, survey.camera(c.camera_id), c.rotation_wc, c.position,
+                               {"orb": extract_features(survey.image(c.id), "orb")})
+                 for c in survey.captures("reference")]
+        camera = survey.camera(survey.captures()[0].camera_id)
+    import cv2
+
+    image = cv2.imread(str(qdir / f"{queries[0].name}.png"))
+    direct = Localizer(views, LocalizerParams(method="tds")).localize(image, camera, name="q")
+    (ours,) = json.loads((tmp_path / "loc.json").read_text())
+    np.testing.assert_allclose(ours["position"], direct.position, atol=1e-12)
+    assert ours["method_used"] == direct.method_used
+
+
+def test_evaluate_with_a_query_csv_and_leave_one_out(capsys, survey_copy, tmp_path):
+    path, qdir, refs, queries = survey_copy
+    code, out, err = run(capsys, "evaluate", "--db", path, "--queries", qdir / "truth.csv",
+                         "--json", tmp_path / "ev.json", "--plot", tmp_path / "cdf.png")
+    assert code == 0, err
+    data = json.loads((tmp_path / "ev.json").read_text())
+    assert data["n"] == len(queries)
+    assert set(data["methods"]) == set(METHODS)
+    assert data["default_method"] == LocalizerParams().method
+    for summary in data["methods"].values():
+        assert {"mean_3d", "median_3d", "p90_3d", "mean_2d", "p90_2d", "failures", "mean_ms"} <= set(summary)
+    assert data["methods"][data["default_method"]]["mean_3d"] < 0.5
+    assert [q["query"] for q in data["per_query"]] == [f"{q.name}.png" for q in queries]
+    assert (tmp_path / "cdf.png").stat().st_size > 1000
+    assert "mean3D" in out  # the benchmark's table
+
+    code, out, err = run(capsys, "evaluate", "--db", path, "--leave-one-out", "--method", "tds",
+                         "--json", tmp_path / "loo.json")
+    assert code == 0, err
+    loo = json.loads((tmp_path / "loo.json").read_text())
+    assert loo["n"] == len(refs) and set(loo["methods"]) == {"tds"}
+    assert "0 extracted" in out  # the first evaluate cached them
+    with open_survey(path, readonly=True) as survey:
+        assert len(survey.runs("evaluate")) == 2
+
+
+def test_coverage_reports_missing_headings_and_localizability(capsys, survey_copy, tmp_path):
+    path, _qdir, _refs, _queries = survey_copy
+    code, out, err = run(capsys, "coverage", "--db", path, "--method", "centroid", "--json",
+                         tmp_path / "cov.json", "--plot", tmp_path / "cov.png")
+    assert code == 0, err
+    assert "12 missing" in out and "localizability" in out
+    data = json.loads((tmp_path / "cov.json").read_text())
+    assert (data["points"], data["headings"]) == (3, 8)
+    assert data["complete"] == pytest.approx(0.5)
+    assert len(data["missing"]) == 12 and {m["heading"] for m in data["missing"]} == {2, 4, 6, 8}
+    assert data["poor"] == []
+    assert data["localizability"]["mean_3d"] is not None
+    assert (tmp_path / "cov.png").stat().st_size > 1000
+    code, _, err = run(capsys, "coverage", "--db", path, "--no-localizability",
+                       "--json", tmp_path / "c2.json")
+    assert code == 0, err
+    assert json.loads((tmp_path / "c2.json").read_text())["localizability"] is None
+
+
+def test_bad_localization_input_exits_2_and_writes_nothing(capsys, survey_copy, tmp_path):
+    path, qdir, refs, queries = survey_copy
+    before = digest(path)
+    broken = tmp_path / "broken.jpg"
+    broken.write_bytes(b"\xff\xd8\xff\xe0 truncated")
+    good = qdir / f"{queries[0].name}.png"
+    (tmp_path / "bad.csv").write_text("image,x,y\nq.png,1,2\n")
+    (tmp_path / "nan.csv").write_text(f"image,x,y,z\n{good},1,oops,3\n")
+    cases = [
+        (("localize", "--db", path, good, broken), "does not decode"),
+        (("localize", "--db", path, tmp_path / "missing.png"), "no such image file"),
+        (("localize", "--db", path, good, "--k", str(len(refs) + 1)), "larger than"),
+        (("evaluate", "--db", path, "--queries", tmp_path / "bad.csv"), "missing column(s) z"),
+        (("evaluate", "--db", path, "--queries", tmp_path / "nan.csv"), "not a number"),
+        (("localize", "--db", path, good, "--intrinsics", tmp_path / "none.json"), "no such intrinsics"),
+        (("localize", "--db", path, good, "--json", tmp_path / "no" / "dir.json"), "no such folder"),
+    ]
+    for argv, message in cases:
+        code, _, err = run(capsys, *argv)
+        assert code == 2 and message in err and "Traceback" not in err, (argv, err)
+        assert len(err.strip().splitlines()) == 1
+    assert digest(path) == before
