@@ -156,3 +156,22 @@ def test_settings_validation_and_round_trip():
         QualitySettings(phone_age_warn_s=-1.0)
     tight = QualitySettings(heading_warn_deg=1.0, heading_fail_deg=2.0)
     assert check_heading(math.radians(1.5), 1, tight).verdict == Verdict.WARN
+
+
+def test_virtual_building_shots_pass_and_their_faults_are_caught():
+    """The thresholds suit the virtual building: a good shot passes, a shaken or dark one does not."""
+    from surveyor.geometry.attitude import look_rotation
+    from surveyor.geometry.camera import paper_camera
+    from surveyor.sim.building import VirtualBuilding
+
+    building = VirtualBuilding(seed=0)
+    camera = paper_camera().scaled(456, 342)
+    point = building.dense_block()[10]
+    R = look_rotation(math.radians(90))
+    rng = np.random.default_rng(0)
+    good = building.render(R, point.position, camera, noise_sigma=2.0, rng=rng)
+    assert assess_capture(image=good).verdict == Verdict.PASS
+    shaken = building.render(R, point.position, camera, noise_sigma=2.0, blur_sigma=4.0, rng=rng)
+    assert assess_capture(image=shaken).get("sharpness").verdict != Verdict.PASS
+    dark = building.render(R, point.position, camera, exposure=0.15, rng=rng)
+    assert "too dark" in assess_capture(image=dark).reasons

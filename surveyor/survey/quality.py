@@ -3,11 +3,11 @@
 Every threshold lives in one typed, versioned :class:`QualitySettings` (degrees, metres, seconds,
 grey levels: the units a person types in the settings dialog). The checks:
 
-``sharpness``   variance of the Laplacian of the grey image, computed at a fixed working width
-                (912 px, the paper's image width) so the same threshold means the same blur for
-                any camera resolution.
+``sharpness``   variance of the Laplacian of the grey image; images wider than the working
+                width (912 px, the paper's) are shrunk to it first, so the same threshold means
+                the same blur for any camera resolution at or above it.
 ``exposure``    mean brightness and the fractions of clipped shadows / highlights.
-``features``    ORB keypoint count at the working width (retrieval and pose need texture).
+``features``    ORB keypoint count on the same grey image (retrieval and pose need texture).
 ``steadiness``  attitude spread over the last moments ("hold still").
 ``heading``     measured yaw against the target heading, wrapped at ±180°.
 ``level``       pitch and roll against a level camera.
@@ -231,7 +231,7 @@ def _check(name: str, verdict: Verdict, value: float, unit: str, reason: str, me
 
 @dataclass(frozen=True)
 class ImageMetrics:
-    """Figures measured on one image at the working width.
+    """Figures measured on one image (shrunk to the working width if wider).
 
     ``sharpness``: variance of the Laplacian (grey levels²); ``brightness``: mean grey level
     0…255; ``shadows`` / ``highlights``: fractions of pixels at or beyond the clip levels;
@@ -246,7 +246,12 @@ class ImageMetrics:
 
 
 def working_gray(image: np.ndarray, width_px: int) -> np.ndarray:
-    """``image`` (H×W grey or H×W×3/4 BGR[A], uint8/uint16/float in 0…1) as uint8 grey, ``width_px`` wide."""
+    """``image`` (H×W grey or H×W×3/4 BGR[A]; uint8, uint16 or float 0…1) as uint8 grey ≤ ``width_px`` wide.
+
+    Wider images are shrunk (INTER_AREA) so the figures mean the same for any camera of at least
+    that width; narrower ones are measured as they are, because upsampling would smooth them and
+    fake blur (a sharp 456 px frame upsampled ×2 loses ~95 % of its Laplacian variance).
+    """
     img = np.asarray(image)
     if img.ndim not in (2, 3) or img.shape[0] < 8 or img.shape[1] < 8:
         raise UserInputError(f"image must be H×W or H×W×C with sides ≥ 8 px, got shape {img.shape}")
@@ -262,12 +267,8 @@ def working_gray(image: np.ndarray, width_px: int) -> np.ndarray:
         else:
             raise UserInputError(f"image has {img.shape[2]} channels; expected 1, 3 or 4")
     h, w = img.shape
-    if w != width_px:
-        height = max(1, round(h * width_px / w))
-        # INTER_AREA when shrinking keeps fine detail honest; upsampling a small image softens it,
-        # which rightly scores a low-resolution camera as less sharp.
-        interp = cv2.INTER_AREA if w > width_px else cv2.INTER_LINEAR
-        img = cv2.resize(img, (width_px, height), interpolation=interp)
+    if w > width_px:
+        img = cv2.resize(img, (width_px, max(1, round(h * width_px / w))), interpolation=cv2.INTER_AREA)
     return np.ascontiguousarray(img)
 
 
