@@ -26,7 +26,7 @@ import numpy as np
 
 from surveyor.geometry.camera import CameraModel, paper_camera
 from surveyor.sim import textures as tx
-from surveyor.sim.render import SceneGeometry, Surface, camera_rays
+from surveyor.sim.render import SceneGeometry, Surface, camera_rays, camera_rays_f32
 from surveyor.survey.plan import (
     CORRIDOR_SPACING_M,
     DEFAULT_CAMERA_HEIGHT_M,
@@ -258,8 +258,10 @@ class VirtualBuilding:
             raise ValueError("R_wc must be a finite 3×3 rotation and C_w a finite 3-vector")
         if not self.contains(C_w):
             raise ValueError(f"camera centre {C_w.round(3).tolist()} is outside the building's free space")
-        rays_c, pixel_angle = camera_rays(camera)
-        dirs = rays_c @ R_wc.T
+        pixel_angle = camera_rays(camera)[1]
+        # cv2.transform: a SIMD 3×3 product, much faster than numpy's matmul on (N, 3) arrays.
+        rays = camera_rays_f32(camera).reshape(-1, 1, 3)
+        dirs = cv2.transform(rays, R_wc.astype(np.float32)).reshape(-1, 3)
         t, idx = self._scene.cast(C_w, dirs)
         return C_w, dirs, t, idx, pixel_angle
 

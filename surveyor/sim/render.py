@@ -18,9 +18,10 @@ import numpy as np
 from surveyor.geometry.camera import CameraModel
 from surveyor.sim.textures import MIP_LEVELS, Texture
 
-#: Sharpening bias on the mip level: ``-0.5`` trades a little aliasing at grazing angles for
-#: less blur (the level follows the footprint's long axis, which over-blurs across it).
-MIP_BIAS = -0.5
+#: Bias on the mip level. The pyramid's Gaussian pre-filter already band-limits each level
+#: below its texel rate, and the level follows the footprint's long axis; −1 makes renders match
+#: 2–3× supersampled ones in high-frequency energy (0 is visibly soft, no mips sparkle at 1.7×).
+MIP_BIAS = -1.0
 _MIN_COS = 0.03
 
 
@@ -86,13 +87,13 @@ def camera_rays(camera: CameraModel) -> tuple[np.ndarray, np.ndarray]:
     pixels = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
     # The iterative inverse with a tight criterion: the default 5 iterations leave tenths of a
     # pixel at the corners of strongly distorted lenses such as the paper's.
-    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
+    criteria = (cv2.TERM_CRITERIA_COUNT, 10, 0.0)
     if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4.x spells the criteria variant this way
         normalised = cv2.undistortPointsIter(pixels, camera.K, camera.dist_array, None, None, criteria)
     else:
         normalised = cv2.undistortPoints(pixels, camera.K, camera.dist_array, R=None, P=None,
                                          criteria=criteria)
-    xy = normalised.reshape(-1, 2)
+    xy = _refine_undistorted(normalised.reshape(-1, 2), pixels.reshape(-1, 2), camera)
     rays = np.column_stack([xy, np.ones(len(xy))])
     rays /= np.linalg.norm(rays, axis=1, keepdims=True)
     grid = rays.reshape(camera.height, camera.width, 3)
@@ -104,12 +105,68 @@ def camera_rays(camera: CameraModel) -> tuple[np.ndarray, np.ndarray]:
     return rays, pixel_angle
 
 
+@functools.lru_cache(maxsize=16)
+def camera_rays_f32(camera: CameraModel) -> np.ndarray:
+    """:func:`camera_rays` directions as float32 ``(H·W, 3)`` (what renders cast with)."""
+    rays = camera_rays(camera)[0].astype(np.float32)
+    rays.setflags(write=False)
+    return rays
+
+
+def _distort(xy: np.ndarray, camera: CameraModel) -> np.ndarray:
+    """Pixel positions of undistorted normalised points ``(N, 2)`` through the camera's lens.
+
+    OpenCV's model (radial, tangential, rational and thin-prism terms) written out in numpy:
+    ``cv2.projectPoints`` is ~50× slower on a whole pixel grid. Tilted sensors (14
+    coefficients) go through ``cv2.projectPoints``.
+    """
+    d = np.zeros(12)
+    d[: min(len(camera.dist), 12)] = camera.dist[:12]
+    if len(camera.dist) == 14 and any(camera.dist[12:]):
+        pts = np.column_stack([xy, np.ones(len(xy))]).reshape(-1, 1, 3)
+        uv, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), camera.K, camera.dist_array)
+        return uv.reshape(-1, 2)
+    k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = d
+    x, y = xy[:, 0], xy[:, 1]
+    r2 = x * x + y * y
+    r4 = r2 * r2
+    radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x) + s1 * r2 + s2 * r4
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y + s3 * r2 + s4 * r4
+    return np.column_stack([camera.fx * xd + camera.cx, camera.fy * yd + camera.cy])
+
+
+def _refine_undistorted(xy: np.ndarray, pixels: np.ndarray, camera: CameraModel,
+                        tolerance_px: float = 1e-7, max_iterations: int = 10) -> np.ndarray:
+    """Newton steps on ``distort(xy) = pixels`` until every pixel is within ``tolerance_px``.
+
+    OpenCV's fixed-point inverse stalls at up to 0.3 px in the corners of the paper's lens.
+    """
+    xy = xy.copy()
+    active = np.arange(len(xy))
+    h = 1e-7
+    for _ in range(max_iterations):
+        f = _distort(xy[active], camera)
+        r = pixels[active] - f
+        still = np.abs(r).max(axis=1) > tolerance_px
+        active, f, r = active[still], f[still], r[still]
+        if not len(active):
+            break
+        p = xy[active]
+        fx = (_distort(p + np.array([h, 0.0]), camera) - f) / h
+        fy = (_distort(p + np.array([0.0, h]), camera) - f) / h
+        det = fx[:, 0] * fy[:, 1] - fy[:, 0] * fx[:, 1]
+        xy[active] = p + np.column_stack([fy[:, 1] * r[:, 0] - fy[:, 0] * r[:, 1],
+                                          -fx[:, 1] * r[:, 0] + fx[:, 0] * r[:, 1]]) / det[:, None]
+    return xy
+
+
 class SceneGeometry:
     """The surfaces of a scene packed for vectorised casting."""
 
     def __init__(self, surfaces: list[Surface]) -> None:
-        if not surfaces:
-            raise ValueError("a scene needs at least one surface")
+        if not 0 < len(surfaces) < 4000:  # the texture-lookup keys are int16
+            raise ValueError(f"a scene needs 1…3999 surfaces, got {len(surfaces)}")
         self.surfaces = list(surfaces)
         self.axis = np.array([s.axis for s in surfaces])
         self.sign = np.array([s.sign for s in surfaces])
@@ -121,6 +178,11 @@ class SceneGeometry:
         self.v = np.array([s.v for s in surfaces], np.float64)
         self.texel = np.array([s.texture.texel_m for s in surfaces], np.float32)
         self.shade = np.array([s.shade for s in surfaces], np.float32)
+        # A vertical surface spanning the whole storey needs no height test: a ray leaving the
+        # storey's height meets the floor or the ceiling first.
+        z_lo = min((s.coord for s in surfaces if s.axis == 2), default=-np.inf)
+        z_hi = max((s.coord for s in surfaces if s.axis == 2), default=np.inf)
+        self.full_height = np.array([s.axis != 2 and s.lo[1] <= z_lo and s.hi[1] >= z_hi for s in surfaces])
 
     def cast(self, origin: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """First hit of rays from one origin.
@@ -130,18 +192,20 @@ class SceneGeometry:
         origin:
             ``(3,)`` world point, metres.
         dirs:
-            ``(N, 3)`` world directions (any length; ``t`` is in units of their length).
+            ``(N, 3)`` world directions (any length; ``t`` is in units of their length). The
+            arithmetic runs in their dtype: float32 for renders, float64 for exact single rays.
 
         Returns
         -------
         t:
-            float64 ``(N,)`` ray parameter of the hit, ``inf`` where nothing is hit.
+            ``(N,)`` ray parameter of the hit (dtype of ``dirs``), ``inf`` where nothing is hit.
         index:
             int32 ``(N,)`` surface index, ``-1`` where nothing is hit.
         """
         origin = np.asarray(origin, np.float64)
+        dtype = np.float32 if dirs.dtype == np.float32 else np.float64
         n = len(dirs)
-        t_best = np.full(n, np.inf)
+        t_best = np.full(n, np.inf, dtype)
         idx_best = np.full(n, -1, np.int32)
         # Only planes the origin is in front of can be seen, and only by rays heading towards them.
         in_front = (origin[self.axis] - self.coord) * self.sign > 0
@@ -155,17 +219,23 @@ class SceneGeometry:
                 rays = np.flatnonzero(d_axis * sign < 0)
                 if not len(rays):
                     continue
-                inv = 1.0 / d_axis[rays]
+                inv = (1.0 / d_axis[rays]).astype(dtype, copy=False)
                 d1, d2 = dirs[rays, others[0]], dirs[rays, others[1]]
+                # Work on this group's rays locally, write back once (no per-surface scatter).
+                t_group, idx_group = t_best[rays], idx_best[rays]
                 for k in group:
-                    t = (self.coord[k] - origin[axis]) * inv
-                    q1 = origin[others[0]] + t * d1
-                    q2 = origin[others[1]] + t * d2
-                    ok = ((q1 >= self.lo[k, 0]) & (q1 <= self.hi[k, 0]) & (q2 >= self.lo[k, 1])
-                          & (q2 <= self.hi[k, 1]) & (t < t_best[rays]))
-                    hit = rays[ok]
-                    t_best[hit] = t[ok]
-                    idx_best[hit] = k
+                    t = inv * dtype(self.coord[k] - origin[axis])
+                    q = t * d1
+                    q += dtype(origin[others[0]])
+                    ok = (q >= self.lo[k, 0]) & (q <= self.hi[k, 0])
+                    ok &= t < t_group
+                    if not self.full_height[k]:
+                        q = t * d2
+                        q += dtype(origin[others[1]])
+                        ok &= (q >= self.lo[k, 1]) & (q <= self.hi[k, 1])
+                    t_group[ok] = t[ok]
+                    idx_group[ok] = k
+                t_best[rays], idx_best[rays] = t_group, idx_group
         return t_best, idx_best
 
     def shade_pixels(self, origin: np.ndarray, dirs: np.ndarray, t: np.ndarray, index: np.ndarray,
@@ -189,7 +259,8 @@ class SceneGeometry:
         level = np.clip(np.log2(np.maximum(footprint / self.texel[k], 1e-6)) + MIP_BIAS, 0, MIP_LEVELS)
         level0 = np.minimum(level.astype(np.int16), MIP_LEVELS - 1)
         frac = (level - level0)[:, None]
-        key = k.astype(np.int32) * (MIP_LEVELS + 1) + level0
+        # int16 keys: numpy sorts them with a linear-time radix sort.
+        key = k.astype(np.int16) * np.int16(MIP_LEVELS + 1) + level0
         order = np.argsort(key, kind="stable")
         bounds = np.flatnonzero(np.diff(key[order])) + 1
         colour = np.empty((len(hit), 3), np.float32)

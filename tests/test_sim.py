@@ -1,0 +1,213 @@
+"""The virtual building: determinism, geometry of the renders, features, rangefinder, plan."""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from surveyor.geometry.attitude import look_rotation
+from surveyor.geometry.camera import paper_camera
+from surveyor.sim.building import MARKERS, TEST_POINTS, VirtualBuilding
+
+SMALL = paper_camera().scaled(304, 228)
+
+
+@functools.lru_cache(maxsize=2)
+def building(seed: int = 0) -> VirtualBuilding:
+    return VirtualBuilding(seed)
+
+
+def _project(camera, R_wc, C_w, X_w):
+    R_cw = R_wc.T
+    rvec, _ = cv2.Rodrigues(R_cw)
+    tvec = -R_cw @ C_w
+    pts, _ = cv2.projectPoints(np.asarray(X_w, np.float64).reshape(-1, 1, 3), rvec, tvec, camera.K,
+                               camera.dist_array)
+    return pts.reshape(-1, 2)
+
+
+def test_render_is_deterministic_by_seed():
+    R, C = look_rotation(math.radians(30)), np.array([12.0, 0.2, 1.5])
+    a = building(0).render(R, C, SMALL)
+    assert a.shape == (228, 304, 3) and a.dtype == np.uint8
+    assert np.array_equal(a, VirtualBuilding(0, wall_texel_m=0.005).render(R, C, SMALL))
+    assert np.abs(a.astype(int) - building(1).render(R, C, SMALL).astype(int)).mean() > 10
+    noisy = [building(0).render(R, C, SMALL, exposure=1.1, noise_sigma=2.0, blur_sigma=0.6,
+                                rng=np.random.default_rng(5)) for _ in range(2)]
+    assert np.array_equal(noisy[0], noisy[1])
+    assert 1.0 < np.abs(noisy[0].astype(float) - a).mean() < 40
+
+
+def test_rays_invert_the_lens_exactly():
+    camera = paper_camera()
+    R, C = look_rotation(math.radians(100), math.radians(4), math.radians(-3)), np.array([33.1, 0.4, 1.45])
+    depth = building().render_depth(R, C, camera)
+    assert np.isfinite(depth).all() and depth.min() > 0.5
+    rng = np.random.default_rng(0)
+    v = rng.integers(0, camera.height, 400)
+    u = rng.integers(0, camera.width, 400)
+    # Include the corners, where the distortion is strongest.
+    u = np.r_[u, 0, camera.width - 1, 0, camera.width - 1]
+    v = np.r_[v, 0, 0, camera.height - 1, camera.height - 1]
+    from surveyor.sim.render import camera_rays
+
+    rays = camera_rays(camera)[0].reshape(camera.height, camera.width, 3)[v, u]
+    X = C + depth[v, u, None] * (rays @ R.T)
+    uv = _project(camera, R, C, X)
+    assert np.abs(uv - np.column_stack([u, v])).max() < 1e-3
+    z = building().render_depth(R, C, camera, kind="z")
+    assert np.allclose(z[v, u], depth[v, u] * rays[:, 2], rtol=1e-5)
+
+
+def test_wall_marker_appears_where_opencv_projects_it():
+    """Texture mapping + distortion: a fiducial's centre lands at cv2.projectPoints' pixel."""
+    camera = paper_camera()
+    marker = np.array(MARKERS["hall east south"])
+    C = np.array([37.4, 0.4, 1.5])
+    # Look off to one side so the marker sits well away from the principal point.
+    R = look_rotation(math.radians(-10), math.radians(5))
+    image = building().render(R, C, camera)
+    expected = _project(camera, R, C, marker)[0]
+    assert 80 < expected[0] < camera.width - 80 and 60 < expected[1] < camera.height - 60
+    x0, y0 = (expected - 25).astype(int)
+    patch = 255.0 - cv2.cvtColor(image[y0:y0 + 51, x0:x0 + 51], cv2.COLOR_BGR2GRAY).astype(float)
+    patch[patch < 128] = 0  # keep the black disc only (the white square is background)
+    ys, xs = np.mgrid[0:51, 0:51]
+    centre = np.array([(xs * patch).sum(), (ys * patch).sum()]) / patch.sum() + (x0, y0)
+    assert np.linalg.norm(centre - expected) < 0.35
+
+
+def test_column_corner_edge_is_at_its_projection():
+    camera = SMALL
+    C = np.array([34.0, -1.0, 1.5])
+    R = look_rotation(math.atan2(-3.6 + 1.0, 31.2 - 34.0))
+    b = building()
+    ids = b.render_surface_ids(R, C, camera)
+    names = [b.surfaces[i].name for i in np.unique(ids)]
+    assert any(n.startswith("column 31.2,-3.6") for n in names)
+    # The column's visible +x/+y faces meet at its corner (31.45, -3.35): at every height the
+    # surface id changes between the two pixels around the projected corner.
+    for z in (0.8, 1.5, 2.2):
+        u, v = _project(camera, R, C, [31.45, -3.35, z])[0]
+        left = b.surfaces[ids[round(v), math.floor(u) - 1]].name
+        right = b.surfaces[ids[round(v), math.ceil(u) + 1]].name
+        assert left != right and "column 31.2,-3.6" in left + right
+
+
+def test_orb_matches_give_the_true_relative_pose():
+    """The solver relies on this: ORB between two nearby renders → correct essential matrix."""
+    camera = paper_camera()
+    b = building()
+    C1, C2 = np.array([34.5, 0.0, 1.5]), np.array([35.1, 0.0, 1.5])  # points k and n
+    R1, R2 = look_rotation(math.radians(45)), look_rotation(math.radians(52), math.radians(2))
+    img1, img2 = (cv2.cvtColor(b.render(R, C, camera), cv2.COLOR_BGR2GRAY) for R, C in ((R1, C1), (R2, C2)))
+    orb = cv2.ORB_create(3000)
+    k1, d1 = orb.detectAndCompute(img1, None)
+    k2, d2 = orb.detectAndCompute(img2, None)
+    pairs = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(d1, d2, k=2)
+    good = [m for m, n in pairs if m.distance < 0.8 * n.distance]
+    assert len(good) > 200
+    p1 = np.float64([k1[m.queryIdx].pt for m in good]).reshape(-1, 1, 2)
+    p2 = np.float64([k2[m.trainIdx].pt for m in good]).reshape(-1, 1, 2)
+    n1 = cv2.undistortPoints(p1, camera.K, camera.dist_array)
+    n2 = cv2.undistortPoints(p2, camera.K, camera.dist_array)
+    R_true = R2.T @ R1  # x_c2 = R x_c1 + t
+    t_true = R2.T @ (C1 - C2)
+    for method in (cv2.RANSAC, cv2.LMEDS, cv2.USAC_MAGSAC):
+        cv2.setRNGSeed(0)
+        E, mask = cv2.findEssentialMat(n1, n2, np.eye(3), method=method, prob=0.999, threshold=1e-3)
+        _, R, t, _ = cv2.recoverPose(E, n1, n2, np.eye(3), mask=mask)
+        assert mask.sum() > 150
+        angle = math.degrees(np.arccos(np.clip((np.trace(R.T @ R_true) - 1) / 2, -1, 1)))
+        t_angle = math.degrees(np.arccos(np.clip(t.ravel() @ t_true / np.linalg.norm(t_true), -1, 1)))
+        # ORB keypoints sit on a 1.2× pyramid (≈1 px accuracy): a few tenths of a degree.
+        assert angle < 0.5, method
+        assert t_angle < 3.0, method
+
+
+def _high_frequency(image):
+    grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32)
+    return float(np.abs(cv2.Laplacian(grey, cv2.CV_32F)).mean())
+
+
+def test_mip_mapping_prevents_aliasing(monkeypatch):
+    """Far textures neither sparkle nor blur: the plain render has the high-frequency energy of a
+    3×3 supersampled (alias-free) render, and rendering without mip levels would not."""
+    import surveyor.sim.render as render
+
+    R, C = look_rotation(0.0, math.radians(-8)), np.array([1.5, 0.6, 1.5])  # down the corridor
+    b = building()
+    big = SMALL.scaled(SMALL.width * 3, SMALL.height * 3)
+    reference = cv2.resize(b.render(R, C, big), SMALL.size, interpolation=cv2.INTER_AREA)
+    ratio = _high_frequency(b.render(R, C, SMALL)) / _high_frequency(reference)
+    assert 0.75 < ratio < 1.25
+    monkeypatch.setattr(render, "MIP_BIAS", -20.0)  # always level 0: point-sampled far texels
+    assert _high_frequency(b.render(R, C, SMALL)) / _high_frequency(reference) > 1.4
+
+
+def test_cast_ray_matches_the_plan():
+    b = building()
+    assert b.cast_ray([10.0, 0.0, 1.5], [0, 1, 0]) == pytest.approx(1.5, abs=1e-12)
+    assert b.cast_ray([10.0, 0.0, 1.5], [-1, 0, 0]) == pytest.approx(10.0, abs=1e-12)
+    assert b.cast_ray([10.0, 0.0, 1.5], [0, 0, -2]) == pytest.approx(1.5, abs=1e-12)
+    assert b.cast_ray([10.0, 0.0, 1.0], [1, 1, 1]) == pytest.approx(1.5 * math.sqrt(3), abs=1e-12)
+    # Along the corridor the ray passes the pilasters and meets the hall's east wall.
+    assert b.cast_ray([1.0, 0.0, 1.5], [1, 0, 0]) == pytest.approx(39.8, abs=1e-12)
+    # A pilaster face (south wall pilaster at x = 7.2 protrudes 0.25 m).
+    assert b.cast_ray([7.2, 0.0, 1.5], [0, -1, 0]) == pytest.approx(1.25, abs=1e-12)
+    assert b.cast_ray([1.0, 0.0, 1.5], [1, 0, 0], max_range_m=30.0) == math.inf
+    with pytest.raises(ValueError):
+        b.cast_ray([1.0, 0.0, 1.5], [0, 0, 0])
+
+
+def test_plan_layout_matches_the_paper():
+    b = building()
+    corridor, dense = b.corridor_grid(), b.dense_block()
+    assert [p.label for p in corridor] == [f"C{i:02d}" for i in range(1, 9)]
+    assert np.allclose(np.diff([p.x for p in corridor]), 3.6)
+    assert [p.label for p in dense] == [chr(ord("a") + i) for i in range(24)]
+    assert all(p.z == 1.5 for p in corridor + dense)
+    pos = {p.label: np.array([p.x, p.y]) for p in dense}
+    k = pos["k"]
+    dists = np.sort([np.linalg.norm(pos[name] - k) for name in pos if name != "k"])
+    # Table 2's neighbourhoods of Pos_k: 4 at 0.6 m, 8 within 0.85, 10 within 1.2, 14 within 1.34.
+    for xi, radius in ((4, 0.60), (8, 0.85), (10, 1.20), (14, 1.342)):
+        assert (dists <= radius + 1e-6).sum() == xi
+    assert {n for n in pos if np.isclose(np.linalg.norm(pos[n] - k), 0.6)} == {"h", "j", "l", "n"}
+    for name in TEST_POINTS:
+        near = [n for n in pos if n != name and np.linalg.norm(pos[n] - pos[name]) <= 0.85 + 1e-6]
+        assert len(near) == 8, name
+    for p in corridor + dense:
+        assert b.contains(p.position, margin_m=1.0), p.label
+        for a in np.radians(np.arange(0, 360, 45)):
+            assert b.cast_ray(p.position, [math.cos(a), math.sin(a), 0.0]) >= 1.0, p.label
+
+
+def test_bad_poses_are_rejected():
+    b = building()
+    with pytest.raises(ValueError, match="free space"):
+        b.render(np.eye(3), [31.2, -3.6, 1.5], SMALL)  # inside a column
+    with pytest.raises(ValueError, match="free space"):
+        b.render(np.eye(3), [10.0, 5.0, 1.5], SMALL)  # outside
+    with pytest.raises(ValueError, match="rng"):
+        b.render(look_rotation(0.0), [10.0, 0.0, 1.5], SMALL, noise_sigma=2.0)
+    with pytest.raises(ValueError):
+        b.render(np.full((3, 3), np.nan), [10.0, 0.0, 1.5], SMALL)
+
+
+def test_full_size_render_time_budget():
+    camera = paper_camera()
+    b = building()
+    R, C = look_rotation(math.radians(45)), np.array([34.5, 0.0, 1.5])
+    b.render(R, C, camera)  # warm the per-camera ray cache
+    best = math.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        b.render(R, C, camera, exposure=0.9, noise_sigma=2.0, blur_sigma=0.5, rng=np.random.default_rng(0))
+        best = min(best, time.perf_counter() - t0)
+    assert best < 1.0
