@@ -1,0 +1,164 @@
+"""Survey-file size and speed: 2,000 captures of 912×684 JPEG, and localization over a survey file.
+
+    python -m benchmarks.db_size                 # 2,000 captures (targets: open+list < 200 ms,
+                                                 #   read one image < 10 ms)
+    python -m benchmarks.db_size --localize      # + 100 rendered references at 640×480, per-query
+                                                 #   localization time (target < 200 ms)
+
+Images are synthetic but camera-like (texture + noise, JPEG quality 92, ~100–200 kB each) so the
+file has the size of a real survey; each is unique (the file deduplicates identical bytes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from db import NewCapture, SensorSample, create_survey, open_survey
+from surveyor.geometry.attitude import look_rotation
+from surveyor.geometry.camera import paper_camera
+
+
+def _ms(seconds: float) -> str:
+    return f"{1000 * seconds:7.2f} ms"
+
+
+def camera_like_jpegs(n_bases: int, rng: np.random.Generator) -> list[np.ndarray]:
+    """Base images with a realistic JPEG size: smooth shading, edges, texture and sensor noise."""
+    h, w = 684, 912
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    bases = []
+    for _ in range(n_bases):
+        img = 90 + 60 * np.sin(xx / rng.uniform(30, 90)) * np.cos(yy / rng.uniform(30, 90))
+        for _ in range(40):
+            x0, y0 = rng.integers(0, w - 60), rng.integers(0, h - 60)
+            img[y0:y0 + rng.integers(10, 60), x0:x0 + rng.integers(10, 60)] += rng.uniform(-80, 80)
+        img += rng.normal(0, 6, img.shape)
+        bases.append(np.clip(np.dstack([img, img * 0.95, img * 0.9]), 0, 255).astype(np.uint8))
+    return bases
+
+
+def build(path: Path, n: int, rng: np.random.Generator) -> tuple[float, int]:
+    """Write ``n`` captures (image + labels + 40 sensor samples each); returns (seconds, bytes of JPEG)."""
+    bases = camera_like_jpegs(16, rng)
+    t0 = time.perf_counter()
+    total = 0
+    with create_survey(path, site="bench", floor="F1") as survey:
+        cam = survey.add_camera(paper_camera(), name="pocket2")
+        for p in range(n // 8 + 1):
+            survey.add_grid_point(f"P{p:04d}", 0.6 * (p % 40), 0.6 * (p // 40))
+        for i in range(n):
+            image = bases[i % len(bases)].copy()
+            # A unique stamp so every JPEG differs (identical bytes would be stored once).
+            cv2.putText(image, f"{i:05d}", (20, 60), cv2.FONT_HERSHEY_SIMPLEX, 2, (255, 255, 255), 3)
+            jpeg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 92])[1].tobytes()
+            total += len(jpeg)
+            p, h = divmod(i, 8)
+            survey.add_capture(NewCapture(
+                name=f"P{p:04d}_h{h + 1}.jpg", image=jpeg, camera_id=cam,
+                position=[0.6 * (p % 40), 0.6 * (p // 40), 1.5],
+                rotation_wc=look_rotation(np.radians(45 * h)), point_label=f"P{p:04d}", heading=h + 1,
+                rangefinder={"x": 3.2, "y": 1.1}, quality={"verdict": "pass", "blur": 150.0},
+                sensor_samples=[SensorSample(s, t * 0.02, *rng.normal(size=3))
+                                for t in range(20) for s in ("accelerometer", "magnetometer")]))
+    return time.perf_counter() - t0, total
+
+
+def measure_size(n: int, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "bench.survey"
+        seconds, jpeg_bytes = build(path, n, rng)
+        size = path.stat().st_size
+        print(f"{n} captures of 912×684 JPEG written in {seconds:.1f} s ({1000 * seconds / n:.1f} ms/capture "
+              f"incl. JPEG encoding); file {size / 1e6:.1f} MB, JPEG payload {jpeg_bytes / 1e6:.1f} MB "
+              f"(overhead {100 * (size - jpeg_bytes) / jpeg_bytes:.1f} %)")
+        open_list, reads, decodes = [], [], []
+        for _ in range(7):
+            t0 = time.perf_counter()
+            with open_survey(path) as survey:
+                captures = survey.captures()
+                t1 = time.perf_counter()
+                open_list.append(t1 - t0)
+                for cid in rng.choice([c.id for c in captures], 50, replace=False):
+                    t2 = time.perf_counter()
+                    data = survey.image_bytes(int(cid))
+                    t3 = time.perf_counter()
+                    cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+                    reads.append(t3 - t2)
+                    decodes.append(time.perf_counter() - t3)
+        assert len(captures) == n
+        print(f"open + list {n} captures: median {_ms(statistics.median(open_list))}, "
+              f"max {_ms(max(open_list))}   (target < 200 ms)")
+        print(f"read one image (bytes):   median {_ms(statistics.median(reads))}, "
+              f"p95 {_ms(float(np.percentile(reads, 95)))}   (target < 10 ms)")
+        print(f"decode it (OpenCV, not the file's cost): median {_ms(statistics.median(decodes))}")
+
+
+def measure_localization(n_points: int, seed: int) -> None:
+    """Per-query time of `surveyor localize`'s path (cached features) over 100 references at 640×480."""
+    from db.localization import load_references, survey_params
+    from db.virtual import add_virtual_captures
+    from surveyor.geometry.pipeline import Localizer
+    from surveyor.sim.building import VirtualBuilding
+    from surveyor.survey.demo import query_captures, survey_captures, virtual_world
+    from surveyor.survey.plan import HEADINGS, heading_yaw
+
+    rng = np.random.default_rng(seed)
+    world = virtual_world(seed, camera=paper_camera().scaled(640, 480))
+    points = VirtualBuilding.dense_block()[:n_points]
+    t0 = time.perf_counter()
+    refs = survey_captures(world, points, HEADINGS, rng)[:100]
+    queries = query_captures(world, [(p.x + 0.25, p.y + 0.2) for p in points[:10]],
+                             [heading_yaw(h) for h in (1, 3, 5, 7, 2, 4, 6, 8, 1, 3)], rng)
+    print(f"rendered {len(refs)} references + {len(queries)} queries at 640×480 "
+          f"in {time.perf_counter() - t0:.0f} s")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "loc.survey"
+        with create_survey(path) as survey:
+            add_virtual_captures(survey, refs)
+        for run in ("first (extracts)", "second (cached)"):
+            t1 = time.perf_counter()
+            with open_survey(path) as survey:
+                params = survey_params(survey)
+                views, stats = load_references(survey, {params.features, params.retrieval_features})
+            t2 = time.perf_counter()
+            localizer = Localizer(views, params)
+            t3 = time.perf_counter()
+            print(f"{run}: load references {_ms(t2 - t1)} "
+                  f"({stats.cached} cached, {stats.extracted} extracted), "
+                  f"build localizer {_ms(t3 - t2)}")
+        times, errors = [], []
+        for q in queries:
+            t4 = time.perf_counter()
+            result = localizer.localize(q.image, q.camera, name=q.name)
+            times.append(time.perf_counter() - t4)
+            if result.position is not None:
+                errors.append(float(np.linalg.norm(result.position - q.true_position)))
+        print(f"localize ({params.method}, {params.features}, k {params.k}) against {len(views)} references: "
+              f"median {_ms(statistics.median(times))}, max {_ms(max(times))} per query   (target < 200 ms); "
+              f"median error {statistics.median(errors):.3f} m over {len(errors)}/{len(queries)} localized")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--captures", type=int, default=2000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--localize", action="store_true", help="also time localization over 100 references")
+    parser.add_argument("--only-localize", action="store_true")
+    args = parser.parse_args()
+    if not args.only_localize:
+        measure_size(args.captures, args.seed)
+    if args.localize or args.only_localize:
+        measure_localization(13, args.seed)
+
+
+if __name__ == "__main__":
+    main()
