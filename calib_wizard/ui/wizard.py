@@ -1,0 +1,643 @@
+"""The calibration wizard: board → source → capture → calibrate → results → save.
+
+The pages are thin views over one :class:`~calib_wizard.session.CalibrationSession`. Detection,
+preliminary and final calibration run on :class:`~surveyor.ui.worker.TaskRunner` workers (the
+GUI never blocks; results for an older state of the session are dropped by its generation
+counter). Accepting commits one calibration to the project file and writes the chosen exports;
+cancelling writes nothing.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from PySide6.QtCore import Qt, QTimer, Signal
+from PySide6.QtGui import QKeySequence, QShortcut
+from PySide6.QtWidgets import (
+    QButtonGroup,
+    QCheckBox,
+    QDoubleSpinBox,
+    QFileDialog,
+    QFormLayout,
+    QGridLayout,
+    QHBoxLayout,
+    QLabel,
+    QLineEdit,
+    QListWidget,
+    QListWidgetItem,
+    QMessageBox,
+    QProgressBar,
+    QPushButton,
+    QRadioButton,
+    QSpinBox,
+    QVBoxLayout,
+    QWidget,
+    QWizard,
+    QWizardPage,
+)
+
+from calib_wizard import io
+from calib_wizard.board import Board
+from calib_wizard.calibrate import CalibrationResult, calibrate
+from calib_wizard.detect import Detection, detect_board
+from calib_wizard.session import CalibrationSession, detect_files, preliminary_calibration
+from calib_wizard.ui.results import CalibrationResultsWidget
+from calib_wizard.ui.widgets import (
+    BoardDiagram,
+    ChecklistView,
+    CoverageMap,
+    ImageView,
+    QualityBars,
+    draw_corners,
+)
+from surveyor.errors import SurveyorError, UserInputError
+from surveyor.progress import Progress
+from surveyor.ui.worker import TaskRunner
+
+#: Live preview period, ms.
+PREVIEW_MS = 120
+#: Auto capture: the board counts as still when its corners moved less than this (px, mean).
+STILL_PX = 1.0
+
+
+def read_preview(camera, board: Board, *, progress: Progress | None = None) -> tuple[np.ndarray, Detection]:
+    """One live frame and a fast detection in it (runs on the preview worker)."""
+    frame = camera.read_frame(timeout_s=1.0)
+    image = frame.image
+    return image, detect_board(image, board, name="preview", probe=False, fast=True)
+
+
+class BoardPage(QWizardPage):
+    def __init__(self, wizard: CalibrationWizard) -> None:
+        super().__init__()
+        self._wizard = wizard
+        self.setTitle("The checkerboard")
+        self.setSubTitle("Count the INNER corners (where four squares meet), not the squares. "
+                         "The paper's board of 13×9 squares of 15 mm is 12×8 inner corners.")
+        board = wizard.session.board
+        self.cols = QSpinBox(minimum=3, maximum=60, value=board.cols)
+        self.rows = QSpinBox(minimum=3, maximum=60, value=board.rows)
+        self.square = QDoubleSpinBox(minimum=0.1, maximum=1000.0, decimals=2, value=board.square_mm,
+                                     suffix=" mm")
+        self.count_squares = QCheckBox("I counted squares (convert to inner corners)")
+        self.diagram = BoardDiagram()
+        form = QFormLayout()
+        form.addRow("inner corners across", self.cols)
+        form.addRow("inner corners down", self.rows)
+        form.addRow("square side", self.square)
+        form.addRow("", self.count_squares)
+        layout = QHBoxLayout(self)
+        layout.addLayout(form)
+        layout.addWidget(self.diagram, 1)
+        for spin in (self.cols, self.rows, self.square):
+            spin.valueChanged.connect(self._update)
+        self.count_squares.toggled.connect(self._on_squares_toggled)
+        self._update()
+
+    def board(self) -> Board:
+        return Board(self.cols.value(), self.rows.value(), self.square.value())
+
+    def _on_squares_toggled(self, squares: bool) -> None:
+        # The spin boxes keep meaning "inner corners"; converting shifts them by one.
+        shift = -1 if squares else 1
+        self.cols.setValue(self.cols.value() + shift)
+        self.rows.setValue(self.rows.value() + shift)
+
+    def _update(self) -> None:
+        self.diagram.set_board(self.board())
+
+    def validatePage(self) -> bool:
+        try:
+            self._wizard.set_board(self.board())
+        except UserInputError as error:
+            QMessageBox.warning(self, "Board", str(error))
+            return False
+        return True
+
+
+class SourcePage(QWizardPage):
+    def __init__(self, wizard: CalibrationWizard) -> None:
+        super().__init__()
+        self._wizard = wizard
+        self.setTitle("Where the images come from")
+        self.live = QRadioButton("Live camera")
+        self.folder = QRadioButton("A folder of images")
+        group = QButtonGroup(self)
+        group.addButton(self.live)
+        group.addButton(self.folder)
+        self.camera_url = QLineEdit(wizard.camera_url or "opencv:0")
+        self.camera_url.setToolTip("opencv:0, file:DIR or virtual: (the devices layer)")
+        self.path = QLineEdit()
+        self.path.setPlaceholderText("folder with the calibration photos")
+        browse = QPushButton("Browse…")
+        browse.clicked.connect(self._browse)
+        grid = QGridLayout(self)
+        grid.addWidget(self.live, 0, 0)
+        grid.addWidget(self.camera_url, 0, 1, 1, 2)
+        grid.addWidget(self.folder, 1, 0)
+        grid.addWidget(self.path, 1, 1)
+        grid.addWidget(browse, 1, 2)
+        self.folder.setChecked(wizard.camera is None and wizard.camera_url is None)
+        self.live.setChecked(not self.folder.isChecked())
+        for widget in (self.path, self.camera_url):
+            widget.textChanged.connect(self.completeChanged)
+        self.live.toggled.connect(self.completeChanged)
+
+    def _browse(self) -> None:
+        folder = QFileDialog.getExistingDirectory(self, "Calibration images")
+        if folder:
+            self.path.setText(folder)
+            self.folder.setChecked(True)
+
+    def isComplete(self) -> bool:
+        if self.folder.isChecked():
+            return Path(self.path.text().strip()).is_dir()
+        return bool(self.camera_url.text().strip()) or self._wizard.camera is not None
+
+    def validatePage(self) -> bool:
+        try:
+            if self.folder.isChecked():
+                self._wizard.use_folder(Path(self.path.text().strip()))
+            else:
+                self._wizard.use_camera(self.camera_url.text().strip())
+        except SurveyorError as error:
+            QMessageBox.warning(self, "Source", str(error))
+            return False
+        return True
+
+
+class CapturePage(QWizardPage):
+    def __init__(self, wizard: CalibrationWizard) -> None:
+        super().__init__()
+        self._wizard = wizard
+        self.setTitle("Capture the board")
+        self.setSubTitle("Follow the hint: board at the four corners and the centre, seen from the front, "
+                         "left, right, above and below, tilted no more than 45°.")
+        self.preview = ImageView("no image yet")
+        self.coverage = CoverageMap()
+        self.bars = QualityBars()
+        self.checklist = ChecklistView()
+        self.hint = QLabel()
+        self.hint.setWordWrap(True)
+        self.hint.setStyleSheet("font-weight: bold;")
+        self.status = QLabel()
+        self.status.setWordWrap(True)
+        self.progress = QProgressBar()
+        self.progress.setVisible(False)
+        self.views = QListWidget()
+        self.views.currentItemChanged.connect(self._show_selected)
+        self.capture_button = QPushButton("Capture (Space)")
+        self.capture_button.clicked.connect(wizard.capture)
+        self.auto = QCheckBox("capture automatically when the board is still and the view is new")
+        self.remove_button = QPushButton("Remove view")
+        self.remove_button.clicked.connect(self._remove_selected)
+        QShortcut(QKeySequence(Qt.Key.Key_Space), self, activated=wizard.capture)
+
+        right = QVBoxLayout()
+        right.addWidget(QLabel("coverage of the image"))
+        right.addWidget(self.coverage, 1)
+        right.addWidget(self.bars)
+        right.addWidget(QLabel("the paper's pattern"))
+        right.addWidget(self.checklist, 2)
+        left = QVBoxLayout()
+        left.addWidget(self.preview, 3)
+        buttons = QHBoxLayout()
+        buttons.addWidget(self.capture_button)
+        buttons.addWidget(self.auto, 1)
+        buttons.addWidget(self.remove_button)
+        left.addLayout(buttons)
+        left.addWidget(self.hint)
+        left.addWidget(self.progress)
+        left.addWidget(self.status)
+        left.addWidget(self.views, 1)
+        layout = QHBoxLayout(self)
+        layout.addLayout(left, 3)
+        layout.addLayout(right, 2)
+
+    def initializePage(self) -> None:
+        live = self._wizard.camera is not None
+        self.capture_button.setVisible(live)
+        self.auto.setVisible(live)
+        self.refresh()
+
+    def cleanupPage(self) -> None:  # going back: stop the camera, keep nothing half-done
+        self._wizard.stop_source()
+
+    def refresh(self) -> None:
+        """Redraw everything from the session."""
+        session = self._wizard.session
+        self.coverage.set_grid(session.coverage())
+        self.bars.set_values(session.bars())
+        self.checklist.set_items(session.checklist())
+        self.hint.setText(session.hint())
+        selected = self.views.currentItem()
+        current = selected.data(Qt.ItemDataRole.UserRole) if selected is not None else None
+        self.views.blockSignals(True)
+        self.views.clear()
+        for view in session.views.values():
+            d = view.detection
+            if d.found:
+                q = view.quality
+                text = (f"✔ {d.name}: {q.position}, from the {q.direction}, tilt {q.tilt_deg:.0f}°"
+                        + (" — adds nothing new" if view.redundant else "") if q else f"✔ {d.name}")
+            else:
+                text = f"✘ {d.name}: {d.reason}"
+            item = QListWidgetItem(text)
+            item.setData(Qt.ItemDataRole.UserRole, d.name)
+            self.views.addItem(item)
+            if d.name == current:
+                self.views.setCurrentItem(item)
+        self.views.blockSignals(False)
+        state = session.readiness()
+        n = len(session.usable_views())
+        text = f"{n} usable view(s) of {len(session.views)}. "
+        text += "Ready: press Next to calibrate." if state.ready else "Not ready: " + "; ".join(state.reasons)
+        self.status.setText(text)
+        self.completeChanged.emit()
+
+    def _show_selected(self, item: QListWidgetItem | None, _previous=None) -> None:
+        if item is None or self._wizard.camera is not None:
+            return
+        name = item.data(Qt.ItemDataRole.UserRole)
+        session = self._wizard.session
+        try:
+            gray = session.gray(name)
+        except (OSError, UserInputError):
+            self.preview.set_image(None, f"{name}: not readable")
+            return
+        self.preview.set_image(draw_corners(gray, session.views[name].detection.corners, session.board))
+
+    def _remove_selected(self) -> None:
+        item = self.views.currentItem()
+        if item is not None:
+            self._wizard.remove_view(item.data(Qt.ItemDataRole.UserRole))
+
+    def isComplete(self) -> bool:
+        return self._wizard.session.readiness().ready and not self._wizard.detecting
+
+
+class CalibratePage(QWizardPage):
+    def __init__(self, wizard: CalibrationWizard) -> None:
+        super().__init__()
+        self._wizard = wizard
+        self.setTitle("Calibrating")
+        self.progress = QProgressBar()
+        self.progress.setRange(0, 100)
+        self.message = QLabel()
+        self.message.setWordWrap(True)
+        self.cancel_button = QPushButton("Cancel calibration")
+        self.cancel_button.clicked.connect(wizard.work.cancel)
+        layout = QVBoxLayout(self)
+        layout.addWidget(self.progress)
+        layout.addWidget(self.message)
+        layout.addWidget(self.cancel_button)
+        layout.addStretch(1)
+
+    def initializePage(self) -> None:
+        self._wizard.start_calibration()
+
+    def cleanupPage(self) -> None:
+        self._wizard.work.cancel()
+
+    def isComplete(self) -> bool:
+        return self._wizard.session.result is not None
+
+
+class ResultsPage(QWizardPage):
+    def __init__(self, wizard: CalibrationWizard) -> None:
+        super().__init__()
+        self._wizard = wizard
+        self.setTitle("Result")
+        self.results = CalibrationResultsWidget()
+        self.results.drop_requested.connect(wizard.drop_and_recalibrate)
+        self.busy = QLabel()
+        layout = QVBoxLayout(self)
+        layout.setContentsMargins(0, 0, 0, 0)
+        layout.addWidget(self.results)
+        layout.addWidget(self.busy)
+
+    def initializePage(self) -> None:
+        self.show_result()
+
+    def show_result(self) -> None:
+        result = self._wizard.session.result
+        if result is not None:
+            self.results.set_result(result, self._wizard.load_gray)
+            self.busy.setText("")
+        self.completeChanged.emit()
+
+    def isComplete(self) -> bool:
+        return self._wizard.session.result is not None and not self._wizard.work.is_running()
+
+
+class SavePage(QWizardPage):
+    def __init__(self, wizard: CalibrationWizard) -> None:
+        super().__init__()
+        self._wizard = wizard
+        self.setTitle("Save")
+        self.setFinalPage(True)
+        self.camera_name = QLineEdit("camera")
+        self.to_project = QCheckBox("save into the project file (with all views)")
+        self.exports: dict[str, tuple[QCheckBox, QLineEdit]] = {}
+        form = QFormLayout(self)
+        form.addRow("camera name", self.camera_name)
+        form.addRow("", self.to_project)
+        for key, label in (("json", "JSON (surveyor calibrate format)"), ("yaml", "OpenCV YAML"),
+                           ("ros", "ROS camera_info YAML")):
+            box, path = QCheckBox(label), QLineEdit()
+            path.setPlaceholderText("file path")
+            row = QHBoxLayout()
+            row.addWidget(box)
+            row.addWidget(path, 1)
+            holder = QWidget()
+            holder.setLayout(row)
+            form.addRow(holder)
+            self.exports[key] = (box, path)
+        self.verdict = QLabel()
+        self.verdict.setWordWrap(True)
+        form.addRow(self.verdict)
+
+    def initializePage(self) -> None:
+        has_project = self._wizard.project is not None
+        self.to_project.setEnabled(has_project)
+        self.to_project.setChecked(has_project)
+        if not has_project:
+            self.to_project.setText("save into the project file (no project open)")
+        result = self._wizard.session.result
+        if result is not None:
+            self.verdict.setText(
+                f"Mean view error {result.mean_error:.3f} px: "
+                + ("accepted." if result.accepted else f"NOT accepted (bar {result.acceptance_px:g} px); "
+                   "saving is still possible.")
+            )
+
+    def export_paths(self) -> dict[str, Path]:
+        return {key: Path(path.text().strip()) for key, (box, path) in self.exports.items()
+                if box.isChecked() and path.text().strip()}
+
+
+class CalibrationWizard(QWizard):
+    """Guided checkerboard calibration.
+
+    Parameters
+    ----------
+    project:
+        An open :class:`db.Survey` to save into on accept, or ``None`` (exports only).
+    camera_source:
+        A camera of the devices layer (``read_frame()``), a device URL such as ``"opencv:0"``, or
+        ``None`` (the source page offers both a camera URL and a folder).
+    parent:
+        Parent widget.
+    board:
+        Initial board (default: the paper's 12×8 inner corners, 15 mm).
+    synchronous:
+        Run the workers inline (tests that want no threads).
+
+    Signals
+    -------
+    calibration_saved(int):
+        The project calibration id after a successful accept.
+    """
+
+    calibration_saved = Signal(int)
+    PAGE_BOARD, PAGE_SOURCE, PAGE_CAPTURE, PAGE_CALIBRATE, PAGE_RESULTS, PAGE_SAVE = range(6)
+
+    def __init__(self, project=None, camera_source=None, parent: QWidget | None = None, *,
+                 board: Board | None = None, synchronous: bool = False) -> None:
+        super().__init__(parent)
+        self.setWindowTitle("Camera calibration")
+        self.setWizardStyle(QWizard.WizardStyle.ClassicStyle)
+        self.setOption(QWizard.WizardOption.NoBackButtonOnLastPage, False)
+        self.resize(1100, 780)
+        self.project = project
+        self.session = CalibrationSession(board or Board(12, 8, 15.0))
+        is_url = isinstance(camera_source, str)
+        self.camera = None if is_url else camera_source
+        self.camera_url = camera_source if is_url else None
+        self._owns_camera = False
+        self.detecting = False
+        self.work = TaskRunner(self, synchronous=synchronous)  # detection and calibration
+        self.prelim = TaskRunner(self, synchronous=synchronous)
+        self.preview_runner = TaskRunner(self, synchronous=synchronous)
+        self._last_preview: tuple[np.ndarray, Detection] | None = None
+        self._previous_corners: np.ndarray | None = None
+        self._timer = QTimer(self)
+        self._timer.setInterval(PREVIEW_MS)
+        self._timer.timeout.connect(self._tick)
+
+        self.board_page = BoardPage(self)
+        self.source_page = SourcePage(self)
+        self.capture_page = CapturePage(self)
+        self.calibrate_page = CalibratePage(self)
+        self.results_page = ResultsPage(self)
+        self.save_page = SavePage(self)
+        for page_id, page in enumerate((self.board_page, self.source_page, self.capture_page,
+                                        self.calibrate_page, self.results_page, self.save_page)):
+            self.setPage(page_id, page)
+
+        self._work_kind = ""  # what self.work is doing: "detect" or "calibrate"
+        self.work.progressed.connect(self._on_progress)
+        self.work.succeeded.connect(self._on_work_done)
+        self.work.failed.connect(self._on_work_failed)
+        self.work.cancelled.connect(self._on_work_cancelled)
+        self.prelim.succeeded.connect(self._on_preliminary)
+        self.preview_runner.succeeded.connect(self._on_preview)
+        self.preview_runner.failed.connect(self._on_preview_failed)
+
+    # -- board and source --------------------------------------------------------------------------
+    def set_board(self, board: Board) -> None:
+        if board != self.session.board:
+            self.session.clear()
+        self.session.set_board(board)
+
+    def use_folder(self, folder: Path) -> None:
+        """Detect the board in every image of ``folder`` (on the worker)."""
+        self.stop_source()
+        self.session.clear()
+        self.detecting = True
+        self.capture_page.progress.setVisible(True)
+        self.capture_page.progress.setValue(0)
+        self._work_kind = "detect"
+        self.work.submit(detect_files, [folder], self.session.board, name="detect")
+
+    def use_camera(self, url: str) -> None:
+        """Open the camera (if given as a URL) and start the live preview."""
+        self.session.clear()
+        if self.camera is None or (url and url != self.camera_url and self._owns_camera):
+            from surveyor.devices.registry import open_device  # the devices layer, when present
+
+            self.stop_source()
+            self.camera = open_device("camera", url)
+            self.camera_url, self._owns_camera = url, True
+        self._timer.start()
+
+    def stop_source(self) -> None:
+        self._timer.stop()
+        self.preview_runner.cancel()
+        if self._owns_camera and self.camera is not None:
+            self.camera.close()
+            self.camera, self._owns_camera = None, False
+
+    def _on_work_done(self, value) -> None:
+        if self._work_kind == "detect":
+            self.detecting = False
+            self.capture_page.progress.setVisible(False)
+            self.session.add_detections(value)
+            self._after_change()
+        else:
+            self._on_calibrated(value)
+
+    def _on_work_failed(self, error: object) -> None:
+        if self._work_kind == "detect":
+            self.detecting = False
+            self.capture_page.progress.setVisible(False)
+            self.capture_page.status.setText(f"Detection failed: {error}")
+            self.capture_page.completeChanged.emit()
+        else:
+            self.calibrate_page.message.setText(f"Calibration failed: {error}")
+            self.results_page.busy.setText(f"Calibration failed: {error}")
+            self.results_page.completeChanged.emit()
+
+    def _on_work_cancelled(self) -> None:
+        if self._work_kind == "detect":
+            self.detecting = False
+            self.capture_page.progress.setVisible(False)
+            self.capture_page.status.setText("Detection cancelled.")
+        else:
+            self.calibrate_page.message.setText("Cancelled. Go back to change the views, or calibrate again.")
+
+    # -- live capture ----------------------------------------------------------------------------------
+    def _tick(self) -> None:
+        if self.camera is not None and not self.preview_runner.is_running():
+            self.preview_runner.submit(read_preview, self.camera, self.session.board, name="preview")
+
+    def _on_preview(self, value: tuple[np.ndarray, Detection]) -> None:
+        image, detection = value
+        self._last_preview = value
+        view = self.session.assess(detection)
+        self.capture_page.preview.set_image(draw_corners(image, detection.corners, self.session.board))
+        still = (detection.found and self._previous_corners is not None
+                 and float(np.abs(detection.corners - self._previous_corners).mean()) < STILL_PX)
+        self._previous_corners = detection.corners if detection.found else None
+        if detection.found and view.redundant:
+            self.capture_page.hint.setText("This view adds nothing new: move or tilt the board. "
+                                           + self.session.hint())
+        elif not detection.found:
+            self.capture_page.hint.setText(f"Board not seen. {self.session.hint()}")
+        if still and not view.redundant and self.capture_page.auto.isChecked():
+            self.capture()
+
+    def _on_preview_failed(self, error: object) -> None:
+        self.capture_page.status.setText(f"Camera: {error}")
+
+    def capture(self) -> None:
+        """Keep the latest live frame as a view (button, Space, or auto capture)."""
+        if self._last_preview is None or self.camera is None:
+            return
+        image = self._last_preview[0]
+        self._last_preview = None
+        # The preview detection is fast and unrefined; detect the kept frame properly.
+        name = self.session.next_capture_name()
+        detection = detect_board(image, self.session.board, name=name)
+        self.session.add_detection(detection, image=image)
+        self._after_change()
+
+    def remove_view(self, name: str) -> None:
+        self.session.remove_view(name)
+        self._after_change()
+
+    def _after_change(self) -> None:
+        self.capture_page.refresh()
+        session = self.session
+        generation = session.generation
+        self.prelim.submit(_tagged, generation, preliminary_calibration, session.detections(), session.board,
+                           frozenset(session.excluded), name="preliminary")
+
+    def _on_preliminary(self, tagged: tuple[int, CalibrationResult | None]) -> None:
+        generation, result = tagged
+        if self.session.set_preliminary(result, generation):
+            # Poses (direction, tilt) are better with the preliminary intrinsics.
+            for view in self.session.views.values():
+                if view.detection.found:
+                    view.quality = self.session.assess(view.detection).quality
+            self.capture_page.refresh()
+
+    # -- calibration -----------------------------------------------------------------------------------
+    def start_calibration(self) -> None:
+        session = self.session
+        self.calibrate_page.progress.setValue(0)
+        self.calibrate_page.message.setText("calibrating…")
+        self._work_kind = "calibrate"
+        self.work.submit(_tagged, session.generation, calibrate, session.detections(), session.board,
+                         session.calibration_options(), name="calibrate")
+
+    def _on_progress(self, fraction: float, message: str) -> None:
+        bar = self.capture_page.progress if self.detecting else self.calibrate_page.progress
+        bar.setValue(round(100 * fraction))
+        if not self.detecting:
+            self.calibrate_page.message.setText(message)
+
+    def _on_calibrated(self, tagged: tuple[int, CalibrationResult]) -> None:
+        generation, result = tagged
+        if self.session.set_result(result, generation):
+            self.calibrate_page.progress.setValue(100)
+            self.calibrate_page.message.setText(
+                f"done: RMS {result.rms:.3f} px over {len(result.used)} views. Press Next.")
+            self.calibrate_page.completeChanged.emit()
+            if self.currentId() == self.PAGE_RESULTS:
+                self.results_page.show_result()
+            elif self.currentId() == self.PAGE_CALIBRATE:
+                self.next()
+
+    def drop_and_recalibrate(self, name: str) -> None:
+        """Leave ``name`` out and calibrate again (results page)."""
+        self.session.set_excluded(name, True)
+        self.results_page.busy.setText(f"recalibrating without {name}…")
+        self.results_page.completeChanged.emit()
+        self.start_calibration()
+
+    def load_gray(self, name: str) -> np.ndarray | None:
+        try:
+            return self.session.gray(name)
+        except (OSError, UserInputError, KeyError):
+            return None
+
+    # -- accept / reject ---------------------------------------------------------------------------------
+    def accept(self) -> None:
+        """Commit one calibration to the project (if any) and write the chosen exports."""
+        result = self.session.result
+        if result is None:
+            return
+        try:
+            writers = {"json": io.write_json, "yaml": io.write_opencv_yaml, "ros": io.write_ros_yaml}
+            for key, path in self.save_page.export_paths().items():
+                writers[key](result, path)
+            if self.project is not None and self.save_page.to_project.isChecked():
+                camera_name = self.save_page.camera_name.text().strip() or "camera"
+                calibration_id = self.session.commit(self.project, camera_name=camera_name)
+                self.calibration_saved.emit(calibration_id)
+        except (SurveyorError, OSError) as error:
+            QMessageBox.warning(self, "Save", str(error))
+            return
+        self._shutdown()
+        super().accept()
+
+    def reject(self) -> None:
+        self._shutdown()
+        super().reject()
+
+    def _shutdown(self) -> None:
+        self.stop_source()
+        for runner in (self.work, self.prelim, self.preview_runner):
+            runner.shutdown()
+
+    def closeEvent(self, event) -> None:
+        self._shutdown()
+        super().closeEvent(event)
+
+
+def _tagged(generation: int, fn, *args, progress: Progress | None = None):
+    """Run ``fn(*args, progress=…)`` and return ``(generation, result)`` so stale results drop."""
+    return generation, fn(*args, progress=progress)
+

@@ -1,0 +1,186 @@
+"""The calibration wizard driven end to end (pytest-qt, offscreen) on the shared images."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from PySide6.QtCore import Qt
+from PySide6.QtWidgets import QWizard
+
+from calib_wizard.board import Board
+from calib_wizard.synthetic import Renderer, paper_poses
+from calib_wizard.ui import CalibrationWizard, results_from_project
+from surveyor.devices.base import Frame
+from surveyor.geometry.camera import CameraModel
+
+pytestmark = pytest.mark.gui
+CALIB = Path(__file__).resolve().parents[2] / "shared" / "data" / "calib"
+needs_data = pytest.mark.skipif(not CALIB.is_dir(), reason=f"shared calibration images not at {CALIB}")
+BOARD = Board(9, 6, 30.0)
+#: Set to a folder (e.g. docs/screenshots) to keep the results-page screenshot there.
+SCREENSHOT_DIR = os.environ.get("CALIB_SCREENSHOT_DIR")
+
+
+@pytest.fixture
+def survey(tmp_path):
+    from db import create_survey
+
+    with create_survey(tmp_path / "project.survey") as project:
+        yield project
+
+
+def _to_capture_page(qtbot, wizard: CalibrationWizard, folder: Path) -> None:
+    wizard.show()
+    page = wizard.board_page
+    page.cols.setValue(BOARD.cols)
+    page.rows.setValue(BOARD.rows)
+    page.square.setValue(BOARD.square_mm)
+    wizard.next()
+    assert wizard.currentId() == wizard.PAGE_SOURCE
+    wizard.source_page.folder.setChecked(True)
+    wizard.source_page.path.setText(str(folder))
+    assert wizard.source_page.isComplete()
+    wizard.next()
+    assert wizard.currentId() == wizard.PAGE_CAPTURE
+    qtbot.waitUntil(lambda: not wizard.detecting, timeout=60000)
+
+
+@needs_data
+def test_wizard_end_to_end_on_the_shared_images(qtbot, survey, tmp_path):
+    wizard = CalibrationWizard(project=survey)
+    qtbot.addWidget(wizard)
+    _to_capture_page(qtbot, wizard, CALIB / "opencv_left")
+    qtbot.waitUntil(wizard.capture_page.isComplete, timeout=30000)
+    session = wizard.session
+    assert len(session.usable_views()) == 13
+    assert wizard.button(QWizard.WizardButton.NextButton).isEnabled()
+    assert wizard.capture_page.status.text().startswith("13 usable view(s) of 13. Ready")
+    assert wizard.capture_page.coverage.grid().sum() == 13 * BOARD.n_corners
+    assert wizard.capture_page.checklist.count() == 11
+
+    wizard.next()  # calibrate page: runs on the worker, moves on by itself when done
+    qtbot.waitUntil(lambda: wizard.currentId() == wizard.PAGE_RESULTS, timeout=60000)
+    results = wizard.results_page.results
+    result = session.result
+    assert len(results.view_names()) == 13 and abs(result.rms - 0.1963) < 0.01
+    assert results.table.item(0, 0).text() == f"{result.fx:.3f} px"
+    assert results.table.item(0, 1).text() == f"{result.std['fx']:.3f}"
+
+    # Click a bar: that view is shown with its residual vectors.
+    name = results.view_names()[2]
+    position = results.plot.mapFromScene(results.bar_scene_pos(name))
+    qtbot.mouseClick(results.plot.viewport(), Qt.MouseButton.LeftButton, pos=position)
+    assert results.selected == name
+    assert results.view_image.has_image() and results.undistorted.has_image()
+    assert "residuals ×40" in results.view_label.text()
+
+    wizard.resize(1280, 900)
+    qtbot.wait(50)
+    shot = wizard.grab()
+    assert shot.width() >= 1200 and shot.height() >= 850
+    out_dir = Path(SCREENSHOT_DIR) if SCREENSHOT_DIR else tmp_path
+    out_dir.mkdir(parents=True, exist_ok=True)
+    assert shot.save(str(out_dir / "calib_results.png"))
+
+    # Drop the selected view and recalibrate.
+    results.drop_button.click()
+    qtbot.waitUntil(lambda: session.result is not None and len(session.result.used) == 12, timeout=30000)
+    qtbot.waitUntil(wizard.results_page.isComplete, timeout=10000)
+    assert session.result.rejected == {name: "dropped by the user"}
+    assert results.view_names() == session.result.used
+
+    wizard.next()
+    assert wizard.currentId() == wizard.PAGE_SAVE
+    box, path = wizard.save_page.exports["json"]
+    box.setChecked(True)
+    path.setText(str(tmp_path / "left.json"))
+    wizard.save_page.camera_name.setText("left")
+    with qtbot.waitSignal(wizard.calibration_saved, timeout=10000) as saved:
+        wizard.button(QWizard.WizardButton.FinishButton).click()
+    calibration_id = saved.args[0]
+    record = survey.calibration(calibration_id)
+    assert len(record.used) == 12 and record.rejected == {name: "dropped by the user"}
+    assert len(survey.calibration_images(calibration_id)) == 13
+    assert (tmp_path / "left.json").exists()
+
+    # The stored calibration opens in the same results view.
+    stored = results_from_project(survey, calibration_id)
+    qtbot.addWidget(stored)
+    assert stored.view_names() == record.used and stored.view_image.has_image()
+
+
+@needs_data
+def test_cancel_leaves_nothing(qtbot, survey):
+    wizard = CalibrationWizard(project=survey)
+    qtbot.addWidget(wizard)
+    _to_capture_page(qtbot, wizard, CALIB / "opencv_left")
+    wizard.reject()
+    assert survey.calibrations() == [] and survey.counts().get("images", 0) == 0
+
+
+@needs_data
+def test_too_few_views_keep_calibrate_disabled_with_the_reason(qtbot, tmp_path):
+    for name in ("left01.jpg", "left02.jpg", "left03.jpg"):
+        shutil.copy(CALIB / "opencv_left" / name, tmp_path / name)
+    wizard = CalibrationWizard()
+    qtbot.addWidget(wizard)
+    _to_capture_page(qtbot, wizard, tmp_path)
+    qtbot.waitUntil(lambda: wizard.session.preliminary is not None, timeout=20000)
+    assert not wizard.capture_page.isComplete()
+    assert not wizard.button(QWizard.WizardButton.NextButton).isEnabled()
+    assert "need at least 10 views with the board found, have 3" in wizard.capture_page.status.text()
+
+
+def test_folder_without_board_says_so(qtbot, tmp_path):
+    cv2.imwrite(str(tmp_path / "wall.png"), np.full((240, 320), 90, np.uint8))
+    (tmp_path / "broken.jpg").write_bytes(b"not an image")
+    wizard = CalibrationWizard(board=BOARD)
+    qtbot.addWidget(wizard)
+    _to_capture_page(qtbot, wizard, tmp_path)
+    status = wizard.capture_page.status.text()
+    assert "the board was not found in any image" in status
+    texts = [wizard.capture_page.views.item(i).text() for i in range(wizard.capture_page.views.count())]
+    assert any("broken.jpg: not a readable image" in t for t in texts)
+
+
+class _FakeCamera:
+    """A camera of the devices Protocol showing the paper's poses, each held for a few frames."""
+
+    def __init__(self) -> None:
+        self.camera = CameraModel(640, 480, 520.0, 520.0, 320.0, 240.0, (-0.2, 0.05, 0.0, 0.0, 0.0))
+        self.board = Board(9, 6, 25.0)
+        rng = np.random.default_rng(5)
+        renderer = Renderer(self.camera, self.board)
+        poses = paper_poses(self.camera, self.board, rng=rng)
+        self.frames = [renderer.render(r, t, rng=rng) for _, r, t in poses]
+        self.count = 0
+
+    def read_frame(self, timeout_s: float = 1.0) -> Frame:
+        image = self.frames[(self.count // 3) % len(self.frames)]
+        self.count += 1
+        return Frame(image, float(self.count))
+
+    def close(self) -> None:
+        pass
+
+
+def test_live_camera_auto_capture(qtbot):
+    camera = _FakeCamera()
+    wizard = CalibrationWizard(camera_source=camera, board=camera.board)
+    qtbot.addWidget(wizard)
+    wizard.show()
+    wizard.next()
+    wizard.source_page.live.setChecked(True)
+    wizard.next()
+    assert wizard.currentId() == wizard.PAGE_CAPTURE
+    wizard.capture_page.auto.setChecked(True)
+    qtbot.waitUntil(lambda: len(wizard.session.usable_views()) >= 4, timeout=30000)
+    qualities = wizard.session.qualities()
+    assert len({(q.position, q.direction) for q in qualities}) >= 4  # auto capture skips repeats
+    assert wizard.capture_page.preview.has_image()
+    wizard.reject()
