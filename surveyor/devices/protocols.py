@@ -102,11 +102,30 @@ class RangefinderProtocol:
                 del buffer[:start]
             consumed, event = self._parse_frame(bytes(buffer))
             if consumed == 0:
-                break  # a frame has started but is not complete yet
+                # Incomplete. If a complete frame starts further on, this start was a truncated
+                # frame (or garbage that looked like one): skip to it instead of waiting.
+                later = self._later_frame_start(bytes(buffer))
+                if later is None:
+                    break
+                self.rejects.reject("truncated frame", f"{later} bytes")
+                del buffer[:later]
+                continue
             del buffer[:consumed]
             if event is not None:
                 events.append(event)
         return events
+
+    def _later_frame_start(self, data: bytes) -> int | None:
+        """Offset of the first complete, valid frame after ``data[0]``, or None."""
+        counted = self.rejects
+        self.rejects = RejectLog()  # speculative parses must not count rejects
+        try:
+            for offset in range(1, len(data)):
+                if data[offset] in self.sync_bytes and self._parse_frame(data[offset:])[0] > 1:
+                    return offset
+            return None
+        finally:
+            self.rejects = counted
 
     def _parse_frame(self, data: bytes) -> tuple[int, Event | None]:
         """Parse one frame at ``data[0]`` (a sync byte).
@@ -465,7 +484,9 @@ class DistoProtocol(_AsciiProtocol):
     supports_continuous = True
     _noise_free = b" \r\n?"
     _patterns = [  # noqa: RUF012 - class constant
-        (re.compile(rb"31\.\.(\d)(\d)([+-])(\d{16}|\d{8})(?=\D)"), "distance"),
+        # A word ends at a separator: "31..00+000012" cut short and followed by the next word
+        # must not read as 8 digits.
+        (re.compile(rb"31\.\.(\d)(\d)([+-])(\d{16}|\d{8})(?=[ \r\n*])"), "distance"),
         (re.compile(rb"@E(\d{3})"), "error"),
         (re.compile(rb"\?"), "ok"),
     ]
