@@ -140,8 +140,13 @@ def test_real_solver_on_the_virtual_building():
                                           {"orb": extract_features(c.image, "orb", 1000)}),
                             c.image, c.label, c.heading)
             for i, c in enumerate(captures)]
-    report = run_localizability(refs, LocalizerParams(k=3), methods=("ours", "centroid"))
+    # A retrieval index even for six references, to run the shared index with exclusions.
+    params = LocalizerParams(k=3, index_min_references=4, shortlist=5)
+    report = run_localizability(refs, params, methods=("ours", "centroid"))
     ours, centroid = report.summary("ours"), report.summary("centroid")
     assert ours.n == 6 and ours.failures <= 1
     assert ours.median_3d < 0.3  # references 0.6 m apart: the lines beat picking a neighbour
     assert ours.median_3d < centroid.median_3d
+    for entry in report.entries:
+        retrieved = entry.results["ours"].retrieved
+        assert len(retrieved) == 3 and entry.id not in {r.id for r in retrieved}

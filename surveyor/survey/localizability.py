@@ -165,10 +165,29 @@ def _groups(references: Sequence[SurveyReference], leave_out: str) -> list[list[
     return list(groups.values())
 
 
+class _ExcludingLocalizer(Localizer):
+    """A :class:`Localizer` over all references whose retrieval skips the left-out group.
+
+    One localizer serves every query, so the retrieval index (about 15 s to train for 200
+    references) and the reference-pair structures are built once instead of once per grid
+    point. The vocabulary has seen the left-out images' descriptors; their images can never be
+    retrieved, so the bias is limited to slightly better-fitting visual words.
+    """
+
+    excluded: frozenset[int] = frozenset()
+
+    def retrieve(self, feats, k=None):  # type: ignore[override]
+        k = k or self.params.k
+        if not self.excluded:
+            return super().retrieve(feats, k)
+        hits = super().retrieve(feats, k + len(self.excluded))
+        return [hit for hit in hits if hit[0] not in self.excluded][:k]
+
+
 def run_localizability(references: Sequence[SurveyReference], params: LocalizerParams | None = None,
                        progress: Progress | None = None, *, leave_out: str = "point",
                        methods: Sequence[str] | None = None, use_phone_attitude: bool = True,
-                       localizer_factory: LocalizerFactory = Localizer) -> LocalizabilityReport:
+                       localizer_factory: LocalizerFactory | None = None) -> LocalizabilityReport:
     """Localize every reference from the others and measure the errors.
 
     Parameters
@@ -187,7 +206,9 @@ def run_localizability(references: Sequence[SurveyReference], params: LocalizerP
         Pass the reference's labelled attitude (its phone's e-compass) as the query's prior,
         as a user's phone would give it.
     localizer_factory:
-        Builds the localizer over the remaining references (tests inject a fake).
+        ``None`` (default): one real localizer over all references, retrieval skipping the
+        left-out group. Otherwise ``factory(other views, params)`` builds a fresh localizer per
+        group (exact but slow with a retrieval index; tests inject a fake this way).
 
     Raises
     ------
@@ -202,24 +223,35 @@ def run_localizability(references: Sequence[SurveyReference], params: LocalizerP
     if len(groups) < 2:
         raise UserInputError("the localizability check needs references at two or more grid points")
     total = len(references)
+    shared: _ExcludingLocalizer | None = None
+    span = 0.0
+    if localizer_factory is None and total > params.k:
+        span = 0.1  # building the shared retrieval index
+        shared = _ExcludingLocalizer([r.view for r in references], params,
+                                     progress.sub(0.0, span) if progress is not None else None)
     results: list[dict[str, LocalizationResult] | None] = [None] * total
     done = 0
-    report(progress, 0.0, f"leave-one-{leave_out}-out over {total} references")
+    report(progress, span, f"leave-one-{leave_out}-out over {total} references")
     for group in groups:
-        left_out = set(group)
-        others = [r.view for i, r in enumerate(references) if i not in left_out]
+        left_out = frozenset(group)
+        n_others = total - len(left_out)
         localizer = None
         reason = ""
-        if len(others) < params.k:
-            reason = f"only {len(others)} other references for k = {params.k}"
+        if n_others < params.k:
+            reason = f"only {n_others} other references for k = {params.k}"
+        elif shared is not None:
+            shared.excluded = left_out
+            localizer = shared
         else:
+            others = [r.view for i, r in enumerate(references) if i not in left_out]
             try:
-                localizer = localizer_factory(others, params)
+                localizer = localizer_factory(others, params)  # type: ignore[misc]
             except UserInputError as error:
                 reason = f"cannot build the localizer without this {leave_out}: {error}"
         for i in group:
             ref = references[i]
-            report(progress, done / total, f"localizing {ref.view.name} ({done + 1}/{total})")
+            report(progress, span + (1.0 - span) * done / total,
+                   f"localizing {ref.view.name} ({done + 1}/{total})")
             if localizer is None:
                 results[i] = {m: _failed(ref.view.name, m, reason) for m in methods}
             else:
