@@ -13,7 +13,7 @@ from surveyor.geometry.attitude import look_rotation, yaw_pitch_roll
 from surveyor.geometry.camera import paper_camera
 from surveyor.sim import BENCHMARK_NOISE, VirtualBuilding, capture_references, make_queries, off_grid_points
 from surveyor.sim.sensors import MagneticSite, PhoneNoise, RangefinderSpec, VirtualPhone, VirtualRangefinder
-from surveyor.sim.world import make_phone, measure_position
+from surveyor.sim.world import attitude_errors_deg, make_phone, measure_label_noise, measure_position
 from surveyor.survey.plan import GridPoint, heading_yaw
 
 TINY = paper_camera().scaled(160, 120)
@@ -23,14 +23,6 @@ TINY = paper_camera().scaled(160, 120)
 def coarse_building() -> VirtualBuilding:
     # Same geometry and field as the full building; coarse textures build fast.
     return VirtualBuilding(0, wall_texel_m=0.04, floor_texel_m=0.08)
-
-
-def _heading_and_tilt_errors(R_true, R_label):
-    d_yaw = yaw_pitch_roll(R_label)[0] - yaw_pitch_roll(R_true)[0]
-    d_yaw = (d_yaw + math.pi) % (2 * math.pi) - math.pi
-    up_true, up_label = R_true.T @ [0, 0, 1.0], R_label.T @ [0, 0, 1.0]
-    tilt = math.acos(min(1.0, float(up_true @ up_label)))
-    return math.degrees(d_yaw), math.degrees(tilt)
 
 
 def test_noise_free_phone_recovers_the_attitude_exactly():
@@ -46,26 +38,26 @@ def test_noise_free_phone_recovers_the_attitude_exactly():
             assert np.allclose(phone.camera_attitude(reading), R, atol=1e-9)
 
 
-def test_benchmark_phone_errors_have_the_promised_statistics():
+def test_benchmark_label_errors_have_the_promised_statistics():
+    stats = measure_label_noise(coarse_building(), np.random.default_rng(7), n_points=150, n_phones=4)
+    assert 1.6 < stats["heading_sigma_deg"] < 2.4
+    assert stats["heading_p95_deg"] < 5.0
+    assert stats["heading_max_deg"] < 9.0
+    assert 0.22 < stats["tilt_sigma_deg"] < 0.4
+    # Operator placement σ 1 cm dominates the rangefinder's ≤ 1 mm.
+    assert 0.008 < stats["position_sigma_m"] < 0.012
+    assert 0.007 < stats["height_sigma_m"] < 0.013
+
+
+def test_heading_errors_are_unbiased():
     b = coarse_building()
-    rng = np.random.default_rng(7)
-    points = off_grid_points(b, 150, rng, clearance_m=0.5)
-    heading, tilt = [], []
-    for _ in range(4):  # several phones: the hard-iron residual differs per device
-        phone = make_phone(b, rng)
-        for p in points:
-            R = look_rotation(rng.uniform(0, 2 * math.pi), math.radians(rng.uniform(-5, 5)),
-                              math.radians(rng.uniform(-2, 2)))
-            dh, dt = _heading_and_tilt_errors(R, phone.camera_attitude(phone.read(R, p.position, rng)))
-            heading.append(dh)
-            tilt.append(dt)
-    heading, tilt = np.array(heading), np.array(tilt)
-    assert abs(heading.mean()) < 0.5
-    assert 1.6 < heading.std() < 2.4
-    assert np.percentile(np.abs(heading), 95) < 5.0
-    assert np.abs(heading).max() < 9.0
-    per_axis_tilt = np.sqrt(np.mean(tilt**2) / 2)
-    assert 0.22 < per_axis_tilt < 0.4
+    rng = np.random.default_rng(8)
+    phone = make_phone(b, rng)
+    errors = []
+    for p in off_grid_points(b, 200, rng, clearance_m=0.5):
+        R = look_rotation(rng.uniform(0, 2 * math.pi))
+        errors.append(attitude_errors_deg(R, phone.camera_attitude(phone.read(R, p.position, rng)))[0])
+    assert abs(np.mean(errors)) < 0.5
 
 
 def test_disturbance_is_smooth_and_location_dependent():
@@ -120,7 +112,7 @@ def test_capture_references_labels_are_device_derived_and_reproducible():
         assert c.image.shape == (120, 160, 3) and c.camera == TINY
         assert 0 < np.linalg.norm(c.label_C_w - c.true_C_w) < 0.06
         assert np.array_equal(c.true_C_w, point.position)
-        dh, dt = _heading_and_tilt_errors(c.true_R_wc, c.label_R_wc)
+        dh, dt = attitude_errors_deg(c.true_R_wc, c.label_R_wc)
         assert 0 < abs(dh) < 8 and dt < 2
         assert abs(math.degrees(yaw_pitch_roll(c.true_R_wc)[0] - heading_yaw(c.heading))) <= 2.0 + 1e-9
         assert c.acc.shape == c.mag.shape == (BENCHMARK_NOISE.phone.samples, 3)
@@ -145,7 +137,7 @@ def test_queries_follow_the_benchmark_jitter():
         assert abs(math.degrees(pitch)) <= 5 + 1e-9 and abs(math.degrees(roll)) <= 2 + 1e-9
         assert 1.4 <= q.true_C_w[2] <= 1.6
         assert 0.8 <= q.exposure <= 1.2
-        dh, dt = _heading_and_tilt_errors(q.true_R_wc, q.phone_R_wc)
+        dh, dt = attitude_errors_deg(q.true_R_wc, q.phone_R_wc)
         assert abs(dh) < 9 and dt < 2
     with pytest.raises(ValueError, match="free space"):
         make_queries(b, [(31.2, -3.6)], rng, camera=TINY)  # inside a column

@@ -10,6 +10,7 @@ e-compass headings err by a few degrees.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,9 +64,10 @@ class MagneticSite:
 class DisturbanceField:
     """A smooth, location-dependent magnetic disturbance (steel in walls and columns), µT.
 
-    A sum of random plane waves with wavelengths of 1.5–8 m, scaled so that over the floor the
-    heading error it causes has the standard deviation ``heading_sigma_rad`` (the error at one
-    spot is the same for every heading: the field is fixed in the building).
+    A sum of random plane waves with wavelengths of 1.5–8 m, soft-limited in magnitude (so the
+    heading error stays below about 2.6 σ, "up to about 5°" for σ = 2°) and scaled so that over
+    the floor the heading error it causes has the standard deviation ``heading_sigma_rad`` (the
+    error at one spot is the same for every heading: the field is fixed in the building).
 
     Parameters
     ----------
@@ -75,14 +77,15 @@ class DisturbanceField:
         Target RMS of the horizontal disturbance across the Earth's horizontal field, as an angle.
     rng:
         Draws the wave directions, wavelengths, phases and amplitudes.
-    extent:
-        ``(x_min, x_max, y_min, y_max)`` of the floor the scale is calibrated over, metres.
+    regions:
+        Rectangles ``(x_min, x_max, y_min, y_max)`` of the floor the scale is calibrated over
+        (the free space), metres.
     n_waves:
         Number of plane waves.
     """
 
     def __init__(self, site: MagneticSite, heading_sigma_rad: float, rng: np.random.Generator,
-                 extent: tuple[float, float, float, float], n_waves: int = 24) -> None:
+                 regions: Sequence[tuple[float, float, float, float]], n_waves: int = 24) -> None:
         if heading_sigma_rad < 0:
             raise ValueError("heading_sigma_rad must be ≥ 0")
         azimuth = rng.uniform(0, 2 * np.pi, n_waves)
@@ -94,22 +97,39 @@ class DisturbanceField:
         self._phase = rng.uniform(0, 2 * np.pi, n_waves)
         self._amplitude = rng.standard_normal((n_waves, 3))
         # Calibrate the overall scale on a 0.3 m grid at camera height.
-        x0, x1, y0, y1 = extent
-        gx, gy = np.meshgrid(np.arange(x0, x1, 0.3), np.arange(y0, y1, 0.3))
-        pts = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, 1.5)])
+        grids = [np.meshgrid(np.arange(x0, x1, 0.3), np.arange(y0, y1, 0.3)) for x0, x1, y0, y1 in regions]
+        pts = np.concatenate([np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, 1.5)])
+                              for gx, gy in grids])
         horizontal = site.field_world * np.array([1.0, 1.0, 0.0])
         b_h = float(np.linalg.norm(horizontal))
         across = np.cross([0.0, 0.0, 1.0], horizontal / b_h)
-        rms = float(np.sqrt(np.mean((self._raw(pts) @ across) ** 2)))
-        self._scale = math.tan(heading_sigma_rad) * b_h / rms if rms > 0 else 0.0
+        self._limit = math.tan(2.6 * heading_sigma_rad) * b_h
+        raw = self._raw(pts)
+        target = math.tan(heading_sigma_rad) * b_h
+        self._scale = 0.0
+        if target > 0:
+            # The RMS across the field grows monotonically with the scale: bisect for the target.
+            lo, hi = 0.0, 10.0 * target / max(float(np.sqrt(np.mean((raw @ across) ** 2))), 1e-12)
+            for _ in range(60):
+                self._scale = 0.5 * (lo + hi)
+                rms = float(np.sqrt(np.mean((self._limited(raw) @ across) ** 2)))
+                lo, hi = (self._scale, hi) if rms < target else (lo, self._scale)
 
     def _raw(self, points: np.ndarray) -> np.ndarray:
         return np.cos(points @ self._k.T + self._phase) @ self._amplitude
 
+    def _limited(self, raw: np.ndarray) -> np.ndarray:
+        """``scale · raw`` with its magnitude soft-limited to ``limit`` (``tanh``)."""
+        v = self._scale * raw
+        norm = np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+        return v * (self._limit * np.tanh(norm / self._limit) / norm)
+
     def __call__(self, points: np.ndarray) -> np.ndarray:
         """Disturbance in the world frame at ``(3,)`` or ``(N, 3)`` world points, µT (same shape)."""
         p = np.asarray(points, np.float64)
-        return self._scale * self._raw(p.reshape(-1, 3)).reshape(p.shape)
+        if self._scale == 0.0:
+            return np.zeros(p.shape)
+        return self._limited(self._raw(p.reshape(-1, 3))).reshape(p.shape)
 
 
 # --- rangefinder ------------------------------------------------------------------------------

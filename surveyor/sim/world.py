@@ -16,7 +16,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from surveyor.geometry.attitude import look_rotation
+from surveyor.geometry.attitude import look_rotation, yaw_pitch_roll
 from surveyor.geometry.camera import CameraModel, paper_camera
 from surveyor.progress import Progress, report
 from surveyor.sim.building import CORRIDOR, HALL, VirtualBuilding
@@ -163,8 +163,7 @@ class VirtualQuery:
 def _disturbance(seed: int, site: MagneticSite, heading_sigma_deg: float) -> DisturbanceField:
     # Seeded by the building, not the caller's rng: the field belongs to the building.
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x6D61_6700]))
-    extent = (CORRIDOR[0], HALL[1], HALL[2], HALL[3])
-    return DisturbanceField(site, math.radians(heading_sigma_deg), rng, extent)
+    return DisturbanceField(site, math.radians(heading_sigma_deg), rng, (CORRIDOR, HALL))
 
 
 def disturbance_field(building: VirtualBuilding, noise: WorldNoise = BENCHMARK_NOISE) -> DisturbanceField:
@@ -338,3 +337,54 @@ def off_grid_points(building: VirtualBuilding, count: int, rng: np.random.Genera
     if len(out) < count:
         raise ValueError(f"could not place {count} points with {clearance_m} m clearance in {region}")
     return out
+
+
+def attitude_errors_deg(R_true: np.ndarray, R_label: np.ndarray) -> tuple[float, float]:
+    """``(heading error, tilt error)`` of a labelled attitude in degrees.
+
+    Heading: signed yaw difference (label − truth) wrapped to ±180°; tilt: angle between the
+    two attitudes' up directions (gravity in camera axes), ≥ 0.
+    """
+    d_yaw = yaw_pitch_roll(R_label)[0] - yaw_pitch_roll(R_true)[0]
+    up_true = np.asarray(R_true).T @ [0.0, 0.0, 1.0]
+    up_label = np.asarray(R_label).T @ [0.0, 0.0, 1.0]
+    tilt = math.acos(min(1.0, float(up_true @ up_label)))
+    return math.degrees((d_yaw + math.pi) % (2 * math.pi) - math.pi), math.degrees(tilt)
+
+
+def measure_label_noise(building: VirtualBuilding, rng: np.random.Generator, n_points: int = 200,
+                        n_phones: int = 4, noise: WorldNoise = BENCHMARK_NOISE) -> dict[str, float]:
+    """The label errors ``noise`` actually produces (no rendering; a few seconds).
+
+    Draws ``n_points`` off-grid places, ``n_phones`` phones, a random attitude per place and
+    phone (queries' pitch/roll range), and one rangefinder position measurement per place.
+
+    Returns
+    -------
+    ``heading_sigma_deg``, ``heading_p95_deg``, ``heading_max_deg`` (e-compass yaw error),
+    ``tilt_sigma_deg`` (per axis, RMS of the tilt angle / √2), ``position_sigma_m`` (RMS per
+    horizontal axis) and ``height_sigma_m``.
+    """
+    points = off_grid_points(building, n_points, rng, clearance_m=0.5)
+    heading, tilt, position = [], [], []
+    for _ in range(n_phones):
+        phone = make_phone(building, rng, noise)
+        for p in points:
+            R = look_rotation(rng.uniform(0, 2 * math.pi), math.radians(rng.uniform(-1, 1) * 5),
+                              math.radians(rng.uniform(-1, 1) * 2))
+            dh, dt = attitude_errors_deg(R, phone.camera_attitude(phone.read(R, p.position, rng)))
+            heading.append(dh)
+            tilt.append(dt)
+    for p in points:
+        offset = rng.normal(0.0, [noise.placement_sigma_m, noise.placement_sigma_m, noise.height_sigma_m])
+        measured, _ = measure_position(building, p.position + offset, rng, noise.rangefinder)
+        position.append(measured - p.position)
+    h, t, e = np.array(heading), np.array(tilt), np.array(position)
+    return {
+        "heading_sigma_deg": float(h.std()),
+        "heading_p95_deg": float(np.percentile(np.abs(h), 95)),
+        "heading_max_deg": float(np.abs(h).max()),
+        "tilt_sigma_deg": float(np.sqrt(np.mean(t**2) / 2)),
+        "position_sigma_m": float(np.sqrt(np.mean(e[:, :2] ** 2))),
+        "height_sigma_m": float(np.sqrt(np.mean(e[:, 2] ** 2))),
+    }
