@@ -229,3 +229,24 @@ def test_skip_and_steadiness_from_samples():
     assert session.steadiness_deg() == pytest.approx(0.3)
     empty = CaptureSession(GridPlan(), HALL)
     assert empty.target is None and empty.skip() is None and empty.thumbnails() == [None] * 8
+
+
+def test_live_status_and_db_fields():
+    session, stored, clock = make_session()
+    live = session.live()
+    assert live.target == Target("P01", 1) and math.isnan(live.yaw_deg) and live.phone_age_s is None
+    assert live.heading_verdict == Verdict.FAIL
+    session.retake("P01", 5)  # heading 5 looks along −X: yaw ±180°
+    measure(session, 3.2, 2.4)
+    clock.t += 3.0
+    session.add_attitude(look_rotation(math.radians(-177.0)), clock.t - 0.1)
+    live = session.live()
+    assert live.target_yaw_deg == pytest.approx(180.0)
+    assert live.heading_error_deg == pytest.approx(3.0)  # wrapped, not 357°
+    assert live.heading_verdict == Verdict.PASS
+    assert live.phone_age_s == pytest.approx(0.1) and live.rangefinder_age_s == pytest.approx(3.0)
+    session.add_attitude(look_rotation(math.radians(-177.0)), clock.t)
+    session.capture(IMAGE)
+    fields = stored[0].new_capture_fields()
+    assert fields["name"] == "P01_h5.jpg" and fields["heading"] == 5 and fields["image"][:2] == b"\xff\xd8"
+    assert fields["quality"]["verdict"] == "pass"

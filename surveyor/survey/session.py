@@ -33,7 +33,7 @@ import numpy as np
 from surveyor.errors import UserInputError
 from surveyor.geometry.attitude import yaw_pitch_roll
 from surveyor.survey.coverage import CaptureSummary, compute_coverage
-from surveyor.survey.plan import HEADINGS, GridPlan, GridPoint
+from surveyor.survey.plan import HEADINGS, GridPlan, GridPoint, heading_yaw
 from surveyor.survey.position import (
     FloorReferences,
     PositionFix,
@@ -44,7 +44,14 @@ from surveyor.survey.position import (
     suggested_readings,
     validate_reading,
 )
-from surveyor.survey.quality import Check, QualityReport, QualitySettings, Verdict, assess_capture
+from surveyor.survey.quality import (
+    Check,
+    QualityReport,
+    QualitySettings,
+    Verdict,
+    assess_capture,
+    check_heading,
+)
 from surveyor.survey.quality import attitude_spread_deg as spread_of_samples
 from surveyor.survey.walk import Target, WalkOrder
 
@@ -111,6 +118,26 @@ class Assessment:
 
 
 @dataclass(frozen=True)
+class LiveStatus:
+    """What the Capture tab shows between shots (degrees for display, seconds for ages).
+
+    ``heading_error_deg`` is measured − target yaw wrapped into [−180, 180) (positive: turn
+    right); NaN fields mean "no phone attitude yet"; ages are ``None`` without a reading.
+    """
+
+    target: Target | None
+    target_yaw_deg: float
+    yaw_deg: float
+    pitch_deg: float
+    roll_deg: float
+    heading_error_deg: float
+    heading_verdict: Verdict
+    steadiness_deg: float
+    phone_age_s: float | None
+    rangefinder_age_s: float | None
+
+
+@dataclass(frozen=True)
 class CaptureRecord:
     """Everything one committed shot stores (field names follow ``db.NewCapture``).
 
@@ -165,6 +192,12 @@ class CaptureRecord:
     @property
     def verdict(self) -> Verdict:
         return Verdict(self.quality["verdict"])
+
+    def new_capture_fields(self) -> dict[str, object]:
+        """Keyword arguments for ``db.NewCapture`` (the caller adds ``camera_id``, ``floor_id``, …)."""
+        return {"name": self.name, "image": self.image_bytes, "position": self.position,
+                "rotation_wc": self.rotation_wc, "role": self.role, "point_label": self.point_label,
+                "heading": self.heading, "rangefinder": self.rangefinder, "quality": self.quality}
 
     def summary(self, capture_id: int | None = None) -> CaptureSummary:
         """What coverage needs of this record."""
@@ -349,6 +382,23 @@ class CaptureSession:
                   if now - a.timestamp <= self.settings.hold_window_s]
         return spread_of_samples(window)
 
+    def live(self, now: float | None = None) -> LiveStatus:
+        """Attitude against the target heading and reading ages, for the live indicators."""
+        now = self._now(now)
+        target = self.target
+        target_yaw = math.nan if target is None else math.degrees(heading_yaw(target.heading))
+        attitude = self.attitude
+        ypr = (math.nan,) * 3 if attitude is None else tuple(math.degrees(a) for a in attitude.yaw_pitch_roll)
+        error = math.nan
+        verdict = Verdict.FAIL
+        if target is not None and attitude is not None:
+            check = check_heading(attitude.yaw_pitch_roll[0], target.heading, self.settings)
+            error, verdict = check.value, check.verdict
+        ages = [now - r.timestamp for r in self._readings.values() if r.timestamp is not None]
+        return LiveStatus(target, target_yaw, ypr[0], ypr[1], ypr[2], error, verdict,
+                          self.steadiness_deg(now), None if attitude is None else now - attitude.timestamp,
+                          max(ages) if ages else None)
+
     # --- checks and capture ---------------------------------------------------------------------
 
     def _now(self, now: float | None) -> float:
@@ -382,7 +432,9 @@ class CaptureSession:
         attitude = self.attitude
         ages["phone"] = None if attitude is None else now - attitude.timestamp
         if self._readings:
-            ages["rangefinder"] = now - min(r.timestamp for r in self._readings.values())  # type: ignore[type-var]
+            # The oldest reading is the one most likely to be out of date.
+            ages["rangefinder"] = max((now - r.timestamp for r in self._readings.values()
+                                       if r.timestamp is not None), default=None)
         elif self.require_rangefinder:
             ages["rangefinder"] = None
         ypr = attitude.yaw_pitch_roll if attitude is not None else (None, None, None)
