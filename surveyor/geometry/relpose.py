@@ -325,30 +325,36 @@ def _sampson(E: np.ndarray, x_ref: np.ndarray, x_q: np.ndarray) -> np.ndarray:
     return np.sum(x_q * ex, axis=1) / np.maximum(den, 1e-15)
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    # np.cross is slow for single 3-vectors (it is written for broadcasting).
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def _pose_frame(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Unit ``t`` and two unit vectors orthogonal to it (the tangent plane of the direction)."""
     t = t / np.linalg.norm(t)
     helper = np.array([1.0, 0.0, 0.0]) if abs(t[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    b1 = np.cross(t, helper)
+    b1 = _cross(t, helper)
     b1 /= np.linalg.norm(b1)
-    return t, b1, np.cross(t, b1)
+    return t, b1, _cross(t, b1)
 
 
-def _perturbed(R: np.ndarray, t: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _perturbed(R: np.ndarray, frame, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Pose moved by ``p`` = (rotation vector (3), tangent step of the direction (2))."""
-    t, b1, b2 = _pose_frame(t)
+    t, b1, b2 = frame
     dR, _ = cv2.Rodrigues(p[:3])
     t2 = t + p[3] * b1 + p[4] * b2
     return dR @ R, t2 / np.linalg.norm(t2)
 
 
 def _sampson_jacobian(R, t, x_ref, x_q, step: float = 1e-6):
+    frame = _pose_frame(t)
     r0 = _sampson(_skew(t) @ R, x_ref, x_q)
     J = np.empty((len(r0), 5))
     for i in range(5):
         d = np.zeros(5)
         d[i] = step
-        R2, t2 = _perturbed(R, t, d)
+        R2, t2 = _perturbed(R, frame, d)
         J[:, i] = (_sampson(_skew(t2) @ R2, x_ref, x_q) - r0) / step
     return r0, J
 
@@ -371,7 +377,7 @@ def refine_pose(
             step = np.linalg.lstsq(J, -r0, rcond=None)[0]
         except np.linalg.LinAlgError:
             break
-        R2, t2 = _perturbed(R, t, step)
+        R2, t2 = _perturbed(R, _pose_frame(t), step)
         if np.sum(_sampson(_skew(t2) @ R2, x_ref, x_q) ** 2) >= np.sum(r0**2):
             break
         R, t = R2, t2

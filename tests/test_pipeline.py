@@ -1,0 +1,109 @@
+"""The Localizer on noise-free renders of the virtual hall, its JSON, and bad input."""
+
+import json
+
+import numpy as np
+import pytest
+
+from surveyor.errors import UserInputError
+from surveyor.geometry.attitude import look_rotation
+from surveyor.geometry.camera import paper_camera
+from surveyor.geometry.features import extract_features
+from surveyor.geometry.methods import METHODS
+from surveyor.geometry.pipeline import Localizer, LocalizerParams, ReferenceView
+from surveyor.sim.building import VirtualBuilding
+
+CAM = paper_camera()
+QUERY_C = np.array([34.2, 0.25, 1.55])
+QUERY_R = look_rotation(0.1, 0.03)
+REF_XY = [(33.9, 0.6), (35.1, 0.6), (34.5, 0.0), (33.9, -0.6)]
+
+
+@pytest.fixture(scope="module")
+def scene():
+    building = VirtualBuilding(0)
+    refs = []
+    for i, (x, y) in enumerate(REF_XY):
+        R, C = look_rotation(0.0), np.array([x, y, 1.5])
+        img = building.render(R, C, CAM)
+        feats = {d: extract_features(img, d, 1500) for d in ("orb", "sift")}
+        refs.append(ReferenceView(i, f"r{i}.png", CAM, R, C, feats))
+    return refs, building.render(QUERY_R, QUERY_C, CAM)
+
+
+def test_noise_free_render_round_trip(scene):
+    refs, query = scene
+    loc = Localizer(refs, LocalizerParams(k=3, features="sift"))
+    results = loc.localize_all(query, CAM, prior_R_wc=QUERY_R, name="q.png")
+    assert set(results) == set(METHODS)
+    for m in ("rlm", "ours"):
+        r = results[m]
+        assert r.error is None
+        assert np.linalg.norm(r.position - QUERY_C) < 0.01, (m, r.position)
+        assert np.degrees(np.arccos((np.trace(r.R_wc.T @ QUERY_R) - 1) / 2)) < 1.0
+    # One shared retrieval and pose set for all methods.
+    names = {tuple(x.name for x in r.retrieved) for r in results.values()}
+    assert len(names) == 1
+    timings = results["ours"].timings_ms
+    assert set(timings) == {"features", "retrieval", "pose", "solve", "total"}
+    assert timings["total"] >= timings["pose"] > 0
+
+
+def test_json_has_the_cli_fields(scene):
+    refs, query = scene
+    res = Localizer(refs, LocalizerParams(k=3, method="tds")).localize(query, CAM, name="q.png")
+    obj = json.loads(json.dumps(res.to_json()))
+    for key in (
+        "query",
+        "position",
+        "rotation_wc",
+        "method",
+        "method_used",
+        "retrieved",
+        "residual_m",
+        "timings_ms",
+        "error",
+    ):
+        assert key in obj
+    assert obj["query"] == "q.png" and obj["method"] == "tds" and obj["error"] is None
+    assert len(obj["retrieved"]) == 3
+    assert set(obj["retrieved"][0]) >= {"id", "name", "score", "position", "inliers", "used"}
+    assert np.asarray(obj["rotation_wc"]).shape == (3, 3)
+
+
+def test_bad_input(scene):
+    refs, query = scene
+    with pytest.raises(UserInputError, match="larger than"):
+        Localizer(refs, LocalizerParams(k=5))
+    with pytest.raises(UserInputError):
+        Localizer([], LocalizerParams())
+    with pytest.raises(UserInputError):
+        Localizer(refs, LocalizerParams(method="magic"))
+    bad = ReferenceView(9, "nan.png", CAM, np.eye(3), np.array([np.nan, 0, 0]), refs[0].features)
+    with pytest.raises(UserInputError, match="non-finite"):
+        Localizer([*refs, bad])
+    nosift = ReferenceView(9, "orb-only.png", CAM, np.eye(3), np.zeros(3), {"orb": refs[0].features["orb"]})
+    with pytest.raises(UserInputError, match="no sift"):
+        Localizer([*refs, nosift], LocalizerParams(features="sift"))
+    loc = Localizer(refs)
+    for image, why in (
+        (None, "bad query image"),
+        (np.zeros((0, 0), np.uint8), "bad query image"),
+        (np.full((300, 400), 90, np.uint8), "too few features"),
+    ):
+        r = loc.localize(image, CAM)
+        assert r.position is None and why in r.error
+        assert r.to_json()["position"] is None
+    # A NaN phone attitude is ignored rather than poisoning the solve.
+    r = loc.localize(query, CAM, prior_R_wc=np.full((3, 3), np.nan))
+    assert r.position is not None and np.isfinite(r.position).all()
+
+
+def test_identical_reference_positions_do_not_crash(scene):
+    refs, query = scene
+    same = [
+        ReferenceView(r.id, r.name, r.camera, r.R_wc, np.array([34.5, 0.0, 1.5]), r.features) for r in refs
+    ]
+    results = Localizer(same, LocalizerParams(k=3)).localize_all(query, CAM)
+    for r in results.values():
+        assert r.position is None or np.isfinite(r.position).all()
