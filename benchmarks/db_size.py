@@ -103,9 +103,8 @@ def measure_size(n: int, seed: int) -> None:
 
 def measure_localization(n_points: int, seed: int) -> None:
     """Per-query time of `surveyor localize`'s path (cached features) over 100 references at 640×480."""
-    from db.localization import load_references, survey_params
+    from db.localization import build_localizer, load_references, survey_params
     from db.virtual import add_virtual_captures
-    from surveyor.geometry.pipeline import Localizer
     from surveyor.sim.building import VirtualBuilding
     from surveyor.survey.demo import query_captures, survey_captures, virtual_world
     from surveyor.survey.plan import HEADINGS, heading_yaw
@@ -128,9 +127,9 @@ def measure_localization(n_points: int, seed: int) -> None:
             with open_survey(path) as survey:
                 params = survey_params(survey)
                 views, stats = load_references(survey, {params.features, params.retrieval_features})
-            t2 = time.perf_counter()
-            localizer = Localizer(views, params)
-            t3 = time.perf_counter()
+                t2 = time.perf_counter()
+                localizer = build_localizer(survey, views, params)  # the retrieval index is cached too
+                t3 = time.perf_counter()
             print(f"{run}: load references {_ms(t2 - t1)} "
                   f"({stats.cached} cached, {stats.extracted} extracted), "
                   f"build localizer {_ms(t3 - t2)}")

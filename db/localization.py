@@ -8,6 +8,7 @@ are extracted once and cached in the file's ``features`` table, so a second run 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -21,12 +22,14 @@ from db.repository import Survey
 from surveyor.errors import UserInputError
 from surveyor.geometry.camera import CameraModel
 from surveyor.geometry.features import Features, extract_features
-from surveyor.geometry.pipeline import LocalizationResult, LocalizerParams, ReferenceView
+from surveyor.geometry.pipeline import LocalizationResult, Localizer, LocalizerParams, ReferenceView
+from surveyor.geometry.retrieval import RetrievalIndex
 from surveyor.progress import Progress, report
 from surveyor.survey.localizability import SurveyReference
 
 #: Fields of :class:`LocalizerParams` a survey's ``"localizer"`` setting may override.
-SETTABLE = ("k", "method", "threshold_m", "features", "retrieval_features", "pose", "seed", "max_features")
+SETTABLE = ("k", "method", "threshold_m", "features", "retrieval_features", "pose", "seed", "max_features",
+            "index_min_references", "shortlist")
 
 
 def survey_params(survey: Survey, **overrides) -> LocalizerParams:
@@ -99,6 +102,45 @@ def load_references(survey: Survey, detectors: Sequence[str], *, max_features: i
                                    capture.position, features))
     report(progress, 1.0, f"{len(views)} references ready ({stats.extracted} feature sets extracted)")
     return views, stats
+
+
+def _index_key(views: Sequence[ReferenceView], params: LocalizerParams) -> str:
+    """Cache key of a retrieval index: detector, seed and exactly which references with which features."""
+    digest = hashlib.sha256(f"{params.retrieval_features}:{params.seed}".encode())
+    for view in views:
+        digest.update(f"|{view.id}:{len(view.features[params.retrieval_features])}".encode())
+        digest.update(view.features[params.retrieval_features].descriptors.tobytes()[:4096])
+    return f"retrieval-index:{digest.hexdigest()}"
+
+
+def build_localizer(survey: Survey, views: Sequence[ReferenceView], params: LocalizerParams,
+                    progress: Progress | None = None) -> Localizer:
+    """A :class:`Localizer` over ``views`` whose retrieval index is cached in the survey file.
+
+    Training the vocabulary takes tens of seconds for a hundred references, so the trained index
+    is stored (``caches`` table) under a key of the detector, seed and reference set, and reused by
+    the next run. The solver has no public way to hand it an index yet, so this sets its
+    ``_index`` (asked for as ``Localizer(..., index=)``); with fewer references than
+    ``params.index_min_references`` there is no index and nothing is cached.
+    """
+    if len(views) < params.index_min_references:
+        return Localizer(views, params, progress)
+    key = _index_key(views, params)
+    blob = survey.cache(key)
+    if blob is not None:
+        try:
+            index = RetrievalIndex.from_bytes(blob)
+        except UserInputError:
+            index = None
+        if index is not None and len(index) == len(views):
+            localizer = Localizer(views, dataclasses.replace(params, index_min_references=len(views) + 1))
+            localizer.params = params
+            localizer._index = index
+            return localizer
+    localizer = Localizer(views, params, progress)
+    if getattr(localizer, "_index", None) is not None:
+        survey.put_cache(key, localizer._index.to_bytes())
+    return localizer
 
 
 def read_image(path: Path, name: str | None = None) -> np.ndarray:

@@ -87,12 +87,13 @@ class NewCapture:
     features: Mapping[str, bytes] = field(default_factory=dict)
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Capture:
     """A stored capture (without its image bytes: :meth:`db.Survey.image_bytes` reads those).
 
     ``position`` is ``C_w`` in metres, shape (3,); ``rotation_wc`` is ``R_wc``, shape (3, 3);
-    ``euler_deg`` the paper's (α, β, γ) in degrees.
+    ``euler_deg`` the paper's (α, β, γ) in degrees. A plain record read from the file (slots, not
+    frozen: listing thousands must be cheap); changing it changes nothing in the file.
     """
 
     id: int

@@ -498,40 +498,52 @@ class Survey:
                 self.put_features(capture_id, detector, data)
         return int(capture_id)
 
-    def _capture_select(self) -> str:
-        return ("SELECT c.*, g.label AS point_label, i.sha256, i.format, i.size_bytes, i.width, i.height "
-                "FROM captures c JOIN images i ON i.id = c.image_id "
-                "LEFT JOIN grid_points g ON g.id = c.point_id")
+    _CAPTURE_COLUMNS = (
+        "c.id", "c.name", "c.role", "c.floor_id", "c.point_id", "g.label", "c.heading", "c.camera_id",
+        "c.calibration_id", "c.image_id", "c.x", "c.y", "c.z", "c.rotation_wc", "c.roll_deg", "c.pitch_deg",
+        "c.yaw_deg", "c.rangefinder", "c.quality", "c.operator", "c.captured_at", "c.source", "i.sha256",
+        "i.format", "i.size_bytes", "i.width", "i.height")
 
-    @staticmethod
-    def _capture(r: Mapping) -> Capture:
-        euler = None if r["roll_deg"] is None else (r["roll_deg"], r["pitch_deg"], r["yaw_deg"])
-        return Capture(
-            id=r["id"], name=r["name"], role=r["role"], floor_id=r["floor_id"], point_id=r["point_id"],
-            point_label=r["point_label"], heading=r["heading"], camera_id=r["camera_id"],
-            calibration_id=r["calibration_id"], image_id=r["image_id"],
-            position=np.array([r["x"], r["y"], r["z"]]), rotation_wc=np.array(json.loads(r["rotation_wc"])),
-            euler_deg=euler, rangefinder=json.loads(r["rangefinder"]), quality=json.loads(r["quality"]),
-            operator=r["operator"], captured_at=r["captured_at"], source=r["source"],
-            image_sha256=r["sha256"], image_format=r["format"], image_size_bytes=r["size_bytes"],
-            width=r["width"], height=r["height"],
-        )
+    def _select_captures(self, where: str = "", params: Sequence = ()) -> list[Capture]:
+        """Captures of one query. Listing 2,000 must stay well under 200 ms, so the JSON columns are
+        decoded in one ``json.loads`` per column rather than one per row."""
+        rows = self.conn.execute(
+            f"SELECT {', '.join(self._CAPTURE_COLUMNS)} FROM captures c JOIN images i ON i.id = c.image_id "
+            f"LEFT JOIN grid_points g ON g.id = c.point_id {where} ORDER BY c.id", params).fetchall()
+        if not rows:
+            return []
+        columns = list(zip(*rows, strict=True))
+
+        def decode(index: int) -> list:
+            return json.loads("[" + ",".join(columns[index]) + "]")
+
+        rotations = np.array(decode(13), dtype=np.float64).reshape(-1, 3, 3)
+        positions = np.array(columns[10:13], dtype=np.float64).T
+        rangefinders, qualities = decode(17), decode(18)
+        out = []
+        for k, r in enumerate(rows):
+            out.append(Capture(
+                id=r[0], name=r[1], role=r[2], floor_id=r[3], point_id=r[4], point_label=r[5], heading=r[6],
+                camera_id=r[7], calibration_id=r[8], image_id=r[9], position=positions[k].copy(),
+                rotation_wc=rotations[k].copy(), euler_deg=None if r[14] is None else (r[14], r[15], r[16]),
+                rangefinder=rangefinders[k], quality=qualities[k], operator=r[19], captured_at=r[20],
+                source=r[21], image_sha256=r[22], image_format=r[23], image_size_bytes=r[24], width=r[25],
+                height=r[26]))
+        return out
 
     def captures(self, role: str | None = None) -> list[Capture]:
         """All captures (``role`` ``"reference"``/``"query"`` to filter), by id, without image bytes."""
-        where, params = ("WHERE c.role=?", (role,)) if role else ("", ())
-        return [self._capture(r) for r in self._rows(f"{self._capture_select()} {where} ORDER BY c.id",
-                                                     params)]
+        return self._select_captures("WHERE c.role=?", (role,)) if role else self._select_captures()
 
     def capture(self, capture_id: int) -> Capture:
-        rows = self._rows(f"{self._capture_select()} WHERE c.id=?", (capture_id,))
-        if not rows:
+        found = self._select_captures("WHERE c.id=?", (capture_id,))
+        if not found:
             raise KeyError(f"no capture {capture_id}")
-        return self._capture(rows[0])
+        return found[0]
 
     def capture_by_name(self, name: str) -> Capture | None:
-        rows = self._rows(f"{self._capture_select()} WHERE c.name=?", (name,))
-        return self._capture(rows[0]) if rows else None
+        found = self._select_captures("WHERE c.name=?", (name,))
+        return found[0] if found else None
 
     def capture_names(self) -> set[str]:
         return {r[0] for r in self.conn.execute("SELECT name FROM captures")}

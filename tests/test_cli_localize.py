@@ -18,6 +18,7 @@ from surveyor.geometry.camera import paper_camera
 from surveyor.geometry.features import extract_features
 from surveyor.geometry.methods import METHODS
 from surveyor.geometry.pipeline import Localizer, LocalizerParams, ReferenceView
+from surveyor.geometry.retrieval import RetrievalIndex
 from surveyor.sim.building import VirtualBuilding
 from surveyor.survey.demo import query_captures, survey_captures, virtual_world
 from surveyor.survey.plan import heading_yaw
@@ -114,6 +115,28 @@ def test_localize_caches_reference_features_and_writes_cli_json(capsys, survey_c
     # Same numbers on the second (cached) run.
     again = json.loads((tmp_path / "loc2.json").read_text())
     assert [d["position"] for d in again] == [d["position"] for d in data]
+
+
+def test_retrieval_index_is_cached_in_the_file(capsys, survey_copy, tmp_path, monkeypatch):
+    path, qdir, _refs, queries = survey_copy
+    with open_survey(path) as survey:
+        survey.set_setting("localizer", {"index_min_references": 4})  # use the index on 12 refs
+    builds = []
+    original = RetrievalIndex.build.__func__
+
+    def counting(cls, *args, **kwargs):
+        builds.append(1)
+        return original(cls, *args, **kwargs)
+
+    monkeypatch.setattr(RetrievalIndex, "build", classmethod(counting))
+    image = qdir / f"{queries[0].name}.png"
+    outputs = []
+    for i in range(2):
+        code, _, err = run(capsys, "localize", "--db", path, image, "--json", tmp_path / f"{i}.json")
+        assert code == 0, err
+        outputs.append(json.loads((tmp_path / f"{i}.json").read_text())[0]["position"])
+    assert builds == [1]  # trained once, then read back from the file
+    assert outputs[0] == outputs[1]
 
 
 def test_localize_matches_the_solver_run_directly(capsys, survey_copy, tmp_path):

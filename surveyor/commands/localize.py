@@ -22,6 +22,7 @@ from db import open_survey
 from db.csvio import read_pose_csv
 from db.intrinsics import load_intrinsics
 from db.localization import (
+    build_localizer,
     load_references,
     params_json,
     query_camera,
@@ -34,7 +35,6 @@ from db.repository import damage_as_user_error
 from surveyor.errors import UserInputError
 from surveyor.geometry.features import DETECTORS
 from surveyor.geometry.methods import METHODS
-from surveyor.geometry.pipeline import Localizer
 from surveyor.geometry.relpose import ESTIMATORS
 from surveyor.progress import Progress
 from surveyor.survey.coverage import CaptureSummary, CellState, compute_coverage
@@ -145,7 +145,7 @@ def _localize(args: argparse.Namespace) -> int:
         views, stats = load_references(survey, {params.features, params.retrieval_features},
                                        max_features=params.max_features, progress=progress.sub(0, 0.5),
                                        captures=references)
-        localizer = Localizer(views, params)
+        localizer = build_localizer(survey, views, params)
         results = []
         for (name, image), camera in zip(images, cameras, strict=True):
             results.append(localizer.localize(image, camera, name=name))
@@ -190,7 +190,7 @@ def _evaluate(args: argparse.Namespace) -> int:
                                        progress=progress.sub(0, 0.3), captures=references)
         if args.queries:
             cameras = [query_camera(survey, im.shape[1], im.shape[0], intrinsics) for im in images]
-            localizer = Localizer(views, params)
+            localizer = build_localizer(survey, views, params)
             per_query = []
             for i, (row, image, camera) in enumerate(zip(rows, images, cameras, strict=True)):
                 progress.sub(0.3, 1.0)(i / len(rows), f"localizing {row.name}")
