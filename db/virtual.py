@@ -8,20 +8,11 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import cv2
 import numpy as np
 
 from db.models import NewCapture, SensorSample
 from db.repository import Survey
-from surveyor.errors import UserInputError
-
-
-def encode_jpeg(image: np.ndarray, quality: int = 95) -> bytes:
-    """JPEG bytes of a uint8 image (as a real camera would deliver them)."""
-    ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
-    if not ok:
-        raise UserInputError("cannot encode the image as JPEG")
-    return data.tobytes()
+from surveyor.survey.session import encode_jpeg
 
 
 def add_virtual_captures(survey: Survey, captures: Sequence, *, role: str = "reference",
