@@ -250,3 +250,27 @@ def test_live_status_and_db_fields():
     fields = stored[0].new_capture_fields()
     assert fields["name"] == "P01_h5.jpg" and fields["heading"] == 5 and fields["image"][:2] == b"\xff\xd8"
     assert fields["quality"]["verdict"] == "pass"
+
+
+def test_readings_from_another_thread_while_assessing():
+    import threading
+
+    session, _, clock = make_session()
+    measure(session, 3.2, 2.4)
+    stop = threading.Event()
+    R = look_rotation(0.0)
+
+    def feed():
+        t = clock.t
+        while not stop.is_set():
+            session.add_attitude(R, t)
+            session.add_range_reading(RangeReading("west", "-x", 3.2, t))
+
+    thread = threading.Thread(target=feed)
+    thread.start()
+    try:
+        for _ in range(200):
+            assert session.assess().report.get("heading").verdict == Verdict.PASS
+    finally:
+        stop.set()
+        thread.join()

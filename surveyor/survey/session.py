@@ -17,11 +17,16 @@ Rules:
 - A shot whose checks fail is not stored unless forced ("capture anyway"); a stored shot marks
   its target done and moves on along the walking order.
 - If ``store`` raises, nothing changes (the capture is not marked done and can be retried).
+
+Threads: readings may arrive from device threads and :meth:`CaptureSession.assess` may run on a
+worker (it works on a locked snapshot of the readings); changing the target (capture, jump,
+skip, retake) belongs to one thread, the GUI's.
 """
 
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections import deque
 from collections.abc import Callable, Collection, Iterable
@@ -287,6 +292,7 @@ class CaptureSession:
         self._readings: dict[tuple[str, str], RangeReading] = {}
         self._attitudes: deque[AttitudeReading] = deque(maxlen=512)
         self._thumbnails: dict[Target, np.ndarray] = {}
+        self._lock = threading.Lock()  # guards _readings and _attitudes
         self.walk.next_target(self.done)
 
     # --- target ---------------------------------------------------------------------------------
@@ -302,7 +308,7 @@ class CaptureSession:
 
     def _moved_to(self, previous: Target | None) -> None:
         if previous is None or self.target is None or previous.label != self.target.label:
-            self._readings.clear()
+            self.clear_range_readings()
 
     def jump_to(self, label: str, heading: int | None = None) -> Target:
         """Make ``label`` (at ``heading``, or its first heading not done) the target."""
@@ -338,15 +344,19 @@ class CaptureSession:
         if reading.timestamp is None:
             reading = RangeReading(reading.plane, reading.direction, reading.distance_m,
                                    self._now(now), reading.offset_m)
-        self._readings[(reading.plane, reading.direction)] = reading
+        with self._lock:
+            self._readings[(reading.plane, reading.direction)] = reading
         return reading
 
     def clear_range_readings(self) -> None:
-        self._readings.clear()
+        with self._lock:
+            self._readings.clear()
 
     @property
     def range_readings(self) -> list[RangeReading]:
-        return list(self._readings.values())
+        """The kept readings of the current point (a copy)."""
+        with self._lock:
+            return list(self._readings.values())
 
     def suggested_readings(self) -> list[tuple[ReferencePlane, str, float]]:
         """What to measure at the current point: ``(plane, direction, expected distance m)`` per axis."""
@@ -362,13 +372,15 @@ class CaptureSession:
         if not math.isfinite(timestamp):
             raise UserInputError("phone attitude needs a finite timestamp")
         reading = AttitudeReading(R, float(timestamp), float(spread_rad))
-        self._attitudes.append(reading)
+        with self._lock:
+            self._attitudes.append(reading)
         return reading
 
     @property
     def attitude(self) -> AttitudeReading | None:
         """The latest phone attitude."""
-        return self._attitudes[-1] if self._attitudes else None
+        with self._lock:
+            return self._attitudes[-1] if self._attitudes else None
 
     def steadiness_deg(self, now: float | None = None) -> float:
         """Attitude spread in degrees: the source's own figure, else over the hold window."""
@@ -378,8 +390,9 @@ class CaptureSession:
         if math.isfinite(latest.spread_rad):
             return math.degrees(latest.spread_rad)
         now = self._now(now)
-        window = [a.yaw_pitch_roll for a in self._attitudes
-                  if now - a.timestamp <= self.settings.hold_window_s]
+        with self._lock:
+            recent = [a for a in self._attitudes if now - a.timestamp <= self.settings.hold_window_s]
+        window = [a.yaw_pitch_roll for a in recent]
         return spread_of_samples(window)
 
     def live(self, now: float | None = None) -> LiveStatus:
@@ -394,7 +407,7 @@ class CaptureSession:
         if target is not None and attitude is not None:
             check = check_heading(attitude.yaw_pitch_roll[0], target.heading, self.settings)
             error, verdict = check.value, check.verdict
-        ages = [now - r.timestamp for r in self._readings.values() if r.timestamp is not None]
+        ages = [now - r.timestamp for r in self.range_readings if r.timestamp is not None]
         return LiveStatus(target, target_yaw, ypr[0], ypr[1], ypr[2], error, verdict,
                           self.steadiness_deg(now), None if attitude is None else now - attitude.timestamp,
                           max(ages) if ages else None)
@@ -417,10 +430,11 @@ class CaptureSession:
             raise UserInputError("nothing left to capture: every target is done")
         now = self._now(now)
         planned = self.plan.get(target.label).position
+        readings = self.range_readings
         extra: list[Check] = []
         fix: PositionFix | None = None
         try:
-            fix = position_from_readings(self._readings.values(), self.references, self.setup, planned)
+            fix = position_from_readings(readings, self.references, self.setup, planned)
         except UserInputError as error:  # e.g. the plan changed under kept readings
             extra.append(Check("readings", Verdict.FAIL, math.nan, "", "bad readings", str(error)))
         if fix is not None:
@@ -431,10 +445,10 @@ class CaptureSession:
         ages: dict[str, float | None] = {}
         attitude = self.attitude
         ages["phone"] = None if attitude is None else now - attitude.timestamp
-        if self._readings:
+        if readings:
             # The oldest reading is the one most likely to be out of date.
-            ages["rangefinder"] = max((now - r.timestamp for r in self._readings.values()
-                                       if r.timestamp is not None), default=None)
+            ages["rangefinder"] = max((now - r.timestamp for r in readings if r.timestamp is not None),
+                                      default=None)
         elif self.require_rangefinder:
             ages["rangefinder"] = None
         ypr = attitude.yaw_pitch_roll if attitude is not None else (None, None, None)
