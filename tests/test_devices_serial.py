@@ -147,12 +147,31 @@ def test_power_off_is_noticed_by_the_probe(rig, protocol):
 
 
 def test_timeout_when_the_device_is_silent(rig):
-    rf, device, _ = rig("glm")
+    rf, device, _ = rig("glm")  # no probe command: silence shows up as timeouts
     device.powered = False
     start = time.monotonic()
     with pytest.raises(DeviceError, match=r"no distance within 0\.3 s"):
         rf.measure_distance_m(timeout_s=0.3)
     assert time.monotonic() - start < 1.0
+    assert rf.status.state == DeviceState.ERROR and "no reply" in rf.status.reason
+    device.powered = True
+    assert rf.measure_distance_m(timeout_s=2.0).distance_m == pytest.approx(3.217, abs=1e-4)
+    assert rf.status.state == DeviceState.READY
+
+
+@pytest.mark.parametrize("protocol", ["addr80", "glm", "disto"])
+def test_continuous_stream_that_stops_is_an_error_within_2s(rig, protocol):
+    rf, device, _ = rig(protocol)
+    rf.start_continuous()
+    assert poll(lambda: rf.latest(max_age_s=0.3) is not None)
+    device.powered = False
+    stopped = time.monotonic()
+    assert poll(lambda: rf.status.state == DeviceState.ERROR, 2.0)
+    assert time.monotonic() - stopped < 2.0 and "stopped" in rf.status.reason
+    assert poll(lambda: rf.latest(max_age_s=0.5) is None, 1.0)
+    device.powered = True
+    device.emulator.continuous = False  # it lost power: it forgot it was streaming; we ask again
+    assert poll(lambda: rf.status.state == DeviceState.READY and rf.latest(max_age_s=0.3) is not None)
 
 
 def test_port_that_never_existed_is_disconnected_with_reason(tmp_path, no_leaked_threads):

@@ -140,6 +140,7 @@ class SerialRangefinder(RangefinderBase):
         self.offset_m = offset_m
         self.poll_s = poll_s
         self.probe_s = probe_s
+        self.silence_s = 1.5
         self.supports_continuous = True  # emulated by polling where the protocol has no command
         self.supports_laser = type(protocol).laser_command is not RangefinderProtocol.laser_command
         self._serial = None
@@ -150,6 +151,7 @@ class SerialRangefinder(RangefinderBase):
         self._last_rx = 0.0
         self._last_tx = 0.0
         self._probe_sent_at: float | None = None
+        self._last_resume = 0.0
         self._worker = ReconnectingWorker(
             self, self._connect, self._serve_once, self._disconnect, retry_s=retry_s, describe=port
         )
@@ -179,12 +181,16 @@ class SerialRangefinder(RangefinderBase):
                 self._commands.put(self.protocol.measure_command())
             try:
                 return self._wait_next(generation, timeout_s)
+            except DeviceTimeout:
+                self._set_status(DeviceState.ERROR, "no reply to a measurement (device off or asleep?)")
+                raise
             finally:
                 self._pending_request = False
                 if self.status.state == DeviceState.BUSY:
                     self._set_status(DeviceState.READY)
 
     def start_continuous(self) -> None:
+        self._last_rx = time.monotonic()  # the silence watchdog counts from now
         self._continuous = True
         self._commands.put(self._continuous_request())
 
@@ -267,6 +273,13 @@ class SerialRangefinder(RangefinderBase):
         if self._continuous and not self.protocol.supports_continuous and now - self._last_tx > self.poll_s:
             self._commands.put(self.protocol.measure_command())
             self._last_tx = now
+        if self._continuous and now - self._last_rx > self.silence_s:
+            if self.status.state == DeviceState.READY:
+                self._set_status(DeviceState.ERROR, f"continuous readings stopped {self.silence_s:g} s ago")
+            if now - self._last_resume > self.silence_s:
+                # A module that was power-cycled has forgotten it was streaming: ask again.
+                self._commands.put(self._continuous_request())
+                self._last_resume = now
         probe = self.protocol.probe_command()
         if probe is None:
             return
