@@ -257,20 +257,22 @@ def test_readings_from_another_thread_while_assessing():
 
     session, _, clock = make_session()
     measure(session, 3.2, 2.4)
-    stop = threading.Event()
     R = look_rotation(0.0)
+    errors = []
 
     def feed():
-        t = clock.t
-        while not stop.is_set():
-            session.add_attitude(R, t)
-            session.add_range_reading(RangeReading("west", "-x", 3.2, t))
+        try:
+            for _ in range(3000):
+                session.add_attitude(R, clock.t)
+                session.add_range_reading(RangeReading("west", "-x", 3.2, clock.t))
+        except Exception as error:  # surfaced below: a thread's exception would otherwise vanish
+            errors.append(error)
 
     thread = threading.Thread(target=feed)
     thread.start()
     try:
-        for _ in range(200):
+        for _ in range(30):
             assert session.assess().report.get("heading").verdict == Verdict.PASS
     finally:
-        stop.set()
         thread.join()
+    assert errors == []

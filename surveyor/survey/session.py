@@ -25,6 +25,7 @@ skip, retake) belongs to one thread, the GUI's.
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 import time
@@ -82,7 +83,7 @@ class AttitudeReading:
     timestamp: float
     spread_rad: float = math.nan
 
-    @property
+    @functools.cached_property
     def yaw_pitch_roll(self) -> tuple[float, float, float]:
         """Radians; yaw counter-clockwise from +X_w (:func:`surveyor.geometry.attitude.yaw_pitch_roll`)."""
         return yaw_pitch_roll(self.R_wc)
