@@ -238,13 +238,18 @@ class Survey:
         return int(floor_id)
 
     # -- images ----------------------------------------------------------------------------------
-    def _add_image(self, data: bytes, name: str) -> int:
-        """Store encoded image bytes (deduplicated by SHA-256); returns the ``images`` row id."""
-        digest = sha256_hex(data)
+    def _add_image(self, data: bytes, name: str, probed: tuple[str, int, int] | None = None,
+                   digest: str | None = None) -> int:
+        """Store encoded image bytes (deduplicated by SHA-256); returns the ``images`` row id.
+
+        ``probed`` (from :func:`probe_image`) and ``digest`` may be computed by the caller before
+        its transaction, so the write lock is not held while an image decodes.
+        """
+        digest = digest or sha256_hex(data)
         existing = self._scalar("SELECT id FROM images WHERE sha256=? AND size_bytes=?", (digest, len(data)))
         if existing is not None:
             return int(existing)
-        fmt, width, height = probe_image(data, name)
+        fmt, width, height = probed or probe_image(data, name)
         return self.db["images"].insert({
             "sha256": digest, "format": fmt, "width": width, "height": height,
             "size_bytes": len(data), "data": data,
@@ -471,6 +476,7 @@ class Survey:
 
             euler = np.degrees(matrix_to_euler(R))
         euler = tuple(float(v) for v in euler)
+        probed, digest = probe_image(capture.image, capture.name), sha256_hex(capture.image)
         with self.transaction():
             if self._scalar("SELECT id FROM captures WHERE name=?", (capture.name,)) is not None:
                 raise UserInputError(f"{capture.name}: a capture of that name already exists")
@@ -482,7 +488,7 @@ class Survey:
                                         (floor_id, capture.point_label))
                 if point_id is None:
                     raise UserInputError(f"{capture.name}: no grid point {capture.point_label!r}")
-            image_id = self._add_image(capture.image, capture.name)
+            image_id = self._add_image(capture.image, capture.name, probed, digest)
             capture_id = self.db["captures"].insert({
                 "name": capture.name, "role": capture.role, "floor_id": floor_id, "point_id": point_id,
                 "heading": None if capture.heading is None else int(capture.heading),
