@@ -3,7 +3,7 @@
 Per image (:func:`detect_board`):
 
 1. ``findChessboardCornersSB`` with ``CALIB_CB_NORMALIZE_IMAGE`` (the sector-based detector;
-   handles blur and noise);
+   handles blur and noise), on a copy of at most 640 px (then at full size if that fails);
 2. if it fails, the classic ``findChessboardCorners`` (measured on the shared Bouguet sets: SB
    alone misses the close, strongly distorted views, the classic detector finds them);
 3. ``cornerSubPix`` with a half-window of 20 % of the smallest corner spacing in that image. A
@@ -47,6 +47,12 @@ _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.01)
 # ACCURACY cost 3-4× the time and find fewer (cornerSubPix refines afterwards anyway).
 _SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE
 _CLASSIC_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+
+#: The board is searched for in a copy no larger than this (px, longer side), then refined at full
+#: resolution: at 912×684 the SB search costs 0.05 instead of 0.077 CPU seconds (measured), and
+#: the spacing-scaled cornerSubPix window recovers full accuracy from the ≤1 px start (the
+#: synthetic benchmark recovers fx to 0.01 %).
+SEARCH_MAX_SIDE = 640
 
 #: Default per-image time limit of :func:`detect_images`, seconds.
 DEFAULT_TIME_LIMIT_S = 20.0
@@ -142,14 +148,23 @@ def refine_corners(gray: np.ndarray, corners: np.ndarray, board: Board) -> np.nd
     return refined.reshape(-1, 2)
 
 
+def _search_copy(gray: np.ndarray) -> tuple[np.ndarray, float]:
+    """``gray`` shrunk to at most :data:`SEARCH_MAX_SIDE` and the scale used (≤ 1)."""
+    scale = min(1.0, SEARCH_MAX_SIDE / max(gray.shape[:2]))
+    if scale >= 1.0:
+        return gray, 1.0
+    return cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA), scale
+
+
 def probe_visible_size(gray: np.ndarray) -> tuple[int, int] | None:
     """Size of the checkerboard visible in ``gray`` (inner corners, larger first), or None.
 
-    Uses the SB detector's "larger than the pattern" mode from a 3×3 seed: fast (≈30 ms at
-    640×480) and independent of the size the user entered.
+    Uses the SB detector's "larger than the pattern" mode from a 3×3 seed on the search copy:
+    fast (≈30 ms at 640×480) and independent of the size the user entered.
     """
+    small, _ = _search_copy(gray)
     try:
-        found, _, meta = cv2.findChessboardCornersSBWithMeta(gray, (3, 3), cv2.CALIB_CB_LARGER)
+        found, _, meta = cv2.findChessboardCornersSBWithMeta(small, (3, 3), cv2.CALIB_CB_LARGER)
     except cv2.error:
         return None
     if not found or meta is None:
@@ -179,7 +194,13 @@ def detect_board(
     gray = to_gray(gray)
     height, width = gray.shape[:2]
     corners, method = None, ""
-    found, raw = cv2.findChessboardCornersSB(gray, board.pattern_size, flags=0 if fast else _SB_FLAGS)
+    flags = 0 if fast else _SB_FLAGS
+    small, scale = _search_copy(gray)
+    found, raw = cv2.findChessboardCornersSB(small, board.pattern_size, flags=flags)
+    if found and scale < 1.0:
+        raw = (raw + 0.5) / scale - 0.5  # pixel centres of the search copy -> full image
+    elif not found and scale < 1.0 and not fast:
+        found, raw = cv2.findChessboardCornersSB(gray, board.pattern_size, flags=flags)
     if found:
         corners, method = raw, "sb"
     elif not fast:

@@ -62,6 +62,12 @@ def test_wizard_end_to_end_on_the_shared_images(qtbot, survey, tmp_path):
     assert wizard.capture_page.status.text().startswith("13 usable view(s) of 13. Ready")
     assert wizard.capture_page.coverage.grid().sum() == 13 * BOARD.n_corners
     assert wizard.capture_page.checklist.count() == 11
+    out_dir = Path(SCREENSHOT_DIR) if SCREENSHOT_DIR else tmp_path
+    out_dir.mkdir(parents=True, exist_ok=True)
+    wizard.resize(1280, 900)
+    wizard.capture_page.views.setCurrentRow(1)
+    assert wizard.capture_page.preview.has_image()
+    assert wizard.grab().save(str(out_dir / "calib_capture.png"))
 
     wizard.next()  # calibrate page: runs on the worker, moves on by itself when done
     qtbot.waitUntil(lambda: wizard.currentId() == wizard.PAGE_RESULTS, timeout=60000)
@@ -79,12 +85,8 @@ def test_wizard_end_to_end_on_the_shared_images(qtbot, survey, tmp_path):
     assert results.view_image.has_image() and results.undistorted.has_image()
     assert "residuals ×40" in results.view_label.text()
 
-    wizard.resize(1280, 900)
-    qtbot.wait(50)
     shot = wizard.grab()
     assert shot.width() >= 1200 and shot.height() >= 850
-    out_dir = Path(SCREENSHOT_DIR) if SCREENSHOT_DIR else tmp_path
-    out_dir.mkdir(parents=True, exist_ok=True)
     assert shot.save(str(out_dir / "calib_results.png"))
 
     # Drop the selected view and recalibrate.

@@ -239,7 +239,8 @@ class CapturePage(QWizardPage):
             d = view.detection
             if d.found:
                 q = view.quality
-                text = (f"✔ {d.name}: {q.position}, from the {q.direction}, tilt {q.tilt_deg:.0f}°"
+                seen = q.direction if q is None or q.direction in ("above", "below") else f"the {q.direction}"
+                text = (f"✔ {d.name}: {q.position}, seen from {seen}, tilt {q.tilt_deg:.0f}°"
                         + (" — adds nothing new" if view.redundant else "") if q else f"✔ {d.name}")
             else:
                 text = f"✘ {d.name}: {d.reason}"
