@@ -304,8 +304,12 @@ class VirtualBuilding:
         if blur_sigma > 0:
             image = cv2.GaussianBlur(image, (0, 0), blur_sigma)
         if noise_sigma > 0:
-            image += rng.normal(0.0, noise_sigma, image.shape).astype(np.float32)
-        return np.clip(image + 0.5, 0, 255).astype(np.uint8)
+            noise = rng.standard_normal(image.shape, dtype=np.float32)
+            noise *= np.float32(noise_sigma)
+            image += noise
+        image += np.float32(0.5)  # round to nearest on the cast below
+        np.clip(image, 0, 255, out=image)
+        return image.astype(np.uint8)
 
     def render_depth(self, R_wc: np.ndarray, C_w: np.ndarray, camera: CameraModel | None = None,
                      kind: str = "range") -> np.ndarray:

@@ -246,49 +246,66 @@ class SceneGeometry:
         Returns float32 ``(N, 3)`` BGR in grey levels; misses are black.
         """
         out = np.zeros((len(dirs), 3), np.float32)
-        hit = np.flatnonzero(index >= 0)
-        if not len(hit):
-            return out
-        k = index[hit]
-        p = origin + t[hit, None] * dirs[hit]
-        rel = p - self.origin[k]
-        s = np.einsum("ij,ij->i", rel, self.u[k]).astype(np.float32)
-        r = np.einsum("ij,ij->i", rel, self.v[k]).astype(np.float32)
-        cos = np.maximum(np.abs(dirs[hit, self.axis[k]]), _MIN_COS).astype(np.float32)
-        footprint = t[hit].astype(np.float32) * pixel_angle[hit] / cos
-        level = np.clip(np.log2(np.maximum(footprint / self.texel[k], 1e-6)) + MIP_BIAS, 0, MIP_LEVELS)
-        level0 = np.minimum(level.astype(np.int16), MIP_LEVELS - 1)
-        frac = (level - level0)[:, None]
         # int16 keys: numpy sorts them with a linear-time radix sort.
-        key = k.astype(np.int16) * np.int16(MIP_LEVELS + 1) + level0
-        order = np.argsort(key, kind="stable")
-        bounds = np.flatnonzero(np.diff(key[order])) + 1
-        colour = np.empty((len(hit), 3), np.float32)
+        order = np.argsort(index.astype(np.int16), kind="stable")
+        bounds = np.flatnonzero(np.diff(index[order])) + 1
         for chunk in np.split(order, bounds):
-            surface = self.surfaces[k[chunk[0]]]
-            lev = int(level0[chunk[0]])
-            samples = []
-            for lv in (lev, lev + 1):
-                scale = np.float32(1.0 / (surface.texture.texel_m * 2**lv))
-                samples.append(_sample(surface.texture.levels[lv], s[chunk] * scale - 0.5,
-                                       r[chunk] * scale - 0.5))
-            f = frac[chunk]
-            colour[chunk] = samples[0] * (1 - f) + samples[1] * f
-        out[hit] = colour * self.shade[k, None]
+            k = int(index[chunk[0]])
+            if k >= 0:
+                out[chunk] = self._shade_surface(k, origin, dirs[chunk], t[chunk], pixel_angle[chunk])
         return out
+
+    def _shade_surface(self, k: int, origin: np.ndarray, dirs: np.ndarray, t: np.ndarray,
+                       pixel_angle: np.ndarray) -> np.ndarray:
+        """Trilinear texture lookup for the rays ``dirs`` that hit surface ``k`` at ``t``."""
+        surface = self.surfaces[k]
+        texture = surface.texture
+        t = t.astype(np.float32, copy=False)
+        # Hit point relative to the texture origin; small numbers keep float32 precise.
+        rel = dirs * t[:, None]
+        rel += (origin - self.origin[k]).astype(np.float32)
+        s = rel @ self.u[k].astype(np.float32)
+        r = rel @ self.v[k].astype(np.float32)
+        cos = np.abs(dirs[:, self.axis[k]])
+        np.maximum(cos, np.float32(_MIN_COS), out=cos)
+        # Footprint of a pixel on the surface (long axis) in level-0 texels → mip level.
+        level = np.log2(t * pixel_angle / (cos * np.float32(texture.texel_m)))
+        level += np.float32(MIP_BIAS)
+        np.clip(level, 0, MIP_LEVELS, out=level)
+        level0 = np.minimum(level.astype(np.int8), MIP_LEVELS - 1)
+        frac = (level - level0)[:, None]
+        colour = np.empty((len(dirs), 3), np.float32)
+        present = np.flatnonzero(np.bincount(level0, minlength=MIP_LEVELS))
+        for lev in present:
+            sel = slice(None) if len(present) == 1 else np.flatnonzero(level0 == lev)
+            lower, upper = (_sample(texture.levels[lv], s[sel], r[sel], texture.texel_m * 2**lv)
+                            for lv in (lev, lev + 1))
+            upper -= lower
+            upper *= frac[sel]
+            upper += lower
+            colour[sel] = upper
+        colour *= self.shade[k]
+        return colour
 
 
 _REMAP_WIDTH = 4096  # cv2.remap needs maps narrower than SHRT_MAX: sample points in rows of this
 
 
-def _sample(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Bilinear samples of a BGR ``image`` at float32 texel coordinates; float32 ``(n, 3)``."""
-    n = len(x)
+def _sample(image: np.ndarray, s: np.ndarray, r: np.ndarray, texel_m: float) -> np.ndarray:
+    """Bilinear samples of a BGR ``image`` with texels of ``texel_m`` at surface coordinates
+    ``(s, r)`` (metres, texel centres at ``(i + ½) · texel_m``); float32 ``(n, 3)``."""
+    n = len(s)
     rows = -(-n // _REMAP_WIDTH)
     width = min(n, _REMAP_WIDTH)
-    map_x = np.zeros(rows * width, np.float32)
-    map_y = np.zeros(rows * width, np.float32)
-    map_x[:n], map_y[:n] = x, y
+    scale = np.float32(1.0 / texel_m)
+    map_x = np.empty(rows * width, np.float32)
+    map_y = np.empty(rows * width, np.float32)
+    np.multiply(s, scale, out=map_x[:n])
+    np.multiply(r, scale, out=map_y[:n])
+    map_x[:n] -= 0.5
+    map_y[:n] -= 0.5
+    map_x[n:] = 0.0
+    map_y[n:] = 0.0
     out = cv2.remap(image, map_x.reshape(rows, width), map_y.reshape(rows, width), cv2.INTER_LINEAR,
                     borderMode=cv2.BORDER_REPLICATE)
     return out.reshape(-1, 3)[:n].astype(np.float32)
