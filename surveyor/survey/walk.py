@@ -36,6 +36,17 @@ class Target:
             raise UserInputError(f"heading must be 1…8, got {self.heading}")
 
 
+def _nearest_neighbour_distances(xy: np.ndarray, chunk: int = 512) -> np.ndarray:
+    """Distance from each of the (N, 2) points to its nearest other point, in row chunks (memory)."""
+    out = np.empty(len(xy))
+    for start in range(0, len(xy), chunk):
+        block = xy[start:start + chunk]
+        d = np.hypot(block[:, None, 0] - xy[None, :, 0], block[:, None, 1] - xy[None, :, 1])
+        d[np.arange(len(block)), np.arange(start, start + len(block))] = np.inf
+        out[start:start + len(block)] = d.min(axis=1)
+    return out
+
+
 def serpentine(points: Sequence[GridPoint], row_tolerance_m: float | None = None) -> list[GridPoint]:
     """``points`` in serpentine order.
 
@@ -51,9 +62,7 @@ def serpentine(points: Sequence[GridPoint], row_tolerance_m: float | None = None
     along = 0 if extent[0] >= extent[1] else 1
     across = 1 - along
     if row_tolerance_m is None:
-        distances = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
-        np.fill_diagonal(distances, np.inf)
-        row_tolerance_m = float(np.median(distances.min(axis=1))) / 3
+        row_tolerance_m = float(np.median(_nearest_neighbour_distances(xy))) / 3
     order = np.argsort(xy[:, across], kind="stable")
     rows: list[list[int]] = []
     for i in order:
