@@ -306,7 +306,8 @@ class GridPlan:
         """The point nearest to (x, y) on the floor within ``max_distance_m``, for clicks on the plan."""
         if not self._points:
             return None
-        d = np.hypot(self.positions()[:, 0] - x, self.positions()[:, 1] - y)
+        xy = self.positions()[:, :2]
+        d = np.hypot(xy[:, 0] - x, xy[:, 1] - y)
         i = int(np.argmin(d))
         return self._points[i] if d[i] <= max_distance_m else None
 
