@@ -24,16 +24,10 @@ import numpy as np
 from surveyor.geometry.methods import METHODS, solve_all
 from surveyor.geometry.pipeline import Localizer, LocalizerParams
 from surveyor.sim.building import TEST_POINTS, VirtualBuilding
-from surveyor.survey.demo import (
-    BENCHMARK_NOISE,
-    label_errors,
-    query_captures,
-    reference_views,
-    survey_captures,
-    virtual_world,
-)
+from surveyor.sim.world import BENCHMARK_NOISE, capture_references, make_queries
+from surveyor.survey.demo import label_errors, reference_views
 from surveyor.survey.evaluation import format_table, position_errors, summarize
-from surveyor.survey.plan import HEADINGS, heading_yaw
+from surveyor.survey.plan import HEADINGS
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ESTIMATORS = ("ransac", "lmeds", "magsac")
@@ -82,9 +76,9 @@ def main(argv: list[str] | None = None) -> int:
     headings = (1, 3, 5, 7) if args.quick else HEADINGS
     xis = (8,) if args.quick else (4, 8, 10, 14)
     noise = BENCHMARK_NOISE
-    print(f"benchmark world noise: {noise.describe()}")
+    print(noise.describe())
 
-    world = virtual_world(args.seed)
+    building = VirtualBuilding(args.seed)
     rng = np.random.default_rng(args.seed)
     points = VirtualBuilding.dense_block()
     label_index = {p.label: i for i, p in enumerate(points)}
@@ -93,19 +87,11 @@ def main(argv: list[str] | None = None) -> int:
         need |= set(neighbours(points, tp, 8 if tp != "k" else max(xis)))
     ref_points = [points[i] for i in sorted(need)]
     print(f"rendering {len(ref_points) * len(headings)} reference captures ...", flush=True)
-    refs = survey_captures(world, ref_points, headings, rng)
+    refs = capture_references(building, ref_points, noise, rng, headings)
     print(f"labels vs truth: {label_errors(refs)}", flush=True)
     views = reference_views(refs, tuple(dict.fromkeys(("orb", args.features))))
-    ref_of = {(c.point, c.heading): i for i, c in enumerate(refs)}
-
-    q_pos, q_yaw, q_lab, q_head = [], [], [], []
-    for tp in test_points:
-        for h in headings:
-            q_pos.append(points[label_index[tp]].position)
-            q_yaw.append(heading_yaw(h))
-            q_lab.append(f"{tp}_h{h}")
-            q_head.append(h)
-    queries = query_captures(world, q_pos, q_yaw, rng, labels=q_lab, headings=q_head)
+    ref_of = {(c.label, c.heading): i for i, c in enumerate(refs)}
+    queries = make_queries(building, [points[label_index[tp]] for tp in test_points], rng, noise, headings)
     t_data = time.perf_counter() - t_start
     print(f"{len(refs)} references, {len(queries)} queries in {t_data:.0f} s", flush=True)
 
@@ -115,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     qfeats = []
     for q in queries:
-        feats = localizers[estimators[0]].query_features(q.image)
+        feats = localizers[estimators[0]].query_features(q.image)  # same detector for every estimator
         qfeats.append(feats[args.features])
 
     # trials[(xi, estimator)] = list of (query index, {method: position})
@@ -128,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     for est in estimators:
         loc = localizers[est]
         for qi, q in enumerate(queries):
-            tp, h = q.point.split("_h")[0], q.heading
+            tp, h = q.label, q.heading
             for xi in xis:
                 if tp != "k" and xi != 8:
                     continue
@@ -157,15 +143,15 @@ def main(argv: list[str] | None = None) -> int:
                             pnp_cache[key] = loc.pnp_for_pair(qfeats[qi], q.camera, pairs[a], pairs[b])
                         if pnp_cache[key] is not None:
                             pnp.append(pnp_cache[key])
-                    res = solve_all(pairs, q.R_wc, loc.params.solver_params(), pnp)
+                    res = solve_all(pairs, q.phone_R_wc, loc.params.solver_params(), pnp)
                     for m, r in res.items():
                         solve_ms[m].append(r.solve_ms)
                     out.append((qi, {m: (r.position, r.method_used) for m, r in res.items()}))
         print(f"{est}: done ({time.perf_counter() - t_start:.0f} s)", flush=True)
 
-    truths = np.array([q.true_position for q in queries])
+    truths = np.array([q.true_C_w for q in queries])
     report = {
-        "noise": noise.describe(),
+        "noise": noise.as_dict(),
         "features": args.features,
         "seed": args.seed,
         "quick": args.quick,
@@ -182,7 +168,9 @@ def main(argv: list[str] | None = None) -> int:
         "",
         f"Command: `python -m benchmarks.paper_protocol{' --quick' if args.quick else ''}"
         f"{'' if args.features == 'orb' else ' --features ' + args.features}`  ",
-        f"Noise: {noise.describe()}  ",
+        "```",
+        noise.describe(),
+        "```",
         f"Pose features: {args.features}; labels vs truth: "
         + ", ".join(f"{k} {v:.3f}" for k, v in report["labels"].items())
         + "  ",
@@ -223,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
             "|---|---|---|---|---|---|---|---|",
         ]
         for xi in xis:
-            rows = [(qi, r) for qi, r in trials[(xi, "ransac")] if queries[qi].point.startswith("k_")]
+            rows = [(qi, r) for qi, r in trials[(xi, "ransac")] if queries[qi].label == "k"]
             line = [str(xi), str(len(rows))]
             for m in ("tds", "ours"):
                 est_pos = np.array([np.full(3, np.nan) if r[m][0] is None else r[m][0] for _, r in rows])

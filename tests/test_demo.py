@@ -1,0 +1,48 @@
+"""surveyor demo end to end (small camera, quick plan) and the virtual survey's labels."""
+
+import json
+
+import numpy as np
+
+from surveyor.cli import main
+from surveyor.geometry.camera import paper_camera
+from surveyor.geometry.methods import METHODS
+from surveyor.sim.building import VirtualBuilding
+from surveyor.sim.world import BENCHMARK_NOISE, capture_references
+from surveyor.survey.demo import label_errors, reference_views, run
+
+SMALL = paper_camera().scaled(304, 228)
+
+
+def test_reference_views_carry_labels_not_truth():
+    building = VirtualBuilding(0, wall_texel_m=0.02, floor_texel_m=0.04)
+    caps = capture_references(
+        building, VirtualBuilding.dense_block()[:2], BENCHMARK_NOISE, np.random.default_rng(1), (1, 5), SMALL
+    )
+    views = reference_views(caps, ("orb",), 300)
+    assert [v.name for v in views] == ["a_h1", "a_h5", "b_h1", "b_h5"]
+    for v, c in zip(views, caps, strict=True):
+        assert np.array_equal(v.C_w, c.label_C_w) and np.array_equal(v.R_wc, c.label_R_wc)
+        assert len(v.features["orb"]) > 20
+    err = label_errors(caps)
+    assert 0.001 < err["position_rms_m"] < 0.06 and 0.05 < err["heading_rms_deg"] < 8.0
+
+
+def test_demo_runs_and_writes_outputs(tmp_path):
+    result = run(tmp_path, seed=3, quick=True, camera=SMALL)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["default_method"] == "ours" and set(summary["methods"]) == set(METHODS)
+    assert summary["n"] == 6 and len(summary["per_query"]) == 6
+    for name in ("cdf_3d.png", "cdf_2d.png"):
+        assert (tmp_path / name).stat().st_size > 5000
+    s = result.evaluation.summaries()
+    assert s["ours"].failures == 0 and s["ours"].mean_3d < s["centroid"].mean_3d
+    assert "ours" in result.table and "mean3D" in result.table
+
+
+def test_demo_command_registered(capsys):
+    try:
+        main(["demo", "--help"])
+    except SystemExit as exit_:
+        assert exit_.code == 0
+    assert "--seed" in capsys.readouterr().out
