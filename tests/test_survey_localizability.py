@@ -70,6 +70,9 @@ def test_leave_one_point_out_excludes_the_whole_point():
     assert [e.point for e, _ in failed] == ["P3", "P3"] and "no similar" in failed[0][1]
     assert np.isnan(report.errors_3d("top1")[-1])
     assert report.worst(1, "top1")[0][0].point == "P3"
+    per_point = report.per_point("top1")
+    assert per_point["P0"] == (pytest.approx(0.1), 0)
+    assert np.isnan(per_point["P3"][0]) and per_point["P3"][1] == 2
     data = report.to_json()
     assert data["leave_out"] == "point" and data["per_query"][0]["point"] == "P0"
     assert set(data["methods"]) == {"ours", "top1"}
@@ -150,3 +153,10 @@ def test_real_solver_on_the_virtual_building():
     for entry in report.entries:
         retrieved = entry.results["ours"].retrieved
         assert len(retrieved) == 3 and entry.id not in {r.id for r in retrieved}
+    # Pairs of references treated as one point: the shared localizer never retrieves the partner.
+    for i, ref in enumerate(refs):
+        ref.point = f"pair{i // 2}"
+    paired = run_localizability(refs, params, methods=("centroid",))
+    for entry in paired.entries:
+        partners = {r.view.id for r in refs if r.point == entry.point}
+        assert not partners & {r.id for r in entry.results["centroid"].retrieved}

@@ -126,6 +126,22 @@ class LocalizabilityReport:
         """``(N,)`` 3D error per reference, metres (NaN for failures), for the CDF."""
         return np.linalg.norm(self.error_vectors(method), axis=1)
 
+    def per_point(self, method: str | None = None) -> dict[str, tuple[float, int]]:
+        """Grid point label → (mean 3D error of its localized captures in m, failures), for the plan.
+
+        The mean is NaN when none of the point's captures was localized.
+        """
+        errors = self.errors_3d(method)
+        grouped: dict[str, list[float]] = {}
+        for entry, err in zip(self.entries, errors, strict=True):
+            if entry.point is not None:
+                grouped.setdefault(entry.point, []).append(float(err))
+        out = {}
+        for label, values in grouped.items():
+            ok = [v for v in values if math.isfinite(v)]
+            out[label] = (float(np.mean(ok)) if ok else math.nan, len(values) - len(ok))
+        return out
+
     def failures(self, method: str | None = None) -> list[tuple[LooEntry, str]]:
         """References that could not be localized, with the reason."""
         method = method or self.method
