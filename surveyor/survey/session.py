@@ -467,7 +467,9 @@ class CaptureSession:
         """Take the shot of the current target.
 
         Runs :meth:`assess` with the image; stores unless a check failed (or ``force``); then
-        marks the target done, keeps its thumbnail and moves to the next target.
+        marks the target done, keeps its thumbnail and moves to the next target. A forced shot
+        counts as done for this session (the operator accepted it); coverage still lists it as
+        poor, so a resumed session (:func:`resume_done`) offers it again.
 
         Raises
         ------
