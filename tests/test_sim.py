@@ -201,13 +201,17 @@ def test_bad_poses_are_rejected():
 
 
 def test_full_size_render_time_budget():
+    """912×684 well under a second. CPU time is the budget (≈ 0.25 s here): wall time on the
+    shared 2-core machine depends on everyone else's load, so it only gets a loose bound."""
     camera = paper_camera()
     b = building()
     R, C = look_rotation(math.radians(45)), np.array([34.5, 0.0, 1.5])
     b.render(R, C, camera)  # warm the per-camera ray cache
-    best = math.inf
+    cpu, wall = math.inf, math.inf
     for _ in range(3):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         b.render(R, C, camera, exposure=0.9, noise_sigma=2.0, blur_sigma=0.5, rng=np.random.default_rng(0))
-        best = min(best, time.perf_counter() - t0)
-    assert best < 1.0
+        cpu = min(cpu, time.process_time() - c0)
+        wall = min(wall, time.perf_counter() - t0)
+    assert cpu < 0.6
+    assert wall < 2.0
