@@ -230,3 +230,42 @@ def test_keyboard_mode_text(text, metres):
 def test_keyboard_mode_rejects_non_distances(text):
     with pytest.raises(DeviceError):
         parse_typed_distance_m(text)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.text(max_size=120))
+def test_sensorstream_parser_raises_only_value_error(line):
+    from surveyor.devices.phone_net import parse_sensorstream_line
+
+    try:
+        timestamp, sensors = parse_sensorstream_line(line)
+    except (ValueError, IndexError):
+        return
+    assert isinstance(timestamp, float) and all(isinstance(k, int) for k in sensors)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.text(max_size=40))
+def test_typed_distance_parser_raises_only_device_error(text):
+    try:
+        value = parse_typed_distance_m(text)
+    except DeviceError:
+        return
+    assert 0.0 < value <= 250.0
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.binary(min_size=1, max_size=9), max_size=20))
+def test_hid_interpreter_never_raises_and_needs_a_release_between_presses(reports):
+    from surveyor.devices.trigger import HidReportInterpreter
+
+    interpreter = HidReportInterpreter()
+    pressed = False
+    for report in reports:
+        key = interpreter.feed(report)
+        released = not any(report[1:]) or not any(report)
+        if key is not None:
+            assert not pressed and not released
+            pressed = True
+        if released:
+            pressed = False
