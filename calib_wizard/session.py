@@ -84,6 +84,12 @@ class CalibrationSession:
             raise UserInputError("remove the views before changing the board (corners depend on it)")
         self.board = board
 
+    def set_model(self, model: str) -> None:
+        """Choose the distortion model (see :data:`calib_wizard.calibrate.MODELS`)."""
+        if model != self.options.model:
+            self.options = replace(self.options, model=model)
+            self._changed()
+
     def _changed(self) -> None:
         self.generation += 1
         self.preliminary = None

@@ -256,3 +256,29 @@ def test_save_into_project_file(left_result, tmp_path):
     assert [name for name, _ in stored] == left_result.used[:2]
     assert back.fx == pytest.approx(left_result.fx) and back.board == BOARD
     assert back.per_view_error == pytest.approx(left_result.per_view_error)
+
+
+@needs_data
+def test_cancel_stops_detection_and_kills_its_workers():
+    import multiprocessing
+
+    from surveyor.progress import Cancelled, Progress
+
+    def cancel_after_first(fraction: float, message: str) -> None:
+        if fraction > 0:
+            progress.cancel()
+
+    progress = Progress(cancel_after_first)
+    with pytest.raises(Cancelled):
+        detect_images(list_images([CALIB / "opencv_left"]), BOARD, time_limit_s=20, workers=2,
+                      progress=progress)
+    assert multiprocessing.active_children() == []
+
+
+def test_calibration_is_cancellable(left_detections):
+    from surveyor.progress import Cancelled, Progress
+
+    progress = Progress()
+    progress.cancel()
+    with pytest.raises(Cancelled):
+        calibrate(left_detections, BOARD, progress=progress)

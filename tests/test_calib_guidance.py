@@ -78,6 +78,10 @@ def test_session_ready_rule_and_reasons(paper_detections):
         session.add_detection(paper_detections[1])
     with pytest.raises(UserInputError, match="remove the views"):
         session.set_board(Board(7, 5, 25.0))
+    session.set_model("fisheye")
+    assert session.calibration_options().model == "fisheye"
+    with pytest.raises(UserInputError, match="unknown distortion model"):
+        session.set_model("polynomial")
 
 
 def test_session_with_no_board_found_says_so():

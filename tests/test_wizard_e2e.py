@@ -158,7 +158,7 @@ class _FakeCamera:
         self.board = Board(9, 6, 25.0)
         rng = np.random.default_rng(5)
         renderer = Renderer(self.camera, self.board)
-        poses = paper_poses(self.camera, self.board, rng=rng)
+        poses = paper_poses(self.camera, self.board, rng=rng)[::2]  # 13 distinct views are plenty
         self.frames = [renderer.render(r, t, rng=rng) for _, r, t in poses]
         self.count = 0
 

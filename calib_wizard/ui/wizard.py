@@ -9,6 +9,7 @@ cancelling writes nothing.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +18,7 @@ from PySide6.QtGui import QKeySequence, QShortcut
 from PySide6.QtWidgets import (
     QButtonGroup,
     QCheckBox,
+    QComboBox,
     QDoubleSpinBox,
     QFileDialog,
     QFormLayout,
@@ -55,6 +57,13 @@ from surveyor.errors import SurveyorError, UserInputError
 from surveyor.progress import Progress
 from surveyor.ui.worker import TaskRunner
 
+MODEL_LABELS = {
+    "auto": "automatic (k3 and tangential only where significant)",
+    "k1k2": "radial k1 k2",
+    "k1k2p1p2": "radial k1 k2 + tangential",
+    "k1k2p1p2k3": "radial k1 k2 k3 + tangential",
+    "fisheye": "fisheye (equidistant k1…k4)",
+}
 #: Live preview period, ms.
 PREVIEW_MS = 120
 #: Auto capture: the board counts as still when its corners moved less than this (px, mean).
@@ -81,12 +90,17 @@ class BoardPage(QWizardPage):
         self.square = QDoubleSpinBox(minimum=0.1, maximum=1000.0, decimals=2, value=board.square_mm,
                                      suffix=" mm")
         self.count_squares = QCheckBox("I counted squares (convert to inner corners)")
+        self.model = QComboBox()
+        for key, label in MODEL_LABELS.items():
+            self.model.addItem(label, key)
+        self.model.setCurrentIndex(list(MODEL_LABELS).index(wizard.session.options.model))
         self.diagram = BoardDiagram()
         form = QFormLayout()
         form.addRow("inner corners across", self.cols)
         form.addRow("inner corners down", self.rows)
         form.addRow("square side", self.square)
         form.addRow("", self.count_squares)
+        form.addRow("lens model", self.model)
         layout = QHBoxLayout(self)
         layout.addLayout(form)
         layout.addWidget(self.diagram, 1)
@@ -109,7 +123,7 @@ class BoardPage(QWizardPage):
 
     def validatePage(self) -> bool:
         try:
-            self._wizard.set_board(self.board())
+            self._wizard.set_board(self.board(), model=self.model.currentData())
         except UserInputError as error:
             QMessageBox.warning(self, "Board", str(error))
             return False
@@ -161,7 +175,8 @@ class SourcePage(QWizardPage):
                 self._wizard.use_folder(Path(self.path.text().strip()))
             else:
                 self._wizard.use_camera(self.camera_url.text().strip())
-        except SurveyorError as error:
+        except (SurveyorError, ImportError, OSError) as error:
+            # ImportError: the devices layer has no camera backend for this URL in this install.
             QMessageBox.warning(self, "Source", str(error))
             return False
         return True
@@ -254,6 +269,9 @@ class CapturePage(QWizardPage):
         n = len(session.usable_views())
         text = f"{n} usable view(s) of {len(session.views)}. "
         text += "Ready: press Next to calibrate." if state.ready else "Not ready: " + "; ".join(state.reasons)
+        suggestion = session.suggestion()
+        if suggestion and suggestion not in text:
+            text += f"\nCheck the board size: {suggestion}."
         self.status.setText(text)
         self.completeChanged.emit()
 
@@ -384,7 +402,8 @@ class CalibrationWizard(QWizard):
     Parameters
     ----------
     project:
-        An open :class:`db.Survey` to save into on accept, or ``None`` (exports only).
+        An open :class:`db.Survey` (or the path of a ``*.survey`` file) to save into on accept, or
+        ``None`` (exports only).
     camera_source:
         A camera of the devices layer (``read_frame()``), a device URL such as ``"opencv:0"``, or
         ``None`` (the source page offers both a camera URL and a folder).
@@ -447,10 +466,11 @@ class CalibrationWizard(QWizard):
         self.preview_runner.failed.connect(self._on_preview_failed)
 
     # -- board and source --------------------------------------------------------------------------
-    def set_board(self, board: Board) -> None:
+    def set_board(self, board: Board, model: str = "auto") -> None:
         if board != self.session.board:
             self.session.clear()
         self.session.set_board(board)
+        self.session.set_model(model)
 
     def use_folder(self, folder: Path) -> None:
         """Detect the board in every image of ``folder`` (on the worker)."""
@@ -616,7 +636,13 @@ class CalibrationWizard(QWizard):
                 writers[key](result, path)
             if self.project is not None and self.save_page.to_project.isChecked():
                 camera_name = self.save_page.camera_name.text().strip() or "camera"
-                calibration_id = self.session.commit(self.project, camera_name=camera_name)
+                if isinstance(self.project, str | os.PathLike):
+                    from db import open_survey
+
+                    with open_survey(self.project) as survey:
+                        calibration_id = self.session.commit(survey, camera_name=camera_name)
+                else:
+                    calibration_id = self.session.commit(self.project, camera_name=camera_name)
                 self.calibration_saved.emit(calibration_id)
         except (SurveyorError, OSError) as error:
             QMessageBox.warning(self, "Save", str(error))
