@@ -149,3 +149,25 @@ def test_suggested_readings_pick_the_nearest_plane_in_front():
     with_ceiling = FloorReferences([*HALL.planes.values(), ReferencePlane("ceiling", "z", 2.8)])
     assert suggested_readings(TRUE, with_ceiling)[2][0].name == "floor"
     assert expected_distance_m(TRUE, HALL["east"], "-x") < 0  # the wall is behind that beam
+
+
+def test_wall_extents_limit_suggestions_on_an_l_shaped_floor():
+    # A corridor (y 0…3, walls at y = 0 and 3 only for x < 20) opening into a hall (y −6…9).
+    floor = FloorReferences([
+        ReferencePlane("corridor south", "y", 0.0, (0.0, 20.0)),
+        ReferencePlane("corridor north", "y", 3.0, (0.0, 20.0)),
+        ReferencePlane("hall south", "y", -6.0, (20.0, 32.0)),
+        ReferencePlane("corridor end", "x", 0.0), ReferencePlane("hall east", "x", 32.0),
+    ])
+    in_corridor = suggested_readings([5.0, 1.0, 1.5], floor)
+    assert in_corridor[1][0].name == "corridor south"
+    in_hall = suggested_readings([25.0, 1.0, 1.5], floor)
+    assert in_hall[1][0].name == "hall south" and in_hall[1][2] == pytest.approx(7.0)
+    assert FloorReferences.from_dict(floor.to_dict()).planes == floor.planes
+    with pytest.raises(UserInputError):
+        ReferencePlane("bad", "x", 0.0, (5.0, 1.0))
+    # In the hall, a reading "to the corridor's south wall" cannot be right.
+    wrong = [RangeReading("corridor south", "-y", 1.0), RangeReading("hall east", "+x", 7.0)]
+    fix = position_from_readings(wrong, floor, planned=[25.0, 1.0, 1.5])
+    assert any("does not reach" in issue for issue in fix.issues)
+    assert fix.check().verdict == Verdict.FAIL

@@ -52,11 +52,16 @@ class ReferencePlane:
         ``"x"`` or ``"y"`` (walls) or ``"z"`` (floor / ceiling).
     coordinate_m:
         The plane's coordinate on ``axis``, metres.
+    extent_m:
+        For a wall, the ``(min, max)`` of the other floor coordinate along which it stands (a
+        wall perpendicular to X spans a range of Y), or ``None`` for "everywhere". Suggestions
+        only offer walls whose extent covers the point, so an L-shaped floor works.
     """
 
     name: str
     axis: str
     coordinate_m: float
+    extent_m: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         if not str(self.name).strip():
@@ -65,6 +70,18 @@ class ReferencePlane:
             raise UserInputError(f"plane {self.name!r}: axis must be x, y or z, got {self.axis!r}")
         if not isinstance(self.coordinate_m, int | float) or not math.isfinite(self.coordinate_m):
             raise UserInputError(f"plane {self.name!r}: coordinate must be a finite number of metres")
+        if self.extent_m is not None:
+            lo, hi = (float(v) for v in self.extent_m)
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+                raise UserInputError(f"plane {self.name!r}: extent must be finite (min, max) with min < max")
+            object.__setattr__(self, "extent_m", (lo, hi))
+
+    def covers(self, point_xyz: Sequence[float]) -> bool:
+        """Whether a beam from ``point_xyz`` along this plane's axis can hit it (inside its extent)."""
+        if self.extent_m is None or self.axis == "z":
+            return True
+        other = float(point_xyz[1] if self.axis == "x" else point_xyz[0])
+        return self.extent_m[0] <= other <= self.extent_m[1]
 
 
 @dataclass(frozen=True)
@@ -139,13 +156,15 @@ class FloorReferences:
         return [p for p in self.planes.values() if p.axis == axis]
 
     def to_dict(self) -> dict[str, object]:
-        return {"planes": [{"name": p.name, "axis": p.axis, "coordinate_m": p.coordinate_m}
+        return {"planes": [{"name": p.name, "axis": p.axis, "coordinate_m": p.coordinate_m,
+                            "extent_m": None if p.extent_m is None else list(p.extent_m)}
                            for p in self.planes.values()]}
 
     @classmethod
     def from_dict(cls, data: Mapping[str, object]) -> FloorReferences:
         try:
-            planes = [ReferencePlane(str(p["name"]), str(p["axis"]), float(p["coordinate_m"]))
+            planes = [ReferencePlane(str(p["name"]), str(p["axis"]), float(p["coordinate_m"]),
+                                     None if p.get("extent_m") is None else tuple(p["extent_m"]))
                       for p in data["planes"]]  # type: ignore[union-attr]
         except (KeyError, TypeError, ValueError) as error:
             raise UserInputError(f"reference planes: bad or missing field ({error})") from None
@@ -257,7 +276,7 @@ def expected_distance_m(point_xyz: Sequence[float], plane: ReferencePlane, direc
 
 def suggested_readings(point_xyz: Sequence[float], references: FloorReferences,
                        setup: RangefinderSetup | None = None) -> list[tuple[ReferencePlane, str, float]]:
-    """For each axis, the nearest plane in front: ``(plane, direction, expected distance m)``.
+    """For each axis, the nearest plane in front that covers the point: ``(plane, direction, distance m)``.
 
     What the Capture tab tells the operator to measure at a planned point (short beams are the
     most accurate and least likely to be blocked).
@@ -269,7 +288,8 @@ def suggested_readings(point_xyz: Sequence[float], references: FloorReferences,
         if axis == "z" and any(p.coordinate_m < point_xyz[2] for p in references.on_axis("z")):
             directions = ["-z"]  # height is measured down to the floor when there is one below
         options = [(plane, direction, expected_distance_m(point_xyz, plane, direction, setup))
-                   for plane in references.on_axis(axis) for direction in directions]
+                   for plane in references.on_axis(axis) if plane.covers(point_xyz)
+                   for direction in directions]
         in_front = [o for o in options if o[2] > 0]
         if in_front:
             out.append(min(in_front, key=lambda o: o[2]))
@@ -398,4 +418,10 @@ def position_from_readings(readings: Iterable[RangeReading], references: FloorRe
                 if abs(off) > setup.plan_tolerance_m:
                     issues.append(f"reading to {f.reading.plane!r} puts {axis} {100 * off:+.0f} cm from the "
                                   f"plan: wrong plane, something in the beam, or wrong point?")
+    for f in fixes:
+        plane = references[f.reading.plane]
+        if plane.extent_m is not None and not plane.covers(position):
+            lo, hi = plane.extent_m
+            issues.append(f"{plane.name!r} does not reach this point (it spans {lo:g}…{hi:g} m): "
+                          f"did the beam hit another wall?")
     return PositionFix(position, sigma, (sources[0], sources[1], sources[2]), plan, tuple(issues), fixes)
