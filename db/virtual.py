@@ -1,29 +1,38 @@
-"""Store captures of the virtual building (:mod:`surveyor.survey.demo`) in a survey file.
+"""Store captures of the virtual building (:mod:`surveyor.sim.world`) in a survey file.
 
 Used by ``surveyor demo`` (``OUT/demo.survey``), the tests and the benchmarks, so all of them
-write virtual surveys the same way the GUI writes real ones: through :meth:`Survey.add_capture`.
+write virtual surveys the way the GUI writes real ones: through :meth:`Survey.add_capture`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
 from db.models import NewCapture, SensorSample
 from db.repository import Survey
+from surveyor.sim.world import VirtualCapture, VirtualQuery
 from surveyor.survey.session import encode_jpeg
 
 
-def add_virtual_captures(survey: Survey, captures: Sequence, *, role: str = "reference",
-                         camera_name: str = "virtual", features: dict[str, list] | None = None,
-                         jpeg_quality: int = 95) -> list[int]:
-    """Add :class:`surveyor.survey.demo.Capture` objects in one transaction; returns capture ids.
+def _samples(capture: VirtualCapture | VirtualQuery) -> list[SensorSample]:
+    # The phone's raw window around the shot; sample times are relative (10 ms apart).
+    return [SensorSample(sensor, j * 0.01, *map(float, row), source="virtual:")
+            for sensor, rows in (("accelerometer", capture.acc), ("magnetometer", capture.mag))
+            for j, row in enumerate(np.atleast_2d(rows))]
 
-    References are stored with their device labels (``position``, ``R_wc``) and their grid point
-    (created at the point's planned position, the capture's ``true_position``, if missing) and
-    heading. Queries (``role="query"``) have no device position, so their ground truth is stored
-    as the position and their phone attitude as ``R_wc`` (what ``evaluate`` compares against).
+
+def add_virtual_captures(survey: Survey, captures: Sequence[VirtualCapture | VirtualQuery], *,
+                         camera_name: str = "virtual", features: Mapping[str, Sequence] | None = None,
+                         jpeg_quality: int = 95) -> list[int]:
+    """Add virtual references and/or queries in one transaction; returns their capture ids.
+
+    A :class:`VirtualCapture` becomes a reference with its device labels (``label_C_w``,
+    ``label_R_wc``), rangefinder readings, phone samples, grid point (created at the tripod's
+    planned position if missing) and heading. A :class:`VirtualQuery` becomes a query capture with
+    its ground truth as position (what ``surveyor evaluate --stored-queries`` compares against) and
+    its own phone attitude as ``R_wc``. Names are ``<point>_h<heading>.jpg``.
     ``features`` optionally maps detector → one ``Features`` per capture, cached with it.
     """
     with survey.transaction():
@@ -33,23 +42,19 @@ def add_virtual_captures(survey: Survey, captures: Sequence, *, role: str = "ref
         labels = {p.label for p in survey.grid_points(survey.default_floor_id())}
         ids = []
         for i, capture in enumerate(captures):
-            reference = role == "reference"
-            if reference and capture.point not in labels:
-                survey.add_grid_point(capture.point, *capture.true_position, kind="virtual")
-                labels.add(capture.point)
-            readings = capture.readings or {}
-            samples = [SensorSample(sensor, j * 0.01, *map(float, row), source="virtual:")
-                       for sensor, key in (("accelerometer", "acc"), ("magnetometer", "mag"))
-                       for j, row in enumerate(np.atleast_2d(readings.get(key, np.zeros((0, 3)))))]
-            rangefinder = {"noise_m": np.asarray(readings["range_noise_m"]).tolist()} \
-                if "range_noise_m" in readings else {}
-            ids.append(survey.add_capture(NewCapture(
-                name=f"{capture.name}.jpg", image=encode_jpeg(capture.image, jpeg_quality),
-                camera_id=camera_id,
-                position=capture.position if reference else capture.true_position,
-                rotation_wc=capture.R_wc, role=role,
-                point_label=capture.point if reference else None,
-                heading=capture.heading if reference and capture.heading else None,
-                rangefinder=rangefinder, sensor_samples=samples, source="virtual:",
-                features={d: f[i].to_bytes() for d, f in (features or {}).items()})))
+            cached = {d: f[i].to_bytes() for d, f in (features or {}).items()}
+            common = {"name": f"{capture.label}_h{capture.heading}.jpg", "camera_id": camera_id,
+                      "image": encode_jpeg(capture.image, jpeg_quality), "sensor_samples": _samples(capture),
+                      "source": "virtual:", "features": cached}
+            if isinstance(capture, VirtualCapture):
+                if capture.label not in labels:
+                    survey.add_grid_point(capture.label, *capture.true_C_w, kind="virtual")
+                    labels.add(capture.label)
+                new = NewCapture(**common, position=capture.label_C_w, rotation_wc=capture.label_R_wc,
+                                 role="reference", point_label=capture.label, heading=capture.heading,
+                                 rangefinder=dict(capture.rangefinder_m))
+            else:
+                new = NewCapture(**common, position=capture.true_C_w, rotation_wc=capture.phone_R_wc,
+                                 role="query")
+            ids.append(survey.add_capture(new))
     return ids

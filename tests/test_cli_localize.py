@@ -20,8 +20,8 @@ from surveyor.geometry.methods import METHODS
 from surveyor.geometry.pipeline import Localizer, LocalizerParams, ReferenceView
 from surveyor.geometry.retrieval import RetrievalIndex
 from surveyor.sim.building import VirtualBuilding
-from surveyor.survey.demo import query_captures, survey_captures, virtual_world
-from surveyor.survey.plan import heading_yaw
+from surveyor.sim.world import capture_references, make_queries
+from surveyor.survey.plan import GridPoint
 
 HEADINGS = (1, 3, 5, 7)
 
@@ -29,24 +29,27 @@ HEADINGS = (1, 3, 5, 7)
 @pytest.fixture(scope="module")
 def virtual_survey(tmp_path_factory):
     """3 grid points × 4 headings of the virtual hall at half resolution, plus 2 off-grid queries."""
+    import cv2
+
     root = tmp_path_factory.mktemp("virtual")
-    world = virtual_world(0, camera=paper_camera().scaled(456, 342))
+    building = VirtualBuilding(0)
+    camera = paper_camera().scaled(456, 342)
     rng = np.random.default_rng(0)
-    points = VirtualBuilding.dense_block()[:3]
-    refs = survey_captures(world, points, HEADINGS, rng)
-    off_grid = [(points[0].x + 0.3, points[0].y + 0.3), (points[1].x + 0.3, points[1].y)]
-    queries = query_captures(world, off_grid, [heading_yaw(1), heading_yaw(3)], rng)
+    points = tuple(VirtualBuilding.dense_block()[:3])
+    refs = capture_references(building, points, rng=rng, headings=HEADINGS, camera=camera)
+    off_grid = [GridPoint("q0", points[0].x + 0.3, points[0].y + 0.3),
+                GridPoint("q1", points[1].x + 0.3, points[1].y)]
+    queries = [make_queries(building, [p], rng, headings=(h,), camera=camera)[0]
+               for p, h in zip(off_grid, (1, 3), strict=True)]
     path = root / "v.survey"
     with create_survey(path, site="virtual hall", floor="ground") as survey:
         add_virtual_captures(survey, refs)
     qdir = root / "queries"
     qdir.mkdir()
-    import cv2
-
     rows = []
     for q in queries:
-        cv2.imwrite(str(qdir / f"{q.name}.png"), q.image)
-        rows.append([f"{q.name}.png", *q.true_position])
+        cv2.imwrite(str(qdir / f"{q.label}.png"), q.image)
+        rows.append([f"{q.label}.png", *q.true_C_w])
     with open(qdir / "truth.csv", "w", newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow(["image", "x", "y", "z"])
@@ -87,7 +90,7 @@ def extraction_counter(monkeypatch):
 def test_localize_caches_reference_features_and_writes_cli_json(capsys, survey_copy, tmp_path,
                                                                  extraction_counter):
     path, qdir, refs, queries = survey_copy
-    images = [qdir / f"{q.name}.png" for q in queries]
+    images = [qdir / f"{q.label}.png" for q in queries]
     code, out, err = run(capsys, "localize", "--db", path, *images, "--json", tmp_path / "loc.json")
     assert code == 0, err
     assert len(extraction_counter) == len(refs)  # first run: every reference, ORB only
@@ -110,7 +113,7 @@ def test_localize_caches_reference_features_and_writes_cli_json(capsys, survey_c
             assert key in entry
         assert entry["error"] is None
         assert set(entry["timings_ms"]) >= {"features", "retrieval", "pose", "solve", "total"}
-        assert np.linalg.norm(np.subtract(entry["position"], query.true_position)) < 0.5
+        assert np.linalg.norm(np.subtract(entry["position"], query.true_C_w)) < 0.5
         assert all(r["id"] == capture_ids[r["name"]] for r in entry["retrieved"])
     # Same numbers on the second (cached) run.
     again = json.loads((tmp_path / "loc2.json").read_text())
@@ -129,7 +132,7 @@ def test_retrieval_index_is_cached_in_the_file(capsys, survey_copy, tmp_path, mo
         return original(cls, *args, **kwargs)
 
     monkeypatch.setattr(RetrievalIndex, "build", classmethod(counting))
-    image = qdir / f"{queries[0].name}.png"
+    image = qdir / f"{queries[0].label}.png"
     outputs = []
     for i in range(2):
         code, _, err = run(capsys, "localize", "--db", path, image, "--json", tmp_path / f"{i}.json")
@@ -141,7 +144,7 @@ def test_retrieval_index_is_cached_in_the_file(capsys, survey_copy, tmp_path, mo
 
 def test_localize_matches_the_solver_run_directly(capsys, survey_copy, tmp_path):
     path, qdir, _refs, queries = survey_copy
-    code, _, err = run(capsys, "localize", "--db", path, qdir / f"{queries[0].name}.png", "--method", "tds",
+    code, _, err = run(capsys, "localize", "--db", path, qdir / f"{queries[0].label}.png", "--method", "tds",
                        "--json", tmp_path / "loc.json")
     assert code == 0, err
     with open_survey(path, readonly=True) as survey:
@@ -151,7 +154,7 @@ def test_localize_matches_the_solver_run_directly(capsys, survey_copy, tmp_path)
         camera = survey.camera(survey.captures()[0].camera_id)
     import cv2
 
-    image = cv2.imread(str(qdir / f"{queries[0].name}.png"))
+    image = cv2.imread(str(qdir / f"{queries[0].label}.png"))
     direct = Localizer(views, LocalizerParams(method="tds")).localize(image, camera, name="q")
     (ours,) = json.loads((tmp_path / "loc.json").read_text())
     np.testing.assert_allclose(ours["position"], direct.position, atol=1e-12)
@@ -170,7 +173,7 @@ def test_evaluate_with_a_query_csv_and_leave_one_out(capsys, survey_copy, tmp_pa
     for summary in data["methods"].values():
         assert {"mean_3d", "median_3d", "p90_3d", "mean_2d", "p90_2d", "failures", "mean_ms"} <= set(summary)
     assert data["methods"][data["default_method"]]["mean_3d"] < 0.5
-    assert [q["query"] for q in data["per_query"]] == [f"{q.name}.png" for q in queries]
+    assert [q["query"] for q in data["per_query"]] == [f"{q.label}.png" for q in queries]
     assert (tmp_path / "cdf.png").stat().st_size > 1000
     assert "mean3D" in out  # the benchmark's table
 
@@ -182,6 +185,18 @@ def test_evaluate_with_a_query_csv_and_leave_one_out(capsys, survey_copy, tmp_pa
     assert "0 extracted" in out  # the first evaluate cached them
     with open_survey(path, readonly=True) as survey:
         assert len(survey.runs("evaluate")) == 2
+
+    # Queries stored in the file (as the demo stores them): the same numbers as from the CSV.
+    code, _, err = run(capsys, "evaluate", "--db", path, "--stored-queries")
+    assert code == 2 and "no query captures stored" in err
+    with open_survey(path) as survey:
+        add_virtual_captures(survey, queries)
+    code, out, err = run(capsys, "evaluate", "--db", path, "--stored-queries", "--json", tmp_path / "sq.json")
+    assert code == 0, err
+    stored = json.loads((tmp_path / "sq.json").read_text())
+    assert stored["n"] == len(queries)
+    for m in METHODS:
+        np.testing.assert_allclose(stored["methods"][m]["mean_3d"], data["methods"][m]["mean_3d"], atol=0.05)
 
 
 def test_coverage_reports_missing_headings_and_localizability(capsys, survey_copy, tmp_path):
@@ -208,7 +223,7 @@ def test_bad_localization_input_exits_2_and_writes_nothing(capsys, survey_copy, 
     before = digest(path)
     broken = tmp_path / "broken.jpg"
     broken.write_bytes(b"\xff\xd8\xff\xe0 truncated")
-    good = qdir / f"{queries[0].name}.png"
+    good = qdir / f"{queries[0].label}.png"
     (tmp_path / "bad.csv").write_text("image,x,y\nq.png,1,2\n")
     (tmp_path / "nan.csv").write_text(f"image,x,y,z\n{good},1,oops,3\n")
     cases = [

@@ -67,6 +67,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     source.add_argument("--queries", type=Path, metavar="CSV", help="image,x,y,z [+ attitude] ground truth")
     source.add_argument("--leave-one-out", action="store_true",
                         help="localize every reference from the others")
+    source.add_argument("--stored-queries", action="store_true",
+                        help="the query captures stored in the file (their stored position is the truth)")
     _solver_options(ev)
     ev.add_argument("--images", type=Path, metavar="DIR", help="query image folder (default: the CSV's)")
     ev.add_argument("--intrinsics", type=Path, metavar="FILE")
@@ -186,31 +188,46 @@ def _evaluate(args: argparse.Namespace) -> int:
         params = _params(survey, args)
         detectors = {params.features, params.retrieval_features}
         references = _references(survey, params)
+        if args.stored_queries:
+            stored = survey.captures("query")
+            if not stored:
+                raise UserInputError(f"{args.db}: no query captures stored (import some with --role query)")
         views, stats = load_references(survey, detectors, max_features=params.max_features,
                                        progress=progress.sub(0, 0.3), captures=references)
-        if args.queries:
-            cameras = [query_camera(survey, im.shape[1], im.shape[0], intrinsics) for im in images]
-            localizer = build_localizer(survey, views, params)
-            per_query = []
-            for i, (row, image, camera) in enumerate(zip(rows, images, cameras, strict=True)):
-                progress.sub(0.3, 1.0)(i / len(rows), f"localizing {row.name}")
-                per_query.append(localizer.localize_all(image, camera, row.rotation_wc, row.name, methods))
-            evaluation = collect([r.name for r in rows], [r.position for r in rows], per_query,
-                                 default_method=params.method)
-            data = evaluation.to_json()
-            result_rows = [x for row, res in zip(rows, per_query, strict=True)
-                           for x in to_result_rows(row.name, res, row.position)]
-            title = f"surveyor evaluate: {len(rows)} queries from {args.queries.name}"
-        else:
+        if args.leave_one_out:
             loo = run_localizability(survey_references(survey, views, references), params,
                                      progress.sub(0.3, 1.0), leave_out=args.leave_out, methods=methods)
             evaluation = loo.evaluation
             data = loo.to_json()
             result_rows = [x for e in loo.entries for x in to_result_rows(e.name, e.results, e.truth, e.id)]
-            title = f"surveyor evaluate --leave-one-out ({args.leave_out}): {len(views)} references"
+            title = f"surveyor evaluate --leave-one-out ({args.leave_out})"
+            source = "leave-one-out"
+        else:
+            # (name, image loader, camera, truth, phone attitude prior or None, capture id)
+            if args.queries:
+                queries = [(row.name, lambda im=im: im,
+                            query_camera(survey, im.shape[1], im.shape[0], intrinsics),
+                            row.position, row.rotation_wc, None)
+                           for row, im in zip(rows, images, strict=True)]
+                title = f"surveyor evaluate: {len(rows)} queries from {args.queries.name}"
+                source = str(args.queries)
+            else:
+                queries = [(c.name, lambda cid=c.id: survey.image(cid), survey.camera(c.camera_id),
+                            c.position, c.rotation_wc, c.id) for c in stored]
+                title, source = f"surveyor evaluate: {len(stored)} stored query captures", "stored queries"
+            localizer = build_localizer(survey, views, params)
+            per_query = []
+            for i, (name, load, camera, _truth, prior, _cid) in enumerate(queries):
+                progress.sub(0.3, 1.0)(i / len(queries), f"localizing {name}")
+                per_query.append(localizer.localize_all(load(), camera, prior, name, methods))
+            evaluation = collect([q[0] for q in queries], [q[3] for q in queries], per_query,
+                                 default_method=params.method)
+            data = evaluation.to_json()
+            result_rows = [x for q, res in zip(queries, per_query, strict=True)
+                           for x in to_result_rows(q[0], res, q[3], q[5])]
         summaries = evaluation.summaries()
         data["default_method"] = params.method
-        run_params = {**params_json(params), "source": str(args.queries) if args.queries else "leave-one-out"}
+        run_params = {**params_json(params), "source": source}
         survey.add_run("evaluate", run_params, result_rows,
                        summary={m: s.to_json() for m, s in summaries.items()})
     title += f", {len(views)} references, features {params.features}, k {params.k}, pose {params.pose}"
