@@ -378,14 +378,33 @@ def floor_tiles(rng: np.random.Generator, width_m: float, depth_m: float, texel_
 
 def ceiling_tiles(rng: np.random.Generator, width_m: float, depth_m: float, texel_m: float,
                   tile_m: float = 0.6) -> np.ndarray:
-    """Suspended ceiling: speckled acoustic tiles, T-bar grid, light panels, vents, detectors."""
+    """Suspended ceiling: speckled acoustic tiles, T-bar grid, light panels, vents, detectors.
+
+    Each tile gets its own tone and some get water stains: the T-bar grid alone is a repeated
+    pattern whose corners would match anywhere.
+    """
     rows, cols = texture_shape(width_m, depth_m, texel_m)
     m = 1.0 / texel_m
+    step = round(tile_m * m)
     speck = rng.standard_normal((rows, cols)).astype(np.float32)
     img = 205 + 10 * fractal_noise(rng, rows, cols, 0.4 * m, 4) + 9 * speck
-    img = np.clip(img, 0, 255).astype(np.uint8)
-    img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
-    step = round(tile_m * m)
+    tone = rng.normal(0, 7, (rows // step + 1, cols // step + 1)).astype(np.float32)
+    img += tone[(np.arange(rows) // step)[:, None], (np.arange(cols) // step)[None, :]]
+    img = cv2.cvtColor(np.clip(img, 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR)
+    for _ in range(int(width_m * depth_m / 3) + 1):
+        # Water stains: soft brownish blobs of random size and shape.
+        centre = (int(rng.uniform(0, cols)), int(rng.uniform(0, rows)))
+        axes = (int(rng.uniform(0.05, 0.25) * m), int(rng.uniform(0.05, 0.25) * m))
+        reach = 2 * max(axes) + 8
+        x0, x1 = max(centre[0] - reach, 0), min(centre[0] + reach, cols)
+        y0, y1 = max(centre[1] - reach, 0), min(centre[1] + reach, rows)
+        blob = np.zeros((y1 - y0, x1 - x0), np.uint8)
+        cv2.ellipse(blob, (centre[0] - x0, centre[1] - y0), axes, rng.uniform(0, 180), 0, 360, 255, -1)
+        alpha = cv2.GaussianBlur(blob, (0, 0), max(axes) / 3 + 1).astype(np.float32) / 255
+        stain = np.array([120, 150, 175], np.float32) * rng.uniform(0.8, 1.1)
+        region = img[y0:y1, x0:x1].astype(np.float32)
+        a = 0.5 * alpha[..., None]
+        img[y0:y1, x0:x1] = (region * (1 - a) + stain * a).astype(np.uint8)
     bar = max(1, round(0.02 * m))
     for r in range(0, rows, step):
         img[r:r + bar] = 150
