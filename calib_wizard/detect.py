@@ -187,20 +187,20 @@ def detect_board(
     probe:
         Also report the visible board size (for the wrong-size suggestion).
     fast:
-        Live-preview mode: the SB detector without the exhaustive search and no classic
-        fallback (tens of milliseconds per frame instead of up to a second).
+        Live-preview mode: only the SB search on the small copy, no full-size retry and no
+        classic fallback (tens of milliseconds per frame; the classic detector can take
+        seconds on a frame without a board).
     """
     start = time.perf_counter()
     gray = to_gray(gray)
     height, width = gray.shape[:2]
     corners, method = None, ""
-    flags = 0 if fast else _SB_FLAGS
     small, scale = _search_copy(gray)
-    found, raw = cv2.findChessboardCornersSB(small, board.pattern_size, flags=flags)
+    found, raw = cv2.findChessboardCornersSB(small, board.pattern_size, flags=_SB_FLAGS)
     if found and scale < 1.0:
         raw = (raw + 0.5) / scale - 0.5  # pixel centres of the search copy -> full image
     elif not found and scale < 1.0 and not fast:
-        found, raw = cv2.findChessboardCornersSB(gray, board.pattern_size, flags=flags)
+        found, raw = cv2.findChessboardCornersSB(gray, board.pattern_size, flags=_SB_FLAGS)
     if found:
         corners, method = raw, "sb"
     elif not fast:
@@ -270,7 +270,12 @@ def _serve(conn) -> None:
         if job is None:
             return
         index, path, board_args, probe = job
-        conn.send((index, detect_file(path, Board(*board_args), probe=probe)))
+        try:
+            detection = detect_file(path, Board(*board_args), probe=probe)
+        except cv2.error as error:  # an OpenCV assertion on a strange image: that image only
+            detection = Detection(Path(path).name, None, None, reason=f"detector error ({error.err})",
+                                  source=str(path))
+        conn.send((index, detection))
 
 
 class _Worker:

@@ -10,6 +10,7 @@ cancelling writes nothing.
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -556,12 +557,11 @@ class CalibrationWizard(QWizard):
         """Keep the latest live frame as a view (button, Space, or auto capture)."""
         if self._last_preview is None or self.camera is None:
             return
-        image = self._last_preview[0]
+        image, preview = self._last_preview
         self._last_preview = None
-        # The preview detection is fast and unrefined; detect the kept frame properly.
-        name = self.session.next_capture_name()
-        detection = detect_board(image, self.session.board, name=name)
-        self.session.add_detection(detection, image=image)
+        # The preview detection already ran on this full frame and refined its corners at full
+        # resolution (on the worker); keeping it avoids blocking the GUI with a second detection.
+        self.session.add_detection(replace(preview, name=self.session.next_capture_name()), image=image)
         self._after_change()
 
     def remove_view(self, name: str) -> None:
