@@ -46,9 +46,13 @@ def check_survey(survey: Survey) -> CheckReport:
                                f"expected {SCHEMA_VERSION}")
 
     n_images = 0
-    for image_id, digest, size, data in conn.execute("SELECT id, sha256, size_bytes, data FROM images"):
+    for image_id, digest, size, data in conn.execute(
+            "SELECT i.id, i.sha256, i.size_bytes, d.data FROM images i "
+            "LEFT JOIN image_data d ON d.image_id = i.id"):
         n_images += 1
-        if len(data) != size or sha256_hex(bytes(data)) != digest:
+        if data is None:
+            report.problems.append(f"image {image_id}: its bytes are missing")
+        elif len(data) != size or sha256_hex(bytes(data)) != digest:
             report.problems.append(f"image {image_id}: bytes do not match their SHA-256/size")
     report.checked["images"] = n_images
 

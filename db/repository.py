@@ -250,15 +250,17 @@ class Survey:
         if existing is not None:
             return int(existing)
         fmt, width, height = probed or probe_image(data, name)
-        return self.db["images"].insert({
-            "sha256": digest, "format": fmt, "width": width, "height": height,
-            "size_bytes": len(data), "data": data,
+        image_id = self.db["images"].insert({
+            "sha256": digest, "format": fmt, "width": width, "height": height, "size_bytes": len(data),
         }).last_pk
+        self.conn.execute("INSERT INTO image_data(image_id, data) VALUES (?, ?)", (image_id, data))
+        return int(image_id)
 
     def image_bytes(self, capture_id: int) -> bytes:
         """The original encoded bytes of a capture's image."""
         data = self._scalar(
-            "SELECT i.data FROM captures c JOIN images i ON i.id = c.image_id WHERE c.id=?", (capture_id,)
+            "SELECT d.data FROM captures c JOIN image_data d ON d.image_id = c.image_id WHERE c.id=?",
+            (capture_id,)
         )
         if data is None:
             raise KeyError(f"no capture {capture_id}")
@@ -270,7 +272,8 @@ class Survey:
 
     def floor_plan(self, floor_id: int) -> bytes | None:
         data = self._scalar(
-            "SELECT i.data FROM floors f JOIN images i ON i.id = f.plan_image_id WHERE f.id=?", (floor_id,)
+            "SELECT d.data FROM floors f JOIN image_data d ON d.image_id = f.plan_image_id WHERE f.id=?",
+            (floor_id,)
         )
         return None if data is None else bytes(data)
 
@@ -412,7 +415,7 @@ class Survey:
     def calibration_images(self, calibration_id: int) -> list[tuple[str, bytes]]:
         """``(name, encoded bytes)`` of a calibration's stored views, in insertion order."""
         return [(name, bytes(data)) for name, data in self.conn.execute(
-            "SELECT ci.name, i.data FROM calibration_images ci JOIN images i ON i.id = ci.image_id "
+            "SELECT ci.name, d.data FROM calibration_images ci JOIN image_data d ON d.image_id = ci.image_id "
             "WHERE ci.calibration_id=? ORDER BY ci.id", (calibration_id,))]
 
     # -- grid points -----------------------------------------------------------------------------

@@ -26,8 +26,8 @@ APPLICATION_ID = 0x53525659
 SQLITE_MAGIC = b"SQLite format 3\x00"
 
 # Each entry takes the schema from version i to i+1 (the list index is the old version).
-# Never edit a released entry: add a new one. Column order matters for speed: large BLOBs live in
-# their own table (``images``) so listing captures never walks BLOB overflow pages.
+# Never edit a released entry: add a new one. Large BLOBs live in their own tables (``image_data``,
+# ``features``) so listing captures never reads them. ``DROP COLUMN`` needs SQLite ≥ 3.35.
 MIGRATIONS: tuple[tuple[str, ...], ...] = (
     # 0 → 1: sites, floors, cameras, calibrations, grid points, images, captures, sensor samples.
     (
@@ -162,6 +162,16 @@ MIGRATIONS: tuple[tuple[str, ...], ...] = (
             timings TEXT NOT NULL DEFAULT '{}',
             data TEXT NOT NULL DEFAULT '{}')""",
         """CREATE INDEX results_run ON results(run_id)""",
+    ),
+    # 3 → 4: image bytes move to their own table, so listing captures (which reads image metadata)
+    # touches a compact table instead of one page per image scattered through the file — a cold
+    # open of a 2,000-image survey would otherwise read thousands of pages.
+    (
+        """CREATE TABLE image_data (
+            image_id INTEGER PRIMARY KEY REFERENCES images(id) ON DELETE CASCADE,
+            data BLOB NOT NULL)""",
+        """INSERT INTO image_data(image_id, data) SELECT id, data FROM images""",
+        """ALTER TABLE images DROP COLUMN data""",
     ),
 )
 

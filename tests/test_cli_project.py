@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from test_db_io import CAMERAS_TXT, EXPECTED, IMAGES_TXT, jpeg
 
-from db import NewCapture, create_survey, open_survey
+from db import SCHEMA_VERSION, NewCapture, create_survey, open_survey
 from surveyor.cli import main
 from surveyor.geometry.attitude import look_rotation
 from surveyor.geometry.camera import paper_camera
@@ -59,7 +59,7 @@ def test_import_info_check_export_reimport(capsys, tmp_path, model):
     code, out, _ = run(capsys, "db", "info", tmp_path / "a.survey", "--json", tmp_path / "info.json")
     assert code == 0 and "captures: 5 (5 references" in out
     info = json.loads((tmp_path / "info.json").read_text())
-    assert info["counts"]["calibrations"] == 5 and info["meta"]["schema_version"] == "3"
+    assert info["counts"]["calibrations"] == 5 and info["meta"]["schema_version"] == str(SCHEMA_VERSION)
     code, out, _ = run(capsys, "db", "check", tmp_path / "a.survey")
     assert code == 0 and ": ok" in out
     code, out, err = run(capsys, "export", "colmap", "--db", tmp_path / "a.survey", tmp_path / "out")
@@ -191,6 +191,6 @@ def test_upgrade_command(capsys, tmp_path):
     code, _, err = run(capsys, "db", "info", path)
     assert code == 2 and "db upgrade" in err
     code, out, _ = run(capsys, "db", "upgrade", path)
-    assert code == 0 and "schema 3" in out
+    assert code == 0 and f"schema {SCHEMA_VERSION}" in out
     code, out, _ = run(capsys, "db", "info", path)
     assert code == 0
