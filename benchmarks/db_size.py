@@ -106,16 +106,18 @@ def measure_localization(n_points: int, seed: int) -> None:
     from db.localization import build_localizer, load_references, survey_params
     from db.virtual import add_virtual_captures
     from surveyor.sim.building import VirtualBuilding
-    from surveyor.survey.demo import query_captures, survey_captures, virtual_world
-    from surveyor.survey.plan import HEADINGS, heading_yaw
+    from surveyor.sim.world import capture_references, make_queries
+    from surveyor.survey.plan import HEADINGS, GridPoint
 
     rng = np.random.default_rng(seed)
-    world = virtual_world(seed, camera=paper_camera().scaled(640, 480))
-    points = VirtualBuilding.dense_block()[:n_points]
+    building = VirtualBuilding(seed)
+    camera = paper_camera().scaled(640, 480)
+    points = tuple(VirtualBuilding.dense_block()[:n_points])
     t0 = time.perf_counter()
-    refs = survey_captures(world, points, HEADINGS, rng)[:100]
-    queries = query_captures(world, [(p.x + 0.25, p.y + 0.2) for p in points[:10]],
-                             [heading_yaw(h) for h in (1, 3, 5, 7, 2, 4, 6, 8, 1, 3)], rng)
+    refs = capture_references(building, points, rng=rng, headings=HEADINGS, camera=camera)[:100]
+    queries = [make_queries(building, [GridPoint(f"q{i}", p.x + 0.25, p.y + 0.2)], rng, headings=(h,),
+                            camera=camera)[0]
+               for i, (p, h) in enumerate(zip(points[:10], (1, 3, 5, 7, 2, 4, 6, 8, 1, 3), strict=True))]
     print(f"rendered {len(refs)} references + {len(queries)} queries at 640×480 "
           f"in {time.perf_counter() - t0:.0f} s")
     with tempfile.TemporaryDirectory() as tmp:
@@ -136,10 +138,10 @@ def measure_localization(n_points: int, seed: int) -> None:
         times, errors = [], []
         for q in queries:
             t4 = time.perf_counter()
-            result = localizer.localize(q.image, q.camera, name=q.name)
+            result = localizer.localize(q.image, q.camera, q.phone_R_wc, name=q.label)
             times.append(time.perf_counter() - t4)
             if result.position is not None:
-                errors.append(float(np.linalg.norm(result.position - q.true_position)))
+                errors.append(float(np.linalg.norm(result.position - q.true_C_w)))
         print(f"localize ({params.method}, {params.features}, k {params.k}) against {len(views)} references: "
               f"median {_ms(statistics.median(times))}, max {_ms(max(times))} per query   (target < 200 ms); "
               f"median error {statistics.median(errors):.3f} m over {len(errors)}/{len(queries)} localized")
