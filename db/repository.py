@@ -97,6 +97,11 @@ def validate_pose(position, rotation_wc, name: str) -> tuple[np.ndarray, np.ndar
     return C, R
 
 
+def _opt_float(value) -> float | None:
+    """``float(value)``, keeping ``None`` (numpy scalars do not all bind as SQLite values)."""
+    return None if value is None else float(value)
+
+
 def _json(value) -> str:
     return json.dumps(value, separators=(",", ":"), allow_nan=False, default=_json_default)
 
@@ -371,11 +376,15 @@ class Survey:
                 self.db["cameras"].update(camera_id, self._intrinsics(camera))
             calibration_id = self.db["calibrations"].insert({
                 "camera_id": camera_id, "created_at": utc_now(), **self._intrinsics(camera),
-                "rms": rms, "mean_error": mean_error, "per_view_error": _json(per_view_error),
-                "used": _json(list(used)),
-                "board_cols": board[0] if board else None, "board_rows": board[1] if board else None,
-                "square_mm": square_mm, "std_intrinsics": _json(dict(std_intrinsics or {})),
-                "rejected": _json(dict(rejected or {})), "accepted": int(bool(accepted)), "source": source,
+                "rms": _opt_float(rms), "mean_error": _opt_float(mean_error),
+                "per_view_error": _json({str(k): float(v) for k, v in per_view_error.items()}),
+                "used": _json([str(name) for name in used]),
+                "board_cols": int(board[0]) if board else None,
+                "board_rows": int(board[1]) if board else None,
+                "square_mm": _opt_float(square_mm),
+                "std_intrinsics": _json({str(k): float(v) for k, v in (std_intrinsics or {}).items()}),
+                "rejected": _json({str(k): str(v) for k, v in (rejected or {}).items()}),
+                "accepted": int(bool(accepted)), "source": source,
             }).last_pk
             for name, data in images:
                 self.db["calibration_images"].insert({

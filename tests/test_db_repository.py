@@ -1,0 +1,135 @@
+"""Repository API: calibrations, grid points, captures, samples, caches, runs, settings."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from db import NewCapture, ResultRow, SensorSample, create_survey, open_survey
+from surveyor.errors import UserInputError
+from surveyor.geometry.attitude import euler_to_matrix, look_rotation
+from surveyor.geometry.camera import paper_camera
+
+
+def jpeg(seed: int) -> bytes:
+    rng = np.random.default_rng(seed)
+    return cv2.imencode(".jpg", (rng.random((48, 64)) * 255).astype(np.uint8))[1].tobytes()
+
+
+@pytest.fixture
+def survey(tmp_path):
+    with create_survey(tmp_path / "r.survey", site="HQ", floor="F2", declination_deg=2.5) as s:
+        yield s
+
+
+def test_calibration_round_trip_with_numpy_values_and_images(survey):
+    images = [("v1.jpg", jpeg(1)), ("v2.jpg", jpeg(2)), ("bad.jpg", jpeg(3))]
+    cid = survey.add_calibration(
+        image_size=(640, 480), fx=np.float32(500.5), fy=np.float64(501.0), cx=320, cy=240,
+        dist=np.array([0.1, -0.2, 0.001, 0.002, 0.03]), rms=np.float32(0.2), mean_error=0.19,
+        per_view_error={"v1.jpg": np.float32(0.1), "v2.jpg": 0.3}, used=["v1.jpg", "v2.jpg"],
+        rejected={"bad.jpg": "board not found"}, board=(np.int64(9), 6), square_mm=np.float32(25),
+        std_intrinsics={"fx": np.float32(0.5), "fy": 0.5, "cx": 0.3, "cy": 0.3}, images=images,
+        accepted=True, camera_name="pocket2")
+    record = survey.calibration(cid)
+    data = record.to_json()
+    assert data["image_size"] == [640, 480] and data["corners"] == [9, 6] and data["square_mm"] == 25.0
+    assert data["per_view_error"]["v2.jpg"] == 0.3 and data["used"] == ["v1.jpg", "v2.jpg"]
+    assert data["rejected"] == {"bad.jpg": "board not found"} and data["accepted"] is True
+    np.testing.assert_allclose(data["camera_matrix"], [[500.5, 0, 320], [0, 501, 240], [0, 0, 1]])
+    assert survey.calibration_images(cid) == images
+    (camera,) = survey.cameras()
+    assert camera.name == "pocket2" and camera.camera == record.camera
+    # A second calibration of the same camera replaces its current intrinsics.
+    survey.add_calibration(image_size=(640, 480), fx=600, fy=600, cx=320, cy=240, dist=[0] * 5,
+                           camera_id=camera.id)
+    assert survey.camera(camera.id).fx == 600 and len(survey.calibrations(camera.id)) == 2
+    with pytest.raises(UserInputError, match="duplicate image names"):
+        survey.add_calibration(image_size=(640, 480), fx=1, fy=1, cx=1, cy=1, dist=[0] * 5,
+                               images=[("a", jpeg(1)), ("a", jpeg(2))])
+
+
+def test_capture_is_validated_before_anything_is_written(survey):
+    cam = survey.add_camera(paper_camera(), name="c")
+    survey.add_grid_point("P1", 1, 2, 1.5)
+    good = {"name": "a.jpg", "image": jpeg(1), "camera_id": cam, "position": [1, 2, 1.5],
+            "rotation_wc": look_rotation(0.0)}
+    bad_cases = [
+        ({"image": b"garbage"}, "does not decode"),
+        ({"rotation_wc": np.eye(3) * 2}, "not a proper rotation"),
+        ({"rotation_wc": -np.eye(3)}, "not a proper rotation"),
+        ({"position": [1, np.nan, 0]}, "3 finite numbers"),
+        ({"point_label": "nope"}, "no grid point"),
+        ({"heading": 9}, "heading must be"),
+        ({"role": "other"}, "role must be"),
+    ]
+    for change, message in bad_cases:
+        with pytest.raises(UserInputError, match=message):
+            survey.add_capture(NewCapture(**{**good, **change},
+                                          sensor_samples=[SensorSample("a", 0, 1, 2, 3)]))
+    assert survey.counts()["captures"] == 0 and survey.counts()["sensor_samples"] == 0
+    assert survey.counts()["images"] == 0
+    cid = survey.add_capture(NewCapture(**good, point_label="P1", heading=2, quality={"verdict": "pass"},
+                                        rangefinder={"+x": 3.217}, operator="ana",
+                                        sensor_samples=[SensorSample("accelerometer", 0.5, 0, 0, 9.81)],
+                                        features={"orb": b"o", "sift": b"s"}))
+    with pytest.raises(UserInputError, match="already exists"):
+        survey.add_capture(NewCapture(**good))
+    capture = survey.capture(cid)
+    assert (capture.point_label, capture.heading, capture.operator) == ("P1", 2, "ana")
+    assert capture.rangefinder == {"+x": 3.217} and capture.quality == {"verdict": "pass"}
+    assert capture.width == 64 and capture.height == 48 and capture.image_format == "jpeg"
+    R_euler = euler_to_matrix(*np.radians(capture.euler_deg))
+    np.testing.assert_allclose(R_euler, capture.rotation_wc, atol=1e-12)
+    assert survey.features_of(cid) == {"orb": b"o", "sift": b"s"}
+    assert survey.sensor_samples(capture_id=cid) == [SensorSample("accelerometer", 0.5, 0, 0, 9.81)]
+    assert survey.image(cid).shape == (48, 64, 3)
+
+
+def test_transaction_groups_captures_all_or_nothing(survey):
+    cam = survey.add_camera(paper_camera(), name="c")
+    with pytest.raises(UserInputError), survey.transaction():
+        survey.add_capture(NewCapture("1.jpg", jpeg(1), cam, [0, 0, 0], np.eye(3)))
+        survey.add_capture(NewCapture("2.jpg", b"broken", cam, [0, 0, 0], np.eye(3)))
+    assert survey.captures() == []
+    with survey.transaction():
+        for i in range(3):
+            survey.add_capture(NewCapture(f"{i}.jpg", jpeg(i), cam, [i, 0, 0], np.eye(3)))
+    assert [c.name for c in survey.captures()] == ["0.jpg", "1.jpg", "2.jpg"]
+
+
+def test_identical_image_bytes_are_stored_once(survey):
+    cam = survey.add_camera(paper_camera(), name="c")
+    a = survey.add_capture(NewCapture("a.jpg", jpeg(1), cam, [0, 0, 0], np.eye(3)))
+    b = survey.add_capture(NewCapture("b.jpg", jpeg(1), cam, [1, 0, 0], np.eye(3)))
+    assert survey.capture(a).image_id == survey.capture(b).image_id and survey.counts()["images"] == 1
+
+
+def test_sites_floors_points_samples_caches_runs_settings(survey, tmp_path):
+    assert survey.sites()[0]["declination_deg"] == 2.5
+    f2 = survey.add_floor("F3", plan_image=jpeg(5), scale_px_per_m=50.0, origin_px=(10, 20))
+    assert survey.floor_plan(f2) == jpeg(5)
+    pid = survey.add_grid_point("A", 1, 2, floor_id=f2, kind="dense")
+    survey.add_grid_point("A", 5, 5)  # the same label on another floor is fine
+    with pytest.raises(UserInputError, match="already exists"):
+        survey.add_grid_point("A", 0, 0, floor_id=f2)
+    survey.set_measured_position(pid, (1.01, 2.0, 1.49))
+    (point,) = survey.grid_points(f2)
+    np.testing.assert_allclose(point.measured, [1.01, 2.0, 1.49])
+    survey.add_sensor_samples([SensorSample("magnetometer", t, 20, 0, -40) for t in (2.0, 1.0)],
+                              session="log1")
+    assert [s.t for s in survey.sensor_samples(session="log1")] == [1.0, 2.0]
+    survey.put_cache("k", b"index")
+    assert survey.cache("k") == b"index" and survey.cache("missing") is None
+    run = survey.add_run("evaluate", {"k": 3}, [ResultRow("q", "tds", [1, 1, 1], [1, 1, 0]),
+                                                ResultRow("q2", "tds", None, error="no texture")])
+    rows = survey.results(run)
+    assert rows[0]["error_3d"] == pytest.approx(1.0) and rows[0]["error_2d"] == pytest.approx(0.0)
+    assert rows[1]["x"] is None and rows[1]["error"] == "no texture"
+    survey.set_setting("localizer", {"features": "sift"})
+    assert survey.setting("localizer") == {"features": "sift"} and survey.setting("none", 1) == 1
+    survey.close()
+    with open_survey(tmp_path / "r.survey", readonly=True) as again:
+        assert again.setting("localizer") == {"features": "sift"}
+        assert again.runs("evaluate")[0]["params"] == {"k": 3}
