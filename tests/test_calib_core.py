@@ -7,6 +7,7 @@ import random
 import shutil
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -148,8 +149,6 @@ def test_wrong_board_size_gives_the_suggestion(left_detections):
 def test_folder_without_board_and_corrupt_images(tmp_path):
     blank = tmp_path / "blank"
     blank.mkdir()
-    import cv2
-
     cv2.imwrite(str(blank / "wall.png"), np.full((120, 160), 128, np.uint8))
     (blank / "broken.jpg").write_bytes(b"\xff\xd8\xff\xe0 this is not really a jpeg")
     detections = detect_images(list_images([blank]), BOARD, time_limit_s=10, workers=1)
@@ -164,16 +163,17 @@ def test_folder_without_board_and_corrupt_images(tmp_path):
         list_images([empty])
 
 
+@needs_data
 def test_time_limit_gives_up_and_keeps_going(tmp_path):
-    # An image no worker can start in 1 ms: every one is given up with the reason, and the pool
-    # replaces killed workers without hanging.
-    src = CALIB / "opencv_left" / "left01.jpg"
-    if not src.exists():
-        pytest.skip("shared data missing")
-    for i in range(2):
-        shutil.copy(src, tmp_path / f"v{i}.jpg")
-    detections = detect_images(list_images([tmp_path]), BOARD, time_limit_s=0.001, workers=1)
-    assert [d.reason for d in detections] == ["detector gave up after 0.001 s"] * 2
+    # Blurred noise keeps both detectors busy for seconds (≈2.7 s at 1000×750, measured); the
+    # worker is killed at the limit, replaced, and the next image is still detected.
+    rng = np.random.default_rng(0)
+    noise = cv2.GaussianBlur((rng.random((750, 1000)) * 255).astype(np.uint8), (0, 0), 1.5)
+    cv2.imwrite(str(tmp_path / "a_noise.png"), noise)
+    shutil.copy(CALIB / "opencv_left" / "left01.jpg", tmp_path / "b_board.jpg")
+    detections = detect_images(list_images([tmp_path]), BOARD, time_limit_s=0.3, workers=1)
+    assert detections[0].reason == "detector gave up after 0.3 s"
+    assert detections[1].found
 
 
 @needs_data
