@@ -118,14 +118,24 @@ def test_orb_matches_give_the_true_relative_pose():
     n2 = cv2.undistortPoints(p2, camera.K, camera.dist_array)
     R_true = R2.T @ R1  # x_c2 = R x_c1 + t
     t_true = R2.T @ (C1 - C2)
-    for method in (cv2.RANSAC, cv2.LMEDS, cv2.USAC_MAGSAC):
+    # The renders are consistent with the true epipolar geometry: Sampson distance (pixels).
+    E_true = np.cross(np.eye(3), t_true / np.linalg.norm(t_true)) @ R_true
+    x1 = np.column_stack([n1.reshape(-1, 2), np.ones(len(good))])
+    x2 = np.column_stack([n2.reshape(-1, 2), np.ones(len(good))])
+    e1, e2 = x1 @ E_true.T, x2 @ E_true
+    sampson = np.abs(np.sum(x2 * e1, axis=1)) / np.sqrt(e1[:, 0] ** 2 + e1[:, 1] ** 2 + e2[:, 0] ** 2
+                                                        + e2[:, 1] ** 2) * camera.fx
+    assert np.median(sampson) < 0.6
+    assert np.mean(sampson < 2.0) > 0.9
+    # And a robust estimator recovers the pose. (Plain RANSAC keeps its unrefined minimal-sample
+    # model: with ORB's ≈1 px keypoints it lands within about 1°, so it is not the oracle here.)
+    for method in (cv2.LMEDS, cv2.USAC_MAGSAC):
         cv2.setRNGSeed(0)
         E, mask = cv2.findEssentialMat(n1, n2, np.eye(3), method=method, prob=0.999, threshold=1e-3)
         _, R, t, _ = cv2.recoverPose(E, n1, n2, np.eye(3), mask=mask)
         assert mask.sum() > 150
         angle = math.degrees(np.arccos(np.clip((np.trace(R.T @ R_true) - 1) / 2, -1, 1)))
         t_angle = math.degrees(np.arccos(np.clip(t.ravel() @ t_true / np.linalg.norm(t_true), -1, 1)))
-        # ORB keypoints sit on a 1.2× pyramid (≈1 px accuracy): a few tenths of a degree.
         assert angle < 0.5, method
         assert t_angle < 3.0, method
 
