@@ -13,14 +13,19 @@ Writes ``benchmarks/results/paper_protocol[_quick].md`` and ``.json``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import hashlib
 import itertools
 import json
+import pickle
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from surveyor.geometry.features import match_features
 from surveyor.geometry.methods import METHODS, solve_all
 from surveyor.geometry.pipeline import Localizer, LocalizerParams
 from surveyor.sim.building import TEST_POINTS, VirtualBuilding
@@ -45,6 +50,9 @@ PAPER_TABLE4 = {
 }
 #: The paper's Table 2 (Pos_k): ξ → (90 % 2D, 90 % 3D) errors of 3D RLM-TDS.
 PAPER_TABLE2 = {4: (0.27, 0.32), 8: (0.54, 0.54), 10: (0.62, 0.63), 14: (0.79, 0.79)}
+#: Line methods also run on the refined pair poses (rows marked *).
+REFINED = ("dis", "ndis", "rlm", "tds")
+ROWS = (*METHODS, *(f"{m}*" for m in REFINED))
 XI_RADIUS = {4: 0.61, 8: 0.86, 10: 1.21, 14: 1.35}
 
 
@@ -58,6 +66,24 @@ def neighbours(points, label: str, xi: int) -> list[int]:
     return idx
 
 
+def _render_cache_path(seed, noise, ref_labels, test_points, headings) -> Path | None:
+    """Where the rendered captures of this exact configuration are kept between runs.
+
+    The key covers the configuration and the source of the virtual world, so a change of the
+    renderer or the noise model never reuses stale images. Rendering is most of a run's time.
+    """
+    import surveyor.sim as sim
+
+    h = hashlib.sha256(
+        repr((seed, sorted(noise.as_dict().items()), ref_labels, test_points, headings)).encode()
+    )
+    for src in sorted(Path(sim.__file__).parent.glob("*.py")):
+        h.update(src.read_bytes())
+    folder = Path(tempfile.gettempdir()) / "surveyor-paper-protocol"
+    folder.mkdir(exist_ok=True)
+    return folder / f"{h.hexdigest()[:16]}.pickle"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="Pos_k only, 4 headings, ξ = 8, RANSAC")
@@ -69,6 +95,7 @@ def main(argv: list[str] | None = None) -> int:
         help="pose features (default ORB, as the paper's Table 4)",
     )
     ap.add_argument("--estimators", default=",".join(ESTIMATORS))
+    ap.add_argument("--no-cache", action="store_true", help="render again even if cached renders exist")
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
     estimators = ("ransac",) if args.quick else tuple(args.estimators.split(","))
@@ -86,17 +113,28 @@ def main(argv: list[str] | None = None) -> int:
     for tp in test_points:
         need |= set(neighbours(points, tp, 8 if tp != "k" else max(xis)))
     ref_points = [points[i] for i in sorted(need)]
-    print(f"rendering {len(ref_points) * len(headings)} reference captures ...", flush=True)
-    refs = capture_references(building, ref_points, noise, rng, headings)
+    query_points = [points[label_index[tp]] for tp in test_points]
+    cache = _render_cache_path(args.seed, noise, [p.label for p in ref_points], test_points, headings)
+    if cache is not None and cache.exists() and not args.no_cache:
+        print(f"reusing the renders in {cache}", flush=True)
+        refs, queries = pickle.loads(cache.read_bytes())
+    else:
+        print(f"rendering {len(ref_points) * len(headings)} reference captures ...", flush=True)
+        refs = capture_references(building, ref_points, noise, rng, headings)
+        queries = make_queries(building, query_points, rng, noise, headings)
+        if cache is not None:
+            cache.write_bytes(pickle.dumps((refs, queries)))
     print(f"labels vs truth: {label_errors(refs)}", flush=True)
     views = reference_views(refs, tuple(dict.fromkeys(("orb", args.features))))
     ref_of = {(c.label, c.heading): i for i, c in enumerate(refs)}
-    queries = make_queries(building, [points[label_index[tp]] for tp in test_points], rng, noise, headings)
     t_data = time.perf_counter() - t_start
     print(f"{len(refs)} references, {len(queries)} queries in {t_data:.0f} s", flush=True)
 
+    shared: dict = {}  # reference–reference matches, the same for every estimator
     localizers = {
-        e: Localizer(views, LocalizerParams(features=args.features, pose=e, seed=args.seed))
+        e: Localizer(
+            views, LocalizerParams(features=args.features, pose=e, seed=args.seed), match_cache=shared
+        )
         for e in estimators
     }
     qfeats = []
@@ -107,12 +145,14 @@ def main(argv: list[str] | None = None) -> int:
     # trials[(xi, estimator)] = list of (query index, {method: position})
     trials: dict[tuple[int, str], list] = {}
     pose_cache: dict = {}
+    match_cache: dict = {}
     pnp_cache: dict = {}
-    solve_ms: dict[str, list] = {m: [] for m in METHODS}
+    solve_ms: dict[str, list] = {m: [] for m in ROWS}
     pose_ms = []
     retries = failures_pose = n_poses = 0
     for est in estimators:
         loc = localizers[est]
+        refined = dataclasses.replace(loc.params.solver_params(), paper_poses=False)
         for qi, q in enumerate(queries):
             tp, h = q.label, q.heading
             for xi in xis:
@@ -122,7 +162,13 @@ def main(argv: list[str] | None = None) -> int:
                 for ri in nb:
                     if (est, qi, ri) not in pose_cache:
                         t0 = time.perf_counter()
-                        pose_cache[(est, qi, ri)] = loc.pair_pose(qfeats[qi], q.camera, ri)
+                        if (qi, ri) not in match_cache:
+                            match_cache[(qi, ri)] = match_features(
+                                qfeats[qi], views[ri].features[args.features]
+                            )
+                        pose_cache[(est, qi, ri)] = loc.pair_pose(
+                            qfeats[qi], q.camera, ri, match_cache[(qi, ri)]
+                        )
                         pose_ms.append(1000 * (time.perf_counter() - t0))
                         n_poses += 1
                         retries += pose_cache[(est, qi, ri)].solvepoly_retries
@@ -144,6 +190,13 @@ def main(argv: list[str] | None = None) -> int:
                         if pnp_cache[key] is not None:
                             pnp.append(pnp_cache[key])
                     res = solve_all(pairs, q.phone_R_wc, loc.params.solver_params(), pnp)
+                    # The paper's line methods once more on the refined poses (marked *).
+                    res.update(
+                        {
+                            f"{m}*": r
+                            for m, r in solve_all(pairs, q.phone_R_wc, refined, methods=REFINED).items()
+                        }
+                    )
                     for m, r in res.items():
                         solve_ms[m].append(r.solve_ms)
                     out.append((qi, {m: (r.position, r.method_used) for m, r in res.items()}))
@@ -177,12 +230,16 @@ def main(argv: list[str] | None = None) -> int:
         f"Pair poses: {n_poses} (median {report['pose_ms_median']:.0f} ms), failures {failures_pose}, "
         f"solvePoly retries {retries}",
         "",
+        "Rows top1 … tds are the paper's methods on the paper's pipeline (OpenCV essential matrix +",
+        "recoverPose, no refinement); rows marked * are the same line methods on the Gauss-Newton",
+        "refined pair poses that `ours` uses. `paper` = the paper's Table 4 mean 3D error.",
+        "",
     ]
     for (xi, est), rows in sorted(trials.items()):
-        tp_set = sorted({queries[qi].point.split("_h")[0] for qi, _ in rows})
+        tp_set = sorted({queries[qi].label for qi, _ in rows})
         summ = {}
         used = {}
-        for m in METHODS:
+        for m in ROWS:
             est_pos = np.array([np.full(3, np.nan) if r[m][0] is None else r[m][0] for _, r in rows])
             e3, e2 = position_errors(est_pos, truths[[qi for qi, _ in rows]])
             summ[m] = summarize(e3, e2)
@@ -198,7 +255,7 @@ def main(argv: list[str] | None = None) -> int:
             "trials": len(rows),
             "test_points": tp_set,
             "methods": {m: s.to_json() for m, s in summ.items()},
-            "method_used": {m: {str(k): int(v) for k, v in used[m].items()} for m in METHODS},
+            "method_used": {m: {str(k): int(v) for k, v in used[m].items()} for m in ROWS},
             "paper_mean_3d": paper,
         }
     # Table 2: Pos_k only, per ξ (RANSAC).

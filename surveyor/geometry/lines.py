@@ -35,10 +35,13 @@ class WorldLine:
 
 
 def line_from_pose(
-    C_ref: np.ndarray, R_wc_ref: np.ndarray, pose: RelativePose, weight: float = 1.0
+    C_ref: np.ndarray, R_wc_ref: np.ndarray, pose: RelativePose, weight: float = 1.0, raw: bool = False
 ) -> WorldLine:
-    """The world line on which ``pose`` puts the query (see the module docstring)."""
-    d = np.asarray(R_wc_ref, np.float64) @ pose.query_direction_ref()
+    """The world line on which ``pose`` puts the query (see the module docstring).
+
+    ``raw`` uses the pose before refinement (the paper's pipeline).
+    """
+    d = np.asarray(R_wc_ref, np.float64) @ pose.query_direction_ref(raw)
     return WorldLine(np.asarray(C_ref, np.float64).copy(), d / np.linalg.norm(d), float(weight))
 
 

@@ -71,12 +71,13 @@ class PairEvidence:
     pose: RelativePose
     score: float = 0.0
 
-    def line(self, weight: float = 1.0) -> WorldLine:
-        return line_from_pose(self.C_w, self.R_wc, self.pose, weight)
+    def line(self, weight: float = 1.0, raw: bool = False) -> WorldLine:
+        """The pair's world line (``raw``: from the unrefined pose, as the paper has it)."""
+        return line_from_pose(self.C_w, self.R_wc, self.pose, weight, raw)
 
-    def query_rotation(self) -> np.ndarray:
+    def query_rotation(self, raw: bool = False) -> np.ndarray:
         """The query ``R_wc`` this pair implies (``R_wc_ref @ R.T``)."""
-        return self.R_wc @ self.pose.R.T
+        return self.R_wc @ self.pose.rotation(raw).T
 
 
 @dataclass(frozen=True)
@@ -104,6 +105,9 @@ class SolverParams:
         uncertainty when weighting lines.
     pnp_min_inliers:
         ``ours``: minimum PnP inliers for a metric 6-DoF estimate to count.
+    paper_poses:
+        The paper's methods (top1 … tds) use OpenCV's unrefined pair poses, as the paper's
+        pipeline has them; ``False`` gives them the refined poses ``ours`` uses.
     """
 
     threshold_m: float = 0.3
@@ -113,6 +117,7 @@ class SolverParams:
     max_angular_residual_deg: float = 10.0
     label_sigma_deg: float = 2.0
     pnp_min_inliers: int = 15
+    paper_poses: bool = True
 
 
 @dataclass
@@ -183,33 +188,33 @@ def _centroid(pairs: Sequence[PairEvidence]) -> np.ndarray:
     return np.mean([p.C_w for p in pairs], axis=0)
 
 
-def _pose_rotation(pairs: Sequence[PairEvidence], mask: np.ndarray) -> np.ndarray | None:
+def _pose_rotation(pairs: Sequence[PairEvidence], mask: np.ndarray, raw: bool = False) -> np.ndarray | None:
     chosen = [p for p, m in zip(pairs, mask, strict=True) if m and p.pose.usable]
     if not chosen:
         return None
-    return average_rotation([p.query_rotation() for p in chosen], [max(p.pose.inliers, 1) for p in chosen])
+    return average_rotation([p.query_rotation(raw) for p in chosen], [max(p.pose.inliers, 1) for p in chosen])
 
 
-def _residuals(position: np.ndarray | None, pairs: Sequence[PairEvidence]) -> np.ndarray:
+def _residuals(position: np.ndarray | None, pairs: Sequence[PairEvidence], raw: bool = False) -> np.ndarray:
     out = np.full(len(pairs), np.nan)
     if position is None:
         return out
     for i, p in enumerate(pairs):
         if p.pose.usable:
-            out[i] = point_line_distances(position, [p.line()])[0]
+            out[i] = point_line_distances(position, [p.line(raw=raw)])[0]
     return out
 
 
-def _result(method, used_name, position, pairs, used, R_wc=None, **kw) -> MethodResult:
+def _result(method, used_name, position, pairs, used, R_wc=None, raw=False, **kw) -> MethodResult:
     used = np.asarray(used, bool)
     if R_wc is None:
-        R_wc = _pose_rotation(pairs, used)
+        R_wc = _pose_rotation(pairs, used, raw)
     return MethodResult(
         method=method,
         method_used=used_name,
         position=None if position is None else np.asarray(position, float),
         R_wc=R_wc,
-        residuals_m=_residuals(position, pairs),
+        residuals_m=_residuals(position, pairs, raw),
         used=used,
         inliers=np.array([p.pose.inliers for p in pairs], int),
         **kw,
@@ -228,13 +233,15 @@ def _top1(pairs, params, method="top1"):
         pairs[0].C_w,
         pairs,
         used,
-        R_wc=pairs[0].query_rotation() if pairs[0].pose.usable else None,
+        R_wc=pairs[0].query_rotation(params.paper_poses) if pairs[0].pose.usable else None,
+        raw=params.paper_poses,
         quality=0.0,
     )
 
 
 def _centroid_result(pairs, params, method="centroid", note=""):
-    return _result(method, "centroid", _centroid(pairs), pairs, np.ones(len(pairs), bool), note=note)
+    raw = params.paper_poses and method != "ours"
+    return _result(method, "centroid", _centroid(pairs), pairs, np.ones(len(pairs), bool), raw=raw, note=note)
 
 
 def _usable(pairs):
@@ -245,9 +252,11 @@ def _rlm(pairs, params, method="rlm"):
     mask = _usable(pairs)
     if not mask.any():
         return _centroid_result(pairs, params, method, note="no pair pose: centroid")
-    lines = [p.line() for p, m in zip(pairs, mask, strict=True) if m]
+    lines = [p.line(raw=params.paper_poses) for p, m in zip(pairs, mask, strict=True) if m]
     sol = least_squares_point(lines)
-    return _result(method, "rlm", sol.point, pairs, mask, note=sol.note, extra={"rank": sol.rank})
+    return _result(
+        method, "rlm", sol.point, pairs, mask, raw=params.paper_poses, note=sol.note, extra={"rank": sol.rank}
+    )
 
 
 def _tds(pairs, params, method="tds"):
@@ -263,7 +272,7 @@ def _tds(pairs, params, method="tds"):
 def _dis(pairs, params, method="dis", weighted=False):
     mask = _usable(pairs)
     idx = np.flatnonzero(mask)
-    lines = [pairs[i].line() for i in idx]
+    lines = [pairs[i].line(raw=params.paper_poses) for i in idx]
     weights = np.array([max(pairs[i].pose.inliers, 1) for i in idx], float) if weighted else np.ones(len(idx))
     best, best_cost = None, math.inf
     for a in range(len(lines)):
@@ -282,7 +291,14 @@ def _dis(pairs, params, method="dis", weighted=False):
     if best is None:
         return _centroid_result(pairs, params, method, note="no intersecting floor lines: centroid")
     z = float(np.mean([p.C_w[2] for p in pairs]))
-    return _result(method, "ndis" if weighted else "dis", np.array([best[0], best[1], z]), pairs, mask)
+    return _result(
+        method,
+        "ndis" if weighted else "dis",
+        np.array([best[0], best[1], z]),
+        pairs,
+        mask,
+        raw=params.paper_poses,
+    )
 
 
 def _ndis(pairs, params, method="ndis"):

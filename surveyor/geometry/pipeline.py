@@ -25,7 +25,7 @@ import numpy as np
 from surveyor.errors import UserInputError
 from surveyor.geometry.attitude import yaw_pitch_roll
 from surveyor.geometry.camera import CameraModel
-from surveyor.geometry.features import DETECTORS, Features, extract_features
+from surveyor.geometry.features import DETECTORS, Features, extract_features, match_features
 from surveyor.geometry.methods import (
     DEFAULT_METHOD,
     METHODS,
@@ -268,6 +268,9 @@ class Localizer:
         :class:`LocalizerParams`.
     progress:
         Optional progress sink while the retrieval index is built.
+    match_cache:
+        Optional dict shared between localizers over the same references (e.g. one per pose
+        estimator): reference–reference matches are estimator-independent and are kept there.
 
     Raises
     ------
@@ -280,8 +283,10 @@ class Localizer:
         references: Sequence[ReferenceView],
         params: LocalizerParams | None = None,
         progress: Progress | None = None,
+        match_cache: dict | None = None,
     ) -> None:
         self.params = (params or LocalizerParams()).validated()
+        self._ref_matches = match_cache if match_cache is not None else {}
         self.references = list(references)
         if not self.references:
             raise UserInputError("no reference images to localize against")
@@ -368,6 +373,8 @@ class Localizer:
         if key not in self._structures:
             ra, rb = self.references[a], self.references[b]
             det = self.params.features
+            if (det, a, b) not in self._ref_matches:
+                self._ref_matches[(det, a, b)] = match_features(rb.features[det], ra.features[det])
             self._structures[key] = reference_pair_structure(
                 ra.features[det],
                 ra.camera,
@@ -380,6 +387,7 @@ class Localizer:
                 ref_b=b,
                 estimator=self.params.pose,
                 seed=self.params.seed,
+                matches=self._ref_matches[(det, a, b)],
             )
         return self._structures[key]
 

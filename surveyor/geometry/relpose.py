@@ -39,7 +39,8 @@ class RelativePose:
     reason:
         Why ``success`` is ``False`` (``None`` on success).
     R, t:
-        ``(3, 3)`` rotation and ``(3,)`` unit translation, ``x_query = R x_ref + t``; set whenever
+        ``(3, 3)`` rotation and ``(3,)`` unit translation, ``x_query = R x_ref + t``, refined by
+        Gauss-Newton on the inliers' Sampson errors; set whenever
         an essential matrix was found, even for degenerate pairs (``degenerate`` tells), else ``None``.
     matches:
         ``(M, 2)`` index pairs ``(query keypoint, reference keypoint)``.
@@ -60,6 +61,8 @@ class RelativePose:
         Heuristic quality in [0, 1] (inlier count, planarity and parallax combined).
     estimator, estimator_used:
         Requested estimator and the one that produced the result (``"magsac"`` after a retry).
+    R_raw, t_raw:
+        OpenCV's estimate before the refinement (the paper's pipeline has no refinement).
     solvepoly_retries:
         1 if OpenCV's ``solvePoly`` failure forced a retry with USAC_MAGSAC, else 0.
     """
@@ -81,6 +84,8 @@ class RelativePose:
     direction_sigma_deg: float = float("nan")
     rotation_sigma_deg: float = float("nan")
     solvepoly_retries: int = 0
+    R_raw: np.ndarray | None = None
+    t_raw: np.ndarray | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -88,11 +93,22 @@ class RelativePose:
         """An ``R``/``t`` exists (possibly from a degenerate, not-confident pair)."""
         return self.R is not None
 
-    def query_direction_ref(self) -> np.ndarray:
-        """Unit direction from the reference centre to the query centre, reference frame."""
-        if self.R is None or self.t is None:
+    def rotation(self, raw: bool = False) -> np.ndarray:
+        """``R`` (refined) or, with ``raw``, OpenCV's unrefined estimate."""
+        R = self.R_raw if raw and self.R_raw is not None else self.R
+        if R is None:
             raise ValueError("no pose")
-        return -self.R.T @ self.t
+        return R
+
+    def query_direction_ref(self, raw: bool = False) -> np.ndarray:
+        """Unit direction from the reference centre to the query centre, reference frame.
+
+        ``raw`` uses OpenCV's unrefined estimate (what the paper's pipeline has).
+        """
+        t = self.t_raw if raw and self.t_raw is not None else self.t
+        if t is None:
+            raise ValueError("no pose")
+        return -self.rotation(raw).T @ t
 
     @property
     def inlier_matches(self) -> np.ndarray:
@@ -257,6 +273,7 @@ def estimate_relative_pose(
 
     # OpenCV keeps the best minimal-sample model; a few Gauss-Newton steps on the inliers'
     # Sampson errors recover the accuracy the inliers hold.
+    R_raw, t_raw = R, t / np.linalg.norm(t)
     R, t = refine_pose(R, t, p_ref[inlier_mask], p_q[inlier_mask])
 
     # Parallax: angle between the query ray and the rotated reference ray of each inlier.
@@ -297,6 +314,8 @@ def estimate_relative_pose(
         reason="; ".join(reasons) or None,
         R=R,
         t=t / np.linalg.norm(t),
+        R_raw=R_raw,
+        t_raw=t_raw,
         matches=matches,
         inlier_mask=inlier_mask,
         n_matches=len(matches),
@@ -450,6 +469,7 @@ def reference_pair_structure(
     max_direction_error_deg: float = 12.0,
     min_triangulation_deg: float = 1.0,
     max_reprojection_px: float = 1.5,
+    matches: np.ndarray | None = None,
 ) -> PairStructure | None:
     """Triangulate metric structure between references ``a`` and ``b``.
 
@@ -458,7 +478,7 @@ def reference_pair_structure(
     sanity check: the image baseline direction must agree with the labelled one within
     ``max_direction_error_deg`` (a scale-free angle). Points are kept when in front of both
     cameras, reprojecting within ``max_reprojection_px`` and seen under at least
-    ``min_triangulation_deg``.
+    ``min_triangulation_deg``. ``matches`` are optional precomputed ``(b index, a index)`` pairs.
 
     Returns ``None`` when the pair gives no trustworthy structure.
     """
@@ -466,7 +486,9 @@ def reference_pair_structure(
     if not np.isfinite(baseline) or baseline < 1e-3:
         return None
     # Reference b plays the "query" role: x_b = R x_a + t.
-    pose = estimate_relative_pose(feats_b, cam_b, feats_a, cam_a, estimator=estimator, seed=seed)
+    pose = estimate_relative_pose(
+        feats_b, cam_b, feats_a, cam_a, estimator=estimator, seed=seed, matches=matches
+    )
     if pose.R is None or pose.inliers < 20:
         return None
     labelled = np.asarray(R_wc_a, float).T @ (np.asarray(C_b, float) - np.asarray(C_a, float)) / baseline
