@@ -186,3 +186,23 @@ def test_live_camera_auto_capture(qtbot):
     assert len({(q.position, q.direction) for q in qualities}) >= 4  # auto capture skips repeats
     assert wizard.capture_page.preview.has_image()
     wizard.reject()
+
+
+@needs_data
+def test_live_source_through_the_devices_registry_with_space_to_capture(qtbot):
+    wizard = CalibrationWizard(camera_source=f"file:{CALIB / 'opencv_left'}", board=BOARD)
+    qtbot.addWidget(wizard)
+    wizard.show()
+    wizard.next()
+    assert wizard.source_page.live.isChecked()
+    wizard.next()
+    assert wizard.currentId() == wizard.PAGE_CAPTURE and wizard.camera is not None
+    for n in range(1, 4):
+        qtbot.waitUntil(lambda: wizard.preview_detection is not None and wizard.preview_detection.found,
+                        timeout=20000)
+        qtbot.keyClick(wizard.capture_page, Qt.Key.Key_Space)
+        assert len(wizard.session.views) == n
+    assert list(wizard.session.views) == ["view001.png", "view002.png", "view003.png"]
+    assert all(v.image is not None and v.detection.found for v in wizard.session.views.values())
+    wizard.reject()
+    assert wizard.camera is None  # the wizard closed the camera it opened

@@ -553,6 +553,11 @@ class CalibrationWizard(QWizard):
     def _on_preview_failed(self, error: object) -> None:
         self.capture_page.status.setText(f"Camera: {error}")
 
+    @property
+    def preview_detection(self) -> Detection | None:
+        """The detection in the latest live frame not yet captured (None without one)."""
+        return self._last_preview[1] if self._last_preview is not None else None
+
     def capture(self) -> None:
         """Keep the latest live frame as a view (button, Space, or auto capture)."""
         if self._last_preview is None or self.camera is None:
