@@ -46,8 +46,6 @@ def register(subparsers) -> None:
     )
     parser.add_argument("--out", default="demo-out", help="output folder (default ./demo-out)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the building, survey noise and queries")
-    parser.add_argument(
-        "--quick", action="store_true", help="12 points, 4 headings, 6 queries (a quarter of the work)"
-    )
+    parser.add_argument("--quick", action="store_true", help="12 points and 6 queries instead of 24 and 12")
     parser.add_argument("--features", default="sift", choices=("orb", "sift"), help="pose features")
     parser.set_defaults(func=handler)

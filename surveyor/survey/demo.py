@@ -30,7 +30,7 @@ from surveyor.sim.world import (
     make_queries,
 )
 from surveyor.survey.evaluation import Evaluation, collect, format_table, plot_cdf
-from surveyor.survey.plan import HEADINGS, GridPoint
+from surveyor.survey.plan import GridPoint
 
 
 def capture_name(c: VirtualCapture | VirtualQuery) -> str:
@@ -113,7 +113,7 @@ def run(
     progress:
         Progress sink (fraction, message); cancellable.
     quick:
-        The middle 12 points, 4 headings and 6 queries instead of 24, 8 and 16.
+        The middle 12 points and 6 queries instead of all 24 points and 12 queries (4 headings).
     features:
         Pose features (SIFT by default: clearly better poses for the same retrieval).
     camera:
@@ -129,7 +129,9 @@ def run(
     points = VirtualBuilding.dense_block()
     if quick:  # the middle half of the block
         points = points[6:18]
-    headings = (1, 3, 5, 7) if quick else HEADINGS
+    # Four of the eight headings: the demo must finish in under two minutes on two cores, and
+    # rendering the references is most of its time (the benchmark uses all eight).
+    headings = (1, 3, 5, 7)
     refs = capture_references(
         building, points, BENCHMARK_NOISE, rng, headings, camera, progress=progress.sub(0.02, 0.45)
     )
@@ -138,7 +140,7 @@ def run(
     localizer = Localizer(views, LocalizerParams(features=features, seed=seed))
     # Off-grid queries inside the surveyed block (between grid points), one surveyed heading each.
     xs, ys = [p.x for p in points], [p.y for p in points]
-    n_q = 6 if quick else 16
+    n_q = 6 if quick else 12
     phone = make_phone(building, rng)  # the user's phone, not the survey's
     queries = []
     for i in range(n_q):
