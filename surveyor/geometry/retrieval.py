@@ -270,7 +270,9 @@ class _Vocabulary:
         voc = cls([], b, binary)
         x = voc._prepare(descriptors)
         # Centre updates: majority vote per bit for binary descriptors, mean for float ones.
-        values = np.unpackbits(descriptors, axis=1) if binary else descriptors.astype(np.float64)
+        values = (
+            np.unpackbits(descriptors, axis=1).astype(np.uint16) if binary else descriptors.astype(np.float64)
+        )
         node = np.zeros(n, np.int64)
         offsets = np.arange(b)
         for level in range(depth):
@@ -302,8 +304,12 @@ class _Vocabulary:
         filled = np.flatnonzero(counts)
         order = np.argsort(child, kind="stable")
         starts = np.concatenate(([0], np.cumsum(counts[filled])[:-1]))
-        # int32 accumulation of the unpacked bits is 4x faster than float64; floats stay float64.
-        sums = np.add.reduceat(values[order], starts, axis=0, dtype=np.int32 if binary else np.float64)
+        if binary and counts.max() <= np.iinfo(np.uint16).max:
+            # SWAR: the bits are uint16 lanes of uint64 words, so one uint64 addition sums four
+            # bits at once (8x faster than an int32 reduceat); lanes cannot overflow below 65536.
+            sums = np.add.reduceat(values[order].view(np.uint64), starts, axis=0).view(np.uint16)
+        else:
+            sums = np.add.reduceat(values[order], starts, axis=0, dtype=np.int64 if binary else np.float64)
         out = centres.copy()
         if binary:
             # Ties (exactly half the members set) resolve to 0; any fixed rule keeps it deterministic.
@@ -343,7 +349,10 @@ class RetrievalIndex:
         self._voc = vocabulary
         self.detector = detector.lower()
         self.scoring = scoring
+        # Per reference: the word of every descriptor (for guided matching) and its bag of words.
+        self._words: list[np.ndarray] = []
         self._docs: list[tuple[np.ndarray, np.ndarray]] = []
+        self._last_query: tuple[np.ndarray | None, np.ndarray] = (None, np.zeros(0, np.int64))
         self._dirty = True
         #: Postings visited by the last :meth:`query` (a machine-independent measure of its cost).
         self.last_postings_visited = 0
@@ -412,9 +421,13 @@ class RetrievalIndex:
 
     def add(self, descriptors: np.ndarray | None) -> int:
         """Append one reference image; returns its index. The vocabulary is not retrained."""
-        self._docs.append(self._bag_of(descriptors, f"reference {len(self._docs)}"))
-        self._dirty = True
+        self._append(self._words_of(descriptors, f"reference {len(self._docs)}").astype(np.int32))
         return len(self._docs) - 1
+
+    def _append(self, words: np.ndarray) -> None:
+        self._words.append(words)
+        self._docs.append(_bag(words))
+        self._dirty = True
 
     def __len__(self) -> int:
         return len(self._docs)
@@ -425,18 +438,25 @@ class RetrievalIndex:
 
     # ---- querying
 
-    def _bag_of(self, descriptors: np.ndarray | None, what: str) -> tuple[np.ndarray, np.ndarray]:
+    def _words_of(self, descriptors: np.ndarray | None, what: str) -> np.ndarray:
+        """Leaf word of each descriptor (validated); the last query's words are remembered."""
+        if descriptors is not None and descriptors is self._last_query[0]:
+            return self._last_query[1]
         binary = self._voc.binary
         d = _check_descriptors(descriptors, binary, what)
         if len(d) == 0:
-            return np.zeros(0, np.int32), np.zeros(0, np.float32)
+            return np.zeros(0, np.int64)
         if d.shape[1] != self._voc.width:
             raise UserInputError(
                 f"{what}: descriptors are {d.shape[1]} wide, the vocabulary was trained on {self._voc.width}"
             )
         if not binary:
             d = _root_sift(d)
-        return _bag(self._voc.words(d))
+        words = self._voc.words(d)
+        if what == "query":
+            # verify_candidates(index=...) matches the same query right after query(): reuse.
+            self._last_query = (descriptors, words)
+        return words
 
     def _normalise(self, w: np.ndarray, doc: np.ndarray | None, n_docs: int) -> np.ndarray:
         """Divide weights by their per-document norm (``doc`` maps entries to documents)."""
@@ -468,7 +488,7 @@ class RetrievalIndex:
         """Similarity of the query to every reference, ``(len(self),)`` float64 in ``[0, 1]``."""
         if self._dirty:
             self._rebuild()
-        words, tf = self._bag_of(descriptors, "query")
+        words, tf = _bag(self._words_of(descriptors, "query"))
         q = self._normalise(tf * self._idf[words], None, 1)
         keep = q > 0  # words in no reference (or in all of them: idf 0) cannot change a score
         words, q = words[keep], q[keep]
@@ -498,11 +518,115 @@ class RetrievalIndex:
             return []
         return _top(s, k)
 
+    # ---- guided matching
+
+    def match(
+        self,
+        query_descriptors: np.ndarray,
+        reference_index: int,
+        reference_descriptors: np.ndarray,
+        *,
+        ratio: float = 0.8,
+        cross_check: bool = True,
+        level: int | None = None,
+        max_distance: float | None = None,
+    ) -> np.ndarray:
+        """Match a query to an indexed reference, comparing only descriptors in the same tree node.
+
+        The vocabulary tree already sorted both sides' descriptors into its nodes; comparing only
+        pairs in the same node at ``level`` (Gálvez-López & Tardós 2012, ORB-SLAM's relocaliser)
+        costs about ``1 / branching ** level`` of brute force. Lowe's ratio test is taken among the
+        candidates of the node, and ``cross_check`` keeps mutual nearest neighbours only, as in
+        :func:`~surveyor.geometry.features.match_features`.
+
+        Parameters
+        ----------
+        query_descriptors:
+            ``(N, D)`` query descriptors (their words are reused from the last :meth:`query`).
+        reference_index:
+            Which indexed reference.
+        reference_descriptors:
+            ``(M, D)``: the descriptors that reference was indexed with.
+        ratio:
+            Lowe's ratio (best < ratio × second best within the node).
+        cross_check:
+            Keep only mutual best matches.
+        level:
+            Tree level of the node (1 = the root's children); default ``depth - 2`` (at least 1),
+            e.g. 64 nodes for the default 8⁴-word vocabulary.
+        max_distance:
+            A match whose node has no second candidate is kept when its distance is at most this
+            (default: 64 bits for binary descriptors, i.e. a quarter of ORB's 256; never for float).
+
+        Returns
+        -------
+        ``(K, 2)`` int32 (query index, reference index) pairs.
+        """
+        if not 0 <= reference_index < len(self._words):
+            raise UserInputError(f"reference {reference_index} is not in the index (0..{len(self) - 1})")
+        binary = self._voc.binary
+        q = _check_descriptors(query_descriptors, binary, "query")
+        r = _check_descriptors(reference_descriptors, binary, f"reference {reference_index}")
+        r_words = self._words[reference_index]
+        if len(r) != len(r_words):
+            raise UserInputError(
+                f"reference {reference_index} was indexed with {len(r_words)} descriptors, got {len(r)}"
+            )
+        if len(q) == 0 or len(r) == 0:
+            return np.zeros((0, 2), np.int32)
+        depth = len(self._voc.levels)
+        level = max(1, depth - 2) if level is None else int(level)
+        if not 1 <= level <= depth:
+            raise UserInputError(f"level must be in 1..{depth}, got {level}")
+        shift = self._voc.branching ** (depth - level)
+        q_node = self._words_of(query_descriptors, "query") // shift
+        r_node = r_words // shift
+        if max_distance is None:
+            max_distance = 64.0 if binary else -1.0
+
+        # All same-node (query, reference) pairs, grouped by query, without a Python loop.
+        n_nodes = self._voc.branching**level
+        r_order = np.argsort(r_node, kind="stable")
+        r_count = np.bincount(r_node, minlength=n_nodes)
+        r_start = np.concatenate(([0], np.cumsum(r_count)[:-1]))
+        per_q = r_count[q_node]
+        total = int(per_q.sum())
+        if total == 0:
+            return np.zeros((0, 2), np.int32)
+        pq = np.repeat(np.arange(len(q)), per_q)
+        offsets = np.arange(total) - np.repeat(np.cumsum(per_q) - per_q, per_q)
+        pr = r_order[np.repeat(r_start[q_node], per_q) + offsets]
+        if binary:
+            qq, rr = self._voc._prepare(q), self._voc._prepare(r)
+            dist = _popcount_rows(np.bitwise_xor(qq[pq], rr[pr])).astype(np.float32)
+        else:
+            qq, rr = _root_sift(q), _root_sift(r)
+            diff = qq[pq] - rr[pr]
+            dist = np.sqrt(np.einsum("nd,nd->n", diff, diff))
+
+        # Best and second best per query (pairs are grouped by query; sort within groups).
+        order = np.lexsort((dist, pq))
+        pq, pr, dist = pq[order], pr[order], dist[order]
+        first = np.flatnonzero(np.r_[True, pq[1:] != pq[:-1]])
+        has_second = np.r_[first[1:], total] - first > 1
+        d1 = dist[first]
+        d2 = np.where(has_second, dist[np.minimum(first + 1, total - 1)], np.inf)
+        good = np.where(has_second, d1 < ratio * d2, d1 <= max_distance)
+        pairs = np.column_stack([pq[first], pr[first]])[good]
+        if cross_check and len(pairs):
+            # Best query of each reference descriptor among its same-node pairs.
+            back = np.lexsort((dist, pr))
+            r_first = back[np.r_[True, pr[back][1:] != pr[back][:-1]]]
+            best_q = np.full(len(r), -1, np.int64)
+            best_q[pr[r_first]] = pq[r_first]
+            pairs = pairs[best_q[pairs[:, 1]] == pairs[:, 0]]
+        return pairs.astype(np.int32)
+
     # ---- serialisation
 
     def to_bytes(self) -> bytes:
         """Serialise vocabulary and inverted file (``numpy.savez``, no pickle)."""
-        lengths = np.array([len(w) for w, _ in self._docs], np.int64)
+        lengths = np.array([len(w) for w in self._words], np.int64)
         arrays = {
             "meta": np.array(
                 [_FORMAT_VERSION, self._voc.branching, len(self._voc.levels), int(self._voc.binary)], np.int64
@@ -510,8 +634,7 @@ class RetrievalIndex:
             "detector": np.array(self.detector),
             "scoring": np.array(self.scoring),
             "doc_lengths": lengths,
-            "doc_words": np.concatenate([w for w, _ in self._docs]) if self._docs else np.zeros(0, np.int32),
-            "doc_tf": np.concatenate([c for _, c in self._docs]) if self._docs else np.zeros(0, np.float32),
+            "words": np.concatenate(self._words) if self._words else np.zeros(0, np.int32),
         }
         arrays.update({f"level{i}": c for i, c in enumerate(self._voc.levels)})
         buf = io.BytesIO()
@@ -530,12 +653,9 @@ class RetrievalIndex:
                 index = cls(
                     _Vocabulary(levels, branching, bool(binary)), str(z["detector"]), str(z["scoring"])
                 )
-                bounds = np.cumsum(z["doc_lengths"])[:-1]
-                index._docs = (
-                    list(zip(np.split(z["doc_words"], bounds), np.split(z["doc_tf"], bounds), strict=True))
-                    if len(z["doc_lengths"])
-                    else []
-                )
+                if len(z["doc_lengths"]):
+                    for words in np.split(z["words"], np.cumsum(z["doc_lengths"])[:-1]):
+                        index._append(words)
         except UserInputError:
             raise
         except Exception as exc:  # zip/npz/key errors: all mean "not an index blob"
@@ -554,6 +674,7 @@ def verify_candidates(
     *,
     ratio: float = 0.8,
     cross_check: bool = True,
+    index: RetrievalIndex | None = None,
     ransac_threshold_px: float = 3.0,
     confidence: float = 0.99,
     min_matches: int = 8,
@@ -578,7 +699,11 @@ def verify_candidates(
     k:
         How many to keep (clamped to the shortlist length).
     ratio, cross_check:
-        Passed to ``match_features``.
+        Passed to the matcher.
+    index:
+        The index the shortlist came from: match with :meth:`RetrievalIndex.match` (same-node
+        pairs only, several times faster than brute force) instead of ``match_features``. The
+        reference features must be the ones the index was built with.
     ransac_threshold_px, confidence:
         RANSAC inlier threshold (pixels) and confidence.
     min_matches:
@@ -595,7 +720,10 @@ def verify_candidates(
         if not 0 <= idx < len(references):
             raise UserInputError(f"candidate {idx} is not a reference index (0..{len(references) - 1})")
         ref = references[idx]
-        pairs = match_features(query, ref, ratio=ratio, cross_check=cross_check)
+        if index is None:
+            pairs = match_features(query, ref, ratio=ratio, cross_check=cross_check)
+        else:
+            pairs = index.match(query.descriptors, idx, ref.descriptors, ratio=ratio, cross_check=cross_check)
         mask = np.zeros(len(pairs), bool)
         if len(pairs) >= max(min_matches, 8):
             _, m = cv2.findFundamentalMat(

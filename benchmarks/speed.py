@@ -1,0 +1,368 @@
+"""Per-query speed of the localization pipeline on 500 references, next to the paper's retrieval.
+
+``python -m benchmarks.speed`` renders (once, then cached) a database of 500 reference captures of
+the virtual building (a corridor line every 0.9 m and a hall grid every 1.8 m, 8 headings each) and
+a set of off-grid queries with the benchmark world's query noise (DESIGN.md), then localizes every
+query twice in the same run, through the same :class:`~surveyor.geometry.pipeline.Localizer`:
+
+* **ours** — the visual-word index (:class:`~surveyor.geometry.retrieval.RetrievalIndex`) with
+  geometric verification of a shortlist, reference features cached;
+* **paper** — brute-force ORB ratio-test matching of the query against every reference
+  (:func:`~surveyor.geometry.retrieval.match_count_retrieval`, the paper's §4.4 retrieval), then the
+  same pose and solve stages. Reference features are cached for it too (conservative: the paper's
+  0.47 s also re-read them), so the ratio measures retrieval and nothing else.
+
+It reports medians and 90th percentiles per stage (features, retrieval, pose, solve, total), the
+ratio of the medians, and retrieval recall@k: the share of queries with at least one retrieved
+reference within 1.5 m and 45° of heading of the query (also for the index alone, before
+verification). Results go to ``benchmarks/results/speed.md`` and ``speed.json``.
+
+Reference labels are the rendered (true) poses: the speed does not depend on label noise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import os
+import platform
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from surveyor.geometry.attitude import look_rotation
+from surveyor.geometry.camera import CameraModel, paper_camera
+from surveyor.geometry.features import extract_features
+from surveyor.geometry.pipeline import Localizer, LocalizerParams, ReferenceView
+from surveyor.geometry.retrieval import match_count_retrieval
+from surveyor.sim import BENCHMARK_NOISE, VirtualBuilding, capture_references, make_queries, off_grid_points
+from surveyor.sim.building import CORRIDOR, HALL
+from surveyor.survey.plan import HEADINGS, GridPoint, line_of_points, rectangular_block
+
+RESULTS = Path(__file__).resolve().parent / "results"
+STAGES = ("features", "retrieval", "pose", "solve", "total")
+NEAR_M, NEAR_DEG = 1.5, 45.0
+CACHE_VERSION = 2
+
+
+@dataclass
+class Views:
+    """Grey images with label and true poses: ``*_R_wc`` (n, 3, 3), ``*_C_w`` (n, 3).
+
+    For queries the "label" is the query phone's own attitude estimate and its true centre.
+    """
+
+    images: list[np.ndarray]
+    label_R_wc: np.ndarray
+    label_C_w: np.ndarray
+    true_R_wc: np.ndarray
+    true_C_w: np.ndarray
+
+
+# --------------------------------------------------------------------------- the database
+
+
+def survey_points(building: VirtualBuilding, n_references: int) -> list[GridPoint]:
+    """Enough grid points for ``n_references`` captures (8 headings each), evenly spread.
+
+    Candidates: the corridor centre line every 0.9 m and a hall grid every 1.8 m.
+    """
+    points = line_of_points((CORRIDOR[0] + 0.6, 0.0), (CORRIDOR[1] - 0.6, 0.0), 0.9)
+    points += rectangular_block((HALL[0] + 0.9, HALL[2] + 0.6), 7, 7, 1.8, kind="manual")
+    points = [p for p in points if building.contains(p.position, margin_m=0.35)]
+    need = math.ceil(n_references / len(HEADINGS))
+    if len(points) < need:
+        raise SystemExit(f"the survey grid has only {len(points)} points, {need} needed")
+    keep = np.round(np.linspace(0, len(points) - 1, need)).astype(int)
+    return [points[i] for i in keep]
+
+
+def _grey(image: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+
+
+def render_references(building: VirtualBuilding, n: int, seed: int) -> Views:
+    """A virtual survey (:func:`surveyor.sim.capture_references`), labels from the virtual devices."""
+    t0 = time.perf_counter()
+
+    def progress(fraction: float, message: str) -> None:
+        print(
+            f"\r  rendering references {100 * fraction:3.0f} % ({time.perf_counter() - t0:.0f} s)",
+            end="",
+            file=sys.stderr,
+        )
+
+    caps = capture_references(
+        building, survey_points(building, n), rng=np.random.default_rng(seed), progress=progress
+    )[:n]
+    print(file=sys.stderr)
+    return Views(
+        [_grey(c.image) for c in caps],
+        np.array([c.label_R_wc for c in caps]),
+        np.array([c.label_C_w for c in caps]),
+        np.array([c.true_R_wc for c in caps]),
+        np.array([c.true_C_w for c in caps]),
+    )
+
+
+def render_queries(building: VirtualBuilding, n_places: int, seed: int) -> Views:
+    """Off-grid queries (:func:`surveyor.sim.make_queries`): ``n_places`` places × 8 headings."""
+    rng = np.random.default_rng(seed)
+    qs = make_queries(building, off_grid_points(building, n_places, rng), rng)
+    return Views(
+        [_grey(q.image) for q in qs],
+        np.array([q.phone_R_wc for q in qs]),
+        np.array([q.true_C_w for q in qs]),
+        np.array([q.true_R_wc for q in qs]),
+        np.array([q.true_C_w for q in qs]),
+    )
+
+
+def _save(path: Path, views: Views) -> None:
+    blobs = [cv2.imencode(".png", im)[1].ravel() for im in views.images]
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(
+        tmp,
+        png=np.concatenate(blobs),
+        lengths=np.array([len(b) for b in blobs]),
+        label_R_wc=views.label_R_wc,
+        label_C_w=views.label_C_w,
+        true_R_wc=views.true_R_wc,
+        true_C_w=views.true_C_w,
+    )
+    os.replace(tmp, path)
+
+
+def _load(path: Path) -> Views:
+    with np.load(path) as z:
+        bounds = np.cumsum(z["lengths"])[:-1]
+        images = [cv2.imdecode(b, cv2.IMREAD_GRAYSCALE) for b in np.split(z["png"], bounds)]
+        return Views(images, z["label_R_wc"], z["label_C_w"], z["true_R_wc"], z["true_C_w"])
+
+
+def world_fingerprint(building: VirtualBuilding) -> str:
+    """Hash of a small probe render and of the benchmark noise: changes when the world does.
+
+    Rendering code may be edited without changing images (speed-ups); only a changed image or
+    noise setting invalidates the cache.
+    """
+    probe = building.render(look_rotation(0.3), np.array([34.5, 0.2, 1.5]), paper_camera().scaled(228, 171))
+    return hashlib.sha1(probe.tobytes() + repr(BENCHMARK_NOISE).encode()).hexdigest()[:12]
+
+
+def cached_views(cache: Path, key: dict, make) -> Views:
+    """Views from ``cache`` (keyed by a hash of ``key``), made by ``make()`` when missing."""
+    digest = hashlib.sha1(json.dumps({**key, "v": CACHE_VERSION}, sort_keys=True).encode()).hexdigest()[:12]
+    path = cache / f"{key['what']}-{digest}.npz"
+    if path.exists():
+        return _load(path)
+    cache.mkdir(parents=True, exist_ok=True)
+    views = make()
+    _save(path, views)
+    return views
+
+
+# --------------------------------------------------------------------------- measuring
+
+
+def heading_deg(R_a: np.ndarray, R_b: np.ndarray) -> float:
+    """Angle between the horizontal viewing directions of two cameras, degrees."""
+    a, b = R_a[:2, 2], R_b[:2, 2]
+    cos = float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b)))
+    return math.degrees(math.acos(max(-1.0, min(1.0, cos))))
+
+
+def near(q_R: np.ndarray, q_C: np.ndarray, refs: Views, i: int) -> bool:
+    """Reference ``i`` is within 1.5 m (horizontally) and 45° of heading of the query."""
+    return bool(
+        np.linalg.norm(refs.true_C_w[i, :2] - q_C[:2]) <= NEAR_M
+        and heading_deg(q_R, refs.true_R_wc[i]) <= NEAR_DEG
+    )
+
+
+def stats(values: list[float]) -> dict[str, float]:
+    v = np.asarray(values, float)
+    return {"median": float(np.median(v)), "p90": float(np.percentile(v, 90)), "mean": float(v.mean())}
+
+
+def run_localizer(loc: Localizer, queries: Views, camera: CameraModel, refs: Views, label: str) -> dict:
+    """Localize every query; per-stage timings, recall of the retrieved set, position errors."""
+    timings = {s: [] for s in STAGES}
+    hits, errors, failures = 0, [], 0
+    for j, image in enumerate(queries.images):
+        res = loc.localize(image, camera, prior_R_wc=queries.label_R_wc[j], name=f"q{j}")
+        for s in STAGES:
+            timings[s].append(res.timings_ms.get(s, 0.0))
+        retrieved = [r.id for r in res.retrieved]
+        hits += any(near(queries.true_R_wc[j], queries.true_C_w[j], refs, i) for i in retrieved)
+        if res.ok:
+            errors.append(float(np.linalg.norm(res.position - queries.true_C_w[j])))
+        else:
+            failures += 1
+        print(
+            f"  {label} query {j + 1}/{len(queries.images)}: {res.timings_ms['total']:.0f} ms",
+            file=sys.stderr,
+        )
+    return {
+        "stages_ms": {s: stats(v) for s, v in timings.items()},
+        "recall": hits / len(queries.images),
+        "error_3d_m": stats(errors) if errors else None,
+        "failures": failures,
+    }
+
+
+def index_recall(loc: Localizer, queries: Views, refs: Views, k: int) -> dict:
+    """Recall@k of the index alone and of brute-force match counting, on the same query features."""
+    ref_desc = [r.features["orb"].descriptors for r in loc.references]
+    out = {"index": 0, "brute_force": 0, "possible": 0}
+    for j, image in enumerate(queries.images):
+        q = extract_features(image, "orb", loc.params.max_features).descriptors
+        qR, qC = queries.true_R_wc[j], queries.true_C_w[j]
+        out["possible"] += any(near(qR, qC, refs, i) for i in range(len(ref_desc)))
+        if loc._index is not None:
+            out["index"] += any(near(qR, qC, refs, c.reference_index) for c in loc._index.query(q, k))
+        out["brute_force"] += any(
+            near(qR, qC, refs, c.reference_index) for c in match_count_retrieval(q, ref_desc, k, "orb")
+        )
+    return {key: v / len(queries.images) for key, v in out.items()}
+
+
+# --------------------------------------------------------------------------- report
+
+
+def markdown(result: dict) -> str:
+    ours, paper = result["ours"], result["paper"]
+    lines = [
+        "# Per-query speed (`python -m benchmarks.speed`)",
+        "",
+        f"{result['n_references']} references, {result['n_queries']} queries, ORB "
+        f"({result['params']['max_features']} keypoints), k = {result['params']['k']}, method "
+        f"`{result['params']['method']}`, shortlist {result['params']['shortlist']}, "
+        f"OpenCV {result['opencv']} with {result['threads']} threads, {result['machine']}.",
+        "",
+        "| stage | ours median (ms) | ours p90 | paper-style median (ms) | paper-style p90 |",
+        "|---|---|---|---|---|",
+    ]
+    for s in STAGES:
+        o, p = ours["stages_ms"][s], paper["stages_ms"][s]
+        lines.append(f"| {s} | {o['median']:.1f} | {o['p90']:.1f} | {p['median']:.1f} | {p['p90']:.1f} |")
+    lines += [
+        "",
+        f"Speed-up of the median total: **{result['speedup']:.1f}×** "
+        f"(requirement: ours ≤ 60 ms and ≥ 5× faster; met: {result['requirement_met']}).",
+        "",
+        f"Retrieval recall@{result['params']['k']} (a retrieved reference within {NEAR_M} m and "
+        f"{NEAR_DEG:.0f}° of the query):",
+        "",
+        "| retrieval | recall |",
+        "|---|---|",
+        f"| pipeline, index + verification | {ours['recall']:.3f} |",
+        f"| pipeline, brute force (paper) | {paper['recall']:.3f} |",
+        f"| index alone (no verification) | {result['recall']['index']:.3f} |",
+        f"| brute-force match count alone | {result['recall']['brute_force']:.3f} |",
+        f"| queries with such a reference in the database | {result['recall']['possible']:.3f} |",
+        "",
+    ]
+    for name in ("ours", "paper"):
+        e = result[name]["error_3d_m"]
+        if e:
+            lines.append(
+                f"3D error ({name}): median {e['median']:.3f} m, p90 {e['p90']:.3f} m, "
+                f"failures {result[name]['failures']}."
+            )
+    lines += ["", f"Index build: {result['index_build_s']:.1f} s (once per database)."]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.speed", description=__doc__.splitlines()[0])
+    ap.add_argument("--references", type=int, default=500)
+    ap.add_argument("--query-places", type=int, default=5, help="off-grid places, 8 queries each")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--k", type=int, default=3)
+    ap.add_argument("--method", default="tds")
+    ap.add_argument("--max-features", type=int, default=1000)
+    ap.add_argument("--shortlist", type=int, default=4)
+    ap.add_argument("--threads", type=int, default=None, help="cv2.setNumThreads (default: OpenCV's)")
+    ap.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "surveyor-speed-cache")
+    ap.add_argument("--out", type=Path, default=RESULTS)
+    args = ap.parse_args(argv)
+    if args.threads is not None:
+        cv2.setNumThreads(args.threads)
+
+    camera = paper_camera()
+    building = VirtualBuilding(args.seed)
+    fingerprint = world_fingerprint(building)
+    refs = cached_views(
+        args.cache,
+        {"what": "refs", "seed": args.seed, "n": args.references, "world": fingerprint},
+        lambda: render_references(building, args.references, args.seed),
+    )
+    queries = cached_views(
+        args.cache,
+        {"what": "queries", "seed": args.seed, "places": args.query_places, "world": fingerprint},
+        lambda: render_queries(building, args.query_places, args.seed + 1),
+    )
+
+    print("extracting reference features", file=sys.stderr)
+    views = [
+        ReferenceView(
+            i,
+            f"ref{i:03d}",
+            camera,
+            refs.label_R_wc[i],
+            refs.label_C_w[i],
+            {"orb": extract_features(im, "orb", args.max_features)},
+        )
+        for i, im in enumerate(refs.images)
+    ]
+    params = LocalizerParams(
+        k=args.k, method=args.method, max_features=args.max_features, shortlist=args.shortlist, seed=args.seed
+    )
+    t = time.perf_counter()
+    ours_loc = Localizer(views, params)
+    build_s = time.perf_counter() - t
+    # The same pipeline with the index switched off: brute-force match counting over all references.
+    paper_loc = Localizer(views, replace(params, index_min_references=len(views) + 1))
+
+    ours = run_localizer(ours_loc, queries, camera, refs, "ours")
+    paper = run_localizer(paper_loc, queries, camera, refs, "paper")
+    speedup = paper["stages_ms"]["total"]["median"] / ours["stages_ms"]["total"]["median"]
+    result = {
+        "n_references": len(views),
+        "n_queries": len(queries.images),
+        "params": {
+            "k": args.k,
+            "method": args.method,
+            "max_features": args.max_features,
+            "shortlist": args.shortlist,
+            "seed": args.seed,
+        },
+        "world": BENCHMARK_NOISE.as_dict(),
+        "opencv": cv2.__version__,
+        "threads": cv2.getNumThreads(),
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+        "index_build_s": build_s,
+        "ours": ours,
+        "paper": paper,
+        "speedup": speedup,
+        "requirement_met": bool(ours["stages_ms"]["total"]["median"] <= 60 and speedup >= 5),
+        "recall": index_recall(ours_loc, queries, refs, args.k),
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "speed.json").write_text(json.dumps(result, indent=2) + "\n")
+    text = markdown(result)
+    (args.out / "speed.md").write_text(text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
