@@ -326,6 +326,11 @@ def detect_images(
         Worker processes (default: CPU count, at most the number of images).
     progress:
         Progress and cancellation; on cancel the workers are killed and ``Cancelled`` raised.
+
+    Notes
+    -----
+    Workers are *spawned* (not forked: the GUI calls this from a thread of a process with Qt
+    threads), so a script calling this needs the usual ``if __name__ == "__main__":`` guard.
     """
     paths = [Path(p) for p in paths]
     results: list[Detection | None] = [None] * len(paths)
