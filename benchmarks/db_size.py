@@ -70,22 +70,26 @@ def build(path: Path, n: int, rng: np.random.Generator) -> tuple[float, int]:
     return time.perf_counter() - t0, total
 
 
-def measure_size(n: int, seed: int) -> None:
+def measure_size(n: int, seed: int, keep: Path | None = None) -> None:
     rng = np.random.default_rng(seed)
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "bench.survey"
-        seconds, jpeg_bytes = build(path, n, rng)
-        size = path.stat().st_size
-        print(f"{n} captures of 912×684 JPEG written in {seconds:.1f} s ({1000 * seconds / n:.1f} ms/capture "
-              f"incl. JPEG encoding); file {size / 1e6:.1f} MB, JPEG payload {jpeg_bytes / 1e6:.1f} MB "
-              f"(overhead {100 * (size - jpeg_bytes) / jpeg_bytes:.1f} %)")
-        open_list, reads, decodes = [], [], []
-        for _ in range(7):
+        path = keep or Path(tmp) / "bench.survey"
+        if not path.exists():
+            seconds, jpeg_bytes = build(path, n, rng)
+            size = path.stat().st_size
+            print(f"{n} captures of 912×684 JPEG written in {seconds:.1f} s "
+                  f"({1000 * seconds / n:.1f} ms/capture "
+                  f"incl. JPEG encoding); file {size / 1e6:.1f} MB, JPEG payload {jpeg_bytes / 1e6:.1f} MB "
+                  f"(overhead {100 * (size - jpeg_bytes) / jpeg_bytes:.1f} %)")
+        open_list, opens, reads, decodes = [], [], [], []
+        for _ in range(9):
             t0 = time.perf_counter()
             with open_survey(path) as survey:
+                t_open = time.perf_counter()
                 captures = survey.captures()
                 t1 = time.perf_counter()
                 open_list.append(t1 - t0)
+                opens.append(t_open - t0)
                 for cid in rng.choice([c.id for c in captures], 50, replace=False):
                     t2 = time.perf_counter()
                     data = survey.image_bytes(int(cid))
@@ -93,9 +97,10 @@ def measure_size(n: int, seed: int) -> None:
                     cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
                     reads.append(t3 - t2)
                     decodes.append(time.perf_counter() - t3)
-        assert len(captures) == n
+        n = len(captures)
         print(f"open + list {n} captures: median {_ms(statistics.median(open_list))}, "
-              f"max {_ms(max(open_list))}   (target < 200 ms)")
+              f"max {_ms(max(open_list))}   (target < 200 ms; open alone median "
+              f"{_ms(statistics.median(opens))}); runs: {', '.join(f'{1000 * t:.0f}' for t in open_list)} ms")
         print(f"read one image (bytes):   median {_ms(statistics.median(reads))}, "
               f"p95 {_ms(float(np.percentile(reads, 95)))}   (target < 10 ms)")
         print(f"decode it (OpenCV, not the file's cost): median {_ms(statistics.median(decodes))}")
@@ -152,11 +157,12 @@ def main() -> None:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--captures", type=int, default=2000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--keep", type=Path, help="build the file here (or reuse it if it exists)")
     parser.add_argument("--localize", action="store_true", help="also time localization over 100 references")
     parser.add_argument("--only-localize", action="store_true")
     args = parser.parse_args()
     if not args.only_localize:
-        measure_size(args.captures, args.seed)
+        measure_size(args.captures, args.seed, args.keep)
     if args.localize or args.only_localize:
         measure_localization(13, args.seed)
 

@@ -21,6 +21,7 @@ FULL_OPENCV         fx, fy, cx, cy, k1, k2, p1, p2,        (k1, k2, p1, p2, k3, 
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -161,12 +162,23 @@ def read_cameras(path: Path) -> dict[int, ColmapCamera]:
     return cameras
 
 
-def _image_header(tokens: list[str]) -> bool:
+def _image_header(tokens: list[str], cameras: dict | None = None) -> bool:
+    """Whether ``tokens`` look like an ``IMAGE_ID QW … CAMERA_ID NAME`` line.
+
+    With ``cameras`` (used to tell whether the line after a header is its POINTS2D line or already
+    the next image) the test is strict: a known camera and a unit quaternion, which a row of
+    ``X Y POINT3D_ID`` triples practically never is.
+    """
     if len(tokens) < 10:
         return False
     try:
-        int(tokens[0]), [float(t) for t in tokens[1:8]], int(tokens[8])
+        numbers = [float(t) for t in tokens[1:8]]
+        int(tokens[0])
+        camera_id = int(tokens[8])
     except ValueError:
+        return False
+    if cameras is not None and (camera_id not in cameras
+                                or abs(math.sqrt(sum(v * v for v in numbers[:4])) - 1.0) > 1e-3):
         return False
     try:
         float(" ".join(tokens[9:]))
@@ -193,7 +205,7 @@ def read_images(path: Path, cameras: dict[int, ColmapCamera]) -> list[ColmapImag
         if not _image_header(tokens):
             raise UserInputError(
                 f"{path} line {line_no}: expected IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME")
-        if i < len(lines) and not _image_header(lines[i][1].split()):
+        if i < len(lines) and not _image_header(lines[i][1].split(), cameras):
             i += 1  # its POINTS2D line (possibly empty)
         image_id = int(tokens[0])
         q = _numbers(path, line_no, tokens[1:5], "ffff")

@@ -119,6 +119,16 @@ def test_colmap_round_trip_is_exact(colmap_model, tmp_path):
                                                         "RADIAL", "OPENCV"]
 
 
+def test_colmap_points2d_lines_of_integers_are_not_taken_for_images(colmap_model, tmp_path):
+    model, images = colmap_model
+    # A POINTS2D line of whole numbers whose 9th value is a camera id: still a POINTS2D line.
+    (model / "images.txt").write_text("1 1 0 0 0 0 0 0 1 a.jpg\n"
+                                      "100 200 -1 300 400 5 500 600 1 700 800 2\n"
+                                      "2 1 0 0 0 -1 0 0 2 b.jpg\n\n")
+    import_colmap(model, images, tmp_path / "p.survey")
+    assert set(poses(tmp_path / "p.survey")) == {"a.jpg", "b.jpg"}
+
+
 def test_colmap_params_fall_back_to_a_model_that_holds_the_camera():
     cam = CameraModel(640, 480, 500, 501, 320, 240, (0.1, 0.01, 0.001, 0.002, 0.003))
     model, params = colmap_params("PINHOLE", cam)
