@@ -152,6 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     retries = failures_pose = n_poses = 0
     for est in estimators:
         loc = localizers[est]
+        paper_params = dataclasses.replace(loc.params.solver_params(), paper_poses=True)
         refined = dataclasses.replace(loc.params.solver_params(), paper_poses=False)
         for qi, q in enumerate(queries):
             tp, h = q.label, q.heading
@@ -189,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
                             pnp_cache[key] = loc.pnp_for_pair(qfeats[qi], q.camera, pairs[a], pairs[b])
                         if pnp_cache[key] is not None:
                             pnp.append(pnp_cache[key])
-                    res = solve_all(pairs, q.phone_R_wc, loc.params.solver_params(), pnp)
+                    res = solve_all(pairs, q.phone_R_wc, paper_params, pnp)
                     # The paper's line methods once more on the refined poses (marked *).
                     res.update(
                         {

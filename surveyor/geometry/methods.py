@@ -106,8 +106,9 @@ class SolverParams:
     pnp_min_inliers:
         ``ours``: minimum PnP inliers for a metric 6-DoF estimate to count.
     paper_poses:
-        The paper's methods (top1 … tds) use OpenCV's unrefined pair poses, as the paper's
-        pipeline has them; ``False`` gives them the refined poses ``ours`` uses.
+        Let the paper's methods (top1 … tds) use OpenCV's unrefined pair poses, as the paper's
+        pipeline has them (the benchmark's Table 4 rows); by default they get the refined poses
+        ``ours`` uses.
     """
 
     threshold_m: float = 0.3
@@ -117,7 +118,7 @@ class SolverParams:
     max_angular_residual_deg: float = 10.0
     label_sigma_deg: float = 2.0
     pnp_min_inliers: int = 15
-    paper_poses: bool = True
+    paper_poses: bool = False
 
 
 @dataclass
