@@ -209,9 +209,10 @@ class SceneGeometry:
         idx_best = np.full(n, -1, np.int32)
         # Only planes the origin is in front of can be seen, and only by rays heading towards them.
         in_front = (origin[self.axis] - self.coord) * self.sign > 0
+        columns = np.ascontiguousarray(dirs.T)  # 1-D gathers from contiguous rows are fast
         for axis in range(3):
-            others = [a for a in range(3) if a != axis]
-            d_axis = dirs[:, axis]
+            o1, o2 = [a for a in range(3) if a != axis]
+            d_axis = columns[axis]
             for sign in (1, -1):
                 group = np.flatnonzero(in_front & (self.axis == axis) & (self.sign == sign))
                 if not len(group):
@@ -219,23 +220,34 @@ class SceneGeometry:
                 rays = np.flatnonzero(d_axis * sign < 0)
                 if not len(rays):
                     continue
-                inv = (1.0 / d_axis[rays]).astype(dtype, copy=False)
-                d1, d2 = dirs[rays, others[0]], dirs[rays, others[1]]
-                # Work on this group's rays locally, write back once (no per-surface scatter).
-                t_group, idx_group = t_best[rays], idx_best[rays]
-                for k in group:
-                    t = inv * dtype(self.coord[k] - origin[axis])
-                    q = t * d1
-                    q += dtype(origin[others[0]])
-                    ok = (q >= self.lo[k, 0]) & (q <= self.hi[k, 0])
-                    ok &= t < t_group
+                inv = (1.0 / d_axis.take(rays)).astype(dtype, copy=False)
+                # Ray slopes: a ray meets the plane ``x_axis = c`` at
+                # ``x_o = origin_o + (c − origin_axis) · slope_o``, so each rectangle's range test
+                # is two comparisons of the slopes against per-rectangle constants.
+                slope1, slope2 = columns[o1].take(rays) * inv, columns[o2].take(rays) * inv
+                delta = self.coord[group] - origin[axis]
+                # Each rectangle's extent as a range of slopes (division by delta flips the
+                # order when the plane lies on the negative side).
+                lo = (self.lo[group] - origin[[o1, o2]]) / delta[:, None]
+                hi = (self.hi[group] - origin[[o1, o2]]) / delta[:, None]
+                # Python floats: compared with float32 slopes they do not upcast the arrays.
+                s_min, s_max = np.minimum(lo, hi).tolist(), np.maximum(lo, hi).tolist()
+                idx_group = np.full(len(rays), -1, np.int32)
+                # Far to near, overwriting: the nearest hit of the group wins without a depth test.
+                for g in np.argsort(-np.abs(delta)):
+                    k = group[g]
+                    ok = slope1 >= s_min[g][0]
+                    ok &= slope1 <= s_max[g][0]
                     if not self.full_height[k]:
-                        q = t * d2
-                        q += dtype(origin[others[1]])
-                        ok &= (q >= self.lo[k, 1]) & (q <= self.hi[k, 1])
-                    t_group[ok] = t[ok]
+                        ok &= slope2 >= s_min[g][1]
+                        ok &= slope2 <= s_max[g][1]
                     idx_group[ok] = k
-                t_best[rays], idx_best[rays] = t_group, idx_group
+                # Distances of the group's hits (inf where none), merged with the other groups'.
+                offsets = np.append(np.inf, self.coord - origin[axis]).astype(dtype)
+                t_group = np.abs(offsets.take(idx_group + 1) * inv)
+                better = t_group < t_best.take(rays)
+                t_best[rays[better]] = t_group[better]
+                idx_best[rays[better]] = idx_group[better]
         return t_best, idx_best
 
     def shade_pixels(self, origin: np.ndarray, dirs: np.ndarray, t: np.ndarray, index: np.ndarray,
