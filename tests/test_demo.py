@@ -29,7 +29,8 @@ def test_reference_views_carry_labels_not_truth():
 
 
 def test_demo_runs_and_writes_outputs(tmp_path):
-    result = run(tmp_path, seed=3, quick=True, camera=SMALL)
+    coarse = VirtualBuilding(3, wall_texel_m=0.02, floor_texel_m=0.04)
+    result = run(tmp_path, seed=3, quick=True, camera=SMALL, building=coarse)
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["default_method"] == "ours" and set(summary["methods"]) == set(METHODS)
     assert summary["n"] == 6 and len(summary["per_query"]) == 6

@@ -307,7 +307,9 @@ class Localizer:
             self._index = RetrievalIndex.build(
                 [r.features[self.params.retrieval_features].descriptors for r in self.references],
                 detector=self.params.retrieval_features,
-                vocabulary_size=min(4096, 64 * len(self.references)),
+                # ~32 words per reference: enough to tell them apart, cheap to train.
+                vocabulary_size=min(4096, 32 * len(self.references)),
+                max_training_descriptors=50_000,
                 rng=self.params.seed,
             )
         report(progress, 1.0, "retrieval ready")

@@ -100,6 +100,7 @@ def run(
     quick: bool = False,
     features: str = "sift",
     camera: CameraModel | None = None,
+    building: VirtualBuilding | None = None,
 ) -> DemoResult:
     """The demo: survey the dense block, localize off-grid queries with every method, evaluate.
 
@@ -118,13 +119,15 @@ def run(
         Pose features (SIFT by default: clearly better poses for the same retrieval).
     camera:
         Camera of references and queries (default: the paper's, 912×684); a smaller one is faster.
+    building:
+        The virtual building (default ``VirtualBuilding(seed)``; tests pass a coarser one).
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     progress = progress or Progress()
     t0 = time.perf_counter()
     report(progress, 0.0, "building the virtual hall")
-    building = VirtualBuilding(seed)
+    building = building or VirtualBuilding(seed)
     rng = np.random.default_rng(seed)
     points = VirtualBuilding.dense_block()
     if quick:  # the middle half of the block
