@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from surveyor.errors import UserInputError
-from surveyor.geometry.features import Features, extract_features
+from surveyor.geometry.features import Features, extract_features, match_features
 from surveyor.geometry.retrieval import (
     Candidate,
     RetrievalIndex,
@@ -42,16 +42,27 @@ def texture(seed: int, size: tuple[int, int] = (480, 360)) -> np.ndarray:
     return img
 
 
+def _crop(rng: np.random.Generator, w: int, h: int) -> tuple[int, int, int, int]:
+    x0, y0 = (int(v) for v in rng.integers(0, [w // 10, h // 10]))
+    return x0, y0, int(w * 0.85), int(h * 0.85)
+
+
 def transformed(img: np.ndarray, seed: int) -> np.ndarray:
     """The same view, changed: crop and rescale, brightness/contrast, sensor noise."""
     rng = np.random.default_rng(seed)
     h, w = img.shape
-    x0, y0 = (int(v) for v in rng.integers(0, [w // 10, h // 10]))
-    crop = img[y0 : y0 + int(h * 0.85), x0 : x0 + int(w * 0.85)]
-    out = cv2.resize(crop, (w, h))
+    x0, y0, cw, ch = _crop(rng, w, h)
+    out = cv2.resize(img[y0 : y0 + ch, x0 : x0 + cw], (w, h))
     out = cv2.convertScaleAbs(out, alpha=float(rng.uniform(0.8, 1.2)), beta=float(rng.uniform(-20, 20)))
     noise = rng.normal(0, 3, out.shape)
     return np.clip(out + noise, 0, 255).astype(np.uint8)
+
+
+def in_reference(xy: np.ndarray, img: np.ndarray, seed: int) -> np.ndarray:
+    """Where pixels ``(N, 2)`` of ``transformed(img, seed)`` are in ``img`` (the inverse crop)."""
+    h, w = img.shape
+    x0, y0, cw, ch = _crop(np.random.default_rng(seed), w, h)
+    return (xy + 0.5) * [cw / w, ch / h] - 0.5 + [x0, y0]
 
 
 @pytest.fixture(scope="module")
@@ -228,3 +239,33 @@ def test_query_cost_grows_slowly_with_the_database():
     total_postings = sum(len(w) for w, _ in large._docs)
     assert large.last_postings_visited < 0.2 * total_postings
     assert t_large < 3.0 * t_small, (t_small, t_large)
+
+
+def test_guided_matching_finds_correct_matches(images, index, refs, queries):
+    i = 5
+    q, ref = queries[i], refs[i]
+    index.query(q.descriptors, 3)  # the query's words are reused by match()
+
+    def correct(pairs: np.ndarray) -> int:
+        expected = in_reference(q.keypoints[pairs[:, 0]], images[i], 100 + i)
+        return int((np.linalg.norm(ref.keypoints[pairs[:, 1]] - expected, axis=1) < 3.0).sum())
+
+    brute = correct(match_features(q, ref))
+    for level in (1, 2, 3):
+        guided = index.match(q.descriptors, i, ref.descriptors, level=level)
+        assert len(np.unique(guided[:, 1])) == len(guided)  # cross-checked: one-to-one
+        good = correct(guided)
+        assert good >= 0.85 * len(guided), (level, good, len(guided))
+        # Comparing only within a node loses the pairs split by the tree, more at finer levels.
+        assert good >= {1: 0.8, 2: 0.6, 3: 0.4}[level] * brute, (level, good, brute)
+    # Through verification: the right reference still wins, with the index's matcher.
+    shortlist = index.query(q.descriptors, 4)
+    verified = verify_candidates(q, refs, shortlist, k=2, index=index)
+    assert verified[0].reference_index == 5 and verified[0].inliers > 50
+    with pytest.raises(UserInputError, match="indexed with"):
+        index.match(q.descriptors, 5, ref.descriptors[:-1])
+    with pytest.raises(UserInputError, match="level"):
+        index.match(q.descriptors, 5, ref.descriptors, level=9)
+    with pytest.raises(UserInputError, match="not in the index"):
+        index.match(q.descriptors, len(index), ref.descriptors)
+    assert index.match(np.zeros((0, 32), np.uint8), 5, ref.descriptors).shape == (0, 2)
