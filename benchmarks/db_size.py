@@ -140,16 +140,20 @@ def measure_localization(n_points: int, seed: int) -> None:
             print(f"{run}: load references {_ms(t2 - t1)} "
                   f"({stats.cached} cached, {stats.extracted} extracted), "
                   f"build localizer {_ms(t3 - t2)}")
-        times, errors = [], []
+        times, errors, stages = [], [], {}
         for q in queries:
             t4 = time.perf_counter()
             result = localizer.localize(q.image, q.camera, q.phone_R_wc, name=q.label)
             times.append(time.perf_counter() - t4)
+            for stage, ms in result.timings_ms.items():
+                stages.setdefault(stage, []).append(ms)
             if result.position is not None:
                 errors.append(float(np.linalg.norm(result.position - q.true_C_w)))
         print(f"localize ({params.method}, {params.features}, k {params.k}) against {len(views)} references: "
               f"median {_ms(statistics.median(times))}, max {_ms(max(times))} per query   (target < 200 ms); "
               f"median error {statistics.median(errors):.3f} m over {len(errors)}/{len(queries)} localized")
+        medians = ", ".join(f"{k} {statistics.median(v):.0f} ms" for k, v in stages.items())
+        print(f"  median stage times: {medians}")
 
 
 def main() -> None:

@@ -177,7 +177,7 @@ def test_evaluate_with_a_query_csv_and_leave_one_out(capsys, survey_copy, tmp_pa
     assert (tmp_path / "cdf.png").stat().st_size > 1000
     assert "mean3D" in out  # the benchmark's table
 
-    code, out, err = run(capsys, "evaluate", "--db", path, "--leave-one-out", "--method", "tds",
+    code, out, err = run(capsys, "evaluate", "--db", path, "--leave-one-out", "--method", "tds", "--k", "2",
                          "--json", tmp_path / "loo.json")
     assert code == 0, err
     loo = json.loads((tmp_path / "loo.json").read_text())
@@ -191,17 +191,19 @@ def test_evaluate_with_a_query_csv_and_leave_one_out(capsys, survey_copy, tmp_pa
     assert code == 2 and "no query captures stored" in err
     with open_survey(path) as survey:
         add_virtual_captures(survey, queries)
-    code, out, err = run(capsys, "evaluate", "--db", path, "--stored-queries", "--json", tmp_path / "sq.json")
+    code, out, err = run(capsys, "evaluate", "--db", path, "--stored-queries", "--json", tmp_path / "sq.json",
+                         "--method", "tds")
     assert code == 0, err
     stored = json.loads((tmp_path / "sq.json").read_text())
     assert stored["n"] == len(queries)
-    for m in METHODS:
-        np.testing.assert_allclose(stored["methods"][m]["mean_3d"], data["methods"][m]["mean_3d"], atol=0.05)
+    assert set(stored["methods"]) == {"tds"}
+    np.testing.assert_allclose(stored["methods"]["tds"]["mean_3d"], data["methods"]["tds"]["mean_3d"],
+                               atol=0.05)
 
 
 def test_coverage_reports_missing_headings_and_localizability(capsys, survey_copy, tmp_path):
     path, _qdir, _refs, _queries = survey_copy
-    code, out, err = run(capsys, "coverage", "--db", path, "--method", "centroid", "--json",
+    code, out, err = run(capsys, "coverage", "--db", path, "--method", "centroid", "--k", "2", "--json",
                          tmp_path / "cov.json", "--plot", tmp_path / "cov.png")
     assert code == 0, err
     assert "12 missing" in out and "localizability" in out

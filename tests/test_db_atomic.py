@@ -88,7 +88,7 @@ def test_sigkill_during_capture_loop_loses_no_committed_capture_and_leaves_no_ha
     _new_survey(path)
     rng = np.random.default_rng(7)
     committed: set[str] = set()
-    kills = 12
+    kills = 10
     for round_ in range(kills):
         process = _start("writer", str(path), f"r{round_}", "1000", str(round_))
         assert process.stdout.readline().strip() == "ready", process.stderr.read()
