@@ -62,7 +62,7 @@ def phone_sender(port: int, outages: Outages, stop: threading.Event, seed: int) 
     phone = make_phone(building, rng)
     R_wc, C_w = look_rotation(0.4, -0.05), np.array([6.0, 0.3, 1.5])
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    next_outage = time.time() + rng.exponential(outages.mean_up_s)
+    next_outage = time.time() + outages.rng.exponential(outages.mean_up_s)
     clock_start = time.time()  # the phone's own clock: seconds since its app started, offset from ours
     try:
         while not stop.is_set():
@@ -70,7 +70,7 @@ def phone_sender(port: int, outages: Outages, stop: threading.Event, seed: int) 
                 start = time.time()
                 stop.wait(rng.uniform(1.0, 4.0))
                 outages.intervals.append((start, time.time()))
-                next_outage = time.time() + rng.exponential(outages.mean_up_s)
+                next_outage = time.time() + outages.rng.exponential(outages.mean_up_s)
             reading = phone.read(R_wc, C_w, rng)
             for acc, mag in zip(reading.acc, reading.mag - reading.hard_iron_uT, strict=True):
                 phone_t = 1000.0 + time.time() - clock_start
@@ -88,9 +88,10 @@ def main() -> None:
     parser.add_argument("--minutes", type=float, default=10.0)
     parser.add_argument("--seed", type=int, default=1)
     args = parser.parse_args()
-    rng = np.random.default_rng(args.seed)
+    # One generator per thread: numpy generators are not thread-safe.
+    rng, rf_chaos_rng, phone_chaos_rng = (np.random.default_rng([args.seed, k]) for k in range(3))
     stop = threading.Event()
-    rf_outages, phone_outages = Outages(rng), Outages(np.random.default_rng(args.seed + 1))
+    rf_outages, phone_outages = Outages(rf_chaos_rng), Outages(phone_chaos_rng)
     with tempfile.TemporaryDirectory() as folder:
         laser = PtyRangefinder(
             Path(folder) / "ttyLASER",

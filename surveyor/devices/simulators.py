@@ -276,7 +276,7 @@ class PtyRangefinder:
         if not reply:
             return
         if self.rng.random() < self.garbage_probability:
-            if self.rng.random() < 0.5:
+            if self.rng.random() < 0.5 or len(reply) < 2:
                 noise = bytes(b for b in self.rng.integers(0, 256, 12).tolist() if b not in self._sync)
             else:
                 # A truncated frame, cut before its value is complete (a longer cut of an ASCII
