@@ -68,7 +68,7 @@ def phone_sender(port: int, outages: Outages, stop: threading.Event, seed: int) 
         while not stop.is_set():
             if time.time() >= next_outage:
                 start = time.time()
-                stop.wait(rng.uniform(1.0, 4.0))
+                stop.wait(outages.rng.uniform(1.0, 4.0))
                 outages.intervals.append((start, time.time()))
                 next_outage = time.time() + outages.rng.exponential(outages.mean_up_s)
             reading = phone.read(R_wc, C_w, rng)
