@@ -4,11 +4,12 @@
 
 - ``cv2.calibrateCameraExtended`` everywhere, so every fit carries the standard deviation of each
   parameter and the per-view RMS errors.
-- Distortion model ``"auto"``: start from radial k1, k2; add tangential p1, p2, then k3, each only
-  when it is *significant* (some coefficient above 3 σ) **and** *useful* (the RMS drops by at
-  least 1 %) **and** the fit stays well conditioned (no intrinsic's σ more than doubles). Freeing
-  k3 on few views gives degenerate fits whose RMS barely changes (measured on the shared Bouguet
-  sets), which only the standard deviations reveal.
+- Distortion model ``"auto"``: start from radial k1, k2; add tangential p1, p2 and k3 (greedy
+  forward selection), each only when it is *significant* (some coefficient above 3 σ) **and**
+  *useful* (the RMS drops by at least 1 %) **and** the fit stays well conditioned (no
+  intrinsic's σ more than doubles). Freeing k3 on few views gives degenerate fits whose RMS
+  barely changes (measured on the shared Bouguet sets), which only the standard deviations
+  reveal.
 - Outlier views are rejected one at a time (worst first) while their error exceeds
   ``max(2 × median, median + 3 robust σ)``, at most 20 % of the views, never below the minimum.
 - Views are calibrated in name order, so the input order never changes the result.
@@ -36,11 +37,20 @@ MIN_VIEWS = 3
 #: Mean reprojection error (px) under which a calibration is accepted (the paper's §2.2).
 ACCEPTANCE_PX = 0.5
 
-MODELS = ("auto", "k1k2", "k1k2p1p2", "k1k2p1p2k3", "fisheye")
+MODELS = ("auto", "k1k2", "k1k2p1p2", "k1k2k3", "k1k2p1p2k3", "fisheye")
 _PINHOLE_FLAGS = {
     "k1k2": cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K3,
     "k1k2p1p2": cv2.CALIB_FIX_K3,
+    "k1k2k3": cv2.CALIB_ZERO_TANGENT_DIST,
     "k1k2p1p2k3": 0,
+}
+#: The optional groups of distortion terms and the model of each combination of them.
+_GROUPS = (("p1", "p2"), ("k3",))
+_MODEL_OF = {
+    frozenset(): "k1k2",
+    frozenset({("p1", "p2")}): "k1k2p1p2",
+    frozenset({("k3",)}): "k1k2k3",
+    frozenset({("p1", "p2"), ("k3",)}): "k1k2p1p2k3",
 }
 _STD_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
 _CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-9)
@@ -58,7 +68,7 @@ class CalibrationOptions:
     ----------
     model:
         ``"auto"`` (model selection), a fixed pinhole model (``"k1k2"``, ``"k1k2p1p2"``,
-        ``"k1k2p1p2k3"``) or ``"fisheye"`` (OpenCV's equidistant model, k1..k4).
+        ``"k1k2k3"``, ``"k1k2p1p2k3"``) or ``"fisheye"`` (OpenCV's equidistant model, k1..k4).
     reject_outliers:
         Drop outlier views iteratively (see module docstring).
     exclude:
@@ -282,26 +292,47 @@ def _worse_conditioned(simple: _Fit, richer: _Fit) -> bool:
     return any(richer.std[k] > 2.0 * max(simple.std[k], 1e-12) for k in ("fx", "fy", "cx", "cy"))
 
 
+def _judge(current: _Fit, richer: _Fit, terms: tuple[str, ...]) -> tuple[bool, str]:
+    """Whether adding ``terms`` (current → richer) is significant, useful and stable, and why."""
+    sigmas = max(abs(richer.dist[_STD_NAMES.index(t) - 4]) / max(richer.std[t], 1e-12) for t in terms)
+    drop = 1.0 - richer.rms / current.rms
+    label = " and ".join(terms)
+    if sigmas < SIGNIFICANT_SIGMA:
+        return False, f"{label} left out: not significant ({sigmas:.1f} σ)"
+    if drop < USEFUL_RMS_DROP:
+        return False, f"{label} left out: RMS improves only {100 * drop:.1f} %"
+    if _worse_conditioned(current, richer):
+        return False, f"{label} left out: the fit becomes degenerate (σ of the intrinsics more than doubles)"
+    return True, f"{label} used ({sigmas:.0f} σ, RMS −{100 * drop:.1f} %)"
+
+
 def _select_model(names, points, board, image_size, notes: list[str] | None) -> _Fit:
-    """The ``"auto"`` model: add tangential, then k3, only when significant, useful and stable."""
+    """The ``"auto"`` model: greedy forward selection from k1 k2.
+
+    Each round tries every remaining group (tangential p1 p2; k3) on top of the current model and
+    adds the accepted one with the lowest RMS; trying both keeps a large missing k3 from hiding
+    real tangential terms (and the reverse). The verdicts of the last round explain the rest.
+    """
     current = _fit("k1k2", names, points, board, image_size)
-    for richer_model, terms in (("k1k2p1p2", ("p1", "p2")), ("k1k2p1p2k3", ("k3",))):
-        richer = _fit(richer_model, names, points, board, image_size)
-        index = _STD_NAMES.index
-        sigmas = max(abs(richer.dist[index(t) - 4]) / max(richer.std[t], 1e-12) for t in terms)
-        drop = 1.0 - richer.rms / current.rms
-        label = " and ".join(terms)
-        if sigmas < SIGNIFICANT_SIGMA:
-            verdict = f"{label} left out: not significant ({sigmas:.1f} σ)"
-        elif drop < USEFUL_RMS_DROP:
-            verdict = f"{label} left out: RMS improves only {100 * drop:.1f} %"
-        elif _worse_conditioned(current, richer):
-            verdict = f"{label} left out: the fit becomes degenerate (σ of the intrinsics more than doubles)"
-        else:
-            verdict = f"{label} used ({sigmas:.0f} σ, RMS −{100 * drop:.1f} %)"
-            current = richer
+    added: frozenset[tuple[str, ...]] = frozenset()
+    verdicts: dict[tuple[str, ...], str] = {}
+    while True:
+        accepted = []
+        for terms in _GROUPS:
+            if terms in added:
+                continue
+            richer = _fit(_MODEL_OF[added | {terms}], names, points, board, image_size)
+            ok, verdicts[terms] = _judge(current, richer, terms)
+            if ok:
+                accepted.append((richer.rms, terms, richer))
+        if not accepted:
+            break
+        _, terms, current = min(accepted, key=lambda item: item[0])
+        added = added | {terms}
         if notes is not None:
-            notes.append(verdict)
+            notes.append(verdicts.pop(terms))
+    if notes is not None:
+        notes.extend(verdicts[t] for t in _GROUPS if t not in added)
     return current
 
 

@@ -17,7 +17,7 @@ from calib_wizard.calibrate import CalibrationOptions, calibrate
 from calib_wizard.detect import Detection, detect_board, detect_images, list_images, suggest_board_size
 from calib_wizard.synthetic import Renderer, paper_poses
 from surveyor.errors import UserInputError
-from surveyor.geometry.camera import CameraModel
+from surveyor.geometry.camera import paper_camera
 
 CALIB = Path(__file__).resolve().parents[2] / "shared" / "data" / "calib"
 needs_data = pytest.mark.skipif(not CALIB.is_dir(), reason=f"shared calibration images not at {CALIB}")
@@ -121,7 +121,8 @@ def test_fixed_models_and_fisheye_run(left_detections):
 
 
 def test_synthetic_camera_recovered_within_0_2_percent():
-    camera = CameraModel(640, 480, 520.0, 518.0, 322.5, 236.0, (-0.26, 0.08, 0.0008, -0.0005, 0.0))
+    # The paper's Table 1 lens (strong k3, tiny tangential terms) at 640×480.
+    camera = paper_camera().scaled(640, 480)
     board = Board(9, 6, 25.0)
     rng = np.random.default_rng(7)
     renderer = Renderer(camera, board)
@@ -134,6 +135,9 @@ def test_synthetic_camera_recovered_within_0_2_percent():
         truth = getattr(camera, key)
         assert abs(getattr(result, key) - truth) / truth < 0.002, key
     assert result.rms < 0.2
+    # Forward selection finds both the large k3 and the small tangential terms.
+    assert result.model == "k1k2p1p2k3"
+    np.testing.assert_allclose(result.dist, camera.dist, atol=0.02)
 
 
 def test_wrong_board_size_gives_the_suggestion(left_detections):
@@ -165,14 +169,15 @@ def test_folder_without_board_and_corrupt_images(tmp_path):
 
 @needs_data
 def test_time_limit_gives_up_and_keeps_going(tmp_path):
-    # Blurred noise keeps both detectors busy for seconds (≈2.7 s at 1000×750, measured); the
-    # worker is killed at the limit, replaced, and the next image is still detected.
+    # Blurred noise keeps both detectors busy for seconds (≈3 CPU-s at 2000×1500, measured; a
+    # board image takes ≈0.1 s): the worker is killed at the limit, replaced, and the next image
+    # is still detected.
     rng = np.random.default_rng(0)
-    noise = cv2.GaussianBlur((rng.random((750, 1000)) * 255).astype(np.uint8), (0, 0), 1.5)
+    noise = cv2.GaussianBlur((rng.random((1500, 2000)) * 255).astype(np.uint8), (0, 0), 1.5)
     cv2.imwrite(str(tmp_path / "a_noise.png"), noise)
     shutil.copy(CALIB / "opencv_left" / "left01.jpg", tmp_path / "b_board.jpg")
-    detections = detect_images(list_images([tmp_path]), BOARD, time_limit_s=0.3, workers=1)
-    assert detections[0].reason == "detector gave up after 0.3 s"
+    detections = detect_images(list_images([tmp_path]), BOARD, time_limit_s=1.5, workers=1)
+    assert detections[0].reason == "detector gave up after 1.5 s"
     assert detections[1].found
 
 

@@ -62,6 +62,7 @@ MODEL_LABELS = {
     "auto": "automatic (k3 and tangential only where significant)",
     "k1k2": "radial k1 k2",
     "k1k2p1p2": "radial k1 k2 + tangential",
+    "k1k2k3": "radial k1 k2 k3",
     "k1k2p1p2k3": "radial k1 k2 k3 + tangential",
     "fisheye": "fisheye (equidistant k1…k4)",
 }
