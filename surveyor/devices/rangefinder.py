@@ -115,6 +115,9 @@ class SerialRangefinder(RangefinderBase):
         For protocols without a continuous command, how often continuous mode re-asks.
     probe_s:
         Idle time after which the probe command checks that the device still answers.
+    silence_s:
+        In continuous mode, no frame for this long turns the state ``error`` and re-sends the
+        continuous request (a power-cycled module has forgotten it).
     retry_s:
         Pause between reconnection attempts.
     """
@@ -129,6 +132,7 @@ class SerialRangefinder(RangefinderBase):
         offset_m: float = 0.0,
         poll_s: float = 0.25,
         probe_s: float = 0.5,
+        silence_s: float = 1.5,
         retry_s: float = 0.5,
         clock: Clock | None = None,
     ) -> None:
@@ -140,7 +144,7 @@ class SerialRangefinder(RangefinderBase):
         self.offset_m = offset_m
         self.poll_s = poll_s
         self.probe_s = probe_s
-        self.silence_s = 1.5
+        self.silence_s = silence_s
         self.supports_continuous = True  # emulated by polling where the protocol has no command
         self.supports_laser = type(protocol).laser_command is not RangefinderProtocol.laser_command
         self._serial = None
