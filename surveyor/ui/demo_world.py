@@ -6,7 +6,8 @@ no hardware: every device is ``virtual:`` and shares one virtual operator pose i
 
 from __future__ import annotations
 
-import functools
+import threading
+import time
 from dataclasses import dataclass
 
 import cv2
@@ -29,13 +30,46 @@ class VirtualWorld:
     rng: np.random.Generator
 
 
-@functools.lru_cache(maxsize=2)
 def virtual_building(seed: int = 0):
-    """The virtual building for ``seed`` (built once per process: its textures take a second or two
-    and it is read-only afterwards)."""
-    from surveyor.sim.building import VirtualBuilding
+    """The virtual building of ``seed`` (the devices' cached instance: its textures take seconds)."""
+    from surveyor.devices.virtual import default_building
 
-    return VirtualBuilding(seed)
+    return default_building(seed)
+
+
+class ManualClock:
+    """A device clock that only moves when told (tests, screenshots): ten virtual minutes in a second.
+
+    Starts at the host time so timestamps look like real ones.
+    """
+
+    def __init__(self, start: float | None = None) -> None:
+        self._t = time.time() if start is None else float(start)
+        self._lock = threading.Lock()
+
+    def __call__(self) -> float:
+        with self._lock:
+            return self._t
+
+    def advance(self, seconds: float) -> None:
+        with self._lock:
+            self._t += float(seconds)
+
+
+def virtual_floor_references():
+    """The virtual building's reference planes (walls of the hall and the corridor's end, the floor)."""
+    from surveyor.sim.building import CORRIDOR, HALL
+    from surveyor.survey.position import FloorReferences, ReferencePlane
+
+    return FloorReferences(
+        [
+            ReferencePlane("corridor end wall", "x", CORRIDOR[0]),
+            ReferencePlane("hall east wall", "x", HALL[1]),
+            ReferencePlane("hall south wall", "y", HALL[2]),
+            ReferencePlane("hall north wall", "y", HALL[3]),
+            ReferencePlane("floor", "z", 0.0),
+        ]
+    )
 
 
 def make_virtual_world(options: dict) -> VirtualWorld:

@@ -12,6 +12,7 @@ import logging
 import math
 import time
 
+import numpy as np
 from PySide6.QtCore import QObject, QTimer, Signal, Slot
 
 from surveyor.errors import UserInputError
@@ -51,6 +52,7 @@ class DeviceHub(QObject):
     samples = Signal(list)
     distance = Signal(object)
     pressed = Signal(str)
+    started = Signal()
     reading_text = Signal(str, str, float)  # kind, text, age reference (time.monotonic)
 
     def __init__(
@@ -65,6 +67,12 @@ class DeviceHub(QObject):
         self.operator = None
         self.building = None
         self.camera_model = None
+        self.references = None  # FloorReferences of the virtual building (demo)
+        #: Host clock of the devices (seconds); a manual clock in tests and screenshots.
+        self.clock = self.options.get("clock") or time.time
+        self.last_frame = None  # newest preview frame (BGR), for live queries
+        self.last_attitude = None  # newest phone R_wc, for live queries
+        self._states: dict[str, tuple[str, str]] = {}
         self._removers: list = []
         self._since = 0.0
         self._last_distance_t = -math.inf
@@ -83,12 +91,12 @@ class DeviceHub(QObject):
         """Open every device (each connects in the background) and start polling."""
         self.close_all()
         context = self._device_context()
-        for kind in KINDS:
+        for index, kind in enumerate(KINDS):
             url = self.url_for(kind)
             try:
-                from surveyor.devices import open_device
+                from surveyor.devices.registry import open_device
 
-                device = open_device(kind, url, **context)
+                device = open_device(kind, url, **self._context_for(kind, url, context, index))
             except (UserInputError, ImportError, OSError) as error:
                 self.errors[kind] = str(error)
                 log.warning("%s %s: %s", kind, url, error)
@@ -96,29 +104,32 @@ class DeviceHub(QObject):
                 continue
             self.devices[kind] = device
             self._watch(kind, device)
-        self._since = time.time()
+        self._since = self.clock()
         self._poll.start()
+        self.started.emit()
 
     def _device_context(self) -> dict:
-        context: dict = {}
+        context: dict = {"clock": self.options.get("clock")}
         if any(self.url_for(kind).startswith("virtual:") for kind in KINDS):
-            from surveyor.ui.demo_world import make_virtual_world
+            from surveyor.ui.demo_world import make_virtual_world, virtual_floor_references
 
             world = make_virtual_world(self.options)
             self.building, self.operator, self.camera_model = world.building, world.operator, world.camera
-            context.update(
-                building=world.building, operator=world.operator, camera_model=world.camera, rng=world.rng
-            )
-        declination = math.radians(self.settings.value.declination_deg)
-        context["declination_rad"] = declination
+            self.references = virtual_floor_references()
+            context.update(building=world.building, operator=world.operator, camera_model=world.camera)
         return context
 
+    def _context_for(self, kind: str, url: str, context: dict, index: int) -> dict:
+        out = {k: v for k, v in context.items() if v is not None}
+        # Each device its own generator: numpy generators are not thread-safe.
+        out["rng"] = np.random.default_rng([int(self.options.get("seed", 0)), index])
+        if kind == "phone" and not url.startswith("virtual:"):
+            # A real site's declination; the virtual phone knows the virtual site's own.
+            out["declination_rad"] = math.radians(self.settings.value.declination_deg)
+        return out
+
     def _watch(self, kind: str, device) -> None:
-        status = device.status
-        self.status_changed.emit(kind, status.state.value, status.reason)
-        self._removers.append(
-            device.add_status_callback(lambda s, k=kind: self.status_changed.emit(k, s.state.value, s.reason))
-        )
+        # States are polled (``_poll_devices``): one path whether or not the device has a thread.
         if kind == "trigger" and hasattr(device, "add_press_callback"):
             self._removers.append(device.add_press_callback(lambda event: self.pressed.emit(event.key)))
 
@@ -134,6 +145,7 @@ class DeviceHub(QObject):
             except Exception as error:  # closing must never stop the others from closing
                 log.warning("closing %s: %s", kind, error)
         self.devices.clear()
+        self._states.clear()
 
     def get(self, kind: str):
         """The open device of ``kind`` or ``None``."""
@@ -155,7 +167,17 @@ class DeviceHub(QObject):
         log.info("%s %s%s", kind, state, f" ({reason})" if reason else "")
 
     # -- polling (non-blocking accessors only) -------------------------------------------------
+    def age_s(self, timestamp: float) -> float:
+        """Age of a device timestamp on the devices' clock, seconds."""
+        return self.clock() - timestamp
+
     def _poll_devices(self) -> None:
+        for kind, device in self.devices.items():
+            status = device.status  # virtual devices on a manual clock refresh their state on access
+            state = (status.state.value, status.reason)
+            if self._states.get(kind) != state:
+                self._states[kind] = state
+                self.status_changed.emit(kind, *state)
         phone = self.devices.get("phone")
         if phone is not None:
             try:
@@ -166,7 +188,7 @@ class DeviceHub(QObject):
             if new:
                 self._since = new[-1].t
                 self.samples.emit(new)
-                age = time.time() - new[-1].t
+                age = self.age_s(new[-1].t)
                 self.reading_text.emit("phone", f"{len(new)} samples", time.monotonic() - age)
         rangefinder = self.devices.get("rangefinder")
         if rangefinder is not None:
@@ -174,5 +196,5 @@ class DeviceHub(QObject):
             if reading is not None and reading.timestamp > self._last_distance_t:
                 self._last_distance_t = reading.timestamp
                 self.distance.emit(reading)
-                age = time.time() - reading.timestamp
+                age = self.age_s(reading.timestamp)
                 self.reading_text.emit("rangefinder", f"{reading.distance_m:.3f} m", time.monotonic() - age)

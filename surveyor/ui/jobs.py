@@ -70,8 +70,10 @@ def _reference_views(
         for det in detectors:
             blob = cached[det].get(capture.id)
             if blob is not None:
-                features[det] = Features.from_bytes(blob)
-                continue
+                stored = Features.from_bytes(blob)
+                if len(stored) <= max_features:  # a cache of more keypoints than asked for is not used
+                    features[det] = stored
+                    continue
             if image is None:
                 image = store.image(capture.id)
             features[det] = extract_features(image, det, max_features)
@@ -200,3 +202,146 @@ def virtual_queries(
         building, points, np.random.default_rng(seed + 1), headings=headings, camera=camera, progress=progress
     )
     return [Query(f"query_{q.label}_h{q.heading}.png", q.image, q.true_C_w, q.phone_R_wc) for q in made]
+
+
+# -- capture --------------------------------------------------------------------------------------
+@dataclass
+class Shot:
+    """One shot at the shutter, assessed and ready to commit.
+
+    Attributes
+    ----------
+    image:
+        The still (BGR uint8); ``encoded`` its JPEG bytes as stored.
+    timestamp:
+        Shutter time on the devices' clock (s).
+    attitude:
+        The phone's :class:`~surveyor.devices.base.AttitudeEstimate` over the hold window, or ``None``.
+    fix:
+        The :class:`~surveyor.survey.position.PositionFix` from the rangefinder readings.
+    quality:
+        The :class:`~surveyor.survey.quality.QualityReport` of the shot.
+    samples:
+        Raw phone samples of the hold window (``db.SensorSample``).
+    """
+
+    image: np.ndarray
+    encoded: bytes
+    timestamp: float
+    attitude: object | None
+    fix: object
+    quality: object
+    samples: list
+
+
+def measure_readings(rangefinder, suggestions, aim=None, progress: Progress | None = None) -> list:
+    """One rangefinder reading per suggested ``(plane, direction, expected_m)``.
+
+    ``aim(direction)`` points the (virtual) rangefinder along a world direction before each
+    reading; with a real device the operator aims it by hand. Returns the
+    :class:`~surveyor.survey.position.RangeReading` list.
+    """
+    from surveyor.survey.position import RangeReading
+
+    readings = []
+    for i, (plane, direction, _expected) in enumerate(suggestions):
+        report(progress, i / max(len(suggestions), 1), f"measuring {direction} to {plane.name}")
+        if aim is not None:
+            aim(direction)
+        reading = rangefinder.measure_distance_m()
+        readings.append(RangeReading(plane.name, direction, reading.distance_m, reading.timestamp))
+    if aim is not None:
+        aim(None)
+    report(progress, 1.0, f"{len(readings)} readings")
+    return readings
+
+
+def take_shot(
+    camera,
+    phone,
+    target,
+    planned,
+    readings,
+    references,
+    quality_settings,
+    *,
+    hold_window_s: float,
+    phone_url: str = "",
+    progress: Progress | None = None,
+) -> Shot:
+    """Take a still, read the attitude over the hold window before it, and assess the shot.
+
+    Parameters
+    ----------
+    camera, phone:
+        Devices (``phone`` may be ``None``: the heading checks then fail).
+    target:
+        The :class:`~surveyor.survey.walk.Target` shot.
+    planned:
+        ``(3,)`` planned camera centre, metres.
+    readings, references:
+        Rangefinder readings of this point and the floor's reference planes (``None``: plan only).
+    quality_settings:
+        :class:`~surveyor.survey.quality.QualitySettings`.
+    hold_window_s:
+        Length of the hold-still window ending at the shutter, seconds.
+    """
+    from db import SensorSample
+    from surveyor.devices.base import DeviceError
+    from surveyor.geometry.attitude import yaw_pitch_roll
+    from surveyor.survey.position import FloorReferences, position_from_readings
+    from surveyor.survey.quality import assess_capture
+
+    report(progress, 0.0, "still")
+    frame = camera.capture_still()
+    t = frame.timestamp
+    report(progress, 0.4, "attitude")
+    attitude, samples, phone_age = None, [], None
+    if phone is not None:
+        try:
+            attitude = phone.attitude_at(t - hold_window_s / 2, hold_window_s)
+            phone_age = max(0.0, t - phone.newest_t())
+        except DeviceError:
+            attitude = None  # reported by the heading and age checks
+        samples = [
+            SensorSample(
+                {"acc": "accelerometer", "mag": "magnetometer"}.get(s.sensor, s.sensor),
+                s.t,
+                *s.xyz,
+                source=phone_url,
+            )
+            for s in phone.samples(t - hold_window_s)
+            if s.t <= t
+        ]
+    fix = position_from_readings(
+        readings if references is not None else [],
+        references if references is not None else FloorReferences(),
+        planned=planned,
+    )
+    ages = {"phone": phone_age}
+    if readings:
+        ages["rangefinder"] = max(0.0, t - max(r.timestamp for r in readings if r.timestamp is not None))
+    kwargs = {}
+    if attitude is not None:
+        yaw, pitch, roll = yaw_pitch_roll(attitude.R_wc)
+        kwargs = {
+            "yaw_rad": yaw,
+            "pitch_rad": pitch,
+            "roll_rad": roll,
+            "target_heading": target.heading,
+            "spread_deg": float(np.degrees(attitude.spread_rad)),
+        }
+    report(progress, 0.6, "quality")
+    quality = assess_capture(
+        quality_settings,
+        image=frame.image,
+        reading_ages_s=ages,
+        deviation_m=fix.deviation_m,
+        extra=[fix.check()],
+        **kwargs,
+    )
+    ok, encoded = cv2.imencode(".jpg", frame.image, [cv2.IMWRITE_JPEG_QUALITY, 95])
+    if not ok:
+        raise UserInputError("could not encode the still as JPEG")
+    report(progress, 1.0, str(quality.verdict))
+    return Shot(frame.image, encoded.tobytes(), t, attitude, fix, quality, samples)

@@ -81,6 +81,8 @@ class MainWindow(QMainWindow):
             self.tab_by_name[widget.objectName() or title] = widget
             if hasattr(widget, "request_tab"):
                 widget.request_tab.connect(self.show_tab)
+            if hasattr(widget, "request_capture"):
+                widget.request_capture.connect(self.capture_at)
         self._build_menus()
         project = context.project
         if hasattr(project, "changed"):
@@ -130,6 +132,8 @@ class MainWindow(QMainWindow):
 
         tools = bar.addMenu("&Tools")
         self._action(tools, "&Calibrate camera…", self.open_calibration, "Ctrl+K", "actionCalibrate")
+        self._action(tools, "Cameras and &active calibration…", self.open_cameras, None, "actionCameras")
+        self._action(tools, "Reconnect &devices", self.context.devices.start, "Ctrl+D", "actionDevices")
 
         view = bar.addMenu("&View")
         for index in range(self.tabs.count()):
@@ -229,6 +233,33 @@ class MainWindow(QMainWindow):
         wizard.finished.connect(lambda _result: self.context.project.changed.emit())
         wizard.open()
 
+    def capture_at(self, label: str, heading: int) -> None:
+        """Show the Capture tab aimed at grid point ``label``, heading 1…8 (from the gaps list)."""
+        capture = self.tab_by_name.get("captureTab")
+        if capture is not None and hasattr(capture, "jump_to"):
+            capture.jump_to(label, heading)
+            self.tabs.setCurrentWidget(capture)
+
+    def start_demo(self) -> bool:
+        """Open (or create) the demo project in the settings folder: the virtual building's block."""
+        path = self.settings_dir / "demo.survey"
+        self.settings_dir.mkdir(parents=True, exist_ok=True)
+        if path.exists():
+            return self.open_project(path)
+        return self.create_project(path, demo_site=True)
+
+    def open_cameras(self) -> None:
+        from surveyor.ui.cameras_dialog import CamerasDialog
+
+        try:
+            store = self.context.project.require()
+        except UserInputError as error:
+            show_error(self, "Cameras", error)
+            return
+        dialog = CamerasDialog(store, self)
+        dialog.setAttribute(Qt.WidgetAttribute.WA_DeleteOnClose)
+        dialog.open()
+
     def show_tab(self, name: str) -> None:
         widget = self.tab_by_name.get(name)
         if widget is not None:
@@ -300,6 +331,8 @@ class MainWindow(QMainWindow):
         state = store.value("state")
         if isinstance(state, QByteArray):
             self.restoreState(state)
+        else:
+            self.resizeDocks([self.log_dock], [110], Qt.Orientation.Vertical)
         tab = store.value("tab")
         if tab is not None:
             self.tabs.setCurrentIndex(int(tab))

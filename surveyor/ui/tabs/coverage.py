@@ -21,6 +21,7 @@ from PySide6.QtWidgets import (
     QListWidgetItem,
     QProgressBar,
     QPushButton,
+    QSpinBox,
     QSplitter,
     QVBoxLayout,
     QWidget,
@@ -71,8 +72,18 @@ class CoverageTab(Tab):
         self.run_button = QPushButton("Run check (Ctrl+R)", objectName="runCheck")
         self.run_button.setShortcut("Ctrl+R")
         self.run_button.clicked.connect(self.run_check)
+        # Fewer keypoints make the check faster on a large survey (and a little less accurate).
+        self.max_features = QSpinBox(
+            objectName="checkFeatures",
+            minimum=100,
+            maximum=8000,
+            singleStep=100,
+            value=2000,
+            suffix=" features",
+        )
         row.addWidget(QLabel("Method"))
         row.addWidget(self.method)
+        row.addWidget(self.max_features)
         row.addWidget(self.run_button)
         check_layout.addLayout(row)
         self.progress_row = ProgressRow(self.runner)
@@ -102,13 +113,26 @@ class CoverageTab(Tab):
 
         self.runner.succeeded.connect(self._on_check)
         self.runner.failed.connect(lambda error: self.error("Localizability check", error))
+        self._stale = True
         self.project.points_changed.connect(self.refresh)
-        self.project.captures_changed.connect(lambda _c: self.refresh())
+        self.project.captures_changed.connect(self._captures_changed)
         self.refresh()
+
+    def _captures_changed(self, _capture=None) -> None:
+        # Recomputed when shown: while surveying, the Capture tab is in front.
+        self._stale = True
+        if self.isVisible():
+            self.refresh()
+
+    def showEvent(self, event) -> None:
+        if self._stale:
+            self.refresh()
+        super().showEvent(event)
 
     # -- coverage ------------------------------------------------------------------------
     def refresh(self) -> None:
         """Recompute coverage from the project's captures (cheap: no images are read)."""
+        self._stale = False
         self.plan = self.project.grid_plan()
         captures = self.project.captures("reference")
         summaries = [CaptureSummary.from_quality(c.point_label, c.heading, c.quality, c.id) for c in captures]
@@ -162,7 +186,7 @@ class CoverageTab(Tab):
         except UserInputError as error:
             self.error("Localizability check", error)
             return
-        params = LocalizerParams(method=self.method.currentText())
+        params = LocalizerParams(method=self.method.currentText(), max_features=self.max_features.value())
         self.runner.submit(jobs.localizability, Path(path), params, name="localizability check")
 
     def _on_check(self, report) -> None:

@@ -47,7 +47,8 @@ class SensorsTab(Tab):
     def __init__(self, context: AppContext) -> None:
         super().__init__(context, "sensorsTab")
         self.devices = context.devices
-        self.t0 = time.time()
+        clock = getattr(self.devices, "clock", time.time)
+        self.t0 = clock()  # plots show seconds since the tab was made
         self.acc: deque = deque()
         self.mag: deque = deque()
         self.att: deque = deque()
@@ -122,11 +123,15 @@ class SensorsTab(Tab):
 
     # -- drawing --------------------------------------------------------------------------
     def refresh(self) -> None:
-        self._attitude()
-        now = max([d[-1][0] for d in (self.acc, self.dist) if d] or [time.time()])
+        now = max([d[-1][0] for d in (self.acc, self.dist) if d] or [self.t0])
         for buffer in (self.acc, self.mag, self.att, self.dist):
             while buffer and buffer[0][0] < now - WINDOW_S:
                 buffer.popleft()
+        if self.logging and len(self._log_buffer) >= 200:
+            self._flush_log()
+        if not self.isVisible():
+            return  # keep buffering, draw only what is looked at
+        self._attitude()
         self._draw(self.acc, self.acc_curves)
         self._draw(self.mag, self.mag_curves[:3])
         if self.mag:
@@ -134,8 +139,6 @@ class SensorsTab(Tab):
             self.mag_curves[3].setData(data[:, 0] - self.t0, np.linalg.norm(data[:, 1:4], axis=1))
         self._draw(self.att, self.att_curves)
         self._draw(self.dist, self.dist_curves)
-        if self.logging and len(self._log_buffer) >= 200:
-            self._flush_log()
 
     def _draw(self, buffer: deque, curves) -> None:
         if not buffer:

@@ -1,0 +1,136 @@
+"""End to end through the real window (offscreen): plan → virtual survey by key presses →
+coverage 100 % → localizability check → localize a query, reading the results from the widgets.
+
+The survey is the paper's 24-point block × 8 headings = 192 captures, rendered at 240×180 on a
+manual device clock (the virtual operator arrives and holds still at once), so it takes seconds.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pytestqt")
+
+from PySide6.QtCore import Qt
+
+from surveyor.ui.demo_world import ManualClock
+
+pytestmark = [
+    pytest.mark.gui,
+    pytest.mark.slow,
+    pytest.mark.qt_log_level_fail("WARNING"),
+    pytest.mark.qt_log_ignore("propagateSizeHints"),
+]
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    """One window and project for the whole module (the survey is shared by the later steps)."""
+    from surveyor.ui.app import build_window, make_application
+
+    app = make_application()
+    tmp = tmp_path_factory.mktemp("survey")
+    before = set(threading.enumerate())
+    window = build_window(
+        settings_dir=tmp / "config",
+        demo=True,
+        options={"camera_size": (240, 180), "clock": ManualClock(), "preview": False},
+    )
+    window.confirm = lambda text: True
+    window.resize(1400, 900)
+    window.show()
+    yield {"app": app, "window": window, "tmp": tmp}
+    window.close()
+    window.deleteLater()
+    app.processEvents()
+    leaked = [
+        t
+        for t in threading.enumerate()
+        if t not in before and t.is_alive() and not isinstance(t, threading._DummyThread)
+    ]
+    assert not leaked, leaked
+
+
+def test_1_create_project_and_lay_out_the_block(session, qtbot):
+    window = session["window"]
+    assert window.create_project(session["tmp"] / "hall.survey")
+    site = window.tab_by_name["siteTab"]
+    window.show_tab("siteTab")
+    qtbot.mouseClick(site.add_paper, Qt.MouseButton.LeftButton)
+    assert site.table_model.rowCount() == 24
+    assert site.count_label.text().startswith("24 points")
+    labels = [site.table_model.index(r, 0).data() for r in range(24)]
+    assert labels[:3] == ["a", "b", "c"] and "k" in labels
+
+
+def test_2_virtual_survey_by_key_presses(session, qtbot):
+    window = session["window"]
+    capture = window.tab_by_name["captureTab"]
+    window.context.devices.start()
+    window.show_tab("captureTab")
+    capture.setFocus()
+    qtbot.waitUntil(lambda: capture.model.target is not None)
+    shots = 0
+    while capture.model.target is not None and shots < 200:
+        target = capture.model.target
+        # On arriving at a new point the virtual operator measures the walls and the floor.
+        qtbot.waitUntil(
+            lambda t=target: capture.model.readings_point == t.label and bool(capture.model.readings),
+            timeout=10000,
+        )
+        with qtbot.waitSignal(capture.committed, timeout=20000):
+            qtbot.keyClick(capture, Qt.Key.Key_Space)
+        shots += 1
+    assert shots == 192
+    assert capture.target_label.text().startswith("Survey complete")
+    assert "192/192 good" in capture.progress_label.text()
+    # The readings gave the position: the last point's is within a few cm of its plan.
+    assert "cm from the plan" in capture.position_label.text()
+    assert capture.thumbs[8].pixmap() is not None and not capture.thumbs[8].pixmap().isNull()
+
+
+def test_3_coverage_reaches_100_percent(session, qtbot):
+    window = session["window"]
+    coverage = window.tab_by_name["coverageTab"]
+    window.show_tab("coverageTab")
+    qtbot.waitUntil(lambda: coverage.completeness.value() == 1000)
+    assert coverage.gaps.count() == 0
+    assert coverage.summary.text().startswith("192/192 good")
+
+
+def test_4_localizability_check_runs_in_the_background(session, qtbot):
+    window = session["window"]
+    coverage = window.tab_by_name["coverageTab"]
+    coverage.method.setCurrentText("tds")
+    coverage.max_features.setValue(300)  # small images: a few hundred keypoints each
+    with qtbot.waitSignal(coverage.runner.succeeded, timeout=150000):
+        qtbot.mouseClick(coverage.run_button, Qt.MouseButton.LeftButton)
+    text = coverage.check_label.text()
+    assert text.startswith("tds: mean") and "over 192 references" in text
+    mean = float(text.split("mean ")[1].split(" m")[0])
+    assert 0.0 < mean < 1.5
+    report = coverage.write_report()
+    assert report is not None and report.exists() and "Localizability" in report.read_text()
+
+
+def test_5_localize_a_query_and_read_the_result(session, qtbot):
+    from surveyor.ui import jobs
+
+    window = session["window"]
+    tab = window.tab_by_name["localizationTab"]
+    window.show_tab("localizationTab")
+    camera = window.context.devices.camera_model
+    tab.set_queries(jobs.virtual_queries(["k"], seed=3, camera=camera, headings=(1,)))
+    with qtbot.waitSignal(tab.runner.succeeded, timeout=60000):
+        qtbot.mouseClick(tab.run_button, Qt.MouseButton.LeftButton)  # builds the localizer first
+    qtbot.waitUntil(lambda: bool(tab.model.results), timeout=60000)
+    text = tab.result_label.text()
+    assert "x = " in text and "error" in text, text
+    error_3d = float(text.split("error ")[1].split(" m")[0])
+    truth = tab.model.queries[0].truth
+    assert np.allclose(truth[:2], [34.5, 0.0], atol=0.01)
+    assert error_3d < 1.0
+    assert tab.thumbs.count() >= 1 and "inliers" in tab.thumbs.item(0).text()
