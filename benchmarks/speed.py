@@ -1,9 +1,11 @@
 """Per-query speed of the localization pipeline on 500 references, next to the paper's retrieval.
 
-``python -m benchmarks.speed`` renders (once, then cached) a database of 500 reference captures of
-the virtual building (a corridor line every 0.9 m and a hall grid every 1.8 m, 8 headings each) and
-a set of off-grid queries with the benchmark world's query noise (DESIGN.md), then localizes every
-query twice in the same run, through the same :class:`~surveyor.geometry.pipeline.Localizer`:
+``python -m benchmarks.speed`` runs a virtual survey of 500 reference captures
+(:func:`surveyor.sim.capture_references`: labels from the virtual rangefinder and phone, on a
+corridor line every 0.9 m and a hall grid every 1.8 m, 8 headings each) and 40 off-grid queries
+(:func:`surveyor.sim.make_queries`, the benchmark world's query noise), renders them once and
+caches them (PNG in an ``.npz`` under the temp folder, keyed by a probe render of the world), then
+localizes every query twice in the same run through :class:`~surveyor.geometry.pipeline.Localizer`:
 
 * **ours** — the visual-word index (:class:`~surveyor.geometry.retrieval.RetrievalIndex`) with
   geometric verification of a shortlist, reference features cached;
@@ -12,12 +14,12 @@ query twice in the same run, through the same :class:`~surveyor.geometry.pipelin
   same pose and solve stages. Reference features are cached for it too (conservative: the paper's
   0.47 s also re-read them), so the ratio measures retrieval and nothing else.
 
-It reports medians and 90th percentiles per stage (features, retrieval, pose, solve, total), the
-ratio of the medians, and retrieval recall@k: the share of queries with at least one retrieved
-reference within 1.5 m and 45° of heading of the query (also for the index alone, before
-verification). Results go to ``benchmarks/results/speed.md`` and ``speed.json``.
-
-Reference labels are the rendered (true) poses: the speed does not depend on label noise.
+It reports medians and 90th percentiles per stage (features, retrieval, pose, solve, total; wall
+clock from the pipeline's ``timings_ms``), the process CPU time per query (robust to other jobs on
+a shared machine), the ratios, and retrieval recall@k: the share of queries with at least one
+retrieved reference within 1.5 m and 45° of heading of the query (true poses), for the pipeline
+with index + verification, the paper's brute force and the index alone. Results go to
+``benchmarks/results/speed.md`` and ``speed.json``.
 """
 
 from __future__ import annotations
@@ -41,7 +43,6 @@ from surveyor.geometry.attitude import look_rotation
 from surveyor.geometry.camera import CameraModel, paper_camera
 from surveyor.geometry.features import extract_features
 from surveyor.geometry.pipeline import Localizer, LocalizerParams, ReferenceView
-from surveyor.geometry.retrieval import match_count_retrieval
 from surveyor.sim import BENCHMARK_NOISE, VirtualBuilding, capture_references, make_queries, off_grid_points
 from surveyor.sim.building import CORRIDOR, HALL
 from surveyor.survey.plan import HEADINGS, GridPoint, line_of_points, rectangular_block
@@ -195,9 +196,12 @@ def stats(values: list[float]) -> dict[str, float]:
 def run_localizer(loc: Localizer, queries: Views, camera: CameraModel, refs: Views, label: str) -> dict:
     """Localize every query; per-stage timings, recall of the retrieved set, position errors."""
     timings = {s: [] for s in STAGES}
+    cpu = []
     hits, errors, failures = 0, [], 0
     for j, image in enumerate(queries.images):
+        c0 = time.process_time()
         res = loc.localize(image, camera, prior_R_wc=queries.label_R_wc[j], name=f"q{j}")
+        cpu.append(1000 * (time.process_time() - c0))
         for s in STAGES:
             timings[s].append(res.timings_ms.get(s, 0.0))
         retrieved = [r.id for r in res.retrieved]
@@ -212,6 +216,7 @@ def run_localizer(loc: Localizer, queries: Views, camera: CameraModel, refs: Vie
         )
     return {
         "stages_ms": {s: stats(v) for s, v in timings.items()},
+        "cpu_total_ms": stats(cpu),
         "recall": hits / len(queries.images),
         "error_3d_m": stats(errors) if errors else None,
         "failures": failures,
@@ -219,18 +224,18 @@ def run_localizer(loc: Localizer, queries: Views, camera: CameraModel, refs: Vie
 
 
 def index_recall(loc: Localizer, queries: Views, refs: Views, k: int) -> dict:
-    """Recall@k of the index alone and of brute-force match counting, on the same query features."""
-    ref_desc = [r.features["orb"].descriptors for r in loc.references]
-    out = {"index": 0, "brute_force": 0, "possible": 0}
+    """Recall@k of the pipeline's index alone (before verification) and the best possible.
+
+    (Brute-force match counting alone is what the paper-style pipeline retrieves: its recall is
+    that run's.)
+    """
+    index = loc._index  # the Localizer's own index (no public accessor yet)
+    out = {"index": 0, "possible": 0}
     for j, image in enumerate(queries.images):
-        q = extract_features(image, "orb", loc.params.max_features).descriptors
+        q = loc.query_features(image)[loc.params.retrieval_features].descriptors
         qR, qC = queries.true_R_wc[j], queries.true_C_w[j]
-        out["possible"] += any(near(qR, qC, refs, i) for i in range(len(ref_desc)))
-        if loc._index is not None:
-            out["index"] += any(near(qR, qC, refs, c.reference_index) for c in loc._index.query(q, k))
-        out["brute_force"] += any(
-            near(qR, qC, refs, c.reference_index) for c in match_count_retrieval(q, ref_desc, k, "orb")
-        )
+        out["possible"] += any(near(qR, qC, refs, i) for i in range(len(refs.images)))
+        out["index"] += any(near(qR, qC, refs, c.reference_index) for c in index.query(q, k))
     return {key: v / len(queries.images) for key, v in out.items()}
 
 
@@ -247,15 +252,24 @@ def markdown(result: dict) -> str:
         f"`{result['params']['method']}`, shortlist {result['params']['shortlist']}, "
         f"OpenCV {result['opencv']} with {result['threads']} threads, {result['machine']}.",
         "",
-        "| stage | ours median (ms) | ours p90 | paper-style median (ms) | paper-style p90 |",
+        f"Machine load (1-min load average) before / after: {result['load'][0]:.1f} / {result['load'][1]:.1f}"
+        " — wall times on a shared machine grow with it; the process CPU time does much less.",
+        "",
+        "| stage (wall, ms) | ours median | ours p90 | paper-style median | paper-style p90 |",
         "|---|---|---|---|---|",
     ]
     for s in STAGES:
         o, p = ours["stages_ms"][s], paper["stages_ms"][s]
         lines.append(f"| {s} | {o['median']:.1f} | {o['p90']:.1f} | {p['median']:.1f} | {p['p90']:.1f} |")
+    o, p = ours["cpu_total_ms"], paper["cpu_total_ms"]
+    lines.append(
+        f"| total, CPU time of the process | {o['median']:.1f} | {o['p90']:.1f} | {p['median']:.1f} "
+        f"| {p['p90']:.1f} |"
+    )
     lines += [
         "",
-        f"Speed-up of the median total: **{result['speedup']:.1f}×** "
+        f"Speed-up of the median total: **{result['speedup']:.1f}×** wall, "
+        f"{result['speedup_cpu']:.1f}× CPU time "
         f"(requirement: ours ≤ 60 ms and ≥ 5× faster; met: {result['requirement_met']}).",
         "",
         f"Retrieval recall@{result['params']['k']} (a retrieved reference within {NEAR_M} m and "
@@ -264,9 +278,8 @@ def markdown(result: dict) -> str:
         "| retrieval | recall |",
         "|---|---|",
         f"| pipeline, index + verification | {ours['recall']:.3f} |",
-        f"| pipeline, brute force (paper) | {paper['recall']:.3f} |",
+        f"| pipeline, brute-force match count (paper) | {paper['recall']:.3f} |",
         f"| index alone (no verification) | {result['recall']['index']:.3f} |",
-        f"| brute-force match count alone | {result['recall']['brute_force']:.3f} |",
         f"| queries with such a reference in the database | {result['recall']['possible']:.3f} |",
         "",
     ]
@@ -277,7 +290,8 @@ def markdown(result: dict) -> str:
                 f"3D error ({name}): median {e['median']:.3f} m, p90 {e['p90']:.3f} m, "
                 f"failures {result[name]['failures']}."
             )
-    lines += ["", f"Index build: {result['index_build_s']:.1f} s (once per database)."]
+    lines += ["", f"Index build: {result['index_build_s']:.1f} s (once per database).", "", "```"]
+    lines += [BENCHMARK_NOISE.describe(), "```"]
     return "\n".join(lines) + "\n"
 
 
@@ -287,14 +301,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--query-places", type=int, default=5, help="off-grid places, 8 queries each")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--k", type=int, default=3)
-    ap.add_argument("--method", default="tds")
+    ap.add_argument("--method", default=LocalizerParams().method)
     ap.add_argument("--max-features", type=int, default=1000)
     ap.add_argument("--shortlist", type=int, default=4)
-    ap.add_argument("--threads", type=int, default=None, help="cv2.setNumThreads (default: OpenCV's)")
+    ap.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="cv2.setNumThreads; 1 (default) makes CPU time comparable on a shared machine, 0 = OpenCV's",
+    )
     ap.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "surveyor-speed-cache")
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args(argv)
-    if args.threads is not None:
+    if args.threads > 0:
         cv2.setNumThreads(args.threads)
 
     camera = paper_camera()
@@ -332,6 +351,7 @@ def main(argv: list[str] | None = None) -> int:
     # The same pipeline with the index switched off: brute-force match counting over all references.
     paper_loc = Localizer(views, replace(params, index_min_references=len(views) + 1))
 
+    load_before = os.getloadavg()[0]
     ours = run_localizer(ours_loc, queries, camera, refs, "ours")
     paper = run_localizer(paper_loc, queries, camera, refs, "paper")
     speedup = paper["stages_ms"]["total"]["median"] / ours["stages_ms"]["total"]["median"]
@@ -353,8 +373,11 @@ def main(argv: list[str] | None = None) -> int:
         "ours": ours,
         "paper": paper,
         "speedup": speedup,
+        "speedup_cpu": paper["cpu_total_ms"]["median"] / ours["cpu_total_ms"]["median"],
+        "load": [load_before, os.getloadavg()[0]],
         "requirement_met": bool(ours["stages_ms"]["total"]["median"] <= 60 and speedup >= 5),
         "recall": index_recall(ours_loc, queries, refs, args.k),
+        "query_places": args.query_places,
     }
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "speed.json").write_text(json.dumps(result, indent=2) + "\n")
