@@ -154,6 +154,12 @@ def test_settings_validation_and_round_trip():
         QualitySettings(position_fail_m=math.nan)
     with pytest.raises(UserInputError):
         QualitySettings(phone_age_warn_s=-1.0)
+    assert QualitySettings.from_dict({"working_width_px": 640.0}).working_width_px == 640
+    assert isinstance(QualitySettings.from_dict({"working_width_px": 640.0}).working_width_px, int)
+    with pytest.raises(UserInputError, match="whole number"):
+        QualitySettings(orb_max_features=10.5)
+    with pytest.raises(UserInputError, match="shadow_level"):
+        QualitySettings(shadow_level=250, highlight_level=240)
     tight = QualitySettings(heading_warn_deg=1.0, heading_fail_deg=2.0)
     assert check_heading(math.radians(1.5), 1, tight).verdict == Verdict.WARN
 

@@ -70,6 +70,10 @@ _THRESHOLD_PAIRS: tuple[tuple[str, str, bool], ...] = (
 )
 
 
+_INTEGER_SETTINGS = ("working_width_px", "shadow_level", "highlight_level", "orb_max_features",
+                     "features_warn", "features_fail")
+
+
 @dataclass(frozen=True)
 class QualitySettings:
     """Thresholds of the shutter checks. A value beyond ``*_warn`` warns, beyond ``*_fail`` fails.
@@ -122,8 +126,15 @@ class QualitySettings:
             if (w > f) if higher_is_worse else (w < f):
                 relation = "≤" if higher_is_worse else "≥"
                 raise UserInputError(f"quality setting {warn} must be {relation} {fail}")
+        for name in _INTEGER_SETTINGS:
+            value = getattr(self, name)
+            if int(value) != value:
+                raise UserInputError(f"quality setting {name} must be a whole number, got {value}")
+            object.__setattr__(self, name, int(value))  # 640.0 from a JSON file is fine
         if self.working_width_px < 64 or self.orb_max_features < 1:
             raise UserInputError("quality settings: working_width_px ≥ 64 and orb_max_features ≥ 1")
+        if not self.shadow_level < self.highlight_level <= 255:
+            raise UserInputError("quality settings: need shadow_level < highlight_level ≤ 255")
 
     def to_dict(self) -> dict[str, float | int]:
         return asdict(self)
