@@ -142,11 +142,12 @@ def test_synthetic_camera_recovered_within_0_2_percent():
 
 def test_wrong_board_size_gives_the_suggestion(left_detections):
     wrong = Board(7, 6, 30.0)
-    detections = detect_images(list_images([CALIB / "opencv_left"]), wrong, time_limit_s=20)
+    # Six images keep it quick: a failing classic search at the wrong size is the slow part.
+    detections = detect_images(list_images([CALIB / "opencv_left"])[:6], wrong, time_limit_s=20)
     message = suggest_board_size(detections, wrong)
     assert message is not None
     assert message.startswith("found 9×6 inner corners (10×7 squares) in ")
-    assert message.endswith(" of 13 images; you entered 7×6")
+    assert message.endswith(" of 6 images; you entered 7×6")
     assert suggest_board_size(left_detections, BOARD) is None
 
 

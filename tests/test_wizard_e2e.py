@@ -117,10 +117,13 @@ def test_wizard_end_to_end_on_the_shared_images(qtbot, survey, tmp_path):
 
 
 @needs_data
-def test_cancel_leaves_nothing(qtbot, survey):
+def test_cancel_leaves_nothing(qtbot, survey, tmp_path):
+    for name in ("left01.jpg", "left02.jpg", "left03.jpg", "left04.jpg"):
+        shutil.copy(CALIB / "opencv_left" / name, tmp_path / name)
     wizard = CalibrationWizard(project=survey)
     qtbot.addWidget(wizard)
-    _to_capture_page(qtbot, wizard, CALIB / "opencv_left")
+    _to_capture_page(qtbot, wizard, tmp_path)
+    assert len(wizard.session.views) == 4
     wizard.reject()
     assert survey.calibrations() == [] and survey.counts().get("images", 0) == 0
 
