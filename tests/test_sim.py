@@ -64,22 +64,28 @@ def test_rays_invert_the_lens_exactly():
     assert np.allclose(z[v, u], depth[v, u] * rays[:, 2], rtol=1e-5)
 
 
-def test_wall_marker_appears_where_opencv_projects_it():
-    """Texture mapping + distortion: a fiducial's centre lands at cv2.projectPoints' pixel."""
-    camera = paper_camera()
+def _marker_offset(camera, supersample=1):
+    """Distance (px) between the rendered centre of a wall fiducial and its cv2.projectPoints."""
     marker = np.array(MARKERS["hall east south"])
     C = np.array([37.4, 0.4, 1.5])
     # Look off to one side so the marker sits well away from the principal point.
     R = look_rotation(math.radians(-10), math.radians(5))
-    image = building().render(R, C, camera)
+    image = building().render(R, C, camera, supersample=supersample)
     expected = _project(camera, R, C, marker)[0]
-    assert 80 < expected[0] < camera.width - 80 and 60 < expected[1] < camera.height - 60
-    x0, y0 = (expected - 25).astype(int)
-    patch = 255.0 - cv2.cvtColor(image[y0:y0 + 51, x0:x0 + 51], cv2.COLOR_BGR2GRAY).astype(float)
+    assert 0.1 * camera.width < expected[0] < 0.9 * camera.width
+    half = round(camera.width / 36)  # the 24 cm white square is ≈ camera.width / 18 across here
+    x0, y0 = (expected - half).astype(int)
+    size = 2 * half + 1
+    patch = 255.0 - cv2.cvtColor(image[y0:y0 + size, x0:x0 + size], cv2.COLOR_BGR2GRAY).astype(float)
     patch[patch < 128] = 0  # keep the black disc only (the white square is background)
-    ys, xs = np.mgrid[0:51, 0:51]
+    ys, xs = np.mgrid[0:size, 0:size]
     centre = np.array([(xs * patch).sum(), (ys * patch).sum()]) / patch.sum() + (x0, y0)
-    assert np.linalg.norm(centre - expected) < 0.35
+    return float(np.linalg.norm(centre - expected))
+
+
+def test_wall_marker_appears_where_opencv_projects_it():
+    """Texture mapping + distortion: a fiducial's centre lands at cv2.projectPoints' pixel."""
+    assert _marker_offset(paper_camera()) < 0.35
 
 
 def test_column_corner_edge_is_at_its_projection():
@@ -225,3 +231,28 @@ def test_full_size_render_time_budget():
         wall = min(wall, time.perf_counter() - t0)
     assert cpu < 0.6
     assert wall < 2.0
+
+
+def test_supersampling_keeps_pixel_centres():
+    b = building()
+    R, C = look_rotation(math.radians(200)), np.array([34.0, -1.0, 1.5])
+    plain = b.render(R, C, SMALL).astype(np.float32)
+    smooth = b.render(R, C, SMALL, supersample=3).astype(np.float32)
+    assert 0.5 < np.abs(plain - smooth).mean() < 6.0
+    assert _marker_offset(paper_camera().scaled(456, 342), supersample=2) < 0.35
+    with pytest.raises(ValueError, match="supersample"):
+        b.render(R, C, SMALL, supersample=0)
+
+
+def test_lighting_changes_brightness_where_it_is_anchored():
+    from surveyor.sim.render import Lighting
+
+    b = building()
+    R, C = look_rotation(0.0), np.array([34.5, 0.0, 1.5])  # looking at the hall's east wall
+    lamp_off = Lighting(np.array([[40.8, 0.0, 1.5]]), np.array([1.0]), np.array([-0.5]))
+    dark = b.render(R, C, SMALL, lighting=lamp_off).astype(np.float32)
+    plain = b.render(R, C, SMALL).astype(np.float32)
+    ratio = dark.sum(axis=2) / np.maximum(plain.sum(axis=2), 1.0)
+    u, v = _project(SMALL, R, C, [40.8, 0.0, 1.5])[0]
+    assert ratio[round(v), round(u)] == pytest.approx(0.5, abs=0.05)
+    assert np.median(ratio[:, :20]) > 0.9  # 3+ m away from the blob centre: nearly unchanged

@@ -160,3 +160,14 @@ def test_benchmark_noise_is_frozen_and_printable():
     for needle in ("912x684", "1.0 cm", "0.3 µT", "±10.0°", "±20 %", "σ 2.0 grey"):
         assert needle in text
     assert BENCHMARK_NOISE.as_dict()["phone"]["mag_sigma_uT"] == 0.3
+
+
+def test_query_lighting_variation_is_optional_and_described():
+    b = coarse_building()
+    lit = dataclasses.replace(BENCHMARK_NOISE, query_lighting_variation=0.3)
+    assert "lighting ±30 %" in lit.describe() and "lighting" not in BENCHMARK_NOISE.describe()
+    plain = make_queries(b, [(34.2, 0.3)], np.random.default_rng(6), headings=(1,), camera=TINY)
+    varied = make_queries(b, [(34.2, 0.3)], np.random.default_rng(6), noise=lit, headings=(1,), camera=TINY)
+    # Same pose draws (lighting is drawn after them), different light.
+    assert np.array_equal(plain[0].true_R_wc, varied[0].true_R_wc)
+    assert np.abs(plain[0].image.astype(float) - varied[0].image).mean() > 2.0

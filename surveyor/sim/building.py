@@ -26,7 +26,7 @@ import numpy as np
 
 from surveyor.geometry.camera import CameraModel, paper_camera
 from surveyor.sim import textures as tx
-from surveyor.sim.render import SceneGeometry, Surface, camera_rays, camera_rays_f32
+from surveyor.sim.render import Lighting, SceneGeometry, Surface, camera_rays, camera_rays_f32
 from surveyor.survey.plan import (
     CORRIDOR_SPACING_M,
     DEFAULT_CAMERA_HEIGHT_M,
@@ -123,6 +123,13 @@ def _solids() -> list[tuple[float, float, float, float]]:
         y0, y1 = sorted((wall_y, wall_y - side * PILASTER_DEPTH_M))
         boxes.append((x - PILASTER_HALF_WIDTH_M, x + PILASTER_HALF_WIDTH_M, y0, y1))
     return boxes
+
+
+def _finer(camera: CameraModel, factor: int) -> CameraModel:
+    """The same lens sampled ``factor`` times finer, pixel centres aligned so that each
+    ``factor × factor`` block averages to the coarse pixel (``x_fine = (x + ½)·factor − ½``)."""
+    return CameraModel(camera.width * factor, camera.height * factor, camera.fx * factor, camera.fy * factor,
+                       (camera.cx + 0.5) * factor - 0.5, (camera.cy + 0.5) * factor - 0.5, camera.dist)
 
 
 def _wall_frame(spec: _WallSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -267,7 +274,8 @@ class VirtualBuilding:
 
     def render(self, R_wc: np.ndarray, C_w: np.ndarray, camera: CameraModel | None = None,
                exposure: float = 1.0, noise_sigma: float = 0.0, blur_sigma: float = 0.0,
-               rng: np.random.Generator | None = None) -> np.ndarray:
+               rng: np.random.Generator | None = None, lighting: Lighting | None = None,
+               supersample: int = 1) -> np.ndarray:
         """Render the view of a camera at pose ``(R_wc, C_w)``.
 
         Parameters
@@ -286,6 +294,11 @@ class VirtualBuilding:
             Gaussian blur (pixels) applied before the noise (defocus / shake).
         rng:
             Source of the noise; required when ``noise_sigma > 0``.
+        lighting:
+            Optional world-anchored illumination change (:class:`Lighting`).
+        supersample:
+            Render ``s × s`` rays per pixel and box-filter them: anti-aliased geometric edges
+            (textures are already pre-filtered) at ``s²`` times the cost.
 
         Returns
         -------
@@ -296,9 +309,14 @@ class VirtualBuilding:
             raise ValueError("exposure must be positive, noise and blur non-negative")
         if noise_sigma > 0 and rng is None:
             raise ValueError("noise_sigma > 0 needs an rng (renders are deterministic otherwise)")
-        C_w, dirs, t, idx, pixel_angle = self._trace(R_wc, C_w, camera)
-        colour = self._scene.shade_pixels(C_w, dirs, t, idx, pixel_angle)
-        image = colour.reshape(camera.height, camera.width, 3)
+        if supersample not in range(1, 5):
+            raise ValueError(f"supersample must be 1…4, got {supersample}")
+        fine = camera if supersample == 1 else _finer(camera, supersample)
+        C_w, dirs, t, idx, pixel_angle = self._trace(R_wc, C_w, fine)
+        colour = self._scene.shade_pixels(C_w, dirs, t, idx, pixel_angle, lighting)
+        image = colour.reshape(fine.height, fine.width, 3)
+        if supersample > 1:
+            image = cv2.resize(image, camera.size, interpolation=cv2.INTER_AREA)
         if exposure != 1.0:
             image *= np.float32(exposure)
         if blur_sigma > 0:

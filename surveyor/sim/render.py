@@ -70,6 +70,47 @@ class Surface:
         return n
 
 
+@dataclass(frozen=True, eq=False)
+class Lighting:
+    """A world-anchored change of illumination (lamps off or on, daylight through a door).
+
+    The radiance at a surface point ``p`` is multiplied by
+    ``max(0.05, 1 + Σ_i gain_i · exp(−|p − centre_i|² / (2 radius_i²)))``.
+
+    Attributes
+    ----------
+    centres:
+        ``(M, 3)`` world points, metres.
+    radii:
+        ``(M,)`` metres.
+    gains:
+        ``(M,)`` relative brightness change at each centre (−0.3 = 30 % darker).
+    """
+
+    centres: np.ndarray
+    radii: np.ndarray
+    gains: np.ndarray
+
+    @classmethod
+    def random(cls, rng: np.random.Generator, strength: float,
+               extent: tuple[float, float, float, float], count: int = 12) -> Lighting:
+        """``count`` blobs of radius 1.5–5 m over the plan ``extent = (x0, x1, y0, y1)``, gains
+        uniform in ``±strength``, at 0–3 m height."""
+        x0, x1, y0, y1 = extent
+        centres = np.column_stack([rng.uniform(x0, x1, count), rng.uniform(y0, y1, count),
+                                   rng.uniform(0.0, 3.0, count)])
+        return cls(centres, rng.uniform(1.5, 5.0, count), rng.uniform(-strength, strength, count))
+
+    def gain(self, points: np.ndarray) -> np.ndarray:
+        """Brightness factor at ``(N, 3)`` world points, float32 ``(N,)``."""
+        p = np.asarray(points, np.float32)
+        total = np.ones(len(p), np.float32)
+        for centre, radius, g in zip(self.centres, self.radii, self.gains, strict=True):
+            d2 = np.sum((p - centre.astype(np.float32)) ** 2, axis=1)
+            total += np.float32(g) * np.exp(d2 * np.float32(-0.5 / radius**2))
+        return np.maximum(total, np.float32(0.05))
+
+
 @functools.lru_cache(maxsize=16)
 def camera_rays(camera: CameraModel) -> tuple[np.ndarray, np.ndarray]:
     """Unit ray directions (camera frame) of every pixel, and each pixel's angular size.
@@ -251,8 +292,9 @@ class SceneGeometry:
         return t_best, idx_best
 
     def shade_pixels(self, origin: np.ndarray, dirs: np.ndarray, t: np.ndarray, index: np.ndarray,
-                     pixel_angle: np.ndarray) -> np.ndarray:
-        """Colour of every hit: trilinear (mip) texture lookup times the surface shade.
+                     pixel_angle: np.ndarray, lighting: Lighting | None = None) -> np.ndarray:
+        """Colour of every hit: trilinear (mip) texture lookup times the surface shade (and the
+        ``lighting`` gain at the hit point, if given).
 
         ``dirs`` must be unit vectors here (the footprint uses ``t`` as a distance).
         Returns float32 ``(N, 3)`` BGR in grey levels; misses are black.
@@ -265,6 +307,10 @@ class SceneGeometry:
             k = int(index[chunk[0]])
             if k >= 0:
                 out[chunk] = self._shade_surface(k, origin, dirs[chunk], t[chunk], pixel_angle[chunk])
+        if lighting is not None:
+            hit = np.isfinite(t)
+            points = origin + t[hit, None].astype(np.float64) * dirs[hit]
+            out[hit] *= lighting.gain(points)[:, None]
         return out
 
     def _shade_surface(self, k: int, origin: np.ndarray, dirs: np.ndarray, t: np.ndarray,

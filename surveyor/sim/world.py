@@ -20,6 +20,7 @@ from surveyor.geometry.attitude import look_rotation, yaw_pitch_roll
 from surveyor.geometry.camera import CameraModel, paper_camera
 from surveyor.progress import Progress, report
 from surveyor.sim.building import CORRIDOR, HALL, VirtualBuilding
+from surveyor.sim.render import Lighting
 from surveyor.sim.sensors import (
     DisturbanceField,
     MagneticSite,
@@ -58,6 +59,9 @@ class WorldNoise:
     query_exposure_jitter: float = 0.2
     query_noise_sigma: float = 2.0
     query_blur_sigma_px: tuple[float, float] = (0.3, 0.9)
+    # Not in DESIGN.md's benchmark (0 keeps it as specified): world-anchored light changes
+    # between survey and query, ±this fraction (see surveyor.sim.render.Lighting).
+    query_lighting_variation: float = 0.0
 
     def describe(self) -> str:
         """Human-readable, one setting per line (printed by benchmarks next to their results)."""
@@ -86,6 +90,8 @@ class WorldNoise:
             f"blur σ {self.query_blur_sigma_px[0]}–{self.query_blur_sigma_px[1]} px, own phone attitude "
             "with the same sensor noise",
         ]
+        if self.query_lighting_variation:
+            lines[-1] += f", lighting ±{self.query_lighting_variation * 100:.0f} %"
         return "\n".join(lines)
 
     def as_dict(self) -> dict:
@@ -303,6 +309,9 @@ def make_queries(building: VirtualBuilding, positions_or_points: Iterable[GridPo
             R = look_rotation(yaw, pitch, roll)
             kwargs = _render_kwargs(rng, noise.query_exposure_jitter, noise.query_noise_sigma,
                                     noise.query_blur_sigma_px)
+            if noise.query_lighting_variation > 0:
+                kwargs["lighting"] = Lighting.random(rng, noise.query_lighting_variation,
+                                                     (CORRIDOR[0], HALL[1], HALL[2], HALL[3]))
             image = building.render(R, C, camera, **kwargs)
             reading: PhoneReading = phone.read(R, C, rng)
             queries.append(VirtualQuery(point.label, heading, image, camera, C, R,
