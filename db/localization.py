@@ -59,7 +59,8 @@ def load_references(survey: Survey, detectors: Sequence[str], *, max_features: i
     """Reference views of the survey with features for ``detectors``, cached in the file.
 
     Features missing from the cache (or unreadable) are extracted from the stored image and
-    written back, one short transaction per capture (a concurrent GUI keeps writing meanwhile).
+    written back, one short transaction per capture (a concurrent GUI keeps writing meanwhile);
+    a survey opened read-only is used without writing.
 
     Returns
     -------
@@ -93,7 +94,8 @@ def load_references(survey: Survey, detectors: Sequence[str], *, max_features: i
                     if image is None:
                         raise UserInputError(f"{survey.path}: stored image of {capture.name} does not decode")
                 feats = extract_features(image, detector, max_features)
-                survey.put_features(capture.id, detector, feats.to_bytes(), len(feats))
+                if not survey.readonly:  # a read-only file (shared data set) is used without a cache
+                    survey.put_features(capture.id, detector, feats.to_bytes(), len(feats))
                 stats.extracted += 1
             features[detector] = feats
         if capture.camera_id not in cameras:
@@ -138,7 +140,7 @@ def build_localizer(survey: Survey, views: Sequence[ReferenceView], params: Loca
             localizer._index = index
             return localizer
     localizer = Localizer(views, params, progress)
-    if getattr(localizer, "_index", None) is not None:
+    if getattr(localizer, "_index", None) is not None and not survey.readonly:
         survey.put_cache(key, localizer._index.to_bytes())
     return localizer
 

@@ -112,6 +112,12 @@ def _write_text(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def _open(path: Path):
+    """Open for writing (feature cache, runs) when possible; a read-only file is used as it is."""
+    writable = os.access(path, os.W_OK) and os.access(path.parent, os.W_OK)
+    return open_survey(path, readonly=path.exists() and not writable)
+
+
 def _params(survey, args):
     return survey_params(survey, k=args.k, method=args.method, threshold_m=args.threshold,
                          features=args.features, pose=args.pose, seed=args.seed)
@@ -140,7 +146,7 @@ def _localize(args: argparse.Namespace) -> int:
     intrinsics = load_intrinsics(args.intrinsics) if args.intrinsics else None
     images = [(path.name, read_image(path)) for path in args.queries]  # all decode, before any write
     progress = _terminal_progress()
-    with damage_as_user_error(args.db), open_survey(args.db) as survey:
+    with damage_as_user_error(args.db), _open(args.db) as survey:
         params = _params(survey, args)
         references = _references(survey, params)
         cameras = [query_camera(survey, im.shape[1], im.shape[0], intrinsics) for _, im in images]
@@ -151,8 +157,9 @@ def _localize(args: argparse.Namespace) -> int:
         results = []
         for (name, image), camera in zip(images, cameras, strict=True):
             results.append(localizer.localize(image, camera, name=name))
-        survey.add_run("localize", params_json(params),
-                       [row for r in results for row in to_result_rows(r.query, {r.method: r})])
+        if not survey.readonly:
+            survey.add_run("localize", params_json(params),
+                           [row for r in results for row in to_result_rows(r.query, {r.method: r})])
     print(f"{len(views)} references (features: {stats.cached} cached, {stats.extracted} extracted), "
           f"method {params.method}, k {params.k}, features {params.features}, pose {params.pose}")
     for r in results:
@@ -184,7 +191,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         intrinsics = load_intrinsics(args.intrinsics) if args.intrinsics else None
         rows = read_pose_csv(args.queries, args.images, require_attitude=False)
         images = [read_image(row.path, row.name) for row in rows]
-    with damage_as_user_error(args.db), open_survey(args.db) as survey:
+    with damage_as_user_error(args.db), _open(args.db) as survey:
         params = _params(survey, args)
         detectors = {params.features, params.retrieval_features}
         references = _references(survey, params)
@@ -228,8 +235,9 @@ def _evaluate(args: argparse.Namespace) -> int:
         summaries = evaluation.summaries()
         data["default_method"] = params.method
         run_params = {**params_json(params), "source": source}
-        survey.add_run("evaluate", run_params, result_rows,
-                       summary={m: s.to_json() for m, s in summaries.items()})
+        if not survey.readonly:
+            survey.add_run("evaluate", run_params, result_rows,
+                           summary={m: s.to_json() for m, s in summaries.items()})
     title += f", {len(views)} references, features {params.features}, k {params.k}, pose {params.pose}"
     print(format_table(summaries, title))
     print(f"reference features: {stats.cached} cached, {stats.extracted} extracted")
@@ -278,7 +286,7 @@ def draw_coverage(report, points: list[GridPoint], path: Path, arrows=None, size
 def _coverage(args: argparse.Namespace) -> int:
     _check_outputs(args)
     progress = _terminal_progress()
-    with damage_as_user_error(args.db), open_survey(args.db) as survey:
+    with damage_as_user_error(args.db), _open(args.db) as survey:
         points = [GridPoint(p.label, *p.planned, kind=p.kind) for p in survey.grid_points()]
         if not points:
             raise UserInputError(f"{args.db}: no grid points, so there is no coverage to compute")
@@ -303,7 +311,8 @@ def _coverage(args: argparse.Namespace) -> int:
         data = report.to_json(localizability)
         if note:
             data["note"] = note
-        survey.add_run("coverage", {"leave_out": args.leave_out}, summary=data)
+        if not survey.readonly:
+            survey.add_run("coverage", {"leave_out": args.leave_out}, summary=data)
     print(f"coverage: {report.summary()} over {len(points)} points × {len(report.headings)} headings")
     for cell in report.poor[:20]:
         print(f"  poor: {cell.target.label} heading {cell.target.heading}: {', '.join(cell.reasons) or '?'}")
