@@ -227,14 +227,25 @@ def read_images(path: Path, cameras: dict[int, ColmapCamera]) -> list[ColmapImag
     return images
 
 
-def _read_image_file(path: Path, name: str) -> bytes:
+def read_image_file(path: Path, name: str, camera: CameraModel | None = None) -> bytes:
+    """The bytes of an image file to import, after proving they decode (and fit ``camera``'s size).
+
+    Raises
+    ------
+    UserInputError
+        Missing or unreadable file, bytes that do not decode, or an image whose size is not the
+        camera's (intrinsics for another resolution would silently spoil every pose).
+    """
     try:
         data = path.read_bytes()
     except FileNotFoundError:
         raise UserInputError(f"{name}: image file not found ({path})") from None
     except OSError as error:
         raise UserInputError(f"{name}: cannot read {path} ({error.strerror})") from None
-    probe_image(data, f"{name} ({path})")
+    _fmt, width, height = probe_image(data, f"{name} ({path})")
+    if camera is not None and (width, height) != camera.size:
+        raise UserInputError(f"{name}: the image is {width}×{height} but its camera is "
+                             f"{camera.width}×{camera.height}")
     return data
 
 
@@ -263,7 +274,8 @@ def import_colmap(model_dir: str | Path, images_dir: str | Path, db_path: str | 
     images = read_images(model_dir / "images.txt", cameras)
     for image in images:
         validate_pose(image.C_w, image.R_wc, image.name)
-    data = {image.name: _read_image_file(images_dir / image.name, image.name) for image in images}
+    data = {image.name: read_image_file(images_dir / image.name, image.name, cameras[image.camera_id].camera)
+            for image in images}
     if Path(db_path).exists():
         # Clashes with captures already in the file, before any write.
         from db.repository import open_survey

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from db.colmap import _read_image_file, _write_atomic
+from db.colmap import _write_atomic, read_image_file
 from db.models import ROLES, NewCapture
 from db.repository import Survey, open_survey, writing_survey
 from surveyor.errors import UserInputError
@@ -139,7 +139,7 @@ def import_csv(csv_path: str | Path, db_path: str | Path, intrinsics: CameraMode
     first capture's position when the survey does not have them yet.
     """
     rows = read_pose_csv(csv_path, images_dir)
-    data = {row.name: _read_image_file(row.path, row.name) for row in rows}
+    data = {row.name: read_image_file(row.path, row.name, intrinsics) for row in rows}
     if Path(db_path).exists():
         with open_survey(db_path, readonly=True) as survey:
             clash = sorted(survey.capture_names() & set(data))

@@ -148,6 +148,7 @@ def test_colmap_params_fall_back_to_a_model_that_holds_the_camera():
     (CAMERAS_TXT, "1 1 0 0 0 0 0 0 1 missing.jpg\n\n", "not found"),
     (CAMERAS_TXT, "1 1 0 0 0 0 0 nan 1 a.jpg\n\n", "finite"),
     (CAMERAS_TXT, "garbage line\n", "expected IMAGE_ID"),
+    ("1 PINHOLE 640 480 500 500 320 240\n", "1 1 0 0 0 0 0 0 1 a.jpg\n\n", "64×48 but its camera is 640×480"),
 ])
 def test_bad_colmap_models_are_refused_and_write_nothing(colmap_model, tmp_path, cameras, images, message):
     model, image_dir = colmap_model
@@ -245,10 +246,12 @@ def test_csv_round_trip_is_exact_with_quaternions(tmp_path):
     ("image,x,y,z,roll,pitch,yaw\nnope.jpg,1,2,3,0,0,0\n", "not found"),
     ("image,x,y,z,roll,pitch,yaw\nbad.jpg,1,2,3,0,0,0\n", "does not decode"),
     ("image,x,y,z,roll,pitch,yaw\n", "no rows"),
+    ("image,x,y,z,roll,pitch,yaw\nbig.jpg,1,2,3,0,0,0\n", "96×72 but its camera is 64×48"),
     ("", "missing column"),
 ])
 def test_bad_csv_is_one_clear_error_and_writes_nothing(tmp_path, text, message):
     (tmp_path / "bad.jpg").write_bytes(b"GIF89a garbage")
+    (tmp_path / "big.jpg").write_bytes(jpeg(9, (72, 96)))
     path = write_csv(tmp_path, text)
     with pytest.raises(UserInputError, match=message):
         import_csv(path, tmp_path / "a.survey", INTRINSICS)
