@@ -137,7 +137,11 @@ def to_png(board: Board, dpi: float = 300.0) -> bytes:
     cv2.putText(image, label(board), (x0, text_y), cv2.FONT_HERSHEY_SIMPLEX, scale, 0,
                 max(1, round(scale * 1.5)), cv2.LINE_AA)
     bar_top = round((MARGIN_MM + board.size_mm[1] + 12) * px_per_mm)
-    image[bar_top: bar_top + round(1.5 * px_per_mm), x0: x0 + round(SCALE_BAR_MM * px_per_mm)] = 0
+    bar_end = x0 + round(SCALE_BAR_MM * px_per_mm)
+    image[bar_top: bar_top + round(1.5 * px_per_mm), x0:bar_end] = 0
+    cv2.putText(image, f"{SCALE_BAR_MM:g} mm: check with a ruler, print at 100 %",
+                (bar_end + round(2 * px_per_mm), bar_top + round(1.5 * px_per_mm)), cv2.FONT_HERSHEY_SIMPLEX,
+                scale * 0.85, 0, max(1, round(scale * 1.2)), cv2.LINE_AA)
     ok, data = cv2.imencode(".png", image)
     if not ok:
         raise UserInputError("cannot encode the PNG")

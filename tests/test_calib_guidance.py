@@ -6,12 +6,13 @@ import json
 import struct
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
 from calib_wizard import quality
 from calib_wizard.board import Board
-from calib_wizard.detect import Detection
+from calib_wizard.detect import Detection, detect_board, min_corner_spacing
 from calib_wizard.printable import page_size_mm, to_pdf, to_png, to_svg
 from calib_wizard.session import CalibrationSession, preliminary_calibration
 from calib_wizard.synthetic import PAPER_POSITIONS, PAPER_VIEWS, paper_poses, project_corners
@@ -110,12 +111,20 @@ def test_printable_board_is_at_exact_scale(tmp_path):
     assert rb"12x8 inner corners \(13x9 squares\), 15 mm squares" in pdf
     startxref = int(pdf.rsplit(b"startxref", 1)[1].split()[0])
     assert pdf[startxref:].startswith(b"xref")
+    offsets = [int(line.split()[0]) for line in pdf[startxref:].split(b"\n")[3:8]]
+    assert [pdf[o:].split(b"\n", 1)[0] for o in offsets] == [b"%d 0 obj" % n for n in range(1, 6)]
     svg = to_svg(board)
     assert 'width="297mm" height="210mm"' in svg and svg.count('width="15.0000"') == 59
     png = to_png(board, dpi=100)
     assert png[12 + 4 + 13 + 4 + 4: 12 + 4 + 13 + 4 + 8] == b"pHYs"
     ppm = struct.unpack(">I", png[41:45])[0]
     assert ppm == round(100 / 25.4 * 1000)
+    # The printed board is the board: the detector finds 12×8 corners 15 mm apart (at 100 dpi).
+    page = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_GRAYSCALE)
+    found = detect_board(page, board, probe=False)
+    assert found.found
+    spacing_mm = min_corner_spacing(found.corners, board) / (100 / 25.4)
+    assert spacing_mm == pytest.approx(15.0, abs=0.2)
     assert page_size_mm(Board(30, 20, 15.0))[0] > 420  # too big for A3: a custom page
 
 
