@@ -218,6 +218,8 @@ def test_coverage_reports_missing_headings_and_localizability(capsys, survey_cop
                        "--json", tmp_path / "c2.json")
     assert code == 0, err
     assert json.loads((tmp_path / "c2.json").read_text())["localizability"] is None
+    code, _, err = run(capsys, "coverage", "--db", path, "--floor", "roof", "--no-localizability")
+    assert code == 2 and "no floor 'roof'" in err and "virtual hall/ground" in err
 
 
 def test_bad_localization_input_exits_2_and_writes_nothing(capsys, survey_copy, tmp_path):

@@ -80,6 +80,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     cov = subparsers.add_parser("coverage", help="missing/poor captures per grid point and heading, "
                                 "and the leave-one-out localizability")
     _solver_options(cov)
+    cov.add_argument("--floor", metavar="NAME", help="floor (FLOOR or SITE/FLOOR; default: the first)")
     cov.add_argument("--no-localizability", action="store_true", help="skip the leave-one-out run")
     cov.add_argument("--leave-out", choices=LEAVE_OUT, default="point")
     cov.add_argument("--plot", type=Path, metavar="OUT.png", help="plan with one 8-sector rose per point")
@@ -283,14 +284,27 @@ def draw_coverage(report, points: list[GridPoint], path: Path, arrows=None, size
         raise UserInputError(f"{path}: cannot write the plot")
 
 
+def _floor_id(survey, name: str | None) -> int:
+    """The floor called ``name`` (``SITE/FLOOR`` or ``FLOOR``), default the first one."""
+    floors = survey.floors()
+    if name is None:
+        return survey.default_floor_id()
+    for floor in floors:
+        if name in (floor["name"], f"{floor['site']}/{floor['name']}"):
+            return floor["id"]
+    known = ", ".join(f"{f['site']}/{f['name']}" for f in floors)
+    raise UserInputError(f"no floor {name!r} in {survey.path} (floors: {known})")
+
+
 def _coverage(args: argparse.Namespace) -> int:
     _check_outputs(args)
     progress = _terminal_progress()
     with damage_as_user_error(args.db), _open(args.db) as survey:
-        points = [GridPoint(p.label, *p.planned, kind=p.kind) for p in survey.grid_points()]
+        floor_id = _floor_id(survey, args.floor)
+        points = [GridPoint(p.label, *p.planned, kind=p.kind) for p in survey.grid_points(floor_id)]
         if not points:
             raise UserInputError(f"{args.db}: no grid points, so there is no coverage to compute")
-        references = survey.captures("reference")
+        references = [c for c in survey.captures("reference") if c.floor_id in (floor_id, None)]
         summaries = [CaptureSummary.from_quality(c.point_label, c.heading, c.quality, c.id)
                      for c in references]
         report = compute_coverage(points, summaries)
