@@ -12,6 +12,7 @@ file has the size of a real survey; each is unique (the file deduplicates identi
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import statistics
 import tempfile
 import time
@@ -140,20 +141,33 @@ def measure_localization(n_points: int, seed: int) -> None:
             print(f"{run}: load references {_ms(t2 - t1)} "
                   f"({stats.cached} cached, {stats.extracted} extracted), "
                   f"build localizer {_ms(t3 - t2)}")
-        times, errors, stages = [], [], {}
-        for q in queries:
-            t4 = time.perf_counter()
-            result = localizer.localize(q.image, q.camera, q.phone_R_wc, name=q.label)
-            times.append(time.perf_counter() - t4)
-            for stage, ms in result.timings_ms.items():
-                stages.setdefault(stage, []).append(ms)
-            if result.position is not None:
-                errors.append(float(np.linalg.norm(result.position - q.true_C_w)))
-        print(f"localize ({params.method}, {params.features}, k {params.k}) against {len(views)} references: "
-              f"median {_ms(statistics.median(times))}, max {_ms(max(times))} per query   (target < 200 ms); "
-              f"median error {statistics.median(errors):.3f} m over {len(errors)}/{len(queries)} localized")
-        medians = ", ".join(f"{k} {statistics.median(v):.0f} ms" for k, v in stages.items())
-        print(f"  median stage times: {medians}")
+        # benchmarks.speed's settings (the solver's speed claim) next to LocalizerParams' defaults.
+        fast = dataclasses.replace(params, max_features=1000, shortlist=3)
+        with open_survey(path) as survey:
+            fast_views, _ = load_references(survey, {fast.features}, max_features=fast.max_features)
+            fast_localizer = build_localizer(survey, fast_views, fast)
+        runs = (("defaults", localizer, params), ("max_features 1000, shortlist 3", fast_localizer, fast))
+        for label, loc, run_params in runs:
+            _time_queries(label, loc, run_params, queries, len(views))
+
+
+def _time_queries(label: str, localizer, params, queries, n_refs: int) -> None:
+    """Localize every query (with its phone attitude) and print time per query and stage, and error."""
+    times, errors, stages = [], [], {}
+    for q in queries:
+        t0 = time.perf_counter()
+        result = localizer.localize(q.image, q.camera, q.phone_R_wc, name=q.label)
+        times.append(time.perf_counter() - t0)
+        for stage, ms in result.timings_ms.items():
+            stages.setdefault(stage, []).append(ms)
+        if result.position is not None:
+            errors.append(float(np.linalg.norm(result.position - q.true_C_w)))
+    print(f"localize [{label}] ({params.method}, {params.features}, k {params.k}) against {n_refs} "
+          f"references: median {_ms(statistics.median(times))}, max {_ms(max(times))} per query "
+          f"(target < 200 ms); median error {statistics.median(errors):.3f} m over "
+          f"{len(errors)}/{len(queries)} localized")
+    medians = ", ".join(f"{k} {statistics.median(v):.0f} ms" for k, v in stages.items())
+    print(f"  median stage times: {medians}")
 
 
 def main() -> None:

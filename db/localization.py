@@ -45,6 +45,16 @@ def survey_params(survey: Survey, **overrides) -> LocalizerParams:
     return dataclasses.replace(LocalizerParams(), **values).validated()
 
 
+DEFAULT_MAX_FEATURES = LocalizerParams().max_features
+
+
+def feature_key(detector: str, max_features: int) -> str:
+    """The ``features`` table's detector key: ``"orb"`` at the default keypoint budget (what the
+    GUI caches at capture time), ``"orb@1000"`` for another budget, so a cache never serves
+    features extracted with other settings."""
+    return detector if max_features == DEFAULT_MAX_FEATURES else f"{detector}@{max_features}"
+
+
 @dataclass
 class FeatureStats:
     """How many reference feature sets came from the cache and how many were extracted."""
@@ -71,7 +81,7 @@ def load_references(survey: Survey, detectors: Sequence[str], *, max_features: i
     if not captures:
         raise UserInputError(f"{survey.path}: no reference captures to localize against")
     detectors = tuple(dict.fromkeys(detectors))
-    cache = {d: survey.features_for(d) for d in detectors}
+    cache = {d: survey.features_for(feature_key(d, max_features)) for d in detectors}
     cameras: dict[int, CameraModel] = {}
     stats = FeatureStats()
     views = []
@@ -95,7 +105,8 @@ def load_references(survey: Survey, detectors: Sequence[str], *, max_features: i
                         raise UserInputError(f"{survey.path}: stored image of {capture.name} does not decode")
                 feats = extract_features(image, detector, max_features)
                 if not survey.readonly:  # a read-only file (shared data set) is used without a cache
-                    survey.put_features(capture.id, detector, feats.to_bytes(), len(feats))
+                    survey.put_features(capture.id, feature_key(detector, max_features), feats.to_bytes(),
+                                        len(feats))
                 stats.extracted += 1
             features[detector] = feats
         if capture.camera_id not in cameras:
