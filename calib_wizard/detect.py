@@ -148,9 +148,15 @@ def refine_corners(gray: np.ndarray, corners: np.ndarray, board: Board) -> np.nd
     return refined.reshape(-1, 2)
 
 
-def _search_copy(gray: np.ndarray) -> tuple[np.ndarray, float]:
-    """``gray`` shrunk to at most :data:`SEARCH_MAX_SIDE` and the scale used (≤ 1)."""
-    scale = min(1.0, SEARCH_MAX_SIDE / max(gray.shape[:2]))
+#: The size probe runs on a copy no larger than this: measured on the 26 shared views it names the
+#: whole 9×6 board in 18 of them at 400 px against 13 at 640 px (partial boards probe smaller at
+#: full detail), and costs 0.023 instead of 0.038 CPU s.
+PROBE_MAX_SIDE = 400
+
+
+def _search_copy(gray: np.ndarray, max_side: int = SEARCH_MAX_SIDE) -> tuple[np.ndarray, float]:
+    """``gray`` shrunk to at most ``max_side`` pixels and the scale used (≤ 1)."""
+    scale = min(1.0, max_side / max(gray.shape[:2]))
     if scale >= 1.0:
         return gray, 1.0
     return cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA), scale
@@ -159,10 +165,10 @@ def _search_copy(gray: np.ndarray) -> tuple[np.ndarray, float]:
 def probe_visible_size(gray: np.ndarray) -> tuple[int, int] | None:
     """Size of the checkerboard visible in ``gray`` (inner corners, larger first), or None.
 
-    Uses the SB detector's "larger than the pattern" mode from a 3×3 seed on the search copy:
-    fast (≈30 ms at 640×480) and independent of the size the user entered.
+    Uses the SB detector's "larger than the pattern" mode from a 3×3 seed on a copy of at most
+    :data:`PROBE_MAX_SIDE` px: fast (≈25 ms) and independent of the size the user entered.
     """
-    small, _ = _search_copy(gray)
+    small, _ = _search_copy(gray, PROBE_MAX_SIDE)
     try:
         found, _, meta = cv2.findChessboardCornersSBWithMeta(small, (3, 3), cv2.CALIB_CB_LARGER)
     except cv2.error:
