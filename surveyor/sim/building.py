@@ -199,7 +199,7 @@ class VirtualBuilding:
         else:
             doors = tuple(along(c) - 0.45 for c in spec.doors)
             # The hall's walls are seen from further away than the corridor's: more, bigger items.
-            density = 1.5 if spec.name.startswith("hall") else 1.0
+            density = 1.6 if spec.name.startswith("hall") else 1.3
             image = tx.wall(rng, width, CEILING_M, texel_m, doors_m=doors, markers_m=tuple(markers),
                             density=density)
         lo = (spec.a0, 0.0)

@@ -249,10 +249,64 @@ def door(rng: np.random.Generator, rows: int, cols: int, texel_m: float) -> np.n
     return img
 
 
+def _wainscot(rng: np.random.Generator, img: np.ndarray, top: int, bottom: int, m: float) -> None:
+    """Lower-wall cladding between rows ``top`` and ``bottom``: wood panels of random widths and
+    tones, or a band of ceramic tiles with random colours; a chair rail on top."""
+    cols = img.shape[1]
+    if rng.random() < 0.6:
+        c = 0
+        while c < cols:
+            w = int(rng.uniform(0.4, 0.9) * m)
+            grain = fractal_noise(rng, bottom - top, w, 0.3 * m, 4, stretch=(8.0, 1.0))
+            tone = np.array([50, 90, 140], np.float32) * rng.uniform(0.7, 1.25)
+            panel = np.clip(tone + (16 * grain)[..., None], 0, 255).astype(np.uint8)
+            cv2.rectangle(panel, (0, 0), (w - 1, bottom - top - 1), (25, 45, 70), max(2, int(0.01 * m)))
+            _paste(img, panel, top, c)
+            c += w
+    else:
+        size = int(rng.uniform(0.1, 0.2) * m)
+        base = np.array(_colour(rng, 120, 230), np.float32)
+        for r in range(top, bottom, size):
+            for c in range(0, cols, size):
+                tile = np.clip(base + rng.normal(0, 18, 3), 0, 255)
+                img[r:min(r + size, bottom), c:c + size] = tile
+                img[r:min(r + size, bottom), c:c + 1] = 90
+            img[r:r + 1, :] = 90
+    img[max(top - int(0.03 * m), 0):top] = _colour(rng, 40, 160)
+
+
+def _scuffs(rng: np.random.Generator, img: np.ndarray, count: int, top: int, bottom: int, m: float) -> None:
+    """Scuff marks, scratches, tape residue and small stickers: the wear that gives bare
+    painted walls their few distinctive corners."""
+    cols = img.shape[1]
+    for _ in range(count):
+        x, y = int(rng.uniform(0, cols)), int(rng.uniform(top, bottom))
+        kind = rng.random()
+        if kind < 0.45:
+            length = rng.uniform(0.03, 0.25) * m
+            angle = rng.uniform(0, np.pi)
+            end = (int(x + length * np.cos(angle)), int(y + length * np.sin(angle)))
+            tone = int(rng.integers(40, 120))
+            cv2.line(img, (x, y), end, (tone, tone, tone), max(1, int(rng.uniform(0.002, 0.008) * m)),
+                     cv2.LINE_AA)
+        elif kind < 0.75:
+            w, h = int(rng.uniform(0.02, 0.08) * m), int(rng.uniform(0.02, 0.06) * m)
+            cv2.rectangle(img, (x, y), (x + w, y + h), _colour(rng, 150, 256), -1)
+            if rng.random() < 0.5:
+                cv2.putText(img, _random_word(rng, 1, 3), (x + 1, y + h - 1), _FONTS[0],
+                            cv2.getFontScaleFromHeight(_FONTS[0], max(h * 2 // 3, 2), 1), (30, 30, 30), 1,
+                            cv2.LINE_AA)
+        else:
+            axes = (int(rng.uniform(0.01, 0.06) * m), int(rng.uniform(0.005, 0.03) * m))
+            tone = _colour(rng, 90, 170)
+            cv2.ellipse(img, (x, y), axes, rng.uniform(0, 180), 0, 360, tone, -1, cv2.LINE_AA)
+
+
 def wall(rng: np.random.Generator, width_m: float, height_m: float, texel_m: float,
          doors_m: tuple[float, ...] = (), markers_m: tuple[tuple[float, float], ...] = (),
          density: float = 1.0) -> np.ndarray:
-    """A painted wall with skirting, doors, posters, signs, boards and small fixtures.
+    """A painted wall with skirting, often wainscoting, wear marks, doors, posters, signs, boards
+    and small fixtures.
 
     Parameters
     ----------
@@ -284,6 +338,9 @@ def wall(rng: np.random.Generator, width_m: float, height_m: float, texel_m: flo
     z = height_m - (np.arange(rows, dtype=np.float32) + 0.5) / m
     img *= (0.92 + 0.08 * np.clip(z / height_m, 0, 1))[:, None, None]
     img = np.clip(img, 0, 255).astype(np.uint8)
+    if rng.random() < 0.7:
+        _wainscot(rng, img, r_of(0.95), r_of(0.12), m)
+    _scuffs(rng, img, int(width_m * 5), r_of(1.9), r_of(0.15), m)
     skirting = _colour(rng, 30, 110)
     img[r_of(0.12):, :] = skirting
     img[r_of(0.12):r_of(0.12) + 2, :] = 20
