@@ -42,6 +42,10 @@ def survey_params(survey: Survey, **overrides) -> LocalizerParams:
     if unknown:
         raise UserInputError(f"{survey.path}: unknown localizer setting(s) {', '.join(sorted(unknown))}")
     values = {**stored, **{k: v for k, v in overrides.items() if v is not None}}
+    for name in ("max_features", "shortlist", "index_min_references"):
+        value = values.get(name)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+            raise UserInputError(f"{name} must be a positive integer, got {value!r}")
     return dataclasses.replace(LocalizerParams(), **values).validated()
 
 

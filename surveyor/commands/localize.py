@@ -52,6 +52,9 @@ def _solver_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--features", choices=DETECTORS, default=None, help="detector of the pose step")
     parser.add_argument("--pose", choices=ESTIMATORS, default=None, help="essential-matrix estimator")
     parser.add_argument("--seed", type=int, default=None)
+    parser.add_argument("--max-features", type=int, default=None, metavar="N", help="keypoints per image")
+    parser.add_argument("--shortlist", type=int, default=None, metavar="N",
+                        help="retrieval candidates verified geometrically (with the index)")
     parser.add_argument("--json", type=Path, metavar="OUT")
 
 
@@ -121,7 +124,8 @@ def _open(path: Path):
 
 def _params(survey, args):
     return survey_params(survey, k=args.k, method=args.method, threshold_m=args.threshold,
-                         features=args.features, pose=args.pose, seed=args.seed)
+                         features=args.features, pose=args.pose, seed=args.seed,
+                         max_features=args.max_features, shortlist=args.shortlist)
 
 
 def _check_outputs(args) -> None:
