@@ -233,7 +233,7 @@ class CapturePage(QWizardPage):
         layout.addLayout(right, 2)
 
     def initializePage(self) -> None:
-        live = self._wizard.camera is not None
+        live = self._wizard.live
         self.capture_button.setVisible(live)
         self.auto.setVisible(live)
         self.refresh()
@@ -278,7 +278,7 @@ class CapturePage(QWizardPage):
         self.completeChanged.emit()
 
     def _show_selected(self, item: QListWidgetItem | None, _previous=None) -> None:
-        if item is None or self._wizard.camera is not None:
+        if item is None or self._wizard.live:
             return
         name = item.data(Qt.ItemDataRole.UserRole)
         session = self._wizard.session
@@ -316,10 +316,12 @@ class CalibratePage(QWizardPage):
         layout.addStretch(1)
 
     def initializePage(self) -> None:
+        self._wizard.pause_preview()
         self._wizard.start_calibration()
 
-    def cleanupPage(self) -> None:
+    def cleanupPage(self) -> None:  # back to the capture page
         self._wizard.work.cancel()
+        self._wizard.resume_preview()
 
     def isComplete(self) -> bool:
         return self._wizard.session.result is not None
@@ -438,6 +440,7 @@ class CalibrationWizard(QWizard):
         self.camera = None if is_url else camera_source
         self.camera_url = camera_source if is_url else None
         self._owns_camera = False
+        self.live = False  # the capture page shows the live camera (else a folder's views)
         self.detecting = False
         self.work = TaskRunner(self, synchronous=synchronous)  # detection and calibration
         self.prelim = TaskRunner(self, synchronous=synchronous)
@@ -477,6 +480,7 @@ class CalibrationWizard(QWizard):
     def use_folder(self, folder: Path) -> None:
         """Detect the board in every image of ``folder`` (on the worker)."""
         self.stop_source()
+        self.live = False
         self.session.clear()
         self.detecting = True
         self.capture_page.progress.setVisible(True)
@@ -493,11 +497,21 @@ class CalibrationWizard(QWizard):
             self.stop_source()
             self.camera = open_device("camera", url)
             self.camera_url, self._owns_camera = url, True
-        self._timer.start()
+        self.live = True
+        self.resume_preview()
 
-    def stop_source(self) -> None:
+    def pause_preview(self) -> None:
+        """Stop reading the camera (the capture page is not shown)."""
         self._timer.stop()
         self.preview_runner.cancel()
+        self._last_preview = None
+
+    def resume_preview(self) -> None:
+        if self.live and self.camera is not None:
+            self._timer.start()
+
+    def stop_source(self) -> None:
+        self.pause_preview()
         if self._owns_camera and self.camera is not None:
             self.camera.close()
             self.camera, self._owns_camera = None, False
@@ -532,7 +546,7 @@ class CalibrationWizard(QWizard):
 
     # -- live capture ----------------------------------------------------------------------------------
     def _tick(self) -> None:
-        if self.camera is not None and not self.preview_runner.is_running():
+        if self.live and self.camera is not None and not self.preview_runner.is_running():
             self.preview_runner.submit(read_preview, self.camera, self.session.board, name="preview")
 
     def _on_preview(self, value: tuple[np.ndarray, Detection]) -> None:
@@ -561,7 +575,7 @@ class CalibrationWizard(QWizard):
 
     def capture(self) -> None:
         """Keep the latest live frame as a view (button, Space, or auto capture)."""
-        if self._last_preview is None or self.camera is None:
+        if self._last_preview is None or not self.live:
             return
         image, preview = self._last_preview
         self._last_preview = None
