@@ -98,9 +98,10 @@ def test_wizard_end_to_end_on_the_shared_images(qtbot, survey, tmp_path):
 
     wizard.next()
     assert wizard.currentId() == wizard.PAGE_SAVE
-    box, path = wizard.save_page.exports["json"]
-    box.setChecked(True)
-    path.setText(str(tmp_path / "left.json"))
+    for key, name in (("json", "left.json"), ("ros", "left_ros.yaml")):
+        box, path = wizard.save_page.exports[key]
+        box.setChecked(True)
+        path.setText(str(tmp_path / name))
     wizard.save_page.camera_name.setText("left")
     with qtbot.waitSignal(wizard.calibration_saved, timeout=10000) as saved:
         wizard.button(QWizard.WizardButton.FinishButton).click()
@@ -109,6 +110,7 @@ def test_wizard_end_to_end_on_the_shared_images(qtbot, survey, tmp_path):
     assert len(record.used) == 12 and record.rejected == {name: "dropped by the user"}
     assert len(survey.calibration_images(calibration_id)) == 13
     assert (tmp_path / "left.json").exists()
+    assert "camera_name: left" in (tmp_path / "left_ros.yaml").read_text()
 
     # The stored calibration opens in the same results view.
     stored = results_from_project(survey, calibration_id)

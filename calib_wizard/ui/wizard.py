@@ -651,11 +651,13 @@ class CalibrationWizard(QWizard):
         if result is None:
             return
         try:
-            writers = {"json": io.write_json, "yaml": io.write_opencv_yaml, "ros": io.write_ros_yaml}
+            camera_name = self.save_page.camera_name.text().strip() or "camera"
             for key, path in self.save_page.export_paths().items():
-                writers[key](result, path)
+                if key == "ros":
+                    io.write_ros_yaml(result, path, camera_name=camera_name)
+                else:
+                    {"json": io.write_json, "yaml": io.write_opencv_yaml}[key](result, path)
             if self.project is not None and self.save_page.to_project.isChecked():
-                camera_name = self.save_page.camera_name.text().strip() or "camera"
                 if isinstance(self.project, str | os.PathLike):
                     from db import open_survey
 
