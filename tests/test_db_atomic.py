@@ -48,6 +48,16 @@ def writer(path: str, prefix: str, count: int, seed: int) -> None:
             print(name, flush=True)
 
 
+def holder(path: str, name: str) -> None:
+    """Write a capture inside an open transaction, say so, and wait there to be killed."""
+    from db import open_survey
+
+    with open_survey(path) as survey, survey.transaction():
+        survey.add_capture(_capture(survey, name, survey.cameras()[0].id, np.random.default_rng(1)))
+        print("inside", flush=True)
+        time.sleep(60)
+
+
 def reader(path: str, count: int, seed: int) -> None:
     """The background worker: read captures and features, write result runs."""
     from db import ResultRow, open_survey
@@ -122,6 +132,25 @@ def test_sigkill_during_capture_loop_loses_no_committed_capture_and_leaves_no_ha
     assert len(committed) > 0
 
 
+def test_sigkill_inside_the_capture_transaction_leaves_no_trace(tmp_path):
+    from db import open_survey
+    from db.check import check_survey
+
+    path = tmp_path / "hold.survey"
+    _new_survey(path)
+    process = _start("holder", str(path), "half.jpg")
+    assert process.stdout.readline().strip() == "inside", process.stderr.read()
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    process.stdout.close()
+    process.stderr.close()
+    with open_survey(path) as survey:
+        assert check_survey(survey).ok
+        assert survey.captures() == []
+        counts = survey.counts()
+        assert counts["images"] == counts["sensor_samples"] == counts["features"] == 0
+
+
 def test_two_processes_write_and_read_without_database_locked(tmp_path):
     from db import open_survey
 
@@ -144,5 +173,7 @@ if __name__ == "__main__":
     role, *rest = sys.argv[1:]
     if role == "writer":
         writer(rest[0], rest[1], int(rest[2]), int(rest[3]))
+    elif role == "holder":
+        holder(rest[0], rest[1])
     else:
         reader(rest[0], int(rest[1]), int(rest[2]))
