@@ -98,10 +98,10 @@ def test_wizard_end_to_end_on_the_shared_images(qtbot, survey, tmp_path):
 
     wizard.next()
     assert wizard.currentId() == wizard.PAGE_SAVE
-    for key, name in (("json", "left.json"), ("ros", "left_ros.yaml")):
+    for key, file_name in (("json", "left.json"), ("ros", "left_ros.yaml")):
         box, path = wizard.save_page.exports[key]
         box.setChecked(True)
-        path.setText(str(tmp_path / name))
+        path.setText(str(tmp_path / file_name))
     wizard.save_page.camera_name.setText("left")
     with qtbot.waitSignal(wizard.calibration_saved, timeout=10000) as saved:
         wizard.button(QWizard.WizardButton.FinishButton).click()
