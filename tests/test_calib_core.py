@@ -118,6 +118,12 @@ def test_fixed_models_and_fisheye_run(left_detections):
     assert full.dist[4] != 0.0 and full.std["k3"] > 0
     fisheye = calibrate(left_detections, BOARD, CalibrationOptions(model="fisheye", cross_validate=False))
     assert fisheye.is_fisheye and len(fisheye.dist) == 4 and fisheye.rms < 0.3
+    # The pinhole result feeds the rest of Surveyor as a CameraModel; a fisheye one cannot.
+    camera = full.camera_model()
+    np.testing.assert_array_equal(camera.K, full.camera_matrix)
+    assert camera.size == (640, 480) and camera.dist == tuple(full.dist)
+    with pytest.raises(ValueError):
+        fisheye.camera_model()
 
 
 def test_synthetic_camera_recovered_within_0_2_percent():
