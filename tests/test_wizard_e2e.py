@@ -52,8 +52,13 @@ def _to_capture_page(qtbot, wizard: CalibrationWizard, folder: Path) -> None:
 
 @needs_data
 def test_wizard_end_to_end_on_the_shared_images(qtbot, survey, tmp_path):
-    wizard = CalibrationWizard(project=survey)
+    wizard = CalibrationWizard(project=survey, board=BOARD)
     qtbot.addWidget(wizard)
+    out_dir = Path(SCREENSHOT_DIR) if SCREENSHOT_DIR else tmp_path
+    out_dir.mkdir(parents=True, exist_ok=True)
+    wizard.resize(1280, 900)
+    wizard.show()
+    assert wizard.grab().save(str(out_dir / "calib_board.png"))
     _to_capture_page(qtbot, wizard, CALIB / "opencv_left")
     qtbot.waitUntil(wizard.capture_page.isComplete, timeout=30000)
     session = wizard.session
@@ -62,9 +67,6 @@ def test_wizard_end_to_end_on_the_shared_images(qtbot, survey, tmp_path):
     assert wizard.capture_page.status.text().startswith("13 usable view(s) of 13. Ready")
     assert wizard.capture_page.coverage.grid().sum() == 13 * BOARD.n_corners
     assert wizard.capture_page.checklist.count() == 11
-    out_dir = Path(SCREENSHOT_DIR) if SCREENSHOT_DIR else tmp_path
-    out_dir.mkdir(parents=True, exist_ok=True)
-    wizard.resize(1280, 900)
     wizard.capture_page.views.setCurrentRow(1)
     assert wizard.capture_page.preview.has_image()
     assert wizard.grab().save(str(out_dir / "calib_capture.png"))

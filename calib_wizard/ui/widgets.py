@@ -92,6 +92,7 @@ class BoardDiagram(QWidget):
         super().__init__(parent)
         self._board: Board | None = None
         self.setMinimumSize(260, 200)
+        self.setSizePolicy(QSizePolicy.Policy.Expanding, QSizePolicy.Policy.Expanding)
 
     def set_board(self, board: Board | None) -> None:
         self._board = board
@@ -116,9 +117,12 @@ class BoardDiagram(QWidget):
             for i in range(squares_x):
                 if (i + j) % 2 == 0:
                     painter.fillRect(QRectF(x0 + i * side, y0 + j * side, side, side), QColor("black"))
+        # The outer white squares would vanish into the white background: outline the board.
+        painter.setPen(QPen(QColor("#808080"), 1))
+        painter.drawRect(QRectF(x0, y0, side * squares_x, side * squares_y))
         painter.setPen(QPen(QColor("#e02020"), 1))
         painter.setBrush(QColor("#e02020"))
-        r = max(2.5, side / 7)
+        r = min(6.0, max(2.5, side / 10))
         for j in range(1, squares_y):
             for i in range(1, squares_x):
                 painter.drawEllipse(QRectF(x0 + i * side - r, y0 + j * side - r, 2 * r, 2 * r))

@@ -103,8 +103,11 @@ class BoardPage(QWizardPage):
         form.addRow("square side", self.square)
         form.addRow("", self.count_squares)
         form.addRow("lens model", self.model)
+        form_holder = QVBoxLayout()
+        form_holder.addLayout(form)
+        form_holder.addStretch(1)
         layout = QHBoxLayout(self)
-        layout.addLayout(form)
+        layout.addLayout(form_holder)
         layout.addWidget(self.diagram, 1)
         for spin in (self.cols, self.rows, self.square):
             spin.valueChanged.connect(self._update)
