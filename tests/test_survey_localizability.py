@@ -139,24 +139,19 @@ def test_real_solver_on_the_virtual_building():
     camera = paper_camera().scaled(456, 342)
     captures = capture_references(building, points, rng=np.random.default_rng(0), headings=(1,),
                                   camera=camera)
+    # Pairs of neighbouring points count as one "point", so each query's partner is left out too.
     refs = [SurveyReference(ReferenceView(i, f"{c.label}_h{c.heading}", c.camera, c.label_R_wc, c.label_C_w,
                                           {"orb": extract_features(c.image, "orb", 1000)}),
-                            c.image, c.label, c.heading)
+                            c.image, f"pair{i // 2}", c.heading)
             for i, c in enumerate(captures)]
     # A retrieval index even for six references, to run the shared index with exclusions.
     params = LocalizerParams(k=3, index_min_references=4, shortlist=5)
     report = run_localizability(refs, params, methods=("ours", "centroid"))
     ours, centroid = report.summary("ours"), report.summary("centroid")
     assert ours.n == 6 and ours.failures <= 1
-    assert ours.median_3d < 0.3  # references 0.6 m apart: the lines beat picking a neighbour
+    assert ours.median_3d < 0.3  # references ≥ 0.6 m away: the lines beat picking a neighbour
     assert ours.median_3d < centroid.median_3d
     for entry in report.entries:
-        retrieved = entry.results["ours"].retrieved
-        assert len(retrieved) == 3 and entry.id not in {r.id for r in retrieved}
-    # Pairs of references treated as one point: the shared localizer never retrieves the partner.
-    for i, ref in enumerate(refs):
-        ref.point = f"pair{i // 2}"
-    paired = run_localizability(refs, params, methods=("centroid",))
-    for entry in paired.entries:
+        retrieved = {r.id for r in entry.results["ours"].retrieved}
         partners = {r.view.id for r in refs if r.point == entry.point}
-        assert not partners & {r.id for r in entry.results["centroid"].retrieved}
+        assert len(retrieved) == 3 and not partners & retrieved
