@@ -116,7 +116,8 @@ def run_capture_loop(
             progress(index / n_captures, f"capture {index + 1}/{n_captures}")
         clock.sleep(next_shutter - clock.now())
         shutter = clock.now()
-        next_shutter = shutter + interval_s
+        # On a fixed schedule (no drift from oversleeping); a late capture does not cause a burst.
+        next_shutter = max(next_shutter + interval_s, shutter)
         distance = rangefinder.latest(max_age_s=max_distance_age_s)
         if distance is None:
             result.dropped.append(
