@@ -197,8 +197,11 @@ def test_evaluate_with_a_query_csv_and_leave_one_out(capsys, survey_copy, tmp_pa
     stored = json.loads((tmp_path / "sq.json").read_text())
     assert stored["n"] == len(queries)
     assert set(stored["methods"]) == {"tds"}
-    np.testing.assert_allclose(stored["methods"]["tds"]["mean_3d"], data["methods"]["tds"]["mean_3d"],
-                               atol=0.05)
+    # The truth comes from the file; the images are the JPEGs stored, so the errors are close to,
+    # not equal to, the PNG queries' above.
+    for row, query in zip(stored["per_query"], queries, strict=True):
+        np.testing.assert_allclose(row["truth"], query.true_C_w, atol=1e-12)
+    assert stored["methods"]["tds"]["failures"] == 0 and stored["methods"]["tds"]["mean_3d"] < 0.6
 
 
 def test_coverage_reports_missing_headings_and_localizability(capsys, survey_copy, tmp_path):
