@@ -9,7 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from PySide6.QtCore import Qt
+from PySide6.QtCore import Qt, QTimer
 from PySide6.QtWidgets import QWizard
 
 from calib_wizard.board import Board
@@ -71,8 +71,15 @@ def test_wizard_end_to_end_on_the_shared_images(qtbot, survey, tmp_path):
     assert wizard.capture_page.preview.has_image()
     assert wizard.grab().save(str(out_dir / "calib_capture.png"))
 
-    wizard.next()  # calibrate page: runs on the worker, moves on by itself when done
+    # Calibration runs on the worker: the event loop keeps turning meanwhile.
+    ticks = []
+    timer = QTimer()
+    timer.timeout.connect(lambda: ticks.append(wizard.currentId()))
+    timer.start(5)
+    wizard.next()  # calibrate page: moves on by itself when done
     qtbot.waitUntil(lambda: wizard.currentId() == wizard.PAGE_RESULTS, timeout=60000)
+    timer.stop()
+    assert wizard.PAGE_CALIBRATE in ticks
     results = wizard.results_page.results
     result = session.result
     assert len(results.view_names()) == 13 and abs(result.rms - 0.1963) < 0.01
