@@ -5,8 +5,12 @@ The public API (everything the GUI, CLI, demo and benchmarks need; no SQL outsid
 - :func:`create_survey`, :func:`open_survey` → :class:`Survey`
 - :class:`NewCapture` + :meth:`Survey.add_capture` (one capture = one transaction)
 - :meth:`Survey.add_calibration`, :meth:`Survey.add_camera`, :meth:`Survey.add_grid_point`, …
-- :mod:`db.check` (consistency check), :mod:`db.colmap` / :mod:`db.csvio` (import/export),
-  :mod:`db.merge`.
+- :mod:`db.check` (integrity + consistency), :mod:`db.colmap` / :mod:`db.csvio` (import/export),
+  :mod:`db.intrinsics` (calibration JSON / OpenCV / ROS YAML), :mod:`db.merge` (several teams),
+  :mod:`db.localization` (cached reference features and retrieval index for the solver),
+  :mod:`db.virtual` (virtual-building captures, for the demo, tests and benchmarks).
+
+See ``docs/project-file.md`` for the tables, the command line and the measured numbers.
 """
 
 from db.models import (
