@@ -259,10 +259,13 @@ def match_features(
         return empty
     result = np.array(pairs, np.int32)
     if cross_check:
-        reverse = matcher.match(b.descriptors, a.descriptors)
+        # Only the b keypoints that were matched need their best match back in a (a third of
+        # the full reverse pass, typically).
+        sub = np.unique(result[:, 1])
+        reverse = matcher.match(b.descriptors[sub], a.descriptors)
         best_back = np.full(len(b), -1, np.int64)
         for m in reverse:
-            best_back[m.queryIdx] = m.trainIdx
+            best_back[sub[m.queryIdx]] = m.trainIdx
         result = result[best_back[result[:, 1]] == result[:, 0]]
     # One a-keypoint per b-keypoint even without cross-check (FLANN/LSH can repeat).
     _, first = np.unique(result[:, 1], return_index=True)
