@@ -19,6 +19,7 @@ import numpy as np
 
 from db.models import Capture, ResultRow
 from db.repository import Survey
+from surveyor import __version__
 from surveyor.errors import UserInputError
 from surveyor.geometry.camera import CameraModel
 from surveyor.geometry.features import Features, extract_features
@@ -123,7 +124,7 @@ def load_references(survey: Survey, detectors: Sequence[str], *, max_features: i
 
 def _index_key(views: Sequence[ReferenceView], params: LocalizerParams) -> str:
     """Cache key of a retrieval index: detector, seed and exactly which references with which features."""
-    digest = hashlib.sha256(f"{params.retrieval_features}:{params.seed}".encode())
+    digest = hashlib.sha256(f"{__version__}:{params.retrieval_features}:{params.seed}".encode())
     for view in views:
         digest.update(f"|{view.id}:{len(view.features[params.retrieval_features])}".encode())
         digest.update(view.features[params.retrieval_features].descriptors.tobytes()[:4096])
@@ -151,9 +152,10 @@ def build_localizer(survey: Survey, views: Sequence[ReferenceView], params: Loca
             index = None
         if index is not None and len(index) == len(views):
             localizer = Localizer(views, dataclasses.replace(params, index_min_references=len(views) + 1))
-            localizer.params = params
-            localizer._index = index
-            return localizer
+            if hasattr(localizer, "_index"):  # guard: only while the solver keeps its index there
+                localizer.params = params
+                localizer._index = index
+                return localizer
     localizer = Localizer(views, params, progress)
     if getattr(localizer, "_index", None) is not None and not survey.readonly:
         survey.put_cache(key, localizer._index.to_bytes())
