@@ -256,3 +256,19 @@ def test_lighting_changes_brightness_where_it_is_anchored():
     u, v = _project(SMALL, R, C, [40.8, 0.0, 1.5])[0]
     assert ratio[round(v), round(u)] == pytest.approx(0.5, abs=0.05)
     assert np.median(ratio[:, :20]) > 0.9  # 3+ m away from the blob centre: nearly unchanged
+
+
+def test_every_mip_level_samples_the_same_surface_point():
+    """Coarse levels are aligned with level 0 (cv2.pyrDown keeps even texels): a linear ramp
+    reads the same at a surface point whatever the level, so features do not move with distance."""
+    from surveyor.sim.render import _sample
+    from surveyor.sim.textures import Texture
+
+    ramp = np.tile(np.arange(256, dtype=np.uint8), (128, 1))
+    texture = Texture.from_image(np.dstack([ramp] * 3), texel_m=0.01)
+    s = np.linspace(0.6, 1.9, 50).astype(np.float32)  # metres, away from the borders
+    r = np.full_like(s, 0.64)
+    expected = s / 0.01 - 0.5  # level-0 texel coordinate = the ramp's value
+    for level in range(5):
+        got = _sample(texture.levels[level], s, r, 0.01, level)[:, 0]
+        assert np.abs(got - expected).max() < 0.25, level

@@ -336,7 +336,7 @@ class SceneGeometry:
         present = np.flatnonzero(np.bincount(level0, minlength=MIP_LEVELS))
         for lev in present:
             sel = slice(None) if len(present) == 1 else np.flatnonzero(level0 == lev)
-            lower, upper = (_sample(texture.levels[lv], s[sel], r[sel], texture.texel_m * 2**lv)
+            lower, upper = (_sample(texture.levels[lv], s[sel], r[sel], texture.texel_m, lv)
                             for lv in (lev, lev + 1))
             upper -= lower
             upper *= frac[sel]
@@ -349,19 +349,26 @@ class SceneGeometry:
 _REMAP_WIDTH = 4096  # cv2.remap needs maps narrower than SHRT_MAX: sample points in rows of this
 
 
-def _sample(image: np.ndarray, s: np.ndarray, r: np.ndarray, texel_m: float) -> np.ndarray:
-    """Bilinear samples of a BGR ``image`` with texels of ``texel_m`` at surface coordinates
-    ``(s, r)`` (metres, texel centres at ``(i + ½) · texel_m``); float32 ``(n, 3)``."""
+def _sample(image: np.ndarray, s: np.ndarray, r: np.ndarray, texel_m: float, level: int) -> np.ndarray:
+    """Bilinear samples of mip ``level`` (``image``) of a texture with level-0 texels of
+    ``texel_m`` at surface coordinates ``(s, r)`` in metres; float32 ``(n, 3)``.
+
+    Level-0 texel ``j`` is centred at ``(j + ½)·texel_m``. ``cv2.pyrDown`` keeps the even
+    samples, so level-``L`` texel ``i`` is centred on level-0 texel ``2^L·i``: the texel
+    coordinate at level ``L`` is ``(s / texel_m − ½) / 2^L`` (not ``s / (2^L texel_m) − ½``, which
+    would shift coarse levels by up to half a coarse texel and move features between views).
+    """
     n = len(s)
     rows = -(-n // _REMAP_WIDTH)
     width = min(n, _REMAP_WIDTH)
-    scale = np.float32(1.0 / texel_m)
+    scale = np.float32(1.0 / (texel_m * 2**level))
+    offset = np.float32(0.5 / 2**level)
     map_x = np.empty(rows * width, np.float32)
     map_y = np.empty(rows * width, np.float32)
     np.multiply(s, scale, out=map_x[:n])
     np.multiply(r, scale, out=map_y[:n])
-    map_x[:n] -= 0.5
-    map_y[:n] -= 0.5
+    map_x[:n] -= offset
+    map_y[:n] -= offset
     map_x[n:] = 0.0
     map_y[n:] = 0.0
     out = cv2.remap(image, map_x.reshape(rows, width), map_y.reshape(rows, width), cv2.INTER_LINEAR,
