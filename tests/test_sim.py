@@ -264,11 +264,12 @@ def test_every_mip_level_samples_the_same_surface_point():
     from surveyor.sim.render import _sample
     from surveyor.sim.textures import Texture
 
-    ramp = np.tile(np.arange(256, dtype=np.uint8), (128, 1))
+    # 16-bit so that rounding the samples is negligible (1/100 texel).
+    ramp = np.tile(np.arange(256, dtype=np.uint16) * 100, (128, 1))
     texture = Texture.from_image(np.dstack([ramp] * 3), texel_m=0.01)
     s = np.linspace(0.6, 1.9, 50).astype(np.float32)  # metres, away from the borders
     r = np.full_like(s, 0.64)
     expected = s / 0.01 - 0.5  # level-0 texel coordinate = the ramp's value
     for level in range(5):
-        got = _sample(texture.levels[level], s, r, 0.01, level)[:, 0]
-        assert np.abs(got - expected).max() < 0.25, level
+        got = _sample(texture.levels[level], s, r, 0.01, level)[:, 0] / 100
+        assert np.abs(got - expected).max() < 0.1, level
