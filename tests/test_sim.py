@@ -105,36 +105,54 @@ def test_column_corner_edge_is_at_its_projection():
         assert left != right and "column 31.2,-3.6" in left + right
 
 
-def test_orb_matches_give_the_true_relative_pose():
-    """The solver relies on this: ORB between two nearby renders → correct essential matrix."""
+_PAIR = ((np.array([34.5, 0.0, 1.5]), look_rotation(math.radians(45))),  # point k
+         (np.array([35.1, 0.0, 1.5]), look_rotation(math.radians(52), math.radians(2))))  # point n
+
+
+@functools.lru_cache(maxsize=1)
+def _pair_images():
+    return tuple(cv2.cvtColor(building().render(R, C, paper_camera()), cv2.COLOR_BGR2GRAY) for C, R in _PAIR)
+
+
+def _matches(detector, norm):
+    """Ratio-test matches of the k/n pair as undistorted normalised points ``(n, 1, 2)`` each."""
     camera = paper_camera()
-    b = building()
-    C1, C2 = np.array([34.5, 0.0, 1.5]), np.array([35.1, 0.0, 1.5])  # points k and n
-    R1, R2 = look_rotation(math.radians(45)), look_rotation(math.radians(52), math.radians(2))
-    img1, img2 = (cv2.cvtColor(b.render(R, C, camera), cv2.COLOR_BGR2GRAY) for R, C in ((R1, C1), (R2, C2)))
-    orb = cv2.ORB_create(3000)
-    k1, d1 = orb.detectAndCompute(img1, None)
-    k2, d2 = orb.detectAndCompute(img2, None)
-    pairs = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(d1, d2, k=2)
-    good = [m for m, n in pairs if m.distance < 0.8 * n.distance]
-    assert len(good) > 200
+    img1, img2 = _pair_images()
+    k1, d1 = detector.detectAndCompute(img1, None)
+    k2, d2 = detector.detectAndCompute(img2, None)
+    good = [m for m, n in cv2.BFMatcher(norm).knnMatch(d1, d2, k=2) if m.distance < 0.8 * n.distance]
     p1 = np.float64([k1[m.queryIdx].pt for m in good]).reshape(-1, 1, 2)
     p2 = np.float64([k2[m.trainIdx].pt for m in good]).reshape(-1, 1, 2)
-    n1 = cv2.undistortPoints(p1, camera.K, camera.dist_array)
-    n2 = cv2.undistortPoints(p2, camera.K, camera.dist_array)
-    R_true = R2.T @ R1  # x_c2 = R x_c1 + t
-    t_true = R2.T @ (C1 - C2)
-    # The renders are consistent with the true epipolar geometry: Sampson distance (pixels).
-    E_true = np.cross(np.eye(3), t_true / np.linalg.norm(t_true)) @ R_true
-    x1 = np.column_stack([n1.reshape(-1, 2), np.ones(len(good))])
-    x2 = np.column_stack([n2.reshape(-1, 2), np.ones(len(good))])
-    e1, e2 = x1 @ E_true.T, x2 @ E_true
-    sampson = np.abs(np.sum(x2 * e1, axis=1)) / np.sqrt(e1[:, 0] ** 2 + e1[:, 1] ** 2 + e2[:, 0] ** 2
-                                                        + e2[:, 1] ** 2) * camera.fx
+    return (cv2.undistortPoints(p1, camera.K, camera.dist_array),
+            cv2.undistortPoints(p2, camera.K, camera.dist_array))
+
+
+def _true_relative_pose():
+    (C1, R1), (C2, R2) = _PAIR
+    return R2.T @ R1, R2.T @ (C1 - C2)  # x_c2 = R x_c1 + t
+
+
+def _sampson_px(n1, n2):
+    """Sampson distance of each match to the true epipolar geometry, in pixels (≈ · fx)."""
+    R, t = _true_relative_pose()
+    E = np.cross(np.eye(3), t / np.linalg.norm(t)) @ R
+    x1 = np.column_stack([n1.reshape(-1, 2), np.ones(len(n1))])
+    x2 = np.column_stack([n2.reshape(-1, 2), np.ones(len(n2))])
+    e1, e2 = x1 @ E.T, x2 @ E
+    return np.abs(np.sum(x2 * e1, axis=1)) / np.sqrt(e1[:, 0] ** 2 + e1[:, 1] ** 2 + e2[:, 0] ** 2
+                                                     + e2[:, 1] ** 2) * paper_camera().fx
+
+
+def test_orb_matches_give_the_true_relative_pose():
+    """The solver relies on this: ORB between two nearby renders → correct essential matrix."""
+    n1, n2 = _matches(cv2.ORB_create(3000), cv2.NORM_HAMMING)
+    assert len(n1) > 200
+    sampson = _sampson_px(n1, n2)
     assert np.median(sampson) < 0.6
     assert np.mean(sampson < 2.0) > 0.9
     # And a robust estimator recovers the pose. (Plain RANSAC keeps its unrefined minimal-sample
     # model: with ORB's ≈1 px keypoints it lands within about 1°, so it is not the oracle here.)
+    R_true, t_true = _true_relative_pose()
     for method in (cv2.LMEDS, cv2.USAC_MAGSAC):
         cv2.setRNGSeed(0)
         E, mask = cv2.findEssentialMat(n1, n2, np.eye(3), method=method, prob=0.999, threshold=1e-3)
@@ -144,6 +162,14 @@ def test_orb_matches_give_the_true_relative_pose():
         t_angle = math.degrees(np.arccos(np.clip(t.ravel() @ t_true / np.linalg.norm(t_true), -1, 1)))
         assert angle < 0.5, method
         assert t_angle < 3.0, method
+
+
+def test_sift_matches_are_subpixel_consistent_between_views():
+    """Sub-pixel keypoints: matches sit within a fraction of a pixel of their true epipolar lines
+    (geometry, lens and texture mapping agree between views; mip alignment has its own test)."""
+    n1, n2 = _matches(cv2.SIFT_create(3000), cv2.NORM_L2)
+    assert len(n1) > 200
+    assert np.median(_sampson_px(n1, n2)) < 0.2
 
 
 def _high_frequency(image):
