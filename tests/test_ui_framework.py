@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import threading
 
+import numpy as np
 import pytest
 
 pytest.importorskip("pytestqt")
@@ -43,6 +45,17 @@ def gated(gate: threading.Event, *, progress: Progress) -> str:
         step += 1
         progress(min(step / 1000, 1.0), f"step {step}")
     return "finished"
+
+
+def crunch(gate: threading.Event, *, progress: Progress) -> int:
+    """A CPU-bound long job (SVDs) that checks for cancellation between steps."""
+    rng = np.random.default_rng(0)
+    steps = 0
+    while not gate.is_set():
+        np.linalg.svd(rng.normal(size=(150, 150)))
+        steps += 1
+        progress(min(steps / 1000, 1.0), f"step {steps}")
+    return steps
 
 
 def add(a: int, b: int, *, progress: Progress) -> int:
@@ -106,22 +119,25 @@ def test_event_loop_keeps_turning_while_a_long_job_runs(qtbot):
     gate = threading.Event()
     gaps: list[int] = []
     clock = QElapsedTimer()
-    clock.start()
     timer = QTimer()
     timer.setInterval(10)
-
-    def tick() -> None:
-        gaps.append(clock.restart())
-
-    timer.timeout.connect(tick)
+    timer.timeout.connect(lambda: gaps.append(clock.restart()))
+    gc.collect()  # earlier tests' garbage must not be collected in the middle of the measurement
+    runner.submit(crunch, gate)
+    qtbot.waitUntil(lambda: runner._pool.activeThreadCount() == 1)
+    clock.start()
     timer.start()
-    runner.submit(gated, gate)
-    qtbot.waitUntil(lambda: len(gaps) >= 30, timeout=5000)
-    gate.set()
-    with qtbot.waitSignal(runner.finished, timeout=5000):
-        pass
+    qtbot.waitUntil(lambda: len(gaps) >= 50, timeout=5000)
     timer.stop()
-    assert max(gaps[1:]) < 100, gaps
+    gate.set()
+    with qtbot.waitSignal(runner.succeeded, timeout=5000) as blocker:
+        pass
+    assert blocker.args[0] > 0  # the job really ran while the timer was measured
+    # A job on the GUI thread would stall the timer for the whole job (seconds). One late tick is
+    # allowed: on a loaded two-core machine the OS itself sometimes deschedules us for ~0.1 s.
+    late = [g for g in gaps if g >= 100]
+    assert len(late) <= 1 and max(gaps) < 300, gaps
+    assert sorted(gaps)[len(gaps) // 2] < 30, gaps
     runner.shutdown()
 
 

@@ -108,5 +108,7 @@ class CamerasDialog(QDialog):
             )
             return
         activate(*ids)
+        if self.parent() is not None and hasattr(self.parent(), "context"):
+            self.parent().context.project.cameras_changed.emit()
         log.info("camera %d now uses calibration %d", *ids)
         self.fill()

@@ -11,7 +11,7 @@ import logging
 from collections.abc import Callable
 from pathlib import Path
 
-from PySide6.QtCore import QByteArray, Qt, QTimer, Signal
+from PySide6.QtCore import QByteArray, Qt, Signal
 from PySide6.QtGui import QAction, QCloseEvent, QKeySequence
 from PySide6.QtWidgets import (
     QApplication,
@@ -223,15 +223,30 @@ class MainWindow(QMainWindow):
             show_error(self, "Settings not saved", error)
 
     def open_calibration(self) -> None:
+        """The calibration wizard (saves into the open project on accept, if one is open)."""
         try:
             from calib_wizard.ui import CalibrationWizard
         except ImportError as error:
             show_error(self, "Calibration", f"The calibration wizard is not available ({error}).")
             return
-        wizard = _make_wizard(CalibrationWizard, self)
+        devices = self.context.devices
+        camera = devices.get("camera") if hasattr(devices, "get") else None
+        if camera is not None and devices.url_for("camera").startswith("virtual:"):
+            camera = None  # the virtual building shows no checkerboard: calibrate from a folder
+        wizard = CalibrationWizard(
+            project=self.context.project.store,
+            camera_source=camera,
+            parent=self,
+            synchronous=self.context.synchronous,
+        )
+        wizard.setObjectName("calibrationWizard")
         wizard.setAttribute(Qt.WidgetAttribute.WA_DeleteOnClose)
-        wizard.finished.connect(lambda _result: self.context.project.changed.emit())
+        wizard.calibration_saved.connect(self._calibration_saved)
         wizard.open()
+
+    def _calibration_saved(self, calibration_id: int) -> None:
+        log.info("calibration %d saved to the project", calibration_id)
+        self.context.project.cameras_changed.emit()
 
     def capture_at(self, label: str, heading: int) -> None:
         """Show the Capture tab aimed at grid point ``label``, heading 1…8 (from the gaps list)."""
@@ -343,17 +358,3 @@ class MainWindow(QMainWindow):
         store.setValue("state", self.saveState())
         store.setValue("tab", self.tabs.currentIndex())
         store.sync()
-
-
-def _make_wizard(cls, window: MainWindow):
-    """Build the calibration wizard with whatever of the project it accepts."""
-    project = window.context.project
-    try:
-        return cls(project=getattr(project, "store", None), parent=window)
-    except TypeError:
-        return cls(window)
-
-
-def run_later(fn: Callable[[], None]) -> None:
-    """Run ``fn`` once the event loop turns (used to open a file after the window shows)."""
-    QTimer.singleShot(0, fn)

@@ -28,11 +28,14 @@ class ProjectModel(QObject):
         The grid plan or the floor plan changed.
     captures_changed(object):
         A capture was added; the argument is its :class:`db.Capture` (``None`` for a bulk change).
+    cameras_changed():
+        A camera or calibration was added or made active.
     """
 
     changed = Signal()
     points_changed = Signal()
     captures_changed = Signal(object)
+    cameras_changed = Signal()
 
     def __init__(self, parent: QObject | None = None) -> None:
         super().__init__(parent)

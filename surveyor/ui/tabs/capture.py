@@ -14,13 +14,14 @@ M = measure the position again.
 
 from __future__ import annotations
 
+import html
 import logging
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from PySide6.QtCore import QObject, QSize, Qt, QTimer, Signal
-from PySide6.QtGui import QColor, QKeySequence, QShortcut
+from PySide6.QtGui import QKeySequence, QShortcut
 from PySide6.QtWidgets import (
     QFormLayout,
     QGridLayout,
@@ -28,10 +29,9 @@ from PySide6.QtWidgets import (
     QHBoxLayout,
     QLabel,
     QPushButton,
+    QScrollArea,
     QSizePolicy,
     QSplitter,
-    QTableWidget,
-    QTableWidgetItem,
     QVBoxLayout,
     QWidget,
 )
@@ -238,13 +238,16 @@ class CaptureTab(Tab):
         quality_layout = QVBoxLayout(quality_box)
         self.verdict_label = QLabel("no shot yet", objectName="verdictLabel")
         self.verdict_label.setMargin(4)
-        self.checks = QTableWidget(0, 2, objectName="checksTable")
-        self.checks.setHorizontalHeaderLabels(["check", "result"])
-        self.checks.horizontalHeader().setStretchLastSection(True)
-        self.checks.verticalHeader().setVisible(False)
+        self.checks = QLabel("", objectName="checksLabel")
         self.checks.setWordWrap(True)
+        self.checks.setTextFormat(Qt.TextFormat.RichText)
+        self.checks.setAlignment(Qt.AlignmentFlag.AlignTop | Qt.AlignmentFlag.AlignLeft)
         quality_layout.addWidget(self.verdict_label)
-        quality_layout.addWidget(self.checks)
+        scroll = QScrollArea()
+        scroll.setWidgetResizable(True)
+        scroll.setFrameShape(QScrollArea.Shape.NoFrame)
+        scroll.setWidget(self.checks)
+        quality_layout.addWidget(scroll)
 
         buttons = QGridLayout()
         self.shoot_button = QPushButton("Capture (Space)", objectName="shootButton")
@@ -296,6 +299,7 @@ class CaptureTab(Tab):
         self.measure_runner.failed.connect(lambda error: self.error("Rangefinder", error))
         self.project.points_changed.connect(self.reload)
         self.project.changed.connect(self._project_changed)
+        self.project.cameras_changed.connect(self._cameras_changed)
         if hasattr(self.devices, "pressed"):
             self.devices.pressed.connect(lambda _key: self.shoot())
             self.devices.started.connect(self.start_devices)
@@ -322,6 +326,9 @@ class CaptureTab(Tab):
         )
 
     # -- model sync ----------------------------------------------------------------------
+    def _cameras_changed(self) -> None:
+        self.camera_id = None  # looked up again at the next shot
+
     def _project_changed(self) -> None:
         self.camera_id = None
         self._thumbs_point = None
@@ -352,8 +359,7 @@ class CaptureTab(Tab):
         ]
         report = compute_coverage(plan, summaries)
         self.model.done = report.done
-        total = len(report.cells)
-        self.progress_label.setText(f"{len(self.model.done)}/{total} good · {report.summary()}")
+        self.progress_label.setText(report.summary())
 
     def point(self, label: str):
         return self.model.walk.point(label)
@@ -644,15 +650,12 @@ class CaptureTab(Tab):
             f"{verdict.upper()}" + (f": {reasons}" if reasons else " — all checks passed")
         )
         self._colour(self.verdict_label, verdict)
-        checks = shot.quality.checks
-        self.checks.setRowCount(len(checks))
-        for row, check in enumerate(checks):
-            name = QTableWidgetItem(f"{check.name}: {check.verdict}")
-            name.setBackground(QColor(VERDICT_COLOURS[str(check.verdict)]))
-            self.checks.setItem(row, 0, name)
-            self.checks.setItem(row, 1, QTableWidgetItem(check.message))
-        self.checks.resizeColumnToContents(0)
-        self.checks.resizeRowsToContents()
+        rows = "".join(
+            f"<tr><td style='background:{VERDICT_COLOURS[str(c.verdict)]}; color:black'>"
+            f"&nbsp;{html.escape(c.name)}&nbsp;</td><td>&nbsp;{html.escape(c.message)}</td></tr>"
+            for c in shot.quality.checks
+        )
+        self.checks.setText(f"<table cellspacing='2'>{rows}</table>")
 
     # -- thumbnails -------------------------------------------------------------------------
     def _fill_thumbs(self, label: str) -> None:

@@ -351,8 +351,10 @@ class LocalizationTab(Tab):
             p = result.position
             text = (
                 f"<b>{result.query}</b>: x = {p[0]:.3f} m, y = {p[1]:.3f} m, z = {p[2]:.3f} m<br>"
-                f"method {result.method} (used {result.method_used}), residual {result.residual_m:.3f} m"
+                f"method {result.method} (used {result.method_used})"
             )
+            if math.isfinite(result.residual_m):
+                text += f", line residual {result.residual_m:.3f} m"
             if query.truth is not None:
                 e3, e2 = position_errors(p, query.truth)
                 text += f"<br>error {e3[0]:.3f} m (3D), {e2[0]:.3f} m (2D)"

@@ -129,9 +129,9 @@ class SensorsTab(Tab):
                 buffer.popleft()
         if self.logging and len(self._log_buffer) >= 200:
             self._flush_log()
+        self._attitude()
         if not self.isVisible():
             return  # keep buffering, draw only what is looked at
-        self._attitude()
         self._draw(self.acc, self.acc_curves)
         self._draw(self.mag, self.mag_curves[:3])
         if self.mag:

@@ -1,0 +1,176 @@
+"""The tabs and dialogs one by one, on the real window (offscreen, small renders, manual clock)."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+pytest.importorskip("pytestqt")
+
+from PySide6.QtCore import Qt
+
+from surveyor.ui.demo_world import ManualClock
+
+pytestmark = [
+    pytest.mark.gui,
+    pytest.mark.qt_log_level_fail("WARNING"),
+    pytest.mark.qt_log_ignore("propagateSizeHints"),
+]
+
+
+@pytest.fixture
+def window(qtbot, tmp_path):
+    from surveyor.ui.app import build_window, make_application
+
+    make_application()
+    before = set(threading.enumerate())
+    win = build_window(
+        settings_dir=tmp_path / "config",
+        demo=True,
+        options={"camera_size": (240, 180), "clock": ManualClock(), "preview": False},
+    )
+    qtbot.addWidget(win)
+    win.confirm = lambda text: True
+    win.resize(1300, 850)
+    win.show()
+    yield win
+    win.close()
+    leaked = [
+        t
+        for t in threading.enumerate()
+        if t not in before and t.is_alive() and not isinstance(t, threading._DummyThread)
+    ]
+    assert not leaked, leaked
+
+
+def test_settings_dialog_validates_and_saves(window, qtbot, tmp_path):
+    from surveyor.ui.settings import SettingsStore
+    from surveyor.ui.settings_dialog import SettingsDialog
+
+    dialog = SettingsDialog(window.context.settings.value, window)
+    qtbot.addWidget(dialog)
+    dialog.accepted_settings.connect(window._apply_settings)
+    dialog.url_edits["camera_url"].setText("")
+    dialog.accept()
+    assert "Camera URL is empty" in dialog.message.text()
+    dialog.url_edits["camera_url"].setText("opencv:0")
+    dialog.number_edits["heading_tolerance_deg"].setValue(7.0)
+    dialog.accept()
+    saved = SettingsStore(tmp_path / "config").load()
+    assert saved.camera_url == "opencv:0" and saved.heading_tolerance_deg == 7.0
+
+
+def test_site_tab_scale_origin_click_add_and_csv(window, qtbot, tmp_path):
+    assert window.create_project(tmp_path / "site.survey")
+    site = window.tab_by_name["siteTab"]
+    # A plan image 400×300 px; until scaled it is shown at 100 px/m from its bottom-left corner.
+    image = np.full((300, 400, 3), 255, np.uint8)
+    cv2.line(image, (50, 250), (250, 250), (0, 0, 0), 2)
+    cv2.imwrite(str(tmp_path / "plan.png"), image)
+    site.load_image(tmp_path / "plan.png")
+    assert site.plan_image is not None and site.floor_plan is not None
+    # Scale: the two ends of the 200 px line are 5 m apart → 40 px/m.
+    site.set_tool("scale")
+    site.scale_distance.setValue(5.0)
+    world = site.floor_plan.pixel_to_world
+    site.view.click_at(*world((50.0, 250.0)))
+    site.view.click_at(*world((250.0, 250.0)))
+    assert site.floor_plan.scale_px_per_m == pytest.approx(40.0, rel=1e-6)
+    # Origin at the line's left end: that pixel is now (0, 0) m.
+    site.set_tool("origin")
+    site.view.click_at(*site.floor_plan.pixel_to_world((50.0, 250.0)))
+    assert np.allclose(site.floor_plan.pixel_to_world((50.0, 250.0)), 0.0, atol=1e-9)
+    assert "40.0 px/m" in site.plan_info.text()
+    # Click-to-add, then a block, then the CSV round trip.
+    site.set_tool("add")
+    site.view.click_at(1.0, 2.0)
+    assert site.plan.labels == ["M01"]
+    site.block_nx.setValue(2)
+    site.block_ny.setValue(2)
+    qtbot.mouseClick(site.findChild(type(site.add_paper), "addBlock"), Qt.MouseButton.LeftButton)
+    assert len(site.plan) == 5
+    site.export_csv(tmp_path / "grid.csv")
+    text = (tmp_path / "grid.csv").read_text()
+    assert text.splitlines()[0] == "label,x,y,z,kind" and "M01,1,2,1.5,manual" in text
+    (tmp_path / "more.csv").write_text("label,x,y\nQ1,3,4\n")
+    site.import_csv(tmp_path / "more.csv")
+    assert "Q1" in site.plan.labels and len(site.plan) == 6
+
+
+def test_site_tab_rejects_a_duplicate_block_readably(window, qtbot, tmp_path):
+    from PySide6.QtWidgets import QMessageBox
+
+    assert window.create_project(tmp_path / "dup.survey")
+    site = window.tab_by_name["siteTab"]
+    site.add_paper_block()
+    site.add_paper_block()  # same labels again: refused, nothing written
+    assert len(site.plan) == 24
+    qtbot.waitUntil(lambda: site.findChild(QMessageBox, "errorDialog") is not None)
+    assert "duplicate" in site.findChild(QMessageBox, "errorDialog").text()
+
+
+def test_gap_double_click_jumps_to_capture(window, qtbot, tmp_path):
+    assert window.create_project(tmp_path / "gaps.survey", demo_site=True)
+    coverage = window.tab_by_name["coverageTab"]
+    window.show_tab("coverageTab")
+    assert coverage.gaps.count() == 192
+    item = coverage.gaps.item(13)  # point b, heading 6 in plan order
+    assert item.text() == "b heading 6: missing"
+    coverage._gap_activated(item)
+    capture = window.tab_by_name["captureTab"]
+    assert window.tabs.currentWidget() is capture
+    assert (capture.model.target.label, capture.model.target.heading) == ("b", 6)
+    assert capture.target_label.text().startswith("Point b · heading 6")
+
+
+def test_status_bar_shows_states_ages_and_colours(window, qtbot, tmp_path):
+    bar = window.statusBar()
+    window.context.devices.start()
+    qtbot.waitUntil(lambda: bar.indicators["camera"].state == "ready", timeout=5000)
+    camera = bar.indicators["camera"]
+    camera.set_reading("20 fps")
+    assert camera.condition() == "ok" and "camera: ready · 20 fps" in camera.text()
+    camera.set_reading("20 fps", time.monotonic() - 10.0)
+    assert camera.condition() == "stale" and "10.0 s ago" in camera.text()
+    camera.set_state("error", "USB cable unplugged")
+    assert camera.condition() == "error" and "unplugged" in camera.toolTip()
+    assert "#ffb3b3" in camera.styleSheet()
+
+
+def test_calibration_wizard_opens_from_the_menu(window, qtbot, tmp_path):
+    pytest.importorskip("calib_wizard.ui")
+    from PySide6.QtGui import QAction
+    from PySide6.QtWidgets import QWizard
+
+    assert window.create_project(tmp_path / "cal.survey")
+    window.findChild(QAction, "actionCalibrate").trigger()
+    qtbot.waitUntil(lambda: window.findChild(QWizard, "calibrationWizard") is not None)
+    wizard = window.findChild(QWizard, "calibrationWizard")
+    assert wizard.isVisible()
+    wizard.reject()
+
+
+def test_live_preview_at_least_15_fps_at_912x684(qtbot, tmp_path):
+    """The paper camera (912×684) in the virtual building, real clock: the preview keeps up."""
+    from surveyor.ui.app import build_window, make_application
+
+    make_application()
+    win = build_window(settings_dir=tmp_path / "config", demo=True)
+    qtbot.addWidget(win)
+    win.confirm = lambda text: True
+    win.show()
+    win.context.devices.start()
+    capture = win.tab_by_name["captureTab"]
+    win.show_tab("captureTab")
+    assert win.context.devices.camera_model.size == (912, 684)
+    qtbot.waitUntil(lambda: capture.preview.frames_shown >= 5, timeout=10000)
+    start, frames = time.monotonic(), capture.preview.frames_shown
+    qtbot.waitUntil(lambda: capture.preview.frames_shown >= frames + 30, timeout=10000)
+    fps = (capture.preview.frames_shown - frames) / (time.monotonic() - start)
+    assert fps >= 15.0, fps
+    win.close()
+    assert not capture.live.running
