@@ -193,14 +193,16 @@ def stats(values: list[float]) -> dict[str, float]:
     return {"median": float(np.median(v)), "p90": float(np.percentile(v, 90)), "mean": float(v.mean())}
 
 
-def run_localizer(loc: Localizer, queries: Views, camera: CameraModel, refs: Views, label: str) -> dict:
-    """Localize every query; per-stage timings, recall of the retrieved set, position errors."""
+def run_localizer(
+    loc: Localizer, method: str, queries: Views, camera: CameraModel, refs: Views, label: str
+) -> dict:
+    """Localize every query with ``method``; per-stage timings, CPU time, recall, position errors."""
     timings = {s: [] for s in STAGES}
     cpu = []
     hits, errors, failures = 0, [], 0
     for j, image in enumerate(queries.images):
         c0 = time.process_time()
-        res = loc.localize(image, camera, prior_R_wc=queries.label_R_wc[j], name=f"q{j}")
+        res = loc.localize_all(image, camera, queries.label_R_wc[j], f"q{j}", methods=(method,))[method]
         cpu.append(1000 * (time.process_time() - c0))
         for s in STAGES:
             timings[s].append(res.timings_ms.get(s, 0.0))
@@ -243,55 +245,61 @@ def index_recall(loc: Localizer, queries: Views, refs: Views, k: int) -> dict:
 
 
 def markdown(result: dict) -> str:
-    ours, paper = result["ours"], result["paper"]
+    runs, prm = result["runs"], result["params"]
+    names = list(runs)
     lines = [
         "# Per-query speed (`python -m benchmarks.speed`)",
         "",
         f"{result['n_references']} references, {result['n_queries']} queries, ORB "
-        f"({result['params']['max_features']} keypoints), k = {result['params']['k']}, method "
-        f"`{result['params']['method']}`, shortlist {result['params']['shortlist']}, "
-        f"OpenCV {result['opencv']} with {result['threads']} threads, {result['machine']}.",
+        f"({prm['max_features']} keypoints), k = {prm['k']}, shortlist {prm['shortlist']}, "
+        f"OpenCV {result['opencv']} with {result['threads']} thread(s), {result['machine']}. "
+        f"Command: `{result['command']}`.",
         "",
-        f"Machine load (1-min load average) before / after: {result['load'][0]:.1f} / {result['load'][1]:.1f}"
-        " — wall times on a shared machine grow with it; the process CPU time does much less.",
+        "Runs: `ours/<method>` = index + verification, then pose and the method; `paper/<method>` = "
+        "brute-force match counting against every reference, then the same pose and method.",
         "",
-        "| stage (wall, ms) | ours median | ours p90 | paper-style median | paper-style p90 |",
-        "|---|---|---|---|---|",
+        f"Machine load (1-min load average) before / after: {result['load'][0]:.1f} / "
+        f"{result['load'][1]:.1f} on {os.cpu_count()} cores: wall times on this shared machine grow "
+        "with it; the process CPU time (one OpenCV thread) much less.",
+        "",
+        "| stage, median (p90) ms | " + " | ".join(f"`{n}`" for n in names) + " |",
+        "|---|" + "---|" * len(names),
     ]
     for s in STAGES:
-        o, p = ours["stages_ms"][s], paper["stages_ms"][s]
-        lines.append(f"| {s} | {o['median']:.1f} | {o['p90']:.1f} | {p['median']:.1f} | {p['p90']:.1f} |")
-    o, p = ours["cpu_total_ms"], paper["cpu_total_ms"]
-    lines.append(
-        f"| total, CPU time of the process | {o['median']:.1f} | {o['p90']:.1f} | {p['median']:.1f} "
-        f"| {p['p90']:.1f} |"
-    )
+        cells = [
+            f"{runs[n]['stages_ms'][s]['median']:.1f} ({runs[n]['stages_ms'][s]['p90']:.1f})" for n in names
+        ]
+        lines.append(f"| {s} (wall) | " + " | ".join(cells) + " |")
+    cells = [f"{runs[n]['cpu_total_ms']['median']:.1f} ({runs[n]['cpu_total_ms']['p90']:.1f})" for n in names]
+    lines.append("| **total, CPU time** | " + " | ".join(cells) + " |")
+    cells = [f"{runs[n]['recall']:.3f}" for n in names]
+    lines.append(f"| recall@{prm['k']} | " + " | ".join(cells) + " |")
+    cells = []
+    for n in names:
+        e = runs[n]["error_3d_m"]
+        cells.append(f"{e['median']:.3f} ({e['p90']:.3f}), {runs[n]['failures']} failed" if e else "–")
+    lines.append("| 3D error, m | " + " | ".join(cells) + " |")
     lines += [
         "",
-        f"Speed-up of the median total: **{result['speedup']:.1f}×** wall, "
-        f"{result['speedup_cpu']:.1f}× CPU time "
-        f"(requirement: ours ≤ 60 ms and ≥ 5× faster; met: {result['requirement_met']}).",
-        "",
-        f"Retrieval recall@{result['params']['k']} (a retrieved reference within {NEAR_M} m and "
-        f"{NEAR_DEG:.0f}° of the query):",
-        "",
-        "| retrieval | recall |",
-        "|---|---|",
-        f"| pipeline, index + verification | {ours['recall']:.3f} |",
-        f"| pipeline, brute-force match count (paper) | {paper['recall']:.3f} |",
-        f"| index alone (no verification) | {result['recall']['index']:.3f} |",
-        f"| queries with such a reference in the database | {result['recall']['possible']:.3f} |",
+        f"Speed-up over the paper-style run (median total; the paper-style run used `{result['baseline']}`):",
         "",
     ]
-    for name in ("ours", "paper"):
-        e = result[name]["error_3d_m"]
-        if e:
-            lines.append(
-                f"3D error ({name}): median {e['median']:.3f} m, p90 {e['p90']:.3f} m, "
-                f"failures {result[name]['failures']}."
-            )
-    lines += ["", f"Index build: {result['index_build_s']:.1f} s (once per database).", "", "```"]
-    lines += [BENCHMARK_NOISE.describe(), "```"]
+    for n, sp in result["speedup"].items():
+        lines.append(f"- `{n}`: {sp['wall']:.1f}× wall, {sp['cpu']:.1f}× CPU time")
+    lines += [
+        "",
+        f"Requirement (median ≤ 60 ms and ≥ 5× faster than the paper-style run): {result['requirement']}",
+        "",
+        f"Retrieval recall@{prm['k']} (a retrieved reference within {NEAR_M} m and {NEAR_DEG:.0f}° of "
+        f"the query): index alone, before verification {result['recall']['index']:.3f}; queries that "
+        f"have such a reference at all {result['recall']['possible']:.3f}.",
+        "",
+        f"Index build: {result['index_build_s']:.1f} s (once per database).",
+        "",
+        "```",
+        BENCHMARK_NOISE.describe(),
+        "```",
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -301,9 +309,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--query-places", type=int, default=5, help="off-grid places, 8 queries each")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--k", type=int, default=3)
-    ap.add_argument("--method", default=LocalizerParams().method)
-    ap.add_argument("--max-features", type=int, default=1000)
-    ap.add_argument("--shortlist", type=int, default=4)
+    ap.add_argument(
+        "--methods",
+        default="tds,ours",
+        help="comma-separated; the paper-style run uses the first (default: the paper's tds, then ours)",
+    )
+    ap.add_argument("--max-features", type=int, default=600)
+    ap.add_argument("--shortlist", type=int, default=3)
     ap.add_argument(
         "--threads",
         type=int,
@@ -313,6 +325,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "surveyor-speed-cache")
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args(argv)
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     if args.threads > 0:
         cv2.setNumThreads(args.threads)
 
@@ -343,7 +356,12 @@ def main(argv: list[str] | None = None) -> int:
         for i, im in enumerate(refs.images)
     ]
     params = LocalizerParams(
-        k=args.k, method=args.method, max_features=args.max_features, shortlist=args.shortlist, seed=args.seed
+        k=args.k,
+        method=methods[0],
+        max_features=args.max_features,
+        shortlist=args.shortlist,
+        seed=args.seed,
+        index_min_references=1,  # always the index here, also in small test runs
     )
     t = time.perf_counter()
     ours_loc = Localizer(views, params)
@@ -352,15 +370,30 @@ def main(argv: list[str] | None = None) -> int:
     paper_loc = Localizer(views, replace(params, index_min_references=len(views) + 1))
 
     load_before = os.getloadavg()[0]
-    ours = run_localizer(ours_loc, queries, camera, refs, "ours")
-    paper = run_localizer(paper_loc, queries, camera, refs, "paper")
-    speedup = paper["stages_ms"]["total"]["median"] / ours["stages_ms"]["total"]["median"]
+    runs = {}
+    for m in methods:
+        runs[f"ours/{m}"] = run_localizer(ours_loc, m, queries, camera, refs, f"ours/{m}")
+    baseline = f"paper/{methods[0]}"
+    runs[baseline] = run_localizer(paper_loc, methods[0], queries, camera, refs, baseline)
+    base = runs[baseline]
+    speedup = {
+        n: {
+            "wall": base["stages_ms"]["total"]["median"] / r["stages_ms"]["total"]["median"],
+            "cpu": base["cpu_total_ms"]["median"] / r["cpu_total_ms"]["median"],
+        }
+        for n, r in runs.items()
+        if n != baseline
+    }
+    first = runs[f"ours/{methods[0]}"]
+    wall_ok = first["stages_ms"]["total"]["median"] <= 60 and speedup[f"ours/{methods[0]}"]["wall"] >= 5
+    cpu_ok = first["cpu_total_ms"]["median"] <= 60 and speedup[f"ours/{methods[0]}"]["cpu"] >= 5
     result = {
+        "command": "python -m benchmarks.speed " + " ".join(sys.argv[1:] if argv is None else argv),
         "n_references": len(views),
         "n_queries": len(queries.images),
         "params": {
             "k": args.k,
-            "method": args.method,
+            "methods": methods,
             "max_features": args.max_features,
             "shortlist": args.shortlist,
             "seed": args.seed,
@@ -370,12 +403,12 @@ def main(argv: list[str] | None = None) -> int:
         "threads": cv2.getNumThreads(),
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
         "index_build_s": build_s,
-        "ours": ours,
-        "paper": paper,
+        "runs": runs,
+        "baseline": baseline,
         "speedup": speedup,
-        "speedup_cpu": paper["cpu_total_ms"]["median"] / ours["cpu_total_ms"]["median"],
         "load": [load_before, os.getloadavg()[0]],
-        "requirement_met": bool(ours["stages_ms"]["total"]["median"] <= 60 and speedup >= 5),
+        "requirement": f"`ours/{methods[0]}` wall: {'met' if wall_ok else 'NOT met'}; "
+        f"CPU time: {'met' if cpu_ok else 'NOT met'}",
         "recall": index_recall(ours_loc, queries, refs, args.k),
         "query_places": args.query_places,
     }
