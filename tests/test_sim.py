@@ -62,6 +62,12 @@ def test_rays_invert_the_lens_exactly():
     assert np.abs(uv - np.column_stack([u, v])).max() < 1e-3
     z = building().render_depth(R, C, camera, kind="z")
     assert np.allclose(z[v, u], depth[v, u] * rays[:, 2], rtol=1e-5)
+    # The per-camera cache keys on the lens values, however the distortion was given.
+    from surveyor.geometry.camera import CameraModel
+
+    as_list = CameraModel(camera.width, camera.height, camera.fx, camera.fy, camera.cx, camera.cy,
+                          list(camera.dist))
+    assert camera_rays(as_list)[0] is camera_rays(camera)[0]
 
 
 def _marker_offset(camera, supersample=1):

@@ -10,7 +10,7 @@ rotation of the cached rays, the cast and one ``cv2.remap`` per (surface, mip le
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -111,9 +111,16 @@ class Lighting:
         return np.maximum(total, np.float32(0.05))
 
 
-@functools.lru_cache(maxsize=16)
+def _canonical(camera: CameraModel) -> CameraModel:
+    """The camera with its distortion as a tuple of floats: hashable, so caches can key on it
+    (a caller may have built it with a list or an array)."""
+    return replace(camera, dist=tuple(float(d) for d in camera.dist))
+
+
 def camera_rays(camera: CameraModel) -> tuple[np.ndarray, np.ndarray]:
     """Unit ray directions (camera frame) of every pixel, and each pixel's angular size.
+
+    Cached per camera (the first call for a 912×684 camera takes about a second).
 
     Returns
     -------
@@ -124,10 +131,15 @@ def camera_rays(camera: CameraModel) -> tuple[np.ndarray, np.ndarray]:
         float32 ``(H·W,)``: the larger angular pixel pitch (radians) at that pixel, from the
         spacing of neighbouring rays (distortion included); sets the mip level.
     """
+    return _camera_rays(_canonical(camera))
+
+
+@functools.lru_cache(maxsize=8)
+def _camera_rays(camera: CameraModel) -> tuple[np.ndarray, np.ndarray]:
     u, v = np.meshgrid(np.arange(camera.width, dtype=np.float64), np.arange(camera.height, dtype=np.float64))
     pixels = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
-    # The iterative inverse with a tight criterion: the default 5 iterations leave tenths of a
-    # pixel at the corners of strongly distorted lenses such as the paper's.
+    # OpenCV's fixed-point inverse as the starting point (it stalls at tenths of a pixel in the
+    # corners of strongly distorted lenses such as the paper's); Newton steps finish the job.
     criteria = (cv2.TERM_CRITERIA_COUNT, 10, 0.0)
     if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4.x spells the criteria variant this way
         normalised = cv2.undistortPointsIter(pixels, camera.K, camera.dist_array, None, None, criteria)
@@ -146,10 +158,14 @@ def camera_rays(camera: CameraModel) -> tuple[np.ndarray, np.ndarray]:
     return rays, pixel_angle
 
 
-@functools.lru_cache(maxsize=16)
 def camera_rays_f32(camera: CameraModel) -> np.ndarray:
     """:func:`camera_rays` directions as float32 ``(H·W, 3)`` (what renders cast with)."""
-    rays = camera_rays(camera)[0].astype(np.float32)
+    return _camera_rays_f32(_canonical(camera))
+
+
+@functools.lru_cache(maxsize=8)
+def _camera_rays_f32(camera: CameraModel) -> np.ndarray:
+    rays = _camera_rays(camera)[0].astype(np.float32)
     rays.setflags(write=False)
     return rays
 
