@@ -269,3 +269,13 @@ def test_guided_matching_finds_correct_matches(images, index, refs, queries):
     with pytest.raises(UserInputError, match="not in the index"):
         index.match(q.descriptors, len(index), ref.descriptors)
     assert index.match(np.zeros((0, 32), np.uint8), 5, ref.descriptors).shape == (0, 2)
+
+
+@pytest.mark.parametrize(("wanted", "words"), [(4096, 4096), (1280, 1296), (512, 512), (64, 64)])
+def test_vocabulary_size_is_the_closest_tree(wanted, words):
+    rng = np.random.default_rng(0)
+    sets = [rng.integers(0, 256, (200, 32), dtype=np.uint8) for _ in range(10)]
+    assert (
+        RetrievalIndex.build(sets, "orb", vocabulary_size=wanted, iterations=1, rng=0).vocabulary_size
+        == words
+    )

@@ -382,10 +382,12 @@ class RetrievalIndex:
         detector:
             ``"orb"`` or ``"sift"`` (SIFT descriptors are turned into RootSIFT).
         vocabulary_size:
-            Wanted number of visual words; rounded up to a power of ``branching``
-            (the tree depth is ``ceil(log_branching(vocabulary_size))``).
+            Wanted number of visual words. The tree gets ``depth = ceil(log_branching(size))``
+            levels and ``b = round(size ** (1 / depth))`` children per node, so it has ``b ** depth``
+            words, the closest such number (4096 → 8⁴, 1280 → 6⁴ = 1296, 256 → 6³ = 216).
         branching:
-            Children per tree node; ``branching >= vocabulary_size`` gives a flat vocabulary.
+            Largest number of children per node; ``branching >= vocabulary_size`` gives a flat
+            vocabulary.
         scoring:
             ``"l1"`` or ``"l2"``, see the class docstring.
         iterations:
@@ -413,6 +415,9 @@ class RetrievalIndex:
             train = train[np.sort(rng.choice(len(train), max_training_descriptors, replace=False))]
         branching = min(branching, vocabulary_size)
         depth = max(1, math.ceil(math.log(vocabulary_size) / math.log(branching) - 1e-9))
+        # The fewest levels with at most `branching` children, then the branching whose power is
+        # closest to the wanted size (1280 words -> 6^4 = 1296, not 8^4 = 4096).
+        branching = max(2, round(vocabulary_size ** (1.0 / depth)))
         voc = _Vocabulary.train(train, branching, depth, binary, iterations, rng)
         index = cls(voc, detector, scoring)
         for d in sets:
