@@ -194,7 +194,7 @@ class VirtualBuilding:
         for p in self.markers.values():
             if abs(p[spec.axis] - spec.coord) < 1e-9 and spec.a0 < p[other] < spec.a1:
                 markers.append((along(p[other]), p[2]))
-        if spec.kind == "column" or spec.kind == "pilaster":
+        if spec.kind in ("column", "pilaster"):
             image = tx.concrete(rng, width, CEILING_M, texel_m)
         else:
             doors = tuple(along(c) - 0.45 for c in spec.doors)
