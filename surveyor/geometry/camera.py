@@ -40,9 +40,7 @@ class CameraModel:
     @property
     def K(self) -> np.ndarray:
         """The 3×3 camera matrix."""
-        return np.array(
-            [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=np.float64
-        )
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=np.float64)
 
     @property
     def dist_array(self) -> np.ndarray:
@@ -54,11 +52,14 @@ class CameraModel:
         return (self.width, self.height)
 
     def scaled(self, width: int, height: int) -> CameraModel:
-        """The same lens at another image resolution (distortion is resolution-free)."""
+        """The same lens at another image resolution (distortion is resolution-free).
+
+        OpenCV puts pixel centres at integer coordinates, so the principal point maps as
+        ``(c + 0.5) · s − 0.5``, as ``cv2.resize`` moves image content.
+        """
         sx, sy = width / self.width, height / self.height
-        return CameraModel(
-            width, height, self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy, self.dist
-        )
+        cx, cy = (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5
+        return CameraModel(width, height, self.fx * sx, self.fy * sy, cx, cy, self.dist)
 
     def to_dict(self) -> dict:
         return {
