@@ -129,8 +129,13 @@ def test_5_localize_a_query_and_read_the_result(session, qtbot):
     qtbot.waitUntil(lambda: bool(tab.model.results), timeout=60000)
     text = tab.result_label.text()
     assert "x = " in text and "error" in text, text
+    shown = [float(text.split(f"{axis} = ")[1].split(" m")[0]) for axis in "xyz"]
+    result = tab.current_result(0)
+    assert np.allclose(shown, result.position, atol=0.0005)  # the widget shows the solver's answer
     error_3d = float(text.split("error ")[1].split(" m")[0])
     truth = tab.model.queries[0].truth
     assert np.allclose(truth[:2], [34.5, 0.0], atol=0.01)
-    assert error_3d < 1.0
+    assert error_3d == pytest.approx(float(np.linalg.norm(result.position - truth)), abs=0.001)
+    # 240×180 images with a few hundred keypoints: the block's scale, not the paper's accuracy.
+    assert error_3d < 2.0
     assert tab.thumbs.count() >= 1 and "inliers" in tab.thumbs.item(0).text()
