@@ -245,13 +245,17 @@ def estimate_relative_pose(
         )
 
     # Several candidate E stacked (5-point solutions): keep the one recoverPose likes best.
+    # recoverPose only on the essential-matrix inliers (it triangulates every point it is given).
+    e_in = np.flatnonzero(mask.reshape(-1))
     best = None
     for i in range(E.shape[0] // 3):
         cand = E[3 * i : 3 * i + 3]
-        n_good, R, t, pose_mask = cv2.recoverPose(cand, p_ref, p_q, np.eye(3), mask=mask.copy())
+        n_good, R, t, pose_mask = cv2.recoverPose(cand, p_ref[e_in], p_q[e_in], np.eye(3))
         if best is None or n_good > best[0]:
             best = (n_good, R, t.reshape(3), pose_mask.reshape(-1).astype(bool))
-    n_good, R, t, inlier_mask = best
+    n_good, R, t, sub_mask = best
+    inlier_mask = np.zeros(len(matches), bool)
+    inlier_mask[e_in[sub_mask]] = True
     extra = {"estimator_used": used, "solvepoly_retries": retries}
     if n_good < min_inliers:
         # Distinguish a rotation-only / flat pair (one homography explains the matches) from
