@@ -217,11 +217,11 @@ def main(argv: list[str] | None = None) -> int:
         "solve_ms_mean": {m: float(np.mean(v)) for m, v in solve_ms.items()},
         "results": {},
     }
+    command = " ".join(["python -m benchmarks.paper_protocol", *(sys.argv[1:] if argv is None else argv)])
     md = [
         f"# Paper protocol (§4) on the virtual hall{' — quick' if args.quick else ''}",
         "",
-        f"Command: `python -m benchmarks.paper_protocol{' --quick' if args.quick else ''}"
-        f"{'' if args.features == 'orb' else ' --features ' + args.features}`  ",
+        f"Command: `{command}`  ",
         "```",
         noise.describe(),
         "```",
