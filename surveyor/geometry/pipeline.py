@@ -156,7 +156,7 @@ class RetrievedReference:
 
     def to_json(self) -> dict:
         return {
-            "id": self.id if isinstance(self.id, (int, str)) else str(self.id),
+            "id": int(self.id) if isinstance(self.id, (int, np.integer)) else str(self.id),
             "name": self.name,
             "score": float(self.score),
             "position": [float(v) for v in self.position],
