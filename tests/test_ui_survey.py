@@ -139,3 +139,10 @@ def test_5_localize_a_query_and_read_the_result(session, qtbot):
     # 240×180 images with a few hundred keypoints: the block's scale, not the paper's accuracy.
     assert error_3d < 2.0
     assert tab.thumbs.count() >= 1 and "inliers" in tab.thumbs.item(0).text()
+    # The batch view has the query's truth: one table row for the method, exportable.
+    assert tab.table.rowCount() == 1 and tab.table.item(0, 0).text() == tab.params().method
+    tab.export_csv(session["tmp"] / "results.csv")
+    tab.export_png(session["tmp"] / "cdf.png")
+    lines = (session["tmp"] / "results.csv").read_text().splitlines()
+    assert lines[0].startswith("query,method,x,y,z") and len(lines) == 2
+    assert (session["tmp"] / "cdf.png").stat().st_size > 1000

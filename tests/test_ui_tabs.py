@@ -177,3 +177,30 @@ def test_live_preview_at_least_15_fps_at_912x684(qtbot, tmp_path):
         pytest.skip(f"machine overloaded (load {os.getloadavg()[0]:.1f}): measured {fps:.1f} fps")
     assert fps >= 15.0, fps
     assert not capture.live.running
+
+
+def test_sensor_log_is_written_to_the_project(window, qtbot, tmp_path):
+    assert window.create_project(tmp_path / "log.survey")
+    window.context.devices.start()
+    sensors = window.tab_by_name["sensorsTab"]
+    window.show_tab("sensorsTab")
+    clock = window.context.devices.clock
+    qtbot.mouseClick(sensors.log_button, Qt.MouseButton.LeftButton)
+    assert sensors.logging and sensors.log_button.text() == "Stop logging"
+    for _ in range(5):  # half a second of phone samples at 50 Hz
+        count = len(sensors._log_buffer)
+        clock.advance(0.1)
+        qtbot.waitUntil(lambda n=count: len(sensors._log_buffer) > n, timeout=3000)
+    qtbot.waitUntil(lambda: len(sensors.acc) > 10)  # the plots' buffers fill too
+    qtbot.mouseClick(sensors.log_button, Qt.MouseButton.LeftButton)
+    store = window.context.project.store
+    rows = store.sensor_samples(session=sensors._log_session)
+    sensors_seen = {r.sensor for r in rows}
+    assert {"accelerometer", "magnetometer"} <= sensors_seen and len(rows) >= 40
+
+
+def test_gui_command_is_registered_and_default():
+    from surveyor.cli import build_parser
+
+    args = build_parser().parse_args(["gui", "--demo", "--db", "x.survey"])
+    assert args.demo and str(args.db) == "x.survey" and args.func.__module__ == "surveyor.commands.gui"

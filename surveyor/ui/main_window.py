@@ -217,10 +217,16 @@ class MainWindow(QMainWindow):
         dialog.open()
 
     def _apply_settings(self, settings) -> None:
+        old = self.context.settings.value
         try:
             self.context.settings.replace(settings)
         except (UserInputError, OSError) as error:
             show_error(self, "Settings not saved", error)
+            return
+        devices = self.context.devices
+        urls = ("camera_url", "rangefinder_url", "phone_url", "trigger_url", "declination_deg")
+        if getattr(devices, "devices", None) and any(getattr(old, k) != getattr(settings, k) for k in urls):
+            devices.start()  # reopen with the new URLs / declination
 
     def open_calibration(self) -> None:
         """The calibration wizard (saves into the open project on accept, if one is open)."""

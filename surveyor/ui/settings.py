@@ -169,3 +169,8 @@ def layout_settings(settings_dir: str | os.PathLike):
     from PySide6.QtCore import QSettings
 
     return QSettings(str(Path(settings_dir) / "layout.ini"), QSettings.Format.IniFormat)
+
+
+def format_length(value_m: float, unit: str = "m") -> str:
+    """A length in metres as the user wants to read it: ``"1.234 m"`` or ``"1234 mm"``."""
+    return f"{1000.0 * value_m:.0f} mm" if unit == "mm" else f"{value_m:.3f} m"

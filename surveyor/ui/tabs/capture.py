@@ -41,12 +41,13 @@ from surveyor.geometry.attitude import yaw_pitch_roll
 from surveyor.survey.coverage import CaptureSummary, compute_coverage
 from surveyor.survey.plan import heading_yaw
 from surveyor.survey.position import position_from_readings, suggested_readings
-from surveyor.survey.quality import QualitySettings, heading_error_deg
+from surveyor.survey.quality import QualitySettings, check_position, heading_error_deg, worst
 from surveyor.survey.walk import Target, WalkOrder
 from surveyor.ui import jobs
 from surveyor.ui.context import AppContext
 from surveyor.ui.plan_view import PlanView
 from surveyor.ui.preview import LivePreview, PreviewWidget
+from surveyor.ui.settings import format_length
 from surveyor.ui.tabs.base import Tab
 from surveyor.ui.tabs.localization import to_pixmap
 from surveyor.ui.virtual_operator import VirtualWalker, rangefinder_aimer
@@ -446,8 +447,9 @@ class CaptureTab(Tab):
             self.position_label.setText("planned position only")
             self._colour(self.position_label, "warn")
             return
+        unit = self.context.settings.value.length_unit
         self.readings_label.setText(
-            "; ".join(f"{r.direction} to {r.plane}: {r.distance_m:.3f} m" for r in readings)
+            "; ".join(f"{r.direction} to {r.plane}: {format_length(r.distance_m, unit)}" for r in readings)
         )
         try:
             fix = position_from_readings(readings, references, planned=self.point(target.label).position)
@@ -455,15 +457,14 @@ class CaptureTab(Tab):
             self.position_label.setText(str(error))
             self._colour(self.position_label, "fail")
             return
-        p, d = fix.position, fix.deviation_m
-        tolerance = self.context.settings.value.position_tolerance_m
+        p = fix.position
         self.position_label.setText(
-            f"x {p[0]:.3f} m, y {p[1]:.3f} m, z {p[2]:.3f} m — "
+            f"x {format_length(p[0], unit)}, y {format_length(p[1], unit)}, z {format_length(p[2], unit)} — "
             f"{100 * fix.horizontal_deviation_m:.1f} cm from the plan "
             f"(±{1000 * fix.uncertainty_m:.1f} mm)"
         )
-        ok = not fix.issues and d is not None and float(np.linalg.norm(d)) <= tolerance
-        self._colour(self.position_label, "pass" if ok else "warn")
+        verdicts = [fix.check().verdict, check_position(fix.deviation_m, self.quality_settings()).verdict]
+        self._colour(self.position_label, str(worst(verdicts)))
 
     # -- shutter ---------------------------------------------------------------------------------
     def shoot(self) -> None:

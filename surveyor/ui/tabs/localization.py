@@ -47,6 +47,7 @@ from surveyor.ui import jobs
 from surveyor.ui.context import AppContext
 from surveyor.ui.plan_view import PlanView
 from surveyor.ui.plots import METHOD_COLOURS, CdfPlot, SideView
+from surveyor.ui.settings import format_length
 from surveyor.ui.tabs.base import ProgressRow, Tab
 
 log = logging.getLogger(__name__)
@@ -347,10 +348,12 @@ class LocalizationTab(Tab):
         if result is None:
             return
         query = self.model.queries[row]
+        unit = self.context.settings.value.length_unit
         if result.ok:
             p = result.position
             text = (
-                f"<b>{result.query}</b>: x = {p[0]:.3f} m, y = {p[1]:.3f} m, z = {p[2]:.3f} m<br>"
+                f"<b>{result.query}</b>: x = {format_length(p[0], unit)}, y = {format_length(p[1], unit)}, "
+                f"z = {format_length(p[2], unit)}<br>"
                 f"method {result.method} (used {result.method_used})"
             )
             if math.isfinite(result.residual_m):
