@@ -233,12 +233,18 @@ def index_recall(loc: Localizer, queries: Views, refs: Views, k: int) -> dict:
     """
     index = loc._index  # the Localizer's own index (no public accessor yet)
     out = {"index": 0, "possible": 0}
+    query_ms = []
     for j, image in enumerate(queries.images):
         q = loc.query_features(image)[loc.params.retrieval_features].descriptors
         qR, qC = queries.true_R_wc[j], queries.true_C_w[j]
         out["possible"] += any(near(qR, qC, refs, i) for i in range(len(refs.images)))
-        out["index"] += any(near(qR, qC, refs, c.reference_index) for c in index.query(q, k))
-    return {key: v / len(queries.images) for key, v in out.items()}
+        c0 = time.process_time()
+        hits = index.query(q, k)
+        query_ms.append(1000 * (time.process_time() - c0))
+        out["index"] += any(near(qR, qC, refs, c.reference_index) for c in hits)
+    result: dict = {key: v / len(queries.images) for key, v in out.items()}
+    result["index_query_cpu_ms"] = stats(query_ms)
+    return result
 
 
 # --------------------------------------------------------------------------- report
@@ -292,7 +298,9 @@ def markdown(result: dict) -> str:
         "",
         f"Retrieval recall@{prm['k']} (a retrieved reference within {NEAR_M} m and {NEAR_DEG:.0f}° of "
         f"the query): index alone, before verification {result['recall']['index']:.3f}; queries that "
-        f"have such a reference at all {result['recall']['possible']:.3f}.",
+        f"have such a reference at all {result['recall']['possible']:.3f}. One index query (words of "
+        f"the query's descriptors + inverted-file scoring, no verification): median "
+        f"{result['recall']['index_query_cpu_ms']['median']:.1f} ms CPU.",
         "",
         f"Index build: {result['index_build_s']:.1f} s (once per database).",
         "",
