@@ -204,3 +204,18 @@ def test_gui_command_is_registered_and_default():
 
     args = build_parser().parse_args(["gui", "--demo", "--db", "x.survey"])
     assert args.demo and str(args.db) == "x.survey" and args.func.__module__ == "surveyor.commands.gui"
+
+
+def test_shutter_remote_key_takes_a_shot(window, qtbot, tmp_path):
+    assert window.create_project(tmp_path / "remote.survey", demo_site=True)
+    window.context.devices.start()
+    capture = window.tab_by_name["captureTab"]
+    window.show_tab("captureTab")
+    capture.setFocus()
+    qtbot.waitUntil(lambda: bool(capture.model.readings), timeout=10000)
+    with qtbot.waitSignal(capture.committed, timeout=20000) as blocker:
+        qtbot.keyClick(capture, Qt.Key.Key_Return)  # the remote's "Enter"
+    stored = window.context.project.store.capture(blocker.args[0])
+    assert (stored.point_label, stored.heading, stored.name) == ("a", 1, "a_h1.jpg")
+    assert stored.quality["verdict"] in ("pass", "warn")
+    assert stored.rangefinder["sources"] == ["rangefinder"] * 3

@@ -46,6 +46,7 @@ class VirtualWalker(QObject):
         self.rng = rng
         self.hold_s = hold_s
         self.speed_m_s = speed_m_s
+        self.far_m = 5.0
         self.turn_rad_s = math.radians(turn_deg_s)
         self._goal: tuple[np.ndarray, float] | None = None
         self._hold_until: float | None = None
@@ -68,6 +69,12 @@ class VirtualWalker(QObject):
             self.arrived.emit()
             return
         self._hold_until = None
+        _, current = self.operator.get()
+        if float(np.linalg.norm(goal - current)) > self.far_m:
+            # Across the building the operator is simply there (a newcomer need not wait); the
+            # last metres and the turn are animated.
+            R, _ = self.operator.get()
+            self.operator.set(R, goal)
         self._timer.start()
 
     def _step(self) -> None:

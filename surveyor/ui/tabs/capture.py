@@ -187,6 +187,16 @@ class CaptureTab(Tab):
             shortcut = QShortcut(QKeySequence(key), self)
             shortcut.setContext(Qt.ShortcutContext.WidgetWithChildrenShortcut)
             shortcut.activated.connect(slot)
+        # A Bluetooth shutter remote types Volume Up or Enter: forwarded to the ``keys:`` trigger,
+        # which debounces them and reports a press (→ shoot).
+        for key, name in (
+            (Qt.Key.Key_VolumeUp, "Volume Up"),
+            (Qt.Key.Key_Return, "Return"),
+            (Qt.Key.Key_Enter, "Enter"),
+        ):
+            shortcut = QShortcut(QKeySequence(key), self)
+            shortcut.setContext(Qt.ShortcutContext.WidgetWithChildrenShortcut)
+            shortcut.activated.connect(lambda n=name: self._remote_key(n))
 
         self.plan_view = PlanView(title="Click a point to shoot it")
         self.plan_view.setMinimumHeight(200)
@@ -307,6 +317,11 @@ class CaptureTab(Tab):
         """Go back to the last shot's target (the next shot replaces it in the coverage)."""
         if self.model.last is not None:
             self.jump_to(self.model.last.label, self.model.last.heading)
+
+    def _remote_key(self, name: str) -> None:
+        trigger = self.devices.get("trigger") if hasattr(self.devices, "get") else None
+        if trigger is not None and hasattr(trigger, "press"):
+            trigger.press(name)  # its press callback arrives as DeviceHub.pressed → shoot()
 
     def _on_plan_click(self, x: float, y: float) -> None:
         plan = self.project.grid_plan()
