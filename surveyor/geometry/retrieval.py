@@ -13,6 +13,10 @@ Three pieces, composed by the localization pipeline:
 * :func:`verify_candidates` — geometric verification of a shortlist: ratio-test matches plus the
   inliers of a fundamental matrix (pixel coordinates, so no intrinsics are needed), re-ranked by
   inlier count. The matches are returned so that the pose stage can reuse them.
+* :meth:`RetrievalIndex.match` — vocabulary-guided matching: only descriptors that fall in the
+  same tree node are compared (an option of :func:`verify_candidates`).
+
+``docs/retrieval.md`` has the design choices and the measurements.
 
 Descriptors are ``(N, D)`` arrays: ``uint8`` bytes for ``"orb"`` (Hamming distance), ``float32``
 for ``"sift"`` (L2 distance). Keypoints are ``(N, 2)`` pixel coordinates.
@@ -341,6 +345,9 @@ class RetrievalIndex:
     The IDF weights ``log(N / n_w)`` follow the database: after :meth:`add` they are recomputed (lazily,
     on the next query), so an index grown by :meth:`add` scores like one built on all images at once
     with the same vocabulary.
+
+    Queries update small caches (the inverted file after :meth:`add`, the last query's words), so
+    one index should not be queried from several threads at once.
     """
 
     def __init__(self, vocabulary: _Vocabulary, detector: str, scoring: str = "l1") -> None:
@@ -443,8 +450,12 @@ class RetrievalIndex:
 
     # ---- querying
 
-    def _words_of(self, descriptors: np.ndarray | None, what: str) -> np.ndarray:
-        """Leaf word of each descriptor (validated); the last query's words are remembered."""
+    def _words_of(self, descriptors: np.ndarray | None, what: str, remember: bool = False) -> np.ndarray:
+        """Leaf word of each descriptor (validated); ``remember`` keeps them for the same array.
+
+        ``verify_candidates(index=...)`` matches the query right after :meth:`query` scored it,
+        so its words are computed once (the array is recognised by identity, not content).
+        """
         if descriptors is not None and descriptors is self._last_query[0]:
             return self._last_query[1]
         binary = self._voc.binary
@@ -458,8 +469,7 @@ class RetrievalIndex:
         if not binary:
             d = _root_sift(d)
         words = self._voc.words(d)
-        if what == "query":
-            # verify_candidates(index=...) matches the same query right after query(): reuse.
+        if remember:
             self._last_query = (descriptors, words)
         return words
 
@@ -493,7 +503,7 @@ class RetrievalIndex:
         """Similarity of the query to every reference, ``(len(self),)`` float64 in ``[0, 1]``."""
         if self._dirty:
             self._rebuild()
-        words, tf = _bag(self._words_of(descriptors, "query"))
+        words, tf = _bag(self._words_of(descriptors, "query", remember=True))
         q = self._normalise(tf * self._idf[words], None, 1)
         keep = q > 0  # words in no reference (or in all of them: idf 0) cannot change a score
         words, q = words[keep], q[keep]
