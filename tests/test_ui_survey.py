@@ -14,7 +14,7 @@ import pytest
 
 pytest.importorskip("pytestqt")
 
-from PySide6.QtCore import Qt
+from PySide6.QtCore import QElapsedTimer, Qt, QTimer
 
 from surveyor.ui.demo_world import ManualClock
 
@@ -106,8 +106,25 @@ def test_4_localizability_check_runs_in_the_background(session, qtbot):
     coverage = window.tab_by_name["coverageTab"]
     coverage.method.setCurrentText("tds")
     coverage.max_features.setValue(300)  # small images: a few hundred keypoints each
+    # While the check runs the event loop keeps turning: a 20 ms timer keeps firing.
+    gaps: list[int] = []
+    clock = QElapsedTimer()
+    timer = QTimer()
+    timer.setInterval(20)
+    timer.timeout.connect(lambda: gaps.append(clock.restart()))
+    clock.start()
+    timer.start()
     with qtbot.waitSignal(coverage.runner.succeeded, timeout=150000):
         qtbot.mouseClick(coverage.run_button, Qt.MouseButton.LeftButton)
+    timer.stop()
+    assert len(gaps) > 50
+    # Nearly every tick within 100 ms. The solver's GIL-bound steps (numpy reductions while the
+    # retrieval vocabulary is trained) stretch a few ticks to ~0.1–0.2 s; a frozen GUI would
+    # show one gap as long as the whole check.
+    ordered = sorted(gaps)
+    print(f"timer gaps during the check: median {ordered[len(gaps) // 2]} ms, "
+          f"95 % {ordered[int(0.95 * len(gaps))]} ms, max {ordered[-1]} ms over {len(gaps)} ticks")
+    assert ordered[int(0.95 * len(gaps))] < 100 and ordered[-1] < 1000, ordered[-10:]
     text = coverage.check_label.text()
     assert text.startswith("tds: mean") and "over 192 references" in text
     mean = float(text.split("mean ")[1].split(" m")[0])
