@@ -15,10 +15,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--db", type=Path, metavar="FILE", help="project file (*.survey) to open or create")
     parser.add_argument("--demo", action="store_true", help="virtual building, virtual devices")
-    parser.add_argument("--screenshot", type=Path, metavar="DIR",
-                        help="write a PNG of each tab (in a realistic demo state) to DIR and quit")
-    parser.add_argument("--config-dir", type=Path, metavar="DIR",
-                        help="settings folder (default: the user's configuration folder)")
+    parser.add_argument(
+        "--screenshot",
+        type=Path,
+        metavar="DIR",
+        help="write a PNG of each tab (in a realistic demo state) to DIR and quit",
+    )
+    parser.add_argument(
+        "--config-dir",
+        type=Path,
+        metavar="DIR",
+        help="settings folder (default: the user's configuration folder)",
+    )
     parser.set_defaults(func=handler)
 
 
