@@ -79,7 +79,7 @@ def _render_cache_path(seed, noise, ref_labels, test_points, headings) -> Path |
     )
     for src in sorted(Path(sim.__file__).parent.glob("*.py")):
         h.update(src.read_bytes())
-    folder = Path(tempfile.gettempdir()) / "surveyor-paper-protocol"
+    folder = Path(tempfile.gettempdir()) / "surveyor-paper-protocol"  # shared /tmp: key by content
     folder.mkdir(exist_ok=True)
     return folder / f"{h.hexdigest()[:16]}.pickle"
 
@@ -208,6 +208,7 @@ def main(argv: list[str] | None = None) -> int:
         "noise": noise.as_dict(),
         "features": args.features,
         "seed": args.seed,
+        "render_key": cache.stem,
         "quick": args.quick,
         "labels": label_errors(refs),
         "pair_poses": n_poses,
