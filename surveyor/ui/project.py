@@ -8,11 +8,16 @@ is one transaction), so there is never unsaved state.
 from __future__ import annotations
 
 import logging
+import math
 from pathlib import Path
 
+import cv2
+import numpy as np
 from PySide6.QtCore import QObject, Signal
 
+from db import create_survey, open_survey
 from surveyor.errors import UserInputError
+from surveyor.survey.plan import FloorPlan, GridPlan, GridPoint
 
 log = logging.getLogger(__name__)
 
@@ -56,15 +61,11 @@ class ProjectModel(QObject):
         return self.store
 
     def open(self, path: Path) -> None:
-        from db import open_survey
-
         store = open_survey(path)
         self._set(store, Path(path))
 
     def create(self, path: Path, *, demo_site: bool = False) -> None:
         """Create ``path``; with ``demo_site`` it gets the virtual building's plan and 24-point block."""
-        from db import create_survey
-
         store = create_survey(path, site="virtual building" if demo_site else "site")
         try:
             if demo_site:
@@ -97,8 +98,6 @@ class ProjectModel(QObject):
     # -- reading -------------------------------------------------------------------------
     def grid_plan(self):
         """The floor's planned points as a :class:`~surveyor.survey.plan.GridPlan` (empty if none)."""
-        from surveyor.survey.plan import GridPlan, GridPoint
-
         if self.store is None:
             return GridPlan()
         return GridPlan(
@@ -140,11 +139,6 @@ class ProjectModel(QObject):
     # -- floor plan ------------------------------------------------------------------------
     def floor_plan(self):
         """``(image BGR ndarray or None, FloorPlan or None)`` of the current floor."""
-        import cv2
-        import numpy as np
-
-        from surveyor.survey.plan import FloorPlan
-
         floor = self.floor()
         if floor is None:
             return None, None
@@ -156,8 +150,6 @@ class ProjectModel(QObject):
         image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
         if image is None or not floor.get("scale_px_per_m"):
             return image, None
-        import math
-
         plan = FloorPlan(
             (image.shape[1], image.shape[0]),
             float(floor["scale_px_per_m"]),
@@ -168,8 +160,6 @@ class ProjectModel(QObject):
 
     def set_floor_plan(self, image, plan) -> None:
         """Use ``image`` (BGR) placed by ``plan`` (a :class:`~surveyor.survey.plan.FloorPlan`) here."""
-        import cv2
-
         store = self.require()
         ok, encoded = cv2.imencode(".png", image)
         if not ok:
