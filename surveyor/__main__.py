@@ -2,4 +2,6 @@ import sys
 
 from surveyor.cli import main
 
-sys.exit(main())
+# The guard lets worker processes (multiprocessing "spawn") import this module safely.
+if __name__ == "__main__":
+    sys.exit(main())
