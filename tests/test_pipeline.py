@@ -41,6 +41,7 @@ def test_noise_free_render_round_trip(scene):
         assert r.error is None
         assert np.linalg.norm(r.position - QUERY_C) < 0.01, (m, r.position)
         assert np.degrees(np.arccos((np.trace(r.R_wc.T @ QUERY_R) - 1) / 2)) < 1.0
+    assert results["ours"].method_used == "ours:pnp"  # metric structure + PnP, not just lines
     # One shared retrieval and pose set for all methods.
     names = {tuple(x.name for x in r.retrieved) for r in results.values()}
     assert len(names) == 1
