@@ -31,6 +31,13 @@ from surveyor.sim.sensors import (
     VirtualRangefinder,
 )
 from surveyor.survey.plan import HEADINGS, GridPoint, heading_yaw, make_labels
+from surveyor.survey.position import (
+    FloorReferences,
+    RangefinderSetup,
+    RangeReading,
+    ReferencePlane,
+    position_from_readings,
+)
 
 
 @dataclass(frozen=True)
@@ -192,26 +199,38 @@ def measure_position(building: VirtualBuilding, device_C_w: np.ndarray, rng: np.
 
     Shoots along ±X, ±Y and straight down; per horizontal axis the shorter valid reading is used
     (smaller error), with the plan coordinate of the surface it hits; height is the downward
-    reading (floor at z = 0). Returns the measured ``(3,)`` position and all readings.
+    reading (floor at z = 0). The coordinates come from the survey core
+    (:func:`surveyor.survey.position.position_from_readings`, no mount offset), so the virtual
+    survey labels its captures the way a real one does. Returns the measured ``(3,)`` position
+    and all readings.
     """
+    spec = spec or RangefinderSpec()
     finder = VirtualRangefinder(building, spec)
     readings: dict[str, float] = {}
-    position = np.zeros(3)
+    planes: list[ReferencePlane] = []
+    used: list[RangeReading] = []
     for axis, (plus, minus) in enumerate((("+x", "-x"), ("+y", "-y"))):
-        best = None
+        best: tuple[float, str, float] | None = None
         for name in (plus, minus):
             direction = np.array(_AXES[name])
             reading = finder.read_distance_m(device_C_w, direction, rng)
             readings[name] = reading
             if math.isfinite(reading) and (best is None or reading < best[0]):
                 _, surface = building.hit_surface(device_C_w, direction)
-                best = (reading, surface.coord - direction[axis] * reading)
+                best = (reading, name, surface.coord)
         if best is None:
             raise ValueError(f"no rangefinder reading along ±{'xy'[axis]} from {device_C_w.tolist()}")
-        position[axis] = best[1]
+        distance, name, coord = best
+        planes.append(ReferencePlane(f"wall {name}", "xy"[axis], float(coord)))
+        used.append(RangeReading(f"wall {name}", name, distance))
     readings["down"] = finder.read_distance_m(device_C_w, np.array([0.0, 0.0, -1.0]), rng)
-    position[2] = readings["down"]
-    return position, readings
+    if not math.isfinite(readings["down"]):
+        raise ValueError(f"no rangefinder reading down to the floor from {device_C_w.tolist()}")
+    # The building's floor is z = 0: FloorReferences' default floor plane.
+    used.append(RangeReading("floor", "-z", readings["down"]))
+    fix = position_from_readings(used, FloorReferences(planes),
+                                 RangefinderSetup(max_range_m=spec.max_range_m))
+    return fix.position, readings
 
 
 def _render_kwargs(rng: np.random.Generator, exposure_jitter: float, noise_sigma: float,
