@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from surveyor.errors import UserInputError
 from surveyor.geometry.camera import CameraModel
 from surveyor.geometry.features import extract_features
 from surveyor.geometry.methods import METHODS
@@ -123,7 +124,10 @@ def run(
         The virtual building (default ``VirtualBuilding(seed)``; tests pass a coarser one).
     """
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise UserInputError(f"cannot create the output folder {out_dir}: {error.strerror}") from error
     progress = progress or Progress()
     t0 = time.perf_counter()
     report(progress, 0.0, "building the virtual hall")
