@@ -21,6 +21,7 @@ import contextlib
 import datetime as dt
 import hashlib
 import json
+import math
 import os
 import sqlite3
 import tempfile
@@ -275,7 +276,41 @@ class Survey:
         """A capture's image decoded by OpenCV (BGR by default)."""
         return cv2.imdecode(np.frombuffer(self.image_bytes(capture_id), np.uint8), flags)
 
+    def set_floor_plan(self, floor_id: int, plan_image: bytes | None, *, scale_px_per_m: float | None,
+                       origin_px: Sequence[float] = (0.0, 0.0), rotation_deg: float = 0.0) -> None:
+        """Replace a floor's plan image and its placement in the world, in one transaction.
+
+        Parameters
+        ----------
+        floor_id:
+            The floor.
+        plan_image:
+            Encoded image bytes (PNG/JPEG…), or ``None`` to remove the plan image.
+        scale_px_per_m:
+            Plan pixels per metre (``None``: not scaled yet).
+        origin_px:
+            ``(u, v)`` pixel of the world origin.
+        rotation_deg:
+            Angle of +X_w on the plan, counter-clockwise from the image's rightward direction.
+        """
+        if scale_px_per_m is not None and not (math.isfinite(scale_px_per_m) and scale_px_per_m > 0):
+            raise UserInputError(f"floor plan scale must be a positive number of px/m, got {scale_px_per_m}")
+        u, v = (float(c) for c in origin_px)
+        if not all(math.isfinite(c) for c in (u, v, float(rotation_deg))):
+            raise UserInputError("floor plan origin and rotation must be finite")
+        probed = probe_image(plan_image, "floor plan") if plan_image is not None else None
+        with self.transaction():
+            if self._scalar("SELECT id FROM floors WHERE id=?", (floor_id,)) is None:
+                raise UserInputError(f"no floor {floor_id} in {self.path}")
+            plan_id = self._add_image(plan_image, "floor plan", probed) if plan_image is not None else None
+            self.db["floors"].update(floor_id, {
+                "plan_image_id": plan_id,
+                "scale_px_per_m": None if scale_px_per_m is None else float(scale_px_per_m),
+                "origin_px_x": u, "origin_px_y": v, "rotation_deg": float(rotation_deg),
+            })
+
     def floor_plan(self, floor_id: int) -> bytes | None:
+        """The encoded plan image of a floor (``None`` without one); its placement is in :meth:`floors`."""
         data = self._scalar(
             "SELECT d.data FROM floors f JOIN image_data d ON d.image_id = f.plan_image_id WHERE f.id=?",
             (floor_id,)
@@ -392,6 +427,29 @@ class Survey:
                 })
         return int(calibration_id)
 
+    def set_active_calibration(self, camera_id: int, calibration_id: int) -> None:
+        """Make a stored calibration the one ``camera_id`` uses for new captures.
+
+        The camera's intrinsics become the calibration's (as :meth:`add_calibration` does with
+        ``apply_to_camera``); captures already taken keep the calibration they were taken with.
+        """
+        with self.transaction():
+            owner = self._scalar("SELECT camera_id FROM calibrations WHERE id=?", (calibration_id,))
+            if owner is None:
+                raise UserInputError(f"no calibration {calibration_id}")
+            if owner != camera_id:
+                raise UserInputError(f"calibration {calibration_id} belongs to another camera")
+            self.db["cameras"].update(camera_id, self._intrinsics(self.calibration(calibration_id).camera))
+
+    def active_calibration(self, camera_id: int) -> CalibrationRecord | None:
+        """The calibration whose intrinsics ``camera_id`` uses now (the newest if several match),
+        or ``None`` (e.g. intrinsics imported from a COLMAP model)."""
+        current = self._intrinsics(self.camera(camera_id))
+        for record in reversed(self.calibrations(camera_id)):
+            if self._intrinsics(record.camera) == current:
+                return record
+        return None
+
     def _unique_camera_name(self, base: str) -> str:
         taken = {r[0] for r in self.conn.execute("SELECT name FROM cameras")}
         name, n = base, 2
@@ -448,6 +506,62 @@ class Survey:
         with self.transaction():
             return [self.add_grid_point(p.label, p.x, p.y, p.z, kind=p.kind, floor_id=floor_id)
                     for p in points]
+
+    def _grid_point_id(self, label: str, floor_id: int | None) -> tuple[int, int]:
+        floor_id = floor_id if floor_id is not None else self.default_floor_id()
+        point_id = self._scalar("SELECT id FROM grid_points WHERE floor_id=? AND label=?", (floor_id, label))
+        if point_id is None:
+            raise UserInputError(f"no grid point {label!r} on this floor")
+        return int(point_id), floor_id
+
+    def update_grid_point(self, label: str, /, *, floor_id: int | None = None, **changes) -> None:
+        """Change a stored point's ``label``, planned ``x``/``y``/``z`` (metres) or ``kind``.
+
+        Captures keep pointing at the point (they reference it by id), so relabelling a point
+        relabels its captures. A label taken by another point of the floor, an empty label, a
+        non-finite coordinate or an unknown field is a :class:`UserInputError`; nothing is written.
+        """
+        unknown = set(changes) - {"label", "x", "y", "z", "kind"}
+        if unknown:
+            raise UserInputError(f"grid point: unknown field(s) {', '.join(sorted(unknown))}")
+        row: dict[str, object] = {}
+        for axis in ("x", "y", "z"):
+            if axis in changes:
+                try:
+                    value = float(changes[axis])
+                except (TypeError, ValueError):
+                    raise UserInputError(f"grid point {label!r}: {axis} must be a number") from None
+                if not math.isfinite(value):
+                    raise UserInputError(f"grid point {label!r}: {axis} must be finite")
+                row[f"planned_{axis}"] = value
+        if "kind" in changes:
+            row["kind"] = str(changes["kind"]).strip()
+            if not row["kind"]:
+                raise UserInputError(f"grid point {label!r}: empty kind")
+        with self.transaction():
+            point_id, floor_id = self._grid_point_id(label, floor_id)
+            if "label" in changes:
+                new_label = str(changes["label"]).strip()
+                if not new_label:
+                    raise UserInputError(f"grid point {label!r}: the label cannot be empty")
+                other = self._scalar("SELECT id FROM grid_points WHERE floor_id=? AND label=?",
+                                     (floor_id, new_label))
+                if other is not None and other != point_id:
+                    raise UserInputError(f"grid point {new_label!r} already exists on this floor")
+                row["label"] = new_label
+            if row:
+                self.db["grid_points"].update(point_id, row)
+
+    def remove_grid_point(self, label: str, *, floor_id: int | None = None) -> None:
+        """Delete a planned point; refused (:class:`UserInputError`) while captures belong to it."""
+        with self.transaction():
+            point_id, _ = self._grid_point_id(label, floor_id)
+            shots = int(self._scalar("SELECT count(*) FROM captures WHERE point_id=?", (point_id,)))
+            if shots:
+                raise UserInputError(
+                    f"grid point {label!r} has {shots} capture(s): it cannot be removed "
+                    "(relabel or move it instead)")
+            self.conn.execute("DELETE FROM grid_points WHERE id=?", (point_id,))
 
     def set_measured_position(self, point_id: int, position: Sequence[float]) -> None:
         """Record where the point really is (from the rangefinder), metres."""

@@ -133,3 +133,72 @@ def test_sites_floors_points_samples_caches_runs_settings(survey, tmp_path):
     with open_survey(tmp_path / "r.survey", readonly=True) as again:
         assert again.setting("localizer") == {"features": "sift"}
         assert again.runs("evaluate")[0]["params"] == {"k": 3}
+
+
+def test_floor_plan_round_trip_and_replacement(survey):
+    floor = survey.default_floor_id()
+    png = cv2.imencode(".png", np.full((30, 40, 3), 200, np.uint8))[1].tobytes()
+    survey.set_floor_plan(floor, png, scale_px_per_m=25.0, origin_px=(4.0, 26.0), rotation_deg=30.0)
+    row = survey.floors()[0]
+    assert survey.floor_plan(floor) == png
+    assert (row["scale_px_per_m"], row["origin_px_x"], row["origin_px_y"], row["rotation_deg"]) == (
+        25.0, 4.0, 26.0, 30.0)
+    survey.set_floor_plan(floor, None, scale_px_per_m=None)
+    assert survey.floor_plan(floor) is None and survey.floors()[0]["scale_px_per_m"] is None
+    for bad in ({"scale_px_per_m": 0.0}, {"scale_px_per_m": float("nan")},
+                {"scale_px_per_m": 1.0, "origin_px": (float("inf"), 0.0)}):
+        with pytest.raises(UserInputError):
+            survey.set_floor_plan(floor, png, **bad)
+    with pytest.raises(UserInputError, match="does not decode"):
+        survey.set_floor_plan(floor, b"not an image", scale_px_per_m=1.0)
+    with pytest.raises(UserInputError, match="no floor"):
+        survey.set_floor_plan(99, png, scale_px_per_m=1.0)
+    assert survey.floor_plan(floor) is None  # nothing written by the refused calls
+
+
+def test_update_and_remove_grid_points(survey):
+    survey.add_grid_point("a", 1.0, 2.0)
+    survey.add_grid_point("b", 3.0, 2.0)
+    survey.update_grid_point("a", x=1.5, z=1.4, kind="dense")
+    survey.update_grid_point("a", label="a2")
+    a, _ = survey.grid_points()
+    assert a.label == "a2" and a.kind == "dense"
+    np.testing.assert_allclose(a.planned, [1.5, 2.0, 1.4])
+    with pytest.raises(UserInputError, match="already exists"):
+        survey.update_grid_point("b", label="a2")
+    with pytest.raises(UserInputError, match="number"):
+        survey.update_grid_point("b", x="east")
+    with pytest.raises(UserInputError, match="unknown field"):
+        survey.update_grid_point("b", colour="red")
+    with pytest.raises(UserInputError, match="no grid point"):
+        survey.update_grid_point("zz", x=0.0)
+    assert [p.label for p in survey.grid_points()] == ["a2", "b"]
+    cam = survey.add_camera(paper_camera(), name="cam")
+    survey.add_capture(NewCapture(name="b_h1.jpg", image=jpeg(5), camera_id=cam, position=[3, 2, 1.5],
+                                  rotation_wc=look_rotation(0.0), point_label="b", heading=1))
+    with pytest.raises(UserInputError, match="1 capture"):
+        survey.remove_grid_point("b")
+    survey.remove_grid_point("a2")
+    assert [p.label for p in survey.grid_points()] == ["b"]
+    survey.update_grid_point("b", label="b1")  # its capture follows the point
+    assert survey.capture_by_name("b_h1.jpg").point_label == "b1"
+
+
+def test_active_calibration(survey):
+    def calibrate(fx, camera_id=None):
+        return survey.add_calibration(image_size=(640, 480), fx=fx, fy=fx, cx=320, cy=240,
+                                      dist=[0, 0, 0, 0, 0], camera_id=camera_id, camera_name="pocket2")
+
+    first = calibrate(500.0)
+    camera_id = survey.calibration(first).camera_id
+    second = calibrate(520.0, camera_id)
+    assert survey.active_calibration(camera_id).id == second
+    survey.set_active_calibration(camera_id, first)
+    assert survey.active_calibration(camera_id).id == first
+    assert survey.camera(camera_id).fx == 500.0
+    other = survey.add_camera(paper_camera(), name="other")
+    assert survey.active_calibration(other) is None
+    with pytest.raises(UserInputError, match="another camera"):
+        survey.set_active_calibration(other, first)
+    with pytest.raises(UserInputError, match="no calibration"):
+        survey.set_active_calibration(camera_id, 999)
