@@ -33,8 +33,7 @@ from surveyor.survey.plan import (
     DENSE_SPACING_M,
     GridPoint,
     line_of_points,
-    make_labels,
-    rectangular_block,
+    paper_dense_block,
 )
 
 CEILING_M = 3.0
@@ -368,9 +367,7 @@ class VirtualBuilding:
         ``e, h, k, n, q, t`` are the interior points on the centre line.
         """
         x0 = (HALL[0] + HALL[1]) / 2 - 3.5 * DENSE_SPACING_M
-        return rectangular_block((x0, -DENSE_SPACING_M), 8, 3, DENSE_SPACING_M, z=z, kind="dense",
-                                 labels=make_labels(24, prefix="", start=0, style="letters"),
-                                 x_first=False)
+        return paper_dense_block((x0, -DENSE_SPACING_M), z=z, along="x")
 
     def survey_plan(self, z: float = DEFAULT_CAMERA_HEIGHT_M) -> list[GridPoint]:
         """Corridor grid followed by the dense block."""
