@@ -1,5 +1,17 @@
-"""Test-wide settings: headless Qt, no user settings touched."""
+"""Test-wide settings: headless Qt, no user settings touched; shared fixtures."""
 
 import os
+import threading
+
+import pytest
+from polling import poll
 
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+
+
+@pytest.fixture
+def no_leaked_threads():
+    """Fails the test if it leaves more threads running than it started with (3 s grace)."""
+    baseline = threading.active_count()
+    yield
+    assert poll(lambda: threading.active_count() <= baseline, 3.0), threading.enumerate()

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from polling import poll
 
 from surveyor.devices.base import DeviceState
 from surveyor.devices.phone_net import parse_sensorstream_line
@@ -26,22 +27,6 @@ EXPERIMENT = Path(__file__).resolve().parents[1] / "resources" / "surveyor.phyph
 FIELD_NED = 50.0 * np.array([math.cos(math.radians(60)), 0.0, math.sin(math.radians(60))])
 TRUE_R_WC = look_rotation(math.radians(40), math.radians(-10), math.radians(3))
 ACC, MAG = expected_phone_readings(TRUE_R_WC, FIELD_NED)
-
-
-def poll(condition, timeout_s: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.005)
-    return condition()
-
-
-@pytest.fixture
-def no_leaked_threads():
-    baseline = threading.active_count()
-    yield
-    assert poll(lambda: threading.active_count() <= baseline, 3.0), threading.enumerate()
 
 
 def assert_attitude_is_true(source, now: float) -> None:

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import threading
 import time
 
 import numpy as np
 import pytest
+from polling import poll
 
 from surveyor.devices.base import DeviceError, DeviceState
 from surveyor.devices.protocols import PROTOCOLS
@@ -15,22 +15,6 @@ from surveyor.devices.simulators import PtyRangefinder, RangefinderEmulator
 from surveyor.errors import UserInputError
 
 pytestmark = pytest.mark.skipif(not hasattr(__import__("os"), "openpty"), reason="needs os.openpty")
-
-
-def poll(condition, timeout_s: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.005)
-    return condition()
-
-
-@pytest.fixture
-def no_leaked_threads():
-    baseline = threading.active_count()
-    yield
-    assert poll(lambda: threading.active_count() <= baseline, 3.0), threading.enumerate()
 
 
 class Target:

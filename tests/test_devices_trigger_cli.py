@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import queue
-import threading
-import time
 
 import cv2
 import numpy as np
 import pytest
+from polling import poll
 
 from surveyor.cli import main
 from surveyor.devices.base import DeviceState
@@ -17,22 +16,6 @@ from surveyor.devices.registry import SCHEMES, open_device, parse_device_url
 from surveyor.devices.simulators import PtyRangefinder, RangefinderEmulator
 from surveyor.devices.trigger import TRIGGER_KEYS, HidReportInterpreter
 from surveyor.errors import UserInputError
-
-
-def poll(condition, timeout_s: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.005)
-    return condition()
-
-
-@pytest.fixture
-def no_leaked_threads():
-    baseline = threading.active_count()
-    yield
-    assert poll(lambda: threading.active_count() <= baseline, 3.0), threading.enumerate()
 
 
 class FakeHid:
