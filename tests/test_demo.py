@@ -39,6 +39,14 @@ def test_demo_runs_and_writes_outputs(tmp_path):
     s = result.evaluation.summaries()
     assert s["ours"].failures == 0 and s["ours"].mean_3d < s["centroid"].mean_3d
     assert "ours" in result.table and "mean3D" in result.table
+    # The project file holds the survey, and `surveyor evaluate` on it reproduces the demo's table.
+    survey_file = tmp_path / "demo.survey"
+    out = tmp_path / "evaluate.json"
+    assert main(["evaluate", "--db", str(survey_file), "--stored-queries", "--json", str(out)]) == 0
+    evaluated = json.loads(out.read_text())
+    for method in METHODS:
+        for key in ("mean_3d", "p90_3d", "failures"):
+            assert evaluated["methods"][method][key] == summary["methods"][method][key], (method, key)
 
 
 def test_demo_command_registered(capsys):

@@ -14,11 +14,14 @@ from pathlib import Path
 
 import numpy as np
 
+from db.localization import build_localizer, load_references, survey_params
+from db.repository import create_survey
+from db.virtual import add_virtual_captures
 from surveyor.errors import UserInputError
 from surveyor.geometry.camera import CameraModel
 from surveyor.geometry.features import extract_features
 from surveyor.geometry.methods import METHODS
-from surveyor.geometry.pipeline import Localizer, LocalizerParams, ReferenceView
+from surveyor.geometry.pipeline import ReferenceView
 from surveyor.progress import Progress, report
 from surveyor.sim.building import VirtualBuilding
 from surveyor.sim.world import (
@@ -108,8 +111,10 @@ def run(
     Parameters
     ----------
     out_dir:
-        Output folder (created): ``summary.json`` (the ``surveyor evaluate`` JSON plus the table,
-        the noise and the label errors), ``cdf_3d.png`` and ``cdf_2d.png``.
+        Output folder (created): ``demo.survey`` (the project file: references with their device
+        labels, the queries with their truth, cached features; every ``surveyor`` command works on
+        it), ``summary.json`` (the ``surveyor evaluate`` JSON plus the table, the noise and the label
+        errors), ``cdf_3d.png`` and ``cdf_2d.png``.
     seed:
         Seeds the building, the survey noise and the queries.
     progress:
@@ -142,9 +147,6 @@ def run(
     refs = capture_references(
         building, points, BENCHMARK_NOISE, rng, headings, camera, progress=progress.sub(0.02, 0.45)
     )
-    report(progress, 0.45, "extracting reference features")
-    views = reference_views(refs, tuple(dict.fromkeys(("orb", features))))
-    localizer = Localizer(views, LocalizerParams(features=features, seed=seed))
     # Off-grid queries inside the surveyed block (between grid points), one surveyed heading each.
     xs, ys = [p.x for p in points], [p.y for p in points]
     n_q = 6 if quick else 12
@@ -160,17 +162,33 @@ def run(
         )
         heading = int(rng.choice(headings))
         queries += make_queries(building, [place], rng, headings=(heading,), camera=camera, phone=phone)
-        report(progress, 0.45 + 0.1 * (i + 1) / n_q, f"query {place.label}")
-    results = []
-    for i, q in enumerate(queries):
-        results.append(localizer.localize_all(q.image, q.camera, q.phone_R_wc, capture_name(q)))
-        report(progress, 0.55 + 0.43 * (i + 1) / len(queries), f"localized {capture_name(q)}")
-    evaluation = collect(
-        [capture_name(q) for q in queries],
-        [q.true_C_w for q in queries],
-        results,
-        default_method=localizer.params.method,
-    )
+        report(progress, 0.45 + 0.05 * (i + 1) / n_q, f"query {place.label}")
+    # The survey goes through the project file exactly as a real one would, and is localized
+    # from it the way `surveyor evaluate --db OUT/demo.survey --stored-queries` does.
+    survey_path = out_dir / "demo.survey"
+    report(progress, 0.5, f"writing {survey_path.name}")
+    with create_survey(survey_path, site="virtual building", floor="scene II", overwrite=True) as survey:
+        survey.set_setting("localizer", {"features": features, "seed": seed})
+        add_virtual_captures(survey, [*refs, *queries])
+        params = survey_params(survey)
+        views, _stats = load_references(
+            survey,
+            {params.features, params.retrieval_features},
+            max_features=params.max_features,
+            progress=progress.sub(0.5, 0.6),
+        )
+        localizer = build_localizer(survey, views, params)
+        stored = survey.captures("query")
+        results = []
+        for i, capture in enumerate(stored):
+            image = survey.image(capture.id)
+            camera_model = survey.camera(capture.camera_id)
+            name = Path(capture.name).stem
+            results.append(localizer.localize_all(image, camera_model, capture.rotation_wc, name))
+            report(progress, 0.6 + 0.38 * (i + 1) / len(stored), f"localized {name}")
+        query_names = [Path(c.name).stem for c in stored]
+        truths = [c.position for c in stored]
+    evaluation = collect(query_names, truths, results, default_method=params.method)
     summaries = evaluation.summaries()
     table = format_table(
         summaries,
@@ -185,6 +203,7 @@ def run(
             {m: evaluation.errors(m)[1] for m in METHODS}, out_dir / "cdf_2d.png", "2D positioning error CDF"
         ),
         "summary": out_dir / "summary.json",
+        "survey": survey_path,
     }
     seconds = time.perf_counter() - t0
     summary = evaluation.to_json()
