@@ -219,3 +219,80 @@ def test_shutter_remote_key_takes_a_shot(window, qtbot, tmp_path):
     assert (stored.point_label, stored.heading, stored.name) == ("a", 1, "a_h1.jpg")
     assert stored.quality["verdict"] in ("pass", "warn")
     assert stored.rangefinder["sources"] == ["rangefinder"] * 3
+
+
+def test_site_plan_points_planes_and_active_calibration_survive_reopen(window, qtbot, tmp_path):
+    from PySide6.QtWidgets import QMessageBox
+
+    from surveyor.ui.cameras_dialog import CamerasDialog
+
+    path = tmp_path / "reopen.survey"
+    assert window.create_project(path)
+    site = window.tab_by_name["siteTab"]
+    image = np.full((300, 400, 3), 255, np.uint8)
+    cv2.imwrite(str(tmp_path / "plan.png"), image)
+    site.load_image(tmp_path / "plan.png")
+    site.set_tool("scale")
+    site.scale_distance.setValue(5.0)
+    world = site.floor_plan.pixel_to_world
+    site.view.click_at(*world((50.0, 250.0)))
+    site.view.click_at(*world((250.0, 250.0)))
+    site.set_tool("origin")
+    site.view.click_at(*site.floor_plan.pixel_to_world((50.0, 250.0)))
+    site.set_tool("axis")
+    site.view.click_at(*site.floor_plan.pixel_to_world((50.0, 50.0)))  # +X straight up the image
+    placed = site.floor_plan.to_dict()
+    site.block_nx.setValue(3)
+    site.block_ny.setValue(1)
+    site.add_block()
+    model = site.table_model
+    model.setData(model.index(0, 0), "door")  # relabel P01
+    model.setData(model.index(1, 1), 7.25)  # move P02 in x
+    site.select("P03")
+    site.remove_selected()
+    planes = site.planes
+    planes.add_wall()
+    row = next(r for r in range(planes.table.rowCount()) if planes.table.item(r, 0).text() == "wall 1")
+    planes.table.item(row, 2).setText("6.5")
+    # A calibration that is not the camera's current one, made active in Tools ▸ Cameras.
+    store = window.context.project.store
+    first = store.add_calibration(image_size=(240, 180), fx=200.0, fy=200.0, cx=120, cy=90,
+                                  dist=[0, 0, 0, 0, 0], camera_name="pocket")
+    camera_id = store.calibration(first).camera_id
+    store.add_calibration(image_size=(240, 180), fx=210.0, fy=210.0, cx=120, cy=90,
+                          dist=[0, 0, 0, 0, 0], camera_id=camera_id)
+    dialog = CamerasDialog(store, window)
+    qtbot.addWidget(dialog)
+    item = next(dialog.tree.topLevelItem(0).child(i) for i in range(2)
+                if dialog.tree.topLevelItem(0).child(i).data(0, Qt.ItemDataRole.UserRole)[1] == first)
+    dialog.tree.setCurrentItem(item)
+    qtbot.mouseClick(dialog.make_active, Qt.MouseButton.LeftButton)
+    assert "active" in dialog.tree.topLevelItem(0).child(0).text(4)
+
+    window.close_project()
+    assert site.plan_image is None and len(site.plan) == 0
+    assert window.open_project(path)
+    restored = site.floor_plan.to_dict()
+    assert restored["image_size"] == placed["image_size"] == [400, 300]
+    assert restored["origin_px"] == pytest.approx(placed["origin_px"])
+    for key in ("scale_px_per_m", "rotation_deg"):
+        assert restored[key] == pytest.approx(placed[key])
+    assert site.floor_plan.to_dict()["rotation_deg"] == pytest.approx(90.0)
+    assert site.plan_image.shape == (300, 400, 3)
+    assert site.plan.labels == ["door", "P02"]
+    assert site.plan.get("P02").x == pytest.approx(7.25)
+    assert planes.references()["wall 1"].coordinate_m == 6.5
+    store = window.context.project.store
+    assert store.active_calibration(camera_id).id == first
+    # Removing a point that has captures is refused with the reason.
+    from db import NewCapture
+    from surveyor.geometry.attitude import look_rotation
+
+    jpeg = cv2.imencode(".jpg", np.zeros((48, 64, 3), np.uint8))[1].tobytes()
+    store.add_capture(NewCapture(name="door_h1.jpg", image=jpeg, camera_id=camera_id, position=[0, 0, 1.5],
+                                 rotation_wc=look_rotation(0.0), point_label="door", heading=1))
+    site.select("door")
+    site.remove_selected()
+    qtbot.waitUntil(lambda: site.findChild(QMessageBox, "errorDialog") is not None)
+    assert "has 1 capture" in site.findChild(QMessageBox, "errorDialog").text()
+    assert "door" in site.plan.labels

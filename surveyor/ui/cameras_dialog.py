@@ -22,19 +22,6 @@ from surveyor.ui.messages import show_error
 log = logging.getLogger(__name__)
 
 
-def _same_intrinsics(a, b) -> bool:
-    """Whether a calibration is the one the camera uses now (its stored intrinsics are copied)."""
-    return (a.width, a.height, a.fx, a.fy, a.cx, a.cy, tuple(a.dist)) == (
-        b.width,
-        b.height,
-        b.fx,
-        b.fy,
-        b.cx,
-        b.cy,
-        tuple(b.dist),
-    )
-
-
 class CamerasDialog(QDialog):
     """A tree: camera → its calibrations (date, RMS, accepted); ★ marks the active calibration."""
 
@@ -73,9 +60,11 @@ class CamerasDialog(QDialog):
                 ]
             )
             self.tree.addTopLevelItem(top)
+            active_calibration = self.store.active_calibration(record.id)
+            active_id = None if active_calibration is None else active_calibration.id
             for calibration in self.store.calibrations(record.id):
                 c = calibration.camera
-                active = _same_intrinsics(c, cam)
+                active = calibration.id == active_id
                 rms = "" if calibration.rms is None else f"{calibration.rms:.3f}"
                 status = ("★ active" if active else "") + (" · accepted" if calibration.accepted else "")
                 item = QTreeWidgetItem(
@@ -99,15 +88,11 @@ class CamerasDialog(QDialog):
         if not ids:
             show_error(self, "Active calibration", "select a calibration (below its camera) first")
             return
-        activate = getattr(self.store, "set_active_calibration", None)
-        if activate is None:
-            show_error(
-                self,
-                "Active calibration",
-                UserInputError("this version of the project file cannot switch calibrations yet"),
-            )
+        try:
+            self.store.set_active_calibration(*ids)
+        except UserInputError as error:
+            show_error(self, "Active calibration", error)
             return
-        activate(*ids)
         if self.parent() is not None and hasattr(self.parent(), "context"):
             self.parent().context.project.cameras_changed.emit()
         log.info("camera %d now uses calibration %d", *ids)

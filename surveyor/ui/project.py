@@ -18,6 +18,7 @@ from PySide6.QtCore import QObject, Signal
 from db import create_survey, open_survey
 from surveyor.errors import UserInputError
 from surveyor.survey.plan import FloorPlan, GridPlan, GridPoint
+from surveyor.survey.position import FloorReferences
 
 log = logging.getLogger(__name__)
 
@@ -47,7 +48,7 @@ class ProjectModel(QObject):
         self.store = None  # db.Survey
         self.path: Path | None = None
         self.floor_id: int | None = None
-        self._session_plan = None
+        self._plan_cache = None  # (encoded bytes, decoded BGR image) of the floor plan
 
     # -- life cycle ----------------------------------------------------------------------
     @property
@@ -87,7 +88,7 @@ class ProjectModel(QObject):
         self.captures_changed.emit(None)
 
     def close(self) -> None:
-        self._session_plan = None
+        self._plan_cache = None
         if self.store is not None:
             self.store.close()
             self.store, self.path, self.floor_id = None, None, None
@@ -119,14 +120,33 @@ class ProjectModel(QObject):
         self.require().add_grid_points(list(points), floor_id=self.floor_id)
         self.points_changed.emit()
 
-    def update_point(self, label: str, **changes) -> None:
+    def update_point(self, label: str, /, **changes) -> None:
         """Change a stored point's label / planned coordinates / kind (validated by the plan first)."""
         plan = self.grid_plan()
         plan.update(label, **changes)  # raises UserInputError for a bad value or a duplicate label
-        update = getattr(self.require(), "update_grid_point", None)
-        if update is None:
-            raise UserInputError("this version of the project file cannot change stored grid points")
-        update(label, floor_id=self.floor_id, **changes)
+        self.require().update_grid_point(label, floor_id=self.floor_id, **changes)
+        self.points_changed.emit()
+
+    def remove_point(self, label: str) -> None:
+        """Delete a planned point (refused while it has captures)."""
+        self.require().remove_grid_point(label, floor_id=self.floor_id)
+        self.points_changed.emit()
+
+    # -- reference planes ----------------------------------------------------------------
+    def _references_key(self) -> str:
+        return f"reference_planes:floor{self.floor_id}"
+
+    def references(self, default=None):
+        """The floor's reference planes (:class:`~surveyor.survey.position.FloorReferences`) stored
+        in the project, else ``default`` (the demo passes the virtual building's)."""
+        if self.store is None:
+            return default
+        data = self.store.setting(self._references_key())
+        return default if data is None else FloorReferences.from_dict(data)
+
+    def set_references(self, references) -> None:
+        """Store the floor's reference planes (walls at a known x or y, the floor height)."""
+        self.require().set_setting(self._references_key(), references.to_dict())
         self.points_changed.emit()
 
     def add_capture(self, new_capture) -> int:
@@ -142,12 +162,13 @@ class ProjectModel(QObject):
         floor = self.floor()
         if floor is None:
             return None, None
-        if self._session_plan is not None:
-            return self._session_plan
         data = self.store.floor_plan(self.floor_id)
         if data is None:
             return None, None
-        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        # Decoding a large plan on every points_changed would be wasteful: keep the last one.
+        if self._plan_cache is None or self._plan_cache[0] != data:
+            self._plan_cache = (data, cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR))
+        image = self._plan_cache[1]
         if image is None or not floor.get("scale_px_per_m"):
             return image, None
         plan = FloorPlan(
@@ -159,23 +180,20 @@ class ProjectModel(QObject):
         return image, plan
 
     def set_floor_plan(self, image, plan) -> None:
-        """Use ``image`` (BGR) placed by ``plan`` (a :class:`~surveyor.survey.plan.FloorPlan`) here."""
+        """Store ``image`` (BGR) placed by ``plan`` (a :class:`~surveyor.survey.plan.FloorPlan`) as the
+        floor's plan (PNG inside the project file)."""
         store = self.require()
+        if plan.mirror:
+            raise UserInputError("mirrored floor plans cannot be stored yet: flip the image instead")
         ok, encoded = cv2.imencode(".png", image)
         if not ok:
             raise UserInputError("cannot encode the floor-plan image")
-        update = getattr(store, "set_floor_plan", None)
-        if update is None:
-            # The project-file API cannot change a floor's plan yet: keep it for this session.
-            log.warning("the floor plan is kept for this session only (the project file cannot store it yet)")
-            self._session_plan = (image, plan)
-        else:
-            update(
-                self.floor_id,
-                plan_image=encoded.tobytes(),
-                scale_px_per_m=plan.scale_px_per_m,
-                origin_px=plan.origin_px,
-                rotation_deg=plan.to_dict()["rotation_deg"],
-            )
-            self._session_plan = None
+        store.set_floor_plan(
+            self.floor_id,
+            encoded.tobytes(),
+            scale_px_per_m=plan.scale_px_per_m,
+            origin_px=plan.origin_px,
+            rotation_deg=math.degrees(plan.rotation_rad),
+        )
+        self._plan_cache = None
         self.points_changed.emit()

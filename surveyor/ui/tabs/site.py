@@ -14,6 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 from PySide6.QtCore import QAbstractTableModel, QModelIndex, Qt, Signal
+from PySide6.QtGui import QKeySequence
 from PySide6.QtWidgets import (
     QAbstractItemView,
     QButtonGroup,
@@ -29,6 +30,7 @@ from PySide6.QtWidgets import (
     QSpinBox,
     QSplitter,
     QTableView,
+    QTabWidget,
     QVBoxLayout,
     QWidget,
 )
@@ -45,6 +47,7 @@ from surveyor.survey.plan import (
 )
 from surveyor.ui.context import AppContext
 from surveyor.ui.plan_view import PlanView
+from surveyor.ui.references_editor import ReferencePlanesEditor
 from surveyor.ui.tabs.base import Tab
 
 log = logging.getLogger(__name__)
@@ -197,17 +200,36 @@ class SiteTab(Tab):
         import_csv.clicked.connect(self._import_dialog)
         export_csv = QPushButton("Export CSV…")
         export_csv.clicked.connect(self._export_dialog)
+        remove_point = QPushButton("Remove point (Del)", objectName="removePoint")
+        remove_point.setShortcut(QKeySequence.StandardKey.Delete)
+        remove_point.clicked.connect(self.remove_selected)
+        csv_row.addWidget(remove_point)
         csv_row.addWidget(import_csv)
         csv_row.addWidget(export_csv)
         self.count_label = QLabel("0 points", objectName="pointCount")
+        points_page = QWidget()
+        points_layout = QVBoxLayout(points_page)
+        points_layout.setContentsMargins(0, 0, 0, 0)
+        points_layout.addWidget(self.count_label)
+        points_layout.addWidget(self.table, 1)
+        points_layout.addLayout(csv_row)
+
+        # -- the reference planes the rangefinder measures to (walls, floor)
+        self.planes = ReferencePlanesEditor(
+            self.project, lambda: getattr(context.devices, "references", None)
+        )
+        self.planes.refused.connect(self.error)
+        if hasattr(context.devices, "started"):
+            context.devices.started.connect(self.planes.reload)  # the demo's planes come with its devices
+        self.lists = QTabWidget(objectName="siteLists")
+        self.lists.addTab(points_page, "Grid points")
+        self.lists.addTab(self.planes, "Reference planes")
 
         side = QWidget()
         side_layout = QVBoxLayout(side)
         for widget in (image_box, tool_box, block_box):
             side_layout.addWidget(widget)
-        side_layout.addWidget(self.count_label)
-        side_layout.addWidget(self.table, 1)
-        side_layout.addLayout(csv_row)
+        side_layout.addWidget(self.lists, 1)
         splitter = QSplitter(Qt.Orientation.Horizontal)
         splitter.addWidget(self.view)
         splitter.addWidget(side)
@@ -364,6 +386,18 @@ class SiteTab(Tab):
         except UserInputError as error:
             self.error("Edit point", error)
             self.reload()
+
+    def remove_selected(self) -> None:
+        """Remove the selected point (refused, with the reason, while it has captures)."""
+        if self.selected is None or self.selected not in self.plan:
+            self.error("Remove point", "select a point first (tool Select, or click its row)")
+            return
+        try:
+            self.project.remove_point(self.selected)
+            log.info("removed grid point %s", self.selected)
+            self.selected = None
+        except UserInputError as error:
+            self.error("Remove point", error)
 
     def import_csv(self, path: Path) -> None:
         try:
