@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 
 import cv2
@@ -28,20 +27,9 @@ import numpy as np
 from calib_wizard.board import Board
 from calib_wizard.calibrate import CalibrationResult
 from surveyor.errors import UserInputError
+from surveyor.fileio import replacing, write_text_atomic
 
 _DIST_NAMES = ("k1", "k2", "p1", "p2", "k3")
-
-
-def _atomic_write(path: str | os.PathLike, text: str) -> None:
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent if str(path.parent) else ".")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 # --- JSON ---------------------------------------------------------------------------------------
@@ -105,7 +93,7 @@ def from_json_dict(data: dict) -> CalibrationResult:
 
 
 def write_json(result: CalibrationResult, path: str | os.PathLike) -> None:
-    _atomic_write(path, json.dumps(to_json_dict(result), indent=2) + "\n")
+    write_text_atomic(path, json.dumps(to_json_dict(result), indent=2) + "\n")
 
 
 def read_json(path: str | os.PathLike) -> CalibrationResult:
@@ -122,29 +110,29 @@ def read_json(path: str | os.PathLike) -> CalibrationResult:
 def write_opencv_yaml(result: CalibrationResult, path: str | os.PathLike) -> None:
     """OpenCV FileStorage YAML with the keys of OpenCV's calibration sample."""
     path = Path(path)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix or '.yaml'}")
-    storage = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_FORMAT_YAML)
-    try:
-        width, height = result.image_size
-        storage.write("image_width", int(width))
-        storage.write("image_height", int(height))
-        if result.board is not None:
-            storage.write("board_width", int(result.board.cols))
-            storage.write("board_height", int(result.board.rows))
-            storage.write("square_size", float(result.board.square_mm))
-        storage.write("nr_of_frames", len(result.per_view_error))
-        storage.write("fisheye_model", int(result.is_fisheye))
-        storage.write("distortion_model", result.model)
-        storage.write("camera_matrix", np.asarray(result.camera_matrix, np.float64))
-        storage.write("distortion_coefficients", np.asarray(result.dist, np.float64).reshape(-1, 1))
-        storage.write("avg_reprojection_error", float(result.rms))
-        storage.write("mean_view_error", float(result.mean_error))
-        if result.per_view_error:
-            storage.write("per_view_reprojection_errors",
-                          np.array(list(result.per_view_error.values()), np.float64).reshape(-1, 1))
-    finally:
-        storage.release()
-    os.replace(tmp, path)
+    # FileStorage wants a file name; the temporary keeps the suffix it would choose the format by.
+    with replacing(path, suffix=path.suffix or ".yaml") as tmp:
+        storage = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_FORMAT_YAML)
+        try:
+            width, height = result.image_size
+            storage.write("image_width", int(width))
+            storage.write("image_height", int(height))
+            if result.board is not None:
+                storage.write("board_width", int(result.board.cols))
+                storage.write("board_height", int(result.board.rows))
+                storage.write("square_size", float(result.board.square_mm))
+            storage.write("nr_of_frames", len(result.per_view_error))
+            storage.write("fisheye_model", int(result.is_fisheye))
+            storage.write("distortion_model", result.model)
+            storage.write("camera_matrix", np.asarray(result.camera_matrix, np.float64))
+            storage.write("distortion_coefficients", np.asarray(result.dist, np.float64).reshape(-1, 1))
+            storage.write("avg_reprojection_error", float(result.rms))
+            storage.write("mean_view_error", float(result.mean_error))
+            if result.per_view_error:
+                storage.write("per_view_reprojection_errors",
+                              np.array(list(result.per_view_error.values()), np.float64).reshape(-1, 1))
+        finally:
+            storage.release()
 
 
 def read_opencv_yaml(path: str | os.PathLike) -> CalibrationResult:
@@ -211,7 +199,7 @@ def to_ros_yaml(result: CalibrationResult, camera_name: str = "camera") -> str:
 
 
 def write_ros_yaml(result: CalibrationResult, path: str | os.PathLike, camera_name: str = "camera") -> None:
-    _atomic_write(path, to_ros_yaml(result, camera_name))
+    write_text_atomic(path, to_ros_yaml(result, camera_name))
 
 
 def _scalar(text: str):

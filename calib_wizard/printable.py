@@ -19,6 +19,7 @@ import numpy as np
 
 from calib_wizard.board import Board
 from surveyor.errors import UserInputError
+from surveyor.fileio import write_bytes_atomic
 
 MM_PER_INCH = 25.4
 PT_PER_MM = 72.0 / MM_PER_INCH
@@ -169,11 +170,8 @@ def write_board(board: Board, path: str | os.PathLike, *, dpi: float = 300.0) ->
         data = to_png(board, dpi)
     else:
         raise UserInputError(f"{path.name}: choose a .pdf, .svg or .png file name")
-    tmp = path.with_name(f".{path.name}.tmp")
     try:
-        tmp.write_bytes(data)
-        os.replace(tmp, path)
+        write_bytes_atomic(path, data)
     except OSError as error:
-        tmp.unlink(missing_ok=True)
         raise UserInputError(f"{path}: cannot write ({error.strerror or error})") from None
     return path

@@ -17,7 +17,6 @@ import csv
 import io
 import math
 import os
-import tempfile
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -25,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from surveyor.errors import UserInputError
+from surveyor.fileio import write_text_atomic
 
 HEADINGS: tuple[int, ...] = (1, 2, 3, 4, 5, 6, 7, 8)
 POINT_KINDS: tuple[str, ...] = ("corridor", "dense", "manual")
@@ -350,15 +350,8 @@ class GridPlan:
 
     def save_csv(self, path: str | os.PathLike[str]) -> None:
         """Write :meth:`to_csv` atomically (temp file + rename)."""
-        path = Path(path)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8", newline="") as handle:
-                handle.write(self.to_csv())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        # newline="": the csv module's own line endings are written as they are.
+        write_text_atomic(path, self.to_csv(), newline="")
 
     @classmethod
     def load_csv(cls, path: str | os.PathLike[str]) -> GridPlan:

@@ -1,0 +1,68 @@
+"""Atomic file writes: a reader sees the old file or the new one, never half of one.
+
+The pattern is the usual one (labelme, DESIGN.md "user data written atomically"): write a
+temporary file in the destination's folder (same file system, so the rename is atomic), then
+:func:`os.replace` it onto the destination; on any error the temporary file is removed and the
+destination is left untouched. Pure Python, no Qt.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+
+def _create_temporary(path: Path, suffix: str) -> Path:
+    # os.open with mode 0o666 lets the kernel apply the umask, so the result has the permissions
+    # of a normally created user file (mkstemp would make it private to the owner).
+    for _ in range(100):
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}{suffix}")
+        try:
+            os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+        except FileExistsError:
+            continue
+        return tmp
+    raise FileExistsError(f"no free temporary name beside {path}")
+
+
+@contextmanager
+def replacing(path: str | os.PathLike[str], suffix: str = ".tmp") -> Iterator[Path]:
+    """Yield a new empty temporary file beside ``path``; it replaces ``path`` when the block succeeds.
+
+    For writers that need a file name (``cv2.FileStorage``, ``cv2.imwrite``, SQLite): write the
+    yielded path inside the ``with`` block. If the block raises, the temporary file is deleted
+    and ``path`` is unchanged.
+
+    Parameters
+    ----------
+    path:
+        The destination; its folder must exist (``FileNotFoundError`` otherwise).
+    suffix:
+        End of the temporary name, e.g. ``".yaml"`` for writers that choose the format by it.
+    """
+    path = Path(path)
+    tmp = _create_temporary(path, suffix)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically; return ``path`` as a :class:`Path`."""
+    with replacing(path) as tmp:
+        tmp.write_bytes(data)
+    return Path(path)
+
+
+def write_text_atomic(path: str | os.PathLike[str], text: str, encoding: str = "utf-8",
+                      newline: str | None = None) -> Path:
+    """Write ``text`` to ``path`` atomically; ``newline`` as in :func:`open` (``""``: no translation)."""
+    with replacing(path) as tmp, open(tmp, "w", encoding=encoding, newline=newline) as handle:
+        handle.write(text)
+    return Path(path)

@@ -1,0 +1,46 @@
+"""surveyor.fileio: atomic writes leave the old file or the new one, and no temporary files."""
+
+from __future__ import annotations
+
+import os
+import stat
+
+import pytest
+
+from surveyor.fileio import replacing, write_bytes_atomic, write_text_atomic
+
+
+def test_writes_replace_the_file_and_leave_nothing_else(tmp_path):
+    target = tmp_path / "plan.csv"
+    target.write_text("old")
+    write_text_atomic(target, "a,b\r\n", newline="")
+    assert target.read_bytes() == b"a,b\r\n"
+    write_bytes_atomic(target, b"\x00\x01")
+    assert target.read_bytes() == b"\x00\x01"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["plan.csv"]
+
+
+def test_a_failing_writer_keeps_the_old_file(tmp_path):
+    target = tmp_path / "camera.yaml"
+    target.write_text("old")
+    with pytest.raises(RuntimeError), replacing(target, suffix=".yaml") as tmp:
+        assert tmp.suffix == ".yaml" and tmp.parent == tmp_path
+        tmp.write_text("half")
+        raise RuntimeError("writer died")
+    assert target.read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["camera.yaml"]
+
+
+def test_missing_folder_is_an_oserror(tmp_path):
+    with pytest.raises(FileNotFoundError):
+        write_text_atomic(tmp_path / "nowhere" / "x.json", "{}")
+
+
+@pytest.mark.skipif(os.name != "posix", reason="POSIX permission bits")
+def test_new_files_get_the_umask_permissions_not_private_ones(tmp_path):
+    old = os.umask(0o022)
+    try:
+        path = write_text_atomic(tmp_path / "calibration.json", "{}")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o644
