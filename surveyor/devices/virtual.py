@@ -234,12 +234,18 @@ class VirtualRangefinderDevice(_Virtual, RangefinderBase):
         self.laser_on = on
 
 
+RESEAT_DISTANCE_M = 0.1
+"""The virtual phone's accelerometer bias is redrawn when the operator moves it this far (m)."""
+
+
 class VirtualPhoneSource(_Virtual, PhoneSourceBase):
     """The virtual phone (:class:`surveyor.sim.sensors.VirtualPhone`) fixed to the camera.
 
     Samples at ``rate_hz`` are generated up to ``clock()`` whenever they are asked for, at the
     operator's pose of that moment; during an outage none are produced. The magnetometer is
-    delivered calibrated (the phone's hard-iron estimate subtracted), like Android's.
+    delivered calibrated (the phone's hard-iron estimate subtracted), like Android's. The
+    accelerometer bias is constant while the phone stays at one place (see
+    :data:`RESEAT_DISTANCE_M`), so a still phone shows only the sensors' white noise.
     """
 
     def __init__(
@@ -260,7 +266,17 @@ class VirtualPhoneSource(_Virtual, PhoneSourceBase):
         self.rng = rng
         self.rate_hz = rate_hz
         self._chunk = 10
-        self.phone = dataclasses.replace(phone, noise=dataclasses.replace(phone.noise, samples=self._chunk))
+        # phone.read() draws a new accelerometer bias per call (one per capture in the benchmark
+        # world). A stream calls it every chunk (0.2 s), which would make a still phone's tilt
+        # jump by ≈ 0.3° five times a second (a fake "hold still"); here the bias belongs to the
+        # phone's seat in the mount and is drawn again only when the operator moves the phone to
+        # another place (more than RESEAT_DISTANCE_M).
+        self._bias_sigma_mps2 = phone.noise.acc_bias_sigma_mps2
+        self.phone = dataclasses.replace(
+            phone, noise=dataclasses.replace(phone.noise, samples=self._chunk, acc_bias_sigma_mps2=0.0)
+        )
+        self._bias = np.zeros(3)
+        self._bias_C_w: np.ndarray | None = None
         self._next_t: float | None = None
         self._gen_lock = threading.Lock()
         self.dropped_samples = 0
@@ -274,16 +290,20 @@ class VirtualPhoneSource(_Virtual, PhoneSourceBase):
             self._next_t = max(self._next_t, now - 5.0)  # never backfill more than a few seconds
             dt = 1.0 / self.rate_hz
             R_wc, C_w = self.operator.get()
+            if self._bias_C_w is None or np.linalg.norm(C_w - self._bias_C_w) > RESEAT_DISTANCE_M:
+                self._bias = self.rng.normal(0.0, self._bias_sigma_mps2, 3)
+                self._bias_C_w = C_w
             while self._next_t <= now:
                 times = self._next_t + dt * np.arange(self._chunk)
                 times = times[times <= now]
                 reading = self.phone.read(R_wc, C_w, self.rng)
+                acc = reading.acc + self._bias
                 mag = reading.mag - reading.hard_iron_uT
                 for k, t in enumerate(times):
                     if self.faults.down(float(t)):
                         self.dropped_samples += 1
                         continue
-                    self._add_sample("acc", float(t), tuple(reading.acc[k]))
+                    self._add_sample("acc", float(t), tuple(acc[k]))
                     self._add_sample("mag", float(t), tuple(mag[k]))
                 self._next_t = float(times[-1]) + dt
 
