@@ -14,6 +14,7 @@ from surveyor.devices.registry import open_device
 from surveyor.devices.virtual import FaultSchedule, VirtualOperatorPose
 from surveyor.geometry.attitude import look_rotation, rotation_angle_between
 from surveyor.sim.building import VirtualBuilding
+from surveyor.survey.quality import QualitySettings, Verdict, check_steadiness
 
 
 @pytest.fixture(scope="module")
@@ -133,3 +134,33 @@ def test_capture_soak_ten_minutes_with_random_dropouts(building):
             assert capture_index in dropped and dropped[capture_index].startswith("phone")
     assert any("disconnected" in change for _, change in result.status_changes)
     assert phone.dropped_samples > 0
+
+
+def test_still_virtual_phone_passes_the_steadiness_check_and_a_turning_one_warns(building):
+    """Sensor noise alone stays well under the 1° "hold still" warning; a slow turn crosses it."""
+    settings = QualitySettings()
+    hold = settings.hold_window_s
+    clock = ManualClock(500.0)
+    operator = VirtualOperatorPose()
+    phone = open_device(
+        "phone", "virtual:", building=building, operator=operator, clock=clock, rng=np.random.default_rng(5)
+    )
+    rng = np.random.default_rng(6)
+    still = []
+    for _ in range(30):
+        R_wc = look_rotation(rng.uniform(-math.pi, math.pi), rng.uniform(-0.2, 0.2), rng.uniform(-0.05, 0.05))
+        operator.set(R_wc, (rng.uniform(2, 26), rng.uniform(-1, 1), 1.5))
+        clock.sleep(hold + 0.5)
+        still.append(math.degrees(phone.attitude_at(clock.now() - hold / 2, hold).spread_rad))
+    assert max(still) < 0.8 * settings.steadiness_warn_deg
+    assert all(check_steadiness(s, settings).verdict == Verdict.PASS for s in still)
+    # Turning at 6°/s while "holding still": 6° over the window, ≈ 1.7° RMS about its middle.
+    yaw0 = 0.4
+    for k in range(int(hold / 0.02) + 10):
+        operator.set(look_rotation(yaw0 + math.radians(6.0) * 0.02 * k))
+        clock.sleep(0.02)
+        phone.newest_t()  # the virtual phone samples the operator's pose when it is read
+    turning = phone.attitude_at(clock.now() - hold / 2, hold)
+    assert check_steadiness(math.degrees(turning.spread_rad), settings).verdict == Verdict.WARN
+    assert 1.2 < math.degrees(turning.spread_rad) < 2.5
+    phone.close()

@@ -7,8 +7,9 @@ absurd (|acc| far from g, a zero or huge field) are counted in ``rejects`` and d
 
 :func:`estimate_attitude` turns the samples around the shutter time into the camera's ``R_wc``:
 the component-wise median of each sensor in the window (robust to a bump), the AN4248 e-compass
-of :func:`surveyor.geometry.attitude.camera_attitude_from_phone`, and the spread of the
-per-sample attitudes around it; a spread above the tolerance sets ``hold_still``.
+of :func:`surveyor.geometry.attitude.camera_attitude_from_phone`, and the spread around it of
+the attitudes of 0.1 s blocks of samples (sensor noise averaged, motion kept); a spread above
+the tolerance sets ``hold_still``.
 """
 
 from __future__ import annotations
@@ -40,6 +41,8 @@ ACC_TOLERANCE_MPS2 = 3.0
 """A sample whose |acc| differs from g by more than this is rejected (a bump, not gravity)."""
 FIELD_RANGE_UT = (5.0, 200.0)
 """Plausible magnetic field magnitudes (the Earth's is 25–65 µT; indoors it varies)."""
+SPREAD_BLOCK_S = 0.1
+"""Block length (s) of the steadiness spread: sensor white noise is averaged within a block."""
 
 
 def check_sample(sensor: str, xyz: tuple[float, float, float]) -> str | None:
@@ -133,6 +136,7 @@ def estimate_attitude(
     x_axis_bearing_rad: float = 0.0,
     hold_still_rad: float = math.radians(2.0),
     min_samples: int = 3,
+    block_s: float = SPREAD_BLOCK_S,
 ) -> AttitudeEstimate:
     """The camera attitude from the phone samples of one window.
 
@@ -147,7 +151,9 @@ def estimate_attitude(
     mount, declination_rad, x_axis_bearing_rad:
         See :func:`surveyor.geometry.attitude.camera_attitude_from_phone`.
     hold_still_rad:
-        Spread above which ``hold_still`` is set.
+        Spread above which ``hold_still`` is set. The spread is the RMS angle, around the
+        window's attitude, of the attitudes of consecutive blocks of about ``block_s`` seconds
+        of samples (median per block; at least 2 blocks).
     min_samples:
         Fewer samples of either sensor raise :class:`StaleReadingError`, and so do samples that
         lie all before or all after ``t``.
@@ -167,15 +173,25 @@ def estimate_attitude(
         R_wc = camera_attitude_from_phone(acc_median, mag_median, mount, declination_rad, x_axis_bearing_rad)
     except ValueError as error:  # field parallel to gravity etc.
         raise StaleReadingError(f"no attitude from these samples: {error}") from None
-    # Per-sample attitudes: each accelerometer sample with the magnetometer sample nearest in time.
+    # Each accelerometer sample is paired with the magnetometer sample nearest in time.
     nearest = np.clip(np.searchsorted(mag_t, acc_t), 0, len(mag_t) - 1)
     earlier = np.clip(nearest - 1, 0, len(mag_t) - 1)
     use_earlier = np.abs(mag_t[earlier] - acc_t) < np.abs(mag_t[nearest] - acc_t)
     partner = np.where(use_earlier, earlier, nearest)
+    # Steadiness is judged on the attitudes of consecutive ~block_s blocks of samples (median per
+    # block), not of single samples: a single-sample e-compass attitude jitters by ≈ 0.7° RMS on
+    # a perfectly still phone (0.3 µT noise across a 25 µT horizontal field), which would hide
+    # the motion being looked for under the sensor's white noise. Block medians bring a still
+    # phone down to a few tenths of a degree while a turn or a swing of the phone shows in full.
+    order = np.argsort(acc_t, kind="stable")
+    span = float(acc_t.max() - acc_t.min())
+    n_blocks = min(len(order), max(2, round(span / block_s)))
     angles = []
-    for a, m in zip(acc, mag[partner], strict=True):
+    for block in np.array_split(order, n_blocks):
         try:
-            R_i = camera_attitude_from_phone(a, m, mount, declination_rad, x_axis_bearing_rad)
+            R_i = camera_attitude_from_phone(np.median(acc[block], axis=0),
+                                             np.median(mag[partner[block]], axis=0),
+                                             mount, declination_rad, x_axis_bearing_rad)
         except ValueError:
             continue
         angles.append(rotation_angle_between(R_wc, R_i))
