@@ -12,7 +12,9 @@ from surveyor.devices.capture_loop import ManualClock, run_capture_loop
 from surveyor.devices.phone import estimate_attitude
 from surveyor.devices.registry import open_device
 from surveyor.devices.virtual import FaultSchedule, VirtualOperatorPose
+from surveyor.errors import UserInputError
 from surveyor.geometry.attitude import look_rotation, rotation_angle_between
+from surveyor.geometry.camera import paper_camera
 from surveyor.sim.building import VirtualBuilding
 from surveyor.survey.quality import QualitySettings, Verdict, check_steadiness
 
@@ -164,3 +166,20 @@ def test_still_virtual_phone_passes_the_steadiness_check_and_a_turning_one_warns
     assert check_steadiness(math.degrees(turning.spread_rad), settings).verdict == Verdict.WARN
     assert 1.2 < math.degrees(turning.spread_rad) < 2.5
     phone.close()
+
+
+def test_virtual_camera_preview_scale_from_the_url(building):
+    camera = paper_camera()
+    default = open_device("camera", "virtual:", building=building, camera_model=camera,
+                          clock=ManualClock(0.0))
+    assert (default.preview_camera.width, default.preview_camera.height) == (228, 171)  # unchanged: 0.25
+    default.close()
+    half = open_device("camera", "virtual:?preview_scale=0.5", building=building, camera_model=camera,
+                       clock=ManualClock(0.0))
+    assert half.preview_camera == camera.scaled(456, 342)
+    assert half.read_frame().image.shape == (342, 456, 3)
+    assert half.capture_still().image.shape == (684, 912, 3)
+    half.close()
+    for bad in ("0", "1.5", "-0.5", "big"):
+        with pytest.raises(UserInputError, match="preview_scale"):
+            open_device("camera", f"virtual:?preview_scale={bad}", building=building, clock=ManualClock(0.0))

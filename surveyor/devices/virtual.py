@@ -26,6 +26,7 @@ from surveyor.devices.base import Clock, DeviceBase, DeviceError, DeviceState, D
 from surveyor.devices.phone import PHONE_PARAMS, PhoneSourceBase, phone_options
 from surveyor.devices.rangefinder import RangefinderBase
 from surveyor.devices.registry import DeviceURL
+from surveyor.errors import UserInputError
 from surveyor.geometry.attitude import look_rotation
 from surveyor.geometry.camera import CameraModel, paper_camera
 
@@ -129,8 +130,16 @@ class _Virtual(DeviceBase):
         super().close()
 
 
+DEFAULT_PREVIEW_SCALE = 0.25
+"""Preview frames of the virtual camera, relative to the stills' size."""
+
+
 class VirtualCamera(_Virtual):
-    """Renders the virtual building at the operator's pose: previews at ``preview_scale``."""
+    """Renders the virtual building at the operator's pose: previews at ``preview_scale``.
+
+    ``preview_scale`` (0 < s ≤ 1) sizes the :meth:`read_frame` previews relative to ``camera``
+    (the stills'); the preview camera is ``camera.scaled(…)``, the same lens at that resolution.
+    """
 
     kind = "camera"
 
@@ -141,7 +150,7 @@ class VirtualCamera(_Virtual):
         building,
         camera: CameraModel,
         *,
-        preview_scale: float = 0.25,
+        preview_scale: float = DEFAULT_PREVIEW_SCALE,
         clock: Clock | None = None,
         faults: FaultSchedule | None = None,
         tick_s: float | None = None,
@@ -356,14 +365,25 @@ def _common(url: DeviceURL, context: dict) -> dict:
 
 
 def open_virtual_camera(url: DeviceURL, **context) -> VirtualCamera:
-    """Factory for ``virtual:?seed=N`` cameras (context: operator, building, camera_model, clock)."""
-    url.check_params(_VIRTUAL_PARAMS)
+    """Factory for ``virtual:?seed=N&preview_scale=S`` cameras.
+
+    Context: operator, building, camera_model (default the paper camera), clock, faults.
+
+    ``preview_scale`` (0 < S ≤ 1, default 0.25) is the size of :meth:`VirtualCamera.read_frame`
+    previews relative to the stills: larger looks less blocky in the GUI and renders slower
+    (about S² of a still's 0.2 s).
+    """
+    url.check_params(_VIRTUAL_PARAMS | {"preview_scale"})
+    preview_scale = url.get_float("preview_scale", DEFAULT_PREVIEW_SCALE)
+    if not 0.0 < preview_scale <= 1.0:
+        raise UserInputError(f"{url.text}: preview_scale must be in (0, 1], got {preview_scale:g}")
     c = _common(url, context)
     return VirtualCamera(
         url.text,
         c["operator"],
         c["building"],
         context.get("camera_model") or paper_camera(),
+        preview_scale=preview_scale,
         clock=c["clock"],
         faults=c["faults"],
         tick_s=c["tick_s"],
