@@ -124,13 +124,6 @@ def _solids() -> list[tuple[float, float, float, float]]:
     return boxes
 
 
-def _finer(camera: CameraModel, factor: int) -> CameraModel:
-    """The same lens sampled ``factor`` times finer, pixel centres aligned so that each
-    ``factor × factor`` block averages to the coarse pixel (``x_fine = (x + ½)·factor − ½``)."""
-    return CameraModel(camera.width * factor, camera.height * factor, camera.fx * factor, camera.fy * factor,
-                       (camera.cx + 0.5) * factor - 0.5, (camera.cy + 0.5) * factor - 0.5, camera.dist)
-
-
 def _wall_frame(spec: _WallSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Texture frame of a wall as seen from the room: origin top-left, u to the right, v down."""
     normal = np.zeros(3)
@@ -310,7 +303,10 @@ class VirtualBuilding:
             raise ValueError("noise_sigma > 0 needs an rng (renders are deterministic otherwise)")
         if supersample not in range(1, 5):
             raise ValueError(f"supersample must be 1…4, got {supersample}")
-        fine = camera if supersample == 1 else _finer(camera, supersample)
+        # CameraModel.scaled keeps pixel centres aligned ((c + ½)·s − ½), so each s × s block of
+        # fine pixels averages (INTER_AREA below) to exactly the coarse pixel.
+        fine = camera if supersample == 1 else camera.scaled(camera.width * supersample,
+                                                              camera.height * supersample)
         C_w, dirs, t, idx, pixel_angle = self._trace(R_wc, C_w, fine)
         colour = self._scene.shade_pixels(C_w, dirs, t, idx, pixel_angle, lighting)
         image = colour.reshape(fine.height, fine.width, 3)
