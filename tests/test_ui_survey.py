@@ -72,13 +72,13 @@ def test_2_virtual_survey_by_key_presses(session, qtbot):
     window.context.devices.start()
     window.show_tab("captureTab")
     capture.setFocus()
-    qtbot.waitUntil(lambda: capture.model.target is not None)
+    qtbot.waitUntil(lambda: capture.target is not None)
     shots = 0
-    while capture.model.target is not None and shots < 200:
-        target = capture.model.target
+    while capture.target is not None and shots < 200:
+        target = capture.target
         # On arriving at a new point the virtual operator measures the walls and the floor.
         qtbot.waitUntil(
-            lambda t=target: capture.model.readings_point == t.label and bool(capture.model.readings),
+            lambda t=target: capture.target == t and bool(capture.session.range_readings),
             timeout=10000,
         )
         with qtbot.waitSignal(capture.committed, timeout=20000):

@@ -124,7 +124,7 @@ def test_gap_double_click_jumps_to_capture(window, qtbot, tmp_path):
     coverage._gap_activated(item)
     capture = window.tab_by_name["captureTab"]
     assert window.tabs.currentWidget() is capture
-    assert (capture.model.target.label, capture.model.target.heading) == ("b", 6)
+    assert (capture.target.label, capture.target.heading) == ("b", 6)
     assert capture.target_label.text().startswith("Point b · heading 6")
 
 
@@ -212,7 +212,7 @@ def test_shutter_remote_key_takes_a_shot(window, qtbot, tmp_path):
     capture = window.tab_by_name["captureTab"]
     window.show_tab("captureTab")
     capture.setFocus()
-    qtbot.waitUntil(lambda: bool(capture.model.readings), timeout=10000)
+    qtbot.waitUntil(lambda: bool(capture.session.range_readings), timeout=10000)
     with qtbot.waitSignal(capture.committed, timeout=20000) as blocker:
         qtbot.keyClick(capture, Qt.Key.Key_Return)  # the remote's "Enter"
     stored = window.context.project.store.capture(blocker.args[0])

@@ -13,9 +13,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
+from db import localization, open_survey
+from db.localization import read_image
 from surveyor.errors import UserInputError
 from surveyor.progress import Progress, report
 
@@ -32,124 +33,55 @@ class Query:
     prior_R_wc: np.ndarray | None = None
 
 
-def load_references(
-    path: Path, detectors: Sequence[str], max_features: int = 2000, progress: Progress | None = None
-) -> list:
-    """The project's reference captures as :class:`~surveyor.geometry.pipeline.ReferenceView`."""
-    from db import open_survey
-
-    store = open_survey(path)
-    try:
-        return [view for _, view in _reference_views(store, detectors, max_features, progress)]
-    finally:
-        store.close()
-
-
-def _reference_views(
-    store, detectors: Sequence[str], max_features: int, progress: Progress | None
-) -> list[tuple]:
-    """``[(capture, ReferenceView)]`` of the reference captures of an open survey.
-
-    Features come from the project's cache; missing ones are extracted and cached.
-    """
-    from surveyor.geometry.features import Features, extract_features
-    from surveyor.geometry.pipeline import ReferenceView
-
-    captures = store.captures("reference")
-    if not captures:
-        raise UserInputError("the project has no reference captures yet: survey some points first")
-    cached = {det: store.features_for(det) for det in detectors}
-    cameras: dict = {}
-    out = []
-    for i, capture in enumerate(captures):
-        report(progress, i / len(captures), f"features of {capture.name}")
-        if capture.camera_id not in cameras:
-            cameras[capture.camera_id] = store.camera(capture.camera_id)
-        features = {}
-        image = None
-        for det in detectors:
-            blob = cached[det].get(capture.id)
-            if blob is not None:
-                stored = Features.from_bytes(blob)
-                if len(stored) <= max_features:  # a cache of more keypoints than asked for is not used
-                    features[det] = stored
-                    continue
-            if image is None:
-                image = store.image(capture.id)
-            features[det] = extract_features(image, det, max_features)
-            store.put_features(capture.id, det, features[det].to_bytes(), len(features[det]))
-        out.append(
-            (
-                capture,
-                ReferenceView(
-                    capture.id,
-                    capture.name,
-                    cameras[capture.camera_id],
-                    capture.rotation_wc,
-                    capture.position,
-                    features,
-                ),
-            )
-        )
-    report(progress, 1.0, f"{len(out)} references")
-    return out
-
-
 def localizability(
     path: Path, params, methods: Sequence[str] | None = None, progress: Progress | None = None
 ):
     """The leave-one-point-out check of the project's references (a
-    :class:`~surveyor.survey.localizability.LocalizabilityReport`)."""
-    from db import open_survey
-    from surveyor.survey.localizability import SurveyReference, run_localizability
+    :class:`~surveyor.survey.localizability.LocalizabilityReport`); reference features come from
+    the project's cache (:func:`db.localization.load_references`)."""
+    from surveyor.survey.localizability import run_localizability
 
-    store = open_survey(path)
-    try:
-        detectors = tuple(dict.fromkeys((params.retrieval_features, params.features)))
-        views = _reference_views(
-            store, detectors, params.max_features, progress.sub(0.0, 0.2) if progress else None
+    with open_survey(path) as store:
+        captures = store.captures("reference")
+        views, _ = localization.load_references(
+            store, _detectors(params), max_features=params.max_features, captures=captures,
+            progress=progress.sub(0.0, 0.2) if progress else None,
         )
-        references = [
-            SurveyReference(
-                view, lambda cid=capture.id: store.image(cid), capture.point_label, capture.heading
-            )
-            for capture, view in views
-        ]
         return run_localizability(
-            references, params, progress.sub(0.2, 1.0) if progress else None, methods=methods
+            localization.survey_references(store, views, captures), params,
+            progress.sub(0.2, 1.0) if progress else None, methods=methods,
         )
-    finally:
-        store.close()
 
 
 def build_localizer(path: Path, params, progress: Progress | None = None):
-    """A :class:`~surveyor.geometry.pipeline.Localizer` over the project's references."""
-    from surveyor.geometry.pipeline import Localizer
+    """A :class:`~surveyor.geometry.pipeline.Localizer` over the project's references, with the
+    reference features and the retrieval index cached in the project file
+    (:func:`db.localization.build_localizer`)."""
+    with open_survey(path) as store:
+        views, _ = localization.load_references(
+            store, _detectors(params), max_features=params.max_features,
+            progress=progress.sub(0.0, 0.8) if progress else None,
+        )
+        return localization.build_localizer(
+            store, views, params, progress.sub(0.8, 1.0) if progress else None
+        )
 
-    detectors = tuple(dict.fromkeys((params.retrieval_features, params.features)))
-    references = load_references(
-        path, detectors, params.max_features, progress.sub(0.0, 0.8) if progress else None
-    )
-    return Localizer(references, params, progress.sub(0.8, 1.0) if progress else None)
+
+def _detectors(params) -> tuple[str, ...]:
+    return tuple(dict.fromkeys((params.retrieval_features, params.features)))
 
 
 def localize_queries(
-    localizer, camera, queries: Sequence[Query], methods: Sequence[str], progress: Progress | None = None
+    localizer, cameras, queries: Sequence[Query], methods: Sequence[str], progress: Progress | None = None
 ) -> list[dict]:
-    """``[{method: LocalizationResult}]`` for each query (one retrieval and pose set per query)."""
+    """``[{method: LocalizationResult}]`` for each query (one retrieval and pose set per query);
+    ``cameras[i]`` are the intrinsics of ``queries[i]``."""
     results = []
-    for i, query in enumerate(queries):
+    for i, (query, camera) in enumerate(zip(queries, cameras, strict=True)):
         report(progress, i / max(len(queries), 1), f"localizing {query.name}")
         results.append(localizer.localize_all(query.image, camera, query.prior_R_wc, query.name, methods))
     report(progress, 1.0, f"{len(queries)} queries")
     return results
-
-
-def read_image(path: Path) -> np.ndarray:
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise UserInputError(f"{path}: not an image OpenCV can read")
-    return image
 
 
 def queries_from_files(paths: Sequence[Path]) -> list[Query]:
@@ -180,8 +112,7 @@ def queries_from_csv(path: Path) -> list[Query]:
             truth = np.array([float(row["x"]), float(row["y"]), float(row["z"])])
         except (TypeError, ValueError):
             raise UserInputError(f"{path} line {line}: x, y, z must be numbers") from None
-        image_path = path.parent / row["image"]
-        queries.append(Query(Path(row["image"]).name, read_image(image_path), truth))
+        queries.append(Query(Path(row["image"]).name, read_image(path.parent / row["image"]), truth))
     if not queries:
         raise UserInputError(f"{path}: no rows")
     return queries
@@ -206,40 +137,21 @@ def virtual_queries(
 
 # -- capture --------------------------------------------------------------------------------------
 @dataclass
-class Shot:
-    """One shot at the shutter, assessed and ready to commit.
+class Measured:
+    """Rangefinder readings (:class:`~surveyor.survey.position.RangeReading`) taken at point ``label``."""
 
-    Attributes
-    ----------
-    image:
-        The still (BGR uint8); ``encoded`` its JPEG bytes as stored.
-    timestamp:
-        Shutter time on the devices' clock (s).
-    attitude:
-        The phone's :class:`~surveyor.devices.base.AttitudeEstimate` over the hold window, or ``None``.
-    fix:
-        The :class:`~surveyor.survey.position.PositionFix` from the rangefinder readings.
-    quality:
-        The :class:`~surveyor.survey.quality.QualityReport` of the shot.
-    samples:
-        Raw phone samples of the hold window (``db.SensorSample``).
-    """
-
-    image: np.ndarray
-    encoded: bytes
-    timestamp: float
-    attitude: object | None
-    fix: object
-    quality: object
-    samples: list
+    label: str
+    readings: list
 
 
-def measure_readings(rangefinder, suggestions, aim=None, progress: Progress | None = None) -> list:
-    """One rangefinder reading per suggested ``(plane, direction, expected_m)``.
+def measure_readings(
+    rangefinder, suggestions, aim=None, label: str = "", progress: Progress | None = None
+) -> Measured:
+    """One rangefinder reading per suggested ``(plane, direction, expected_m)`` at point ``label``.
 
     ``aim(direction)`` points the (virtual) rangefinder along a world direction before each
-    reading; with a real device the operator aims it by hand. Returns the
-    :class:`~surveyor.survey.position.RangeReading` list.
+    reading; with a real device the operator aims it by hand. The device's own mount offset
+    (``serial:…?offset_m=``) is already in its distances; the session adds none.
     """
     from surveyor.survey.position import RangeReading
 
@@ -253,56 +165,43 @@ def measure_readings(rangefinder, suggestions, aim=None, progress: Progress | No
     if aim is not None:
         aim(None)
     report(progress, 1.0, f"{len(readings)} readings")
-    return readings
+    return Measured(label, readings)
 
 
-def take_shot(
-    camera,
-    phone,
-    target,
-    planned,
-    readings,
-    references,
-    quality_settings,
-    *,
-    hold_window_s: float,
-    phone_url: str = "",
-    progress: Progress | None = None,
-) -> Shot:
-    """Take a still, read the attitude over the hold window before it, and assess the shot.
+@dataclass
+class Still:
+    """A still taken at the shutter with the phone's raw samples of the hold window before it.
 
-    Parameters
+    Attributes
     ----------
-    camera, phone:
-        Devices (``phone`` may be ``None``: the heading checks then fail).
-    target:
-        The :class:`~surveyor.survey.walk.Target` shot.
-    planned:
-        ``(3,)`` planned camera centre, metres.
-    readings, references:
-        Rangefinder readings of this point and the floor's reference planes (``None``: plan only).
-    quality_settings:
-        :class:`~surveyor.survey.quality.QualitySettings`.
-    hold_window_s:
-        Length of the hold-still window ending at the shutter, seconds.
+    image:
+        BGR uint8.
+    timestamp:
+        Shutter time on the devices' clock (s).
+    samples:
+        ``db.SensorSample`` list of the hold window (stored with the capture).
+    """
+
+    image: np.ndarray
+    timestamp: float
+    samples: list
+
+
+def take_still(
+    camera, phone, hold_window_s: float, *, phone_url: str = "", progress: Progress | None = None
+) -> Still:
+    """Take a still and collect the phone's samples of the ``hold_window_s`` seconds before it.
+
+    The checks and the record are the :class:`~surveyor.survey.session.CaptureSession`'s; this
+    only does the device I/O, off the GUI thread. ``phone`` may be ``None``.
     """
     from db import SensorSample
-    from surveyor.devices.base import DeviceError
-    from surveyor.geometry.attitude import yaw_pitch_roll
-    from surveyor.survey.position import FloorReferences, position_from_readings
-    from surveyor.survey.quality import assess_capture
 
     report(progress, 0.0, "still")
     frame = camera.capture_still()
     t = frame.timestamp
-    report(progress, 0.4, "attitude")
-    attitude, samples, phone_age = None, [], None
+    samples = []
     if phone is not None:
-        try:
-            attitude = phone.attitude_at(t - hold_window_s / 2, hold_window_s)
-            phone_age = max(0.0, t - phone.newest_t())
-        except DeviceError:
-            attitude = None  # reported by the heading and age checks
         samples = [
             SensorSample(
                 {"acc": "accelerometer", "mag": "magnetometer"}.get(s.sensor, s.sensor),
@@ -313,35 +212,5 @@ def take_shot(
             for s in phone.samples(t - hold_window_s)
             if s.t <= t
         ]
-    fix = position_from_readings(
-        readings if references is not None else [],
-        references if references is not None else FloorReferences(),
-        planned=planned,
-    )
-    ages = {"phone": phone_age}
-    if readings:
-        ages["rangefinder"] = max(0.0, t - max(r.timestamp for r in readings if r.timestamp is not None))
-    kwargs = {}
-    if attitude is not None:
-        yaw, pitch, roll = yaw_pitch_roll(attitude.R_wc)
-        kwargs = {
-            "yaw_rad": yaw,
-            "pitch_rad": pitch,
-            "roll_rad": roll,
-            "target_heading": target.heading,
-            "spread_deg": float(np.degrees(attitude.spread_rad)),
-        }
-    report(progress, 0.6, "quality")
-    quality = assess_capture(
-        quality_settings,
-        image=frame.image,
-        reading_ages_s=ages,
-        deviation_m=fix.deviation_m,
-        extra=[fix.check()],
-        **kwargs,
-    )
-    ok, encoded = cv2.imencode(".jpg", frame.image, [cv2.IMWRITE_JPEG_QUALITY, 95])
-    if not ok:
-        raise UserInputError("could not encode the still as JPEG")
-    report(progress, 1.0, str(quality.verdict))
-    return Shot(frame.image, encoded.tobytes(), t, attitude, fix, quality, samples)
+    report(progress, 1.0, "still taken")
+    return Still(frame.image, t, samples)

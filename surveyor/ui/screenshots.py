@@ -88,7 +88,9 @@ def write_screenshots(
                 _, C = devices.operator.get()
                 devices.operator.set(look_rotation(heading_yaw(heading) + math.radians(14.0)), C)
                 clock.advance(1.2)
-            capture.shoot()
+                capture.shoot_anyway()  # the check blocks it; the operator stores it anyway
+            else:
+                capture.shoot()
             app.processEvents()
     for _ in range(20):  # the Sensors tab's buffers fill from the devices' poll
         clock.advance(0.1)

@@ -1,33 +1,37 @@
 """Capture: the live preview, the target, the phone's attitude against it, the rangefinder
 position, the shutter checks and the committed shots of the current point.
 
-The tab's model is :class:`CaptureModel` (walking order, current target, readings of the
-point, last shot); the walking order is :class:`~surveyor.survey.walk.WalkOrder`, coverage
-:func:`~surveyor.survey.coverage.compute_coverage`, the position
-:func:`~surveyor.survey.position.position_from_readings`, the checks
-:func:`~surveyor.survey.quality.assess_capture` (run inside :func:`surveyor.ui.jobs.take_shot`
-on the tab's worker). Every shot is committed to the project file the moment it is taken.
+The tab is a view of a :class:`~surveyor.survey.session.CaptureSession` (walking order, current
+target, readings of the point, the shutter checks, the capture record); the tab only feeds it
+the devices' readings (measured, or typed in by the operator), takes the still on its worker
+and commits the session's :class:`~surveyor.survey.session.CaptureRecord` to the project file
+the moment it is taken. A shot whose checks fail is not stored unless the operator presses
+*Capture anyway*.
 
-Keys (one hand): Space = shoot, R = retake the last shot, N = skip to the next target,
-M = measure the position again.
+Keys (one hand): Space = shoot, Shift+Space = capture anyway, R = retake the last shot,
+N = skip to the next target, M = measure the position again; a distance typed into the reading
+field + Enter adds a reading (a keyboard-mode rangefinder types the same).
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import html
 import logging
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 from PySide6.QtCore import QSize, Qt, QTimer, Signal
 from PySide6.QtGui import QKeySequence, QShortcut
 from PySide6.QtWidgets import (
+    QComboBox,
     QFormLayout,
     QGridLayout,
     QGroupBox,
     QHBoxLayout,
     QLabel,
+    QLineEdit,
     QPushButton,
     QScrollArea,
     QSizePolicy,
@@ -37,12 +41,12 @@ from PySide6.QtWidgets import (
 )
 
 from surveyor.errors import SurveyorError, UserInputError
-from surveyor.geometry.attitude import yaw_pitch_roll
 from surveyor.survey.coverage import CaptureSummary, compute_coverage
 from surveyor.survey.plan import heading_yaw
-from surveyor.survey.position import position_from_readings, suggested_readings
-from surveyor.survey.quality import QualitySettings, check_position, heading_error_deg, worst
-from surveyor.survey.walk import Target, WalkOrder
+from surveyor.survey.position import FloorReferences, RangeReading, expected_distance_m
+from surveyor.survey.quality import QualitySettings, worst
+from surveyor.survey.session import CaptureSession, resume_done
+from surveyor.survey.walk import Target
 from surveyor.ui import jobs
 from surveyor.ui.context import AppContext
 from surveyor.ui.plan_view import PlanView
@@ -59,33 +63,6 @@ VERDICT_COLOURS = {"pass": "#c8f0c8", "warn": "#ffe08a", "fail": "#ffb3b3"}
 THUMB_W, THUMB_H = 112, 84
 
 
-@dataclass
-class CaptureModel:
-    """State of the capture session (no Qt).
-
-    Attributes
-    ----------
-    walk:
-        The walking order of the plan (``None`` without points).
-    done:
-        Targets with a good capture (from coverage).
-    target:
-        What to shoot now.
-    readings:
-        Rangefinder readings taken at ``readings_point``.
-    last:
-        The last committed target (for retakes).
-    """
-
-    walk: WalkOrder | None = None
-    done: set = field(default_factory=set)
-    target: Target | None = None
-    readings: list = field(default_factory=list)
-    readings_point: str | None = None
-    last: Target | None = None
-    shots: int = 0
-
-
 class CaptureTab(Tab):
     """Shoot the survey: target by target, each shot checked and committed at once."""
 
@@ -96,7 +73,10 @@ class CaptureTab(Tab):
         super().__init__(context, "captureTab")
         self.project = context.project
         self.devices = context.devices
-        self.model = CaptureModel()
+        self.session: CaptureSession | None = None
+        self.last: Target | None = None  # the last committed target (for retakes)
+        self.shots = 0
+        self._force = False  # the shot being taken was "Capture anyway"
         self.measure_runner = TaskRunner(self, synchronous=context.synchronous)
         self.walker: VirtualWalker | None = None
         self.camera_id: int | None = None
@@ -152,8 +132,19 @@ class CaptureTab(Tab):
         self.measure_button = QPushButton("Measure position (M)", objectName="measureButton")
         self.measure_button.setShortcut("M")
         self.measure_button.clicked.connect(self.measure)
+        # Typed readings: a handheld unit read by the operator, or a rangefinder in keyboard mode
+        # (it types the distance and Enter into the focused field).
+        self.plane_combo = QComboBox(objectName="readingPlane")
+        self.plane_combo.setToolTip("The wall (or the floor) measured to, and the beam direction")
+        self.reading_edit = QLineEdit(objectName="readingEdit")
+        self.reading_edit.setPlaceholderText("distance + Enter")
+        self.reading_edit.returnPressed.connect(self.enter_reading)
+        typed = QHBoxLayout()
+        typed.addWidget(self.plane_combo, 2)
+        typed.addWidget(self.reading_edit, 1)
         range_layout.addWidget(self.readings_label)
         range_layout.addWidget(self.position_label)
+        range_layout.addLayout(typed)
         range_layout.addWidget(self.measure_button)
 
         quality_box = QGroupBox("Last shot: quality checks")
@@ -176,14 +167,23 @@ class CaptureTab(Tab):
         self.shoot_button.setSizePolicy(QSizePolicy.Policy.Expanding, QSizePolicy.Policy.Fixed)
         self.shoot_button.setMinimumHeight(40)
         self.shoot_button.clicked.connect(self.shoot)
+        self.force_button = QPushButton("Capture anyway (Shift+Space)", objectName="forceButton")
+        self.force_button.setToolTip("Store the shot although a check fails (it is poor in the coverage)")
+        self.force_button.clicked.connect(self.shoot_anyway)
         retake = QPushButton("Retake last (R)", objectName="retakeButton")
         retake.clicked.connect(self.retake)
         skip = QPushButton("Skip (N)", objectName="skipButton")
         skip.clicked.connect(self.skip)
         buttons.addWidget(self.shoot_button, 0, 0, 1, 2)
-        buttons.addWidget(retake, 1, 0)
-        buttons.addWidget(skip, 1, 1)
-        for key, slot in (("Space", self.shoot), ("R", self.retake), ("N", self.skip)):
+        buttons.addWidget(self.force_button, 1, 0, 1, 2)
+        buttons.addWidget(retake, 2, 0)
+        buttons.addWidget(skip, 2, 1)
+        for key, slot in (
+            ("Space", self.shoot),
+            ("Shift+Space", self.shoot_anyway),
+            ("R", self.retake),
+            ("N", self.skip),
+        ):
             shortcut = QShortcut(QKeySequence(key), self)
             shortcut.setContext(Qt.ShortcutContext.WidgetWithChildrenShortcut)
             shortcut.activated.connect(slot)
@@ -264,80 +264,106 @@ class CaptureTab(Tab):
     def _project_changed(self) -> None:
         self.camera_id = None
         self._thumbs_point = None
-        self.model = CaptureModel()
+        self.session, self.last, self.shots = None, None, 0
         self.reload()
 
+    def references(self) -> FloorReferences | None:
+        """The floor's reference planes: the project's own, else the virtual building's (demo)."""
+        return self.project.references(default=getattr(self.devices, "references", None))
+
     def reload(self) -> None:
-        """Rebuild the walking order and the done set from the project; keep the current target."""
+        """Rebuild the session from the project (plan, planes, done targets); keep the current target
+        and, at the same point, its readings."""
         plan = self.project.grid_plan()
-        current = self.model.target
-        self.model.walk = WalkOrder(plan) if len(plan) else None
-        self._refresh_done()
-        self.plan_view.set_points(plan.points, labels=len(plan) <= 40)
-        if self.model.walk is None:
-            self.model.target = None
-        elif current is not None and current.label in plan:
-            self.model.walk.jump_to(current.label, current.heading)
-            self.model.target = current
+        previous = self.session
+        references = self.references()
+        if not len(plan):
+            self.session = None
         else:
-            self.model.target = self.model.walk.next_target(self.model.done)
+            store = self.project.store
+            self.session = CaptureSession(
+                plan,
+                references if references is not None else FloorReferences(),
+                settings=self.quality_settings(),
+                store=self._store_record,
+                done=resume_done(self._summaries(), plan),
+                existing_names=store.capture_names() if store is not None else set(),
+                # Without a rangefinder an unmeasured axis takes the planned value with a warning.
+                require_rangefinder=self._rangefinder() is not None and references is not None,
+                clock=self.devices.clock,
+            )
+            current = previous.target if previous is not None else None
+            if current is not None and current.label in plan:
+                self.session.jump_to(current.label, current.heading)
+                for reading in previous.range_readings:
+                    with contextlib.suppress(UserInputError):  # the planes changed under it: measure again
+                        self.session.add_range_reading(reading)
+        self._refresh_progress()
+        self.plan_view.set_points(plan.points, labels=len(plan) <= 40)
         self._target_changed()
 
-    def _refresh_done(self) -> None:
-        plan = self.project.grid_plan()
-        summaries = [
+    def _summaries(self) -> list[CaptureSummary]:
+        return [
             CaptureSummary.from_quality(c.point_label, c.heading, c.quality, c.id)
             for c in self.project.captures("reference")
         ]
-        report = compute_coverage(plan, summaries)
-        self.model.done = report.done
+
+    def _refresh_progress(self) -> None:
+        report = compute_coverage(self.project.grid_plan(), self._summaries())
         self.progress_label.setText(report.summary())
 
-    def point(self, label: str):
-        return self.model.walk.point(label)
+    @property
+    def target(self) -> Target | None:
+        return None if self.session is None else self.session.target
 
     # -- target ----------------------------------------------------------------------------
     def jump_to(self, label: str, heading: int | None = None) -> None:
         """Aim at ``label`` (heading 1…8, or its first heading not done)."""
-        if self.model.walk is None:
+        if self.session is None:
             return
         try:
-            self.model.target = self.model.walk.jump_to(label, heading, self.model.done)
+            self.session.jump_to(label, heading)
         except UserInputError as error:
             self.error("Capture", error)
             return
         self._target_changed()
 
     def skip(self) -> None:
-        if self.model.walk is not None and self.model.target is not None:
-            self.model.target = self.model.walk.next_target(self.model.done, include_after=False)
+        if self.session is not None and self.session.target is not None:
+            self.session.skip()
             self._target_changed()
 
     def retake(self) -> None:
         """Go back to the last shot's target (the next shot replaces it in the coverage)."""
-        if self.model.last is not None:
-            self.jump_to(self.model.last.label, self.model.last.heading)
+        if self.session is not None and self.last is not None:
+            self.session.retake(self.last.label, self.last.heading)
+            self._target_changed()
 
     def _remote_key(self, name: str) -> None:
+        if name in ("Return", "Enter") and self.reading_edit.hasFocus():
+            self.enter_reading()  # Enter after a typed distance adds the reading; it is no shutter
+            return
         trigger = self.devices.get("trigger") if hasattr(self.devices, "get") else None
         if trigger is not None and hasattr(trigger, "press"):
             trigger.press(name)  # its press callback arrives as DeviceHub.pressed → shoot()
 
     def _on_plan_click(self, x: float, y: float) -> None:
-        plan = self.project.grid_plan()
-        point = plan.nearest(x, y, max_distance_m=0.5)
+        if self.session is None:
+            return
+        point = self.session.plan.nearest(x, y, max_distance_m=0.5)
         if point is not None:
             self.jump_to(point.label)
 
     def _target_changed(self) -> None:
-        target = self.model.target
+        target = self.target
         if target is None:
-            done = self.model.walk is not None
+            done = self.session is not None
             self.target_label.setText("Survey complete ✔" if done else "No grid points: lay them out first")
             self.plan_view.set_selected(None)
             self.preview.overlay = self.target_label.text()
+            self._fill_planes()  # the position labels keep the last shot's
             return
-        point = self.point(target.label)
+        point = self.session.point
         self.target_label.setText(
             f"Point {target.label} · heading {target.heading} "
             f"({math.degrees(heading_yaw(target.heading)):.0f}°)"
@@ -345,10 +371,8 @@ class CaptureTab(Tab):
         self.plan_view.set_selected(point, target.heading, arrow_length_m=0.25)
         self.plan_view.focus((point.x - 3, point.x + 3), (point.y - 2, point.y + 2), padding=0)
         self.preview.overlay = f"{target.label} h{target.heading}  ({point.x:.2f}, {point.y:.2f}) m"
-        if self.model.readings_point != target.label:
-            self.model.readings = []
-            self.model.readings_point = target.label
-            self._update_position()
+        self._fill_planes()
+        self._update_position()
         if self._thumbs_point != target.label:
             self._fill_thumbs(target.label)
         if self.walker is not None:
@@ -357,6 +381,7 @@ class CaptureTab(Tab):
     # -- devices -----------------------------------------------------------------------------
     def start_devices(self) -> None:
         """Start the preview (and the virtual operator in demo mode) once the devices are open."""
+        self.reload()  # the rangefinder (and in the demo the building's planes) may be new
         camera = self.devices.get("camera") if hasattr(self.devices, "get") else None
         if camera is not None and self.options_preview():
             self.live.start(camera, self.context.settings.value.preview_fps)
@@ -378,45 +403,51 @@ class CaptureTab(Tab):
 
     def _on_arrived(self) -> None:
         """In demo mode the operator measures the position on arriving at a new point."""
-        target = self.model.target
-        if target is not None and not self.model.readings and self.devices.get("rangefinder") is not None:
+        if self.target is not None and not self.session.range_readings and self._rangefinder() is not None:
             self.measure()
+
+    def _rangefinder(self):
+        return self.devices.get("rangefinder") if hasattr(self.devices, "get") else None
+
+    def _phone_attitude(self, phone, t: float):
+        """The phone's attitude over the hold window ending at ``t``, fed to the session; the
+        reading is timed by the phone's newest sample (so a silent phone ages)."""
+        hold = self.session.settings.hold_window_s
+        estimate = phone.attitude_at(t - hold / 2, hold)
+        return self.session.add_attitude(estimate.R_wc, min(t, phone.newest_t()), estimate.spread_rad)
 
     def _update_attitude(self) -> None:
         phone = self.devices.get("phone") if hasattr(self.devices, "get") else None
-        target = self.model.target
-        if phone is None:
+        if phone is None or self.session is None:
             return
-        hold = self.quality_settings().hold_window_s
         try:
-            estimate = phone.attitude_at(self.devices.clock() - hold / 2, hold)
+            attitude = self._phone_attitude(phone, self.devices.clock())
         except SurveyorError:
             self.heading_label.setText("no phone data")
             self._colour(self.heading_label, "fail")
             return
-        self.devices.last_attitude = estimate.R_wc
-        yaw, pitch, roll = yaw_pitch_roll(estimate.R_wc)
-        s = self.context.settings.value
-        if target is not None:
-            error = heading_error_deg(yaw, target.heading)
-            turn = (
-                ""
-                if abs(error) <= s.heading_tolerance_deg
-                else (" → turn right" if error > 0 else " → turn left")
-            )
+        self.devices.last_attitude = attitude.R_wc
+        live = self.session.live()
+        settings = self.session.settings
+        if live.target is not None:
+            error = live.heading_error_deg
+            on_target = str(live.heading_verdict) == "pass"
+            turn = "" if on_target else (" → turn right" if error > 0 else " → turn left")
             self.heading_label.setText(
-                f"{math.degrees(yaw) % 360:.1f}° (target "
-                f"{math.degrees(heading_yaw(target.heading)):.0f}°, {error:+.1f}°){turn}"
+                f"{live.yaw_deg % 360:.1f}° (target {live.target_yaw_deg:.0f}°, {error:+.1f}°){turn}"
             )
-            self._colour(self.heading_label, "pass" if abs(error) <= s.heading_tolerance_deg else "fail")
-        tilt_ok = max(abs(math.degrees(pitch)), abs(math.degrees(roll))) <= s.tilt_tolerance_deg
-        self.tilt_label.setText(f"{math.degrees(pitch):+.1f}° / {math.degrees(roll):+.1f}°")
-        self._colour(self.tilt_label, "pass" if tilt_ok else "warn")
-        spread = math.degrees(estimate.spread_rad)
+            self._colour(self.heading_label, "pass" if on_target else "fail")
+        tilt = max(abs(live.pitch_deg), abs(live.roll_deg))
+        self.tilt_label.setText(f"{live.pitch_deg:+.1f}° / {live.roll_deg:+.1f}°")
+        self._colour(self.tilt_label, "pass" if tilt <= settings.level_warn_deg else "warn")
+        steady = live.steadiness_deg <= settings.steadiness_warn_deg
         self.hold_label.setText(
-            f"{spread:.2f}° over {hold:.1f} s" + (" — hold still" if estimate.hold_still else "")
+            f"{live.steadiness_deg:.2f}° over {settings.hold_window_s:.1f} s"
+            + ("" if steady else " — hold still")
         )
-        self._colour(self.hold_label, "warn" if estimate.hold_still else "pass")
+        self._colour(self.hold_label, "pass" if steady else "warn")
+        if live.rangefinder_age_s is not None:
+            self._show_readings()
 
     @staticmethod
     def _colour(label: QLabel, verdict: str) -> None:
@@ -424,67 +455,125 @@ class CaptureTab(Tab):
 
     # -- position ------------------------------------------------------------------------------
     def measure(self) -> None:
-        """Measure the distances the plan suggests (virtual: aimed automatically), off the GUI thread."""
-        target = self.model.target
-        rangefinder = self.devices.get("rangefinder") if hasattr(self.devices, "get") else None
-        references = getattr(self.devices, "references", None)
-        if target is None or rangefinder is None or references is None:
-            self.error("Rangefinder", "no rangefinder or no reference planes for this floor")
+        """Measure the distances the session suggests (virtual: aimed automatically), off the GUI thread."""
+        rangefinder = self._rangefinder()
+        if self.target is None or rangefinder is None or self.references() is None:
+            self.error("Rangefinder", "no rangefinder or no reference planes for this floor (Site & plan)")
             return
-        suggestions = suggested_readings(self.point(target.label).position, references)
         operator = getattr(self.devices, "operator", None)
         self.measure_runner.submit(
             jobs.measure_readings,
             rangefinder,
-            suggestions,
+            self.session.suggested_readings(),
             rangefinder_aimer(operator) if operator is not None else None,
+            self.target.label,
             name="measuring",
         )
 
-    def _on_readings(self, readings: list) -> None:
-        target = self.model.target
-        if target is None:
-            return
-        self.model.readings = readings
-        self.model.readings_point = target.label
+    def _on_readings(self, measured: jobs.Measured) -> None:
+        if self.target is None or measured.label != self.target.label:
+            return  # the operator moved on while measuring: these readings are of another point
+        try:
+            for reading in measured.readings:
+                self.session.add_range_reading(reading)
+        except UserInputError as error:
+            self.error("Rangefinder", error)
         self._update_position()
 
-    def _update_position(self) -> None:
-        target = self.model.target
-        references = getattr(self.devices, "references", None)
-        if target is None or references is None:
-            self.readings_label.setText("no reference planes for this floor: the planned position is used")
-            self.position_label.setText("–")
+    def _fill_planes(self) -> None:
+        """The typed-reading choices at the current point: every plane in front of it, the
+        suggested ones (the nearest per axis) first."""
+        self.plane_combo.clear()
+        point = None if self.session is None else self.session.point
+        if point is None:
             return
-        readings = self.model.readings
+        suggested = [(plane, direction) for plane, direction, _ in self.session.suggested_readings()]
+        others = [
+            (plane, f"{sign}{plane.axis}")
+            for plane in self.session.references.planes.values()
+            for sign in "+-"
+            if plane.covers(point.position)
+            and (plane, f"{sign}{plane.axis}") not in suggested
+            and expected_distance_m(point.position, plane, f"{sign}{plane.axis}", self.session.setup) > 0
+        ]
+        unit = self.context.settings.value.length_unit
+        for plane, direction in suggested + others:
+            expected = expected_distance_m(point.position, plane, direction, self.session.setup)
+            self.plane_combo.addItem(
+                f"{direction} to {plane.name} (≈ {format_length(expected, unit)})", (plane.name, direction)
+            )
+
+    def enter_reading(self) -> None:
+        """Add the typed distance (in the display unit) along the chosen plane and direction."""
+        text = self.reading_edit.text().strip().replace(",", ".")
+        choice = self.plane_combo.currentData()
+        if not text:
+            return
+        try:
+            if self.session is None or self.target is None or choice is None:
+                raise UserInputError("no target or no reference planes: nothing to measure to")
+            try:
+                value = float(text.removesuffix("mm").removesuffix("m"))
+            except ValueError:
+                raise UserInputError(f"{text!r} is not a distance") from None
+            distance_m = value / 1000.0 if self.context.settings.value.length_unit == "mm" else value
+            self.session.add_range_reading(RangeReading(choice[0], choice[1], distance_m, None))
+        except UserInputError as error:
+            self.error("Reading", error)
+            return
+        self.reading_edit.clear()
+        if self.plane_combo.currentIndex() + 1 < self.plane_combo.count():
+            self.plane_combo.setCurrentIndex(self.plane_combo.currentIndex() + 1)  # the next axis
+        self._update_position()
+
+    def _show_readings(self) -> None:
+        readings = self.session.range_readings if self.session is not None else []
         if not readings:
-            self.readings_label.setText("not measured yet — press M")
+            self.readings_label.setText("not measured yet — press M or type the distances")
+            return
+        unit = self.context.settings.value.length_unit
+        age = self.session.live().rangefinder_age_s
+        self.readings_label.setText(
+            "; ".join(f"{r.direction} to {r.plane}: {format_length(r.distance_m, unit)}" for r in readings)
+            + ("" if age is None else f" (oldest {age:.0f} s ago)")
+        )
+
+    def _update_position(self) -> None:
+        if self.target is None:
+            return
+        if self.references() is None:
+            self.readings_label.setText(
+                "no reference planes for this floor (Site & plan ▸ Reference planes): "
+                "the planned position is used"
+            )
+        else:
+            self._show_readings()
+        assessment = self.session.assess()
+        fix = assessment.fix
+        names = ("readings", "position", "rangefinder age")
+        checks = [c for c in assessment.report.checks if c.name in names]
+        if fix is None:
+            self.position_label.setText("; ".join(c.message for c in checks if str(c.verdict) == "fail"))
+            self._colour(self.position_label, "fail")
+            return
+        if not any(source == "rangefinder" for source in fix.sources):
             self.position_label.setText("planned position only")
             self._colour(self.position_label, "warn")
             return
         unit = self.context.settings.value.length_unit
-        self.readings_label.setText(
-            "; ".join(f"{r.direction} to {r.plane}: {format_length(r.distance_m, unit)}" for r in readings)
-        )
-        try:
-            fix = position_from_readings(readings, references, planned=self.point(target.label).position)
-        except UserInputError as error:
-            self.position_label.setText(str(error))
-            self._colour(self.position_label, "fail")
-            return
         p = fix.position
         self.position_label.setText(
             f"x {format_length(p[0], unit)}, y {format_length(p[1], unit)}, z {format_length(p[2], unit)} — "
             f"{100 * fix.horizontal_deviation_m:.1f} cm from the plan "
             f"(±{1000 * fix.uncertainty_m:.1f} mm)"
         )
-        verdicts = [fix.check().verdict, check_position(fix.deviation_m, self.quality_settings()).verdict]
-        self._colour(self.position_label, str(worst(verdicts)))
+        self._colour(self.position_label, str(worst(c.verdict for c in checks)))
 
     # -- shutter ---------------------------------------------------------------------------------
-    def shoot(self) -> None:
-        """Take the shot of the current target (worker), then commit it (main thread)."""
-        target = self.model.target
+    def shoot(self, force: bool = False) -> None:
+        """Take the still of the current target (worker), then let the session check and commit it
+        (main thread); with ``force`` a shot that fails a check is stored anyway."""
+        target = self.target
         camera = self.devices.get("camera") if hasattr(self.devices, "get") else None
         if target is None:
             return
@@ -498,20 +587,19 @@ class CaptureTab(Tab):
         except UserInputError as error:
             self.error("Capture", error)
             return
-        settings = self.quality_settings()
+        self._force = force
+        self.session.settings = self.quality_settings()  # the tolerances may have changed
         self.runner.submit(
-            jobs.take_shot,
+            jobs.take_still,
             camera,
             self.devices.get("phone"),
-            target,
-            self.point(target.label).position,
-            list(self.model.readings),
-            getattr(self.devices, "references", None),
-            settings,
-            hold_window_s=settings.hold_window_s,
+            self.session.settings.hold_window_s,
             phone_url=self.devices.url_for("phone"),
             name=f"shot {target.label} h{target.heading}",
         )
+
+    def shoot_anyway(self) -> None:
+        self.shoot(force=True)
 
     def _ensure_camera(self) -> int:
         if self.camera_id is not None:
@@ -533,64 +621,62 @@ class CaptureTab(Tab):
         self.camera_id = store.add_camera(model, name=name, device_url=url)
         return self.camera_id
 
-    def _on_shot(self, shot: jobs.Shot) -> None:
+    def _store_record(self, record, samples: list | None = None) -> int:
+        """The session's ``store``: one transaction with the image, labels and the phone samples."""
         from db import NewCapture
 
-        target = self.model.target
-        self._show_quality(shot)
-        if shot.attitude is None:
-            self.error(
-                "Capture", "no phone attitude at the shutter: the shot cannot be labelled; check the phone"
+        camera_id = self._ensure_camera()
+        active = self.project.require().active_calibration(camera_id)
+        return self.project.add_capture(
+            NewCapture(
+                **record.new_capture_fields(),
+                camera_id=camera_id,
+                calibration_id=None if active is None else active.id,
+                floor_id=self.project.floor_id,
+                source=self.devices.url_for("camera"),
+                sensor_samples=samples or [],
             )
+        )
+
+    def _on_shot(self, still: jobs.Still) -> None:
+        if self.session is None or self.target is None:
             return
+        phone = self.devices.get("phone")
         try:
-            store = self.project.require()
-            name = f"{target.label}_h{target.heading}.jpg"
-            attempt = 1
-            while store.capture_by_name(name) is not None:
-                attempt += 1
-                name = f"{target.label}_h{target.heading}_r{attempt}.jpg"
-            capture_id = self.project.add_capture(
-                NewCapture(
-                    name=name,
-                    image=shot.encoded,
-                    camera_id=self._ensure_camera(),
-                    position=shot.fix.position,
-                    rotation_wc=shot.attitude.R_wc,
-                    role="reference",
-                    floor_id=self.project.floor_id,
-                    point_label=target.label,
-                    heading=target.heading,
-                    rangefinder=shot.fix.to_dict(),
-                    quality=shot.quality.to_dict(),
-                    source=self.devices.url_for("camera"),
-                    sensor_samples=shot.samples,
-                )
-            )
+            if phone is not None:
+                self._phone_attitude(phone, still.timestamp)
+        except SurveyorError:
+            pass  # no attitude: the session refuses to label the shot and says so
+        self.session.store = functools.partial(self._store_record, samples=still.samples)
+        try:
+            outcome = self.session.capture(still.image, now=still.timestamp, force=self._force)
         except (UserInputError, OSError) as error:
             self.error("Capture not stored", error)
             return
-        self.model.last = target
-        self.model.shots += 1
-        log.info("captured %s: %s", name, shot.quality.verdict)
-        self._refresh_done()
-        self._set_thumb(target.heading, shot.image, str(shot.quality.verdict))
-        if self.model.walk is not None:
-            self.model.target = self.model.walk.advance(self.model.done)
+        self._show_quality(outcome.assessment.report, stored=outcome.stored)
+        if not outcome.stored:
+            return
+        record = outcome.record
+        self.last = Target(record.point_label, record.heading)
+        self.shots += 1
+        log.info("captured %s: %s", record.name, record.verdict)
+        self._refresh_progress()
+        self._set_thumb(record.heading, record.image, str(record.verdict))
         self._target_changed()
-        self.committed.emit(capture_id)
+        self.committed.emit(outcome.capture_id)
 
-    def _show_quality(self, shot: jobs.Shot) -> None:
-        verdict = str(shot.quality.verdict)
-        reasons = ", ".join(shot.quality.reasons)
-        self.verdict_label.setText(
-            f"{verdict.upper()}" + (f": {reasons}" if reasons else " — all checks passed")
-        )
+    def _show_quality(self, report, *, stored: bool) -> None:
+        verdict = str(report.verdict)
+        reasons = ", ".join(report.reasons)
+        text = verdict.upper() + (f": {reasons}" if reasons else " — all checks passed")
+        if not stored:
+            text += " — NOT stored: fix it and shoot again, or Capture anyway (Shift+Space)"
+        self.verdict_label.setText(text)
         self._colour(self.verdict_label, verdict)
         rows = "".join(
             f"<tr><td style='background:{VERDICT_COLOURS[str(c.verdict)]}; color:black'>"
             f"&nbsp;{html.escape(c.name)}&nbsp;</td><td>&nbsp;{html.escape(c.message)}</td></tr>"
-            for c in shot.quality.checks
+            for c in report.checks
         )
         self.checks.setText(f"<table cellspacing='2'>{rows}</table>")
 

@@ -37,6 +37,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
+from db.localization import query_camera
 from surveyor.errors import UserInputError
 from surveyor.geometry.features import DETECTORS
 from surveyor.geometry.methods import DEFAULT_METHOD, METHODS
@@ -305,23 +306,25 @@ class LocalizationTab(Tab):
         self._run_queries()
 
     def _run_queries(self) -> None:
+        try:
+            cameras = self._query_cameras()
+        except UserInputError as error:
+            self.error("Localization", error)
+            return
         self._pending = "results"
-        camera = self._query_camera()
         self.runner.submit(
             jobs.localize_queries,
             self.model.localizer,
-            camera,
+            cameras,
             list(self.model.queries),
             self.methods(),
             name="localizing",
         )
 
-    def _query_camera(self):
-        """Intrinsics of the query images: the project's first camera (the survey camera)."""
-        cameras = self.context.project.require().cameras()
-        if not cameras:
-            raise UserInputError("the project has no camera")
-        return cameras[0].camera
+    def _query_cameras(self) -> list:
+        """Intrinsics of each query: the survey camera of its size (or of its aspect, rescaled)."""
+        store = self.context.project.require()
+        return [query_camera(store, q.image.shape[1], q.image.shape[0]) for q in self.model.queries]
 
     def _on_result(self, result) -> None:
         if self._pending == "localize":
