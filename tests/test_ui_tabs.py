@@ -296,3 +296,65 @@ def test_site_plan_points_planes_and_active_calibration_survive_reopen(window, q
     qtbot.waitUntil(lambda: site.findChild(QMessageBox, "errorDialog") is not None)
     assert "has 1 capture" in site.findChild(QMessageBox, "errorDialog").text()
     assert "door" in site.plan.labels
+
+
+def test_typed_rangefinder_readings_give_the_position(window, qtbot, tmp_path):
+    """A real site: planes from the project file, distances typed + Enter (a handheld unit or a
+    keyboard-mode rangefinder); the reading is timed when typed and ages as the session says."""
+    from PySide6.QtWidgets import QMessageBox
+
+    from surveyor.survey.plan import GridPoint
+    from surveyor.survey.position import FloorReferences, ReferencePlane
+
+    assert window.create_project(tmp_path / "typed.survey")
+    project = window.context.project
+    project.add_points([GridPoint("P1", 2.0, 3.0, 1.5)])
+    project.set_references(FloorReferences([ReferencePlane("west", "x", 0.0),
+                                            ReferencePlane("south", "y", 0.0)]))
+    capture = window.tab_by_name["captureTab"]
+    window.show_tab("captureTab")
+    choices = [capture.plane_combo.itemData(i) for i in range(capture.plane_combo.count())]
+    assert choices[:3] == [("west", "-x"), ("south", "-y"), ("floor", "-z")]
+    clock = window.context.devices.clock
+    for text in ("2.010", "3,020", "1.5"):  # a comma works as the decimal mark too
+        capture.reading_edit.setFocus()
+        qtbot.keyClicks(capture.reading_edit, text)
+        qtbot.keyClick(capture.reading_edit, Qt.Key.Key_Return)  # not the shutter while typing
+        clock.advance(10.0)
+    readings = {r.plane: r for r in capture.session.range_readings}
+    assert readings["west"].distance_m == 2.01 and readings["south"].distance_m == 3.02
+    assert capture.session.live().rangefinder_age_s == pytest.approx(30.0)  # the oldest reading
+    assert "2.2 cm from the plan" in capture.position_label.text()  # hypot(1 cm, 2 cm)
+    assert window.context.project.captures() == []  # Enter in the field took no shot
+    capture.reading_edit.setText("far")
+    capture.enter_reading()
+    qtbot.waitUntil(lambda: capture.findChild(QMessageBox, "errorDialog") is not None)
+    assert "not a distance" in capture.findChild(QMessageBox, "errorDialog").text()
+    assert len(capture.session.range_readings) == 3
+
+
+def test_failed_check_blocks_the_shot_until_capture_anyway(window, qtbot, tmp_path):
+    import math
+
+    from surveyor.geometry.attitude import look_rotation
+    from surveyor.survey.plan import heading_yaw
+
+    assert window.create_project(tmp_path / "force.survey", demo_site=True)
+    devices = window.context.devices
+    devices.start()
+    capture = window.tab_by_name["captureTab"]
+    window.show_tab("captureTab")
+    qtbot.waitUntil(lambda: bool(capture.session.range_readings), timeout=10000)
+    _, C = devices.operator.get()
+    devices.operator.set(look_rotation(heading_yaw(1) + math.radians(25.0)), C)  # turned too far
+    devices.clock.advance(1.2)
+    capture.shoot()
+    qtbot.waitUntil(lambda: "NOT stored" in capture.verdict_label.text(), timeout=20000)
+    assert "heading" in capture.verdict_label.text() and window.context.project.captures() == []
+    assert capture.target.label == "a" and capture.target.heading == 1
+    with qtbot.waitSignal(capture.committed, timeout=20000) as blocker:
+        capture.shoot_anyway()
+    stored = window.context.project.store.capture(blocker.args[0])
+    assert stored.quality["forced"] is True and stored.quality["verdict"] == "fail"
+    assert stored.calibration_id is None and len(window.context.project.store.sensor_samples(
+        capture_id=stored.id)) > 0
