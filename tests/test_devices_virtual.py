@@ -25,18 +25,29 @@ def building():
     return VirtualBuilding(0, wall_texel_m=0.05, floor_texel_m=0.1)
 
 
+def virtual_phone(building, clock: ManualClock, seed: int):
+    """A virtual phone on ``clock`` and the operator pose that carries it."""
+    operator = VirtualOperatorPose()
+    rng = np.random.default_rng(seed)
+    phone = open_device("phone", "virtual:", building=building, operator=operator, clock=clock, rng=rng)
+    return phone, operator
+
+
+def stand_somewhere(operator: VirtualOperatorPose, rng: np.random.Generator) -> np.ndarray:
+    """Put the operator at a random corridor place and attitude; returns the true ``R_wc``."""
+    yaw, pitch = rng.uniform(-math.pi, math.pi), rng.uniform(-0.3, 0.3)
+    truth = look_rotation(yaw, pitch, rng.uniform(-0.1, 0.1))
+    operator.set(truth, (rng.uniform(2, 26), rng.uniform(-1, 1), 1.5))
+    return truth
+
+
 def test_ecompass_from_live_samples_matches_the_true_attitude(building):
     clock = ManualClock(1000.0)
-    operator = VirtualOperatorPose()
-    phone = open_device(
-        "phone", "virtual:", building=building, operator=operator, clock=clock, rng=np.random.default_rng(3)
-    )
+    phone, operator = virtual_phone(building, clock, 3)
     rng = np.random.default_rng(4)
     errors = []
     for _ in range(40):
-        yaw, pitch = rng.uniform(-math.pi, math.pi), rng.uniform(-0.3, 0.3)
-        truth = look_rotation(yaw, pitch, rng.uniform(-0.1, 0.1))
-        operator.set(truth, (rng.uniform(2, 26), rng.uniform(-1, 1), 1.5))
+        truth = stand_somewhere(operator, rng)
         clock.sleep(1.0)  # the samples of the last second come from this pose
         estimate = phone.attitude_at(clock.now() - 0.4, 0.6)
         assert estimate.n_acc >= 25 and estimate.n_mag >= 25
@@ -143,15 +154,11 @@ def test_still_virtual_phone_passes_the_steadiness_check_and_a_turning_one_warns
     settings = QualitySettings()
     hold = settings.hold_window_s
     clock = ManualClock(500.0)
-    operator = VirtualOperatorPose()
-    phone = open_device(
-        "phone", "virtual:", building=building, operator=operator, clock=clock, rng=np.random.default_rng(5)
-    )
+    phone, operator = virtual_phone(building, clock, 5)
     rng = np.random.default_rng(6)
     still = []
     for _ in range(30):
-        R_wc = look_rotation(rng.uniform(-math.pi, math.pi), rng.uniform(-0.2, 0.2), rng.uniform(-0.05, 0.05))
-        operator.set(R_wc, (rng.uniform(2, 26), rng.uniform(-1, 1), 1.5))
+        stand_somewhere(operator, rng)
         clock.sleep(hold + 0.5)
         still.append(math.degrees(phone.attitude_at(clock.now() - hold / 2, hold).spread_rad))
     assert max(still) < 0.8 * settings.steadiness_warn_deg
