@@ -22,7 +22,6 @@ FULL_OPENCV         fx, fy, cx, cy, k1, k2, p1, p2,        (k1, k2, p1, p2, k3, 
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,6 +30,7 @@ import numpy as np
 from db.models import NewCapture
 from db.repository import Survey, probe_image, validate_pose, writing_survey
 from surveyor.errors import UserInputError
+from surveyor.fileio import write_bytes_atomic
 from surveyor.geometry.attitude import colmap_from_pose, pose_from_colmap
 from surveyor.geometry.camera import CameraModel
 
@@ -313,12 +313,6 @@ def _unique_name(survey: Survey, base: str) -> str:
     return name
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 def export_colmap(survey: Survey, out_dir: str | Path, *, role: str | None = None,
                   write_images: bool = True) -> int:
     """Write ``cameras.txt``, ``images.txt``, an empty ``points3D.txt`` and ``images/NAME``.
@@ -351,8 +345,9 @@ def export_colmap(survey: Survey, out_dir: str | Path, *, role: str | None = Non
         for capture in captures:
             target = out_dir / "images" / capture.name
             target.parent.mkdir(parents=True, exist_ok=True)
-            _write_atomic(target, survey.image_bytes(capture.id))
-    _write_atomic(out_dir / "cameras.txt", ("\n".join(cam_lines) + "\n").encode())
-    _write_atomic(out_dir / "images.txt", ("\n".join(img_lines) + "\n").encode())
-    _write_atomic(out_dir / "points3D.txt", b"# 3D point list (empty: Surveyor stores posed images only)\n")
+            write_bytes_atomic(target, survey.image_bytes(capture.id))
+    write_bytes_atomic(out_dir / "cameras.txt", ("\n".join(cam_lines) + "\n").encode())
+    write_bytes_atomic(out_dir / "images.txt", ("\n".join(img_lines) + "\n").encode())
+    empty_points = b"# 3D point list (empty: Surveyor stores posed images only)\n"
+    write_bytes_atomic(out_dir / "points3D.txt", empty_points)
     return len(captures)

@@ -18,10 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from db.colmap import _write_atomic, read_image_file
+from db.colmap import read_image_file
 from db.models import ROLES, NewCapture
 from db.repository import Survey, open_survey, writing_survey
 from surveyor.errors import UserInputError
+from surveyor.fileio import write_bytes_atomic
 from surveyor.geometry.attitude import (
     euler_to_matrix,
     matrix_to_euler,
@@ -194,14 +195,14 @@ def export_csv(survey: Survey, out_dir: str | Path, *, role: str | None = None,
         if write_images:
             target = out_dir / capture.name
             target.parent.mkdir(parents=True, exist_ok=True)
-            _write_atomic(target, survey.image_bytes(capture.id))
+            write_bytes_atomic(target, survey.image_bytes(capture.id))
     for record in cameras.values():
         cam = record.camera
         payload = {"image_size": [cam.width, cam.height], "camera_matrix": cam.K.tolist(), "fx": cam.fx,
                    "fy": cam.fy, "cx": cam.cx, "cy": cam.cy, "dist": list(cam.dist)}
-        _write_atomic(out_dir / f"intrinsics-{record.name}.json",
+        write_bytes_atomic(out_dir / f"intrinsics-{record.name}.json",
                       (json.dumps(payload, indent=1) + "\n").encode())
     path = out_dir / "poses.csv"
-    _write_atomic(path, buffer.getvalue().encode())
+    write_bytes_atomic(path, buffer.getvalue().encode())
     return path
 

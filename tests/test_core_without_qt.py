@@ -5,7 +5,7 @@ import sys
 import textwrap
 
 CORE_PACKAGES = ["surveyor.geometry", "surveyor.survey", "surveyor.sim", "surveyor.devices", "db",
-                 "calib_wizard"]
+                 "calib_wizard", "surveyor.fileio", "surveyor.progress", "surveyor.errors"]
 
 
 def test_core_packages_import_with_qt_blocked():
@@ -24,7 +24,7 @@ def test_core_packages_import_with_qt_blocked():
         for package_name in {CORE_PACKAGES!r}:
             package = importlib.import_module(package_name)
             imported.append(package_name)
-            for info in pkgutil.walk_packages(package.__path__, package_name + '.'):
+            for info in pkgutil.walk_packages(getattr(package, '__path__', []), package_name + '.'):
                 # The wizard's Qt pages are the one place Qt is allowed below calib_wizard.
                 if info.name.startswith('calib_wizard.ui') or '.commands' in info.name:
                     continue

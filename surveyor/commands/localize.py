@@ -33,6 +33,7 @@ from db.localization import (
 )
 from db.repository import damage_as_user_error
 from surveyor.errors import UserInputError
+from surveyor.fileio import write_text_atomic
 from surveyor.geometry.features import DETECTORS
 from surveyor.geometry.methods import METHODS
 from surveyor.geometry.relpose import ESTIMATORS
@@ -108,12 +109,10 @@ def _terminal_progress() -> Progress:
 
 
 def _write_text(path: Path, text: str) -> None:
-    """Write an output file atomically (temp file + os.replace)."""
+    """Write an output file atomically; a missing folder is the user's mistake."""
     if not path.parent.is_dir():
         raise UserInputError(f"{path.parent}: no such folder for {path.name}")
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    write_text_atomic(path, text)
 
 
 def _open(path: Path):
