@@ -14,8 +14,8 @@ import sys
 from surveyor import __version__
 from surveyor.errors import UserInputError
 
-# Each module defines ``register(subparsers)`` adding its parser(s) with ``func=handler``.
-# A module that is missing (work in progress) is skipped so the others keep working.
+# Each module defines ``register(subparsers)`` adding its parser(s) with ``func=handler``; the
+# modules import their heavy dependencies inside the handlers so ``surveyor --help`` stays fast.
 COMMAND_MODULES = (
     "surveyor.commands.gui",
     "surveyor.commands.demo",
@@ -35,13 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"surveyor {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as error:
-            if error.name != name:
-                raise
-            continue
-        module.register(subparsers)
+        importlib.import_module(name).register(subparsers)
     return parser
 
 
