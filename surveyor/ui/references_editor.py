@@ -75,7 +75,9 @@ class ReferencePlanesEditor(QWidget):
         self._filling = False
         self.table = QTableWidget(0, len(COLUMNS), objectName="referencePlanes")
         self.table.setHorizontalHeaderLabels(COLUMNS)
-        self.table.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.Stretch)
+        header = self.table.horizontalHeader()
+        header.setSectionResizeMode(QHeaderView.ResizeMode.ResizeToContents)
+        header.setSectionResizeMode(0, QHeaderView.ResizeMode.Stretch)  # names are the long ones
         self.table.verticalHeader().setVisible(False)
         self.table.setSelectionBehavior(QAbstractItemView.SelectionBehavior.SelectRows)
         self.table.setToolTip("Walls perpendicular to x or y at a known coordinate, and the floor (axis z). "
@@ -92,7 +94,7 @@ class ReferencePlanesEditor(QWidget):
         layout.setContentsMargins(0, 0, 0, 0)
         layout.addWidget(self.table)
         layout.addLayout(buttons)
-        project.changed.connect(self.reload)
+        project.points_changed.connect(self.reload)  # opened, closed, or the planes stored
         self.reload()
 
     def references(self) -> FloorReferences | None:

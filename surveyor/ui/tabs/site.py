@@ -173,9 +173,9 @@ class SiteTab(Tab):
         origin_row.addWidget(self.block_x)
         origin_row.addWidget(self.block_y)
         count_row = QHBoxLayout()
-        count_row.addWidget(self.block_nx)
-        count_row.addWidget(QLabel("×"))
-        count_row.addWidget(self.block_ny)
+        count_row.addWidget(self.block_nx, 1)
+        count_row.addWidget(QLabel("×"), 0)
+        count_row.addWidget(self.block_ny, 1)
         block_form.addRow("First point x, y", origin_row)
         block_form.addRow("Points along x × y", count_row)
         block_form.addRow("Spacing", self.block_spacing)
@@ -220,7 +220,9 @@ class SiteTab(Tab):
         )
         self.planes.refused.connect(self.error)
         if hasattr(context.devices, "started"):
-            context.devices.started.connect(self.planes.reload)  # the demo's planes come with its devices
+            # The demo's walls and planes come with its devices.
+            context.devices.started.connect(self.reload)
+            context.devices.started.connect(self.planes.reload)
         self.lists = QTabWidget(objectName="siteLists")
         self.lists.addTab(points_page, "Grid points")
         self.lists.addTab(self.planes, "Reference planes")
