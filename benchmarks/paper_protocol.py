@@ -95,6 +95,17 @@ def main(argv: list[str] | None = None) -> int:
         help="pose features (default ORB, as the paper's Table 4)",
     )
     ap.add_argument("--estimators", default=",".join(ESTIMATORS))
+    ap.add_argument(
+        "--structure-pose",
+        default=LocalizerParams().structure_pose,
+        help="estimator of ours' reference–reference structure (default: the solver's default)",
+    )
+    ap.add_argument(
+        "--max-features",
+        type=int,
+        default=LocalizerParams().max_features,
+        help="keypoints per reference and query image (default: the solver's default)",
+    )
     ap.add_argument("--no-cache", action="store_true", help="render again even if cached renders exist")
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
@@ -125,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
         if cache is not None:
             cache.write_bytes(pickle.dumps((refs, queries)))
     print(f"labels vs truth: {label_errors(refs)}", flush=True)
-    views = reference_views(refs, tuple(dict.fromkeys(("orb", args.features))))
+    views = reference_views(refs, tuple(dict.fromkeys(("orb", args.features))), args.max_features)
     ref_of = {(c.label, c.heading): i for i, c in enumerate(refs)}
     t_data = time.perf_counter() - t_start
     print(f"{len(refs)} references, {len(queries)} queries in {t_data:.0f} s", flush=True)
@@ -133,7 +144,15 @@ def main(argv: list[str] | None = None) -> int:
     shared: dict = {}  # reference–reference matches, the same for every estimator
     localizers = {
         e: Localizer(
-            views, LocalizerParams(features=args.features, pose=e, seed=args.seed), match_cache=shared
+            views,
+            LocalizerParams(
+                features=args.features,
+                pose=e,
+                seed=args.seed,
+                max_features=args.max_features,
+                structure_pose=args.structure_pose,
+            ),
+            match_cache=shared,
         )
         for e in estimators
     }
@@ -207,6 +226,8 @@ def main(argv: list[str] | None = None) -> int:
     report = {
         "noise": noise.as_dict(),
         "features": args.features,
+        "max_features": args.max_features,
+        "structure_pose": args.structure_pose,
         "seed": args.seed,
         "render_key": cache.stem,
         "quick": args.quick,
@@ -226,7 +247,8 @@ def main(argv: list[str] | None = None) -> int:
         "```",
         noise.describe(),
         "```",
-        f"Pose features: {args.features}; labels vs truth: "
+        f"Pose features: {args.features}, {args.max_features} keypoints per image; `ours`' "
+        f"reference–reference poses: {args.structure_pose}; labels vs truth: "
         + ", ".join(f"{k} {v:.3f}" for k, v in report["labels"].items())
         + "  ",
         f"Pair poses: {n_poses} (median {report['pose_ms_median']:.0f} ms), failures {failures_pose}, "

@@ -206,7 +206,7 @@ def run_localizer(
         cpu.append(1000 * (time.process_time() - c0))
         for s in STAGES:
             timings[s].append(res.timings_ms.get(s, 0.0))
-        retrieved = [r.id for r in res.retrieved]
+        retrieved = [r.index for r in res.retrieved]
         hits += any(near(queries.true_R_wc[j], queries.true_C_w[j], refs, i) for i in retrieved)
         if res.ok:
             errors.append(float(np.linalg.norm(res.position - queries.true_C_w[j])))
@@ -231,7 +231,7 @@ def index_recall(loc: Localizer, queries: Views, refs: Views, k: int) -> dict:
     (Brute-force match counting alone is what the paper-style pipeline retrieves: its recall is
     that run's.)
     """
-    index = loc._index  # the Localizer's own index (no public accessor yet)
+    index = loc.index
     out = {"index": 0, "possible": 0}
     query_ms = []
     for j, image in enumerate(queries.images):
@@ -317,13 +317,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--query-places", type=int, default=5, help="off-grid places, 8 queries each")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--k", type=int, default=3)
+    defaults = LocalizerParams()
     ap.add_argument(
         "--methods",
-        default="tds,ours",
-        help="comma-separated; the paper-style run uses the first (default: the paper's tds, then ours)",
+        default="ours,tds",
+        help="comma-separated; the requirement and the paper-style run use the first "
+        "(default: the default method ours, then the paper's tds)",
     )
-    ap.add_argument("--max-features", type=int, default=600)
-    ap.add_argument("--shortlist", type=int, default=3)
+    ap.add_argument(
+        "--max-features", type=int, default=defaults.max_features, help="default: the solver's default"
+    )
+    ap.add_argument("--shortlist", type=int, default=defaults.shortlist, help="default: the solver's default")
     ap.add_argument(
         "--threads",
         type=int,

@@ -11,6 +11,7 @@ from surveyor.geometry.camera import paper_camera
 from surveyor.geometry.features import extract_features
 from surveyor.geometry.methods import METHODS
 from surveyor.geometry.pipeline import Localizer, LocalizerParams, ReferenceView
+from surveyor.geometry.retrieval import RetrievalIndex
 from surveyor.sim.building import VirtualBuilding
 
 CAM = paper_camera()
@@ -33,7 +34,9 @@ def scene():
 
 def test_noise_free_render_round_trip(scene):
     refs, query = scene
-    loc = Localizer(refs, LocalizerParams(k=3, features="sift"))
+    # As many query keypoints as the references have: the round trip pins the geometry, not the
+    # default keypoint budget (with fewer SIFT query keypoints rlm's lines drift ~0.1 m here).
+    loc = Localizer(refs, LocalizerParams(k=3, features="sift", max_features=1500))
     results = loc.localize_all(query, CAM, prior_R_wc=QUERY_R, name="q.png")
     assert set(results) == set(METHODS)
     for m in ("rlm", "ours"):
@@ -108,3 +111,56 @@ def test_identical_reference_positions_do_not_crash(scene):
     results = Localizer(same, LocalizerParams(k=3)).localize_all(query, CAM)
     for r in results.values():
         assert r.position is None or np.isfinite(r.position).all()
+
+
+def test_retrieved_ids_lines_and_exclude(scene):
+    refs, query = scene
+    # Ids that are not list positions, as the project file's capture ids.
+    views = [ReferenceView(100 + r.id, r.name, r.camera, r.R_wc, r.C_w, r.features) for r in refs]
+    loc = Localizer(views, LocalizerParams(k=3, method="ours", features="sift", max_features=1500))
+    res = loc.localize(query, CAM, prior_R_wc=QUERY_R, name="q.png")
+    obj = json.loads(json.dumps(res.to_json()))
+    ids = [r["id"] for r in obj["retrieved"]]
+    assert set(ids) <= {100, 101, 102, 103} and len(set(ids)) == 3
+    assert [views[r.index].id for r in res.retrieved] == ids
+    # One line per pair with a pose, from the reference centre towards the query.
+    assert len(res.lines) == 3 and len(obj["lines"]) == 3
+    for line in res.lines:
+        origin = next(v.C_w for v in views if v.id == line.ref_id)
+        np.testing.assert_allclose(line.origin, origin)
+        assert abs(np.linalg.norm(line.direction) - 1) < 1e-9
+        to_query = (QUERY_C - origin) / np.linalg.norm(QUERY_C - origin)
+        assert line.direction @ to_query > np.cos(np.radians(5))
+        assert line.weight > 0
+    assert any(line.used for line in res.lines)
+    # Leave-one-out: an excluded id is never retrieved (brute-force path here: with four
+    # references every visual word is in every image, idf 0, and the index retrieves nothing).
+    loc = Localizer(views, LocalizerParams(k=3))
+    for skip in ids:
+        got = loc.localize_all(query, CAM, methods=("centroid",), exclude={skip})["centroid"]
+        assert skip not in {r.id for r in got.retrieved} and len(got.retrieved) == 3
+    assert [views[h[0]].id for h in loc.retrieve(loc.query_features(query), exclude={100, 101, 102})] == [103]
+
+
+def test_prebuilt_index_is_used(scene, monkeypatch):
+    refs, query = scene
+    built = Localizer(refs, LocalizerParams(k=3, index_min_references=1))
+    assert built.index is not None
+    with pytest.raises(AttributeError):
+        built.index = None  # read-only
+    index = RetrievalIndex.from_bytes(built.index.to_bytes())  # as loaded from the project file
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("trained an index although one was given")
+
+    monkeypatch.setattr(RetrievalIndex, "build", no_training)
+    # Handed over: used whatever index_min_references says (4 < 40 would mean brute force).
+    reused = Localizer(refs, LocalizerParams(k=3), index=index)
+    assert reused.index is index and reused._index is index
+    calls = []
+    monkeypatch.setattr(index, "query", lambda d, k: calls.append(k) or [])
+    reused.localize(query, CAM)
+    assert calls == [4]  # max(shortlist, k)
+    assert Localizer(refs, LocalizerParams(k=3)).index is None
+    with pytest.raises(UserInputError, match="index holds"):
+        Localizer(refs[:3], LocalizerParams(k=3), index=index)

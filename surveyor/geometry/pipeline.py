@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -40,6 +40,7 @@ from surveyor.geometry.relpose import (
     PnPPose,
     RelativePose,
     estimate_relative_pose,
+    normalized_points,
     pnp_pose,
     reference_pair_structure,
 )
@@ -92,16 +93,22 @@ class LocalizerParams:
     retrieval_features:
         Detector for retrieval (ORB is cheap and good enough).
     pose:
-        Essential-matrix estimator: ``"ransac"``, ``"lmeds"``, ``"magsac"``.
+        Essential-matrix estimator of the query–reference pairs: ``"ransac"``, ``"lmeds"``,
+        ``"magsac"``, ``"usac"`` (the paper's methods see these poses).
+    structure_pose:
+        Estimator of the reference–reference poses behind ``ours``' metric structure
+        (internal to ``ours``; ``"usac"`` = USAC_ACCURATE, about 6× faster than RANSAC per pair).
     seed:
         Seed of every random step (retrieval vocabulary, RANSAC).
     max_features:
-        Keypoints per query image.
+        Keypoints per query image (brute-force matching is quadratic in it: 1000 keeps a
+        640×480 query against 100 references well under 200 ms).
     index_min_references:
         From this many references on, retrieval uses the visual-word index (plus geometric
         verification of a shortlist) instead of brute-force match counting.
     shortlist:
-        Index candidates verified geometrically per query (at least ``k``).
+        Index candidates verified geometrically per query (at least ``k`` are; each one beyond
+        ``k`` costs a full match; ``k + 1`` gives the verification one spare candidate).
     use_pnp:
         Let ``ours`` triangulate between retrieved references and run PnP.
     solver:
@@ -114,10 +121,11 @@ class LocalizerParams:
     features: str = "orb"
     retrieval_features: str = "orb"
     pose: str = "ransac"
+    structure_pose: str = "usac"
     seed: int = 0
-    max_features: int = 2000
+    max_features: int = 1000
     index_min_references: int = 40
-    shortlist: int = 10
+    shortlist: int = 4
     use_pnp: bool = True
     solver: SolverParams = field(default_factory=SolverParams)
 
@@ -129,10 +137,11 @@ class LocalizerParams:
         for name in (self.features, self.retrieval_features):
             if name not in DETECTORS:
                 raise UserInputError(f"unknown features {name!r}; choose one of {', '.join(DETECTORS)}")
-        if self.pose not in ESTIMATORS:
-            raise UserInputError(
-                f"unknown pose estimator {self.pose!r}; choose one of {', '.join(ESTIMATORS)}"
-            )
+        for pose in (self.pose, self.structure_pose):
+            if pose not in ESTIMATORS:
+                raise UserInputError(
+                    f"unknown pose estimator {pose!r}; choose one of {', '.join(ESTIMATORS)}"
+                )
         if not (math.isfinite(self.threshold_m) and self.threshold_m > 0):
             raise UserInputError(f"threshold must be a positive number of metres, got {self.threshold_m}")
         return self
@@ -144,7 +153,11 @@ class LocalizerParams:
 
 @dataclass
 class RetrievedReference:
-    """One retrieved reference in a :class:`LocalizationResult`."""
+    """One retrieved reference in a :class:`LocalizationResult`.
+
+    ``id`` is the :attr:`ReferenceView.id` (e.g. the project file's capture id), ``index`` its
+    position in the localizer's reference list.
+    """
 
     id: object
     name: str
@@ -153,10 +166,11 @@ class RetrievedReference:
     inliers: int
     used: bool
     pose_reason: str | None = None
+    index: int = -1
 
     def to_json(self) -> dict:
         return {
-            "id": int(self.id) if isinstance(self.id, (int, np.integer)) else str(self.id),
+            "id": _json_id(self.id),
             "name": self.name,
             "score": float(self.score),
             "position": [float(v) for v in self.position],
@@ -164,6 +178,48 @@ class RetrievedReference:
             "used": bool(self.used),
             "pose_reason": self.pose_reason,
         }
+
+
+@dataclass(frozen=True)
+class PairLine:
+    """The world line of one retrieved reference, for display (see :mod:`surveyor.geometry.lines`).
+
+    Attributes
+    ----------
+    ref_id:
+        The reference's :attr:`ReferenceView.id`.
+    origin:
+        ``(3,)`` reference centre, metres.
+    direction:
+        ``(3,)`` unit direction from the reference towards the query (world frame).
+    weight:
+        The pair's essential-matrix inliers (what ``ndis`` weights by).
+    used:
+        Whether the method used this line.
+    residual_m:
+        Distance of the estimate to the line (NaN without an estimate).
+    """
+
+    ref_id: object
+    origin: np.ndarray
+    direction: np.ndarray
+    weight: float
+    used: bool
+    residual_m: float
+
+    def to_json(self) -> dict:
+        return {
+            "id": _json_id(self.ref_id),
+            "origin": [float(v) for v in self.origin],
+            "direction": [float(v) for v in self.direction],
+            "weight": float(self.weight),
+            "used": bool(self.used),
+            "residual_m": float(self.residual_m) if math.isfinite(self.residual_m) else None,
+        }
+
+
+def _json_id(value: object) -> int | str:
+    return int(value) if isinstance(value, (int, np.integer)) else str(value)
 
 
 @dataclass
@@ -190,6 +246,8 @@ class LocalizationResult:
         ``features``, ``retrieval``, ``pose``, ``solve``, ``total``.
     error:
         Why the query could not be localized (``None`` on success).
+    lines:
+        The world line of every retrieved reference whose pair has a pose (:class:`PairLine`).
     """
 
     query: str
@@ -204,6 +262,7 @@ class LocalizationResult:
     timings_ms: dict[str, float]
     error: str | None = None
     note: str = ""
+    lines: list[PairLine] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -233,6 +292,7 @@ class LocalizationResult:
             "uncertainty_m": num(self.uncertainty_m),
             "attitude_deg": euler,
             "note": self.note,
+            "lines": [line.to_json() for line in self.lines],
         }
 
 
@@ -240,7 +300,7 @@ _STAGES = ("features", "retrieval", "pose", "solve", "total")
 
 
 def _failure(
-    query: str, method: str, error: str, timings: dict[str, float], retrieved=()
+    query: str, method: str, error: str, timings: dict[str, float], retrieved=(), lines=()
 ) -> LocalizationResult:
     return LocalizationResult(
         query,
@@ -254,6 +314,7 @@ def _failure(
         float("nan"),
         {s: timings.get(s, 0.0) for s in _STAGES},
         error=error,
+        lines=list(lines),
     )
 
 
@@ -271,6 +332,14 @@ class Localizer:
     match_cache:
         Optional dict shared between localizers over the same references (e.g. one per pose
         estimator): reference–reference matches are estimator-independent and are kept there.
+    index:
+        A prebuilt :class:`~surveyor.geometry.retrieval.RetrievalIndex` over exactly these
+        references (e.g. loaded from the project file's cache) instead of training one; used
+        whatever ``params.index_min_references`` says.
+
+    The metric structure between two references (their relative pose and triangulated points)
+    does not depend on the query: it is computed on first use and kept per ``(anchor, other)``
+    pair for every later query, as are the references' undistorted keypoints.
 
     Raises
     ------
@@ -284,6 +353,7 @@ class Localizer:
         params: LocalizerParams | None = None,
         progress: Progress | None = None,
         match_cache: dict | None = None,
+        index: RetrievalIndex | None = None,
     ) -> None:
         self.params = (params or LocalizerParams()).validated()
         self._ref_matches = match_cache if match_cache is not None else {}
@@ -301,8 +371,15 @@ class Localizer:
                 if det not in ref.features:
                     raise UserInputError(f"reference {ref.name!r} has no {det} features")
         self._structures: dict[tuple[int, int], PairStructure | None] = {}
+        self._ref_points: dict[tuple[str, int], np.ndarray] = {}
         self._index: RetrievalIndex | None = None
-        if len(self.references) >= self.params.index_min_references:
+        if index is not None:
+            if len(index) != len(self.references):
+                raise UserInputError(
+                    f"the retrieval index holds {len(index)} references, not {len(self.references)}"
+                )
+            self._index = index
+        elif len(self.references) >= self.params.index_min_references:
             report(progress, 0.0, "building the retrieval index")
             self._index = RetrievalIndex.build(
                 [r.features[self.params.retrieval_features].descriptors for r in self.references],
@@ -314,6 +391,20 @@ class Localizer:
             )
         report(progress, 1.0, "retrieval ready")
 
+    @property
+    def index(self) -> RetrievalIndex | None:
+        """The retrieval index (``None``: brute-force match counting), read-only."""
+        return self._index
+
+    def reference_points(self, ref_index: int, detector: str | None = None) -> np.ndarray:
+        """Normalised (undistorted) coordinates ``(N, 2)`` of a reference's keypoints (cached)."""
+        det = detector or self.params.features
+        key = (det, ref_index)
+        if key not in self._ref_points:
+            ref = self.references[ref_index]
+            self._ref_points[key] = normalized_points(ref.features[det].keypoints, ref.camera)
+        return self._ref_points[key]
+
     # ---------------------------------------------------------------- building blocks
 
     def query_features(self, image: np.ndarray) -> dict[str, Features]:
@@ -324,30 +415,45 @@ class Localizer:
         return out
 
     def retrieve(
-        self, feats: dict[str, Features], k: int | None = None
+        self, feats: dict[str, Features], k: int | None = None, exclude: Collection[object] | None = None
     ) -> list[tuple[int, float, np.ndarray | None]]:
         """Top-``k`` references ``(index, score, matches or None)``, best first.
 
         ``matches`` are (query, reference) pose-detector index pairs when retrieval already
         computed them (same detector for both steps), so the pose step can reuse them.
+        ``exclude``: :attr:`ReferenceView.id` values never to retrieve (leave-one-out).
         """
         k = k or self.params.k
         rdet = self.params.retrieval_features
         q = feats[rdet]
+        skip = {i for i, r in enumerate(self.references) if r.id in exclude} if exclude else set()
         if self._index is None:
-            cands = match_count_retrieval(
-                q.descriptors, [r.features[rdet].descriptors for r in self.references], k, detector=rdet
-            )
-            return [(c.reference_index, c.score, None) for c in cands]
-        shortlist = self._index.query(q.descriptors, max(self.params.shortlist, k))
+            allowed = [i for i in range(len(self.references)) if i not in skip]
+            if not allowed:
+                return []
+            descriptors = [self.references[i].features[rdet].descriptors for i in allowed]
+            cands = match_count_retrieval(q.descriptors, descriptors, k, detector=rdet)
+            return [(allowed[c.reference_index], c.score, None) for c in cands]
+        want = max(self.params.shortlist, k)
+        ranked = self._index.query(q.descriptors, want + len(skip))
+        shortlist = [c for c in ranked if c.reference_index not in skip][:want]
         verified = verify_candidates(q, [r.features[rdet] for r in self.references], shortlist, k)
         same = rdet == self.params.features
         return [(v.reference_index, float(v.inliers), v.pairs if same else None) for v in verified]
 
     def pair_pose(
-        self, query_feats: Features, camera: CameraModel, ref_index: int, matches: np.ndarray | None = None
+        self,
+        query_feats: Features,
+        camera: CameraModel,
+        ref_index: int,
+        matches: np.ndarray | None = None,
+        query_points: np.ndarray | None = None,
     ) -> RelativePose:
-        """Relative pose of the query w.r.t. reference ``ref_index`` (pose detector features)."""
+        """Relative pose of the query w.r.t. reference ``ref_index`` (pose detector features).
+
+        ``query_points``: optional normalised coordinates of all query keypoints
+        (:func:`~surveyor.geometry.relpose.normalized_points`), shared by the query's pairs.
+        """
         ref = self.references[ref_index]
         return estimate_relative_pose(
             query_feats,
@@ -357,6 +463,8 @@ class Localizer:
             estimator=self.params.pose,
             seed=self.params.seed,
             matches=matches,
+            query_points=query_points,
+            ref_points=self.reference_points(ref_index),
         )
 
     def evidence(
@@ -387,14 +495,21 @@ class Localizer:
                 rb.C_w,
                 ref_a=a,
                 ref_b=b,
-                estimator=self.params.pose,
+                estimator=self.params.structure_pose,
                 seed=self.params.seed,
                 matches=self._ref_matches[(det, a, b)],
+                points_a=self.reference_points(a),
+                points_b=self.reference_points(b),
             )
         return self._structures[key]
 
     def pnp_for_pair(
-        self, query_feats: Features, camera: CameraModel, pa: PairEvidence, pb: PairEvidence
+        self,
+        query_feats: Features,
+        camera: CameraModel,
+        pa: PairEvidence,
+        pb: PairEvidence,
+        query_points: np.ndarray | None = None,
     ) -> PnPPose | None:
         """6-DoF query pose by PnP against the metric structure of references ``pa``, ``pb``.
 
@@ -408,16 +523,29 @@ class Localizer:
         s = self.structure(pa.ref_id, pb.ref_id)
         if s is None:
             return None
-        return pnp_pose(query_feats, camera, pa.pose.matches, s, pa.C_w, pa.R_wc, seed=self.params.seed)
+        return pnp_pose(
+            query_feats,
+            camera,
+            pa.pose.matches,
+            s,
+            pa.C_w,
+            pa.R_wc,
+            seed=self.params.seed,
+            query_points=query_points,
+        )
 
     def pnp_estimates(
-        self, query_feats: Features, camera: CameraModel, pairs: Sequence[PairEvidence]
+        self,
+        query_feats: Features,
+        camera: CameraModel,
+        pairs: Sequence[PairEvidence],
+        query_points: np.ndarray | None = None,
     ) -> list[PnPPose]:
         """:meth:`pnp_for_pair` over every pair of retrieved references (successes only)."""
         out = []
         for i in range(len(pairs)):
             for j in range(i + 1, len(pairs)):
-                est = self.pnp_for_pair(query_feats, camera, pairs[i], pairs[j])
+                est = self.pnp_for_pair(query_feats, camera, pairs[i], pairs[j], query_points)
                 if est is not None:
                     out.append(est)
         return out
@@ -430,11 +558,12 @@ class Localizer:
         camera: CameraModel,
         prior_R_wc: np.ndarray | None = None,
         name: str = "query",
+        exclude: Collection[object] | None = None,
     ) -> LocalizationResult:
         """Localize one query image with the default method (see :meth:`localize_all`)."""
-        return self.localize_all(image, camera, prior_R_wc, name, methods=(self.params.method,))[
-            self.params.method
-        ]
+        return self.localize_all(
+            image, camera, prior_R_wc, name, methods=(self.params.method,), exclude=exclude
+        )[self.params.method]
 
     def localize_all(
         self,
@@ -443,6 +572,7 @@ class Localizer:
         prior_R_wc: np.ndarray | None = None,
         name: str = "query",
         methods: Sequence[str] = METHODS,
+        exclude: Collection[object] | None = None,
     ) -> dict[str, LocalizationResult]:
         """Localize one query image with several methods sharing one retrieval and one set of poses.
 
@@ -458,6 +588,9 @@ class Localizer:
             Reported as ``query``.
         methods:
             Which methods to run.
+        exclude:
+            :attr:`ReferenceView.id` values not to retrieve (leave-one-out: the query's own
+            captures); ``None`` or empty retrieves from every reference.
 
         Returns
         -------
@@ -487,16 +620,20 @@ class Localizer:
             }
 
         t1 = time.perf_counter()
-        hits = self.retrieve(feats)
+        # Only pass `exclude` when there is one: subclasses may override retrieve(feats, k).
+        hits = self.retrieve(feats, exclude=exclude) if exclude else self.retrieve(feats)
         timings["retrieval"] = 1000 * (time.perf_counter() - t1)
         if not hits:
             timings["total"] = 1000 * (time.perf_counter() - t0)
             return {m: _failure(name, m, "no similar reference image found", timings) for m in methods}
 
         t2 = time.perf_counter()
-        poses = [self.pair_pose(qf, camera, i, matches) for i, _, matches in hits]
+        # The query's keypoints undistorted once for all its pairs and the PnP.
+        q_points = normalized_points(qf.keypoints, camera)
+        poses = [self.pair_pose(qf, camera, i, matches, q_points) for i, _, matches in hits]
         pairs = self.evidence([h[0] for h in hits], poses, [h[1] for h in hits])
-        pnp = self.pnp_estimates(qf, camera, pairs) if self.params.use_pnp and "ours" in methods else None
+        use_pnp = self.params.use_pnp and "ours" in methods
+        pnp = self.pnp_estimates(qf, camera, pairs, q_points) if use_pnp else None
         timings["pose"] = 1000 * (time.perf_counter() - t2)
 
         out = {}
@@ -505,22 +642,43 @@ class Localizer:
             res = solve(m, pairs, prior_R_wc, solver, pnp)
             t = dict(timings, solve=res.solve_ms)
             t["total"] = timings["features"] + timings["retrieval"] + timings["pose"] + res.solve_ms
-            out[m] = to_localization_result(name, res, pairs, t)
+            out[m] = to_localization_result(
+                name, res, pairs, t, ids=[self.references[p.ref_id].id for p in pairs], raw=solver.paper_poses
+            )
         return out
 
 
 def to_localization_result(
-    name: str, res: MethodResult, pairs: Sequence[PairEvidence], timings: dict[str, float]
+    name: str,
+    res: MethodResult,
+    pairs: Sequence[PairEvidence],
+    timings: dict[str, float],
+    ids: Sequence[object] | None = None,
+    raw: bool = False,
 ) -> LocalizationResult:
-    """Wrap a solver result with its pair evidence into a :class:`LocalizationResult`."""
+    """Wrap a solver result with its pair evidence into a :class:`LocalizationResult`.
+
+    ``ids`` are the references' :attr:`ReferenceView.id` (default: the pairs' ``ref_id``, i.e.
+    the position in the localizer's list); ``raw``: the lines come from the unrefined poses
+    (:attr:`SolverParams.paper_poses`) for the paper's methods.
+    """
+    ids = list(ids) if ids is not None else [p.ref_id for p in pairs]
     retrieved = [
-        RetrievedReference(p.ref_id, p.name, p.score, p.C_w, p.pose.inliers, bool(u), p.pose.reason)
-        for p, u in zip(pairs, res.used, strict=True)
+        RetrievedReference(
+            ref_id, p.name, p.score, p.C_w, p.pose.inliers, bool(u), p.pose.reason, index=int(p.ref_id)
+        )
+        for ref_id, p, u in zip(ids, pairs, res.used, strict=True)
     ]
+    line_raw = raw and res.method != "ours"
+    lines = []
+    for ref_id, p, u, r in zip(ids, pairs, res.used, res.residuals_m, strict=True):
+        if p.pose.usable:
+            wl = p.line(weight=float(p.pose.inliers), raw=line_raw)
+            lines.append(PairLine(ref_id, wl.origin, wl.direction, wl.weight, bool(u), float(r)))
     used_res = res.residuals_m[res.used & np.isfinite(res.residuals_m)]
     residual = float(np.sqrt(np.mean(used_res**2))) if used_res.size else float("nan")
     if res.position is None:
-        return _failure(name, res.method, res.error or "not localized", timings, retrieved)
+        return _failure(name, res.method, res.error or "not localized", timings, retrieved, lines)
     return LocalizationResult(
         name,
         res.position,
@@ -533,4 +691,5 @@ def to_localization_result(
         res.uncertainty_m,
         {s: timings.get(s, 0.0) for s in _STAGES},
         note=res.note,
+        lines=lines,
     )

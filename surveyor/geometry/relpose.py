@@ -24,7 +24,19 @@ from surveyor.errors import UserInputError
 from surveyor.geometry.camera import CameraModel
 from surveyor.geometry.features import Features, match_features
 
-ESTIMATORS: dict[str, int] = {"ransac": cv2.RANSAC, "lmeds": cv2.LMEDS, "magsac": cv2.USAC_MAGSAC}
+ESTIMATORS: dict[str, int] = {
+    "ransac": cv2.RANSAC,
+    "lmeds": cv2.LMEDS,
+    "magsac": cv2.USAC_MAGSAC,
+    # USAC_DEFAULT (LO-RANSAC with SPRT): ~6x faster per pair than plain RANSAC at maxIters
+    # 2000, and more inliers found; what `ours` uses for its reference–reference structure.
+    "usac": cv2.USAC_DEFAULT,
+}
+#: RANSAC iterations of the homography fitted for the degeneracy check. It runs on the
+#: essential-matrix inliers, where a planar share of ≥ 45 % (what the check looks for) is found
+#: with probability > 0.999 within 200 samples of 4; the default 2000 cost as much as the
+#: essential matrix itself.
+HOMOGRAPHY_ITERS = 200
 
 
 @dataclass
@@ -123,6 +135,17 @@ def normalized_points(points_px: np.ndarray, camera: CameraModel) -> np.ndarray:
     return cv2.undistortPoints(points, camera.K, camera.dist_array).reshape(-1, 2)
 
 
+def _matched_points(
+    feats: Features, camera: CameraModel, index: np.ndarray, all_points: np.ndarray | None
+) -> np.ndarray:
+    """Normalised coordinates of ``feats.keypoints[index]``, from ``all_points`` when given."""
+    if all_points is None:
+        return normalized_points(feats.keypoints[index], camera)
+    if len(all_points) != len(feats):
+        raise ValueError(f"{len(all_points)} normalised points for {len(feats)} keypoints")
+    return np.asarray(all_points, np.float64)[index]
+
+
 def _failure(reason: str, matches: np.ndarray, estimator: str, **extra) -> RelativePose:
     return RelativePose(
         success=False,
@@ -162,6 +185,9 @@ def estimate_relative_pose(
     max_homography_ratio: float = 0.85,
     max_direction_sigma_deg: float = 0.25,
     planar_share: float = 0.45,
+    query_points: np.ndarray | None = None,
+    ref_points: np.ndarray | None = None,
+    check_degeneracy: bool = True,
 ) -> RelativePose:
     """Estimate the relative pose of a query image with respect to a reference image.
 
@@ -191,6 +217,15 @@ def estimate_relative_pose(
     max_homography_ratio:
         If one homography explains more than this share of the inliers, the pair is near-planar
         (or a rotation) and the essential matrix is unreliable: flagged degenerate.
+    query_points, ref_points:
+        Optional ``(N, 2)`` normalised coordinates of *all* keypoints of each side
+        (:func:`normalized_points`), so a caller that poses one image against several others
+        undistorts its keypoints once; computed here from the matched keypoints if ``None``.
+    check_degeneracy:
+        ``False`` skips the parallax, homography and uncertainty checks (and their cost): the
+        pose is returned as confident once it has ``min_inliers``, with ``homography_ratio``,
+        ``parallax_deg`` and the sigmas NaN. For callers that judge the pose themselves
+        (:func:`reference_pair_structure` checks it against the labelled baseline).
     max_direction_sigma_deg, planar_share:
         Flag the pair degenerate when the first-order standard deviation of the translation
         direction (from the inliers' Sampson residuals, see :func:`pose_uncertainty`) exceeds
@@ -211,8 +246,8 @@ def estimate_relative_pose(
     matches = np.asarray(matches, np.int32).reshape(-1, 2)
     if len(matches) < max(min_matches, 5):
         return _failure(f"too few matches ({len(matches)} < {max(min_matches, 5)})", matches, estimator)
-    p_q = normalized_points(query_feats.keypoints[matches[:, 0]], query_cam)
-    p_ref = normalized_points(ref_feats.keypoints[matches[:, 1]], ref_cam)
+    p_q = _matched_points(query_feats, query_cam, matches[:, 0], query_points)
+    p_ref = _matched_points(ref_feats, ref_cam, matches[:, 1], ref_points)
     focal = 0.25 * (query_cam.fx + query_cam.fy + ref_cam.fx + ref_cam.fy)
     threshold = threshold_px / focal
 
@@ -261,7 +296,7 @@ def estimate_relative_pose(
         # Distinguish a rotation-only / flat pair (one homography explains the matches) from
         # plain bad matches: both fail, but the reason tells the operator what to do.
         cv2.setRNGSeed(seed)
-        H, h_mask = cv2.findHomography(p_ref, p_q, cv2.RANSAC, threshold)
+        H, h_mask = cv2.findHomography(p_ref, p_q, cv2.RANSAC, threshold, maxIters=HOMOGRAPHY_ITERS)
         h_share = float(h_mask.sum()) / len(matches) if H is not None else 0.0
         if h_share > 0.8:
             reason = (
@@ -279,6 +314,23 @@ def estimate_relative_pose(
     # Sampson errors recover the accuracy the inliers hold.
     R_raw, t_raw = R, t / np.linalg.norm(t)
     R, t = refine_pose(R, t, p_ref[inlier_mask], p_q[inlier_mask])
+    if not check_degeneracy:
+        return RelativePose(
+            success=True,
+            reason=None,
+            R=R,
+            t=t / np.linalg.norm(t),
+            R_raw=R_raw,
+            t_raw=t_raw,
+            matches=matches,
+            inlier_mask=inlier_mask,
+            n_matches=len(matches),
+            inliers=int(n_good),
+            estimator=estimator,
+            estimator_used=used,
+            confidence=1.0 - math.exp(-n_good / 60.0),
+            solvepoly_retries=retries,
+        )
 
     # Parallax: angle between the query ray and the rotated reference ray of each inlier.
     b_ref = np.c_[p_ref[inlier_mask], np.ones(n_good)]
@@ -289,7 +341,9 @@ def estimate_relative_pose(
 
     # Homography on the essential inliers, same threshold: near-planar or rotation-only pairs.
     cv2.setRNGSeed(seed)
-    H, h_mask = cv2.findHomography(p_ref[inlier_mask], p_q[inlier_mask], cv2.RANSAC, threshold)
+    H, h_mask = cv2.findHomography(
+        p_ref[inlier_mask], p_q[inlier_mask], cv2.RANSAC, threshold, maxIters=HOMOGRAPHY_ITERS
+    )
     h_ratio = float(h_mask.sum()) / n_good if H is not None else 0.0
 
     sigma_t, sigma_r = pose_uncertainty(R, t, p_ref[inlier_mask], p_q[inlier_mask], 0.25 / focal)
@@ -370,16 +424,26 @@ def _perturbed(R: np.ndarray, frame, p: np.ndarray) -> tuple[np.ndarray, np.ndar
     return dR @ R, t2 / np.linalg.norm(t2)
 
 
+def _sampson_stack(Es: np.ndarray, x_ref: np.ndarray, x_q: np.ndarray) -> np.ndarray:
+    """:func:`_sampson` for a stack of ``(m, 3, 3)`` matrices at once → ``(m, N)``."""
+    ex = x_ref @ Es.transpose(0, 2, 1)
+    etx = x_q @ Es
+    den = np.sqrt(ex[..., 0] ** 2 + ex[..., 1] ** 2 + etx[..., 0] ** 2 + etx[..., 1] ** 2)
+    return np.sum(x_q * ex, axis=2) / np.maximum(den, 1e-15)
+
+
 def _sampson_jacobian(R, t, x_ref, x_q, step: float = 1e-6):
+    # Forward differences of the five perturbed poses, evaluated in one stacked pass (one
+    # numpy call per quantity instead of six: this ran on every pair, twice).
     frame = _pose_frame(t)
-    r0 = _sampson(_skew(t) @ R, x_ref, x_q)
-    J = np.empty((len(r0), 5))
+    Es = [_skew(t) @ R]
     for i in range(5):
         d = np.zeros(5)
         d[i] = step
         R2, t2 = _perturbed(R, frame, d)
-        J[:, i] = (_sampson(_skew(t2) @ R2, x_ref, x_q) - r0) / step
-    return r0, J
+        Es.append(_skew(t2) @ R2)
+    r = _sampson_stack(np.array(Es), x_ref, x_q)
+    return r[0], ((r[1:] - r[0]) / step).T
 
 
 def refine_pose(
@@ -474,6 +538,8 @@ def reference_pair_structure(
     min_triangulation_deg: float = 1.0,
     max_reprojection_px: float = 1.5,
     matches: np.ndarray | None = None,
+    points_a: np.ndarray | None = None,
+    points_b: np.ndarray | None = None,
 ) -> PairStructure | None:
     """Triangulate metric structure between references ``a`` and ``b``.
 
@@ -482,7 +548,10 @@ def reference_pair_structure(
     sanity check: the image baseline direction must agree with the labelled one within
     ``max_direction_error_deg`` (a scale-free angle). Points are kept when in front of both
     cameras, reprojecting within ``max_reprojection_px`` and seen under at least
-    ``min_triangulation_deg``. ``matches`` are optional precomputed ``(b index, a index)`` pairs.
+    ``min_triangulation_deg``. ``matches`` are optional precomputed ``(b index, a index)`` pairs;
+    ``points_a``, ``points_b`` optional normalised coordinates of all keypoints of each image
+    (:func:`normalized_points`). The estimator defaults to the caller's; the pipeline uses
+    ``"usac"`` here (these poses are internal to ``ours``).
 
     Returns ``None`` when the pair gives no trustworthy structure.
     """
@@ -491,7 +560,17 @@ def reference_pair_structure(
         return None
     # Reference b plays the "query" role: x_b = R x_a + t.
     pose = estimate_relative_pose(
-        feats_b, cam_b, feats_a, cam_a, estimator=estimator, seed=seed, matches=matches
+        feats_b,
+        cam_b,
+        feats_a,
+        cam_a,
+        estimator=estimator,
+        seed=seed,
+        matches=matches,
+        query_points=points_b,
+        ref_points=points_a,
+        # Judged below by the labelled baseline direction and per-point checks instead.
+        check_degeneracy=False,
     )
     if pose.R is None or pose.inliers < 20:
         return None
@@ -500,8 +579,8 @@ def reference_pair_structure(
     if err > max_direction_error_deg:
         return None
     m = pose.inlier_matches
-    p_b = normalized_points(feats_b.keypoints[m[:, 0]], cam_b)
-    p_a = normalized_points(feats_a.keypoints[m[:, 1]], cam_a)
+    p_b = _matched_points(feats_b, cam_b, m[:, 0], points_b)
+    p_a = _matched_points(feats_a, cam_a, m[:, 1], points_a)
     P_a = np.hstack([np.eye(3), np.zeros((3, 1))])
     P_b = np.hstack([pose.R, (pose.t * baseline).reshape(3, 1)])
     X = cv2.triangulatePoints(P_a, P_b, p_a.T, p_b.T)
@@ -561,12 +640,15 @@ def pnp_pose(
     seed: int = 0,
     threshold_px: float = 2.0,
     min_inliers: int = 12,
+    query_points: np.ndarray | None = None,
+    iterations: int = 300,
 ) -> PnPPose | None:
     """Full 6-DoF query pose from 2D–3D correspondences with a reference pair's structure.
 
     ``query_matches_a`` are ``(M, 2)`` (query keypoint, reference-``a`` keypoint) matches; those
     whose reference keypoint was triangulated give the correspondences. ``None`` if fewer than
-    ``min_inliers`` survive PnP-RANSAC.
+    ``min_inliers`` survive PnP-RANSAC (EPnP, at most ``iterations`` samples, then LM on the
+    inliers). ``query_points``: optional normalised coordinates of all query keypoints.
     """
     lookup = np.full(int(structure.keypoint_index.max()) + 1, -1, np.int64)
     lookup[structure.keypoint_index] = np.arange(len(structure.keypoint_index))
@@ -577,7 +659,7 @@ def pnp_pose(
     if keep.sum() < max(min_inliers, 6):
         return None
     obj = structure.points_a[idx[keep]]
-    img = normalized_points(query_feats.keypoints[m[keep, 0]], query_cam)
+    img = _matched_points(query_feats, query_cam, m[keep, 0], query_points)
     focal = 0.5 * (query_cam.fx + query_cam.fy)
     cv2.setRNGSeed(seed)
     ok, rvec, tvec, inl = cv2.solvePnPRansac(
@@ -585,7 +667,7 @@ def pnp_pose(
         img,
         np.eye(3),
         None,
-        iterationsCount=300,
+        iterationsCount=iterations,
         reprojectionError=threshold_px / focal,
         confidence=0.999,
         flags=cv2.SOLVEPNP_EPNP,
