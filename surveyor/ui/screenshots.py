@@ -100,7 +100,6 @@ def write_screenshots(
     coverage = window.tab_by_name["coverageTab"]
     window.show_tab("coverageTab")
     coverage.max_features.setValue(1000)
-    coverage.method.setCurrentText("tds")
     coverage.run_check()
     coverage.write_report()
 
