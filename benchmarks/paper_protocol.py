@@ -94,7 +94,11 @@ def main(argv: list[str] | None = None) -> int:
         choices=("orb", "sift"),
         help="pose features (default ORB, as the paper's Table 4)",
     )
-    ap.add_argument("--estimators", default=",".join(ESTIMATORS))
+    ap.add_argument(
+        "--estimators",
+        default=None,
+        help=f"comma-separated (default {','.join(ESTIMATORS)}; ransac with --quick)",
+    )
     ap.add_argument(
         "--structure-pose",
         default=LocalizerParams().structure_pose,
@@ -109,7 +113,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-cache", action="store_true", help="render again even if cached renders exist")
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
-    estimators = ("ransac",) if args.quick else tuple(args.estimators.split(","))
+    estimators = (
+        tuple(args.estimators.split(",")) if args.estimators else ("ransac",) if args.quick else ESTIMATORS
+    )
     test_points = ("k",) if args.quick else TEST_POINTS
     headings = (1, 3, 5, 7) if args.quick else HEADINGS
     xis = (8,) if args.quick else (4, 8, 10, 14)

@@ -83,3 +83,34 @@ def test_match_validation():
     with pytest.raises(UserInputError):
         match_features(a, a, ratio=1.5)
     assert match_features(a, Features.empty("orb")).shape == (0, 2)
+
+
+def test_orb_keypoints_are_spread_over_the_image():
+    # Strong texture in one corner, weak texture elsewhere: strongest-first ORB piles its
+    # keypoints into the corner; the spread selection still covers the weak cells.
+    img = _texture(3, (480, 640)).astype(np.float32)
+    img = (128 + (img - 128) * 0.5).astype(np.uint8)
+    img[:160, :200] = _texture(4, (160, 200))
+    n = 400
+    spread = extract_features(img, "orb", n)
+    plain = extract_features(img, "orb", n, spread=False)
+    assert len(spread) == n and len(plain) <= n + 10
+
+    def share_in_corner(f):
+        return float(np.mean((f.keypoints[:, 0] < 200) & (f.keypoints[:, 1] < 160)))
+
+    def cells(f):
+        return len({(int(x // 80), int(y // 80)) for x, y in f.keypoints})
+
+    assert share_in_corner(plain) > 0.5 and share_in_corner(spread) < 0.35
+    assert cells(spread) >= cells(plain) + 10
+    assert len(extract_features(_texture(), "orb", 5000)) <= 5000
+
+
+def test_bf_matching_equals_opencv_bfmatcher():
+    a = extract_features(_texture(5), "orb", 300)
+    b = extract_features(_texture(5)[3:, 4:], "orb", 300)
+    knn = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(a.descriptors, b.descriptors, k=2)
+    expected = {(m[0].queryIdx, m[0].trainIdx) for m in knn if m[0].distance < 0.8 * m[1].distance}
+    got = match_features(a, b, cross_check=False)
+    assert {tuple(p) for p in got} <= expected and len(got) >= 0.95 * len(expected)

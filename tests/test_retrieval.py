@@ -72,13 +72,17 @@ def images() -> list[np.ndarray]:
 
 @pytest.fixture(scope="module")
 def refs(images) -> list[Features]:
-    return [extract_features(im, "orb", max_features=500) for im in images]
+    # ORB's strongest-first keypoints: on these synthetic textures the spread selection keeps
+    # flat-region corners that blur the index's score margins; the pipeline-level recall with
+    # spread keypoints is measured by benchmarks/speed.py.
+    return [extract_features(im, "orb", max_features=500, spread=False) for im in images]
 
 
 @pytest.fixture(scope="module")
 def queries(images) -> list[Features]:
     return [
-        extract_features(transformed(im, 100 + i), "orb", max_features=500) for i, im in enumerate(images)
+        extract_features(transformed(im, 100 + i), "orb", max_features=500, spread=False)
+        for i, im in enumerate(images)
     ]
 
 

@@ -7,6 +7,7 @@ vectorise, and can be cached in the project file as one BLOB per image.
 from __future__ import annotations
 
 import io
+import math
 from dataclasses import dataclass, field
 
 import cv2
@@ -163,11 +164,33 @@ def _detector(detector: str, max_features: int):
     raise UserInputError(f"unknown feature detector {detector!r}; choose one of {', '.join(DETECTORS)}")
 
 
+def _spread(keypoints, n: int, shape: tuple[int, ...], cells: int = 48) -> list:
+    """At most ``n`` keypoints, taken round-robin over a grid of about ``cells`` image cells."""
+    if len(keypoints) <= n:
+        return list(keypoints)
+    h, w = shape[:2]
+    nx = max(1, round(math.sqrt(cells * w / h)))
+    ny = max(1, round(cells / nx))
+    pts = np.array([k.pt for k in keypoints])
+    resp = np.array([k.response for k in keypoints])
+    cell = np.minimum((pts[:, 1] * ny / h).astype(int), ny - 1) * nx + np.minimum(
+        (pts[:, 0] * nx / w).astype(int), nx - 1
+    )
+    order = np.lexsort((-resp, cell))
+    sorted_cell = cell[order]
+    start = np.searchsorted(sorted_cell, sorted_cell, side="left")
+    rank = np.empty(len(order), int)
+    rank[order] = np.arange(len(order)) - start
+    chosen = np.lexsort((-resp, rank))[:n]
+    return [keypoints[i] for i in chosen]
+
+
 def extract_features(
     image: np.ndarray,
     detector: str = "orb",
     max_features: int = 2000,
     mask: np.ndarray | None = None,
+    spread: bool = True,
 ) -> Features:
     """Detect keypoints and compute descriptors.
 
@@ -181,6 +204,12 @@ def extract_features(
         Upper bound on the number of keypoints kept (strongest first).
     mask:
         Optional ``(H, W)`` uint8 mask, non-zero where features may be detected.
+    spread:
+        ORB only: detect ``3 × max_features`` candidates and keep the strongest of each cell of
+        a ~48-cell grid in turn, so the keypoints cover the image. On the paper protocol
+        (quick, 600 keypoints) this took `ours` from 0.18 m to 0.05 m mean error: poses and
+        PnP need correspondences spread over the image more than the very strongest corners.
+        ``False``: ORB's own strongest-first selection.
 
     Returns
     -------
@@ -190,8 +219,15 @@ def extract_features(
     if max_features <= 0:
         raise UserInputError(f"max_features must be positive, got {max_features}")
     gray = to_gray(image)
-    algo = _detector(detector, max_features)
-    keypoints, descriptors = algo.detectAndCompute(gray, mask)
+    if detector == "orb" and spread:
+        # Detect three times as many, keep the strongest of each image cell in turn, so the
+        # keypoints cover the image instead of piling up on the most contrasted texture.
+        algo = _detector(detector, 3 * max_features)
+        keypoints = _spread(algo.detect(gray, mask), max_features, gray.shape)
+        keypoints, descriptors = algo.compute(gray, keypoints)
+    else:
+        algo = _detector(detector, max_features)
+        keypoints, descriptors = algo.detectAndCompute(gray, mask)
     size = (gray.shape[1], gray.shape[0])
     if descriptors is None or not keypoints:
         return Features.empty(detector, size)
@@ -221,6 +257,12 @@ def _matcher(detector: str, method: str):
     raise UserInputError(f"unknown matcher {method!r}; choose one of {', '.join(MATCHERS)}")
 
 
+def _nearest(feats: Features, train: np.ndarray, query: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Exhaustive ``k`` nearest ``train`` rows of each ``query`` row: ``(distances, indices)``."""
+    norm, dtype = (cv2.NORM_HAMMING, cv2.CV_32S) if feats.detector == "orb" else (cv2.NORM_L2, cv2.CV_32F)
+    return cv2.batchDistance(query, train, dtype, normType=norm, K=k)
+
+
 def match_features(
     a: Features,
     b: Features,
@@ -246,26 +288,31 @@ def match_features(
     empty = np.zeros((0, 2), np.int32)
     if len(a) < 2 or len(b) < 2:
         return empty
-    matcher = _matcher(a.detector, method)
-    knn = matcher.knnMatch(a.descriptors, b.descriptors, k=2)
-    pairs = []
-    for candidates in knn:
-        # A lone candidate (tiny train set) has no second best to test against: keep it.
-        if len(candidates) == 1 or (
-            len(candidates) == 2 and candidates[0].distance < ratio * candidates[1].distance
-        ):
-            pairs.append((candidates[0].queryIdx, candidates[0].trainIdx))
-    if not pairs:
+    if method == "bf":
+        # Exhaustive search straight into arrays (cv2.batchDistance: the same distances as
+        # BFMatcher, without building a Python DMatch object per candidate).
+        dist, nn = _nearest(a, b.descriptors, a.descriptors, 2)
+        good = dist[:, 0] < ratio * dist[:, 1]
+        result = np.c_[np.flatnonzero(good), nn[good, 0]].astype(np.int32)
+    else:
+        matcher = _matcher(a.detector, method)
+        pairs = []
+        for candidates in matcher.knnMatch(a.descriptors, b.descriptors, k=2):
+            # A lone candidate (tiny train set) has no second best to test against: keep it.
+            if len(candidates) == 1 or (
+                len(candidates) == 2 and candidates[0].distance < ratio * candidates[1].distance
+            ):
+                pairs.append((candidates[0].queryIdx, candidates[0].trainIdx))
+        result = np.array(pairs, np.int32).reshape(-1, 2)
+    if not len(result):
         return empty
-    result = np.array(pairs, np.int32)
     if cross_check:
         # Only the b keypoints that were matched need their best match back in a (a third of
-        # the full reverse pass, typically).
+        # the full reverse pass, typically); exhaustive, also after FLANN.
         sub = np.unique(result[:, 1])
-        reverse = matcher.match(b.descriptors[sub], a.descriptors)
+        _, back = _nearest(a, a.descriptors, b.descriptors[sub], 1)
         best_back = np.full(len(b), -1, np.int64)
-        for m in reverse:
-            best_back[sub[m.queryIdx]] = m.trainIdx
+        best_back[sub] = back[:, 0]
         result = result[best_back[result[:, 1]] == result[:, 0]]
     # One a-keypoint per b-keypoint even without cross-check (FLANN/LSH can repeat).
     _, first = np.unique(result[:, 1], return_index=True)

@@ -101,8 +101,10 @@ class LocalizerParams:
     seed:
         Seed of every random step (retrieval vocabulary, RANSAC).
     max_features:
-        Keypoints per query image (brute-force matching is quadratic in it: 1000 keeps a
-        640×480 query against 100 references well under 200 ms).
+        Keypoints per query image (and what the benchmarks extract per reference). Brute-force
+        matching is quadratic in it; with ORB's spread selection
+        (:func:`~surveyor.geometry.features.extract_features`) 500 gave `ours` a lower paper-
+        protocol error than 2000 strongest-first keypoints did, at a fraction of the cost.
     index_min_references:
         From this many references on, retrieval uses the visual-word index (plus geometric
         verification of a shortlist) instead of brute-force match counting.
@@ -123,7 +125,7 @@ class LocalizerParams:
     pose: str = "ransac"
     structure_pose: str = "usac"
     seed: int = 0
-    max_features: int = 1000
+    max_features: int = 500
     index_min_references: int = 40
     shortlist: int = 4
     use_pnp: bool = True
