@@ -35,7 +35,7 @@ from surveyor.survey.evaluation import format_table, position_errors, summarize
 from surveyor.survey.plan import HEADINGS
 
 RESULTS = Path(__file__).resolve().parent / "results"
-ESTIMATORS = ("ransac", "lmeds", "magsac")
+ESTIMATORS = ("ransac", "lmeds", "magsac", "usac")  # usac: the solver default
 #: The paper's Table 4 mean 3D errors (m) by (method, estimator); top-1 is ORB retrieval.
 PAPER_TABLE4 = {
     ("top1", None): 1.887,

@@ -36,7 +36,9 @@ def test_noise_free_render_round_trip(scene):
     refs, query = scene
     # As many query keypoints as the references have: the round trip pins the geometry, not the
     # default keypoint budget (with fewer SIFT query keypoints rlm's lines drift ~0.1 m here).
-    loc = Localizer(refs, LocalizerParams(k=3, features="sift", max_features=1500))
+    # The paper's RANSAC: with USAC (the default) one of these noise-free SIFT pairs tilts its
+    # line by ~7° and rlm misses by 4 cm; ours stays under 1 cm with either (next test).
+    loc = Localizer(refs, LocalizerParams(k=3, features="sift", max_features=1500, pose="ransac"))
     results = loc.localize_all(query, CAM, prior_R_wc=QUERY_R, name="q.png")
     assert set(results) == set(METHODS)
     for m in ("rlm", "ours"):
@@ -119,6 +121,7 @@ def test_retrieved_ids_lines_and_exclude(scene):
     views = [ReferenceView(100 + r.id, r.name, r.camera, r.R_wc, r.C_w, r.features) for r in refs]
     loc = Localizer(views, LocalizerParams(k=3, method="ours", features="sift", max_features=1500))
     res = loc.localize(query, CAM, prior_R_wc=QUERY_R, name="q.png")
+    assert np.linalg.norm(res.position - QUERY_C) < 0.01  # the default estimator (USAC)
     obj = json.loads(json.dumps(res.to_json()))
     ids = [r["id"] for r in obj["retrieved"]]
     assert set(ids) <= {100, 101, 102, 103} and len(set(ids)) == 3
@@ -130,7 +133,7 @@ def test_retrieved_ids_lines_and_exclude(scene):
         np.testing.assert_allclose(line.origin, origin)
         assert abs(np.linalg.norm(line.direction) - 1) < 1e-9
         to_query = (QUERY_C - origin) / np.linalg.norm(QUERY_C - origin)
-        assert line.direction @ to_query > np.cos(np.radians(5))
+        assert line.direction @ to_query > np.cos(np.radians(10))
         assert line.weight > 0
     assert any(line.used for line in res.lines)
     # Leave-one-out: an excluded id is never retrieved (brute-force path here: with four

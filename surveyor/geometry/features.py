@@ -16,6 +16,8 @@ import numpy as np
 from surveyor.errors import UserInputError
 
 DETECTORS: tuple[str, ...] = ("orb", "sift")
+#: Keypoints per image unless a caller says otherwise (also the pipeline's default).
+DEFAULT_MAX_FEATURES = 500
 MATCHERS: tuple[str, ...] = ("bf", "flann")
 FORMAT_VERSION = 1
 _MAGIC = "surveyor-features"
@@ -188,7 +190,7 @@ def _spread(keypoints, n: int, shape: tuple[int, ...], cells: int = 48) -> list:
 def extract_features(
     image: np.ndarray,
     detector: str = "orb",
-    max_features: int = 2000,
+    max_features: int = DEFAULT_MAX_FEATURES,
     mask: np.ndarray | None = None,
     spread: bool = True,
 ) -> Features:

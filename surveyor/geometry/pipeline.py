@@ -25,7 +25,13 @@ import numpy as np
 from surveyor.errors import UserInputError
 from surveyor.geometry.attitude import yaw_pitch_roll
 from surveyor.geometry.camera import CameraModel
-from surveyor.geometry.features import DETECTORS, Features, extract_features, match_features
+from surveyor.geometry.features import (
+    DEFAULT_MAX_FEATURES,
+    DETECTORS,
+    Features,
+    extract_features,
+    match_features,
+)
 from surveyor.geometry.methods import (
     DEFAULT_METHOD,
     METHODS,
@@ -93,8 +99,10 @@ class LocalizerParams:
     retrieval_features:
         Detector for retrieval (ORB is cheap and good enough).
     pose:
-        Essential-matrix estimator of the query–reference pairs: ``"ransac"``, ``"lmeds"``,
-        ``"magsac"``, ``"usac"`` (the paper's methods see these poses).
+        Essential-matrix estimator of the query–reference pairs: ``"usac"`` (default,
+        USAC_DEFAULT: about 6× faster than RANSAC per pair, and on the paper protocol as
+        accurate for `ours` and more accurate for the paper's line methods), or the paper's
+        ``"ransac"``, ``"lmeds"``, ``"magsac"`` (what ``benchmarks.paper_protocol`` evaluates).
     structure_pose:
         Estimator of the reference–reference poses behind ``ours``' metric structure
         (internal to ``ours``; ``"usac"`` = USAC_ACCURATE, about 6× faster than RANSAC per pair).
@@ -122,10 +130,10 @@ class LocalizerParams:
     threshold_m: float = 0.3
     features: str = "orb"
     retrieval_features: str = "orb"
-    pose: str = "ransac"
+    pose: str = "usac"
     structure_pose: str = "usac"
     seed: int = 0
-    max_features: int = 500
+    max_features: int = DEFAULT_MAX_FEATURES
     index_min_references: int = 40
     shortlist: int = 4
     use_pnp: bool = True
