@@ -12,7 +12,12 @@ from surveyor.geometry.attitude import look_rotation, rotation_angle_between
 from surveyor.geometry.camera import CameraModel, paper_camera
 from surveyor.geometry.features import Features, extract_features
 from surveyor.geometry.lines import line_from_pose, line_parameters, point_line_distances
-from surveyor.geometry.relpose import estimate_relative_pose, pnp_pose, reference_pair_structure
+from surveyor.geometry.relpose import (
+    estimate_relative_pose,
+    normalized_points,
+    pnp_pose,
+    reference_pair_structure,
+)
 
 CAM = paper_camera()
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "calib"
@@ -38,7 +43,7 @@ R_REF, C_REF = look_rotation(0.0), np.array([0.0, 0.0, 1.5])
 R_Q, C_Q = look_rotation(0.15, 0.05, 0.02), np.array([0.5, 0.4, 1.45])
 
 
-@pytest.mark.parametrize("estimator", ["ransac", "lmeds", "magsac"])
+@pytest.mark.parametrize("estimator", ["ransac", "lmeds", "magsac", "usac"])
 def test_convention_and_line_direction(estimator):
     rng = np.random.default_rng(0)
     pts = _scene(rng)
@@ -59,6 +64,22 @@ def test_convention_and_line_direction(estimator):
     # Deterministic with the same seed.
     again = estimate_relative_pose(fq, CAM, fr, CAM, estimator, seed=1, matches=m)
     assert np.array_equal(again.R, pose.R)
+    # Precomputed normalised keypoints (the pipeline's cache) give exactly the same pose.
+    cached = estimate_relative_pose(
+        fq,
+        CAM,
+        fr,
+        CAM,
+        estimator,
+        seed=1,
+        matches=m,
+        query_points=normalized_points(fq.keypoints, CAM),
+        ref_points=normalized_points(fr.keypoints, CAM),
+    )
+    assert np.array_equal(cached.R, pose.R) and np.array_equal(cached.inlier_mask, pose.inlier_mask)
+    # Without the diagnostics: same R, t; confident by inliers alone, the diagnostics NaN.
+    bare = estimate_relative_pose(fq, CAM, fr, CAM, estimator, seed=1, matches=m, check_degeneracy=False)
+    assert np.array_equal(bare.R, pose.R) and bare.success and math.isnan(bare.homography_ratio)
 
 
 def test_failures_are_values():
@@ -148,19 +169,20 @@ RIG_R, _ = cv2.Rodrigues(np.array([0.00669, 0.00452, -0.00350]))
 RIG_T = np.array([-99.80198, 1.12443, 0.05041])
 
 
-def _stereo_pose(n):
+def _stereo_pose(n, estimator="ransac"):
     left = cv2.imread(str(SHARED / "opencv_left" / f"left{n:02d}.jpg"), cv2.IMREAD_GRAYSCALE)
     right = cv2.imread(str(SHARED / "opencv_right" / f"right{n:02d}.jpg"), cv2.IMREAD_GRAYSCALE)
     # Left is the reference, right the query: X_right = R X_left + T is exactly our convention.
     return estimate_relative_pose(
-        extract_features(right, "sift", 4000), RIGHT, extract_features(left, "sift", 4000), LEFT, "ransac"
+        extract_features(right, "sift", 4000), RIGHT, extract_features(left, "sift", 4000), LEFT, estimator
     )
 
 
 @pytest.mark.skipif(not SHARED.exists(), reason="shared/data/calib not present")
+@pytest.mark.parametrize("estimator", ["ransac", "usac"])
 @pytest.mark.parametrize("n", [1, 6, 12, 14])
-def test_stereo_good_pairs(n):
-    pose = _stereo_pose(n)
+def test_stereo_good_pairs(n, estimator):
+    pose = _stereo_pose(n, estimator)
     assert pose.success, pose.reason
     assert math.degrees(rotation_angle_between(pose.R, RIG_R)) < 1.5
     cos = pose.t @ RIG_T / np.linalg.norm(RIG_T)
@@ -168,9 +190,17 @@ def test_stereo_good_pairs(n):
 
 
 @pytest.mark.skipif(not SHARED.exists(), reason="shared/data/calib not present")
+@pytest.mark.parametrize("estimator", ["ransac", "usac"])
 @pytest.mark.parametrize("n", [2, 3, 9])
-def test_stereo_board_dominated_pairs_are_not_confident(n):
-    pose = _stereo_pose(n)
+def test_stereo_board_dominated_pairs_are_not_confident(n, estimator):
+    pose = _stereo_pose(n, estimator)
     assert pose.R is not None  # an answer exists ...
+    if estimator == "usac" and pose.success:
+        # USAC finds more inliers on pair 09 (184 vs 158) and gets it right (0.3° / 0.3° off
+        # the rig, σ 0.18°): confident is then correct. Never confident *and* wrong.
+        assert n == 9
+        assert math.degrees(rotation_angle_between(pose.R, RIG_R)) < 1.5
+        assert math.degrees(math.acos(min(1.0, pose.t @ RIG_T / np.linalg.norm(RIG_T)))) < 2.5
+        return
     assert not pose.success and pose.degenerate  # ... but it is flagged
     assert "ill-conditioned" in pose.reason
