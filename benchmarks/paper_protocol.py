@@ -25,12 +25,12 @@ from pathlib import Path
 
 import numpy as np
 
-from surveyor.geometry.features import match_features
+from surveyor.geometry.features import extract_features, match_features
 from surveyor.geometry.methods import METHODS, solve_all
-from surveyor.geometry.pipeline import Localizer, LocalizerParams
+from surveyor.geometry.pipeline import Localizer, LocalizerParams, ReferenceView
 from surveyor.sim.building import TEST_POINTS, VirtualBuilding
 from surveyor.sim.world import BENCHMARK_NOISE, capture_references, make_queries
-from surveyor.survey.demo import label_errors, reference_views
+from surveyor.survey.demo import capture_name, label_errors
 from surveyor.survey.evaluation import format_table, position_errors, summarize
 from surveyor.survey.plan import HEADINGS
 
@@ -110,6 +110,12 @@ def main(argv: list[str] | None = None) -> int:
         default=LocalizerParams().max_features,
         help="keypoints per reference and query image (default: the solver's default)",
     )
+    ap.add_argument(
+        "--no-spread",
+        action="store_true",
+        help="ORB's own strongest-first keypoints instead of the spread selection (the paper's "
+        "pipeline; with --max-features 2000 the configuration before 2026-12-14)",
+    )
     ap.add_argument("--no-cache", action="store_true", help="render again even if cached renders exist")
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
@@ -142,7 +148,21 @@ def main(argv: list[str] | None = None) -> int:
         if cache is not None:
             cache.write_bytes(pickle.dumps((refs, queries)))
     print(f"labels vs truth: {label_errors(refs)}", flush=True)
-    views = reference_views(refs, tuple(dict.fromkeys(("orb", args.features))), args.max_features)
+    detectors = tuple(dict.fromkeys(("orb", args.features)))
+    views = [
+        ReferenceView(
+            i,
+            capture_name(c),
+            c.camera,
+            c.label_R_wc,
+            c.label_C_w,
+            {
+                d: extract_features(c.image, d, args.max_features, spread=not args.no_spread)
+                for d in detectors
+            },
+        )
+        for i, c in enumerate(refs)
+    ]
     ref_of = {(c.label, c.heading): i for i, c in enumerate(refs)}
     t_data = time.perf_counter() - t_start
     print(f"{len(refs)} references, {len(queries)} queries in {t_data:.0f} s", flush=True)
@@ -156,6 +176,7 @@ def main(argv: list[str] | None = None) -> int:
                 pose=e,
                 seed=args.seed,
                 max_features=args.max_features,
+                spread=not args.no_spread,
                 structure_pose=args.structure_pose,
             ),
             match_cache=shared,
@@ -233,6 +254,7 @@ def main(argv: list[str] | None = None) -> int:
         "noise": noise.as_dict(),
         "features": args.features,
         "max_features": args.max_features,
+        "spread": not args.no_spread,
         "structure_pose": args.structure_pose,
         "seed": args.seed,
         "render_key": cache.stem,
@@ -253,7 +275,8 @@ def main(argv: list[str] | None = None) -> int:
         "```",
         noise.describe(),
         "```",
-        f"Pose features: {args.features}, {args.max_features} keypoints per image; `ours`' "
+        f"Pose features: {args.features}, {args.max_features} keypoints per image "
+        f"({'strongest first' if args.no_spread else 'spread over the image'}); `ours`' "
         f"reference–reference poses: {args.structure_pose}; labels vs truth: "
         + ", ".join(f"{k} {v:.3f}" for k, v in report["labels"].items())
         + "  ",
@@ -315,6 +338,7 @@ def main(argv: list[str] | None = None) -> int:
         "paper_protocol"
         + ("_quick" if args.quick else "")
         + ("" if args.features == "orb" else f"_{args.features}")
+        + (f"_strongest{args.max_features}" if args.no_spread else "")
     )
     (RESULTS / f"{stem}.md").write_text("\n".join(md) + "\n")
     (RESULTS / f"{stem}.json").write_text(json.dumps(report, indent=2))

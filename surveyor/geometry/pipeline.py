@@ -113,6 +113,9 @@ class LocalizerParams:
         matching is quadratic in it; with ORB's spread selection
         (:func:`~surveyor.geometry.features.extract_features`) 500 gave `ours` a lower paper-
         protocol error than 2000 strongest-first keypoints did, at a fraction of the cost.
+    spread:
+        ORB query keypoints spread over the image (``extract_features(..., spread=)``); the
+        references' features should be extracted the same way.
     index_min_references:
         From this many references on, retrieval uses the visual-word index (plus geometric
         verification of a shortlist) instead of brute-force match counting.
@@ -134,6 +137,7 @@ class LocalizerParams:
     structure_pose: str = "usac"
     seed: int = 0
     max_features: int = DEFAULT_MAX_FEATURES
+    spread: bool = True
     index_min_references: int = 40
     shortlist: int = 4
     use_pnp: bool = True
@@ -421,7 +425,7 @@ class Localizer:
         """Features of a query image for the retrieval and pose detectors (may raise UserInputError)."""
         out = {}
         for det in dict.fromkeys((self.params.retrieval_features, self.params.features)):
-            out[det] = extract_features(image, det, self.params.max_features)
+            out[det] = extract_features(image, det, self.params.max_features, spread=self.params.spread)
         return out
 
     def retrieve(
