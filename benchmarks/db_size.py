@@ -134,7 +134,8 @@ def measure_localization(n_points: int, seed: int) -> None:
             t1 = time.perf_counter()
             with open_survey(path) as survey:
                 params = survey_params(survey)
-                views, stats = load_references(survey, {params.features, params.retrieval_features})
+                views, stats = load_references(survey, {params.features, params.retrieval_features},
+                                               params=params)
                 t2 = time.perf_counter()
                 localizer = build_localizer(survey, views, params)  # the retrieval index is cached too
                 t3 = time.perf_counter()
@@ -144,7 +145,7 @@ def measure_localization(n_points: int, seed: int) -> None:
         # benchmarks.speed's settings (the solver's speed claim) next to LocalizerParams' defaults.
         fast = dataclasses.replace(params, max_features=1000, shortlist=3)
         with open_survey(path) as survey:
-            fast_views, _ = load_references(survey, {fast.features}, max_features=fast.max_features)
+            fast_views, _ = load_references(survey, {fast.features}, params=fast)
             fast_localizer = build_localizer(survey, fast_views, fast)
         runs = (("defaults", localizer, params), ("max_features 1000, shortlist 3", fast_localizer, fast))
         for label, loc, run_params in runs:

@@ -50,14 +50,17 @@ def survey_params(survey: Survey, **overrides) -> LocalizerParams:
     return dataclasses.replace(LocalizerParams(), **values).validated()
 
 
-DEFAULT_MAX_FEATURES = LocalizerParams().max_features
+def feature_key(detector: str, max_features: int, spread: bool = True) -> str:
+    """The ``features`` table's key: the detector and every extractor setting that changes what
+    it extracts, e.g. ``"orb:500:spread"``, ``"orb:2000:strongest"``, ``"sift:500"``.
 
-
-def feature_key(detector: str, max_features: int) -> str:
-    """The ``features`` table's detector key: ``"orb"`` at the default keypoint budget (what the
-    GUI caches at capture time), ``"orb@1000"`` for another budget, so a cache never serves
-    features extracted with other settings."""
-    return detector if max_features == DEFAULT_MAX_FEATURES else f"{detector}@{max_features}"
+    Entries written under the earlier keys (``"orb"``, ``"orb@1000"``: strongest-first keypoints,
+    2000 by default) never match, so features of the old extractor are extracted again rather
+    than served as the new ones.
+    """
+    if detector == "orb":  # only ORB has the spread selection (extract_features(spread=))
+        return f"orb:{max_features}:{'spread' if spread else 'strongest'}"
+    return f"{detector}:{max_features}"
 
 
 @dataclass
@@ -68,10 +71,15 @@ class FeatureStats:
     extracted: int = 0
 
 
-def load_references(survey: Survey, detectors: Sequence[str], *, max_features: int = 2000,
-                    progress: Progress | None = None, captures: Sequence[Capture] | None = None,
+def load_references(survey: Survey, detectors: Sequence[str], *, params: LocalizerParams | None = None,
+                    max_features: int | None = None, progress: Progress | None = None,
+                    captures: Sequence[Capture] | None = None,
                     ) -> tuple[list[ReferenceView], FeatureStats]:
     """Reference views of the survey with features for ``detectors``, cached in the file.
+
+    The extractor settings (keypoint budget, spread) are those of ``params`` (default
+    :class:`LocalizerParams`), so the references are extracted like the queries the localizer
+    built from the same ``params`` extracts; ``max_features`` overrides the budget.
 
     Features missing from the cache (or unreadable) are extracted from the stored image and
     written back, one short transaction per capture (a concurrent GUI keeps writing meanwhile);
@@ -86,7 +94,10 @@ def load_references(survey: Survey, detectors: Sequence[str], *, max_features: i
     if not captures:
         raise UserInputError(f"{survey.path}: no reference captures to localize against")
     detectors = tuple(dict.fromkeys(detectors))
-    cache = {d: survey.features_for(feature_key(d, max_features)) for d in detectors}
+    params = params or LocalizerParams()
+    max_features = params.max_features if max_features is None else max_features
+    keys = {d: feature_key(d, max_features, params.spread) for d in detectors}
+    cache = {d: survey.features_for(keys[d]) for d in detectors}
     cameras: dict[int, CameraModel] = {}
     stats = FeatureStats()
     views = []
@@ -108,10 +119,9 @@ def load_references(survey: Survey, detectors: Sequence[str], *, max_features: i
                     image = survey.image(capture.id)
                     if image is None:
                         raise UserInputError(f"{survey.path}: stored image of {capture.name} does not decode")
-                feats = extract_features(image, detector, max_features)
+                feats = extract_features(image, detector, max_features, spread=params.spread)
                 if not survey.readonly:  # a read-only file (shared data set) is used without a cache
-                    survey.put_features(capture.id, feature_key(detector, max_features), feats.to_bytes(),
-                                        len(feats))
+                    survey.put_features(capture.id, keys[detector], feats.to_bytes(), len(feats))
                 stats.extracted += 1
             features[detector] = feats
         if capture.camera_id not in cameras:
@@ -137,8 +147,7 @@ def build_localizer(survey: Survey, views: Sequence[ReferenceView], params: Loca
 
     Training the vocabulary takes tens of seconds for a hundred references, so the trained index
     is stored (``caches`` table) under a key of the detector, seed and reference set, and reused by
-    the next run. The solver has no public way to hand it an index yet, so this sets its
-    ``_index`` (asked for as ``Localizer(..., index=)``); with fewer references than
+    the next run (``Localizer(..., index=)``); with fewer references than
     ``params.index_min_references`` there is no index and nothing is cached.
     """
     if len(views) < params.index_min_references:
@@ -149,16 +158,12 @@ def build_localizer(survey: Survey, views: Sequence[ReferenceView], params: Loca
         try:
             index = RetrievalIndex.from_bytes(blob)
         except UserInputError:
-            index = None
+            index = None  # unreadable (another version's format): train again
         if index is not None and len(index) == len(views):
-            localizer = Localizer(views, dataclasses.replace(params, index_min_references=len(views) + 1))
-            if hasattr(localizer, "_index"):  # guard: only while the solver keeps its index there
-                localizer.params = params
-                localizer._index = index
-                return localizer
+            return Localizer(views, params, progress, index=index)
     localizer = Localizer(views, params, progress)
-    if getattr(localizer, "_index", None) is not None and not survey.readonly:
-        survey.put_cache(key, localizer._index.to_bytes())
+    if localizer.index is not None and not survey.readonly:
+        survey.put_cache(key, localizer.index.to_bytes())
     return localizer
 
 

@@ -79,9 +79,9 @@ def digest(path):
 def extraction_counter(monkeypatch):
     calls = []
 
-    def counting(image, detector, max_features=2000):
+    def counting(image, detector, max_features, **kwargs):
         calls.append(detector)
-        return extract_features(image, detector, max_features)
+        return extract_features(image, detector, max_features, **kwargs)
 
     monkeypatch.setattr(db.localization, "extract_features", counting)
     return calls
@@ -248,3 +248,27 @@ def test_bad_localization_input_exits_2_and_writes_nothing(capsys, survey_copy, 
         assert code == 2 and message in err and "Traceback" not in err, (argv, err)
         assert len(err.strip().splitlines()) == 1
     assert digest(path) == before
+
+
+def test_features_of_the_old_extractor_are_extracted_again(survey_copy, extraction_counter):
+    """A cache written under the old key (``"orb"``: 2000 strongest-first keypoints) is never
+    served as the current extractor's features (500 spread): every reference is extracted again."""
+    path, _qdir, refs, _queries = survey_copy
+    with open_survey(path) as survey:
+        for capture in survey.captures("reference"):
+            old = extract_features(survey.image(capture.id), "orb", 2000, spread=False)
+            survey.put_features(capture.id, "orb", old.to_bytes(), len(old))
+        views, stats = db.localization.load_references(survey, ["orb"])
+        assert (stats.cached, stats.extracted) == (0, len(refs))
+        key = db.localization.feature_key("orb", LocalizerParams().max_features, spread=True)
+        assert set(survey.features_for(key)) == {v.id for v in views}
+        # The old entries stay where they were, and the new key is what is read next time.
+        assert len(survey.features_for("orb")) == len(refs)
+        _views, again = db.localization.load_references(survey, ["orb"], params=LocalizerParams())
+        assert (again.cached, again.extracted) == (len(refs), 0)
+        fresh = extract_features(survey.image(views[0].id), "orb")  # today's extractor defaults
+    np.testing.assert_array_equal(views[0].features["orb"].keypoints, fresh.keypoints)
+    assert all(len(v.features["orb"]) <= LocalizerParams().max_features for v in views)
+    # Another budget or ORB's own selection is another cache entry, extracted once.
+    assert db.localization.feature_key("orb", 500, spread=False) != key
+    assert db.localization.feature_key("orb", 1000) != key

@@ -155,8 +155,7 @@ def _localize(args: argparse.Namespace) -> int:
         references = _references(survey, params)
         cameras = [query_camera(survey, im.shape[1], im.shape[0], intrinsics) for _, im in images]
         views, stats = load_references(survey, {params.features, params.retrieval_features},
-                                       max_features=params.max_features, progress=progress.sub(0, 0.5),
-                                       captures=references)
+                                       params=params, progress=progress.sub(0, 0.5), captures=references)
         localizer = build_localizer(survey, views, params)
         results = []
         for (name, image), camera in zip(images, cameras, strict=True):
@@ -203,8 +202,8 @@ def _evaluate(args: argparse.Namespace) -> int:
             stored = survey.captures("query")
             if not stored:
                 raise UserInputError(f"{args.db}: no query captures stored (import some with --role query)")
-        views, stats = load_references(survey, detectors, max_features=params.max_features,
-                                       progress=progress.sub(0, 0.3), captures=references)
+        views, stats = load_references(survey, detectors, params=params, progress=progress.sub(0, 0.3),
+                                       captures=references)
         if args.leave_one_out:
             loo = run_localizability(survey_references(survey, views, references), params,
                                      progress.sub(0.3, 1.0), leave_out=args.leave_out, methods=methods)
@@ -320,7 +319,7 @@ def _coverage(args: argparse.Namespace) -> int:
                 note = "localizability skipped: too few references"
             else:
                 views, _stats = load_references(survey, {params.features, params.retrieval_features},
-                                                max_features=params.max_features, captures=references,
+                                                params=params, captures=references,
                                                 progress=progress.sub(0, 0.3))
                 loo = run_localizability(survey_references(survey, views, references), params,
                                          progress.sub(0.3, 1.0), leave_out=args.leave_out)
