@@ -6,6 +6,7 @@ import numpy as np
 
 from surveyor.cli import main
 from surveyor.geometry.camera import paper_camera
+from surveyor.geometry.features import DEFAULT_MAX_FEATURES, extract_features
 from surveyor.geometry.methods import METHODS
 from surveyor.sim.building import VirtualBuilding
 from surveyor.sim.world import BENCHMARK_NOISE, capture_references
@@ -24,6 +25,10 @@ def test_reference_views_carry_labels_not_truth():
     for v, c in zip(views, caps, strict=True):
         assert np.array_equal(v.C_w, c.label_C_w) and np.array_equal(v.R_wc, c.label_R_wc)
         assert len(v.features["orb"]) > 20
+    # The default budget is the extractor's (and the solver's), not a copy of it.
+    default = reference_views(caps[:1])[0].features["orb"]
+    assert np.array_equal(default.keypoints, extract_features(caps[0].image, "orb").keypoints)
+    assert 300 < len(default) <= DEFAULT_MAX_FEATURES
     err = label_errors(caps)
     assert 0.001 < err["position_rms_m"] < 0.06 and 0.05 < err["heading_rms_deg"] < 8.0
 

@@ -19,7 +19,7 @@ from db.repository import create_survey
 from db.virtual import add_virtual_captures
 from surveyor.errors import UserInputError
 from surveyor.geometry.camera import CameraModel
-from surveyor.geometry.features import extract_features
+from surveyor.geometry.features import DEFAULT_MAX_FEATURES, extract_features
 from surveyor.geometry.methods import METHODS
 from surveyor.geometry.pipeline import ReferenceView
 from surveyor.progress import Progress, report
@@ -43,9 +43,10 @@ def capture_name(c: VirtualCapture | VirtualQuery) -> str:
 
 
 def reference_views(
-    captures: list[VirtualCapture], detectors=("orb",), max_features: int = 2000
+    captures: list[VirtualCapture], detectors=("orb",), max_features: int = DEFAULT_MAX_FEATURES
 ) -> list[ReferenceView]:
-    """Reference views (labels, not truth) with features extracted for ``detectors``."""
+    """Reference views (labels, not truth) with features extracted for ``detectors``, with the
+    extractor's defaults (the solver's: ``max_features`` spread ORB keypoints)."""
     return [
         ReferenceView(
             i,
@@ -174,7 +175,7 @@ def run(
         views, _stats = load_references(
             survey,
             {params.features, params.retrieval_features},
-            max_features=params.max_features,
+            params=params,
             progress=progress.sub(0.5, 0.6),
         )
         localizer = build_localizer(survey, views, params)
