@@ -140,8 +140,9 @@ def test_real_solver_on_the_virtual_building():
     captures = capture_references(building, points, rng=np.random.default_rng(0), headings=(1,),
                                   camera=camera)
     # Pairs of neighbouring points count as one "point", so each query's partner is left out too.
-    refs = [SurveyReference(ReferenceView(i, f"{c.label}_h{c.heading}", c.camera, c.label_R_wc, c.label_C_w,
-                                          {"orb": extract_features(c.image, "orb", 1000)}),
+    # Ids like capture ids (not list positions): the exclusion goes by ReferenceView.id.
+    refs = [SurveyReference(ReferenceView(100 + i, f"{c.label}_h{c.heading}", c.camera, c.label_R_wc,
+                                          c.label_C_w, {"orb": extract_features(c.image, "orb", 1000)}),
                             c.image, f"pair{i // 2}", c.heading)
             for i, c in enumerate(captures)]
     # A retrieval index even for six references, to run the shared index with exclusions.

@@ -181,25 +181,6 @@ def _groups(references: Sequence[SurveyReference], leave_out: str) -> list[list[
     return list(groups.values())
 
 
-class _ExcludingLocalizer(Localizer):
-    """A :class:`Localizer` over all references whose retrieval skips the left-out group.
-
-    One localizer serves every query, so the retrieval index (about 15 s to train for 200
-    references) and the reference-pair structures are built once instead of once per grid
-    point. The vocabulary has seen the left-out images' descriptors; their images can never be
-    retrieved, so the bias is limited to slightly better-fitting visual words.
-    """
-
-    excluded: frozenset[int] = frozenset()
-
-    def retrieve(self, feats, k=None):  # type: ignore[override]
-        k = k or self.params.k
-        if not self.excluded:
-            return super().retrieve(feats, k)
-        hits = super().retrieve(feats, k + len(self.excluded))
-        return [hit for hit in hits if hit[0] not in self.excluded][:k]
-
-
 def run_localizability(references: Sequence[SurveyReference], params: LocalizerParams | None = None,
                        progress: Progress | None = None, *, leave_out: str = "point",
                        methods: Sequence[str] | None = None, use_phone_attitude: bool = True,
@@ -222,8 +203,13 @@ def run_localizability(references: Sequence[SurveyReference], params: LocalizerP
         Pass the reference's labelled attitude (its phone's e-compass) as the query's prior,
         as a user's phone would give it.
     localizer_factory:
-        ``None`` (default): one real localizer over all references, retrieval skipping the
-        left-out group. Otherwise ``factory(other views, params)`` builds a fresh localizer per
+        ``None`` (default): one real localizer over all references whose retrieval skips the
+        left-out group (the solver's ``exclude=``, by :attr:`ReferenceView.id`). One localizer
+        serves every query, so the retrieval index (about 15 s to train for 200 references) and
+        the reference-pair structures are built once instead of once per grid point; the
+        vocabulary has seen the left-out images' descriptors, but those images are never
+        retrieved, so the bias is limited to slightly better-fitting visual words. Otherwise
+        ``factory(other views, params)`` builds a fresh localizer per
         group (exact but slow with a retrieval index; tests inject a fake this way).
 
     Raises
@@ -239,12 +225,12 @@ def run_localizability(references: Sequence[SurveyReference], params: LocalizerP
     if len(groups) < 2:
         raise UserInputError("the localizability check needs references at two or more grid points")
     total = len(references)
-    shared: _ExcludingLocalizer | None = None
+    shared: Localizer | None = None
     span = 0.0
     if localizer_factory is None and total > params.k:
         span = 0.1  # building the shared retrieval index
-        shared = _ExcludingLocalizer([r.view for r in references], params,
-                                     progress.sub(0.0, span) if progress is not None else None)
+        shared = Localizer([r.view for r in references], params,
+                           progress.sub(0.0, span) if progress is not None else None)
     results: list[dict[str, LocalizationResult] | None] = [None] * total
     done = 0
     report(progress, span, f"leave-one-{leave_out}-out over {total} references")
@@ -252,11 +238,12 @@ def run_localizability(references: Sequence[SurveyReference], params: LocalizerP
         left_out = frozenset(group)
         n_others = total - len(left_out)
         localizer = None
+        exclude: dict[str, object] = {}  # keyword for localize_all: only the shared localizer's
         reason = ""
         if n_others < params.k:
             reason = f"only {n_others} other references for k = {params.k}"
         elif shared is not None:
-            shared.excluded = left_out
+            exclude = {"exclude": {references[i].view.id for i in group}}
             localizer = shared
         else:
             others = [r.view for i, r in enumerate(references) if i not in left_out]
@@ -273,7 +260,7 @@ def run_localizability(references: Sequence[SurveyReference], params: LocalizerP
             else:
                 prior = ref.view.R_wc if use_phone_attitude else None
                 results[i] = localizer.localize_all(ref.load_image(), ref.view.camera, prior_R_wc=prior,
-                                                    name=ref.view.name, methods=methods)
+                                                    name=ref.view.name, methods=methods, **exclude)
             done += 1
     report(progress, 1.0, f"localized {total} references")
     per_ref = [r for r in results if r is not None]
