@@ -149,6 +149,10 @@ def test_5_localize_a_query_and_read_the_result(session, qtbot):
     shown = [float(text.split(f"{axis} = ")[1].split(" m")[0]) for axis in "xyz"]
     result = tab.current_result(0)
     assert np.allclose(shown, result.position, atol=0.0005)  # the widget shows the solver's answer
+    # The plan shows the solver's own lines (test_ui_tabs checks solid vs dashed exactly).
+    assert all(line.ref_id in {r.id for r in result.retrieved} for line in result.lines)
+    drawn, _ = tab.used_lines.getData()  # (None, None) when no line is used
+    assert (0 if drawn is None else len(drawn)) == 2 * sum(line.used for line in result.lines)
     error_3d = float(text.split("error ")[1].split(" m")[0])
     truth = tab.model.queries[0].truth
     assert np.allclose(truth[:2], [34.5, 0.0], atol=0.01)

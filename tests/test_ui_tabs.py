@@ -358,3 +358,25 @@ def test_failed_check_blocks_the_shot_until_capture_anyway(window, qtbot, tmp_pa
     assert stored.quality["forced"] is True and stored.quality["verdict"] == "fail"
     assert stored.calibration_id is None and len(window.context.project.store.sensor_samples(
         capture_id=stored.id)) > 0
+
+
+def test_localization_plan_draws_the_solvers_lines(window):
+    """The solver's lines, not rays to the estimate: used solid (the tab's item), every line
+    dashed on the plan, each from its reference centre along the solver's direction."""
+    from surveyor.geometry.pipeline import LocalizationResult, PairLine
+    from surveyor.ui import jobs
+
+    tab = window.tab_by_name["localizationTab"]
+    used = PairLine(7, np.array([0.0, 0.0, 1.5]), np.array([0.0, 1.0, 0.0]), 80.0, True, 0.2)
+    unused = PairLine(9, np.array([4.0, 0.0, 1.5]), np.array([0.6, 0.8, 0.0]), 20.0, False, 1.5)
+    result = LocalizationResult("q", np.array([0.2, 2.0, 1.5]), np.eye(3), "ours", "ours:lines", [],
+                                0.2, 0.8, 0.1, {"total": 1.0}, lines=[used, unused])
+    tab._draw(result, jobs.Query("q", np.zeros((8, 8, 3), np.uint8)))
+    x, y = tab.used_lines.getData()
+    segment = np.c_[x, y]
+    assert segment.shape == (2, 2) and np.allclose(segment[0], [0.0, 0.0])
+    assert np.allclose(segment[1, 0], 0.0) and segment[1, 1] > 2.0  # along +y past the estimate, not to it
+    dashed = np.c_[tab.view._lines.getData()]
+    assert dashed.shape == (4, 2) and np.allclose(dashed[2], [4.0, 0.0])
+    step = dashed[3] - dashed[2]
+    assert np.allclose(step / np.linalg.norm(step), [0.6, 0.8])

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pyqtgraph as pg
 from PySide6.QtCore import QSize, Qt
 from PySide6.QtGui import QIcon, QImage, QPixmap
 from PySide6.QtWidgets import (
@@ -55,6 +56,18 @@ log = logging.getLogger(__name__)
 
 ALL_METHODS = "all methods"
 THUMB = QSize(128, 96)
+
+
+def _plan_segments(origins: np.ndarray, directions: np.ndarray, length_m: float) -> np.ndarray:
+    """``(2N, 2)`` plan end points of rays (``origins``, ``directions``: ``(N, 3)`` metres) of
+    ``length_m`` along their floor-projected directions, as :meth:`PlanView.set_lines` draws them."""
+    xy = np.asarray(directions, dtype=np.float64).reshape(-1, 3)[:, :2]
+    norms = np.linalg.norm(xy, axis=1, keepdims=True)
+    unit = np.divide(xy, norms, out=np.zeros_like(xy), where=norms > 1e-12)
+    start = np.asarray(origins, dtype=np.float64).reshape(-1, 3)[:, :2]
+    out = np.empty((2 * len(start), 2))
+    out[0::2], out[1::2] = start, start + length_m * unit
+    return out
 
 
 def to_pixmap(image: np.ndarray, size: QSize | None = None) -> QPixmap:
@@ -161,7 +174,14 @@ class LocalizationTab(Tab):
         left_layout.addWidget(self.result_label)
 
         # -- views
-        self.view = PlanView(title="Estimate (★), references (■), rays to the estimate, truth (×)")
+        self.view = PlanView(
+            title="Estimate (★), references (■), the solver's lines (solid: used, dashed: not), truth (×)"
+        )
+        # PlanView draws every line dashed; the used ones are drawn again, solid, right beneath
+        # (same pen colour), so they read as solid and the unused stay dashed.
+        self.used_lines = pg.PlotDataItem(pen=pg.mkPen("#8040c0", width=2.5), connect="pairs")
+        self.used_lines.setZValue(-1)
+        self.view.addItem(self.used_lines)
         self.side = SideView()
         self.cdf = CdfPlot("Batch: error CDF per method (solid 3D, dashed 2D)")
         self.table = QTableWidget(objectName="methodTable")
@@ -371,21 +391,25 @@ class LocalizationTab(Tab):
         self._draw(result, query)
 
     def _draw(self, result, query) -> None:
-        used = [r for r in result.retrieved if r.used] or result.retrieved
-        refs = np.array([r.position for r in used], dtype=np.float64).reshape(-1, 3)
+        lines = result.lines  # the solver's lines (PairLine), one per retrieved reference with a pose
+        origins = np.array([line.origin for line in lines], dtype=np.float64).reshape(-1, 3)
+        directions = np.array([line.direction for line in lines], dtype=np.float64).reshape(-1, 3)
+        used = np.array([bool(line.used) for line in lines], dtype=bool)
         estimate = None if result.position is None else np.asarray(result.position, dtype=np.float64)
-        # The solver's result lists the references it used; the rays are drawn from each of them to
-        # the estimate (the result does not carry the lines themselves).
-        directions = (estimate - refs) if estimate is not None else np.zeros_like(refs)
+        # Long enough to pass the estimate, so a line's miss (its residual) shows.
         length = (
-            float(np.max(np.linalg.norm(directions, axis=1))) if len(refs) and estimate is not None else 1.0
+            1.2 * float(np.max(np.linalg.norm(estimate[:2] - origins[:, :2], axis=1)))
+            if len(origins) and estimate is not None else 1.0
         )
-        self.view.set_lines(refs[:, :2], directions[:, :2], length_m=max(length, 0.1))
+        length = max(length, 0.1)
+        self.view.set_lines(origins[:, :2], directions[:, :2], length_m=length)
+        self.used_lines.setData(*_plan_segments(origins[used], directions[used], length).T)
         per_method = self.model.results[self.query_list.currentRow()] if self.model.results else {}
         estimates = {m: r.position for m, r in per_method.items() if r.ok}
         self.view.set_estimates(estimates, METHOD_COLOURS, None if query.truth is None else query.truth)
-        self.side.set_scene(refs, directions, estimate, query.truth, length_m=max(length, 0.1))
-        self._fit(refs, estimate, query.truth)
+        self.side.set_scene(origins, directions, estimate, query.truth, length_m=length)
+        retrieved = np.array([r.position for r in result.retrieved], dtype=np.float64).reshape(-1, 3)
+        self._fit(np.vstack([origins, retrieved]), estimate, query.truth)
         self.thumbs.clear()
         store = self.context.project.store
         for ref in result.retrieved:
