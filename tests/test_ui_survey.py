@@ -139,8 +139,8 @@ def test_5_localize_a_query_and_read_the_result(session, qtbot):
     window = session["window"]
     tab = window.tab_by_name["localizationTab"]
     window.show_tab("localizationTab")
-    camera = window.context.devices.camera_model
-    tab.set_queries(jobs.virtual_queries(["k"], seed=3, camera=camera, headings=(1,)))
+    devices = window.context.devices
+    tab.set_queries(jobs.virtual_queries(devices.building, ["k"], seed=3, camera=devices.camera_model))
     with qtbot.waitSignal(tab.runner.succeeded, timeout=60000):
         qtbot.mouseClick(tab.run_button, Qt.MouseButton.LeftButton)  # builds the localizer first
     qtbot.waitUntil(lambda: bool(tab.model.results), timeout=60000)
@@ -157,8 +157,8 @@ def test_5_localize_a_query_and_read_the_result(session, qtbot):
     truth = tab.model.queries[0].truth
     assert np.allclose(truth[:2], [34.5, 0.0], atol=0.01)
     assert error_3d == pytest.approx(float(np.linalg.norm(result.position - truth)), abs=0.001)
-    # 240×180 images with a few hundred keypoints: the block's scale, not the paper's accuracy.
-    assert error_3d < 2.0
+    # 240×180 images with a few hundred keypoints, yet well inside the 0.6 m grid spacing.
+    assert error_3d < 0.3
     assert tab.thumbs.count() >= 1 and "inliers" in tab.thumbs.item(0).text()
     # The batch view has the query's truth: one table row for the method, exportable.
     assert tab.table.rowCount() == 1 and tab.table.item(0, 0).text() == tab.params().method

@@ -119,14 +119,17 @@ def queries_from_csv(path: Path) -> list[Query]:
 
 
 def virtual_queries(
-    labels: Sequence[str], seed: int, camera, headings: Sequence[int] = (1,), progress: Progress | None = None
+    building, labels: Sequence[str], seed: int, camera, headings: Sequence[int] = (1,),
+    progress: Progress | None = None,
 ) -> list[Query]:
-    """Demo queries in the virtual building at grid points ``labels`` (benchmark query noise)."""
+    """Demo queries at grid points ``labels`` of the surveyed virtual ``building``.
+
+    ``seed`` draws the benchmark query noise only: the building must be the one the references
+    were captured in (another building's textures match nothing).
+    """
     from surveyor.sim.building import VirtualBuilding
     from surveyor.sim.world import make_queries
-    from surveyor.ui.demo_world import virtual_building
 
-    building = virtual_building(seed)
     block = {p.label: p for p in VirtualBuilding.dense_block()}
     points = [block[label] for label in labels]
     made = make_queries(

@@ -106,7 +106,9 @@ def write_screenshots(
     # Localization: a batch of queries near the surveyed points, every method.
     localization = window.tab_by_name["localizationTab"]
     localization.method.setCurrentText("all methods")
-    queries = jobs.virtual_queries(QUERY_POINTS, seed=11, camera=devices.camera_model, headings=(1, 3, 5, 7))
+    queries = jobs.virtual_queries(
+        devices.building, QUERY_POINTS, seed=11, camera=devices.camera_model, headings=(1, 3, 5, 7)
+    )
     localization.set_queries(queries)
     localization.localize()
     localization.query_list.setCurrentRow(1)
