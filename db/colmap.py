@@ -290,7 +290,7 @@ def import_colmap(model_dir: str | Path, images_dir: str | Path, db_path: str | 
         camera_rows, calibration_rows = {}, {}
         for cid in sorted(used):
             cam = cameras[cid]
-            camera_rows[cid] = survey.add_camera(cam.camera, name=_unique_name(survey, f"colmap-{cid}"),
+            camera_rows[cid] = survey.add_camera(cam.camera, name=unique_camera_name(survey, f"colmap-{cid}"),
                                                  model=cam.model)
             calibration_rows[cid] = survey.add_calibration(
                 image_size=cam.camera.size, fx=cam.camera.fx, fy=cam.camera.fy, cx=cam.camera.cx,
@@ -305,7 +305,8 @@ def import_colmap(model_dir: str | Path, images_dir: str | Path, db_path: str | 
                          "positions are in the COLMAP model's units (metres only if the model is metric)")
 
 
-def _unique_name(survey: Survey, base: str) -> str:
+def unique_camera_name(survey: Survey, base: str) -> str:
+    """``base``, or ``base-2``, ``base-3``, … if a camera of the survey already has that name."""
     taken = {c.name for c in survey.cameras()}
     name, n = base, 2
     while name in taken:

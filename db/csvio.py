@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from db.colmap import read_image_file
+from db.colmap import read_image_file, unique_camera_name
 from db.models import ROLES, NewCapture
 from db.repository import Survey, open_survey, writing_survey
 from surveyor.errors import UserInputError
@@ -148,7 +148,7 @@ def import_csv(csv_path: str | Path, db_path: str | Path, intrinsics: CameraMode
             raise UserInputError(f"{db_path}: already holds captures named {', '.join(clash[:5])}"
                                  + (" …" if len(clash) > 5 else ""))
     with writing_survey(db_path) as survey:
-        camera_id = survey.add_camera(intrinsics, name=_unique(survey, camera_name))
+        camera_id = survey.add_camera(intrinsics, name=unique_camera_name(survey, camera_name))
         calibration_id = survey.add_calibration(
             image_size=intrinsics.size, fx=intrinsics.fx, fy=intrinsics.fy, cx=intrinsics.cx,
             cy=intrinsics.cy, dist=intrinsics.dist, camera_id=camera_id, accepted=True,
@@ -163,14 +163,6 @@ def import_csv(csv_path: str | Path, db_path: str | Path, intrinsics: CameraMode
                 position=row.position, rotation_wc=row.rotation_wc, role=row.role,
                 point_label=row.point, heading=row.heading, source=f"csv:{csv_path}"))
     return len(rows)
-
-
-def _unique(survey: Survey, base: str) -> str:
-    taken = {c.name for c in survey.cameras()}
-    name, n = base, 2
-    while name in taken:
-        name, n = f"{base}-{n}", n + 1
-    return name
 
 
 def export_csv(survey: Survey, out_dir: str | Path, *, role: str | None = None,

@@ -314,23 +314,21 @@ def estimate_relative_pose(
     # Sampson errors recover the accuracy the inliers hold.
     R_raw, t_raw = R, t / np.linalg.norm(t)
     R, t = refine_pose(R, t, p_ref[inlier_mask], p_q[inlier_mask])
+    estimate = {
+        "R": R,
+        "t": t / np.linalg.norm(t),
+        "R_raw": R_raw,
+        "t_raw": t_raw,
+        "matches": matches,
+        "inlier_mask": inlier_mask,
+        "n_matches": len(matches),
+        "inliers": int(n_good),
+        "estimator": estimator,
+        "estimator_used": used,
+        "solvepoly_retries": retries,
+    }
     if not check_degeneracy:
-        return RelativePose(
-            success=True,
-            reason=None,
-            R=R,
-            t=t / np.linalg.norm(t),
-            R_raw=R_raw,
-            t_raw=t_raw,
-            matches=matches,
-            inlier_mask=inlier_mask,
-            n_matches=len(matches),
-            inliers=int(n_good),
-            estimator=estimator,
-            estimator_used=used,
-            confidence=1.0 - math.exp(-n_good / 60.0),
-            solvepoly_retries=retries,
-        )
+        return RelativePose(success=True, reason=None, confidence=1.0 - math.exp(-n_good / 60.0), **estimate)
 
     # Parallax: angle between the query ray and the rotated reference ray of each inlier.
     b_ref = np.c_[p_ref[inlier_mask], np.ones(n_good)]
@@ -370,23 +368,13 @@ def estimate_relative_pose(
     return RelativePose(
         success=not reasons,
         reason="; ".join(reasons) or None,
-        R=R,
-        t=t / np.linalg.norm(t),
-        R_raw=R_raw,
-        t_raw=t_raw,
-        matches=matches,
-        inlier_mask=inlier_mask,
-        n_matches=len(matches),
-        inliers=int(n_good),
-        estimator=estimator,
-        estimator_used=used,
         degenerate=bool(reasons),
         homography_ratio=h_ratio,
         parallax_deg=parallax,
         confidence=float(confidence),
         direction_sigma_deg=sigma_t,
         rotation_sigma_deg=sigma_r,
-        solvepoly_retries=retries,
+        **estimate,
     )
 
 
