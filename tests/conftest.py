@@ -4,6 +4,7 @@ import os
 import threading
 
 import pytest
+from helpers import write_colmap_model
 from polling import poll
 
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
@@ -15,3 +16,9 @@ def no_leaked_threads():
     baseline = threading.active_count()
     yield
     assert poll(lambda: threading.active_count() <= baseline, 3.0), threading.enumerate()
+
+
+@pytest.fixture
+def colmap_model(tmp_path):
+    """``(model_dir, images_dir)`` of the hand-written COLMAP model in ``tests/helpers.py``."""
+    return write_colmap_model(tmp_path)

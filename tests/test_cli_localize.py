@@ -3,17 +3,16 @@
 from __future__ import annotations
 
 import csv
-import hashlib
 import json
 import shutil
 
 import numpy as np
 import pytest
+from helpers import digest, run
 
 import db.localization
 from db import create_survey, open_survey
 from db.virtual import add_virtual_captures
-from surveyor.cli import main
 from surveyor.geometry.camera import paper_camera
 from surveyor.geometry.features import extract_features
 from surveyor.geometry.methods import METHODS
@@ -65,14 +64,6 @@ def survey_copy(virtual_survey, tmp_path):
     return copy, qdir, refs, queries
 
 
-def run(capsys, *argv):
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def digest(path):
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 @pytest.fixture

@@ -2,40 +2,16 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 import sqlite3
 
 import numpy as np
 import pytest
-from test_db_io import CAMERAS_TXT, EXPECTED, IMAGES_TXT, jpeg
+from helpers import digest, jpeg, run
 
 from db import SCHEMA_VERSION, NewCapture, create_survey, open_survey
-from surveyor.cli import main
 from surveyor.geometry.attitude import look_rotation
 from surveyor.geometry.camera import paper_camera
-
-
-def run(capsys, *argv):
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def digest(path):
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
-@pytest.fixture
-def model(tmp_path):
-    model_dir, images = tmp_path / "model", tmp_path / "images"
-    model_dir.mkdir()
-    (images / "sub").mkdir(parents=True)
-    (model_dir / "cameras.txt").write_text(CAMERAS_TXT)
-    (model_dir / "images.txt").write_text(IMAGES_TXT)
-    for i, name in enumerate(EXPECTED):
-        (images / name).write_bytes(jpeg(i))
-    return model_dir, images
 
 
 @pytest.fixture
@@ -50,8 +26,8 @@ def survey_file(tmp_path):
     return path
 
 
-def test_import_info_check_export_reimport(capsys, tmp_path, model):
-    model_dir, images = model
+def test_import_info_check_export_reimport(capsys, tmp_path, colmap_model):
+    model_dir, images = colmap_model
     code, out, err = run(capsys, "import", "colmap", model_dir, "--images", images,
                          "--db", tmp_path / "a.survey")
     assert code == 0, err
@@ -128,8 +104,8 @@ def test_check_finds_a_corrupted_image_and_a_damaged_btree(capsys, tmp_path, sur
     assert digest(broken) == before
 
 
-def test_bad_imports_exit_2_and_leave_the_target_untouched(capsys, tmp_path, survey_file, model):
-    model_dir, images = model
+def test_bad_imports_exit_2_and_leave_the_target_untouched(capsys, tmp_path, survey_file, colmap_model):
+    model_dir, images = colmap_model
     (images / "b.jpg").write_bytes(b"not an image at all")
     before = digest(survey_file)
     code, _, err = run(capsys, "import", "colmap", model_dir, "--images", images, "--db", survey_file)

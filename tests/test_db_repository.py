@@ -5,16 +5,12 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from helpers import jpeg
 
 from db import NewCapture, ResultRow, SensorSample, create_survey, open_survey
 from surveyor.errors import UserInputError
 from surveyor.geometry.attitude import euler_to_matrix, look_rotation
 from surveyor.geometry.camera import paper_camera
-
-
-def jpeg(seed: int) -> bytes:
-    rng = np.random.default_rng(seed)
-    return cv2.imencode(".jpg", (rng.random((48, 64)) * 255).astype(np.uint8))[1].tobytes()
 
 
 @pytest.fixture

@@ -6,9 +6,9 @@ import hashlib
 import sqlite3
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
+from helpers import digest, jpeg
 
 import db.schema as schema
 from db import APPLICATION_ID, SCHEMA_VERSION, NewCapture, create_survey, open_survey
@@ -17,15 +17,6 @@ from db.repository import _connect
 from surveyor.errors import UserInputError
 from surveyor.geometry.attitude import look_rotation
 from surveyor.geometry.camera import paper_camera
-
-
-def jpeg(seed: int, size=(48, 64)) -> bytes:
-    rng = np.random.default_rng(seed)
-    return cv2.imencode(".jpg", (rng.random(size) * 255).astype(np.uint8))[1].tobytes()
-
-
-def digest(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def sidecars(path: Path) -> list[Path]:
