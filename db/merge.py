@@ -10,14 +10,13 @@ file stem), and every rename is reported. Localization runs are not merged (they
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from db.models import NewCapture
-from db.repository import Survey, create_survey, open_survey
+from db.repository import Survey, new_survey_in_place, open_survey
 from surveyor.errors import UserInputError
 
 POSITION_TOLERANCE_M = 1e-3
@@ -93,22 +92,12 @@ def merge_surveys(out_path: str | Path, in_paths: list[str | Path], *, rename: b
             raise UserInputError(
                 f"{len(report.conflicts)} conflict(s), nothing written (use --rename to keep both): "
                 + "; ".join(report.conflicts))
-        tmp = out_path.with_name(f".{out_path.name}.{os.getpid()}.merge")
         first_site = inputs[0].sites()[0]
         first_floor = inputs[0].floors()[0]
-        out = create_survey(tmp, site=first_site["name"], floor=first_floor["name"],
-                            declination_deg=first_site["declination_deg"], overwrite=True)
-        try:
-            with out.transaction():
-                for survey in inputs:
-                    _copy(survey, out, report)
-            out.close()
-            os.replace(tmp, out_path)
-        except BaseException:
-            out.close()
-            for p in (tmp, Path(f"{tmp}-wal"), Path(f"{tmp}-shm")):
-                p.unlink(missing_ok=True)
-            raise
+        with new_survey_in_place(out_path, site=first_site["name"], floor=first_floor["name"],
+                                 declination_deg=first_site["declination_deg"]) as out:
+            for survey in inputs:
+                _copy(survey, out, report)
     finally:
         for survey in inputs:
             survey.close()

@@ -895,6 +895,26 @@ def damage_as_user_error(path: str | os.PathLike) -> Iterator[None]:
 
 
 @contextlib.contextmanager
+def new_survey_in_place(path: str | os.PathLike, *, site: str = "site", floor: str = "floor",
+                        declination_deg: float = 0.0) -> Iterator[Survey]:
+    """A new survey built under a temporary name, filled in one transaction, moved onto ``path``
+    only when the block succeeds (an existing ``path`` is replaced then, never before)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.new")
+    survey = create_survey(tmp, site=site, floor=floor, declination_deg=declination_deg, overwrite=True)
+    try:
+        with survey.transaction():
+            yield survey
+        survey.close()
+        os.replace(tmp, path)
+    except BaseException:
+        survey.close()
+        for p in (tmp, Path(f"{tmp}-wal"), Path(f"{tmp}-shm")):
+            p.unlink(missing_ok=True)
+        raise
+
+
+@contextlib.contextmanager
 def writing_survey(path: str | os.PathLike, *, site: str = "site", floor: str = "floor") -> Iterator[Survey]:
     """A survey to write a batch into, all or nothing.
 
@@ -907,15 +927,5 @@ def writing_survey(path: str | os.PathLike, *, site: str = "site", floor: str = 
         with open_survey(path) as survey, survey.transaction():
             yield survey
         return
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.new")
-    survey = create_survey(tmp, site=site, floor=floor, overwrite=True)
-    try:
-        with survey.transaction():
-            yield survey
-        survey.close()
-        os.replace(tmp, path)
-    except BaseException:
-        survey.close()
-        for p in (tmp, Path(f"{tmp}-wal"), Path(f"{tmp}-shm")):
-            p.unlink(missing_ok=True)
-        raise
+    with new_survey_in_place(path, site=site, floor=floor) as survey:
+        yield survey
