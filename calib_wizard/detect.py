@@ -35,6 +35,7 @@ import numpy as np
 
 from calib_wizard.board import Board, describe_size
 from surveyor.errors import UserInputError
+from surveyor.fileio import read_image
 from surveyor.progress import Progress, report
 
 #: Image suffixes a folder source picks up (case-insensitive).
@@ -104,15 +105,7 @@ def read_gray(path: str | os.PathLike) -> np.ndarray:
     UserInputError
         If the file is missing or does not decode (corrupt, truncated, not an image).
     """
-    path = Path(path)
-    try:
-        data = np.fromfile(path, np.uint8)
-    except OSError as error:
-        raise UserInputError(f"{path.name}: cannot read ({error.strerror or error})") from None
-    image = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE) if data.size else None
-    if image is None:
-        raise UserInputError(f"{path.name}: not a readable image (corrupt or unsupported)")
-    return image
+    return read_image(path, Path(path).name, gray=True)
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:

@@ -12,10 +12,6 @@ import hashlib
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
-
-import cv2
-import numpy as np
 
 from db.models import Capture, ResultRow
 from db.repository import Survey
@@ -165,21 +161,6 @@ def build_localizer(survey: Survey, views: Sequence[ReferenceView], params: Loca
     if localizer.index is not None and not survey.readonly:
         survey.put_cache(key, localizer.index.to_bytes())
     return localizer
-
-
-def read_image(path: Path, name: str | None = None) -> np.ndarray:
-    """Decode a query image file (BGR); :class:`UserInputError` if missing or undecodable."""
-    name = name or str(path)
-    try:
-        data = np.fromfile(path, dtype=np.uint8)
-    except FileNotFoundError:
-        raise UserInputError(f"{name}: no such image file") from None
-    except OSError as error:
-        raise UserInputError(f"{name}: cannot read ({error.strerror})") from None
-    image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
-    if image is None:
-        raise UserInputError(f"{name}: not a readable image (it does not decode)")
-    return image
 
 
 def query_camera(survey: Survey, width: int, height: int,

@@ -1,4 +1,5 @@
-"""Atomic file writes: a reader sees the old file or the new one, never half of one.
+"""Files: atomic writes (a reader sees the old file or the new one, never half of one), and
+reading an image file with one clear error for a person.
 
 The pattern is the usual one (labelme, DESIGN.md "user data written atomically"): write a
 temporary file in the destination's folder (same file system, so the rename is atomic), then
@@ -13,6 +14,11 @@ import secrets
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+
+import cv2
+import numpy as np
+
+from surveyor.errors import UserInputError
 
 
 def _create_temporary(path: Path, suffix: str) -> Path:
@@ -66,3 +72,26 @@ def write_text_atomic(path: str | os.PathLike[str], text: str, encoding: str = "
     with replacing(path) as tmp, open(tmp, "w", encoding=encoding, newline=newline) as handle:
         handle.write(text)
     return Path(path)
+
+
+def read_image(path: str | os.PathLike[str], name: str | None = None, *, gray: bool = False) -> np.ndarray:
+    """Decode an image file: BGR ``(H, W, 3)`` uint8, or ``(H, W)`` grey with ``gray=True``.
+
+    Raises
+    ------
+    UserInputError
+        ``"<name>: no such image file"``, ``"<name>: cannot read (…)"`` or
+        ``"<name>: not a readable image (it does not decode)"``; ``name`` defaults to the path.
+    """
+    name = name or str(path)
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except FileNotFoundError:
+        raise UserInputError(f"{name}: no such image file") from None
+    except OSError as error:
+        raise UserInputError(f"{name}: cannot read ({error.strerror or error})") from None
+    flags = cv2.IMREAD_GRAYSCALE if gray else cv2.IMREAD_COLOR
+    image = cv2.imdecode(data, flags) if data.size else None
+    if image is None:
+        raise UserInputError(f"{name}: not a readable image (it does not decode)")
+    return image

@@ -44,3 +44,25 @@ def test_new_files_get_the_umask_permissions_not_private_ones(tmp_path):
     finally:
         os.umask(old)
     assert stat.S_IMODE(path.stat().st_mode) == 0o644
+
+
+def test_read_image_colour_grey_and_clear_errors(tmp_path):
+    import cv2
+    import numpy as np
+    import pytest
+
+    from surveyor.errors import UserInputError
+    from surveyor.fileio import read_image
+
+    path = tmp_path / "x.png"
+    cv2.imwrite(str(path), np.full((6, 8, 3), 200, np.uint8))
+    assert read_image(path).shape == (6, 8, 3)
+    assert read_image(path, gray=True).shape == (6, 8)
+    with pytest.raises(UserInputError, match=r"^missing\.png: no such image file$"):
+        read_image(tmp_path / "missing.png", "missing.png")
+    (tmp_path / "bad.jpg").write_bytes(b"not an image")
+    with pytest.raises(UserInputError, match=r"bad\.jpg: not a readable image"):
+        read_image(tmp_path / "bad.jpg", "bad.jpg")
+    (tmp_path / "empty.jpg").write_bytes(b"")
+    with pytest.raises(UserInputError, match="does not decode"):
+        read_image(tmp_path / "empty.jpg")

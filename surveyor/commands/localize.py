@@ -26,14 +26,13 @@ from db.localization import (
     load_references,
     params_json,
     query_camera,
-    read_image,
     survey_params,
     survey_references,
     to_result_rows,
 )
 from db.repository import damage_as_user_error
 from surveyor.errors import UserInputError
-from surveyor.fileio import write_text_atomic
+from surveyor.fileio import read_image, write_text_atomic
 from surveyor.geometry.features import DETECTORS
 from surveyor.geometry.methods import METHODS
 from surveyor.geometry.relpose import ESTIMATORS

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from db import localization, open_survey
-from db.localization import read_image
 from surveyor.errors import UserInputError
+from surveyor.fileio import read_image
 from surveyor.progress import Progress, report
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
