@@ -21,7 +21,8 @@ COMMAND_MODULES = (
     "surveyor.commands.demo",
     "surveyor.commands.calibrate",
     "surveyor.commands.board",
-    "surveyor.commands.project",
+    "surveyor.commands.transfer",
+    "surveyor.commands.dbtools",
     "surveyor.commands.localize",
     "surveyor.commands.devices",
 )

@@ -1,4 +1,4 @@
-"""``surveyor import colmap|csv``, ``export colmap|csv`` and ``db info|check|merge|upgrade``.
+"""``surveyor db info|check|merge|upgrade``.
 
 Thin: parse arguments, call :mod:`db`, print. Bad input raises :class:`UserInputError` (exit 2).
 """
@@ -11,40 +11,12 @@ from pathlib import Path
 
 from db import open_survey
 from db.check import check_survey
-from db.colmap import export_colmap, import_colmap
-from db.csvio import export_csv, import_csv
-from db.intrinsics import load_intrinsics
 from db.merge import merge_surveys
 from db.repository import damage_as_user_error
 from surveyor.errors import UserInputError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    imp = subparsers.add_parser("import", help="import a COLMAP text model or a pose CSV into a survey file")
-    imp_sub = imp.add_subparsers(dest="format", metavar="FORMAT", required=True)
-    colmap = imp_sub.add_parser("colmap", help="COLMAP text model (cameras.txt, images.txt)")
-    colmap.add_argument("model_dir", metavar="MODEL_DIR", type=Path)
-    colmap.add_argument("--images", required=True, type=Path, metavar="DIR", help="folder of the images")
-    colmap.add_argument("--db", required=True, type=Path, metavar="FILE",
-                        help="survey file (created if missing)")
-    colmap.add_argument("--role", choices=("reference", "query"), default="reference")
-    colmap.set_defaults(func=_import_colmap)
-    csv_parser = imp_sub.add_parser("csv", help="pose CSV: image,x,y,z + roll,pitch,yaw or qw,qx,qy,qz")
-    csv_parser.add_argument("csv", metavar="POSES.csv", type=Path)
-    csv_parser.add_argument("--images", type=Path, metavar="DIR", help="image folder (default: the CSV's)")
-    csv_parser.add_argument("--intrinsics", required=True, type=Path, metavar="FILE",
-                            help="calibration JSON, OpenCV FileStorage YAML or ROS camera_info YAML")
-    csv_parser.add_argument("--db", required=True, type=Path, metavar="FILE")
-    csv_parser.set_defaults(func=_import_csv)
-
-    exp = subparsers.add_parser("export", help="export a survey file as a COLMAP text model or a pose CSV")
-    exp.add_argument("format", choices=("colmap", "csv"))
-    exp.add_argument("--db", required=True, type=Path, metavar="FILE")
-    exp.add_argument("out_dir", metavar="OUT_DIR", type=Path)
-    exp.add_argument("--role", choices=("reference", "query"), default=None, help="only these captures")
-    exp.add_argument("--no-images", action="store_true", help="write the model/CSV only")
-    exp.set_defaults(func=_export)
-
     dbp = subparsers.add_parser("db", help="inspect, check, merge or upgrade survey files")
     db_sub = dbp.add_subparsers(dest="action", metavar="ACTION", required=True)
     info = db_sub.add_parser("info", help="counts, sites, calibrations, size")
@@ -63,36 +35,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     upgrade = db_sub.add_parser("upgrade", help="migrate an older survey file to this program's schema")
     upgrade.add_argument("file", metavar="FILE", type=Path)
     upgrade.set_defaults(func=_upgrade)
-
-
-def _import_colmap(args: argparse.Namespace) -> int:
-    with damage_as_user_error(args.db):
-        summary = import_colmap(args.model_dir, args.images, args.db, role=args.role)
-    print(f"imported {summary.captures} images, {summary.cameras} camera(s) into {args.db}; "
-          f"{summary.units_note}")
-    return 0
-
-
-def _import_csv(args: argparse.Namespace) -> int:
-    intrinsics = load_intrinsics(args.intrinsics)
-    with damage_as_user_error(args.db):
-        n = import_csv(args.csv, args.db, intrinsics, images_dir=args.images,
-                       intrinsics_source=str(args.intrinsics))
-    print(f"imported {n} images into {args.db}")
-    return 0
-
-
-def _export(args: argparse.Namespace) -> int:
-    if args.out_dir.exists() and not args.out_dir.is_dir():
-        raise UserInputError(f"{args.out_dir}: exists and is not a folder")
-    with damage_as_user_error(args.db), open_survey(args.db, readonly=True) as survey:
-        if args.format == "colmap":
-            n = export_colmap(survey, args.out_dir, role=args.role, write_images=not args.no_images)
-            print(f"wrote a COLMAP text model of {n} images to {args.out_dir}")
-        else:
-            path = export_csv(survey, args.out_dir, role=args.role, write_images=not args.no_images)
-            print(f"wrote {path}")
-    return 0
 
 
 def survey_info(path: Path) -> dict:
