@@ -22,8 +22,9 @@ from db.models import (
     ResultRow,
     SensorSample,
 )
-from db.repository import Survey, create_survey, open_survey
+from db.opening import create_survey, open_survey
 from db.schema import APPLICATION_ID, SCHEMA_VERSION
+from db.survey import Survey
 
 __all__ = [
     "APPLICATION_ID",

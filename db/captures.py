@@ -1,0 +1,124 @@
+"""Captures: one shot = image, pose labels, samples and features in one transaction."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+
+import numpy as np
+
+from db.caches import CachesMixin
+from db.core import _json, probe_image, sha256_hex, utc_now, validate_pose
+from db.models import (
+    ROLES,
+    Capture,
+    NewCapture,
+)
+from db.samples import SamplesMixin
+from db.sites import SitesMixin
+from surveyor.errors import UserInputError
+
+
+class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
+    """Captures and their listing."""
+
+    # -- captures --------------------------------------------------------------------------------
+    def add_capture(self, capture: NewCapture) -> int:
+        """Store a capture — image, labels, sensor samples, features — in ONE transaction.
+
+        Everything is validated first (image decodes, pose is a proper rotation, name unique, point
+        exists), so a bad capture raises :class:`UserInputError` and writes nothing.
+
+        Returns
+        -------
+        int
+            The capture id.
+        """
+        C, R = validate_pose(capture.position, capture.rotation_wc, capture.name)
+        if capture.role not in ROLES:
+            raise UserInputError(f"{capture.name}: role must be one of {ROLES}, got {capture.role!r}")
+        if capture.heading is not None and not 1 <= int(capture.heading) <= 8:
+            raise UserInputError(f"{capture.name}: heading must be 1…8, got {capture.heading}")
+        euler = capture.euler_deg
+        if euler is None:
+            from surveyor.geometry.attitude import matrix_to_euler
+
+            euler = np.degrees(matrix_to_euler(R))
+        euler = tuple(float(v) for v in euler)
+        probed, digest = probe_image(capture.image, capture.name), sha256_hex(capture.image)
+        with self.transaction():
+            if self._scalar("SELECT id FROM captures WHERE name=?", (capture.name,)) is not None:
+                raise UserInputError(f"{capture.name}: a capture of that name already exists")
+            floor_id = capture.floor_id
+            point_id = None
+            if capture.point_label is not None:
+                floor_id = floor_id if floor_id is not None else self.default_floor_id()
+                point_id = self._scalar("SELECT id FROM grid_points WHERE floor_id=? AND label=?",
+                                        (floor_id, capture.point_label))
+                if point_id is None:
+                    raise UserInputError(f"{capture.name}: no grid point {capture.point_label!r}")
+            image_id = self._add_image(capture.image, capture.name, probed, digest)
+            capture_id = self.db["captures"].insert({
+                "name": capture.name, "role": capture.role, "floor_id": floor_id, "point_id": point_id,
+                "heading": None if capture.heading is None else int(capture.heading),
+                "camera_id": capture.camera_id, "calibration_id": capture.calibration_id,
+                "image_id": image_id, "x": C[0], "y": C[1], "z": C[2], "rotation_wc": _json(R.tolist()),
+                "roll_deg": euler[0], "pitch_deg": euler[1], "yaw_deg": euler[2],
+                "rangefinder": _json(dict(capture.rangefinder)), "quality": _json(dict(capture.quality)),
+                "operator": capture.operator, "captured_at": capture.captured_at or utc_now(),
+                "source": capture.source,
+            }).last_pk
+            self._insert_samples(capture.sensor_samples, capture_id, "")
+            for detector, data in capture.features.items():
+                self.put_features(capture_id, detector, data)
+        return int(capture_id)
+
+    _CAPTURE_COLUMNS = (
+        "c.id", "c.name", "c.role", "c.floor_id", "c.point_id", "g.label", "c.heading", "c.camera_id",
+        "c.calibration_id", "c.image_id", "c.x", "c.y", "c.z", "c.rotation_wc", "c.roll_deg", "c.pitch_deg",
+        "c.yaw_deg", "c.rangefinder", "c.quality", "c.operator", "c.captured_at", "c.source", "i.sha256",
+        "i.format", "i.size_bytes", "i.width", "i.height")
+
+    def _select_captures(self, where: str = "", params: Sequence = ()) -> list[Capture]:
+        """Captures of one query. Listing 2,000 must stay well under 200 ms, so the JSON columns are
+        decoded in one ``json.loads`` per column rather than one per row."""
+        rows = self.conn.execute(
+            f"SELECT {', '.join(self._CAPTURE_COLUMNS)} FROM captures c JOIN images i ON i.id = c.image_id "
+            f"LEFT JOIN grid_points g ON g.id = c.point_id {where} ORDER BY c.id", params).fetchall()
+        if not rows:
+            return []
+        columns = list(zip(*rows, strict=True))
+
+        def decode(index: int) -> list:
+            return json.loads("[" + ",".join(columns[index]) + "]")
+
+        rotations = np.array(decode(13), dtype=np.float64).reshape(-1, 3, 3)
+        positions = np.array(columns[10:13], dtype=np.float64).T
+        rangefinders, qualities = decode(17), decode(18)
+        out = []
+        for k, r in enumerate(rows):
+            out.append(Capture(
+                id=r[0], name=r[1], role=r[2], floor_id=r[3], point_id=r[4], point_label=r[5], heading=r[6],
+                camera_id=r[7], calibration_id=r[8], image_id=r[9], position=positions[k].copy(),
+                rotation_wc=rotations[k].copy(), euler_deg=None if r[14] is None else (r[14], r[15], r[16]),
+                rangefinder=rangefinders[k], quality=qualities[k], operator=r[19], captured_at=r[20],
+                source=r[21], image_sha256=r[22], image_format=r[23], image_size_bytes=r[24], width=r[25],
+                height=r[26]))
+        return out
+
+    def captures(self, role: str | None = None) -> list[Capture]:
+        """All captures (``role`` ``"reference"``/``"query"`` to filter), by id, without image bytes."""
+        return self._select_captures("WHERE c.role=?", (role,)) if role else self._select_captures()
+
+    def capture(self, capture_id: int) -> Capture:
+        found = self._select_captures("WHERE c.id=?", (capture_id,))
+        if not found:
+            raise KeyError(f"no capture {capture_id}")
+        return found[0]
+
+    def capture_by_name(self, name: str) -> Capture | None:
+        found = self._select_captures("WHERE c.name=?", (name,))
+        return found[0] if found else None
+
+    def capture_names(self) -> set[str]:
+        return {r[0] for r in self.conn.execute("SELECT name FROM captures")}

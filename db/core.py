@@ -1,0 +1,167 @@
+"""Shared by every part of the repository: value helpers and :class:`SurveyBase` (connection,
+transactions, meta, settings). No other SQL-free module needs these."""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import hashlib
+import json
+import sqlite3
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Self
+
+import cv2
+import numpy as np
+import sqlite_utils
+
+from surveyor.errors import UserInputError
+
+_IMAGE_MAGIC = (
+    (b"\xff\xd8\xff", "jpeg"),
+    (b"\x89PNG\r\n\x1a\n", "png"),
+    (b"II*\x00", "tiff"),
+    (b"MM\x00*", "tiff"),
+    (b"BM", "bmp"),
+)
+
+
+def utc_now() -> str:
+    """The current time as ISO 8601 UTC with milliseconds (how times are stored)."""
+    return dt.datetime.now(dt.UTC).isoformat(timespec="milliseconds")
+
+
+def sha256_hex(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def probe_image(data: bytes, name: str = "image") -> tuple[str, int, int]:
+    """Decode ``data`` to prove it is an image; return ``(format, width, height)``.
+
+    Raises
+    ------
+    UserInputError
+        The bytes do not decode as an image.
+    """
+    array = np.frombuffer(data, dtype=np.uint8)
+    image = cv2.imdecode(array, cv2.IMREAD_GRAYSCALE) if array.size else None
+    if image is None:
+        raise UserInputError(f"{name}: not a readable image (it does not decode)")
+    fmt = next((f for magic, f in _IMAGE_MAGIC if data.startswith(magic)), None)
+    if fmt is None:
+        fmt = "webp" if data[8:12] == b"WEBP" else "other"
+    return fmt, int(image.shape[1]), int(image.shape[0])
+
+
+def validate_pose(position, rotation_wc, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """Check a pose label: finite ``C_w`` (3,) and a proper rotation ``R_wc`` (3, 3) within 1e-6."""
+    C = np.asarray(position, dtype=np.float64).reshape(-1)
+    R = np.asarray(rotation_wc, dtype=np.float64)
+    if C.shape != (3,) or not np.isfinite(C).all():
+        raise UserInputError(f"{name}: position must be 3 finite numbers, got {position!r}")
+    if R.shape != (3, 3) or not np.isfinite(R).all():
+        raise UserInputError(f"{name}: rotation must be a finite 3×3 matrix")
+    if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
+        raise UserInputError(f"{name}: rotation is not a proper rotation matrix")
+    return C, R
+
+
+def _opt_float(value) -> float | None:
+    """``float(value)``, keeping ``None`` (numpy scalars do not all bind as SQLite values)."""
+    return None if value is None else float(value)
+
+
+def _json(value) -> str:
+    return json.dumps(value, separators=(",", ":"), allow_nan=False, default=_json_default)
+
+
+def _json_default(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"not JSON-serialisable: {type(value).__name__}")
+
+
+class SurveyBase:
+    """The connection, transactions, meta and settings of an open survey file.
+
+    The aggregates (:mod:`db.sites`, :mod:`db.captures`, …) add their methods as mixins;
+    :class:`db.Survey` combines them.
+    """
+
+    def __init__(self, path: Path, conn: sqlite3.Connection, *, readonly: bool) -> None:
+        self.path = path
+        self.readonly = readonly
+        self.conn = conn
+        self.db = sqlite_utils.Database(conn, execute_plugins=False)
+        self._depth = 0
+
+    # -- lifecycle -------------------------------------------------------------------------------
+    def close(self) -> None:
+        self.conn.close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @contextlib.contextmanager
+    def transaction(self) -> Iterator[Self]:
+        """One write transaction (``BEGIN IMMEDIATE``); nested calls join the outer one."""
+        if self.readonly:
+            raise UserInputError(f"{self.path}: opened read-only")
+        if self._depth:
+            self._depth += 1
+            try:
+                yield self
+            finally:
+                self._depth -= 1
+            return
+        self.conn.execute("BEGIN IMMEDIATE")
+        self._depth = 1
+        try:
+            yield self
+        except BaseException:
+            self._depth = 0
+            if self.conn.in_transaction:
+                self.conn.execute("ROLLBACK")
+            raise
+        self._depth = 0
+        self.conn.execute("COMMIT")
+
+    def _rows(self, sql: str, params: Sequence | Mapping = ()) -> list[dict]:
+        cursor = self.conn.execute(sql, params)
+        keys = [d[0] for d in cursor.description]
+        return [dict(zip(keys, row, strict=True)) for row in cursor]
+
+    def _scalar(self, sql: str, params: Sequence = ()):
+        row = self.conn.execute(sql, params).fetchone()
+        return None if row is None else row[0]
+
+    # -- meta ------------------------------------------------------------------------------------
+    def meta(self) -> dict[str, str]:
+        """The ``meta`` table: ``application``, ``schema_version``, ``program_version``, ``created_with``."""
+        return dict(self.conn.execute("SELECT key, value FROM meta").fetchall())
+
+    def set_setting(self, key: str, value) -> None:
+        """Store a JSON-able survey-wide setting (e.g. ``"localizer"``: default solver parameters)."""
+        with self.transaction():
+            self.conn.execute("INSERT OR REPLACE INTO meta(key, value) VALUES (?, ?)",
+                              (f"setting:{key}", _json(value)))
+
+    def setting(self, key: str, default=None):
+        """A setting stored by :meth:`set_setting`, or ``default``."""
+        raw = self._scalar("SELECT value FROM meta WHERE key=?", (f"setting:{key}",))
+        return default if raw is None else json.loads(raw)
+
+    def counts(self) -> dict[str, int]:
+        """Rows per table (sites, floors, cameras, calibrations, grid_points, captures, …)."""
+        tables = ("sites", "floors", "cameras", "calibrations", "calibration_images", "grid_points",
+                  "captures", "images", "sensor_samples", "features", "runs", "results")
+        counts = {t: int(self._scalar(f"SELECT count(*) FROM {t}")) for t in tables}
+        counts["references"] = int(self._scalar("SELECT count(*) FROM captures WHERE role='reference'"))
+        counts["queries"] = counts["captures"] - counts["references"]
+        return counts
