@@ -1,5 +1,6 @@
-"""Files: atomic writes (a reader sees the old file or the new one, never half of one), and
-reading an image file with one clear error for a person.
+"""Files: atomic writes (a reader sees the old file or the new one, never half of one), names that
+become paths only through :func:`safe_path_component`, and reading an image file with one clear
+error for a person.
 
 The pattern is the usual one (labelme, DESIGN.md "user data written atomically"): write a
 temporary file in the destination's folder (same file system, so the rename is atomic), then
@@ -19,6 +20,52 @@ import cv2
 import numpy as np
 
 from surveyor.errors import UserInputError
+
+#: Longest file name most file systems accept (ext4, APFS, NTFS: 255 bytes/units).
+MAX_NAME_BYTES = 255
+
+_BIDI_CONTROLS = frozenset("\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069")
+
+
+def safe_path_component(name: str, what: str = "capture name") -> str:
+    """Return ``name`` if it is safe as ONE file name inside a chosen folder; refuse it otherwise.
+
+    Every name taken from a survey or an imported file (capture names, image columns) becomes a
+    path only through this check, so a hostile name cannot write outside the target folder.
+
+    Raises
+    ------
+    UserInputError
+        ``name`` is empty, ``.``/``..``, absolute, contains a path separator (``/`` or ``\\``), a
+        drive colon, a control character (NUL, ESC, newline, C1), a bidirectional override, bytes
+        that are not UTF-8, or is longer than :data:`MAX_NAME_BYTES`. The message names it (escaped).
+    """
+    reason = _unsafe_reason(name)
+    if reason:
+        raise UserInputError(f"{what} {name!r}: {reason}; refused (it must be a plain file name)")
+    return name
+
+
+def _unsafe_reason(name: str) -> str | None:
+    if not isinstance(name, str) or not name.strip():
+        return "empty"
+    if name in (".", "..") or set(name) == {"."}:
+        return "a folder reference"
+    if "/" in name or "\\" in name:
+        return "contains a path separator"
+    if ":" in name:
+        return "contains a colon (a drive or stream on Windows)"
+    if any(ord(c) < 32 or 127 <= ord(c) < 160 for c in name):
+        return "contains a control character"
+    if any(c in _BIDI_CONTROLS for c in name):
+        return "contains a bidirectional text override"
+    try:
+        encoded = name.encode("utf-8")
+    except UnicodeEncodeError:
+        return "is not valid UTF-8"
+    if len(encoded) > MAX_NAME_BYTES:
+        return f"longer than {MAX_NAME_BYTES} bytes"
+    return None
 
 
 def _create_temporary(path: Path, suffix: str) -> Path:

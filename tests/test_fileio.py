@@ -6,8 +6,11 @@ import os
 import stat
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
-from surveyor.fileio import replacing, write_bytes_atomic, write_text_atomic
+from surveyor.errors import UserInputError
+from surveyor.fileio import replacing, safe_path_component, write_bytes_atomic, write_text_atomic
 
 
 def test_writes_replace_the_file_and_leave_nothing_else(tmp_path):
@@ -66,3 +69,32 @@ def test_read_image_colour_grey_and_clear_errors(tmp_path):
     (tmp_path / "empty.jpg").write_bytes(b"")
     with pytest.raises(UserInputError, match="does not decode"):
         read_image(tmp_path / "empty.jpg")
+
+
+# -- names that become paths (issue 13 item 1) ------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["../other/g_h1.jpg", "..", ".", "/etc/passwd", "a/b.jpg", "a\\b.jpg",
+                                  "C:evil.jpg", "x\x00.jpg", "x\x1b[2J.jpg", "x\n.jpg", "", "  ",
+                                  "a\u202egpj.exe", "\udcff.jpg", "x" * 256])
+def test_unsafe_names_are_refused_naming_the_name(name):
+    with pytest.raises(UserInputError) as caught:
+        safe_path_component(name)
+    message = str(caught.value)
+    assert repr(name)[:40] in message and "\n" not in message and "\x1b" not in message
+
+
+@pytest.mark.parametrize("name", ["P01_h1.jpg", "g ü 2.png", "a..b.jpg", ".hidden.jpg", "x" * 255])
+def test_plain_names_pass_unchanged(name):
+    assert safe_path_component(name) == name
+
+
+@given(st.text(max_size=40))
+def test_an_accepted_name_stays_one_component_inside_the_folder(tmp_path_factory, name):
+    folder = tmp_path_factory.getbasetemp() / "out"
+    try:
+        safe_path_component(name)
+    except UserInputError:
+        return
+    target = (folder / name).resolve()
+    assert target.parent == folder.resolve() and target.name == name
