@@ -7,14 +7,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from surveyor.devices.base import DeviceError, ProtocolError
-from surveyor.devices.protocols import (
+from surveyor.devices.rangefinder import parse_typed_distance_m
+from surveyor.devices.wire import (
     PROTOCOLS,
     Ack,
     DeviceFault,
     Measurement,
     crc8_glm,
 )
-from surveyor.devices.rangefinder import parse_typed_distance_m
 
 h = bytes.fromhex
 

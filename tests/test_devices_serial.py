@@ -9,9 +9,9 @@ import pytest
 from polling import poll
 
 from surveyor.devices.base import DeviceError, DeviceState
-from surveyor.devices.protocols import PROTOCOLS
 from surveyor.devices.registry import open_device
 from surveyor.devices.simulators import PtyRangefinder, RangefinderEmulator
+from surveyor.devices.wire import PROTOCOLS
 from surveyor.errors import UserInputError
 
 pytestmark = pytest.mark.skipif(not hasattr(__import__("os"), "openpty"), reason="needs os.openpty")

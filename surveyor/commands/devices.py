@@ -47,18 +47,26 @@ def list_handler(args: argparse.Namespace) -> int:
         ("Serial / Bluetooth SPP ports", discovery.serial_ports),
         ("HID devices", discovery.hid_devices),
         ("Cameras", discovery.cameras),
+        ("Bluetooth LE rangefinders", discovery.ble_rangefinders),
     )
     for title, finder in sections:
         try:
             found = finder()
-        except Exception as error:  # an OS without the facility: say so, list the rest
-            print(f"{title}: cannot enumerate ({error})")
+        except discovery.OptionalPackageMissing as missing:
+            print(f"{title}: {missing}")
+            continue
+        except Exception as error:  # no such facility here (no Bluetooth adapter…): say so
+            print(f"{title}: cannot enumerate ({_first_line(error)})")
             continue
         print(f"{title}:" if found else f"{title}: none found")
         for item in found:
             print(f"  {item.url:<40} {item.description}")
     print("Always available: virtual: (any kind), keyboard: (rangefinder), keys: (trigger)")
     return 0
+
+
+def _first_line(error: BaseException) -> str:
+    return (str(error).strip() or type(error).__name__).splitlines()[0][:200]
 
 
 def _kind(args: argparse.Namespace) -> str:

@@ -57,3 +57,19 @@ def cameras() -> list[Found]:
             for path in sorted(glob.glob("/dev/video*"))
         ]
     return [Found("camera", "opencv:0", "default camera (not probed)")]
+
+
+class OptionalPackageMissing(RuntimeError):
+    """A finder needs an optional extra that is not installed (the message says which)."""
+
+
+def ble_rangefinders(timeout_s: float = 4.0) -> list[Found]:
+    """Bosch GLM and Leica DISTO rangefinders advertising over Bluetooth LE (needs ``bleak``)."""
+    try:
+        import bleak  # noqa: F401 - optional extra
+    except ImportError:
+        raise OptionalPackageMissing("not scanned; install the extra: pip install surveyor[ble]") from None
+    from surveyor.devices.ble import scan
+
+    found = scan(timeout_s)
+    return [Found("rangefinder", f"ble:{addr}?protocol={protocol}", name) for addr, protocol, name in found]

@@ -27,8 +27,8 @@ from surveyor.devices.base import (
     DistanceReading,
     check_distance_m,
 )
-from surveyor.devices.protocols import PROTOCOLS, Ack, DeviceFault, Measurement, RangefinderProtocol
 from surveyor.devices.registry import DeviceURL
+from surveyor.devices.wire import PROTOCOLS, Ack, DeviceFault, Measurement, RangefinderProtocol
 from surveyor.devices.worker import ReconnectingWorker
 from surveyor.errors import UserInputError
 
@@ -69,6 +69,14 @@ class RangefinderBase(DeviceBase):
             self._cond.notify_all()
         self._readings(reading)
 
+    def _publish_distance(self, distance_m: float, quality: float | None) -> None:
+        """Publish a device distance (the user's offset already added), or count it if absurd."""
+        reason = check_distance_m(distance_m)
+        if reason is not None:
+            self.rejects.reject("offset gives absurd distance", f"{distance_m} m ({reason})")
+            return
+        self._publish(DistanceReading(distance_m, self.clock(), quality))
+
     def _publish_fault(self, fault: DeviceFault) -> None:
         self.rejects.reject("device error", f"{fault.code}: {fault.message}")
         with self._cond:
@@ -106,7 +114,7 @@ class SerialRangefinder(RangefinderBase):
     port:
         Device path or pyserial URL.
     protocol:
-        A parser instance from :mod:`surveyor.devices.protocols`.
+        A parser instance from :mod:`surveyor.devices.wire`.
     baud:
         Baud rate (ignored by SPP links).
     offset_m:
@@ -259,11 +267,7 @@ class SerialRangefinder(RangefinderBase):
         if self.status.state == DeviceState.ERROR:
             self._set_status(DeviceState.READY)
         if isinstance(event, Measurement):
-            distance_m = event.distance_m + self.offset_m
-            if check_distance_m(distance_m) is None:
-                self._publish(DistanceReading(distance_m, self.clock(), event.quality))
-            else:
-                self.rejects.reject("offset gives absurd distance", f"{distance_m} m")
+            self._publish_distance(event.distance_m + self.offset_m, event.quality)
             unsolicited = not self._pending_request and not self._continuous
             acknowledgement = self.protocol.push_acknowledgement()
             if unsolicited and acknowledgement:

@@ -4,7 +4,8 @@
 
     camera       opencv:0   opencv:/dev/video2?width=1920&height=1080   file:DIR   virtual:
     rangefinder  serial:/dev/ttyUSB0?protocol=jrt&baud=19200   serial:/dev/rfcomm0?protocol=glm
-                 serial:COM7?protocol=disto   keyboard:   virtual:
+                 serial:COM7?protocol=disto   ble:AA:BB:CC:DD:EE:FF?protocol=glm|disto
+                 keyboard:   virtual:
     phone        phyphox:http://PHONE:8080   sensorlogger:http://0.0.0.0:8000
                  sensorstream:udp://0.0.0.0:5555   file:LOG.csv   virtual:
     trigger      hid:2717:0040   keys:
@@ -19,6 +20,7 @@ context: ``clock`` (host clock), and for virtual devices ``operator``
 from __future__ import annotations
 
 import importlib
+import math
 from dataclasses import dataclass, field
 from urllib.parse import parse_qsl
 
@@ -36,6 +38,7 @@ SCHEMES: dict[str, dict[str, str]] = {
     },
     "rangefinder": {
         "serial": "surveyor.devices.rangefinder:open_serial_rangefinder",
+        "ble": "surveyor.devices.ble:open_ble_rangefinder",
         "keyboard": "surveyor.devices.rangefinder:open_keyboard_rangefinder",
         "virtual": "surveyor.devices.virtual:open_virtual_rangefinder",
     },
@@ -81,9 +84,12 @@ class DeviceURL:
         if value is None:
             return default
         try:
-            return float(value)
+            number = float(value)
         except ValueError:
             raise UserInputError(f"{self.text}: {name}={value!r} is not a number") from None
+        if not math.isfinite(number):  # "nan" and "inf" parse as floats but are no setting
+            raise UserInputError(f"{self.text}: {name}={value!r} is not a finite number")
+        return number
 
     def get_int(self, name: str, default: int) -> int:
         value = self.params.get(name)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from surveyor.devices.protocols import (
+from surveyor.devices.wire import (
     PROTOCOLS,
     addr80_frame,
     egismos_frame,
@@ -34,7 +34,7 @@ class RangefinderEmulator:
     Parameters
     ----------
     protocol:
-        A name in :data:`~surveyor.devices.protocols.PROTOCOLS`.
+        A name in :data:`~surveyor.devices.wire.PROTOCOLS`.
     distance_m:
         What a measurement returns; None makes the module report its "out of range" error.
     """
@@ -152,7 +152,8 @@ class RangefinderEmulator:
             case "addr80":
                 return addr80_frame(0x80, 0x06, 0x85, 0x01)
             case "letter":
-                return b"O,OK!\r\n" if on else b"C,OK!\r\n"
+                # As the vendor's page words them: "O" → ",OK", "C" → ", OK" (wf-fdjz.com).
+                return b"O,OK\r\n" if on else b"C, OK\r\n"
             case "egismos":
                 return egismos_frame(0x01, 0x42 if on else 0x43, b"\x01")
             case "glm":
@@ -165,7 +166,7 @@ class RangefinderEmulator:
             case "jrt":
                 return jrt_frame(0x80, 0x0000, [0x00])
             case "letter":
-                return b"S18.0'C, 2.7V\r\n"
+                return "S18.0\u2019C, 2.7V\r\n".encode()  # typographic apostrophe, as documented
             case _:
                 return egismos_frame(0x01, 0x01, b"\x02\x01")
 
