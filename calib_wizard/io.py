@@ -1,15 +1,20 @@
-"""Export and import calibrations: cli-json JSON, OpenCV FileStorage YAML, ROS camera_info YAML.
+"""Calibration and intrinsics files: cli-json JSON, OpenCV FileStorage YAML/XML, ROS camera_info YAML.
 
 - JSON: the ``surveyor calibrate --json`` format of ``protocols/cli-json.md`` (exact field names),
   plus ``model``, ``std`` (all terms), ``notes``, ``cross_validation`` and ``views`` (pose and
   corners of every used view, so an import can show residuals again).
 - OpenCV YAML: the keys of OpenCV's own calibration sample (``camera_matrix``,
   ``distortion_coefficients``, ``image_width``, ``avg_reprojection_error``, …), written and read
-  by ``cv2.FileStorage``.
-- ROS ``camera_info`` YAML (``camera_calibration_parsers`` layout). PyYAML is not a dependency:
-  the format is small and fixed, so it is written here and read by :func:`_parse_simple_yaml`,
-  which handles exactly that layout (block mappings, flow lists ``[...]`` over several lines,
-  comments, quoted strings).
+  by ``cv2.FileStorage``; OpenCV 2.4's capitalised spellings (``Camera_Matrix``, ``image_Width``)
+  are read too (key names are compared without case).
+- ROS ``camera_info`` YAML (``camera_calibration_parsers`` layout), written and read with PyYAML;
+  the block style of ``camera_info_manager_py`` (``yaml.dump`` of the message, lists one item per
+  line, possibly tagged ``!!python/tuple``) is read as well.
+
+Every file says which lens model its coefficients belong to (``model`` / ``distortion_model`` /
+``fisheye_model``); :func:`read_intrinsics` names it, and each reader refuses a model it cannot
+use instead of reading, say, four fisheye coefficients as k1 k2 p1 p2. A file that names no model
+is pinhole (plumb_bob), as ROS's own parser assumes.
 
 Every writer is atomic (temporary file + ``os.replace``); :func:`load` picks the reader from the
 content.
@@ -18,14 +23,18 @@ content.
 from __future__ import annotations
 
 import json
+import math
 import os
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
+import yaml
 
 from calib_wizard.board import Board
-from calib_wizard.calibrate import CalibrationResult
+from calib_wizard.calibrate import MODELS, CalibrationResult
 from surveyor.errors import UserInputError
 from surveyor.fileio import replacing, write_text_atomic
 
@@ -71,15 +80,18 @@ def to_json_dict(result: CalibrationResult) -> dict:
 
 def from_json_dict(data: dict) -> CalibrationResult:
     """Inverse of :func:`to_json_dict` (the extras are optional: a bare cli-json object works)."""
+    if not isinstance(data, dict):
+        raise UserInputError("not a calibration JSON (expected an object)")
+    info = intrinsics_from_fields({str(k).lower(): v for k, v in data.items()})
     try:
         corners, square = data.get("corners"), data.get("square_mm")
         board = Board(int(corners[0]), int(corners[1]), float(square)) if corners and square else None
         views = data.get("views") or {}
         std = dict(data.get("std") or data.get("std_intrinsics") or {})
         return CalibrationResult(
-            image_size=(int(data["image_size"][0]), int(data["image_size"][1])), board=board,
-            camera_matrix=np.array(data["camera_matrix"], np.float64).reshape(3, 3),
-            dist=np.array(data["dist"], np.float64), model=data.get("model", "k1k2p1p2k3"),
+            image_size=info.image_size, board=board, camera_matrix=info.camera_matrix,
+            dist=np.asarray(info.dist, np.float64),
+            model=_wizard_model(info.declared if info.declared is not None else "k1k2p1p2k3"),
             rms=float(data["rms"]) if data.get("rms") is not None else float("nan"),
             per_view_error={k: float(v) for k, v in (data.get("per_view_error") or {}).items()},
             rejected=dict(data.get("rejected") or {}), std={k: float(v) for k, v in std.items()},
@@ -88,7 +100,7 @@ def from_json_dict(data: dict) -> CalibrationResult:
             image_points={n: np.array(v["corners"], np.float32) for n, v in views.items()},
             notes=list(data.get("notes") or []), acceptance_px=float(data.get("acceptance_px", 0.5)),
         )
-    except (KeyError, TypeError, ValueError, IndexError) as error:
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as error:
         raise UserInputError(f"not a calibration JSON ({type(error).__name__}: {error})") from None
 
 
@@ -97,11 +109,250 @@ def write_json(result: CalibrationResult, path: str | os.PathLike) -> None:
 
 
 def read_json(path: str | os.PathLike) -> CalibrationResult:
+    fmt, fields = file_fields(path)
     try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise UserInputError(f"{path}: cannot read calibration JSON ({error})") from None
-    return from_json_dict(data)
+        if fmt != "json":
+            raise UserInputError("not a calibration JSON")
+        return from_json_dict(fields)
+    except UserInputError as error:
+        raise UserInputError(f"{path}: {error}") from None
+
+
+# --- the lens model a file declares ------------------------------------------------------------
+
+#: Names files use for OpenCV's pinhole (Brown–Conrady) model: ours, ROS's, OpenCV's, COLMAP's.
+PINHOLE_NAMES = frozenset({
+    "pinhole", "plumb_bob", "rational_polynomial", "radtan", "brown", "brown_conrady", "opencv",
+    "full_opencv", "simple_pinhole", "simple_radial", "radial",
+    *(m for m in MODELS if m not in ("auto", "fisheye")),
+})
+#: Names for OpenCV's fisheye (equidistant, Kannala–Brandt k1..k4) model.
+FISHEYE_NAMES = frozenset({"fisheye", "equidistant", "opencv_fisheye", "kannala_brandt", "kb4"})
+
+
+def lens_model(declared: object, fisheye_flag: object = None) -> str:
+    """``"pinhole"``, ``"fisheye"`` or the declared name (lower case) of a model neither reader takes.
+
+    ``declared`` is the file's ``model``/``distortion_model`` (``None`` when absent: pinhole, as
+    ROS assumes); ``fisheye_flag`` OpenCV's ``fisheye_model`` 0/1 (ours writes both).
+    """
+    flag = None if fisheye_flag is None else bool(fisheye_flag)
+    if declared is None or (isinstance(declared, str) and not declared.strip()):
+        return "fisheye" if flag else "pinhole"
+    name = str(declared).strip().lower()
+    kind = "pinhole" if name in PINHOLE_NAMES else "fisheye" if name in FISHEYE_NAMES else name
+    if flag is not None and kind in ("pinhole", "fisheye") and flag != (kind == "fisheye"):
+        raise UserInputError(f"distortion_model {declared!r} contradicts fisheye_model {int(flag)}")
+    return kind
+
+
+def _wizard_model(declared: object) -> str:
+    """The calibration model name for a declared model (``k1k2p1p2k3`` for any pinhole)."""
+    kind = lens_model(declared)
+    if kind == "fisheye":
+        return "fisheye"
+    if kind != "pinhole":
+        raise UserInputError(f"distortion model {declared!r} is not supported "
+                             "(pinhole/plumb_bob or fisheye/equidistant)")
+    name = str(declared).strip().lower()
+    return name if name in MODELS else "k1k2p1p2k3"
+
+
+# --- reading any intrinsics file --------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """What an intrinsics file says, checked: size, K, distortion and the lens model.
+
+    ``model`` is ``"pinhole"``, ``"fisheye"`` or the file's own name for another model (which no
+    reader here can use); ``declared`` is the model as the file writes it (``None``: not said).
+    ``fields`` holds the file's top-level values by lower-case key (board, errors, …).
+    """
+
+    image_size: tuple[int, int]
+    camera_matrix: np.ndarray
+    dist: tuple[float, ...]
+    model: str
+    declared: str | None
+    camera_name: str | None
+    fields: dict[str, Any]
+
+
+_K_KEYS = ("camera_matrix", "cameramatrix", "k", "intrinsic_matrix")
+_DIST_KEYS = ("distortion_coefficients", "dist_coeffs", "distcoeffs", "dist", "d")
+_MAX_SIDE = 100_000  # pixels; a larger "image size" is a typo or a hostile file
+
+
+def _first(fields: dict[str, Any], keys: tuple[str, ...]) -> Any:
+    return next((fields[k] for k in keys if fields.get(k) is not None), None)
+
+
+def _numbers(value: Any, what: str, count: int | None = None) -> np.ndarray:
+    """``value`` (a list, nested lists, a ``{rows, cols, data}`` map or an array) as finite floats."""
+    if isinstance(value, dict):
+        value = value.get("data")
+    try:
+        array = np.asarray(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise UserInputError(f"{what} is not a list of numbers (got {str(value)[:40]!r})") from None
+    if value is None or isinstance(value, (str, bytes, bool)) or array.dtype != np.float64:
+        raise UserInputError(f"{what} is not a list of numbers (got {str(value)[:40]!r})")
+    if count is not None and array.size != count:
+        raise UserInputError(f"{what} needs {count} numbers, got {array.size}")
+    if not np.isfinite(array).all():
+        raise UserInputError(f"{what} holds a value that is not a finite number")
+    return array
+
+
+def _image_size(fields: dict[str, Any]) -> tuple[int, int]:
+    pair = fields.get("image_size")
+    if pair is None:
+        pair = [_first(fields, ("image_width", "width")), _first(fields, ("image_height", "height"))]
+        if None in pair:
+            raise UserInputError("no image size (image_width/image_height or image_size)")
+    values = _numbers(pair, "image size", 2)
+    if not all(v == int(v) and 0 < v <= _MAX_SIDE for v in values):
+        raise UserInputError(f"image size must be two whole numbers of pixels, got {values.tolist()}")
+    return int(values[0]), int(values[1])
+
+
+def _camera_matrix(fields: dict[str, Any], size: tuple[int, int]) -> np.ndarray:
+    value = _first(fields, _K_KEYS)
+    if value is None and all(fields.get(k) is not None for k in ("fx", "fy", "cx", "cy")):
+        value = [fields["fx"], 0, fields["cx"], 0, fields["fy"], fields["cy"], 0, 0, 1]
+    if value is None:
+        raise UserInputError("no 3×3 camera matrix (camera_matrix or fx, fy, cx, cy)")
+    K = _numbers(value, "camera_matrix", 9).reshape(3, 3)
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    if not (fx > 0 and fy > 0):
+        raise UserInputError(f"focal lengths must be positive, got fx = {fx:g}, fy = {fy:g}")
+    if K[1, 0] != 0 or K[2, 0] != 0 or K[2, 1] != 0 or K[2, 2] != 1:
+        raise UserInputError("camera_matrix is not of the form [[fx, s, cx], [0, fy, cy], [0, 0, 1]]")
+    if abs(K[0, 1]) > 1e-9 * fx:
+        raise UserInputError(f"camera_matrix has skew {K[0, 1]:g}, which Surveyor's camera model lacks")
+    width, height = size
+    if not (0 <= cx <= width and 0 <= cy <= height):
+        raise UserInputError(f"principal point ({cx:g}, {cy:g}) lies outside the {width}×{height} image "
+                             "(intrinsics for another resolution?)")
+    return K
+
+
+def intrinsics_from_fields(fields: dict[str, Any]) -> Intrinsics:
+    """Check and interpret the top-level values of an intrinsics file (keys in lower case)."""
+    size = _image_size(fields)
+    K = _camera_matrix(fields, size)
+    dist_value = _first(fields, _DIST_KEYS)
+    dist = () if dist_value is None else tuple(_numbers(dist_value, "distortion_coefficients").tolist())
+    declared = _first(fields, ("model", "distortion_model"))
+    model = lens_model(declared, fields.get("fisheye_model"))
+    name = fields.get("camera_name")
+    return Intrinsics(size, K, dist, model, None if declared is None else str(declared),
+                      None if name is None else str(name), fields)
+
+
+class _RosLoader(yaml.SafeLoader):
+    """Safe YAML, plus the ``!!python/tuple`` that ``yaml.dump`` of a rospy message writes."""
+
+
+_RosLoader.add_constructor("tag:yaml.org,2002:python/tuple",
+                           lambda loader, node: loader.construct_sequence(node))
+
+
+def _yaml_fields(text: str) -> dict[str, Any]:
+    try:
+        data = yaml.load(text, Loader=_RosLoader)  # a SafeLoader subclass
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise UserInputError(f"not valid YAML{where} ({getattr(error, 'problem', None) or error})") from None
+    if not isinstance(data, dict):
+        raise UserInputError("not an intrinsics file (no key: value map)")
+    return {str(k).lower(): v for k, v in data.items()}
+
+
+def _storage_value(node: cv2.FileNode) -> Any:
+    if node.empty() or node.isNone():
+        return None
+    if node.isString():
+        return node.string()
+    if node.isInt() or node.isReal():
+        return node.real()
+    if node.isSeq():
+        return [_storage_value(node.at(i)) for i in range(node.size())]
+    keys = node.keys()
+    if {"rows", "cols", "dt", "data"} <= set(keys):
+        return node.mat()
+    return {key: _storage_value(node.getNode(key)) for key in keys}
+
+
+def _storage_fields(path: Path, text: str) -> dict[str, Any]:
+    flags = cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY
+    try:
+        storage = cv2.FileStorage(text, flags)
+        try:
+            root = storage.root()
+            if not root.isMap():
+                raise UserInputError("not an intrinsics file (no key/value map)")
+            return {key.lower(): _storage_value(root.getNode(key)) for key in root.keys()}  # noqa: SIM118 (a FileNode, not a dict)
+        finally:
+            storage.release()
+    except (cv2.error, SystemError) as error:
+        # OpenCV's Python binding sometimes wraps a parse error in SystemError.
+        reason = getattr(error, "err", None) or getattr(error.__cause__, "err", None) or "syntax error"
+        raise UserInputError(f"cannot parse as OpenCV YAML/XML ({reason})") from None
+
+
+def _read_text(path: Path) -> str:
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise UserInputError(f"{path}: no such intrinsics file") from None
+    except OSError as error:
+        raise UserInputError(f"{path}: cannot read ({error.strerror or error})") from None
+    if b"\0" in data:
+        raise UserInputError(f"{path}: not a text file (holds a NUL byte)")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as error:
+        raise UserInputError(f"{path}: not UTF-8 text (byte {error.start})") from None
+
+
+def file_fields(path: str | os.PathLike) -> tuple[str, dict[str, Any]]:
+    """``(format, top-level values by lower-case key)`` of a JSON, OpenCV or ROS intrinsics file."""
+    path = Path(path)
+    text = _read_text(path)
+    stripped = text.lstrip()
+    try:
+        if stripped.startswith("{"):
+            try:
+                data = json.loads(text)
+            except json.JSONDecodeError as error:
+                raise UserInputError(f"not valid JSON ({error.msg}, line {error.lineno})") from None
+            if not isinstance(data, dict):
+                raise UserInputError("expected a JSON object with intrinsics")
+            return "json", {str(k).lower(): v for k, v in data.items()}
+        if stripped.startswith(("%YAML:", "<?xml", "<opencv_storage")) or "!!opencv-matrix" in text:
+            return "opencv", _storage_fields(path, text)
+        return "ros", _yaml_fields(text)
+    except UserInputError as error:
+        raise UserInputError(f"{path}: {error}") from None
+
+
+def read_intrinsics(path: str | os.PathLike) -> Intrinsics:
+    """The checked intrinsics of a calibration JSON, OpenCV FileStorage YAML/XML or ROS camera_info.
+
+    Raises
+    ------
+    UserInputError
+        Unreadable or unparseable file, no size or camera matrix, values that are not finite
+        numbers, a focal length ≤ 0, a principal point outside the image; one line naming the file.
+    """
+    _fmt, fields = file_fields(path)
+    try:
+        return intrinsics_from_fields(fields)
+    except UserInputError as error:
+        raise UserInputError(f"{path}: {error}") from None
 
 
 # --- OpenCV FileStorage YAML ----------------------------------------------------------------------
@@ -112,7 +363,7 @@ def write_opencv_yaml(result: CalibrationResult, path: str | os.PathLike) -> Non
     path = Path(path)
     # FileStorage wants a file name; the temporary keeps the suffix it would choose the format by.
     with replacing(path, suffix=path.suffix or ".yaml") as tmp:
-        storage = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_FORMAT_YAML)
+        storage = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE)
         try:
             width, height = result.image_size
             storage.write("image_width", int(width))
@@ -135,143 +386,81 @@ def write_opencv_yaml(result: CalibrationResult, path: str | os.PathLike) -> Non
             storage.release()
 
 
+def _result_from_fields(fields: dict[str, Any]) -> CalibrationResult:
+    """A :class:`CalibrationResult` (no views) from a non-JSON file's values."""
+    info = intrinsics_from_fields(fields)
+    model = _wizard_model(info.declared if info.declared is not None else info.model)
+    board = None
+    keys = ("board_width", "board_height", "square_size")
+    if all(fields.get(k) is not None for k in keys):
+        cols, rows, square = _numbers([fields[k] for k in keys], "board_width, board_height, square_size")
+        board = Board(int(cols), int(rows), float(square))
+    rms = fields.get("avg_reprojection_error")
+    rms = float(rms) if isinstance(rms, (int, float)) and math.isfinite(rms) else float("nan")
+    return CalibrationResult(image_size=info.image_size, board=board, camera_matrix=info.camera_matrix,
+                             dist=np.asarray(info.dist, np.float64), model=model, rms=rms,
+                             per_view_error={})
+
+
 def read_opencv_yaml(path: str | os.PathLike) -> CalibrationResult:
-    """Read an OpenCV FileStorage calibration (ours or OpenCV's sample's)."""
+    """Read an OpenCV FileStorage calibration (ours, OpenCV's sample's, OpenCV 2.4's capitalised keys)."""
     try:
-        storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except cv2.error as error:
-        raise UserInputError(f"{path}: not an OpenCV FileStorage file ({error.err})") from None
-    try:
-        K = storage.getNode("camera_matrix").mat()
-        dist = storage.getNode("distortion_coefficients").mat()
-        if K is None or dist is None:
-            raise UserInputError(f"{path}: no camera_matrix / distortion_coefficients")
-        width = int(storage.getNode("image_width").real())
-        height = int(storage.getNode("image_height").real())
-        board = None
-        if not storage.getNode("board_width").empty() and not storage.getNode("square_size").empty():
-            board = Board(int(storage.getNode("board_width").real()),
-                          int(storage.getNode("board_height").real()),
-                          float(storage.getNode("square_size").real()))
-        model_node = storage.getNode("distortion_model")
-        model = model_node.string() if not model_node.empty() else (
-            "fisheye" if int(storage.getNode("fisheye_model").real() or 0) else "k1k2p1p2k3")
-        rms_node = storage.getNode("avg_reprojection_error")
-        rms = float(rms_node.real()) if not rms_node.empty() else float("nan")
-    finally:
-        storage.release()
-    return CalibrationResult(image_size=(width, height), board=board, camera_matrix=K.astype(np.float64),
-                             dist=dist.ravel().astype(np.float64), model=model, rms=rms, per_view_error={})
+        return _result_from_fields(_storage_fields(Path(path), _read_text(Path(path))))
+    except UserInputError as error:
+        raise UserInputError(f"{path}: {error}") from None
 
 
 # --- ROS camera_info YAML ------------------------------------------------------------------------
 
 
-def _flow(values) -> str:
-    return "[" + ", ".join(repr(float(v)) for v in np.ravel(values)) + "]"
+def _ros_projection(result: CalibrationResult) -> np.ndarray:
+    """P as ROS's mono calibrator writes it at alpha 0 (``camera_calibration/calibrator.py``,
+    ``set_alpha``): pinhole, the optimal new camera matrix; fisheye, K itself."""
+    K = np.asarray(result.camera_matrix, np.float64)
+    new_k: np.ndarray = K
+    if not result.is_fisheye:
+        new_k, _ = cv2.getOptimalNewCameraMatrix(K, np.asarray(result.dist, np.float64), result.image_size,
+                                                 0.0, result.image_size)
+    projection = np.zeros((3, 4))
+    projection[:, :3] = new_k
+    return projection
 
 
 def to_ros_yaml(result: CalibrationResult, camera_name: str = "camera") -> str:
-    """ROS ``camera_info`` YAML text (``plumb_bob`` or ``equidistant``); P as ROS's calibrator
-    writes it for a monocular camera (the optimal new camera matrix, alpha 0)."""
+    """ROS ``camera_info`` YAML (``plumb_bob`` or ``equidistant``) in the layout of ROS's own writer
+    (block maps, ``data`` as one flow list); the camera name quoted whenever YAML needs it."""
     width, height = result.image_size
-    K, dist = result.camera_matrix, np.asarray(result.dist, np.float64)
-    if result.is_fisheye:
-        model = "equidistant"
-        new_k = cv2.fisheye.estimateNewCameraMatrixForUndistortRectify(K, dist, result.image_size, np.eye(3))
-    else:
-        model = "plumb_bob"
-        new_k, _ = cv2.getOptimalNewCameraMatrix(K, dist, result.image_size, 0.0, result.image_size)
-    projection = np.zeros((3, 4))
-    projection[:, :3] = new_k
 
-    def matrix(name: str, rows: int, cols: int, values) -> str:
-        return f"{name}:\n  rows: {rows}\n  cols: {cols}\n  data: {_flow(values)}\n"
+    def matrix(rows: int, cols: int, values) -> dict:
+        return {"rows": rows, "cols": cols, "data": [float(v) for v in np.ravel(values)]}
 
-    return (
-        f"image_width: {int(width)}\nimage_height: {int(height)}\ncamera_name: {camera_name}\n"
-        + matrix("camera_matrix", 3, 3, K)
-        + f"distortion_model: {model}\n"
-        + matrix("distortion_coefficients", 1, len(dist), dist)
-        + matrix("rectification_matrix", 3, 3, np.eye(3))
-        + matrix("projection_matrix", 3, 4, projection)
-    )
+    dist = np.asarray(result.dist, np.float64)
+    document = {
+        "image_width": int(width), "image_height": int(height), "camera_name": str(camera_name),
+        "camera_matrix": matrix(3, 3, result.camera_matrix),
+        "distortion_model": "equidistant" if result.is_fisheye else "plumb_bob",
+        "distortion_coefficients": matrix(1, dist.size, dist),
+        "rectification_matrix": matrix(3, 3, np.eye(3)),
+        "projection_matrix": matrix(3, 4, _ros_projection(result)),
+    }
+    return yaml.safe_dump(document, sort_keys=False, default_flow_style=None, width=10_000,
+                          allow_unicode=True)
 
 
 def write_ros_yaml(result: CalibrationResult, path: str | os.PathLike, camera_name: str = "camera") -> None:
     write_text_atomic(path, to_ros_yaml(result, camera_name))
 
 
-def _scalar(text: str):
-    text = text.strip()
-    if len(text) >= 2 and text[0] == text[-1] and text[0] in "'\"":
-        return text[1:-1]
-    if text.startswith("["):
-        inner = text[1:-1].strip()
-        return [_scalar(item) for item in inner.split(",")] if inner else []
-    try:
-        return int(text)
-    except ValueError:
-        pass
-    try:
-        return float(text)
-    except ValueError:
-        return text
-
-
-def _parse_simple_yaml(text: str) -> dict:
-    """Block mappings of scalars / flow lists, as ROS writes camera_info (see module docstring)."""
-    lines: list[tuple[int, str]] = []
-    pending = ""
-    for raw in text.splitlines():
-        if not raw.strip() or raw.lstrip().startswith("#") or raw.strip() == "---":
-            continue
-        line = raw.split(" #", 1)[0].rstrip()
-        if pending:  # continuation of a flow list
-            pending += " " + line.strip()
-        else:
-            indent = len(line) - len(line.lstrip())
-            pending = line.strip()
-        if pending.count("[") > pending.count("]"):
-            continue
-        lines.append((indent, pending))
-        pending = ""
-    root: dict = {}
-    stack: list[tuple[int, dict]] = [(-1, root)]
-    for indent, line in lines:
-        key, sep, value = line.partition(":")
-        if not sep:
-            raise UserInputError(f"not a camera_info YAML line: {line!r}")
-        while stack[-1][0] >= indent:
-            stack.pop()
-        parent = stack[-1][1]
-        if value.strip():
-            parent[key.strip()] = _scalar(value)
-        else:
-            child: dict = {}
-            parent[key.strip()] = child
-            stack.append((indent, child))
-    return root
-
-
 def from_ros_yaml(text: str) -> CalibrationResult:
-    data = _parse_simple_yaml(text)
-    try:
-        K = np.array(data["camera_matrix"]["data"], np.float64).reshape(3, 3)
-        dist = np.array(data["distortion_coefficients"]["data"], np.float64)
-        size = (int(data["image_width"]), int(data["image_height"]))
-        model = "fisheye" if data.get("distortion_model") == "equidistant" else "k1k2p1p2k3"
-    except (KeyError, TypeError, ValueError) as error:
-        raise UserInputError(f"not a ROS camera_info YAML ({type(error).__name__}: {error})") from None
-    return CalibrationResult(image_size=size, board=None, camera_matrix=K, dist=dist, model=model,
-                             rms=float("nan"), per_view_error={})
+    """Read ROS camera_info YAML text (ROS's flow layout or camera_info_manager_py's block style)."""
+    return _result_from_fields(_yaml_fields(text))
 
 
 def read_ros_yaml(path: str | os.PathLike) -> CalibrationResult:
     try:
-        return from_ros_yaml(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as error:
-        raise UserInputError(f"{path}: cannot read ({error})") from None
+        return from_ros_yaml(_read_text(Path(path)))
+    except UserInputError as error:
+        raise UserInputError(f"{path}: {error}") from None
 
 
 # --- any of them ------------------------------------------------------------------------------------
@@ -279,16 +468,13 @@ def read_ros_yaml(path: str | os.PathLike) -> CalibrationResult:
 
 def load(path: str | os.PathLike) -> CalibrationResult:
     """Read a calibration in any of the three formats (chosen from the content)."""
-    path = Path(path)
+    fmt, fields = file_fields(path)
     try:
-        head = path.read_text(encoding="utf-8", errors="replace")[:4096]
-    except OSError as error:
-        raise UserInputError(f"{path}: cannot read ({error.strerror or error})") from None
-    stripped = head.lstrip()
-    if stripped.startswith("{"):
-        return read_json(path)
-    if stripped.startswith("%YAML") or "opencv-matrix" in head or stripped.startswith("<?xml"):
-        return read_opencv_yaml(path)
-    if "camera_matrix" in head:
-        return read_ros_yaml(path)
-    raise UserInputError(f"{path}: not a calibration in JSON, OpenCV YAML or ROS camera_info YAML")
+        if fmt == "json":
+            return from_json_dict(fields)
+        if not any(k in fields for k in (*_K_KEYS, "fx")):
+            raise UserInputError("not a calibration in JSON, OpenCV YAML or ROS camera_info YAML "
+                                 "(no camera_matrix)")
+        return _result_from_fields(fields)
+    except UserInputError as error:
+        raise UserInputError(f"{path}: {error}") from None
