@@ -6,13 +6,17 @@ Per image (:func:`detect_board`):
    handles blur and noise), on a copy of at most 640 px (then at full size if that fails);
 2. if it fails, the classic ``findChessboardCorners`` (measured on the shared Bouguet sets: SB
    alone misses the close, strongly distorted views, the classic detector finds them);
-3. ``cornerSubPix`` with a half-window of 20 % of the smallest corner spacing in that image. A
-   fixed (11, 11) window doubles the RMS on 640×480 images (it reaches the neighbouring corners);
-   a window scaled to the spacing is right at any resolution and distance.
+3. each corner refined at full resolution on the local saddle model in a window that follows the
+   projected squares (:mod:`calib_wizard.corners`); a corner that is no saddle, has too little
+   contrast or wandered off is dropped (``Detection.ids`` lists the corners kept), the view stays.
+   Measured against ground truth (``benchmarks/calibration_corners.py``) this holds on oblique
+   and blurred views where ``cornerSubPix``'s square window and SB's own refinement do not.
+
+ChArUco boards (:class:`~calib_wizard.board.Board` with ``kind="charuco"``) are found by
+``cv2.aruco.CharucoDetector`` instead of steps 1–2; partial views count.
 
 A cheap probe (``findChessboardCornersSBWithMeta`` with ``CALIB_CB_LARGER``) also reports the
-size of the board actually visible, so a wrong ``--corners`` gets a suggestion
-(:func:`suggest_board_size`).
+size of the board actually visible, so a wrong ``--corners`` is named (:func:`board_size_mismatch`).
 
 Many images (:func:`detect_images`) run in worker *processes* with a per-image time limit: the
 detectors can run for minutes on some images, and a process, unlike a thread, can be stopped.
@@ -34,6 +38,7 @@ import cv2
 import numpy as np
 
 from calib_wizard.board import Board, describe_size
+from calib_wizard.corners import refine_grid
 from surveyor.errors import UserInputError
 from surveyor.fileio import read_image
 from surveyor.progress import Progress, report
@@ -41,9 +46,6 @@ from surveyor.progress import Progress, report
 #: Image suffixes a folder source picks up (case-insensitive).
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp")
 
-#: cornerSubPix half-window as a fraction of the smallest corner spacing (see module docstring).
-SUBPIX_FRACTION = 0.2
-_SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.01)
 # Measured on the shared sets: NORMALIZE_IMAGE finds all 26 views at ≈40 ms each; EXHAUSTIVE and
 # ACCURACY cost 3-4× the time and find fewer (cornerSubPix refines afterwards anyway).
 _SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE
@@ -51,9 +53,11 @@ _CLASSIC_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
 
 #: The board is searched for in a copy no larger than this (px, longer side), then refined at full
 #: resolution: at 912×684 the SB search costs 0.05 instead of 0.077 CPU seconds (measured), and
-#: the spacing-scaled cornerSubPix window recovers full accuracy from the ≤1 px start (the
-#: synthetic benchmark recovers fx to 0.01 %).
+#: the saddle refinement recovers full accuracy from the ≤1 px start.
 SEARCH_MAX_SIDE = 640
+
+#: A view keeps its place only while at least this fraction of its corners survive refinement.
+MIN_CORNERS_KEPT = 0.5
 
 #: Default per-image time limit of :func:`detect_images`, seconds.
 DEFAULT_TIME_LIMIT_S = 20.0
@@ -68,7 +72,10 @@ class Detection:
     name:
         Display name (the file name for files); views are identified by it.
     corners:
-        Refined inner corners, shape ``(rows * cols, 2)``, float32, pixels; ``None`` if not found.
+        Refined inner corners, shape ``(M, 2)``, float32, pixels; ``None`` if not found.
+    ids:
+        Which board corners ``corners`` are (indices into ``Board.object_points()``), ``(M,)``;
+        ``None`` when all ``rows * cols`` corners are there in board order.
     image_size:
         ``(width, height)`` in pixels, ``None`` if the image could not be read.
     method:
@@ -91,10 +98,17 @@ class Detection:
     seconds: float = 0.0
     visible_size: tuple[int, int] | None = None
     source: str | None = field(default=None, repr=False)
+    ids: np.ndarray | None = None
 
     @property
     def found(self) -> bool:
         return self.corners is not None
+
+    def corner_ids(self, board: Board) -> np.ndarray:
+        """Board indices of :attr:`corners` (``arange`` for a complete view)."""
+        if self.ids is not None:
+            return np.asarray(self.ids, np.int64)
+        return np.arange(board.n_corners if self.corners is None else len(self.corners))
 
 
 def read_gray(path: str | os.PathLike) -> np.ndarray:
@@ -118,27 +132,15 @@ def to_gray(image: np.ndarray) -> np.ndarray:
     return image
 
 
-def min_corner_spacing(corners: np.ndarray, board: Board) -> float:
-    """Smallest distance between neighbouring corners, pixels. ``corners``: ``(N, 2)``."""
-    grid = np.asarray(corners, np.float64).reshape(board.rows, board.cols, 2)
-    along = np.linalg.norm(np.diff(grid, axis=1), axis=2)
-    across = np.linalg.norm(np.diff(grid, axis=0), axis=2)
-    return float(min(along.min(), across.min()))
-
-
-def subpix_window(corners: np.ndarray, board: Board) -> int:
-    """cornerSubPix half-window for this view: 20 % of the smallest spacing, at least 2 px."""
-    return max(2, round(SUBPIX_FRACTION * min_corner_spacing(corners, board)))
-
-
-def refine_corners(gray: np.ndarray, corners: np.ndarray, board: Board) -> np.ndarray:
-    """Sub-pixel refinement with the spacing-scaled window; returns ``(N, 2)`` float32."""
-    half = subpix_window(corners, board)
-    refined = cv2.cornerSubPix(
-        gray, np.ascontiguousarray(corners, np.float32).reshape(-1, 1, 2), (half, half), (-1, -1),
-        _SUBPIX_CRITERIA,
-    )
-    return refined.reshape(-1, 2)
+def refine_corners(gray: np.ndarray, corners: np.ndarray,
+                   board: Board) -> tuple[np.ndarray, np.ndarray | None]:
+    """Local refinement of a full grid (:mod:`calib_wizard.corners`): the kept corners
+    ``(M, 2)`` and their board indices (``None`` when every corner was kept)."""
+    refined = refine_grid(gray, corners, board.rows, board.cols)
+    if refined.good.all():
+        return refined.points, None
+    ids = np.flatnonzero(refined.good)
+    return refined.points[ids], ids
 
 
 #: The size probe runs on a copy no larger than this: measured on the 26 shared views it names the
@@ -206,15 +208,18 @@ def detect_board(
         found, raw = cv2.findChessboardCorners(gray, board.pattern_size, flags=_CLASSIC_FLAGS)
         if found:
             corners, method = raw, "classic"
-    reason = ""
+    reason, ids = "", None
     if corners is not None:
-        corners = refine_corners(gray, corners, board)
+        corners, ids = refine_corners(gray, corners, board)
+        if len(corners) < MIN_CORNERS_KEPT * board.n_corners:
+            corners, ids = None, None
+            reason = "board found, but most corners are not sharp enough to use"
     else:
         reason = f"board not found ({board.cols}×{board.rows} inner corners)"
     visible = probe_visible_size(gray) if probe else None
     return Detection(
         name=name, corners=corners, image_size=(width, height), method=method, reason=reason,
-        seconds=time.perf_counter() - start, visible_size=visible,
+        seconds=time.perf_counter() - start, visible_size=visible, ids=ids,
     )
 
 

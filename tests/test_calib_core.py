@@ -26,6 +26,7 @@ BOARD = Board(9, 6, 30.0)
 # Published values (shared/data/calib/README.md).
 OPENCV_LEFT = {"rms": 0.196334638034, "fx": 532.80992189, "fy": 532.93346422, "cx": 342.4952186,
                "cy": 233.8879292}
+BOUGUET_LEFT = {"fx": 533.00371, "fy": 533.15260, "cx": 341.58612, "cy": 234.25940}
 BOUGUET_RIGHT = {"fx": 536.98262, "fy": 536.56938, "cx": 326.47209, "cy": 249.33257}
 
 
@@ -51,9 +52,12 @@ def left_result(left_detections):
 def test_opencv_left_matches_opencv_published(left_result):
     result = left_result
     assert len(result.used) == 13 and not result.rejected
-    assert abs(result.rms - OPENCV_LEFT["rms"]) < 0.01
-    for key in ("fx", "fy", "cx", "cy"):
-        assert abs(getattr(result, key) - OPENCV_LEFT[key]) < 1.0, key
+    # At or below OpenCV's own regression figure on the same images, intrinsics within 1 px of
+    # both OpenCV's and Bouguet's published values.
+    assert result.rms <= OPENCV_LEFT["rms"]
+    for published in (OPENCV_LEFT, BOUGUET_LEFT):
+        for key in ("fx", "fy", "cx", "cy"):
+            assert abs(getattr(result, key) - published[key]) < 1.0, (key, published)
     assert result.accepted and result.mean_error < 0.5
     # k3 is not significant on these 13 views (Bouguet fixes it to 0 too); tangential is.
     assert result.model == "k1k2p1p2"
@@ -65,9 +69,11 @@ def test_opencv_left_matches_opencv_published(left_result):
 
 def test_opencv_right_matches_bouguet(right_detections):
     result = calibrate(right_detections, BOARD)
-    assert len(result.used) == 13
+    assert len(result.used) == 13 and not result.rejected
+    # Bouguet publishes no pixel error for this camera: the left one's OpenCV figure is the bar.
+    assert result.rms <= OPENCV_LEFT["rms"]
     for key in ("fx", "fy", "cx", "cy"):
-        assert abs(getattr(result, key) - BOUGUET_RIGHT[key]) < 1.5, key
+        assert abs(getattr(result, key) - BOUGUET_RIGHT[key]) < 1.0, key
 
 
 def test_both_detectors_are_needed_and_used(left_detections):

@@ -12,7 +12,7 @@ import pytest
 
 from calib_wizard import quality
 from calib_wizard.board import Board
-from calib_wizard.detect import Detection, detect_board, min_corner_spacing
+from calib_wizard.detect import Detection, detect_board
 from calib_wizard.printable import page_size_mm, to_pdf, to_png, to_svg
 from calib_wizard.session import CalibrationSession, preliminary_calibration
 from calib_wizard.synthetic import PAPER_POSITIONS, PAPER_VIEWS, paper_poses, project_corners
@@ -123,8 +123,10 @@ def test_printable_board_is_at_exact_scale(tmp_path):
     page = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_GRAYSCALE)
     found = detect_board(page, board, probe=False)
     assert found.found
-    spacing_mm = min_corner_spacing(found.corners, board) / (100 / 25.4)
-    assert spacing_mm == pytest.approx(15.0, abs=0.2)
+    grid = found.corners.reshape(board.rows, board.cols, 2)
+    spacing_mm = np.linalg.norm(np.diff(grid, axis=1), axis=2) / (100 / 25.4)
+    assert spacing_mm.min() == pytest.approx(15.0, abs=0.2)
+    assert spacing_mm.max() == pytest.approx(15.0, abs=0.2)
     assert page_size_mm(Board(30, 20, 15.0))[0] > 420  # too big for A3: a custom page
 
 
