@@ -249,11 +249,15 @@ class BleRangefinder(RangefinderBase):
     def _connect(self) -> None:
         transport = self._transport_factory()
         self._transport = transport
-        transport.connect(self.address, self.connect_timeout_s)
-        self.protocol.reset()
-        transport.start_notify(self.profile.notify, self._on_notification)
-        for command in self.profile.startup:
-            transport.write(self.profile.command, command)
+        try:
+            transport.connect(self.address, self.connect_timeout_s)
+            self.protocol.reset()
+            transport.start_notify(self.profile.notify, self._on_notification)
+            for command in self.profile.startup:
+                transport.write(self.profile.command, command)
+        except BaseException:
+            self._disconnect()  # the worker only releases links that connected
+            raise
 
     def _disconnect(self) -> None:
         if self._transport is not None:
