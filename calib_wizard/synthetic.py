@@ -152,3 +152,23 @@ def paper_poses(camera: CameraModel, board: Board, *, tilt_deg: float = 30.0, fi
                     break
             poses.append((f"{position}_{view}", rvec, tvec))
     return poses
+
+
+def tilted_pose(camera: CameraModel, board: Board, tilt_deg: float, *, fill: float = 0.5,
+                rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """A board pose tilted by ``tilt_deg`` about a random in-plane axis, near the image centre.
+
+    ``fill`` is the board's width over the image width when seen face-on (sets the distance);
+    the in-plane spin (±17°) and the position (±15 % of the image) are random. Returns
+    ``(rvec, tvec mm)``.
+    """
+    azimuth = rng.uniform(0.0, 2 * np.pi)
+    axis = np.array([np.cos(azimuth), np.sin(azimuth), 0.0])
+    spin = cv2.Rodrigues(np.array([0.0, 0.0, rng.uniform(-0.3, 0.3)]))[0]
+    rotation = cv2.Rodrigues(axis * np.deg2rad(tilt_deg))[0] @ spin
+    distance = camera.fx * board.size_mm[0] / (fill * camera.width)
+    u = camera.width * (0.5 + rng.uniform(-0.15, 0.15))
+    v = camera.height * (0.5 + rng.uniform(-0.15, 0.15))
+    ray = np.array([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, 1.0])
+    centre = np.array([(board.cols - 1) * board.square_mm / 2, (board.rows - 1) * board.square_mm / 2, 0.0])
+    return cv2.Rodrigues(rotation)[0].ravel(), ray * distance - rotation @ centre
