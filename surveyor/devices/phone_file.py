@@ -1,131 +1,146 @@
-"""Recorded phone logs: Sensor Logger and phyphox CSV exports (``file:LOG.csv`` or ``file:DIR``).
+"""Recorded phone logs as a phone source: ``file:LOG.csv|EXPORT_DIR|EXPORT.zip|LOG.json``.
 
-Columns are found **by name**, never by position: Sensor Logger writes ``time,seconds_elapsed,z,y,x``
-(note the order) with ``time`` in UTC epoch nanoseconds; phyphox writes ``"Time (s)",
-"Acceleration x (m/s^2)", …`` / ``"Magnetic field x (µT)", …`` with seconds since the start.
-A log of one sensor is read together with its siblings in the same folder (Sensor Logger: one
-file per sensor; phyphox: one file per export set). For tilt the accelerometer must include
-gravity: Sensor Logger's ``TotalAcceleration.csv`` or ``Gravity.csv`` are preferred to
-``Accelerometer.csv`` (which on Android is without gravity).
+The formats are read by :mod:`.phone_logs` (Sensor Logger CSV/zip/JSON, phyphox CSV/zip). A
+file given alone is read with its siblings only when it is one sensor of a Sensor Logger
+recording; unreadable siblings are skipped, so every message names the file the user gave or
+the one that is missing. ``platform=android|ios`` overrides Sensor Logger's ``Metadata.csv``
+(``ios`` = raw iOS axes, "Standardise Units & Frames" off).
+
+**Attitude sanity at import:** a log whose gravity says the camera would be upside down (more
+than :data:`UPSIDE_DOWN_DEG` from upright for the declared mount) is refused with the likely
+cause — a raw iOS log read as Android (or the reverse), or the wrong ``mount=`` — never imported
+upside down.
 
 Sample times are the log's own (s); :meth:`attitude_at` takes times on that clock.
 """
 
 from __future__ import annotations
 
-import csv
-import re
+import math
 from pathlib import Path
+
+import numpy as np
 
 from surveyor.devices.base import Clock, DeviceState
 from surveyor.devices.phone import PHONE_PARAMS, PhoneSourceBase, phone_options
+from surveyor.devices.phone_logs import (
+    PLATFORMS,
+    PhoneLog,
+    Table,
+    read_csv_file,
+    read_phyphox,
+    read_sensor_logger,
+    read_sensor_logger_json,
+    read_zip,
+)
 from surveyor.devices.registry import DeviceURL
 from surveyor.errors import UserInputError
+from surveyor.geometry.attitude import MOUNTS
 
-# Preference order of Sensor Logger accelerometer files (the first present wins).
-_SENSOR_LOGGER_ACC = ("TotalAcceleration.csv", "Gravity.csv", "Accelerometer.csv")
-_PHYPHOX_AXIS = {
-    "acc": re.compile(r"^acceleration ([xyz])\b", re.IGNORECASE),
-    "mag": re.compile(r"^magnetic field ([xyz])\b", re.IGNORECASE),
+UPSIDE_DOWN_DEG = 120.0
+"""A camera rolled further than this from upright is not a survey capture: the log is misread."""
+_SENSOR_LOGGER_NAMES = {
+    "accelerometer.csv", "accelerometeruncalibrated.csv", "gravity.csv", "totalacceleration.csv",
+    "magnetometer.csv", "magnetometeruncalibrated.csv", "metadata.csv", "orientation.csv",
 }
 
 
-def _read_table(path: Path) -> tuple[list[str], list[list[str]]]:
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except (OSError, UnicodeDecodeError) as error:
-        raise UserInputError(f"{path}: cannot read ({error})") from None
-    first = text.splitlines()[0] if text else ""
-    delimiter = max(",;\t", key=first.count)
-    rows = list(csv.reader(text.splitlines(), delimiter=delimiter))
-    if not rows:
-        raise UserInputError(f"{path}: empty file")
-    return [h.strip() for h in rows[0]], rows[1:]
+def load_tables(path: Path) -> dict[str, Table]:
+    """The tables of a log given as a folder, a zip, a JSON export or one CSV (with its siblings)."""
+    if path.is_dir():
+        files = sorted(p for p in path.iterdir() if p.suffix.lower() == ".csv" and p.is_file())
+        return {f.name.lower(): read_csv_file(f) for f in files}
+    suffix = path.suffix.lower()
+    if suffix == ".zip":
+        return read_zip(path)
+    if suffix == ".json":
+        return read_sensor_logger_json(path)
+    tables = {path.name.lower(): read_csv_file(path)}
+    if path.name.lower() in _SENSOR_LOGGER_NAMES:  # one sensor of a recording: read the others
+        for sibling in sorted(path.parent.iterdir()):
+            if sibling.name.lower() in _SENSOR_LOGGER_NAMES and sibling.name.lower() not in tables:
+                try:
+                    tables[sibling.name.lower()] = read_csv_file(sibling)
+                except UserInputError:
+                    continue  # a damaged sibling is reported below as missing, by its name
+    return tables
 
 
-def _columns_sensor_logger(header: list[str]) -> dict[str, int] | None:
-    names = {h.lower(): i for i, h in enumerate(header)}
-    if {"time", "x", "y", "z"} <= names.keys():
-        return {"t": names["time"], "x": names["x"], "y": names["y"], "z": names["z"]}
-    return None
+def read_phone_log(path: Path, platform: str | None = None) -> PhoneLog:
+    """Read and recognise a log; raise :class:`UserInputError` naming the file when it is not one."""
+    if not path.exists():
+        raise UserInputError(f"{path}: no such file or folder")
+    tables = load_tables(path)
+    log = read_sensor_logger(tables, str(path), platform) or read_phyphox(tables, str(path))
+    if log is None:
+        looked = ", ".join(t.name for t in tables.values()) or "no CSV files"
+        raise UserInputError(
+            f"{path}: not a Sensor Logger or phyphox export with accelerometer and magnetometer "
+            f"(looked at {looked})"
+        )
+    return log
 
 
-def _columns_phyphox(header: list[str], kind: str) -> dict[str, int] | None:
-    columns: dict[str, int] = {}
-    for i, name in enumerate(header):
-        if "t" not in columns and name.lower().startswith("time"):
-            columns["t"] = i
-        match = _PHYPHOX_AXIS[kind].match(name)
-        if match:
-            columns[match.group(1).lower()] = i
-    return columns if len(columns) == 4 else None
+def check_gravity_direction(log: PhoneLog, mount: str | np.ndarray, where: str) -> None:
+    """Refuse a log whose gravity puts the camera upside down, naming the likely cause."""
+    if not log.acc.xyz:
+        return
+    R_pc = MOUNTS[mount] if isinstance(mount, str) else np.asarray(mount, float)
+    up_phone = R_pc @ np.array([0.0, -1.0, 0.0])  # the camera's up (image y points down)
+    acc = np.median(np.asarray(log.acc.xyz), axis=0)
+    norm = float(np.linalg.norm(acc))
+    if norm == 0.0:
+        return
+    angle = math.degrees(math.acos(float(np.clip(acc @ up_phone / norm, -1.0, 1.0))))
+    if angle <= UPSIDE_DOWN_DEG:
+        return
+    other = "android" if log.platform == "ios" else "ios"
+    mount_name = mount if isinstance(mount, str) else "the given R_pc"
+    raise UserInputError(
+        f"{where}: gravity puts the camera {angle:.0f}° from upright (upside down) "
+        f"with platform={log.platform} "
+        f"({log.platform_source}) and mount={mount_name}; most likely the log is read with the wrong sign "
+        f"— try platform={other} (iOS without \"Standardise Units & Frames\" is platform=ios), or fix mount="
+    )
 
 
 class PhoneLogFile(PhoneSourceBase):
     """A phone log loaded into memory; always ``ready`` once loaded (nothing to lose)."""
 
-    def __init__(self, url: str, path: Path, clock: Clock | None = None, **options) -> None:
+    def __init__(
+        self, url: str, path: Path, clock: Clock | None = None, platform: str | None = None, **options
+    ) -> None:
         super().__init__(url, clock, buffer_s=float("inf"), **options)
         self.path = path
-        self.format = ""
-        if not path.exists():
-            raise UserInputError(f"{path}: no such file or folder")
-        files = sorted(path.glob("*.csv")) if path.is_dir() else [path]
-        siblings = sorted(path.parent.glob("*.csv")) if path.is_file() else files
-        loaded = self._load_sensor_logger(siblings) or self._load_phyphox(siblings)
-        if not loaded:
+        log = read_phone_log(path, platform)
+        check_gravity_direction(log, self.mount, str(path))
+        self.format = log.format
+        self.platform = log.platform
+        for kind, series in (("acc", log.acc), ("mag", log.mag)):
+            for _ in range(series.bad_rows):
+                self.rejects.reject("bad row", f"{kind} row that is not numbers")
+            for t, xyz in zip(series.t, series.xyz, strict=True):
+                self._add_sample(kind, t, xyz)
+        counts = {kind: len(series.t) for kind, series in self._series.items()}
+        if min(counts.values()) < 3:
             raise UserInputError(
-                f"{path}: not a Sensor Logger or phyphox CSV export with accelerometer and magnetometer "
-                f"(looked at {', '.join(f.name for f in files) or 'no CSV files'})"
+                f"{path}: {self.format} log with {counts['acc']} usable accelerometer and {counts['mag']} "
+                f"magnetometer samples ({self._reject_summary()}); nothing to take an attitude from"
             )
         self._set_status(DeviceState.READY, f"{self.format} log, {self.accepted} samples")
 
-    def _add_rows(self, kind: str, rows: list[list[str]], columns: dict[str, int], scale_t: float) -> int:
-        count = 0
-        for row in rows:
-            try:
-                t = float(row[columns["t"]]) * scale_t
-                xyz = (float(row[columns["x"]]), float(row[columns["y"]]), float(row[columns["z"]]))
-            except (ValueError, IndexError):
-                self.rejects.reject("bad row", ",".join(row)[:60])
-                continue
-            count += self._add_sample(kind, t, xyz)
-        return count
-
-    def _load_sensor_logger(self, files: list[Path]) -> bool:
-        by_name = {f.name.lower(): f for f in files}
-        acc = next((by_name[n.lower()] for n in _SENSOR_LOGGER_ACC if n.lower() in by_name), None)
-        mag = by_name.get("magnetometer.csv")
-        if acc is None or mag is None:
-            return False
-        for kind, path in (("acc", acc), ("mag", mag)):
-            header, rows = _read_table(path)
-            columns = _columns_sensor_logger(header)
-            if columns is None:
-                return False
-            self._add_rows(kind, rows, columns, 1e-9)  # epoch nanoseconds → s
-        self.format = f"Sensor Logger ({acc.name} + {mag.name})"
-        return True
-
-    def _load_phyphox(self, files: list[Path]) -> bool:
-        found: dict[str, tuple[list[list[str]], dict[str, int]]] = {}
-        for path in files:
-            header, rows = _read_table(path)
-            for kind in ("acc", "mag"):
-                columns = _columns_phyphox(header, kind)
-                if columns is not None and kind not in found:
-                    found[kind] = (rows, columns)
-        if set(found) != {"acc", "mag"}:
-            return False
-        for kind, (rows, columns) in found.items():
-            self._add_rows(kind, rows, columns, 1.0)
-        self.format = "phyphox"
-        return True
+    def _reject_summary(self) -> str:
+        counts = self.rejects.counts()
+        return ", ".join(f"{reason} ×{n}" for reason, n in sorted(counts.items())) or "no rows"
 
 
 def open_phone_file(url: DeviceURL, clock: Clock | None = None, **context) -> PhoneLogFile:
-    """Factory for ``file:LOG.csv`` / ``file:EXPORT_DIR``."""
-    url.check_params(PHONE_PARAMS)
+    """Factory for ``file:LOG.csv`` / ``file:EXPORT_DIR`` / ``file:EXPORT.zip`` / ``file:LOG.json``."""
+    url.check_params(PHONE_PARAMS | {"platform"})
     if not url.target:
         raise UserInputError(f"{url.text}: no file given, e.g. file:recording/Magnetometer.csv")
-    return PhoneLogFile(url.text, Path(url.target).expanduser(), clock, **phone_options(url, context))
+    platform = url.params.get("platform")
+    if platform is not None and platform not in PLATFORMS:
+        raise UserInputError(f"{url.text}: platform must be {' or '.join(PLATFORMS)}")
+    options = phone_options(url, context)
+    return PhoneLogFile(url.text, Path(url.target).expanduser(), clock, platform, **options)
