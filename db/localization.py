@@ -1,8 +1,10 @@
 """Localization over a survey file: references with cached features, query cameras, runs.
 
-The glue between the project file and the solver (:mod:`surveyor.geometry.pipeline`) used by
-``surveyor localize``, ``evaluate`` and ``coverage`` (and available to the GUI): reference features
-are extracted once and cached in the file's ``features`` table, so a second run extracts none.
+The file-side glue between the project file and the solver (:mod:`surveyor.geometry.pipeline`)
+under :mod:`surveyor.workflows`: reference features are extracted once and cached in the file's
+``features`` table (a second run extracts none), the trained retrieval index in its ``caches``
+table; and the survey's stored solver settings (:func:`survey_params`, the one place they are
+applied, used through :mod:`surveyor.workflows.settings` and by ``db check``).
 """
 
 from __future__ import annotations
@@ -10,8 +12,11 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
 
 from db.models import Capture, ResultRow
 from db.repository import Survey
@@ -28,22 +33,48 @@ from surveyor.survey.localizability import SurveyReference
 SETTABLE = ("k", "method", "threshold_m", "features", "retrieval_features", "pose", "seed", "max_features",
             "index_min_references", "shortlist")
 
+_POSITIVE_INTEGERS = ("max_features", "shortlist", "index_min_references")
 
-def survey_params(survey: Survey, **overrides) -> LocalizerParams:
-    """Localizer parameters: the defaults, then the survey's ``"localizer"`` setting, then ``overrides``.
 
-    ``overrides`` with value ``None`` are ignored (an option the user did not give).
-    """
+def stored_settings(survey: Survey) -> dict[str, Any]:
+    """The survey's ``"localizer"`` setting, checked (unknown keys refused)."""
     stored = survey.setting("localizer", {}) or {}
+    if not isinstance(stored, dict):
+        raise UserInputError(f"{survey.path}: the localizer setting must be an object, got {stored!r}")
     unknown = set(stored) - set(SETTABLE)
     if unknown:
         raise UserInputError(f"{survey.path}: unknown localizer setting(s) {', '.join(sorted(unknown))}")
-    values = {**stored, **{k: v for k, v in overrides.items() if v is not None}}
-    for name in ("max_features", "shortlist", "index_min_references"):
+    return dict(stored)
+
+
+def survey_params(survey: Survey, **overrides: Any) -> LocalizerParams:
+    """Localizer parameters: the defaults, then the survey's stored setting, then ``overrides``.
+
+    ``overrides`` with value ``None`` are ignored (an option the user did not give), so a GUI
+    control left at "project setting" and a CLI option not given behave the same.
+
+    Raises
+    ------
+    UserInputError
+        An unknown setting or override, or a value the solver refuses.
+    """
+    unknown = set(overrides) - set(SETTABLE)
+    if unknown:
+        raise UserInputError(f"unknown solver option(s) {', '.join(sorted(unknown))}")
+    values = {**stored_settings(survey), **{k: v for k, v in overrides.items() if v is not None}}
+    for name in _POSITIVE_INTEGERS:
         value = values.get(name)
         if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
             raise UserInputError(f"{name} must be a positive integer, got {value!r}")
-    return dataclasses.replace(LocalizerParams(), **values).validated()
+    try:
+        return dataclasses.replace(LocalizerParams(), **values).validated()
+    except TypeError as error:  # a stored value of the wrong type
+        raise UserInputError(f"{survey.path}: bad localizer setting ({error})") from None
+
+
+def params_json(params: LocalizerParams) -> dict[str, Any]:
+    """The settable fields, as stored with a run."""
+    return {k: getattr(params, k) for k in SETTABLE}
 
 
 def feature_key(detector: str, max_features: int, spread: bool = True) -> str:
@@ -163,6 +194,18 @@ def build_localizer(survey: Survey, views: Sequence[ReferenceView], params: Loca
     return localizer
 
 
+def pick_camera(cameras: Sequence[CameraModel], width: int, height: int) -> CameraModel | None:
+    """Of ``cameras``, the one of size ``width × height``, else one of the same aspect rescaled
+    (the same lens at another resolution), else ``None``."""
+    for camera in cameras:
+        if camera.size == (width, height):
+            return camera
+    for camera in cameras:
+        if math.isclose(camera.width / camera.height, width / height, rel_tol=1e-3):
+            return camera.scaled(width, height)
+    return None
+
+
 def query_camera(survey: Survey, width: int, height: int,
                  intrinsics: CameraModel | None = None) -> CameraModel:
     """Intrinsics for a ``width × height`` query: the given ones (rescaled if the lens is the same
@@ -175,19 +218,17 @@ def query_camera(survey: Survey, width: int, height: int,
         No camera of the survey fits and no intrinsics were given.
     """
     candidates = [intrinsics] if intrinsics is not None else [c.camera for c in survey.cameras()]
-    for camera in candidates:
-        if camera.size == (width, height):
-            return camera
-    for camera in candidates:
-        if math.isclose(camera.width / camera.height, width / height, rel_tol=1e-3):
-            return camera.scaled(width, height)
-    raise UserInputError(f"no intrinsics for a {width}×{height} query image; give --intrinsics FILE")
+    camera = pick_camera(candidates, width, height)
+    if camera is None:
+        raise UserInputError(f"no intrinsics for a {width}×{height} query image; give --intrinsics FILE")
+    return camera
 
 
 def to_result_rows(name: str, results: Mapping[str, LocalizationResult], truth=None,
                    capture_id: int | None = None) -> list[ResultRow]:
     """Per-method :class:`ResultRow` records of one query for :meth:`Survey.add_run`."""
-    return [ResultRow(query=name, method=m, estimate=r.position, truth=truth, capture_id=capture_id,
+    return [ResultRow(query=name, method=m, estimate=None if r.position is None else r.position.tolist(),
+                      truth=truth, capture_id=capture_id,
                       error=r.error, timings_ms=r.timings_ms,
                       data={"method_used": r.method_used, "residual_m": r.to_json()["residual_m"],
                             "retrieved": [x.to_json() for x in r.retrieved]})
@@ -196,15 +237,11 @@ def to_result_rows(name: str, results: Mapping[str, LocalizationResult], truth=N
 
 def survey_references(survey: Survey, views: Sequence[ReferenceView],
                       captures: Sequence[Capture]) -> list[SurveyReference]:
-    """The leave-one-out inputs: views plus lazily decoded images and their grid point/heading."""
-    by_id = {c.id: c for c in captures}
+    """The leave-one-out inputs: views (in the order of their ``captures``, as
+    :func:`load_references` returns them) plus lazily decoded images and their grid point/heading."""
 
-    def loader(capture_id: int):
+    def loader(capture_id: int) -> Callable[[], np.ndarray]:
         return lambda: survey.image(capture_id)
 
-    return [SurveyReference(v, loader(v.id), by_id[v.id].point_label, by_id[v.id].heading) for v in views]
-
-
-def params_json(params: LocalizerParams) -> dict:
-    """The run parameters as stored with a run (the settable fields)."""
-    return {k: getattr(params, k) for k in SETTABLE}
+    return [SurveyReference(v, loader(c.id), c.point_label, c.heading)
+            for v, c in zip(views, captures, strict=True)]

@@ -24,6 +24,7 @@ COMMAND_MODULES = (
     "surveyor.commands.transfer",
     "surveyor.commands.dbtools",
     "surveyor.commands.localize",
+    "surveyor.commands.report",
     "surveyor.commands.devices",
 )
 

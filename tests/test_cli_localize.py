@@ -12,7 +12,6 @@ from helpers import digest, run
 
 import db.localization
 from db import create_survey, open_survey
-from db.virtual import add_virtual_captures
 from surveyor.geometry.camera import paper_camera
 from surveyor.geometry.features import extract_features
 from surveyor.geometry.methods import METHODS
@@ -21,6 +20,7 @@ from surveyor.geometry.retrieval import RetrievalIndex
 from surveyor.sim.building import VirtualBuilding
 from surveyor.sim.world import capture_references, make_queries
 from surveyor.survey.plan import GridPoint
+from surveyor.workflows.virtual import add_virtual_captures
 
 HEADINGS = (1, 3, 5, 7)
 

@@ -10,7 +10,7 @@ from surveyor.geometry.features import DEFAULT_MAX_FEATURES, extract_features
 from surveyor.geometry.methods import METHODS
 from surveyor.sim.building import VirtualBuilding
 from surveyor.sim.world import BENCHMARK_NOISE, capture_references
-from surveyor.survey.demo import label_errors, reference_views, run
+from surveyor.workflows.demo import label_errors, reference_views, run
 
 SMALL = paper_camera().scaled(304, 228)
 

@@ -66,11 +66,12 @@ class CaptureSummary:
         """
         quality = quality or {}
         try:
-            verdict = Verdict(quality.get("verdict", Verdict.PASS))
+            verdict = Verdict(str(quality.get("verdict", Verdict.PASS)))
         except ValueError:
             raise UserInputError(f"capture {capture_id}: unknown quality verdict "
                                  f"{quality.get('verdict')!r}") from None
-        reasons = tuple(str(r) for r in quality.get("reasons", ()) or ())  # type: ignore[union-attr]
+        raw = quality.get("reasons") or ()
+        reasons = tuple(str(r) for r in raw) if isinstance(raw, list | tuple) else (str(raw),)
         return cls(point, heading, verdict, reasons, capture_id)
 
 
@@ -241,12 +242,12 @@ def compute_coverage(plan: GridPlan | Iterable[GridPoint], captures: Iterable[Ca
     for label in labels:
         for h in headings:
             target = Target(label, h)
-            capture = latest.get(target)
-            if capture is None:
+            deciding = latest.get(target)
+            if deciding is None:
                 state = CellState.MISSING
-            elif Verdict(capture.verdict) in poor_verdicts:
+            elif Verdict(deciding.verdict) in poor_verdicts:
                 state = CellState.POOR
             else:
                 state = CellState.GOOD
-            cells.append(Cell(target, state, capture, attempts.get(target, 0)))
+            cells.append(Cell(target, state, deciding, attempts.get(target, 0)))
     return CoverageReport(tuple(cells), tuple(unplanned), tuple(headings))

@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -22,6 +23,8 @@ class MethodSummary:
     """Error statistics of one method over ``n`` queries (metres, milliseconds).
 
     ``failures`` counts queries without a position; the error statistics are over the others.
+    ``fallbacks`` counts positions the method did not produce itself (``method_used`` differs,
+    e.g. ``tds`` falling back to the centroid).
     """
 
     n: int
@@ -33,6 +36,7 @@ class MethodSummary:
     median_2d: float
     p90_2d: float
     mean_ms: float
+    fallbacks: int = 0
 
     def to_json(self) -> dict:
         def num(v):
@@ -46,6 +50,7 @@ class MethodSummary:
             "median_2d": num(self.median_2d),
             "p90_2d": num(self.p90_2d),
             "failures": int(self.failures),
+            "fallbacks": int(self.fallbacks),
             "mean_ms": num(self.mean_ms),
             "n": int(self.n),
         }
@@ -68,7 +73,9 @@ def position_errors(estimates: np.ndarray, truths: np.ndarray) -> tuple[np.ndarr
 
 
 def summarize(
-    errors_3d: Sequence[float], errors_2d: Sequence[float], times_ms: Sequence[float] = ()
+    errors_3d: Sequence[float] | np.ndarray,
+    errors_2d: Sequence[float] | np.ndarray,
+    times_ms: Sequence[float] | np.ndarray = (),
 ) -> MethodSummary:
     """Summary of one method's errors (NaN entries are failures)."""
     e3 = np.asarray(errors_3d, float)
@@ -108,6 +115,8 @@ class Evaluation:
         Method → ``(n,)`` per-query total times.
     default_method:
         The method ``surveyor localize`` uses by default.
+    fallbacks:
+        Method → how many of its positions came from another method (``method_used``).
     """
 
     queries: list[str]
@@ -115,6 +124,7 @@ class Evaluation:
     estimates: dict[str, np.ndarray]
     times_ms: dict[str, np.ndarray] = field(default_factory=dict)
     default_method: str = "ours"
+    fallbacks: dict[str, int] = field(default_factory=dict)
 
     def errors(self, method: str) -> tuple[np.ndarray, np.ndarray]:
         return position_errors(self.estimates[method], self.truths)
@@ -123,7 +133,7 @@ class Evaluation:
         out = {}
         for m in self.estimates:
             e3, e2 = self.errors(m)
-            out[m] = summarize(e3, e2, self.times_ms.get(m, ()))
+            out[m] = replace(summarize(e3, e2, self.times_ms.get(m, ())), fallbacks=self.fallbacks.get(m, 0))
         return out
 
     def to_json(self) -> dict:
@@ -147,26 +157,35 @@ class Evaluation:
         }
 
 
+def is_fallback(method: str, method_used: str | None) -> bool:
+    """Whether a position of ``method`` came from another method (``ours:pnp`` is ``ours``'s own)."""
+    return method_used is not None and method_used.split(":")[0] != method
+
+
 def collect(
     queries: Sequence[str],
-    truths: Sequence[Sequence[float]],
-    results: Sequence[Mapping[str, object]],
+    truths: Sequence[Sequence[float] | np.ndarray],
+    results: Sequence[Mapping[str, Any]],
     default_method: str = "ours",
 ) -> Evaluation:
     """Build an :class:`Evaluation` from per-query ``{method: LocalizationResult}`` dicts.
 
-    Each result needs ``position`` (``None`` for a failure) and ``timings_ms["total"]``.
+    Each result needs ``position`` (``None`` for a failure), ``timings_ms["total"]`` and may have
+    ``method_used`` (a fallback is counted when it differs from the method).
     """
     methods = list(dict.fromkeys(m for r in results for m in r))
     n = len(queries)
     est = {m: np.full((n, 3), np.nan) for m in methods}
     times = {m: np.full(n, np.nan) for m in methods}
+    fallbacks = dict.fromkeys(methods, 0)
     for i, per_method in enumerate(results):
         for m, res in per_method.items():
             if res.position is not None:
                 est[m][i] = res.position
+                fallbacks[m] += is_fallback(m, getattr(res, "method_used", None))
             times[m][i] = res.timings_ms.get("total", np.nan)
-    return Evaluation(list(queries), np.asarray(truths, float).reshape(-1, 3), est, times, default_method)
+    return Evaluation(list(queries), np.asarray(truths, float).reshape(-1, 3), est, times, default_method,
+                      fallbacks)
 
 
 def format_table(
@@ -178,7 +197,7 @@ def format_table(
     """
     head = (
         f"{'method':<10} {'n':>5} {'fail':>5} {'mean3D':>8} {'med3D':>8} {'p90 3D':>8} "
-        f"{'mean2D':>8} {'med2D':>8} {'p90 2D':>8} {'ms/q':>8}"
+        f"{'mean2D':>8} {'med2D':>8} {'p90 2D':>8} {'ms/q':>8} {'fallbk':>6}"
     )
     if paper:
         head += f" {'paper':>8}"
@@ -192,7 +211,7 @@ def format_table(
         ms = f"{s.mean_ms:8.1f}" if math.isfinite(s.mean_ms) else f"{'-':>8}"
         row = (
             f"{m:<10} {s.n:>5} {s.failures:>5} {f(s.mean_3d)} {f(s.median_3d)} {f(s.p90_3d)} "
-            f"{f(s.mean_2d)} {f(s.median_2d)} {f(s.p90_2d)} {ms}"
+            f"{f(s.mean_2d)} {f(s.median_2d)} {f(s.p90_2d)} {ms} {s.fallbacks:>6}"
         )
         if paper:
             row += f" {f(paper[m])}" if m in paper else f" {'-':>8}"
@@ -221,27 +240,45 @@ def _nice_step(span: float) -> float:
 
 
 def plot_cdf(
-    errors: Mapping[str, Sequence[float]],
+    errors: Mapping[str, Sequence[float] | np.ndarray],
     path: str | Path,
     title: str = "Positioning error CDF",
     xlabel: str = "error (m)",
     max_error: float | None = None,
     size: tuple[int, int] = (900, 600),
 ) -> Path:
-    """Draw cumulative distribution curves of errors (metres) and write them as PNG.
+    """Draw cumulative distribution curves of errors (metres) (:func:`draw_cdf`) and write them
+    as an image (``.png``, or any type OpenCV writes); returns ``path``."""
+    path = Path(path)
+    image = draw_cdf(errors, title, xlabel, max_error, size)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        ok = cv2.imwrite(str(path), image)
+    except cv2.error:
+        ok = False
+    if not ok:
+        raise UserInputError(f"cannot write the plot to {path}")
+    return path
+
+
+def draw_cdf(
+    errors: Mapping[str, Sequence[float] | np.ndarray],
+    title: str = "Positioning error CDF",
+    xlabel: str = "error (m)",
+    max_error: float | None = None,
+    size: tuple[int, int] = (900, 600),
+) -> np.ndarray:
+    """Cumulative distribution curves of errors (metres) as a BGR uint8 image.
 
     Parameters
     ----------
     errors:
         Method → errors; NaN (failures) count as never reached, so a curve ends below 1.
-    path:
-        Output ``.png``.
     max_error:
         Right end of the x axis; default the 95th percentile over all methods (at least 0.1 m).
     size:
         Image ``(width, height)`` in pixels.
     """
-    path = Path(path)
     width, height = size
     img = np.full((height, width, 3), 255, np.uint8)
     left, right, top, bottom = 80, 200, 50, 70
@@ -288,7 +325,4 @@ def plot_cdf(
         ly = top + 20 + 24 * k
         cv2.line(img, (left + pw + 15, ly - 5), (left + pw + 45, ly - 5), colour, 3)
         cv2.putText(img, name, (left + pw + 52, ly), font, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), img):
-        raise UserInputError(f"cannot write the plot to {path}")
-    return path
+    return img

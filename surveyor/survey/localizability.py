@@ -31,8 +31,6 @@ from surveyor.survey.evaluation import Evaluation, MethodSummary, collect
 
 LEAVE_OUT = ("point", "capture")
 
-LocalizerFactory = Callable[[Sequence[ReferenceView], LocalizerParams], Localizer]
-
 
 @dataclass
 class SurveyReference:
@@ -165,7 +163,7 @@ class LocalizabilityReport:
         """The ``surveyor evaluate --leave-one-out --json`` object plus per-capture details."""
         data = self.evaluation.to_json()
         data["leave_out"] = self.leave_out
-        for row, entry in zip(data["per_query"], self.entries, strict=True):  # type: ignore[arg-type]
+        for row, entry in zip(data["per_query"], self.entries, strict=True):
             row.update(id=entry.id if isinstance(entry.id, int | str) else str(entry.id),
                        point=entry.point, heading=entry.heading,
                        errors={m: r.error for m, r in entry.results.items() if r.error})
@@ -184,7 +182,7 @@ def _groups(references: Sequence[SurveyReference], leave_out: str) -> list[list[
 def run_localizability(references: Sequence[SurveyReference], params: LocalizerParams | None = None,
                        progress: Progress | None = None, *, leave_out: str = "point",
                        methods: Sequence[str] | None = None, use_phone_attitude: bool = True,
-                       localizer_factory: LocalizerFactory | None = None) -> LocalizabilityReport:
+                       localizer: Localizer | None = None) -> LocalizabilityReport:
     """Localize every reference from the others and measure the errors.
 
     Parameters
@@ -202,15 +200,16 @@ def run_localizability(references: Sequence[SurveyReference], params: LocalizerP
     use_phone_attitude:
         Pass the reference's labelled attitude (its phone's e-compass) as the query's prior,
         as a user's phone would give it.
-    localizer_factory:
-        ``None`` (default): one real localizer over all references whose retrieval skips the
-        left-out group (the solver's ``exclude=``, by :attr:`ReferenceView.id`). One localizer
-        serves every query, so the retrieval index (about 15 s to train for 200 references) and
-        the reference-pair structures are built once instead of once per grid point; the
-        vocabulary has seen the left-out images' descriptors, but those images are never
-        retrieved, so the bias is limited to slightly better-fitting visual words. Otherwise
-        ``factory(other views, params)`` builds a fresh localizer per
-        group (exact but slow with a retrieval index; tests inject a fake this way).
+    localizer:
+        A localizer over exactly these references' views (e.g. one whose retrieval index came
+        from the project file's cache); default: built here.
+
+    One localizer over all references serves every query; its retrieval skips the left-out
+    group (the solver's ``exclude=``, by :attr:`ReferenceView.id`). The retrieval index (about
+    15 s to train for 200 references) and the reference-pair structures are so built once
+    instead of once per grid point; the vocabulary has seen the left-out images' descriptors,
+    but those images are never retrieved, so the bias is limited to slightly better-fitting
+    visual words.
 
     Raises
     ------
@@ -227,7 +226,12 @@ def run_localizability(references: Sequence[SurveyReference], params: LocalizerP
     total = len(references)
     shared: Localizer | None = None
     span = 0.0
-    if localizer_factory is None and total > params.k:
+    if localizer is not None:
+        if len(localizer.references) != total:
+            raise UserInputError(f"the localizer has {len(localizer.references)} references, "
+                                 f"the check {total}")
+        shared = localizer
+    elif total > params.k:
         span = 0.1  # building the shared retrieval index
         shared = Localizer([r.view for r in references], params,
                            progress.sub(0.0, span) if progress is not None else None)
@@ -235,32 +239,19 @@ def run_localizability(references: Sequence[SurveyReference], params: LocalizerP
     done = 0
     report(progress, span, f"leave-one-{leave_out}-out over {total} references")
     for group in groups:
-        left_out = frozenset(group)
-        n_others = total - len(left_out)
-        localizer = None
-        exclude: dict[str, object] = {}  # keyword for localize_all: only the shared localizer's
-        reason = ""
-        if n_others < params.k:
-            reason = f"only {n_others} other references for k = {params.k}"
-        elif shared is not None:
-            exclude = {"exclude": {references[i].view.id for i in group}}
-            localizer = shared
-        else:
-            others = [r.view for i, r in enumerate(references) if i not in left_out]
-            try:
-                localizer = localizer_factory(others, params)  # type: ignore[misc]
-            except UserInputError as error:
-                reason = f"cannot build the localizer without this {leave_out}: {error}"
+        n_others = total - len(group)
+        reason = f"only {n_others} other references for k = {params.k}" if n_others < params.k else ""
+        exclude = {references[i].view.id for i in group}
         for i in group:
             ref = references[i]
             report(progress, span + (1.0 - span) * done / total,
                    f"localizing {ref.view.name} ({done + 1}/{total})")
-            if localizer is None:
+            if shared is None or reason:
                 results[i] = {m: _failed(ref.view.name, m, reason) for m in methods}
             else:
                 prior = ref.view.R_wc if use_phone_attitude else None
-                results[i] = localizer.localize_all(ref.load_image(), ref.view.camera, prior_R_wc=prior,
-                                                    name=ref.view.name, methods=methods, **exclude)
+                results[i] = shared.localize_all(ref.load_image(), ref.view.camera, prior_R_wc=prior,
+                                                 name=ref.view.name, methods=methods, exclude=exclude)
             done += 1
     report(progress, 1.0, f"localized {total} references")
     per_ref = [r for r in results if r is not None]

@@ -2,120 +2,60 @@
 
 Orange3's pattern: each is a module-level function taking its inputs and a
 :class:`~surveyor.progress.Progress`; the tab submits it to its
-:class:`~surveyor.ui.worker.TaskRunner`. A job that reads the project opens its own connection
-to the file (SQLite connections are not shared across threads).
+:class:`~surveyor.qt.worker.TaskRunner`. The survey tasks themselves are
+:mod:`surveyor.workflows` (the CLI calls the same ones); a job only opens its own connection to
+the project file first (SQLite connections are not shared across threads). The device jobs
+(rangefinder readings, the still at the shutter) and the demo's virtual queries live here.
 """
 
 from __future__ import annotations
 
-import csv
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from db import localization, open_survey
-from surveyor.errors import UserInputError
-from surveyor.fileio import read_image
+from db import open_survey
 from surveyor.progress import Progress, report
+from surveyor.survey.localizability import LocalizabilityReport
+from surveyor.workflows.localizability import check_localizability
+from surveyor.workflows.localize import (
+    IMAGE_SUFFIXES,
+    Query,
+    QueryResult,
+    SurveyLocalizer,
+)
+from surveyor.workflows.localize import read_query_csv as queries_from_csv
+from surveyor.workflows.localize import read_query_folder as queries_from_folder
+from surveyor.workflows.localize import read_query_images as queries_from_files
+from surveyor.workflows.settings import solver_params
 
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
-
-
-@dataclass
-class Query:
-    """A query image with its optional ground truth (metres) and phone attitude prior."""
-
-    name: str
-    image: np.ndarray
-    truth: np.ndarray | None = None
-    prior_R_wc: np.ndarray | None = None
-
-
-def localizability(
-    path: Path, params, methods: Sequence[str] | None = None, progress: Progress | None = None
-):
-    """The leave-one-point-out check of the project's references (a
-    :class:`~surveyor.survey.localizability.LocalizabilityReport`); reference features come from
-    the project's cache (:func:`db.localization.load_references`)."""
-    from surveyor.survey.localizability import run_localizability
-
-    with open_survey(path) as store:
-        captures = store.captures("reference")
-        views, _ = localization.load_references(
-            store, _detectors(params), max_features=params.max_features, captures=captures,
-            progress=progress.sub(0.0, 0.2) if progress else None,
-        )
-        return run_localizability(
-            localization.survey_references(store, views, captures), params,
-            progress.sub(0.2, 1.0) if progress else None, methods=methods,
-        )
+# The query readers under the names the tabs used before the workflows layer (same functions).
+__all__ = ["IMAGE_SUFFIXES", "Query", "queries_from_csv", "queries_from_files", "queries_from_folder"]
 
 
-def build_localizer(path: Path, params, progress: Progress | None = None):
-    """A :class:`~surveyor.geometry.pipeline.Localizer` over the project's references, with the
-    reference features and the retrieval index cached in the project file
-    (:func:`db.localization.build_localizer`)."""
-    with open_survey(path) as store:
-        views, _ = localization.load_references(
-            store, _detectors(params), max_features=params.max_features,
-            progress=progress.sub(0.0, 0.8) if progress else None,
-        )
-        return localization.build_localizer(
-            store, views, params, progress.sub(0.8, 1.0) if progress else None
-        )
+def localizability(path: Path, methods: Sequence[str] | None = None, progress: Progress | None = None,
+                   **overrides: Any) -> LocalizabilityReport:
+    """The leave-one-point-out check of the project's references
+    (:func:`surveyor.workflows.localizability.check_localizability`, the survey's stored settings
+    plus ``overrides``)."""
+    with open_survey(path) as survey:
+        return check_localizability(survey, methods=methods, progress=progress, **overrides).report
 
 
-def _detectors(params) -> tuple[str, ...]:
-    return tuple(dict.fromkeys((params.retrieval_features, params.features)))
+def build_localizer(path: Path, progress: Progress | None = None, **overrides: Any) -> SurveyLocalizer:
+    """The project's :class:`~surveyor.workflows.localize.SurveyLocalizer` (reference features and
+    retrieval index cached in the file; the survey's stored settings plus ``overrides``)."""
+    with open_survey(path) as survey:
+        return SurveyLocalizer(survey, solver_params(survey, **overrides), progress=progress)
 
 
-def localize_queries(
-    localizer, cameras, queries: Sequence[Query], methods: Sequence[str], progress: Progress | None = None
-) -> list[dict]:
-    """``[{method: LocalizationResult}]`` for each query (one retrieval and pose set per query);
-    ``cameras[i]`` are the intrinsics of ``queries[i]``."""
-    results = []
-    for i, (query, camera) in enumerate(zip(queries, cameras, strict=True)):
-        report(progress, i / max(len(queries), 1), f"localizing {query.name}")
-        results.append(localizer.localize_all(query.image, camera, query.prior_R_wc, query.name, methods))
-    report(progress, 1.0, f"{len(queries)} queries")
-    return results
-
-
-def queries_from_files(paths: Sequence[Path]) -> list[Query]:
-    return [Query(Path(p).name, read_image(Path(p))) for p in paths]
-
-
-def queries_from_folder(folder: Path) -> list[Query]:
-    paths = sorted(p for p in Path(folder).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-    if not paths:
-        raise UserInputError(f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)})")
-    return queries_from_files(paths)
-
-
-def queries_from_csv(path: Path) -> list[Query]:
-    """A query CSV ``image,x,y,z`` (paths relative to the CSV's folder) with ground truth in metres."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except OSError as error:
-        raise UserInputError(f"cannot read {path}: {error}") from None
-    reader = csv.DictReader(text.splitlines())
-    missing = {"image", "x", "y", "z"} - set(reader.fieldnames or [])
-    if missing:
-        raise UserInputError(f"{path}: missing column(s) {', '.join(sorted(missing))} (need image,x,y,z)")
-    queries = []
-    for line, row in enumerate(reader, start=2):
-        try:
-            truth = np.array([float(row["x"]), float(row["y"]), float(row["z"])])
-        except (TypeError, ValueError):
-            raise UserInputError(f"{path} line {line}: x, y, z must be numbers") from None
-        queries.append(Query(Path(row["image"]).name, read_image(path.parent / row["image"]), truth))
-    if not queries:
-        raise UserInputError(f"{path}: no rows")
-    return queries
+def localize_queries(localizer: SurveyLocalizer, queries: Sequence[Query], methods: Sequence[str],
+                     progress: Progress | None = None) -> list[QueryResult]:
+    """Every method's result per query (:meth:`SurveyLocalizer.localize`); no file access."""
+    return localizer.localize(queries, methods, progress=progress)
 
 
 def virtual_queries(

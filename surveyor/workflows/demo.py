@@ -1,8 +1,10 @@
 """Headless end-to-end run on the virtual building: survey, localize, evaluate (``surveyor demo``).
 
 The virtual survey itself (labels from the virtual rangefinder and phone, the benchmark world's
-noise) is :mod:`surveyor.sim.world`; this module turns its captures into reference views, runs
-the localizer with every method on off-grid queries and writes the evaluation.
+noise) is :mod:`surveyor.sim.world`; this workflow stores it in a project file through the
+sim-to-survey adapter (:mod:`surveyor.workflows.virtual`) and evaluates it from that file with
+:func:`surveyor.workflows.evaluate.evaluate_stored`, exactly what ``surveyor evaluate --db
+OUT/demo.survey --stored-queries`` and the GUI do with the file.
 """
 
 from __future__ import annotations
@@ -14,12 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-from db.localization import build_localizer, load_references, survey_params
-from db.repository import create_survey
-from db.virtual import add_virtual_captures
+from db import create_survey
 from surveyor.errors import UserInputError
+from surveyor.fileio import write_text_atomic
 from surveyor.geometry.camera import CameraModel
-from surveyor.geometry.features import DEFAULT_MAX_FEATURES, extract_features
+from surveyor.geometry.features import DEFAULT_MAX_FEATURES, DETECTORS, extract_features
 from surveyor.geometry.methods import METHODS
 from surveyor.geometry.pipeline import ReferenceView
 from surveyor.progress import Progress, report
@@ -33,8 +34,21 @@ from surveyor.sim.world import (
     make_phone,
     make_queries,
 )
-from surveyor.survey.evaluation import Evaluation, collect, format_table, plot_cdf
+from surveyor.survey.evaluation import Evaluation, plot_cdf
 from surveyor.survey.plan import GridPoint
+from surveyor.workflows.evaluate import evaluate_stored
+from surveyor.workflows.virtual import add_virtual_captures
+
+#: Seeds the demo accepts: what every random generator it feeds takes (numpy's legacy seeding
+#: and OpenCV's RNG stop at 32 bits).
+MAX_SEED = 2**32 - 1
+
+
+def check_seed(seed: int) -> int:
+    """``seed`` if it is a whole number within 0…2³²−1, else one clear :class:`UserInputError`."""
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not 0 <= int(seed) <= MAX_SEED:
+        raise UserInputError(f"--seed must be a whole number from 0 to {MAX_SEED}, got {seed}")
+    return int(seed)
 
 
 def capture_name(c: VirtualCapture | VirtualQuery) -> str:
@@ -129,6 +143,9 @@ def run(
     building:
         The virtual building (default ``VirtualBuilding(seed)``; tests pass a coarser one).
     """
+    seed = check_seed(seed)
+    if features not in DETECTORS:
+        raise UserInputError(f"features must be one of {', '.join(DETECTORS)}, got {features!r}")
     out_dir = Path(out_dir)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -148,54 +165,20 @@ def run(
     refs = capture_references(
         building, points, BENCHMARK_NOISE, rng, headings, camera, progress=progress.sub(0.02, 0.45)
     )
-    # Off-grid queries inside the surveyed block (between grid points), one surveyed heading each.
-    xs, ys = [p.x for p in points], [p.y for p in points]
-    n_q = 6 if quick else 12
-    phone = make_phone(building, rng)  # the user's phone, not the survey's
-    queries = []
-    for i in range(n_q):
-        place = GridPoint(
-            f"Q{i + 1:02d}",
-            float(rng.uniform(min(xs) + 0.15, max(xs) - 0.15)),
-            float(rng.uniform(min(ys), max(ys))),
-            1.5,
-            "manual",
-        )
-        heading = int(rng.choice(headings))
-        queries += make_queries(building, [place], rng, headings=(heading,), camera=camera, phone=phone)
-        report(progress, 0.45 + 0.05 * (i + 1) / n_q, f"query {place.label}")
-    # The survey goes through the project file exactly as a real one would, and is localized
-    # from it the way `surveyor evaluate --db OUT/demo.survey --stored-queries` does.
+    queries = _off_grid_queries(building, points, headings, 6 if quick else 12, rng, camera,
+                                progress.sub(0.45, 0.5))
+    # The survey goes through the project file exactly as a real one would, and is evaluated
+    # from it by the same workflow as `surveyor evaluate --db OUT/demo.survey --stored-queries`.
     survey_path = out_dir / "demo.survey"
     report(progress, 0.5, f"writing {survey_path.name}")
     with create_survey(survey_path, site="virtual building", floor="scene II", overwrite=True) as survey:
         survey.set_setting("localizer", {"features": features, "seed": seed})
-        add_virtual_captures(survey, [*refs, *queries])
-        params = survey_params(survey)
-        views, _stats = load_references(
-            survey,
-            {params.features, params.retrieval_features},
-            params=params,
-            progress=progress.sub(0.5, 0.6),
-        )
-        localizer = build_localizer(survey, views, params)
-        stored = survey.captures("query")
-        results = []
-        for i, capture in enumerate(stored):
-            image = survey.image(capture.id)
-            camera_model = survey.camera(capture.camera_id)
-            name = Path(capture.name).stem
-            results.append(localizer.localize_all(image, camera_model, capture.rotation_wc, name))
-            report(progress, 0.6 + 0.38 * (i + 1) / len(stored), f"localized {name}")
-        query_names = [Path(c.name).stem for c in stored]
-        truths = [c.position for c in stored]
-    evaluation = collect(query_names, truths, results, default_method=params.method)
-    summaries = evaluation.summaries()
-    table = format_table(
-        summaries,
-        f"surveyor demo: {len(queries)} off-grid queries, {len(views)} references, "
-        f"features {features}, seed {seed}",
-    )
+        add_virtual_captures(survey, [*refs, *queries], points=points)
+        run_ = evaluate_stored(survey, methods=METHODS, progress=progress.sub(0.5, 0.98))
+        run_.record(survey)
+    evaluation = run_.evaluation
+    table = run_.table(f"surveyor demo: {len(queries)} off-grid queries, {run_.n_references} references, "
+                       f"features {features}, seed {seed}")
     files = {
         "cdf_3d": plot_cdf(
             {m: evaluation.errors(m)[0] for m in METHODS}, out_dir / "cdf_3d.png", "3D positioning error CDF"
@@ -211,9 +194,26 @@ def run(
     summary.update(
         table=table.splitlines(), noise=BENCHMARK_NOISE.as_dict(), labels=label_errors(refs), seconds=seconds
     )
-    files["summary"].write_text(json.dumps(summary, indent=2))
+    write_text_atomic(files["summary"], json.dumps(summary, indent=2))
     report(progress, 1.0, "done")
     return DemoResult(evaluation, table, refs, queries, files, seconds)
+
+
+def _off_grid_queries(building: VirtualBuilding, points: list[GridPoint], headings: tuple[int, ...],
+                      count: int, rng: np.random.Generator, camera: CameraModel | None,
+                      progress: Progress) -> list[VirtualQuery]:
+    """Queries between the grid points of the surveyed block, one surveyed heading each, taken
+    with the user's phone (not the survey's)."""
+    xs, ys = [p.x for p in points], [p.y for p in points]
+    phone = make_phone(building, rng)
+    queries: list[VirtualQuery] = []
+    for i in range(count):
+        place = GridPoint(f"Q{i + 1:02d}", float(rng.uniform(min(xs) + 0.15, max(xs) - 0.15)),
+                          float(rng.uniform(min(ys), max(ys))), 1.5, "manual")
+        heading = int(rng.choice(headings))
+        queries += make_queries(building, [place], rng, headings=(heading,), camera=camera, phone=phone)
+        report(progress, (i + 1) / count, f"query {place.label}")
+    return queries
 
 
 __all__ = ["DemoResult", "capture_name", "label_errors", "reference_views", "run"]

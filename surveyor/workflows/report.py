@@ -1,6 +1,9 @@
-"""The HTML survey report: plan with roses and error arrows, coverage and localizability tables.
+"""The HTML survey report (``surveyor report``, the Coverage tab's button) and the coverage plan.
 
-One self-contained file (images embedded as base64 PNG) written atomically next to the project.
+One self-contained file: plan with 8-sector roses and leave-one-out error arrows, the gaps, the
+localizability table and the largest errors (images embedded as base64 PNG), written atomically.
+The GUI passes screenshots of its own plan and CDF widgets; the CLI draws them with OpenCV
+(:func:`draw_coverage`, :func:`surveyor.survey.evaluation.draw_cdf`).
 """
 
 from __future__ import annotations
@@ -8,10 +11,23 @@ from __future__ import annotations
 import base64
 import html
 import math
-import os
-import tempfile
 import time
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from db import Survey
+from surveyor.errors import UserInputError
+from surveyor.fileio import write_text_atomic
+from surveyor.progress import Progress
+from surveyor.survey.coverage import CellState, CoverageReport
+from surveyor.survey.evaluation import draw_cdf
+from surveyor.survey.localizability import LocalizabilityReport
+from surveyor.survey.plan import GridPoint
+from surveyor.workflows.coverage import coverage_check
 
 
 def _img(png: bytes | None, alt: str) -> str:
@@ -32,12 +48,12 @@ def write_html_report(
     path: Path,
     *,
     project: str,
-    coverage,
-    localizability=None,
+    coverage: CoverageReport | None,
+    localizability: LocalizabilityReport | None = None,
     plan_png: bytes | None = None,
     cdf_png: bytes | None = None,
 ) -> Path:
-    """Write the report for ``coverage`` (a CoverageReport) and an optional LocalizabilityReport."""
+    """Write the report for ``coverage`` and an optional leave-one-out report; returns ``path``."""
     parts = [
         f"<h1>Survey report — {html.escape(project)}</h1>",
         f"<p>Written {time.strftime('%Y-%m-%d %H:%M')} by Surveyor.</p>",
@@ -96,13 +112,79 @@ def write_html_report(
         f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(project)} report</title>"
         f"<style>{style}</style></head><body>{''.join(parts)}</body></html>"
     )
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return write_text_atomic(Path(path), text)
+
+
+_STATE_BGR = {CellState.GOOD: (80, 170, 60), CellState.POOR: (0, 160, 255), CellState.MISSING: (60, 60, 220)}
+
+
+def draw_coverage(report: CoverageReport, points: Sequence[GridPoint],
+                  arrows: Mapping[str, np.ndarray] | None = None, size: int = 900) -> np.ndarray:
+    """A plan (world X right, Y up) with one 8-sector rose per grid point, sector h centred on
+    heading h's yaw, and optional leave-one-out error arrows ``{label: (dx, dy)}`` in metres;
+    BGR uint8."""
+    if not points:
+        raise UserInputError("no grid points to draw")
+    xy = np.array([[p.x, p.y] for p in points], float)
+    lo, hi = xy.min(0) - 1.0, xy.max(0) + 1.0
+    scale = (size - 80) / max(float((hi - lo).max()), 1e-6)
+    width, height = (int((hi - lo)[0] * scale) + 80, int((hi - lo)[1] * scale) + 80)
+    canvas = np.full((height, width, 3), 255, np.uint8)
+
+    def px(x: float, y: float) -> tuple[int, int]:
+        return int(40 + (x - lo[0]) * scale), int(height - 40 - (y - lo[1]) * scale)
+
+    radius = max(6, int(min(0.25 * scale, 30)))
+    for point in points:
+        centre = px(point.x, point.y)
+        for h, state in enumerate(report.rose(point.label), start=1):
+            yaw = 45.0 * (h - 1)
+            # Image y points down, so a counter-clockwise world yaw is a negative image angle.
+            cv2.ellipse(canvas, centre, (radius, radius), 0, -yaw - 22.5, -yaw + 22.5, _STATE_BGR[state], -1)
+        cv2.circle(canvas, centre, radius, (90, 90, 90), 1)
+        # OpenCV's Hershey font draws ASCII only; other characters would come out as '?'.
+        label = point.label.encode("ascii", "replace").decode("ascii")
+        cv2.putText(canvas, label, (centre[0] + radius + 2, centre[1] - radius),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.4, (30, 30, 30), 1, cv2.LINE_AA)
+        if arrows and point.label in arrows and np.isfinite(arrows[point.label]).all():
+            dx, dy = arrows[point.label]
+            cv2.arrowedLine(canvas, centre, px(point.x + dx, point.y + dy), (200, 0, 120), 2, cv2.LINE_AA)
+    cv2.putText(canvas, f"{report.summary()}; grid {scale:.0f} px/m", (10, 20), cv2.FONT_HERSHEY_SIMPLEX,
+                0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    return canvas
+
+
+def error_arrows(report: LocalizabilityReport) -> dict[str, np.ndarray]:
+    """Grid point label → mean horizontal leave-one-out error ``(dx, dy)`` of its captures, metres."""
+    per_point: dict[str, list[np.ndarray]] = {}
+    for entry in report.entries:
+        vector = entry.error_vector(report.method)[:2]
+        if entry.point is not None and np.isfinite(vector).all():
+            per_point.setdefault(entry.point, []).append(vector)
+    return {label: np.mean(vectors, axis=0) for label, vectors in per_point.items()}
+
+
+def png_bytes(image: np.ndarray) -> bytes:
+    """PNG bytes of a BGR image."""
+    ok, buffer = cv2.imencode(".png", image)
+    if not ok:
+        raise UserInputError("the image could not be encoded as PNG")
+    return buffer.tobytes()
+
+
+def survey_report(survey: Survey, path: Path, *, floor: str | int | None = None,
+                  localizability: bool = True, progress: Progress | None = None,
+                  **overrides: Any) -> Path:
+    """Write the HTML report of ``survey``'s floor (:func:`coverage_check`: coverage, and the
+    leave-one-out check when asked for and the floor has enough references); returns ``path``."""
+    check = coverage_check(survey, floor, localizability=localizability, progress=progress, **overrides)
+    loo = check.localizability
+    coverage = check.coverage
+    plan = draw_coverage(coverage.report, coverage.points, error_arrows(loo) if loo else None)
+    cdf = None
+    if loo is not None:
+        e3, e2 = loo.evaluation.errors(loo.method)
+        cdf = png_bytes(draw_cdf({f"{loo.method} 3D": e3, f"{loo.method} 2D": e2},
+                                 "Leave-one-out error CDF"))
+    return write_html_report(path, project=Path(survey.path).stem, coverage=coverage.report,
+                             localizability=loo, plan_png=png_bytes(plan), cdf_png=cdf)

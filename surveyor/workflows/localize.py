@@ -1,0 +1,298 @@
+"""Localize query images against a survey's references (``surveyor localize``, the Localization tab).
+
+:class:`SurveyLocalizer` holds the survey's references and the solver built with the survey's
+stored settings (:func:`~surveyor.workflows.settings.solver_params`); it is built once (features
+and retrieval index cached in the file) and localizes any number of :class:`Query` objects, on
+any thread, without touching the file again. :func:`localize_queries` is the one-call version
+the CLI uses. Queries come from image files, a folder, the one query CSV reader
+(:func:`read_query_csv`) or the survey's stored query captures.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from db import Survey
+from db.csvio import EULER, QUATERNION, read_pose_csv
+from db.localization import pick_camera, to_result_rows
+from db.models import ResultRow
+from surveyor.errors import UserInputError
+from surveyor.fileio import read_image
+from surveyor.geometry.attitude import euler_to_matrix, quaternion_to_matrix
+from surveyor.geometry.camera import CameraModel
+from surveyor.geometry.pipeline import LocalizationResult, LocalizerParams
+from surveyor.progress import Progress, report
+from surveyor.workflows.references import ReferenceSet
+from surveyor.workflows.settings import params_json, solver_params
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+
+
+@dataclass
+class Query:
+    """A query image with what is known about it.
+
+    Attributes
+    ----------
+    name:
+        Shown and stored name (the file name).
+    image:
+        H×W×3 BGR uint8.
+    truth:
+        ``(3,)`` true camera centre in metres, or ``None``.
+    prior_R_wc:
+        ``(3, 3)`` the query phone's attitude (camera to world), or ``None``.
+    capture_id:
+        The stored query capture it came from, if any.
+    camera:
+        Its intrinsics, if known (else the survey camera of its size is used).
+    """
+
+    name: str
+    image: np.ndarray
+    truth: np.ndarray | None = None
+    prior_R_wc: np.ndarray | None = None
+    capture_id: int | None = None
+    camera: CameraModel | None = None
+
+
+def read_query_images(paths: Sequence[Path]) -> list[Query]:
+    """One query per image file (every file decodes, or one clear error)."""
+    return [Query(Path(p).name, read_image(Path(p))) for p in paths]
+
+
+def read_query_folder(folder: Path) -> list[Query]:
+    """Every image of ``folder`` (sorted by name) as a query."""
+    paths = sorted(p for p in Path(folder).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    if not paths:
+        raise UserInputError(f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)})")
+    return read_query_images(paths)
+
+
+def read_query_csv(path: Path, images: Path | None = None) -> list[Query]:
+    """Queries with ground truth from a CSV ``image,x,y,z`` (+ optional ``roll,pitch,yaw`` degrees
+    or ``qw,qx,qy,qz`` as the phone prior): the format of :func:`db.csvio.read_pose_csv`, image
+    paths relative to the CSV's folder unless ``images`` is given."""
+    rows = read_pose_csv(path, images, require_attitude=False)
+    return [Query(row.name, read_image(row.path, row.name), row.position, row.rotation_wc) for row in rows]
+
+
+def stored_queries(survey: Survey) -> list[Query]:
+    """The survey's query captures (their stored position is the truth, ``R_wc`` the prior)."""
+    captures = survey.captures("query")
+    if not captures:
+        raise UserInputError(f"{survey.path}: no query captures stored (import some with --role query)")
+    return [Query(Path(c.name).stem, survey.image(c.id), c.position, c.rotation_wc, c.id,
+                  survey.camera(c.camera_id)) for c in captures]
+
+
+@dataclass
+class QueryResult:
+    """Every requested method's result for one query.
+
+    ``min_quality``: results whose ``quality`` is below it count as not localized
+    (``surveyor localize --min-quality``); ``None`` accepts every position.
+    """
+
+    query: Query
+    results: dict[str, LocalizationResult]
+    method: str
+    min_quality: float | None = None
+
+    @property
+    def result(self) -> LocalizationResult:
+        """The result of the run's method (the first one when that was not run)."""
+        return self.results.get(self.method) or next(iter(self.results.values()))
+
+    def accepted(self, method: str | None = None) -> bool:
+        """Localized, and at least ``min_quality`` sure of it."""
+        r = self.results[method] if method else self.result
+        if not r.ok:
+            return False
+        return self.min_quality is None or (math.isfinite(r.quality) and r.quality >= self.min_quality)
+
+    def rejection(self, method: str | None = None) -> str:
+        """Why the result is not accepted (``""`` if it is)."""
+        r = self.results[method] if method else self.result
+        if not r.ok:
+            return r.error or "not localized"
+        if not self.accepted(method):
+            return f"quality {r.quality:.2f} below --min-quality {self.min_quality:g}"
+        return ""
+
+    def shown_results(self) -> dict[str, LocalizationResult]:
+        """The results with weaker-than-``min_quality`` ones turned into failures (what is stored)."""
+        return {m: r if self.accepted(m) or not r.ok else _rejected(r, self.rejection(m))
+                for m, r in self.results.items()}
+
+
+def _rejected(result: LocalizationResult, reason: str) -> LocalizationResult:
+    return LocalizationResult(result.query, None, None, result.method, result.method_used, result.retrieved,
+                              result.residual_m, result.quality, result.uncertainty_m, result.timings_ms,
+                              error=reason, note=result.note, lines=result.lines)
+
+
+class SurveyLocalizer:
+    """The survey's solver: references with cached features and one :class:`Localizer`.
+
+    Parameters
+    ----------
+    survey:
+        The open survey (read while building; not touched by :meth:`localize`).
+    params:
+        Solver parameters; default :func:`solver_params` of the survey (its stored settings).
+    floor_id:
+        Only the references of this floor.
+    progress:
+        Reports while features are loaded and the index is built; cancellable.
+    """
+
+    def __init__(self, survey: Survey, params: LocalizerParams | None = None, *, floor_id: int | None = None,
+                 progress: Progress | None = None) -> None:
+        self.params = params if params is not None else solver_params(survey)
+        progress = progress or Progress()
+        self.references = ReferenceSet.load(survey, self.params, floor_id=floor_id,
+                                            progress=progress.sub(0, 0.8))
+        self.localizer = self.references.localizer(survey, progress.sub(0.8, 1.0))
+        self._cameras = [record.camera for record in survey.cameras()]
+        self.source = str(survey.path)
+
+    @property
+    def n_references(self) -> int:
+        return len(self.references.views)
+
+    def camera_for(self, query: Query, intrinsics: CameraModel | None = None) -> CameraModel:
+        """The query's intrinsics: its own, the given ones, else a survey camera of its size/aspect."""
+        height, width = query.image.shape[:2]
+        if query.camera is not None and intrinsics is None:
+            return query.camera
+        camera = pick_camera([intrinsics] if intrinsics is not None else self._cameras, width, height)
+        if camera is None:
+            raise UserInputError(f"no intrinsics for the {width}×{height} query {query.name}; "
+                                 "give --intrinsics FILE")
+        return camera
+
+    def localize(self, queries: Sequence[Query], methods: Sequence[str] | None = None, *,
+                 min_quality: float | None = None, intrinsics: CameraModel | None = None,
+                 exclude: Mapping[int, set[object]] | None = None,
+                 progress: Progress | None = None) -> list[QueryResult]:
+        """Localize each query with ``methods`` (default: the params' method); one retrieval and
+        one set of pair poses per query serve every method.
+
+        Every query's intrinsics are resolved before the first one is localized, so a bad query
+        fails fast. ``exclude`` maps a query index to reference ids to leave out (leave-one-out).
+        """
+        if min_quality is not None and not (math.isfinite(min_quality) and 0.0 <= min_quality <= 1.0):
+            raise UserInputError(f"--min-quality must be within 0…1, got {min_quality}")
+        methods = tuple(methods or (self.params.method,))
+        cameras = [self.camera_for(q, intrinsics) for q in queries]
+        out = []
+        for i, (query, camera) in enumerate(zip(queries, cameras, strict=True)):
+            report(progress, i / max(len(queries), 1), f"localizing {query.name}")
+            results = self.localizer.localize_all(query.image, camera, query.prior_R_wc, query.name, methods,
+                                                  exclude=(exclude or {}).get(i))
+            out.append(QueryResult(query, results, self.params.method if self.params.method in results
+                                   else methods[0], min_quality))
+        report(progress, 1.0, f"{len(queries)} queries localized")
+        return out
+
+
+@dataclass
+class LocalizeRun:
+    """What :func:`localize_queries` produced; :meth:`record` stores it as a run."""
+
+    params: LocalizerParams
+    n_references: int
+    cached: int
+    extracted: int
+    results: list[QueryResult]
+    reference_ids: dict[str, int] = field(default_factory=dict)
+
+    def result_rows(self) -> list[ResultRow]:
+        return [row for q in self.results
+                for row in to_result_rows(q.query.name, q.shown_results(), q.query.truth, q.query.capture_id)]
+
+    def to_json(self) -> list[dict[str, Any]]:
+        """The ``surveyor localize --json`` list (``retrieved[].id`` = the survey's capture id)."""
+        out = []
+        for q in self.results:
+            data = q.shown_results()[q.method].to_json()
+            for entry in data["retrieved"]:
+                entry["id"] = self.reference_ids.get(entry["name"], entry["id"])
+            out.append(data)
+        return out
+
+    def record(self, survey: Survey) -> int | None:
+        """Store the run (not on a read-only survey); returns its id."""
+        if survey.readonly:
+            return None
+        return survey.add_run("localize", params_json(self.params), self.result_rows())
+
+
+def localize_queries(survey: Survey, queries: Sequence[Query], *, methods: Sequence[str] | None = None,
+                     min_quality: float | None = None, intrinsics: CameraModel | None = None,
+                     progress: Progress | None = None, **overrides: Any) -> LocalizeRun:
+    """Localize ``queries`` against ``survey`` with its stored settings plus ``overrides``
+    (``k=``, ``method=``, ``features=``, …; ``None`` = not given). Nothing is stored: call
+    :meth:`LocalizeRun.record` once the outputs are written."""
+    progress = progress or Progress()
+    localizer = SurveyLocalizer(survey, solver_params(survey, **overrides), progress=progress.sub(0, 0.5))
+    results = localizer.localize(queries, methods, min_quality=min_quality, intrinsics=intrinsics,
+                                 progress=progress.sub(0.5, 1.0))
+    stats = localizer.references.stats
+    return LocalizeRun(localizer.params, localizer.n_references, stats.cached, stats.extracted, results,
+                       localizer.references.capture_ids())
+
+
+def read_attitude_csv(path: Path) -> dict[str, np.ndarray]:
+    """The query phone's attitude per image: a CSV ``image,roll,pitch,yaw`` (the paper's Euler
+    angles, degrees, ``R_wc = Rx(roll) Ry(pitch) Rz(yaw)``) or ``image,qw,qx,qy,qz`` (``R_wc`` as a
+    unit quaternion). Returns image name → ``(3, 3)`` ``R_wc``."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise UserInputError(f"{path}: no such attitude CSV") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise UserInputError(f"{path}: cannot read ({error})") from None
+    reader = csv.DictReader(io.StringIO(text))
+    columns = [c.strip() for c in reader.fieldnames or []]
+    reader.fieldnames = columns
+    kind = next((k for k in (QUATERNION, EULER) if "image" in columns and set(k) <= set(columns)), None)
+    if kind is None:
+        raise UserInputError(f"{path}: needs columns image,roll,pitch,yaw (degrees) or image,qw,qx,qy,qz; "
+                             f"found {','.join(columns) or 'nothing'}")
+    out: dict[str, np.ndarray] = {}
+    for line, row in enumerate(reader, start=2):
+        name = (row.get("image") or "").strip()
+        try:
+            values = [float(row[c]) for c in kind]
+            if not name or not all(math.isfinite(v) for v in values):
+                raise ValueError
+            out[Path(name).name] = (quaternion_to_matrix(values) if kind is QUATERNION
+                                    else euler_to_matrix(*np.radians(values)))
+        except (TypeError, ValueError) as error:
+            raise UserInputError(f"{path} line {line}: needs an image name and finite "
+                                 f"{','.join(kind)} ({error or 'not a number'})") from None
+    if not out:
+        raise UserInputError(f"{path}: no rows")
+    return out
+
+
+def with_attitudes(queries: Sequence[Query], attitudes: Mapping[str, np.ndarray],
+                   source: Path) -> list[Query]:
+    """``queries`` with their phone attitude from ``attitudes`` (by file name); a name of
+    ``attitudes`` that is no query is refused (a typo would silently drop the prior)."""
+    names = {q.name for q in queries}
+    unknown = sorted(set(attitudes) - names)
+    if unknown:
+        raise UserInputError(f"{source}: no query image named {', '.join(unknown[:5])}")
+    return [replace(q, prior_R_wc=attitudes.get(q.name, q.prior_R_wc)) for q in queries]
