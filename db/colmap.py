@@ -1,4 +1,4 @@
-"""COLMAP text models (``cameras.txt``, ``images.txt``) ↔ survey files.
+"""COLMAP models (text ``cameras.txt``, ``images.txt``; binary ``cameras.bin``, ``images.bin``) ↔ surveys.
 
 Poses in ``images.txt`` are world-to-camera: ``QW QX QY QZ`` is ``R_cw`` as a quaternion and
 ``TX TY TZ`` is ``t = -R_cw C_w``. Positions keep the model's units: a COLMAP reconstruction is
@@ -27,10 +27,19 @@ from pathlib import Path
 
 import numpy as np
 
+from db.colmap_binary import EMPTY_POINTS3D_BIN, cameras_bin, images_bin, read_cameras_bin, read_images_bin
 from db.models import NewCapture
 from db.repository import Survey, probe_image, validate_pose, writing_survey
+from db.sidecar import (
+    SIDECAR_NAME,
+    CaptureLabels,
+    add_missing_points,
+    read_labels,
+    survey_labels,
+    write_labels,
+)
 from surveyor.errors import UserInputError
-from surveyor.fileio import write_bytes_atomic
+from surveyor.fileio import safe_path_component, write_bytes_atomic
 from surveyor.geometry.attitude import colmap_from_pose, pose_from_colmap
 from surveyor.geometry.camera import CameraModel
 
@@ -207,24 +216,78 @@ def read_images(path: Path, cameras: dict[int, ColmapCamera]) -> list[ColmapImag
                 f"{path} line {line_no}: expected IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME")
         if i < len(lines) and not _image_header(lines[i][1].split(), cameras):
             i += 1  # its POINTS2D line (possibly empty)
-        image_id = int(tokens[0])
         q = _numbers(path, line_no, tokens[1:5], "ffff")
         t = _numbers(path, line_no, tokens[5:8], "fff")
-        camera_id = int(tokens[8])
-        name = " ".join(tokens[9:])
-        if camera_id not in cameras:
-            raise UserInputError(f"{path} line {line_no}: image {name} uses undefined camera {camera_id}")
-        if name in names:
-            raise UserInputError(f"{path} line {line_no}: duplicate image name {name}")
-        names.add(name)
-        try:
-            R_wc, C_w = pose_from_colmap(q, t)
-        except ValueError as error:
-            raise UserInputError(f"{path} line {line_no}: {error}") from None
-        images.append(ColmapImage(image_id, name, camera_id, R_wc, C_w))
+        images.append(checked_image(f"{path} line {line_no}", int(tokens[0]), q, t, int(tokens[8]),
+                                     " ".join(tokens[9:]), cameras, names))
     if not images:
         raise UserInputError(f"{path}: no images")
     return images
+
+
+def safe_relative_name(name: str, what: str = "image name") -> Path:
+    """``name`` (``a.jpg``, ``cam0/a.jpg``) as a relative path whose every part passes
+    :func:`surveyor.fileio.safe_path_component`: no ``..``, no absolute path, no backslash or
+    control character, so a hostile name never enters a survey nor leaves the export folder."""
+    try:
+        return Path(*(safe_path_component(part, what) for part in str(name).split("/")))
+    except UserInputError as error:
+        raise UserInputError(f"{what} {name!r}: refused ({error})") from None
+
+
+def checked_image(where: str, image_id: int, q: list[float], t: list[float], camera_id: int, name: str,
+                   cameras: dict[int, ColmapCamera], names: set[str]) -> ColmapImage:
+    """One image entry (text or binary) checked: safe unique name, known camera, finite proper pose."""
+    try:
+        safe_relative_name(name)
+    except UserInputError as error:
+        raise UserInputError(f"{where}: {error}") from None
+    if camera_id not in cameras:
+        raise UserInputError(f"{where}: image {name} uses undefined camera {camera_id}")
+    if name in names:
+        raise UserInputError(f"{where}: duplicate image name {name}")
+    names.add(name)
+    if not np.isfinite([*q, *t]).all():
+        raise UserInputError(f"{where}: image {name} has a pose that is not finite")
+    try:
+        R_wc, C_w = pose_from_colmap(q, t)
+    except ValueError as error:
+        raise UserInputError(f"{where}: {error}") from None
+    return ColmapImage(image_id, name, camera_id, R_wc, C_w)
+
+
+def read_binary_model(model_dir: Path) -> tuple[dict[int, ColmapCamera], list[ColmapImage]]:
+    """``cameras.bin`` and ``images.bin`` (see :mod:`db.colmap_binary`), checked as the text model is."""
+    cameras: dict[int, ColmapCamera] = {}
+    path = model_dir / "cameras.bin"
+    for camera_id, model, width, height, params in read_cameras_bin(path):
+        if camera_id in cameras:
+            raise UserInputError(f"{path}: camera {camera_id} defined twice")
+        try:
+            camera = camera_from_colmap(model, width, height, params)
+        except UserInputError as error:
+            raise UserInputError(f"{path}: camera {camera_id}: {error}") from None
+        cameras[camera_id] = ColmapCamera(camera_id, model, camera)
+    if not cameras:
+        raise UserInputError(f"{path}: no cameras")
+    path = model_dir / "images.bin"
+    names: set[str] = set()
+    images = [checked_image(str(path), image_id, q, t, camera_id, name, cameras, names)
+              for image_id, q, t, camera_id, name in read_images_bin(path)]
+    if not images:
+        raise UserInputError(f"{path}: no images")
+    return cameras, images
+
+
+def read_model(model_dir: Path) -> tuple[dict[int, ColmapCamera], list[ColmapImage]]:
+    """A COLMAP model folder, binary (``cameras.bin``, ``images.bin``: preferred, as COLMAP does) or text."""
+    if (model_dir / "cameras.bin").exists() or (model_dir / "images.bin").exists():
+        return read_binary_model(model_dir)
+    if not (model_dir / "cameras.txt").exists() and not (model_dir / "images.txt").exists():
+        raise UserInputError(f"{model_dir}: no COLMAP model (needs cameras.bin and images.bin, or "
+                             "cameras.txt and images.txt)")
+    cameras = read_cameras(model_dir / "cameras.txt")
+    return cameras, read_images(model_dir / "images.txt", cameras)
 
 
 def read_image_file(path: Path, name: str, camera: CameraModel | None = None) -> bytes:
@@ -258,49 +321,77 @@ class ImportSummary:
     units_note: str
 
 
-def import_colmap(model_dir: str | Path, images_dir: str | Path, db_path: str | Path, *,
-                  role: str = "reference") -> ImportSummary:
-    """Import a COLMAP text model into ``db_path`` (created if missing) as cameras, calibrations and captures.
+def _existing_names(db_path: str | Path) -> set[str]:
+    if not Path(db_path).exists():
+        return set()
+    from db.repository import open_survey
 
-    Everything (model, every image file and its decoding, name clashes) is validated before the
-    first write; the write is one transaction.
+    with open_survey(db_path, readonly=True) as survey:
+        return survey.capture_names()
+
+
+def refuse_clashes(db_path: str | Path, names: set[str]) -> None:
+    """Refuse (before any write) names that captures of the existing ``db_path`` already have."""
+    clash = sorted(_existing_names(db_path) & names)
+    if clash:
+        raise UserInputError(f"{db_path}: already holds captures named {', '.join(clash[:5])}"
+                             + (" …" if len(clash) > 5 else ""))
+
+
+def import_colmap(model_dir: str | Path, images_dir: str | Path, db_path: str | Path, *,
+                  role: str | None = None) -> ImportSummary:
+    """Import a COLMAP model (binary or text) into ``db_path`` (created if missing).
+
+    Each COLMAP camera becomes a camera and a calibration, each image a capture. A ``surveyor.json``
+    beside the model (:mod:`db.sidecar`, written by :func:`export_colmap`) gives back roles, grid
+    points, headings and camera names; ``role`` (when given) overrides the roles for all images.
+    Everything (model, labels, every image file and its decoding, name clashes) is validated
+    before the first write; the write is one transaction.
     """
     model_dir, images_dir = Path(model_dir), Path(images_dir)
     if not model_dir.is_dir():
-        raise UserInputError(f"{model_dir}: not a folder (expected a COLMAP text model folder)")
+        raise UserInputError(f"{model_dir}: not a folder (expected a COLMAP model folder)")
     if not images_dir.is_dir():
         raise UserInputError(f"{images_dir}: no such image folder")
-    cameras = read_cameras(model_dir / "cameras.txt")
-    images = read_images(model_dir / "images.txt", cameras)
+    cameras, images = read_model(model_dir)
+    labels = read_labels(model_dir)
+    names = {image.name for image in images}
+    if labels is not None and set(labels.captures) - names:
+        extra = sorted(set(labels.captures) - names)
+        raise UserInputError(f"{model_dir / SIDECAR_NAME}: names images the model lacks: "
+                             f"{', '.join(extra[:5])}")
     for image in images:
         validate_pose(image.C_w, image.R_wc, image.name)
-    data = {image.name: read_image_file(images_dir / image.name, image.name, cameras[image.camera_id].camera)
-            for image in images}
-    if Path(db_path).exists():
-        # Clashes with captures already in the file, before any write.
-        from db.repository import open_survey
-
-        with open_survey(db_path, readonly=True) as survey:
-            clash = sorted(survey.capture_names() & set(data))
-        if clash:
-            raise UserInputError(f"{db_path}: already holds captures named {', '.join(clash[:5])}"
-                                 + (" …" if len(clash) > 5 else ""))
+    data = {image.name: read_image_file(images_dir / safe_relative_name(image.name), image.name,
+                                        cameras[image.camera_id].camera) for image in images}
+    refuse_clashes(db_path, names)
     used = {image.camera_id for image in images}
     with writing_survey(db_path) as survey:
         camera_rows, calibration_rows = {}, {}
         for cid in sorted(used):
             cam = cameras[cid]
-            camera_rows[cid] = survey.add_camera(cam.camera, name=unique_camera_name(survey, f"colmap-{cid}"),
+            base = labels.cameras.get(str(cid), f"colmap-{cid}") if labels else f"colmap-{cid}"
+            camera_rows[cid] = survey.add_camera(cam.camera, name=unique_camera_name(survey, base),
                                                  model=cam.model)
             calibration_rows[cid] = survey.add_calibration(
                 image_size=cam.camera.size, fx=cam.camera.fx, fy=cam.camera.fy, cx=cam.camera.cx,
                 cy=cam.camera.cy, dist=cam.camera.dist, camera_id=camera_rows[cid], accepted=True,
-                source=f"colmap:{model_dir / 'cameras.txt'}")
+                source=f"colmap:{model_dir}")
+        tags = {image.name: labels.captures.get(image.name, CaptureLabels()) if labels else CaptureLabels()
+                for image in images}
+        first: dict[str, np.ndarray] = {}
         for image in images:
+            point = tags[image.name].point
+            if point is not None:
+                first.setdefault(point, image.C_w)
+        add_missing_points(survey, labels, first)
+        for image in images:
+            tag = tags[image.name]
             survey.add_capture(NewCapture(
                 name=image.name, image=data[image.name], camera_id=camera_rows[image.camera_id],
                 calibration_id=calibration_rows[image.camera_id], position=image.C_w,
-                rotation_wc=image.R_wc, role=role, source=f"colmap:{model_dir}"))
+                rotation_wc=image.R_wc, role=role or tag.role or "reference", point_label=tag.point,
+                heading=tag.heading, source=f"colmap:{model_dir}"))
     return ImportSummary(len(used), len(images),
                          "positions are in the COLMAP model's units (metres only if the model is metric)")
 
@@ -315,40 +406,63 @@ def unique_camera_name(survey: Survey, base: str) -> str:
 
 
 def export_colmap(survey: Survey, out_dir: str | Path, *, role: str | None = None,
-                  write_images: bool = True) -> int:
-    """Write ``cameras.txt``, ``images.txt``, an empty ``points3D.txt`` and ``images/NAME``.
+                  write_images: bool = True, binary: bool = False) -> int:
+    """Write a COLMAP model (text: ``cameras.txt``, ``images.txt``, an empty ``points3D.txt``; or
+    ``binary``: the same as ``.bin``), ``surveyor.json`` (roles, grid points, headings, camera
+    names; :mod:`db.sidecar`) and ``images/NAME``.
 
-    Floats are written with ``repr`` so an import of the export gives the same poses bit for bit
-    (up to the quaternion round trip, ~1e-16). Returns the number of images written.
+    Floats are written with ``repr`` (or as float64) so an import of the export gives the same poses
+    bit for bit (up to the quaternion round trip, ~1e-16). Returns the number of images written.
     """
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     captures = survey.captures(role)
+    for capture in captures:  # a hostile survey's names, before the first write
+        safe_relative_name(capture.name, "capture name")
+    out_dir.mkdir(parents=True, exist_ok=True)
     records = {c.id: c for c in survey.cameras()}
-    used = sorted({c.camera_id for c in captures})
-    colmap_ids = {cid: i + 1 for i, cid in enumerate(used)}
-    cam_lines = ["# Camera list with one line of data per camera:",
-                 "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]", f"# Number of cameras: {len(used)}"]
-    for cid in used:
+    colmap_ids = {cid: i + 1 for i, cid in enumerate(sorted({c.camera_id for c in captures}))}
+    cameras = []
+    for cid, colmap_id in colmap_ids.items():
         model, params = colmap_params(records[cid].model, records[cid].camera)
         cam = records[cid].camera
-        cam_lines.append(" ".join([str(colmap_ids[cid]), model, str(cam.width), str(cam.height),
-                                   *(repr(float(p)) for p in params)]))
-    img_lines = ["# Image list with two lines of data per image:",
-                 "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
-                 "#   POINTS2D[] as (X, Y, POINT3D_ID)", f"# Number of images: {len(captures)}"]
+        cameras.append((colmap_id, model, cam.width, cam.height, [float(p) for p in params]))
+    images = []
     for i, capture in enumerate(captures, 1):
         q, t = colmap_from_pose(capture.rotation_wc, capture.position)
-        img_lines.append(" ".join([str(i), *(repr(float(v)) for v in (*q, *t)),
-                                   str(colmap_ids[capture.camera_id]), capture.name]))
-        img_lines.append("")
+        images.append((i, [float(v) for v in q], [float(v) for v in t], colmap_ids[capture.camera_id],
+                       capture.name))
     if write_images:
-        for capture in captures:
-            target = out_dir / "images" / capture.name
-            target.parent.mkdir(parents=True, exist_ok=True)
-            write_bytes_atomic(target, survey.image_bytes(capture.id))
+        write_capture_images(survey, captures, out_dir / "images")
+    if binary:
+        write_bytes_atomic(out_dir / "cameras.bin", cameras_bin(cameras))
+        write_bytes_atomic(out_dir / "images.bin", images_bin(images))
+        write_bytes_atomic(out_dir / "points3D.bin", EMPTY_POINTS3D_BIN)
+    else:
+        _write_text_model(out_dir, cameras, images)
+    write_labels(out_dir, survey_labels(survey, captures, colmap_ids))
+    return len(captures)
+
+
+def write_capture_images(survey: Survey, captures: list, folder: Path) -> None:
+    """Each capture's stored bytes as ``folder/NAME`` (names checked by :func:`safe_relative_name`)."""
+    for capture in captures:
+        target = folder / safe_relative_name(capture.name, "capture name")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        write_bytes_atomic(target, survey.image_bytes(capture.id))
+
+
+def _write_text_model(out_dir: Path, cameras: list, images: list) -> None:
+    cam_lines = ["# Camera list with one line of data per camera:",
+                 "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]", f"# Number of cameras: {len(cameras)}"]
+    for colmap_id, model, width, height, params in cameras:
+        cam_lines.append(" ".join([str(colmap_id), model, str(width), str(height), *map(repr, params)]))
+    img_lines = ["# Image list with two lines of data per image:",
+                 "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
+                 "#   POINTS2D[] as (X, Y, POINT3D_ID)", f"# Number of images: {len(images)}"]
+    for image_id, q, t, camera_id, name in images:
+        img_lines.append(" ".join([str(image_id), *map(repr, (*q, *t)), str(camera_id), name]))
+        img_lines.append("")
     write_bytes_atomic(out_dir / "cameras.txt", ("\n".join(cam_lines) + "\n").encode())
     write_bytes_atomic(out_dir / "images.txt", ("\n".join(img_lines) + "\n").encode())
-    empty_points = b"# 3D point list (empty: Surveyor stores posed images only)\n"
-    write_bytes_atomic(out_dir / "points3D.txt", empty_points)
-    return len(captures)
+    write_bytes_atomic(out_dir / "points3D.txt",
+                       b"# 3D point list (empty: Surveyor stores posed images only)\n")

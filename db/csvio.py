@@ -18,11 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-from db.colmap import read_image_file, unique_camera_name
+from db.colmap import read_image_file, safe_relative_name, unique_camera_name, write_capture_images
 from db.models import ROLES, NewCapture
 from db.repository import Survey, open_survey, writing_survey
+from db.sidecar import checked_text
 from surveyor.errors import UserInputError
-from surveyor.fileio import write_bytes_atomic
+from surveyor.fileio import safe_path_component, write_bytes_atomic
 from surveyor.geometry.attitude import (
     euler_to_matrix,
     matrix_to_euler,
@@ -61,15 +62,41 @@ def read_pose_csv(csv_path: str | Path, images_dir: str | Path | None = None, *,
     """
     csv_path = Path(csv_path)
     base = Path(images_dir) if images_dir is not None else csv_path.parent
+    reader = csv.DictReader(io.StringIO(_csv_text(csv_path)))
     try:
-        text = csv_path.read_text(encoding="utf-8-sig")
+        columns = [c.strip() for c in (reader.fieldnames or [])]
+        reader.fieldnames = columns
+        return _rows(csv_path, base, reader, columns, require_attitude)
+    except csv.Error as error:
+        raise UserInputError(f"{csv_path} line {reader.line_num}: not a valid CSV ({error})") from None
+
+
+#: Longest field accepted: image names and numbers are short, so a longer one is a damaged file.
+MAX_FIELD = 4096
+
+
+def _csv_text(csv_path: Path) -> str:
+    """The CSV's text: UTF-8 (with or without BOM), no NUL byte."""
+    try:
+        data = csv_path.read_bytes()
     except FileNotFoundError:
         raise UserInputError(f"{csv_path}: no such CSV file") from None
-    except (OSError, UnicodeDecodeError) as error:
-        raise UserInputError(f"{csv_path}: cannot read ({error})") from None
-    reader = csv.DictReader(io.StringIO(text))
-    columns = [c.strip() for c in (reader.fieldnames or [])]
-    reader.fieldnames = columns
+    except OSError as error:
+        raise UserInputError(f"{csv_path}: cannot read ({error.strerror or error})") from None
+    if b"\0" in data:
+        line = data[:data.index(b"\0")].count(b"\n") + 1
+        raise UserInputError(f"{csv_path} line {line}: holds a NUL byte (not a text CSV file)")
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as error:
+        line = data[:error.start].count(b"\n") + 1
+        raise UserInputError(f"{csv_path} line {line}: not UTF-8 text (byte 0x{data[error.start]:02x}); "
+                             "save the CSV as UTF-8") from None
+    return text
+
+
+def _rows(csv_path: Path, base: Path, reader: csv.DictReader, columns: list[str],
+          require_attitude: bool) -> list[PoseRow]:
     missing = [c for c in ("image", "x", "y", "z") if c not in columns]
     if missing:
         raise UserInputError(f"{csv_path}: missing column(s) {', '.join(missing)} "
@@ -95,6 +122,8 @@ def read_pose_csv(csv_path: str | Path, images_dir: str | Path | None = None, *,
     for line, row in enumerate(reader, start=2):
         if None in row:
             raise UserInputError(f"{csv_path} line {line}: more values than columns")
+        if any(len(value or "") > MAX_FIELD for value in row.values()):
+            raise UserInputError(f"{csv_path} line {line}: a value longer than {MAX_FIELD} characters")
         name = (row.get("image") or "").strip()
         if not name:
             if not any((v or "").strip() for v in row.values()):
@@ -103,6 +132,10 @@ def read_pose_csv(csv_path: str | Path, images_dir: str | Path | None = None, *,
         if name in seen:
             raise UserInputError(f"{csv_path} line {line}: duplicate image name {name!r} (first on line "
                                  f"{seen[name]})")
+        try:
+            relative = safe_relative_name(name)
+        except UserInputError as error:
+            raise UserInputError(f"{csv_path} line {line}: {error}") from None
         seen[name] = line
         position = np.array([number(row, c, line) for c in ("x", "y", "z")])
         rotation = None
@@ -124,7 +157,12 @@ def read_pose_csv(csv_path: str | Path, images_dir: str | Path | None = None, *,
             if heading not in range(1, 9):
                 raise UserInputError(f"{csv_path} line {line}: heading must be 1…8, got {row['heading']!r}")
             heading = int(heading)
-        rows.append(PoseRow(line, name, base / name, position, rotation, role, point, heading))
+        if point is not None:
+            try:
+                point = checked_text(point, "point label")
+            except UserInputError as error:
+                raise UserInputError(f"{csv_path} line {line}: {error}") from None
+        rows.append(PoseRow(line, name, base / relative, position, rotation, role, point, heading))
     if not rows:
         raise UserInputError(f"{csv_path}: no rows")
     return rows
@@ -167,34 +205,36 @@ def import_csv(csv_path: str | Path, db_path: str | Path, intrinsics: CameraMode
 
 def export_csv(survey: Survey, out_dir: str | Path, *, role: str | None = None,
                write_images: bool = True) -> Path:
-    """Write ``OUT_DIR/poses.csv`` (+ ``intrinsics.json`` per camera, images beside the CSV).
+    """Write ``OUT_DIR/poses.csv`` (+ ``intrinsics-CAMERA.json`` per camera, images beside the CSV).
 
     Columns ``image,x,y,z,qw,qx,qy,qz,roll,pitch,yaw,role,point,heading,camera``; floats with
-    ``repr`` so the round trip is exact.
+    ``repr`` so the round trip is exact. The intrinsics files say their model (``pinhole``).
+    Names from the survey are checked before the first write, so none can leave ``OUT_DIR``.
     """
     out_dir = Path(out_dir)
+    captures = survey.captures(role)
+    cameras = {c.id: c for c in survey.cameras()}
+    for capture in captures:
+        safe_relative_name(capture.name, "capture name")
+    files = {record.id: safe_path_component(f"intrinsics-{record.name}.json", "camera name")
+             for record in cameras.values()}
     out_dir.mkdir(parents=True, exist_ok=True)
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(["image", "x", "y", "z", *QUATERNION, *EULER, "role", "point", "heading", "camera"])
-    cameras = {c.id: c for c in survey.cameras()}
-    for capture in survey.captures(role):
+    for capture in captures:
         q = matrix_to_quaternion(capture.rotation_wc)
         euler = np.degrees(matrix_to_euler(capture.rotation_wc))
         writer.writerow([capture.name, *(repr(float(v)) for v in (*capture.position, *q, *euler)),
                          capture.role, capture.point_label or "", capture.heading or "",
                          cameras[capture.camera_id].name])
-        if write_images:
-            target = out_dir / capture.name
-            target.parent.mkdir(parents=True, exist_ok=True)
-            write_bytes_atomic(target, survey.image_bytes(capture.id))
+    if write_images:
+        write_capture_images(survey, captures, out_dir)
     for record in cameras.values():
         cam = record.camera
-        payload = {"image_size": [cam.width, cam.height], "camera_matrix": cam.K.tolist(), "fx": cam.fx,
-                   "fy": cam.fy, "cx": cam.cx, "cy": cam.cy, "dist": list(cam.dist)}
-        write_bytes_atomic(out_dir / f"intrinsics-{record.name}.json",
-                      (json.dumps(payload, indent=1) + "\n").encode())
+        payload = {"image_size": [cam.width, cam.height], "model": "pinhole", "camera_matrix": cam.K.tolist(),
+                   "fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy, "dist": list(cam.dist)}
+        write_bytes_atomic(out_dir / files[record.id], (json.dumps(payload, indent=1) + "\n").encode())
     path = out_dir / "poses.csv"
     write_bytes_atomic(path, buffer.getvalue().encode())
     return path
-

@@ -1,4 +1,4 @@
-"""``surveyor import colmap|csv`` and ``export colmap|csv``.
+"""``surveyor import colmap|kapture|csv`` and ``export colmap|kapture|csv``.
 
 Thin: parse arguments, call :mod:`db`, print. Bad input raises :class:`UserInputError` (exit 2).
 """
@@ -12,33 +12,48 @@ from db import open_survey
 from db.colmap import export_colmap, import_colmap
 from db.csvio import export_csv, import_csv
 from db.intrinsics import load_intrinsics
+from db.kapture import export_kapture, import_kapture
 from db.repository import damage_as_user_error
 from surveyor.errors import UserInputError
 
+_ROLE_HELP = "role of every imported image (default: from surveyor.json / the split, else reference)"
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    imp = subparsers.add_parser("import", help="import a COLMAP text model or a pose CSV into a survey file")
+    imp = subparsers.add_parser("import", help="import a COLMAP model, a kapture dataset or a pose CSV "
+                                               "into a survey file")
     imp_sub = imp.add_subparsers(dest="format", metavar="FORMAT", required=True)
-    colmap = imp_sub.add_parser("colmap", help="COLMAP text model (cameras.txt, images.txt)")
+    colmap = imp_sub.add_parser("colmap", help="COLMAP model, binary (cameras.bin, images.bin) or text")
     colmap.add_argument("model_dir", metavar="MODEL_DIR", type=Path)
     colmap.add_argument("--images", required=True, type=Path, metavar="DIR", help="folder of the images")
     colmap.add_argument("--db", required=True, type=Path, metavar="FILE",
                         help="survey file (created if missing)")
-    colmap.add_argument("--role", choices=("reference", "query"), default="reference")
+    colmap.add_argument("--role", choices=("reference", "query"), default=None, help=_ROLE_HELP)
     colmap.set_defaults(func=_import_colmap)
+    kapture = imp_sub.add_parser("kapture", help="kapture folder (sensors/…) or mapping/ + query/ split")
+    kapture.add_argument("root", metavar="KAPTURE_DIR", type=Path)
+    kapture.add_argument("--db", required=True, type=Path, metavar="FILE",
+                         help="survey file (created if missing)")
+    kapture.add_argument("--role", choices=("reference", "query"), default=None, help=_ROLE_HELP)
+    kapture.set_defaults(func=_import_kapture)
     csv_parser = imp_sub.add_parser("csv", help="pose CSV: image,x,y,z + roll,pitch,yaw or qw,qx,qy,qz")
     csv_parser.add_argument("csv", metavar="POSES.csv", type=Path)
     csv_parser.add_argument("--images", type=Path, metavar="DIR", help="image folder (default: the CSV's)")
     csv_parser.add_argument("--intrinsics", required=True, type=Path, metavar="FILE",
-                            help="calibration JSON, OpenCV FileStorage YAML or ROS camera_info YAML")
+                            help="calibration JSON, OpenCV FileStorage YAML/XML or ROS camera_info YAML "
+                                 "(pinhole model)")
     csv_parser.add_argument("--db", required=True, type=Path, metavar="FILE")
     csv_parser.set_defaults(func=_import_csv)
 
-    exp = subparsers.add_parser("export", help="export a survey file as a COLMAP text model or a pose CSV")
-    exp.add_argument("format", choices=("colmap", "csv"))
+    exp = subparsers.add_parser("export", help="export a survey file as a COLMAP model, a kapture dataset "
+                                               "or a pose CSV")
+    exp.add_argument("format", choices=("colmap", "kapture", "csv"))
     exp.add_argument("--db", required=True, type=Path, metavar="FILE")
     exp.add_argument("out_dir", metavar="OUT_DIR", type=Path)
-    exp.add_argument("--role", choices=("reference", "query"), default=None, help="only these captures")
+    exp.add_argument("--role", choices=("reference", "query"), default=None,
+                     help="only these captures (colmap, csv; kapture writes mapping/ and query/)")
+    exp.add_argument("--binary", action="store_true",
+                     help="colmap: cameras.bin/images.bin (COLMAP's default)")
     exp.add_argument("--no-images", action="store_true", help="write the model/CSV only")
     exp.set_defaults(func=_export)
 
@@ -46,6 +61,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _import_colmap(args: argparse.Namespace) -> int:
     with damage_as_user_error(args.db):
         summary = import_colmap(args.model_dir, args.images, args.db, role=args.role)
+    print(f"imported {summary.captures} images, {summary.cameras} camera(s) into {args.db}; "
+          f"{summary.units_note}")
+    return 0
+
+
+def _import_kapture(args: argparse.Namespace) -> int:
+    with damage_as_user_error(args.db):
+        summary = import_kapture(args.root, args.db, role=args.role)
     print(f"imported {summary.captures} images, {summary.cameras} camera(s) into {args.db}; "
           f"{summary.units_note}")
     return 0
@@ -63,10 +86,21 @@ def _import_csv(args: argparse.Namespace) -> int:
 def _export(args: argparse.Namespace) -> int:
     if args.out_dir.exists() and not args.out_dir.is_dir():
         raise UserInputError(f"{args.out_dir}: exists and is not a folder")
+    if args.format != "colmap" and args.binary:
+        raise UserInputError("--binary is for export colmap only")
+    if args.format == "kapture" and args.role:
+        raise UserInputError("export kapture writes references to mapping/ and queries to query/; "
+                             "--role does not apply")
     with damage_as_user_error(args.db), open_survey(args.db, readonly=True) as survey:
         if args.format == "colmap":
-            n = export_colmap(survey, args.out_dir, role=args.role, write_images=not args.no_images)
-            print(f"wrote a COLMAP text model of {n} images to {args.out_dir}")
+            n = export_colmap(survey, args.out_dir, role=args.role, write_images=not args.no_images,
+                              binary=args.binary)
+            kind = "binary" if args.binary else "text"
+            print(f"wrote a COLMAP {kind} model of {n} images (+ surveyor.json) to {args.out_dir}")
+        elif args.format == "kapture":
+            counts = export_kapture(survey, args.out_dir, write_images=not args.no_images)
+            print(f"wrote kapture to {args.out_dir}: {counts['mapping']} mapping, "
+                  f"{counts['query']} query images")
         else:
             path = export_csv(survey, args.out_dir, role=args.role, write_images=not args.no_images)
             print(f"wrote {path}")

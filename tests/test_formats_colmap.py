@@ -1,0 +1,172 @@
+"""COLMAP binary models, roles/labels/headings/camera names kept through surveyor.json, hostile input.
+
+The binary layout is COLMAP's ``src/colmap/scene/reconstruction_io.cc``; the bytes pycolmap 4.2.1
+writes are checked against it in ``test_interop_colmap.py``. Here: the hand-written model of
+``tests/helpers.py`` (poses worked out on paper) through binary files built field by field.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+
+import numpy as np
+import pytest
+from helpers import EXPECTED, jpeg
+
+from db import NewCapture, create_survey, open_survey
+from db.colmap import export_colmap, import_colmap
+from db.colmap_binary import cameras_bin, images_bin
+from surveyor.errors import UserInputError
+from surveyor.geometry.attitude import look_rotation
+from surveyor.geometry.camera import CameraModel
+
+
+def captures(path):
+    with open_survey(path, readonly=True) as survey:
+        names = {c.id: c.name for c in survey.cameras()}
+        return {c.name: c for c in survey.captures()}, names, {p.label: p for p in survey.grid_points()}
+
+
+def hand_written_binary(folder):
+    """The five cameras and images of helpers.CAMERAS_TXT / IMAGES_TXT, as COLMAP binary files."""
+    folder.mkdir()
+    (folder / "cameras.bin").write_bytes(cameras_bin([
+        (1, "SIMPLE_PINHOLE", 64, 48, [50, 32, 24]), (2, "PINHOLE", 64, 48, [50, 51, 32.5, 24.5]),
+        (3, "SIMPLE_RADIAL", 64, 48, [50, 32, 24, 0.01]), (4, "RADIAL", 64, 48, [50, 32, 24, 0.01, -0.002]),
+        (5, "OPENCV", 64, 48, [50, 51, 32, 24, 0.01, -0.002, 0.0001, -0.0002])]))
+    s = 0.7071067811865476
+    (folder / "images.bin").write_bytes(images_bin([
+        (1, [1, 0, 0, 0], [0, 0, 0], 1, "a.jpg"), (2, [1, 0, 0, 0], [-1, 0, 0], 2, "b.jpg"),
+        (3, [s, 0, 0, s], [0, 0, -2], 3, "c.jpg"), (4, [0.5, 0.5, -0.5, 0.5], [3, 1.5, -2], 4, "sub/d.jpg"),
+        (5, [0.5, 0.5, -0.5, 0.5], [3, 1.5, -2], 5, "e.jpg")]))
+    (folder / "points3D.bin").write_bytes(struct.pack("<Q", 0))
+    return folder
+
+
+def test_binary_model_gives_the_known_poses(colmap_model, tmp_path):
+    _text_model, images = colmap_model
+    model = hand_written_binary(tmp_path / "bin")
+    summary = import_colmap(model, images, tmp_path / "a.survey")
+    assert (summary.captures, summary.cameras) == (5, 5)
+    got, _names, _points = captures(tmp_path / "a.survey")
+    for name, (R, C) in EXPECTED.items():
+        np.testing.assert_allclose(got[name].rotation_wc, R, atol=1e-12)
+        np.testing.assert_allclose(got[name].position, C, atol=1e-12)
+        assert got[name].role == "reference"
+
+
+def test_binary_export_is_read_back_bit_for_bit(colmap_model, tmp_path):
+    model, images = colmap_model
+    import_colmap(model, images, tmp_path / "a.survey")
+    with open_survey(tmp_path / "a.survey", readonly=True) as survey:
+        export_colmap(survey, tmp_path / "out", binary=True)
+    assert {p.name for p in (tmp_path / "out").iterdir()} >= {"cameras.bin", "images.bin", "points3D.bin",
+                                                              "surveyor.json", "images"}
+    assert not (tmp_path / "out" / "cameras.txt").exists()
+    import_colmap(tmp_path / "out", tmp_path / "out" / "images", tmp_path / "b.survey")
+    a, b = captures(tmp_path / "a.survey")[0], captures(tmp_path / "b.survey")[0]
+    for name in a:
+        np.testing.assert_allclose(b[name].rotation_wc, a[name].rotation_wc, atol=1e-15, rtol=0)
+        np.testing.assert_allclose(b[name].position, a[name].position, atol=1e-15, rtol=0)
+
+
+def labelled_survey(path):
+    with create_survey(path, site="HQ", floor="F1") as survey:
+        pocket = survey.add_camera(CameraModel(64, 48, 50, 51, 32, 24, (0.01, 0, 0, 0, 0)),
+                                   name="pocket2 left")
+        phone = survey.add_camera(CameraModel(64, 48, 40, 40, 32, 24), name="phone", model="PINHOLE")
+        survey.add_grid_point("P01", 1.2, 3.6, 1.5, kind="corridor")
+        survey.add_grid_point("door", 4.0, 0.5, 1.4, kind="door")
+        rows = [("reference", "P01", 1, pocket), ("reference", "P01", 5, pocket), ("query", "door", 3, phone),
+                ("query", None, None, phone)]
+        for i, (role, point, heading, cam) in enumerate(rows):
+            survey.add_capture(NewCapture(f"c{i}.jpg", jpeg(i), cam, [1.0 + i, 3.6, 1.5],
+                                          look_rotation(0.7 * i), role=role, point_label=point,
+                                          heading=heading))
+
+
+@pytest.mark.parametrize("binary", [False, True])
+def test_colmap_round_trip_keeps_roles_labels_headings_and_camera_names(tmp_path, binary):
+    labelled_survey(tmp_path / "a.survey")
+    with open_survey(tmp_path / "a.survey", readonly=True) as survey:
+        assert export_colmap(survey, tmp_path / "out", binary=binary) == 4
+    import_colmap(tmp_path / "out", tmp_path / "out" / "images", tmp_path / "b.survey")
+    a, a_cams, _ = captures(tmp_path / "a.survey")
+    b, b_cams, b_points = captures(tmp_path / "b.survey")
+    for name, capture in a.items():
+        got = b[name]
+        assert (got.role, got.point_label, got.heading) == (capture.role, capture.point_label,
+                                                            capture.heading)
+        assert b_cams[got.camera_id] == a_cams[capture.camera_id]
+    assert {k: (p.kind, p.planned.tolist()) for k, p in b_points.items()} == {
+        "P01": ("corridor", [1.2, 3.6, 1.5]), "door": ("door", [4.0, 0.5, 1.4])}
+    # --role exports only the queries, and they come back as queries.
+    with open_survey(tmp_path / "a.survey", readonly=True) as survey:
+        assert export_colmap(survey, tmp_path / "q", role="query", binary=binary) == 2
+    import_colmap(tmp_path / "q", tmp_path / "q" / "images", tmp_path / "q.survey")
+    assert {c.role for c in captures(tmp_path / "q.survey")[0].values()} == {"query"}
+    # An explicit --role wins over the file.
+    import_colmap(tmp_path / "q", tmp_path / "q" / "images", tmp_path / "r.survey", role="reference")
+    assert {c.role for c in captures(tmp_path / "r.survey")[0].values()} == {"reference"}
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    (lambda d: d["captures"]["c0.jpg"].update(role="boss"), "role must be reference or query"),
+    (lambda d: d["captures"]["c0.jpg"].update(heading=9), "heading must be 1…8"),
+    (lambda d: d["captures"]["c0.jpg"].update(point="P\x1b[2J"), "control characters"),
+    (lambda d: d["points"]["P01"].update(planned=[1, "x", 2]), "three finite numbers"),
+    (lambda d: d["captures"].update({"ghost.jpg": {}}), "names images the model lacks: ghost.jpg"),
+    (lambda d: d.update(format="other"), "not a surveyor-labels version 1 file"),
+])
+def test_bad_surveyor_json_is_refused_and_writes_nothing(tmp_path, edit, message):
+    labelled_survey(tmp_path / "a.survey")
+    with open_survey(tmp_path / "a.survey", readonly=True) as survey:
+        export_colmap(survey, tmp_path / "out")
+    sidecar = tmp_path / "out" / "surveyor.json"
+    data = json.loads(sidecar.read_text())
+    edit(data)
+    sidecar.write_text(json.dumps(data))
+    with pytest.raises(UserInputError, match=message):
+        import_colmap(tmp_path / "out", tmp_path / "out" / "images", tmp_path / "b.survey")
+    assert not (tmp_path / "b.survey").exists()
+
+
+def test_foreign_fisheye_camera_is_refused_by_name(colmap_model, tmp_path):
+    _model, images = colmap_model
+    folder = hand_written_binary(tmp_path / "bin")
+    fisheye = (1, "OPENCV_FISHEYE", 64, 48, [50, 50, 32, 24, 0.1, 0, 0, 0])
+    (folder / "cameras.bin").write_bytes(cameras_bin([fisheye]))
+    with pytest.raises(UserInputError, match="camera model OPENCV_FISHEYE is not supported"):
+        import_colmap(folder, images, tmp_path / "a.survey")
+
+
+@pytest.mark.parametrize(("file", "damage", "message"), [
+    ("cameras.bin", lambda b: b[:-3], "truncated in camera 5 parameters"),
+    ("cameras.bin", lambda b: struct.pack("<Q", 2**62) + b[8:], "claims 4611686018427387904 cameras"),
+    ("cameras.bin", lambda b: b[:12] + struct.pack("<i", 99) + b[16:], "unknown model id 99"),
+    ("cameras.bin", lambda b: b + b"x", "1 unexpected bytes at the end"),
+    ("images.bin", lambda b: b.replace(b"a.jpg\0", b"a.jpg"), "truncated|2D points"),
+    ("images.bin", lambda b: b.replace(b"a.jpg\0", b"\xff.jpg\0"), "is not UTF-8"),
+    ("images.bin", lambda b: b[:8] + struct.pack("<I", 1) + struct.pack("<d", float("nan")) + b[20:],
+     "not finite"),
+    ("images.bin", lambda b: b[:-8] + struct.pack("<Q", 10**9), "claims 1000000000 2D points"),
+])
+def test_damaged_binary_models_give_one_clear_line(colmap_model, tmp_path, file, damage, message):
+    _model, images = colmap_model
+    folder = hand_written_binary(tmp_path / "bin")
+    (folder / file).write_bytes(damage((folder / file).read_bytes()))
+    with pytest.raises(UserInputError, match=message):
+        import_colmap(folder, images, tmp_path / "a.survey")
+    assert not (tmp_path / "a.survey").exists()
+
+
+@pytest.mark.parametrize("name", ["../escape.jpg", "/etc/passwd", "sub/../../x.jpg", "a\\b.jpg",
+                                  "x\x1b[2J.jpg", "c:evil.jpg", ""])
+def test_hostile_image_names_never_enter_a_survey(colmap_model, tmp_path, name):
+    _model, images = colmap_model
+    folder = hand_written_binary(tmp_path / "bin")
+    (folder / "images.bin").write_bytes(images_bin([(1, [1, 0, 0, 0], [0, 0, 0], 1, name)]))
+    with pytest.raises(UserInputError, match="refused"):
+        import_colmap(folder, images, tmp_path / "a.survey")
+    assert not (tmp_path / "a.survey").exists()
