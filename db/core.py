@@ -16,7 +16,8 @@ import cv2
 import numpy as np
 import sqlite_utils
 
-from surveyor.errors import UserInputError
+from db.diagnose import explain
+from surveyor.errors import ResourceError, UserInputError
 
 _IMAGE_MAGIC = (
     (b"\xff\xd8\xff", "jpeg"),
@@ -67,6 +68,27 @@ def validate_pose(position, rotation_wc, name: str) -> tuple[np.ndarray, np.ndar
     return C, R
 
 
+def damaged(path: Path | str, what: str) -> UserInputError:
+    """The one-line error for a survey file whose contents are broken (hand-edited or damaged)."""
+    return UserInputError(
+        f"{path}: damaged survey file ({what}); `surveyor db check {path}` lists every problem")
+
+
+_JSON_KINDS = {dict: "object", list: "array"}
+
+
+def decode_json(raw, what: str, path: Path | str, kind: type = dict):
+    """``json.loads(raw)`` of a stored column, which must be a JSON ``kind`` (dict or list);
+    anything else is :func:`damaged` naming ``what`` (e.g. ``"capture 5 (P01_h1.jpg): quality"``)."""
+    try:
+        value = json.loads(raw)
+    except (TypeError, ValueError):
+        raise damaged(path, f"{what} is not valid JSON") from None
+    if not isinstance(value, kind):
+        raise damaged(path, f"{what} is not a JSON {_JSON_KINDS.get(kind, kind.__name__)}")
+    return value
+
+
 def _opt_float(value) -> float | None:
     """``float(value)``, keeping ``None`` (numpy scalars do not all bind as SQLite values)."""
     return None if value is None else float(value)
@@ -97,10 +119,47 @@ class SurveyBase:
         self.conn = conn
         self.db = sqlite_utils.Database(conn, execute_plugins=False)
         self._depth = 0
+        self._closed = False
 
     # -- lifecycle -------------------------------------------------------------------------------
     def close(self) -> None:
-        self.conn.close()
+        """Write the last changes back into the file (see :meth:`write_back`) and close it.
+
+        Raises
+        ------
+        ResourceError
+            The disk filled during the write-back: the changes are committed and safe in the
+            ``-wal`` file beside the survey (the message says so); the connection is closed anyway.
+        """
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if not self.readonly:
+                self.write_back(report=True)
+        finally:
+            self.conn.close()
+
+    def write_back(self, *, report: bool = False) -> None:
+        """Copy committed changes from the ``-wal`` into the survey file itself, so the file alone
+        holds them (a copy of just the ``.survey`` is complete). A PASSIVE checkpoint: it never
+        waits for readers, and a reader's snapshot may keep the newest pages in the ``-wal`` for now.
+
+        A failure is raised only with ``report`` (at close); after a commit it is left for the
+        close to retry, because the commit itself succeeded.
+        """
+        try:
+            self.conn.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchone()
+        except sqlite3.OperationalError as error:
+            if not report:
+                return
+            problem = explain(self.path, error)
+            if "disk full" in str(problem):
+                raise ResourceError(
+                    f"{self.path}: disk full while writing the last changes back into the file; they "
+                    f"are committed and safe in {self.path.name}-wal beside it (keep the two files "
+                    f"together) — free some space, then run `surveyor db check {self.path}`") from None
+            raise problem from None
 
     def __enter__(self) -> Self:
         return self
@@ -131,6 +190,7 @@ class SurveyBase:
             raise
         self._depth = 0
         self.conn.execute("COMMIT")
+        self.write_back()
 
     def _rows(self, sql: str, params: Sequence | Mapping = ()) -> list[dict]:
         cursor = self.conn.execute(sql, params)
@@ -155,7 +215,12 @@ class SurveyBase:
     def setting(self, key: str, default=None):
         """A setting stored by :meth:`set_setting`, or ``default``."""
         raw = self._scalar("SELECT value FROM meta WHERE key=?", (f"setting:{key}",))
-        return default if raw is None else json.loads(raw)
+        if raw is None:
+            return default
+        try:
+            return json.loads(raw)
+        except ValueError:
+            raise damaged(self.path, f"setting {key!r} is not valid JSON") from None
 
     def counts(self) -> dict[str, int]:
         """Rows per table (sites, floors, cameras, calibrations, grid_points, captures, …)."""

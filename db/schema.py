@@ -18,7 +18,7 @@ import struct
 from dataclasses import dataclass
 from pathlib import Path
 
-from surveyor.errors import UserInputError
+from surveyor.errors import ResourceError, UserInputError
 
 #: ``PRAGMA application_id`` of a survey file: the ASCII bytes ``SRVY``.
 APPLICATION_ID = 0x53525659
@@ -211,8 +211,12 @@ def read_header(path: Path) -> Header:
             size = os.fstat(handle.fileno()).st_size
     except FileNotFoundError:
         raise UserInputError(f"{path}: no such survey file") from None
+    except PermissionError:
+        raise ResourceError(f"{path}: no permission to read the file") from None
+    except IsADirectoryError:
+        raise UserInputError(f"{path}: is a folder, not a survey file") from None
     except OSError as error:
-        raise UserInputError(f"{path}: cannot read ({error.strerror})") from None
+        raise ResourceError(f"{path}: cannot read ({error.strerror})") from None
     if len(raw) < 100 or raw[:16] != SQLITE_MAGIC:
         raise UserInputError(f"{path}: not a survey file (not an SQLite database)")
     (page_size,) = struct.unpack(">H", raw[16:18])
@@ -227,7 +231,10 @@ def read_header(path: Path) -> Header:
     # change counter; then a shorter file has lost its tail (copy cut short, disk full).
     if change_counter != version_valid_for:
         page_count = 0
-    if page_count and size < page_count * page_size:
+    # A partial write-back (disk full during a checkpoint) also leaves the file shorter than its
+    # header says, with the missing pages still in the -wal: SQLite reads them from there.
+    wal = Path(f"{path}-wal")
+    if page_count and size < page_count * page_size and not (wal.exists() and wal.stat().st_size):
         raise UserInputError(
             f"{path}: truncated survey file ({size} bytes, the header expects {page_count * page_size})"
         )
