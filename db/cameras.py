@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 
-from db.core import SurveyBase, _json
+from db.core import SurveyBase, _json, damaged, decode_json
 from db.models import (
     CameraRecord,
 )
@@ -32,10 +31,14 @@ class CamerasMixin(SurveyBase):
         return {"width": camera.width, "height": camera.height, "fx": camera.fx, "fy": camera.fy,
                 "cx": camera.cx, "cy": camera.cy, "dist": _json(list(camera.dist))}
 
-    @staticmethod
-    def _camera_model(row: Mapping) -> CameraModel:
-        return CameraModel(int(row["width"]), int(row["height"]), float(row["fx"]), float(row["fy"]),
-                           float(row["cx"]), float(row["cy"]), tuple(json.loads(row["dist"])))
+    def _camera_model(self, row: Mapping) -> CameraModel:
+        what = f"{'calibration' if 'camera_id' in row else 'camera'} {row['id']}"
+        dist = decode_json(row["dist"], f"{what}: dist", self.path, list)
+        try:
+            return CameraModel(int(row["width"]), int(row["height"]), float(row["fx"]), float(row["fy"]),
+                               float(row["cx"]), float(row["cy"]), tuple(float(v) for v in dist))
+        except (TypeError, ValueError) as error:
+            raise damaged(self.path, f"{what}: {error}") from None
 
     def cameras(self) -> list[CameraRecord]:
         return [CameraRecord(r["id"], r["name"], r["model"], self._camera_model(r), r["device_url"])

@@ -8,7 +8,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from db.caches import CachesMixin
-from db.core import _json, probe_image, sha256_hex, utc_now, validate_pose
+from db.core import _json, damaged, probe_image, sha256_hex, utc_now, validate_pose
 from db.models import (
     ROLES,
     Capture,
@@ -83,18 +83,22 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
         """Captures of one query. Listing 2,000 must stay well under 200 ms, so the JSON columns are
         decoded in one ``json.loads`` per column rather than one per row."""
         rows = self.conn.execute(
-            f"SELECT {', '.join(self._CAPTURE_COLUMNS)} FROM captures c JOIN images i ON i.id = c.image_id "
+            f"SELECT {', '.join(self._CAPTURE_COLUMNS)} FROM captures c "
+            "LEFT JOIN images i ON i.id = c.image_id "
             f"LEFT JOIN grid_points g ON g.id = c.point_id {where} ORDER BY c.id", params).fetchall()
         if not rows:
             return []
         columns = list(zip(*rows, strict=True))
-
-        def decode(index: int) -> list:
-            return json.loads("[" + ",".join(columns[index]) + "]")
-
-        rotations = np.array(decode(13), dtype=np.float64).reshape(-1, 3, 3)
-        positions = np.array(columns[10:13], dtype=np.float64).T
-        rangefinders, qualities = decode(17), decode(18)
+        try:
+            rotations, positions, rangefinders, qualities = self._decode_columns(columns)
+        except (TypeError, ValueError):
+            # Hand-edited or damaged JSON: decode row by row to name the capture (one clear line).
+            for r in rows:
+                self._decode_columns([(value,) for value in r], named=f"capture {r[0]} ({r[1]!r})")
+            raise damaged(self.path, "a capture's JSON columns do not decode") from None
+        missing = [r for r in rows if r[22] is None]
+        if missing:
+            raise damaged(self.path, f"capture {missing[0][0]} ({missing[0][1]!r}): its image row is missing")
         out = []
         for k, r in enumerate(rows):
             out.append(Capture(
@@ -105,6 +109,35 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
                 source=r[21], image_sha256=r[22], image_format=r[23], image_size_bytes=r[24], width=r[25],
                 height=r[26]))
         return out
+
+    def _decode_columns(self, columns: Sequence[Sequence], named: str | None = None):
+        """Rotations (n, 3, 3), positions (n, 3), rangefinder and quality dicts of the listed rows."""
+        n = len(columns[0])
+
+        def decode(index: int, what: str) -> list:
+            try:
+                values = json.loads("[" + ",".join(columns[index]) + "]")
+            except (TypeError, ValueError):
+                if named:
+                    raise damaged(self.path, f"{named}: {what} is not valid JSON") from None
+                raise
+            if len(values) != n:  # a value like "1],[2" would shift every later row
+                raise damaged(self.path, f"{named}: {what} is not one JSON value") if named else ValueError
+            return values
+
+        rotations = decode(13, "rotation_wc")
+        rangefinders, qualities = decode(17, "rangefinder"), decode(18, "quality")
+        try:
+            rotations_array = np.array(rotations, dtype=np.float64).reshape(n, 3, 3)
+            positions = np.array(columns[10:13], dtype=np.float64).T.reshape(n, 3)
+        except (TypeError, ValueError):
+            if named:
+                raise damaged(self.path, f"{named}: the pose is not 3 numbers and a 3×3 matrix") from None
+            raise
+        for what, values in (("rangefinder", rangefinders), ("quality", qualities)):
+            if not all(isinstance(v, dict) for v in values):
+                raise damaged(self.path, f"{named}: {what} is not a JSON object") if named else ValueError
+        return rotations_array, positions, rangefinders, qualities
 
     def captures(self, role: str | None = None) -> list[Capture]:
         """All captures (``role`` ``"reference"``/``"query"`` to filter), by id, without image bytes."""

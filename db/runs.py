@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterable, Mapping
 
 import numpy as np
 
-from db.core import SurveyBase, _json, utc_now
+from db.core import SurveyBase, _json, decode_json, utc_now
 from db.models import (
     ResultRow,
 )
@@ -51,11 +50,13 @@ class RunsMixin(SurveyBase):
         where, params = ("WHERE kind=?", (kind,)) if kind else ("", ())
         rows = self._rows(f"SELECT * FROM runs {where} ORDER BY id", params)
         for r in rows:
-            r["params"], r["summary"] = json.loads(r["params"]), json.loads(r["summary"])
+            r["params"] = decode_json(r["params"], f"run {r['id']}: params", self.path)
+            r["summary"] = decode_json(r["summary"], f"run {r['id']}: summary", self.path)
         return rows
 
     def results(self, run_id: int) -> list[dict]:
         rows = self._rows("SELECT * FROM results WHERE run_id=? ORDER BY id", (run_id,))
         for r in rows:
-            r["timings"], r["data"] = json.loads(r["timings"]), json.loads(r["data"])
+            r["timings"] = decode_json(r["timings"], f"result {r['id']}: timings", self.path)
+            r["data"] = decode_json(r["data"], f"result {r['id']}: data", self.path)
         return rows
