@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping, Sequence
 
 from db.cameras import CamerasMixin
-from db.core import _json, _opt_float, utc_now
+from db.core import _json, _opt_float, decode_json, utc_now
 from db.models import (
     CalibrationRecord,
 )
@@ -137,11 +136,14 @@ class CalibrationsMixin(CamerasMixin, SitesMixin):
         return CalibrationRecord(
             id=row["id"], camera_id=row["camera_id"], created_at=row["created_at"],
             camera=self._camera_model(row), rms=row["rms"], mean_error=row["mean_error"],
-            per_view_error=json.loads(row["per_view_error"]), used=json.loads(row["used"]),
-            rejected=json.loads(row["rejected"]), board=board,
-            square_mm=row["square_mm"], std_intrinsics=json.loads(row["std_intrinsics"]),
+            per_view_error=self._column(row, "per_view_error"), used=self._column(row, "used", list),
+            rejected=self._column(row, "rejected"), board=board,
+            square_mm=row["square_mm"], std_intrinsics=self._column(row, "std_intrinsics"),
             accepted=bool(row["accepted"]), source=row["source"],
         )
+
+    def _column(self, row: Mapping, column: str, kind: type = dict):
+        return decode_json(row[column], f"calibration {row['id']}: {column}", self.path, kind)
 
     def calibration_images(self, calibration_id: int) -> list[tuple[str, bytes]]:
         """``(name, encoded bytes)`` of a calibration's stored views, in insertion order."""
