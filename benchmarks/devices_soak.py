@@ -5,7 +5,7 @@ in real time against **real threaded devices on loopback**:
 
 * a JRT rangefinder (:class:`~surveyor.devices.rangefinder.SerialRangefinder`) on a pty pair,
   in continuous mode, with garbage and split frames on the line, unplugged at random for 1–4 s;
-* a SensorStream UDP phone (:class:`~surveyor.devices.phone_net.SensorStreamReceiver`) fed at
+* a SensorStream UDP phone (:class:`~surveyor.devices.phone_udp.SensorStreamReceiver`) fed at
   50 Hz from the virtual phone (:mod:`surveyor.sim`), which stops sending at random for 1–4 s.
 
 It prints how many captures were stored and dropped (by reason), the oldest distance and the

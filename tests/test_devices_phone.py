@@ -18,7 +18,7 @@ import pytest
 from polling import poll
 
 from surveyor.devices.base import DeviceState
-from surveyor.devices.phone_net import parse_sensorstream_line
+from surveyor.devices.phone_udp import parse_sensorstream_line
 from surveyor.devices.registry import open_device
 from surveyor.errors import UserInputError
 from surveyor.geometry.attitude import expected_phone_readings, look_rotation, rotation_angle_between

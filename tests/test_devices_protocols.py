@@ -235,7 +235,7 @@ def test_keyboard_mode_rejects_non_distances(text):
 @settings(max_examples=200, deadline=None)
 @given(st.text(max_size=120))
 def test_sensorstream_parser_raises_only_value_error(line):
-    from surveyor.devices.phone_net import parse_sensorstream_line
+    from surveyor.devices.phone_udp import parse_sensorstream_line
 
     try:
         timestamp, sensors = parse_sensorstream_line(line)

@@ -1,9 +1,11 @@
 """Phone attitude sources: the sample buffer, validation, clock mapping and attitude estimation.
 
-Every source (network streams in :mod:`.phone_net`, logs in :mod:`.phone_file`, the virtual
-phone in :mod:`.virtual`) feeds :meth:`PhoneSourceBase._add_sample` with Android-axes samples
-(accelerometer = specific force with gravity, m/s²; magnetometer µT). Samples that are NaN or
-absurd (|acc| far from g, a zero or huge field) are counted in ``rejects`` and dropped.
+Every source (network streams: :mod:`.phone_net` and the modules it names; logs in
+:mod:`.phone_file`; the virtual phone in :mod:`.virtual`) feeds
+:meth:`PhoneSourceBase._add_sample` with Android-axes samples (accelerometer = specific force
+with gravity, m/s²; magnetometer µT). Samples with a non-finite time, NaN or absurd values
+(|acc| far from g, a zero or huge field) are counted in ``rejects`` and dropped; each sensor's
+buffer is bounded (:data:`MAX_SAMPLES_PER_SENSOR`, oldest dropped and counted).
 
 :func:`estimate_attitude` turns the samples around the shutter time into the camera's ``R_wc``:
 the component-wise median of each sensor in the window (robust to a bump), the AN4248 e-compass
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import bisect
 import math
+import numbers
 import threading
 from collections import deque
 
@@ -43,10 +46,14 @@ FIELD_RANGE_UT = (5.0, 200.0)
 """Plausible magnetic field magnitudes (the Earth's is 25–65 µT; indoors it varies)."""
 SPREAD_BLOCK_S = 0.1
 """Block length (s) of the steadiness spread: sensor white noise is averaged within a block."""
+MAX_SAMPLES_PER_SENSOR = 65_536
+"""Buffer bound per sensor (≈ 2 min at 500 Hz): a flood drops the oldest (counted); memory stays flat."""
 
 
 def check_sample(sensor: str, xyz: tuple[float, float, float]) -> str | None:
     """The reason a sample is absurd, or None."""
+    if len(xyz) != 3 or not all(isinstance(v, numbers.Real) and not isinstance(v, bool) for v in xyz):
+        return "not three numbers"
     if not all(math.isfinite(v) for v in xyz):
         return "non-finite sample"
     norm = math.sqrt(sum(v * v for v in xyz))
@@ -252,16 +259,23 @@ class PhoneSourceBase(DeviceBase):
 
     def _add_sample(self, sensor: str, t: float, xyz: tuple[float, float, float]) -> bool:
         """Validate and store one sample (host time ``t``); False when it was rejected."""
-        reason = check_sample(sensor, xyz)
+        reason = "non-finite time" if not math.isfinite(t) else check_sample(sensor, xyz)
         if reason is not None:
-            self.rejects.reject(reason, f"{sensor} {xyz}")
+            self.rejects.reject(reason, f"{sensor} t={t!r} {xyz}")
             return False
         with self._lock:
             series = self._series[sensor]
             series.add(t, (float(xyz[0]), float(xyz[1]), float(xyz[2])))
             if len(series.t) % 256 == 0:
                 series.drop_before(series.t[-1] - self.buffer_s)
+            overflow = len(series.t) - MAX_SAMPLES_PER_SENSOR
+            if overflow > 0:
+                overflow += MAX_SAMPLES_PER_SENSOR // 16  # in chunks: one list shift per 4096 samples
+                del series.t[:overflow]
+                del series.xyz[:overflow]
             self.accepted += 1
+        if overflow > 0:
+            self.rejects.reject("buffer full (oldest dropped)", f"{sensor}: {overflow}")
         return True
 
     def newest_t(self) -> float:

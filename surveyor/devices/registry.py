@@ -43,9 +43,9 @@ SCHEMES: dict[str, dict[str, str]] = {
         "virtual": "surveyor.devices.virtual:open_virtual_rangefinder",
     },
     "phone": {
-        "phyphox": "surveyor.devices.phone_net:open_phyphox",
-        "sensorlogger": "surveyor.devices.phone_net:open_sensorlogger",
-        "sensorstream": "surveyor.devices.phone_net:open_sensorstream",
+        "phyphox": "surveyor.devices.phone_phyphox:open_phyphox",
+        "sensorlogger": "surveyor.devices.phone_push:open_sensorlogger",
+        "sensorstream": "surveyor.devices.phone_udp:open_sensorstream",
         "file": "surveyor.devices.phone_file:open_phone_file",
         "virtual": "surveyor.devices.virtual:open_virtual_phone",
     },
