@@ -68,7 +68,8 @@ def read_pose_csv(csv_path: str | Path, images_dir: str | Path | None = None, *,
         reader.fieldnames = columns
         return _rows(csv_path, base, reader, columns, require_attitude)
     except csv.Error as error:
-        raise UserInputError(f"{csv_path} line {reader.line_num}: not a valid CSV ({error})") from None
+        # line_num counts the lines read before the record that failed.
+        raise UserInputError(f"{csv_path} line {reader.line_num + 1}: not a valid CSV ({error})") from None
 
 
 #: Longest field accepted: image names and numbers are short, so a longer one is a damaged file.
