@@ -21,6 +21,7 @@ wall, a person or a door in the beam, or the point set up in the wrong place.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
@@ -28,6 +29,31 @@ import numpy as np
 
 from surveyor.errors import UserInputError
 from surveyor.survey.quality import Check, Verdict
+
+#: The longest distance a handheld rangefinder measures (m); a longer typed one is a unit slip.
+MAX_TYPED_DISTANCE_M = 250.0
+_TYPED_DISTANCE = re.compile(r"^\s*([+-]?\d+(?:[.,]\d*)?|[+-]?[.,]\d+)\s*(mm|cm|m|ft|')?\s*$", re.IGNORECASE)
+_METRES_PER_UNIT = {"mm": 1e-3, "cm": 1e-2, "m": 1.0, "ft": 0.3048, "'": 0.3048}
+
+
+def parse_distance_m(text: str, default_unit: str = "m") -> float:
+    """A typed distance in metres: ``"3.217"``, ``"3,217 m"``, ``"3217mm"``, ``"321.7 cm"``.
+
+    A number without a unit is in ``default_unit`` (the display unit). Raises
+    :class:`UserInputError` for text that is not a distance or a distance no rangefinder measures.
+    """
+    match = _TYPED_DISTANCE.match(text)
+    unit = (match.group(2) if match else None) or default_unit
+    if not match or unit.lower() not in _METRES_PER_UNIT:
+        raise UserInputError(f"{text.strip()!r} is not a distance (e.g. 3.217, 3217 mm, 3.217 m)")
+    value = float(match.group(1).replace(",", ".")) * _METRES_PER_UNIT[unit.lower()]
+    if not 0.0 < value <= MAX_TYPED_DISTANCE_M:
+        raise UserInputError(
+            f"{text.strip()!r} is {value:.3f} m: a rangefinder reading is between 0 and "
+            f"{MAX_TYPED_DISTANCE_M:.0f} m (wrong unit?)"
+        )
+    return value
+
 
 AXES: tuple[str, ...] = ("x", "y", "z")
 DIRECTIONS: tuple[str, ...] = ("+x", "-x", "+y", "-y", "+z", "-z")

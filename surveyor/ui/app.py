@@ -2,13 +2,48 @@
 
 from __future__ import annotations
 
+import ctypes.util
 import logging
+import os
 import sys
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 from surveyor.errors import UserInputError
 
 log = logging.getLogger(__name__)
+
+
+#: The system libraries Qt's xcb platform plugin needs beyond a bare X client (Qt ≥ 6.5), and the
+#: Debian/Ubuntu package that brings each.
+XCB_LIBRARIES = {"xcb-cursor": "libxcb-cursor0"}
+
+
+def platform_plugin_problem(
+    env: Mapping[str, str] | None = None,
+    platform: str = sys.platform,
+    find_library: Callable[[str], str | None] = ctypes.util.find_library,
+) -> str | None:
+    """Why Qt's window platform plugin would abort at start, as a hint naming the package to
+    install; ``None`` when it should load (or another platform than X11 is used)."""
+    env = os.environ if env is None else env
+    chosen = env.get("QT_QPA_PLATFORM", "")
+    if not platform.startswith("linux") or (chosen and not chosen.startswith("xcb")):
+        return None
+    if not chosen and env.get("WAYLAND_DISPLAY") and not env.get("DISPLAY"):
+        return None
+    if not env.get("DISPLAY"):
+        return (
+            "no X display: set DISPLAY (or run under xvfb-run), or use QT_QPA_PLATFORM=offscreen "
+            "for --screenshot"
+        )
+    missing = [package for library, package in XCB_LIBRARIES.items() if find_library(library) is None]
+    if missing:
+        return (
+            f"Qt's X11 platform plugin needs the system package {', '.join(missing)}: "
+            f"sudo apt-get install {' '.join(missing)} (Debian/Ubuntu)"
+        )
+    return None
 
 
 def make_application():
@@ -73,6 +108,10 @@ def run_gui(
     """The ``surveyor gui`` command; returns the exit code."""
     from surveyor.ui.settings import default_settings_dir
 
+    problem = platform_plugin_problem()
+    if problem is not None:
+        print(f"surveyor gui: {problem}", file=sys.stderr)
+        return 2
     app = make_application()
     settings_dir = Path(config_dir) if config_dir else default_settings_dir()
     if screenshot_dir is not None:

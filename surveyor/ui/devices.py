@@ -151,6 +151,13 @@ class DeviceHub(QObject):
         """The open device of ``kind`` or ``None``."""
         return self.devices.get(kind)
 
+    def press(self, key: str) -> bool:
+        """Forward a shutter key typed into the window to the ``keys:`` trigger; ``True`` when it
+        counted as a press (its callback then arrives as :attr:`pressed`), ``False`` for a bounce
+        or when the trigger is not a keyboard one."""
+        press = getattr(self.devices.get("trigger"), "press", None)
+        return bool(press is not None and press(key))
+
     # -- status bar --------------------------------------------------------------------------
     def bind_status(self, status_bar) -> None:
         """Show states and readings in a :class:`~surveyor.ui.status.DeviceStatusBar`."""

@@ -1,7 +1,7 @@
 """The main window: menus, tabs (each its own small widget), docks, status bar.
 
 The window only assembles and routes; every tab owns its own model and background runner. It
-knows three things about a tab: its title, its :class:`~surveyor.ui.worker.TaskRunner` objects
+knows three things about a tab: its title, its :class:`~surveyor.qt.worker.TaskRunner` objects
 (to cancel them at close) and an optional ``shutdown()``.
 """
 
@@ -17,18 +17,20 @@ from PySide6.QtWidgets import (
     QApplication,
     QFileDialog,
     QMainWindow,
+    QMenu,
     QMessageBox,
     QTabWidget,
-    QWidget,
 )
 
 from surveyor.errors import UserInputError
+from surveyor.qt.worker import TaskRunner
 from surveyor.ui.context import AppContext
 from surveyor.ui.log_dock import LogDock
-from surveyor.ui.messages import show_error
+from surveyor.ui.messages import ExceptionGuard, ask, show_error
 from surveyor.ui.settings import layout_settings
+from surveyor.ui.shortcuts import show_shortcuts
 from surveyor.ui.status import DeviceStatusBar
-from surveyor.ui.worker import TaskRunner
+from surveyor.ui.tabs.base import Tab
 
 log = logging.getLogger(__name__)
 
@@ -45,7 +47,7 @@ class MainWindow(QMainWindow):
     settings_dir:
         Where ``layout.ini`` (window geometry, dock state) and ``surveyor.log`` live.
     tab_factories:
-        ``[(title, factory(context) -> QWidget), …]``; the default is the five survey tabs.
+        ``[(title, factory(context) -> Tab), …]``; the default is the five survey tabs.
     """
 
     #: Emitted after the tabs were told about a newly opened / created / closed project.
@@ -55,10 +57,12 @@ class MainWindow(QMainWindow):
         self,
         context: AppContext,
         settings_dir: Path,
-        tab_factories: list[tuple[str, Callable[[AppContext], QWidget]]] | None = None,
+        tab_factories: list[tuple[str, Callable[[AppContext], Tab]]] | None = None,
     ) -> None:
         super().__init__()
         self.setObjectName("mainWindow")
+        self.exception_guard = ExceptionGuard(self)
+        self.exception_guard.install()
         self.context = context
         self.settings_dir = Path(settings_dir)
         #: Asked before closing with work running; tests replace it (``lambda text: True``).
@@ -74,28 +78,30 @@ class MainWindow(QMainWindow):
             from surveyor.ui.tabs import default_tabs
 
             tab_factories = default_tabs()
-        self.tab_by_name: dict[str, QWidget] = {}
+        self.tab_by_name: dict[str, Tab] = {}
         for title, factory in tab_factories:
             widget = factory(context)
             self.tabs.addTab(widget, title)
             self.tab_by_name[widget.objectName() or title] = widget
-            if hasattr(widget, "request_tab"):
-                widget.request_tab.connect(self.show_tab)
-            if hasattr(widget, "request_capture"):
-                widget.request_capture.connect(self.capture_at)
+            widget.request_tab.connect(self.show_tab)
+            widget.request_capture.connect(self.capture_at)
         self._build_menus()
-        project = context.project
-        if hasattr(project, "changed"):
-            project.changed.connect(self._update_title)
-        if hasattr(context.devices, "bind_status"):
-            context.devices.bind_status(self.statusBar())
+        context.project.changed.connect(self._update_title)
+        # Undo commands refer to the project they were made in.
+        context.project.changed.connect(context.undo.clear)
+        context.devices.bind_status(self.statusBar())
         self._restore_layout()
         self._update_title()
         self._closing = False
 
     # -- menus ---------------------------------------------------------------------------
     def _action(
-        self, menu, text: str, slot, shortcut: QKeySequence | str | None = None, name: str = ""
+        self,
+        menu: QMenu,
+        text: str,
+        slot: Callable[..., object],
+        shortcut: QKeySequence | QKeySequence.StandardKey | str | None = None,
+        name: str = "",
     ) -> QAction:
         action = QAction(text, self)
         if shortcut is not None:
@@ -118,17 +124,25 @@ class MainWindow(QMainWindow):
         self.recent_menu = file_menu.addMenu("Open &recent")
         self.recent_menu.aboutToShow.connect(self._fill_recent)
         self._fill_recent()
+        self._action(
+            file_menu, "Save &as…", self.save_as_dialog, QKeySequence.StandardKey.SaveAs, "actionSaveAs"
+        )
         self._action(file_menu, "&Close project", self.close_project, "Ctrl+W", "actionCloseProject")
         file_menu.addSeparator()
-        self._action(
-            file_menu,
-            "&Settings…",
-            self.open_settings,
-            QKeySequence.StandardKey.Preferences,
-            "actionSettings",
-        )
+        # StandardKey.Preferences is empty on Linux desktops: Ctrl+, everywhere.
+        self._action(file_menu, "&Settings…", self.open_settings, "Ctrl+,", "actionSettings")
         file_menu.addSeparator()
         self._action(file_menu, "&Quit", self.close, QKeySequence.StandardKey.Quit, "actionQuit")
+
+        edit = bar.addMenu("&Edit")
+        undo = self.context.undo.createUndoAction(self, "&Undo")
+        undo.setShortcut(QKeySequence.StandardKey.Undo)
+        undo.setObjectName("actionUndo")
+        redo = self.context.undo.createRedoAction(self, "&Redo")
+        redo.setShortcuts([QKeySequence("Ctrl+Shift+Z"), QKeySequence("Ctrl+Y")])
+        redo.setObjectName("actionRedo")
+        edit.addAction(undo)
+        edit.addAction(redo)
 
         tools = bar.addMenu("&Tools")
         self._action(tools, "&Calibrate camera…", self.open_calibration, "Ctrl+K", "actionCalibrate")
@@ -147,6 +161,10 @@ class MainWindow(QMainWindow):
         view.addSeparator()
         view.addAction(self.log_dock.toggleViewAction())
 
+        help_menu = bar.addMenu("&Help")
+        self._action(help_menu, "&Keyboard shortcuts…", lambda: show_shortcuts(self), "F1", "actionShortcuts")
+        self._action(help_menu, "&About Surveyor", self._about, None, "actionAbout")
+
     def _fill_recent(self) -> None:
         self.recent_menu.clear()
         recent = self.context.settings.value.recent_files
@@ -162,6 +180,28 @@ class MainWindow(QMainWindow):
             if not path.endswith(".survey"):
                 path += ".survey"
             self.create_project(Path(path))
+
+    def save_as_dialog(self) -> None:
+        if not self.context.project.is_open:
+            show_error(self, "Save as", "open or create a project first (File ▸ New project…)")
+            return
+        path, _ = QFileDialog.getSaveFileName(self, "Save the project as", "", PROJECT_FILTER)
+        if path:
+            self.save_project_as(Path(path if path.endswith(".survey") else path + ".survey"))
+
+    def save_project_as(self, path: Path) -> bool:
+        """Copy the open project to ``path`` and continue in the copy."""
+        return self._with_project(lambda: self.context.project.save_as(path), path, "Cannot save the project")
+
+    def _about(self) -> None:
+        from surveyor import __version__
+
+        QMessageBox.about(
+            self,
+            "About Surveyor",
+            f"Surveyor {__version__}: survey a building with a camera, a rangefinder and a phone, "
+            "and prove that it localizes.",
+        )
 
     def open_project_dialog(self) -> None:
         path, _ = QFileDialog.getOpenFileName(self, "Open survey project", "", PROJECT_FILTER)
@@ -183,7 +223,7 @@ class MainWindow(QMainWindow):
             return False
         try:
             action()
-        except (UserInputError, OSError) as error:
+        except Exception as error:  # an unreadable file of any kind: one dialog, the detail in the log
             show_error(self, title, error)
             return False
         settings = self.context.settings
@@ -202,7 +242,7 @@ class MainWindow(QMainWindow):
             self.project_changed.emit()
 
     def _update_title(self) -> None:
-        path = getattr(self.context.project, "path", None)
+        path = self.context.project.path
         name = Path(path).name if path else "no project"
         demo = " — demo (virtual building)" if self.context.demo else ""
         # There is never unsaved state: every capture is committed the moment it is taken.
@@ -225,7 +265,7 @@ class MainWindow(QMainWindow):
             return
         devices = self.context.devices
         urls = ("camera_url", "rangefinder_url", "phone_url", "trigger_url", "declination_deg")
-        if getattr(devices, "devices", None) and any(getattr(old, k) != getattr(settings, k) for k in urls):
+        if devices.devices and any(getattr(old, k) != getattr(settings, k) for k in urls):
             devices.start()  # reopen with the new URLs / declination
 
     def open_calibration(self) -> None:
@@ -236,7 +276,7 @@ class MainWindow(QMainWindow):
             show_error(self, "Calibration", f"The calibration wizard is not available ({error}).")
             return
         devices = self.context.devices
-        camera = devices.get("camera") if hasattr(devices, "get") else None
+        camera = devices.get("camera")
         if camera is not None and devices.url_for("camera").startswith("virtual:"):
             camera = None  # the virtual building shows no checkerboard: calibrate from a folder
         wizard = CalibrationWizard(
@@ -256,8 +296,10 @@ class MainWindow(QMainWindow):
 
     def capture_at(self, label: str, heading: int) -> None:
         """Show the Capture tab aimed at grid point ``label``, heading 1…8 (from the gaps list)."""
+        from surveyor.ui.tabs.capture import CaptureTab
+
         capture = self.tab_by_name.get("captureTab")
-        if capture is not None and hasattr(capture, "jump_to"):
+        if isinstance(capture, CaptureTab):
             capture.jump_to(label, heading)
             self.tabs.setCurrentWidget(capture)
 
@@ -288,12 +330,7 @@ class MainWindow(QMainWindow):
 
     # -- running work --------------------------------------------------------------------
     def runners(self) -> list[TaskRunner]:
-        found: list[TaskRunner] = []
-        for index in range(self.tabs.count()):
-            widget = self.tabs.widget(index)
-            if hasattr(widget, "runners"):
-                found.extend(widget.runners())
-        return found
+        return [runner for tab in self.tab_by_name.values() for runner in tab.runners()]
 
     def busy(self) -> bool:
         return any(runner.busy() for runner in self.runners())
@@ -305,40 +342,41 @@ class MainWindow(QMainWindow):
         names = ", ".join(sorted({r.name for r in running}))
         if not self.confirm(f"{question}\n\nRunning: {names}"):
             return False
-        for runner in running:
-            runner.cancel()
-        for runner in running:
-            runner.wait()
+        # A solver step can take seconds to reach its next cancellation check: say so meanwhile.
+        log.info("stopping %s…", names)
+        self.statusBar().showMessage(f"Stopping {names}… (waiting for the current step to finish)")
+        QApplication.setOverrideCursor(Qt.CursorShape.WaitCursor)
+        QApplication.processEvents()
+        try:
+            for runner in running:
+                runner.cancel()
+            for runner in running:
+                runner.wait()
+        finally:
+            QApplication.restoreOverrideCursor()
+            self.statusBar().clearMessage()
         QApplication.processEvents()  # deliver the "cancelled" signals to the tabs
         return True
 
     def _ask(self, text: str) -> bool:
-        answer = QMessageBox.question(
-            self,
-            "Surveyor",
-            text,
-            QMessageBox.StandardButton.Yes | QMessageBox.StandardButton.No,
-            QMessageBox.StandardButton.No,
-        )
-        return answer == QMessageBox.StandardButton.Yes
+        return ask(self, text)
 
     def closeEvent(self, event: QCloseEvent) -> None:
         if not self._stop_all_work("Work is still running. Stop it and quit?"):
             event.ignore()
             return
         self._closing = True
-        for index in range(self.tabs.count()):
-            widget = self.tabs.widget(index)
-            if hasattr(widget, "shutdown"):
-                widget.shutdown()
+        for tab in self.tab_by_name.values():
+            tab.shutdown()
         for runner in self.runners():
             runner.shutdown()
-        if hasattr(self.context.devices, "close_all"):
-            self.context.devices.close_all()
+        self.context.devices.close_all()
         self.statusBar().stop()
         self._save_layout()
+        self.context.undo.clear()
         self.context.project.close()
         self.log_dock.detach()
+        self.exception_guard.uninstall()
         event.accept()
 
     # -- layout ----------------------------------------------------------------------------
@@ -348,12 +386,13 @@ class MainWindow(QMainWindow):
         if isinstance(geometry, QByteArray):
             self.restoreGeometry(geometry)
         else:
-            self.resize(1400, 900)
+            screen = self.screen().availableGeometry()
+            self.resize(min(1400, screen.width()), min(900, screen.height()))
         state = store.value("state")
         if isinstance(state, QByteArray):
             self.restoreState(state)
         else:
-            self.resizeDocks([self.log_dock], [110], Qt.Orientation.Vertical)
+            self.resizeDocks([self.log_dock], [80], Qt.Orientation.Vertical)
         tab = store.value("tab")
         if tab is not None:
             self.tabs.setCurrentIndex(int(tab))

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import logging
+import sys
+import traceback
+from types import TracebackType
 
 from PySide6.QtWidgets import QMessageBox, QWidget
 
@@ -36,3 +39,59 @@ def show_error(parent: QWidget | None, title: str, error: BaseException | str) -
     box = QMessageBox(QMessageBox.Icon.Warning, title, message, QMessageBox.StandardButton.Ok, parent)
     box.setObjectName("errorDialog")
     box.open()  # window-modal but non-blocking: tests and the event loop keep turning
+
+
+def ask(parent: QWidget | None, text: str) -> bool:
+    """A Yes/No question (No is the default); ``True`` for Yes."""
+    answer = QMessageBox.question(
+        parent,
+        "Surveyor",
+        text,
+        QMessageBox.StandardButton.Yes | QMessageBox.StandardButton.No,
+        QMessageBox.StandardButton.No,
+    )
+    return answer == QMessageBox.StandardButton.Yes
+
+
+class ExceptionGuard:
+    """Turns an exception that escaped a Qt slot (PySide6 hands it to ``sys.excepthook``) into a
+    log line with its traceback and one readable dialog, instead of a traceback on stderr.
+
+    A hook installed before (e.g. pytest-qt's) is still called, so tests keep failing on it; the
+    interpreter's own default (print to stderr) is not. At most one dialog is open at a time:
+    a slot failing on every timer tick must not bury the window under dialogs.
+    """
+
+    def __init__(self, parent: QWidget | None) -> None:
+        self.parent = parent
+        self.previous = sys.excepthook
+        self.dialog: QMessageBox | None = None
+        self.count = 0
+
+    def install(self) -> None:
+        sys.excepthook = self.hook
+
+    def uninstall(self) -> None:
+        if sys.excepthook == self.hook:
+            sys.excepthook = self.previous
+
+    def hook(self, kind: type[BaseException], error: BaseException, tb: TracebackType | None) -> None:
+        if issubclass(kind, KeyboardInterrupt | SystemExit):
+            sys.__excepthook__(kind, error, tb)
+            return
+        self.count += 1
+        message = describe(error)
+        log.error("unexpected error: %s\n%s", message, "".join(traceback.format_exception(kind, error, tb)))
+        if self.dialog is None or not self.dialog.isVisible():
+            self.dialog = QMessageBox(
+                QMessageBox.Icon.Critical,
+                "Unexpected problem",
+                message,
+                QMessageBox.StandardButton.Ok,
+                self.parent,
+            )
+            self.dialog.setObjectName("exceptionDialog")
+            self.dialog.setInformativeText("The work so far is saved. The log (View ▸ Log) has the details.")
+            self.dialog.open()
+        if self.previous is not sys.__excepthook__:
+            self.previous(kind, error, tb)

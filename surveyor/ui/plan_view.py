@@ -23,13 +23,25 @@ STATE_COLOURS = {"missing": "#d0d0d0", "poor": "#f0a020", "good": "#30a040"}
 TARGET_COLOUR = "#1060ff"
 
 
+def rose_sector(heading: int, half_width_deg: float = 21.0, steps: int = 8) -> np.ndarray:
+    """The outline ``(K, 2)`` of heading ``heading``'s rose sector in plan coordinates (x east,
+    y north, radius 0.5): the apex at the centre, then an arc centred on the stored yaw, which
+    grows counter-clockwise (heading 1 = +X = east, heading 3 = 90° = north / up on the plan)."""
+    yaw = heading_yaw(heading)
+    half = math.radians(half_width_deg)
+    angles = np.linspace(yaw - half, yaw + half, steps + 1)
+    arc = 0.5 * np.column_stack([np.cos(angles), np.sin(angles)])
+    return np.vstack([np.zeros((1, 2)), arc])
+
+
 def _wedge(heading: int) -> QPainterPath:
-    """A 45° pie slice centred on the heading's yaw, in symbol units (y up after pyqtgraph's flip)."""
-    path = QPainterPath(QPointF(0.0, 0.0))
-    yaw_deg = math.degrees(heading_yaw(heading))
-    # QPainterPath angles are counter-clockwise on screen with y down; pyqtgraph symbols are drawn
-    # with y flipped, so a clockwise arc here shows counter-clockwise on the plan.
-    path.arcTo(-0.5, -0.5, 1.0, 1.0, -(yaw_deg - 21.0), -42.0)
+    """The sector as a pyqtgraph symbol. Symbols are drawn in screen pixels, whose y grows
+    downwards, so the plan's y (north, up) is negated here; without that the roses are mirrored
+    (heading 3 drawn south)."""
+    outline = rose_sector(heading)
+    path = QPainterPath(QPointF(float(outline[0, 0]), float(-outline[0, 1])))
+    for x, y in outline[1:]:
+        path.lineTo(float(x), float(-y))
     path.closeSubpath()
     return path
 
@@ -56,6 +68,8 @@ class PlanView(pg.PlotWidget):
         item.showGrid(x=True, y=True, alpha=0.25)
         item.setLabel("bottom", "x", units="m")
         item.setLabel("left", "y", units="m")
+        for axis in ("bottom", "left"):
+            item.getAxis(axis).enableAutoSIPrefix(False)  # metres, never "mm" or "km"
         if title:
             item.setTitle(title)
         self._image: pg.ImageItem | None = None
@@ -82,6 +96,9 @@ class PlanView(pg.PlotWidget):
             size=12, symbol="x", pen=pg.mkPen("#000000", width=2), brush=pg.mkBrush("#000000")
         )
         self._operator = pg.ScatterPlotItem(size=12, symbol="o", pen=pg.mkPen("#c00000", width=2), brush=None)
+        self._uncertainty = pg.PlotDataItem(
+            pen=pg.mkPen("#d62728", width=1.5), fillLevel=None, brush=pg.mkBrush(214, 39, 40, 40)
+        )
         for layer in (
             self._walls,
             self._arrow_lines,
@@ -93,6 +110,7 @@ class PlanView(pg.PlotWidget):
             self._lines,
             self._refs,
             self._truth,
+            self._uncertainty,
             self._estimates,
             self._operator,
         ):
@@ -189,6 +207,12 @@ class PlanView(pg.PlotWidget):
             ]
             scatter.setData(spots)
 
+    def clear_results(self) -> None:
+        """Remove every result layer (error arrows, lines, estimates, truth, uncertainty)."""
+        for layer in (self._errors, self._error_tips, self._lines, self._refs, self._estimates, self._truth):
+            layer.clear()
+        self._uncertainty.clear()
+
     def clear_roses(self) -> None:
         for scatter in self._roses.values():
             scatter.clear()
@@ -238,6 +262,22 @@ class PlanView(pg.PlotWidget):
             self._truth.clear()
         else:
             self._truth.setData([float(truth_xy[0])], [float(truth_xy[1])])
+
+    def set_uncertainty(self, xy: Sequence[float] | None, radius_m: float | None) -> None:
+        """A circle of ``radius_m`` (the localization's uncertainty) around ``xy``; cleared when
+        either is missing or the radius is not a finite positive number."""
+        if xy is None or radius_m is None or not math.isfinite(radius_m) or radius_m <= 0:
+            self._uncertainty.clear()
+            return
+        angles = np.linspace(0.0, 2 * math.pi, 73)
+        self._uncertainty.setData(
+            float(xy[0]) + radius_m * np.cos(angles), float(xy[1]) + radius_m * np.sin(angles)
+        )
+
+    def uncertainty_circle(self) -> tuple[np.ndarray, np.ndarray]:
+        """The drawn circle's ``(x, y)`` points (empty when none)."""
+        x, y = self._uncertainty.getData()
+        return (np.zeros(0), np.zeros(0)) if x is None else (np.asarray(x), np.asarray(y))
 
     def set_operator(self, xy: Sequence[float] | None) -> None:
         """Where the (virtual) operator stands now."""

@@ -37,6 +37,7 @@ class CdfPlot(pg.PlotWidget):
         super().__init__(parent, title=title)
         item = self.getPlotItem()
         item.setLabel("bottom", "error", units="m")
+        item.getAxis("bottom").enableAutoSIPrefix(False)  # metres like every number beside it
         item.setLabel("left", "fraction of queries")
         item.showGrid(x=True, y=True, alpha=0.3)
         item.setYRange(0, 1.02, padding=0)
@@ -60,7 +61,9 @@ class CdfPlot(pg.PlotWidget):
                 width=2,
                 style=pg.QtCore.Qt.PenStyle.DashLine if dashed else pg.QtCore.Qt.PenStyle.SolidLine,
             )
-            item.plot(np.r_[0.0, x], np.r_[0.0, y], pen=pen, name=name, stepMode=None)
+            # An empirical CDF is a step function: it jumps at each error and is flat between.
+            edges = np.r_[0.0, x, x[-1] * 1.05 + 1e-3]
+            item.plot(edges, np.r_[0.0, y], pen=pen, name=name, stepMode="center")
 
 
 def opengl_available() -> bool:

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import logging
 import math
+import os
+import sqlite3
 from pathlib import Path
 
 import cv2
@@ -19,8 +21,15 @@ from db import create_survey, open_survey
 from surveyor.errors import UserInputError
 from surveyor.survey.plan import FloorPlan, GridPlan, GridPoint
 from surveyor.survey.position import FloorReferences
+from surveyor.ui.check_result import CHECK_RUN_KIND, CheckResult
 
 log = logging.getLogger(__name__)
+
+
+def _plan_of(store, floor_id: int | None) -> GridPlan:
+    return GridPlan(
+        GridPoint(r.label, *map(float, r.planned), kind=r.kind) for r in store.grid_points(floor_id)
+    )
 
 
 class ProjectModel(QObject):
@@ -36,12 +45,15 @@ class ProjectModel(QObject):
         A capture was added; the argument is its :class:`db.Capture` (``None`` for a bulk change).
     cameras_changed():
         A camera or calibration was added or made active.
+    checks_changed():
+        A localizability check result was stored.
     """
 
     changed = Signal()
     points_changed = Signal()
     captures_changed = Signal(object)
     cameras_changed = Signal()
+    checks_changed = Signal()
 
     def __init__(self, parent: QObject | None = None) -> None:
         super().__init__(parent)
@@ -62,7 +74,17 @@ class ProjectModel(QObject):
         return self.store
 
     def open(self, path: Path) -> None:
+        """Open ``path``; a file whose grid plan the survey code refuses is not opened at all (the
+        previous project stays closed and nothing half-read reaches the tabs)."""
         store = open_survey(path)
+        try:
+            _plan_of(store, store.default_floor_id())
+        except UserInputError as error:
+            store.close()
+            raise UserInputError(f"{path}: its grid points cannot be read: {error}") from error
+        except BaseException:
+            store.close()
+            raise
         self._set(store, Path(path))
 
     def create(self, path: Path, *, demo_site: bool = False) -> None:
@@ -77,6 +99,21 @@ class ProjectModel(QObject):
             store.close()
             raise
         self._set(store, Path(path))
+
+    def save_as(self, path: Path) -> None:
+        """Copy the open project to ``path`` (a consistent SQLite backup, atomic) and open the copy."""
+        store = self.require()
+        path = Path(path)
+        if path.resolve() == Path(self.path or "").resolve():
+            raise UserInputError(f"{path} is the open project: choose another file name")
+        partial = path.with_name(f".{path.name}.partial")
+        target = sqlite3.connect(partial)
+        try:
+            store.conn.backup(target)
+        finally:
+            target.close()
+        os.replace(partial, path)
+        self._set(open_survey(path), path)
 
     def _set(self, store, path: Path) -> None:
         self.close()
@@ -101,10 +138,7 @@ class ProjectModel(QObject):
         """The floor's planned points as a :class:`~surveyor.survey.plan.GridPlan` (empty if none)."""
         if self.store is None:
             return GridPlan()
-        return GridPlan(
-            GridPoint(r.label, *map(float, r.planned), kind=r.kind)
-            for r in self.store.grid_points(self.floor_id)
-        )
+        return _plan_of(self.store, self.floor_id)
 
     def floor(self) -> dict | None:
         if self.store is None:
@@ -197,3 +231,19 @@ class ProjectModel(QObject):
         )
         self._plan_cache = None
         self.points_changed.emit()
+
+    # -- stored check results ------------------------------------------------------------------
+    def last_check(self) -> CheckResult | None:
+        """The newest localizability check stored in the project (shown again after a restart)."""
+        if self.store is None:
+            return None
+        runs = self.store.runs(CHECK_RUN_KIND)
+        if not runs:
+            return None
+        return CheckResult.from_run(runs[-1], self.store.results(runs[-1]["id"]))
+
+    def store_check(self, result: CheckResult) -> None:
+        """Keep ``result`` with the survey (one run row and one result row per reference)."""
+        store = self.require()
+        store.add_run(CHECK_RUN_KIND, result.params, result.result_rows(), summary=result.summary_dict())
+        self.checks_changed.emit()

@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from PySide6.QtCore import Signal
+from PySide6.QtGui import QUndoStack
 from PySide6.QtWidgets import (
     QAbstractItemView,
     QHBoxLayout,
@@ -25,6 +26,8 @@ from PySide6.QtWidgets import (
 
 from surveyor.errors import UserInputError
 from surveyor.survey.position import FloorReferences, ReferencePlane
+from surveyor.ui.context import ProjectService
+from surveyor.ui.undo import SetReferences
 
 COLUMNS = ("name", "axis", "at (m)", "from (m)", "to (m)")
 
@@ -67,11 +70,12 @@ class ReferencePlanesEditor(QWidget):
     #: A refused edit: (title, message) for the tab's error display.
     refused = Signal(str, str)
 
-    def __init__(self, project, default: Callable[[], FloorReferences | None] = lambda: None,
-                 parent=None) -> None:
+    def __init__(self, project: ProjectService, default: Callable[[], FloorReferences | None] = lambda: None,
+                 undo: QUndoStack | None = None, parent=None) -> None:
         super().__init__(parent)
         self.project = project
         self.default = default
+        self.undo = undo
         self._filling = False
         self.table = QTableWidget(0, len(COLUMNS), objectName="referencePlanes")
         self.table.setHorizontalHeaderLabels(COLUMNS)
@@ -115,11 +119,20 @@ class ReferencePlanesEditor(QWidget):
                 for r in range(self.table.rowCount())]
 
     def _store(self, rows: list[list[str]]) -> None:
+        before = self.project.references()  # the stored ones (None: the default was shown)
         try:
-            self.project.set_references(planes_from_rows(rows))
+            after = planes_from_rows(rows)
+            self.project.set_references(after)
         except UserInputError as error:
             self.refused.emit("Reference planes", str(error))
+            self.reload()
+            return
+        if self.undo is not None:
+            self.undo.push(SetReferences(self.project, before, after, self._refused_undo))
         self.reload()
+
+    def _refused_undo(self, title: str, error: BaseException) -> None:
+        self.refused.emit(title, str(error))
 
     def _edited(self, _item) -> None:
         if not self._filling:

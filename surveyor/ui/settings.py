@@ -45,6 +45,10 @@ class AppSettings:
         ``"m"`` or ``"mm"``: how lengths are shown (the code always works in metres).
     preview_fps:
         Target frame rate of the live camera preview.
+    target_good_fraction:
+        Acceptance: the fraction of targets (point × heading) with a good capture a survey needs.
+    target_p90_m:
+        Acceptance: the largest leave-one-out 90th-percentile 3D error (metres).
     recent_files:
         Most recently opened project files, newest first.
     """
@@ -59,6 +63,8 @@ class AppSettings:
     declination_deg: float = 0.0
     length_unit: str = "m"
     preview_fps: float = 20.0
+    target_good_fraction: float = 0.95
+    target_p90_m: float = 0.3
     recent_files: list[str] = field(default_factory=list)
 
     def validate(self) -> None:
@@ -68,6 +74,10 @@ class AppSettings:
         for name in ("heading_tolerance_deg", "tilt_tolerance_deg", "position_tolerance_m", "preview_fps"):
             if not getattr(self, name) > 0:
                 raise UserInputError(f"setting {name} must be positive, got {getattr(self, name)}")
+        if not 0.0 < self.target_good_fraction <= 1.0:
+            raise UserInputError(f"coverage target must be in (0, 1], got {self.target_good_fraction}")
+        if not self.target_p90_m > 0:
+            raise UserInputError(f"the leave-one-out target must be positive, got {self.target_p90_m} m")
         if not -180.0 <= self.declination_deg <= 180.0:
             raise UserInputError(f"declination must be within ±180°, got {self.declination_deg}")
 

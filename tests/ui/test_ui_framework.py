@@ -8,34 +8,12 @@ import threading
 
 import numpy as np
 import pytest
-
-pytest.importorskip("pytestqt")
-
 from PySide6.QtCore import QElapsedTimer, QTimer
 
 from surveyor.errors import UserInputError
 from surveyor.progress import Progress
+from surveyor.qt.worker import TaskRunner
 from surveyor.ui.settings import AppSettings, SettingsStore
-from surveyor.ui.worker import TaskRunner
-
-# Qt warnings fail these tests; the offscreen platform's own notice about size hints is not ours.
-pytestmark = [
-    pytest.mark.gui,
-    pytest.mark.qt_log_level_fail("WARNING"),
-    pytest.mark.qt_log_ignore("propagateSizeHints"),
-]
-
-
-@pytest.fixture(autouse=True)
-def no_leaked_python_threads():
-    before = set(threading.enumerate())
-    yield
-    leaked = [
-        t
-        for t in threading.enumerate()
-        if t not in before and t.is_alive() and not isinstance(t, threading._DummyThread)
-    ]
-    assert not leaked, leaked
 
 
 def gated(gate: threading.Event, *, progress: Progress) -> str:
@@ -170,15 +148,8 @@ def test_settings_reject_bad_files(tmp_path, content, message):
 
 # -- main window --------------------------------------------------------------------------------
 @pytest.fixture
-def window(qtbot, tmp_path):
-    from surveyor.ui.app import build_window, make_application
-
-    make_application()
-    win = build_window(settings_dir=tmp_path / "config", demo=True)
-    qtbot.addWidget(win)
-    win.confirm = lambda text: True
-    yield win
-    win.close()
+def window(make_window):
+    return make_window()
 
 
 def test_window_creates_project_and_remembers_it(window, tmp_path, qtbot):

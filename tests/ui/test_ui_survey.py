@@ -7,54 +7,27 @@ manual device clock (the virtual operator arrives and holds still at once), so i
 
 from __future__ import annotations
 
-import threading
-
 import numpy as np
 import pytest
-
-pytest.importorskip("pytestqt")
-
 from PySide6.QtCore import QElapsedTimer, Qt, QTimer
 
-from surveyor.ui.demo_world import ManualClock
-
-pytestmark = [
-    pytest.mark.gui,
-    pytest.mark.slow,
-    pytest.mark.qt_log_level_fail("WARNING"),
-    pytest.mark.qt_log_ignore("propagateSizeHints"),
-]
+pytestmark = pytest.mark.slow
 
 
-@pytest.fixture(scope="module")
-def session(tmp_path_factory):
-    """One window and project for the whole module (the survey is shared by the later steps)."""
-    from surveyor.ui.app import build_window, make_application
-
-    app = make_application()
-    tmp = tmp_path_factory.mktemp("survey")
-    before = set(threading.enumerate())
-    window = build_window(
-        settings_dir=tmp / "config",
-        demo=True,
-        options={"camera_size": (240, 180), "clock": ManualClock(), "preview": False},
-    )
-    window.confirm = lambda text: True
-    window.resize(1400, 900)
-    window.show()
-    yield {"app": app, "window": window, "tmp": tmp}
-    window.close()
-    window.deleteLater()
-    app.processEvents()
-    leaked = [
-        t
-        for t in threading.enumerate()
-        if t not in before and t.is_alive() and not isinstance(t, threading._DummyThread)
-    ]
-    assert not leaked, leaked
+def test_survey_end_to_end(make_window, tmp_path, qtbot):
+    """The steps in order, in one test: each needs the survey of the one before."""
+    session = {"window": make_window(size=(1400, 900)), "tmp": tmp_path}
+    for step in (
+        step_1_create_project_and_lay_out_the_block,
+        step_2_virtual_survey_by_key_presses,
+        step_3_coverage_reaches_100_percent,
+        step_4_localizability_check_runs_in_the_background,
+        step_5_localize_a_query_and_read_the_result,
+    ):
+        step(session, qtbot)
 
 
-def test_1_create_project_and_lay_out_the_block(session, qtbot):
+def step_1_create_project_and_lay_out_the_block(session, qtbot):
     window = session["window"]
     assert window.create_project(session["tmp"] / "hall.survey")
     site = window.tab_by_name["siteTab"]
@@ -66,7 +39,7 @@ def test_1_create_project_and_lay_out_the_block(session, qtbot):
     assert labels[:3] == ["a", "b", "c"] and "k" in labels
 
 
-def test_2_virtual_survey_by_key_presses(session, qtbot):
+def step_2_virtual_survey_by_key_presses(session, qtbot):
     window = session["window"]
     capture = window.tab_by_name["captureTab"]
     window.context.devices.start()
@@ -85,14 +58,14 @@ def test_2_virtual_survey_by_key_presses(session, qtbot):
             qtbot.keyClick(capture, Qt.Key.Key_Space)
         shots += 1
     assert shots == 192
-    assert capture.target_label.text().startswith("Survey complete")
-    assert "192/192 good" in capture.progress_label.text()
+    assert capture.readouts.target.text().startswith("Survey complete")
+    assert "192/192 good" in capture.readouts.progress.text()
     # The readings gave the position: the last point's is within a few cm of its plan.
-    assert "cm from the plan" in capture.position_label.text()
-    assert capture.thumbs[8].pixmap() is not None and not capture.thumbs[8].pixmap().isNull()
+    assert "cm from the plan" in capture.readouts.position.text()
+    assert capture.strip.thumbs[8].pixmap() is not None and not capture.strip.thumbs[8].pixmap().isNull()
 
 
-def test_3_coverage_reaches_100_percent(session, qtbot):
+def step_3_coverage_reaches_100_percent(session, qtbot):
     window = session["window"]
     coverage = window.tab_by_name["coverageTab"]
     window.show_tab("coverageTab")
@@ -101,7 +74,7 @@ def test_3_coverage_reaches_100_percent(session, qtbot):
     assert coverage.summary.text().startswith("192/192 good")
 
 
-def test_4_localizability_check_runs_in_the_background(session, qtbot):
+def step_4_localizability_check_runs_in_the_background(session, qtbot):
     window = session["window"]
     coverage = window.tab_by_name["coverageTab"]
     coverage.method.setCurrentText("tds")
@@ -133,7 +106,7 @@ def test_4_localizability_check_runs_in_the_background(session, qtbot):
     assert report is not None and report.exists() and "Localizability" in report.read_text()
 
 
-def test_5_localize_a_query_and_read_the_result(session, qtbot):
+def step_5_localize_a_query_and_read_the_result(session, qtbot):
     from surveyor.ui import jobs
 
     window = session["window"]

@@ -3,49 +3,12 @@
 from __future__ import annotations
 
 import os
-import threading
 import time
 
 import cv2
 import numpy as np
 import pytest
-
-pytest.importorskip("pytestqt")
-
 from PySide6.QtCore import Qt
-
-from surveyor.ui.demo_world import ManualClock
-
-pytestmark = [
-    pytest.mark.gui,
-    pytest.mark.qt_log_level_fail("WARNING"),
-    pytest.mark.qt_log_ignore("propagateSizeHints"),
-]
-
-
-@pytest.fixture
-def window(qtbot, tmp_path):
-    from surveyor.ui.app import build_window, make_application
-
-    make_application()
-    before = set(threading.enumerate())
-    win = build_window(
-        settings_dir=tmp_path / "config",
-        demo=True,
-        options={"camera_size": (240, 180), "clock": ManualClock(), "preview": False},
-    )
-    qtbot.addWidget(win)
-    win.confirm = lambda text: True
-    win.resize(1300, 850)
-    win.show()
-    yield win
-    win.close()
-    leaked = [
-        t
-        for t in threading.enumerate()
-        if t not in before and t.is_alive() and not isinstance(t, threading._DummyThread)
-    ]
-    assert not leaked, leaked
 
 
 def test_settings_dialog_validates_and_saves(window, qtbot, tmp_path):
@@ -72,7 +35,8 @@ def test_site_tab_scale_origin_click_add_and_csv(window, qtbot, tmp_path):
     image = np.full((300, 400, 3), 255, np.uint8)
     cv2.line(image, (50, 250), (250, 250), (0, 0, 0), 2)
     cv2.imwrite(str(tmp_path / "plan.png"), image)
-    site.load_image(tmp_path / "plan.png")
+    with qtbot.waitSignal(site.runner.finished, timeout=5000):
+        site.load_image(tmp_path / "plan.png")  # decoded on the tab's worker
     assert site.plan_image is not None and site.floor_plan is not None
     # Scale: the two ends of the 200 px line are 5 m apart → 40 px/m.
     site.set_tool("scale")
@@ -118,14 +82,14 @@ def test_gap_double_click_jumps_to_capture(window, qtbot, tmp_path):
     assert window.create_project(tmp_path / "gaps.survey", demo_site=True)
     coverage = window.tab_by_name["coverageTab"]
     window.show_tab("coverageTab")
-    assert coverage.gaps.count() == 192
-    item = coverage.gaps.item(13)  # point b, heading 6 in plan order
-    assert item.text() == "b heading 6: missing"
+    assert coverage.gaps.count() == 24  # one row per point, not one per gap
+    item = coverage.gaps.item(1)  # point b in plan order
+    assert item.text() == "b: missing h1, h2, h3, h4, h5, h6, h7, h8"
     coverage._gap_activated(item)
     capture = window.tab_by_name["captureTab"]
     assert window.tabs.currentWidget() is capture
-    assert (capture.target.label, capture.target.heading) == ("b", 6)
-    assert capture.target_label.text().startswith("Point b · heading 6")
+    assert (capture.target.label, capture.target.heading) == ("b", 1)  # its first missing heading
+    assert capture.readouts.target.text().startswith("Point b · heading 1")
 
 
 def test_status_bar_shows_states_ages_and_colours(window, qtbot, tmp_path):
@@ -231,7 +195,8 @@ def test_site_plan_points_planes_and_active_calibration_survive_reopen(window, q
     site = window.tab_by_name["siteTab"]
     image = np.full((300, 400, 3), 255, np.uint8)
     cv2.imwrite(str(tmp_path / "plan.png"), image)
-    site.load_image(tmp_path / "plan.png")
+    with qtbot.waitSignal(site.runner.finished, timeout=5000):
+        site.load_image(tmp_path / "plan.png")
     site.set_tool("scale")
     site.scale_distance.setValue(5.0)
     world = site.floor_plan.pixel_to_world
@@ -313,23 +278,24 @@ def test_typed_rangefinder_readings_give_the_position(window, qtbot, tmp_path):
                                             ReferencePlane("south", "y", 0.0)]))
     capture = window.tab_by_name["captureTab"]
     window.show_tab("captureTab")
-    choices = [capture.plane_combo.itemData(i) for i in range(capture.plane_combo.count())]
+    choices = [capture.position.plane_combo.itemData(i) for i in range(capture.position.plane_combo.count())]
     assert choices[:3] == [("west", "-x"), ("south", "-y"), ("floor", "-z")]
     clock = window.context.devices.clock
     for text in ("2.010", "3,020", "1.5"):  # a comma works as the decimal mark too
-        capture.reading_edit.setFocus()
-        qtbot.keyClicks(capture.reading_edit, text)
-        qtbot.keyClick(capture.reading_edit, Qt.Key.Key_Return)  # not the shutter while typing
+        capture.position.reading_edit.setFocus()
+        qtbot.keyClicks(capture.position.reading_edit, text)
+        qtbot.keyClick(capture.position.reading_edit, Qt.Key.Key_Return)  # not the shutter while typing
         clock.advance(10.0)
     readings = {r.plane: r for r in capture.session.range_readings}
     assert readings["west"].distance_m == 2.01 and readings["south"].distance_m == 3.02
     assert capture.session.live().rangefinder_age_s == pytest.approx(30.0)  # the oldest reading
-    assert "2.2 cm from the plan" in capture.position_label.text()  # hypot(1 cm, 2 cm)
+    assert "2.2 cm from the plan" in capture.readouts.position.text()  # hypot(1 cm, 2 cm)
     assert window.context.project.captures() == []  # Enter in the field took no shot
-    capture.reading_edit.setText("far")
-    capture.enter_reading()
-    qtbot.waitUntil(lambda: capture.findChild(QMessageBox, "errorDialog") is not None)
-    assert "not a distance" in capture.findChild(QMessageBox, "errorDialog").text()
+    capture.position.reading_edit.setText("far")
+    capture.positioning.enter_reading()
+    # Said in the position panel, not in a modal dialog in the middle of the walk.
+    assert "not a distance" in capture.position.readings.text()
+    assert capture.findChild(QMessageBox, "errorDialog") is None
     assert len(capture.session.range_readings) == 3
 
 
@@ -349,8 +315,8 @@ def test_failed_check_blocks_the_shot_until_capture_anyway(window, qtbot, tmp_pa
     devices.operator.set(look_rotation(heading_yaw(1) + math.radians(25.0)), C)  # turned too far
     devices.clock.advance(1.2)
     capture.shoot()
-    qtbot.waitUntil(lambda: "NOT stored" in capture.verdict_label.text(), timeout=20000)
-    assert "heading" in capture.verdict_label.text() and window.context.project.captures() == []
+    qtbot.waitUntil(lambda: "NOT stored" in capture.readouts.verdict.text(), timeout=20000)
+    assert "heading" in capture.readouts.verdict.text() and window.context.project.captures() == []
     assert capture.target.label == "a" and capture.target.heading == 1
     with qtbot.waitSignal(capture.committed, timeout=20000) as blocker:
         capture.shoot_anyway()

@@ -5,9 +5,9 @@ from __future__ import annotations
 from PySide6.QtCore import Signal
 from PySide6.QtWidgets import QHBoxLayout, QProgressBar, QPushButton, QWidget
 
+from surveyor.qt.worker import TaskRunner
 from surveyor.ui.context import AppContext
 from surveyor.ui.messages import show_error
-from surveyor.ui.worker import TaskRunner
 
 
 class Tab(QWidget):
@@ -17,9 +17,12 @@ class Tab(QWidget):
     -------
     request_tab(str):
         Ask the window to show another tab by its object name (e.g. ``"captureTab"``).
+    request_capture(str, int):
+        Ask the window to aim the Capture tab at a point and heading (e.g. from the gaps list).
     """
 
     request_tab = Signal(str)
+    request_capture = Signal(str, int)
 
     def __init__(self, context: AppContext, name: str) -> None:
         super().__init__()

@@ -1,19 +1,25 @@
-"""Coverage: what is missing or poor, how complete the survey is, and whether it localizes.
+"""Coverage: what is missing or poor, how complete the survey is, whether it localizes, and whether
+it meets the survey's acceptance targets.
 
-Coverage comes from :func:`surveyor.survey.coverage.compute_coverage` over the project's
-captures; the localizability check is :func:`surveyor.survey.localizability.run_localizability`
-run on the tab's worker (progress + cancel). An HTML report is written next to the project file.
+Coverage is :func:`surveyor.workflows.coverage.floor_coverage` of the open floor; the
+localizability check is :func:`surveyor.workflows.localizability.check_localizability` (the
+survey's stored solver settings, the floor's references) on the tab's worker. Its result is kept
+in the project file, so it is on screen again after a restart. The report is
+:func:`surveyor.workflows.report.write_html_report`, next to the project file.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 from pathlib import Path
 
 import numpy as np
-from PySide6.QtCore import Qt, Signal
+from PySide6.QtCore import Qt, QUrl
+from PySide6.QtGui import QDesktopServices
 from PySide6.QtWidgets import (
     QComboBox,
+    QDoubleSpinBox,
     QGroupBox,
     QHBoxLayout,
     QLabel,
@@ -21,38 +27,79 @@ from PySide6.QtWidgets import (
     QListWidgetItem,
     QProgressBar,
     QPushButton,
+    QScrollArea,
     QSpinBox,
     QSplitter,
     QVBoxLayout,
     QWidget,
 )
 
+from db import open_survey
 from surveyor.errors import UserInputError
-from surveyor.geometry.methods import DEFAULT_METHOD, METHODS
-from surveyor.geometry.pipeline import LocalizerParams
-from surveyor.survey.coverage import CaptureSummary, compute_coverage
-from surveyor.ui import jobs
+from surveyor.geometry.methods import METHODS
+from surveyor.progress import Progress
+from surveyor.survey.coverage import CoverageReport
+from surveyor.survey.localizability import LocalizabilityReport
+from surveyor.ui.check_result import CheckResult
 from surveyor.ui.context import AppContext
+from surveyor.ui.messages import ask
 from surveyor.ui.plan_view import PlanView
 from surveyor.ui.plots import CdfPlot
-from surveyor.ui.report import write_html_report
 from surveyor.ui.tabs.base import ProgressRow, Tab
+from surveyor.workflows.coverage import floor_coverage
+from surveyor.workflows.localizability import check_localizability
+from surveyor.workflows.report import write_html_report
+from surveyor.workflows.settings import params_json, solver_params
 
 log = logging.getLogger(__name__)
 
+#: The project setting stored: the method the survey's settings choose.
+PROJECT_METHOD = "project setting"
+#: Below this fraction of good targets the check is asked for first: its numbers would describe
+#: a survey that is not there yet.
+SPARSE_FRACTION = 0.5
+
+
+def run_check(
+    path: Path, floor_id: int | None, overrides: dict, progress: Progress | None = None
+) -> tuple[CheckResult, LocalizabilityReport]:
+    """The worker's job: the check on its own connection to the project file."""
+    with open_survey(path) as survey:
+        run = check_localizability(survey, floor_id=floor_id, progress=progress, **overrides)
+    return CheckResult.from_report(run.report, params_json(run.params)), run.report
+
+
+def acceptance_text(
+    coverage: CoverageReport | None, check: CheckResult | None, good: float, p90: float
+) -> str:
+    """``coverage 87 % good (target ≥ 95 %): FAIL · leave-one-out 90 % 0.21 m (≤ 0.30 m): PASS``."""
+    parts = []
+    if coverage is not None:
+        verdict = "PASS" if coverage.complete >= good - 1e-9 else "FAIL"
+        parts.append(
+            f"coverage {100 * coverage.complete:.0f} % good (target ≥ {100 * good:.0f} %): {verdict}"
+        )
+    if check is None:
+        parts.append("leave-one-out: not run yet")
+    else:
+        value = check.p90_3d_m()
+        verdict = "PASS" if math.isfinite(value) and value <= p90 else "FAIL"
+        shown = f"{value:.2f} m" if math.isfinite(value) else "∞"
+        parts.append(f"leave-one-out 90 % {shown} (target ≤ {p90:.2f} m): {verdict}")
+    return " · ".join(parts)
+
 
 class CoverageTab(Tab):
-    """Roses per point, gaps list (double-click: capture it), completeness, localizability."""
-
-    #: Ask the Capture tab to shoot ``(label, heading)``.
-    request_capture = Signal(str, int)
+    """Roses per point, gaps list (double-click: capture it), completeness, localizability, targets."""
 
     def __init__(self, context: AppContext) -> None:
         super().__init__(context, "coverageTab")
         self.project = context.project
-        self.report = None  # CoverageReport
-        self.localizability = None  # LocalizabilityReport
-        self.plan = None
+        self.coverage: CoverageReport | None = None
+        self.check: CheckResult | None = None
+        self.localizability = None  # the fresh LocalizabilityReport (the report's tables), if any
+        self.last_report: Path | None = None
+        self.confirm = lambda text: ask(self, text)
 
         self.view = PlanView(title="Coverage: 8 sectors per point (grey missing, orange poor, green good)")
         self.completeness = QProgressBar(objectName="completeness")
@@ -61,54 +108,29 @@ class CoverageTab(Tab):
         self.summary = QLabel("no project", objectName="coverageSummary")
         self.summary.setWordWrap(True)
         self.gaps = QListWidget(objectName="gapList")
+        self.gaps.setMinimumHeight(80)
         self.gaps.itemDoubleClicked.connect(self._gap_activated)
-
-        check = QGroupBox("Localizability check (leave one point out, same solver)")
-        check_layout = QVBoxLayout(check)
-        row = QHBoxLayout()
-        self.method = QComboBox(objectName="checkMethod")
-        self.method.addItems(list(METHODS))
-        self.method.setCurrentText(DEFAULT_METHOD)
-        self.run_button = QPushButton("Run check (Ctrl+R)", objectName="runCheck")
-        self.run_button.setShortcut("Ctrl+R")
-        self.run_button.clicked.connect(self.run_check)
-        # Fewer keypoints make the check faster on a large survey (and a little less accurate).
-        self.max_features = QSpinBox(
-            objectName="checkFeatures",
-            minimum=100,
-            maximum=8000,
-            singleStep=100,
-            value=2000,
-            suffix=" features",
-        )
-        row.addWidget(QLabel("Method"))
-        row.addWidget(self.method)
-        row.addWidget(self.max_features)
-        row.addWidget(self.run_button)
-        check_layout.addLayout(row)
-        self.progress_row = ProgressRow(self.runner)
-        check_layout.addWidget(self.progress_row)
-        self.check_label = QLabel("not run yet", objectName="checkSummary")
-        self.check_label.setWordWrap(True)
-        check_layout.addWidget(self.check_label)
-        self.cdf = CdfPlot("Leave-one-out error CDF")
-        self.cdf.setMinimumHeight(220)
-        check_layout.addWidget(self.cdf)
-        report_button = QPushButton("Write HTML report", objectName="writeReport")
-        report_button.clicked.connect(self.write_report)
-        check_layout.addWidget(report_button)
-
+        self.acceptance = QLabel("", objectName="acceptanceLabel")
+        self.acceptance.setWordWrap(True)
+        self.acceptance.setMargin(4)
         side = QWidget()
         side_layout = QVBoxLayout(side)
         side_layout.addWidget(self.completeness)
         side_layout.addWidget(self.summary)
-        side_layout.addWidget(QLabel("Gaps and poor captures (double-click to capture)"))
+        side_layout.addWidget(self._targets_box())
+        side_layout.addWidget(QLabel("Gaps and poor captures, per point (double-click to capture)"))
         side_layout.addWidget(self.gaps, 2)
-        side_layout.addWidget(check, 3)
+        side_layout.addWidget(self._check_box(), 3)
+        scroll = QScrollArea()
+        scroll.setWidgetResizable(True)
+        scroll.setFrameShape(QScrollArea.Shape.NoFrame)
+        scroll.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
+        scroll.setWidget(side)
+        scroll.setMinimumWidth(380)
         splitter = QSplitter(Qt.Orientation.Horizontal)
         splitter.addWidget(self.view)
-        splitter.addWidget(side)
-        splitter.setSizes([850, 500])
+        splitter.addWidget(scroll)
+        splitter.setSizes([800, 480])
         QVBoxLayout(self).addWidget(splitter)
 
         self.runner.succeeded.connect(self._on_check)
@@ -116,7 +138,75 @@ class CoverageTab(Tab):
         self._stale = True
         self.project.points_changed.connect(self.refresh)
         self.project.captures_changed.connect(self._captures_changed)
+        self.project.changed.connect(self._project_changed)
+        self._project_changed()
+
+    def _targets_box(self) -> QGroupBox:
+        settings = self.context.settings.value
+        box = QGroupBox("Acceptance targets")
+        row = QHBoxLayout(box)
+        self.target_good = QSpinBox(objectName="targetGood", minimum=1, maximum=100, suffix=" % good")
+        self.target_good.setValue(round(100 * settings.target_good_fraction))
+        self.target_p90 = QDoubleSpinBox(
+            objectName="targetP90", decimals=2, minimum=0.01, maximum=50.0, singleStep=0.05, suffix=" m"
+        )
+        self.target_p90.setValue(settings.target_p90_m)
+        row.addWidget(QLabel("coverage ≥"))
+        row.addWidget(self.target_good)
+        row.addWidget(QLabel("LOO 90 % ≤"))
+        row.addWidget(self.target_p90)
+        self.target_good.valueChanged.connect(self._targets_changed)
+        self.target_p90.valueChanged.connect(self._targets_changed)
+        return box
+
+    def _check_box(self) -> QGroupBox:
+        check = QGroupBox("Localizability check (leave one point out, the survey's solver settings)")
+        layout = QVBoxLayout(check)
+        row = QHBoxLayout()
+        self.method = QComboBox(objectName="checkMethod")
+        self.method.addItems([PROJECT_METHOD, *METHODS])
+        self.run_button = QPushButton("Run check (Ctrl+R)", objectName="runCheck")
+        self.run_button.setShortcut("Ctrl+R")
+        self.run_button.clicked.connect(self.run_check)
+        # Fewer keypoints make the check faster on a large survey (and a little less accurate).
+        self.max_features = QSpinBox(
+            objectName="checkFeatures", minimum=0, maximum=8000, singleStep=100, suffix=" features"
+        )
+        self.max_features.setSpecialValueText("project features")
+        row.addWidget(self.method)
+        row.addWidget(self.max_features)
+        row.addWidget(self.run_button)
+        layout.addLayout(row)
+        layout.addWidget(ProgressRow(self.runner))
+        self.check_label = QLabel("not run yet", objectName="checkSummary")
+        self.check_label.setWordWrap(True)
+        layout.addWidget(self.check_label)
+        self.cdf = CdfPlot("Leave-one-out error CDF")
+        self.cdf.setMinimumHeight(160)
+        layout.addWidget(self.cdf)
+        buttons = QHBoxLayout()
+        write = QPushButton("Write HTML report", objectName="writeReport")
+        write.clicked.connect(self.write_report)
+        self.open_report_button = QPushButton("Open report", objectName="openReport")
+        self.open_report_button.setEnabled(False)
+        self.open_report_button.clicked.connect(self.open_report)
+        buttons.addWidget(write)
+        buttons.addWidget(self.open_report_button)
+        layout.addLayout(buttons)
+        return check
+
+    # -- state -----------------------------------------------------------------------------
+    def _project_changed(self) -> None:
+        """Nothing of the previous project stays on screen; the new one's last check comes back."""
+        self.localizability = None
+        self.last_report = None
+        self.open_report_button.setEnabled(False)
+        self.check = self.project.last_check()
+        self._show_check()
         self.refresh()
+        if self.project.path is not None and self.report_path().exists():
+            self.last_report = self.report_path()
+            self.open_report_button.setEnabled(True)
 
     def _captures_changed(self, _capture=None) -> None:
         # Recomputed when shown: while surveying, the Capture tab is in front.
@@ -129,50 +219,93 @@ class CoverageTab(Tab):
             self.refresh()
         super().showEvent(event)
 
+    def _targets_changed(self) -> None:
+        settings = self.context.settings
+        value = settings.value
+        value.target_good_fraction = self.target_good.value() / 100.0
+        value.target_p90_m = self.target_p90.value()
+        try:
+            settings.replace(value)
+        except (UserInputError, OSError) as error:
+            log.warning("targets not saved: %s", error)
+        self._show_acceptance()
+
+    def _show_acceptance(self) -> None:
+        if self.coverage is None:
+            self.acceptance.setText("")
+            self.acceptance.setStyleSheet("")
+            return
+        text = acceptance_text(
+            self.coverage, self.check, self.target_good.value() / 100, self.target_p90.value()
+        )
+        self.acceptance.setText(text)
+        failed = "FAIL" in text or "not run" in text
+        self.acceptance.setStyleSheet(f"background: {'#ffb3b3' if failed else '#c8f0c8'}; color: black")
+
     # -- coverage ------------------------------------------------------------------------
     def refresh(self) -> None:
-        """Recompute coverage from the project's captures (cheap: no images are read)."""
+        """Recompute coverage of the open floor (cheap: no images are read)."""
         self._stale = False
-        self.plan = self.project.grid_plan()
-        captures = self.project.captures("reference")
-        summaries = [CaptureSummary.from_quality(c.point_label, c.heading, c.quality, c.id) for c in captures]
+        store = self.project.store
+        self.view.clear_roses()
+        self.view.set_points([])
+        if store is None:
+            self.coverage = None
+            self.completeness.setValue(0)
+            self.summary.setText("no project")
+            self.gaps.clear()
+            self._show_acceptance()
+            return
         try:
-            self.report = compute_coverage(self.plan, summaries)
+            floor = floor_coverage(store, self.project.floor_id)
         except UserInputError as error:
             self.error("Coverage", error)
             return
-        points = self.plan.points
+        self.coverage = floor.report
+        points = floor.points
         self.view.set_points(points, labels=True)
         states = {
             (label, h): state.value
-            for label in self.report.points
-            for h, state in zip(self.report.headings, self.report.rose(label), strict=True)
+            for label in self.coverage.points
+            for h, state in zip(self.coverage.headings, self.coverage.rose(label), strict=True)
         }
         self.view.set_roses(states, points)
-        walls = getattr(self.context.devices, "building", None)
-        if walls is not None:
-            self.view.set_walls(walls.wall_segments())
+        if self.context.devices.building is not None:
+            self.view.set_walls(self.context.devices.building.wall_segments())
         if points:
-            xy = self.plan.positions()[:, :2]
+            xy = floor.plan.positions()[:, :2]
             lo, hi = xy.min(axis=0) - 0.8, xy.max(axis=0) + 0.8
             self.view.focus((lo[0], hi[0]), (lo[1], hi[1]))
-        self.completeness.setValue(round(self.report.complete * 1000))
-        self.summary.setText(self.report.summary())
+        self.completeness.setValue(round(self.coverage.complete * 1000))
+        self.summary.setText(self.coverage.summary())
         self._fill_gaps()
+        self._show_acceptance()
 
     def _fill_gaps(self) -> None:
+        """One row per point that is not done: which headings are missing, which poor and why."""
         self.gaps.clear()
-        for target in self.report.missing:
-            item = QListWidgetItem(f"{target.label} heading {target.heading}: missing")
-            item.setData(Qt.ItemDataRole.UserRole, (target.label, target.heading))
-            self.gaps.addItem(item)
-        for cell in self.report.poor:
+        missing: dict[str, list[int]] = {}
+        poor: dict[str, list[str]] = {}
+        first: dict[str, int] = {}
+        for target in self.coverage.missing:
+            missing.setdefault(target.label, []).append(target.heading)
+            first.setdefault(target.label, target.heading)
+        for cell in self.coverage.poor:
             target = cell.target
-            item = QListWidgetItem(
-                f"{target.label} heading {target.heading}: poor — {', '.join(cell.reasons)}"
-            )
-            item.setData(Qt.ItemDataRole.UserRole, (target.label, target.heading))
-            item.setForeground(Qt.GlobalColor.darkYellow)
+            poor.setdefault(target.label, []).append(f"h{target.heading} ({', '.join(cell.reasons)})")
+            first.setdefault(target.label, target.heading)
+        for label in self.coverage.points:
+            if label not in first:
+                continue
+            parts = []
+            if label in missing:
+                parts.append("missing " + ", ".join(f"h{h}" for h in missing[label]))
+            if label in poor:
+                parts.append("poor " + "; ".join(poor[label]))
+            item = QListWidgetItem(f"{label}: {' · '.join(parts)}")
+            item.setData(Qt.ItemDataRole.UserRole, (label, first[label]))
+            if label in poor and label not in missing:
+                item.setForeground(Qt.GlobalColor.darkYellow)
             self.gaps.addItem(item)
 
     def _gap_activated(self, item: QListWidgetItem) -> None:
@@ -180,30 +313,57 @@ class CoverageTab(Tab):
         self.request_capture.emit(label, int(heading))
 
     # -- localizability ------------------------------------------------------------------
+    def overrides(self) -> dict:
+        """What the operator chose over the survey's stored solver settings."""
+        method = self.method.currentText()
+        return {
+            "method": None if method == PROJECT_METHOD else method,
+            "max_features": self.max_features.value() or None,
+        }
+
     def run_check(self) -> None:
         try:
-            path = self.project.require().path
+            store = self.project.require()
+            solver_params(store, **self.overrides())  # a bad stored setting is said before the worker
         except UserInputError as error:
             self.error("Localizability check", error)
             return
-        params = LocalizerParams(method=self.method.currentText(), max_features=self.max_features.value())
-        self.runner.submit(jobs.localizability, Path(path), params, name="localizability check")
-
-    def _on_check(self, report) -> None:
-        self.localizability = report
-        s = report.summary()
-        self.check_label.setText(
-            f"{report.method}: mean {s.mean_3d:.3f} m, median {s.median_3d:.3f} m, 90 % {s.p90_3d:.3f} m "
-            f"(3D) over {s.n} references, {s.failures} not localized"
+        if self.coverage is not None and self.coverage.complete < SPARSE_FRACTION:
+            question = (
+                f"The survey is only {100 * self.coverage.complete:.0f} % complete: the check would "
+                "judge the references that are there, not the survey. Run it anyway?"
+            )
+            if not self.confirm(question):
+                return
+        self.runner.submit(
+            run_check, Path(store.path), self.project.floor_id, self.overrides(), name="localizability check"
         )
-        truths = np.array([e.truth for e in report.entries]).reshape(-1, 3)
-        vectors = report.error_vectors()
-        ok = np.isfinite(vectors).all(axis=1)
-        self.view.set_error_arrows(truths[ok, :2], truths[ok, :2] + vectors[ok, :2])
-        e3, e2 = report.evaluation.errors(report.method)
-        errors = {f"{report.method} 3D": e3, f"{report.method} 2D": e2}
-        self.cdf.set_errors(errors)
+
+    def _on_check(self, outcome: tuple[CheckResult, LocalizabilityReport]) -> None:
+        result, self.localizability = outcome
+        self.check = result
+        try:
+            self.project.store_check(result)
+        except (UserInputError, OSError) as error:
+            log.warning("check result not stored: %s", error)
+        self._show_check()
         log.info("localizability: %s", self.check_label.text())
+
+    def _show_check(self) -> None:
+        check = self.check
+        if check is None:
+            self.check_label.setText("not run yet")
+            self.view.set_error_arrows(np.zeros((0, 2)), np.zeros((0, 2)))
+            self.cdf.set_errors({})
+            self._show_acceptance()
+            return
+        when = f" (stored {check.created_at[:16].replace('T', ' ')})" if check.created_at else ""
+        self.check_label.setText(check.text() + when)
+        ok = check.localized
+        self.view.set_error_arrows(check.truths[ok, :2], check.estimates[ok, :2])
+        e3, e2 = check.errors()
+        self.cdf.set_errors({f"{check.method} 3D": e3, f"{check.method} 2D": e2})
+        self._show_acceptance()
 
     # -- report --------------------------------------------------------------------------
     def report_path(self) -> Path:
@@ -217,17 +377,27 @@ class CoverageTab(Tab):
             write_html_report(
                 path,
                 project=path.stem,
-                coverage=self.report,
+                coverage=self.coverage,
                 localizability=self.localizability,
                 plan_png=_png(self.view),
-                cdf_png=_png(self.cdf) if self.localizability else None,
+                cdf_png=_png(self.cdf) if self.check is not None else None,
             )
         except (UserInputError, OSError) as error:
             self.error("HTML report", error)
             return None
         log.info("wrote %s", path)
-        self.check_label.setText(f"{self.check_label.text()}\nreport: {path}")
+        self.last_report = path
+        self.open_report_button.setEnabled(True)
+        self.open_report_button.setToolTip(str(path))
         return path
+
+    def open_report(self) -> None:
+        """Show the last written report in the system's browser."""
+        if self.last_report is None or not self.last_report.exists():
+            self.error("Open report", "write the report first")
+            return
+        if not QDesktopServices.openUrl(QUrl.fromLocalFile(str(self.last_report))):
+            self.error("Open report", f"no program opens {self.last_report}: open it in a browser")
 
 
 def _png(widget: QWidget) -> bytes:

@@ -13,11 +13,10 @@ import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import QSize, Qt
-from PySide6.QtGui import QIcon, QImage, QPixmap
+from PySide6.QtGui import QIcon
 from PySide6.QtWidgets import (
     QComboBox,
     QDoubleSpinBox,
@@ -47,6 +46,7 @@ from surveyor.geometry.relpose import ESTIMATORS
 from surveyor.survey.evaluation import collect, position_errors
 from surveyor.ui import jobs
 from surveyor.ui.context import AppContext
+from surveyor.ui.images import to_pixmap
 from surveyor.ui.plan_view import PlanView
 from surveyor.ui.plots import METHOD_COLOURS, CdfPlot, SideView
 from surveyor.ui.settings import format_length
@@ -68,21 +68,6 @@ def _plan_segments(origins: np.ndarray, directions: np.ndarray, length_m: float)
     out = np.empty((2 * len(start), 2))
     out[0::2], out[1::2] = start, start + length_m * unit
     return out
-
-
-def to_pixmap(image: np.ndarray, size: QSize | None = None) -> QPixmap:
-    """A BGR/gray uint8 image as a QPixmap (optionally scaled to fit ``size``)."""
-    if image.ndim == 2:
-        image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
-    rgb = np.ascontiguousarray(image[:, :, ::-1])
-    h, w = rgb.shape[:2]
-    qimage = QImage(rgb.data, w, h, 3 * w, QImage.Format.Format_RGB888).copy()
-    pixmap = QPixmap.fromImage(qimage)
-    if size is not None:
-        pixmap = pixmap.scaled(
-            size, Qt.AspectRatioMode.KeepAspectRatio, Qt.TransformationMode.SmoothTransformation
-        )
-    return pixmap
 
 
 @dataclass

@@ -27,6 +27,7 @@ from PySide6.QtWidgets import (
     QHeaderView,
     QLabel,
     QPushButton,
+    QScrollArea,
     QSpinBox,
     QSplitter,
     QTableView,
@@ -36,6 +37,7 @@ from PySide6.QtWidgets import (
 )
 
 from surveyor.errors import UserInputError
+from surveyor.fileio import read_image
 from surveyor.survey.plan import (
     CSV_COLUMNS,
     DENSE_SPACING_M,
@@ -46,9 +48,11 @@ from surveyor.survey.plan import (
     rectangular_block,
 )
 from surveyor.ui.context import AppContext
+from surveyor.ui.messages import ask
 from surveyor.ui.plan_view import PlanView
 from surveyor.ui.references_editor import ReferencePlanesEditor
 from surveyor.ui.tabs.base import Tab
+from surveyor.ui.undo import AddPoints, EditPoint, PlacePlan, RemovePoints
 
 log = logging.getLogger(__name__)
 
@@ -115,6 +119,9 @@ class SiteTab(Tab):
         self.floor_plan: FloorPlan | None = None
         self.selected: str | None = None
         self._scale_clicks: list[np.ndarray] = []
+        self.undo = context.undo
+        #: Asked before a point is removed; tests replace it (``lambda text: True``).
+        self.confirm = lambda text: ask(self, text)
 
         self.view = PlanView(title="Floor plan (click: per the tool on the right)")
         self.view.clicked.connect(self._on_plan_click)
@@ -194,14 +201,15 @@ class SiteTab(Tab):
         self.table.setSelectionBehavior(QAbstractItemView.SelectionBehavior.SelectRows)
         self.table.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.Stretch)
         self.table.verticalHeader().setVisible(False)
-        self.table.clicked.connect(lambda index: self.select(self.table_model.points[index.row()].label))
+        # The highlighted row is the selection, however it got there (click, arrow keys, Tab).
+        self.table.selectionModel().currentRowChanged.connect(self._row_changed)
         csv_row = QHBoxLayout()
         import_csv = QPushButton("Import CSV…")
         import_csv.clicked.connect(self._import_dialog)
         export_csv = QPushButton("Export CSV…")
         export_csv.clicked.connect(self._export_dialog)
         remove_point = QPushButton("Remove point (Del)", objectName="removePoint")
-        remove_point.setShortcut(QKeySequence.StandardKey.Delete)
+        remove_point.setShortcut(QKeySequence(Qt.Key.Key_Delete))
         remove_point.clicked.connect(self.remove_selected)
         csv_row.addWidget(remove_point)
         csv_row.addWidget(import_csv)
@@ -215,23 +223,31 @@ class SiteTab(Tab):
         points_layout.addLayout(csv_row)
 
         # -- the reference planes the rangefinder measures to (walls, floor)
-        self.planes = ReferencePlanesEditor(
-            self.project, lambda: getattr(context.devices, "references", None)
-        )
+        self.planes = ReferencePlanesEditor(self.project, lambda: context.devices.references, context.undo)
         self.planes.refused.connect(self.error)
-        if hasattr(context.devices, "started"):
-            # The demo's walls and planes come with its devices.
-            context.devices.started.connect(self.reload)
-            context.devices.started.connect(self.planes.reload)
+        # The demo's walls and planes come with its devices.
+        context.devices.started.connect(self.reload)
+        context.devices.started.connect(self.planes.reload)
         self.lists = QTabWidget(objectName="siteLists")
         self.lists.addTab(points_page, "Grid points")
         self.lists.addTab(self.planes, "Reference planes")
 
-        side = QWidget()
-        side_layout = QVBoxLayout(side)
+        # The layout boxes scroll on a small screen; the point table keeps the rest of the height.
+        boxes = QWidget()
+        boxes_layout = QVBoxLayout(boxes)
+        boxes_layout.setContentsMargins(0, 0, 0, 0)
         for widget in (image_box, tool_box, block_box):
-            side_layout.addWidget(widget)
-        side_layout.addWidget(self.lists, 1)
+            boxes_layout.addWidget(widget)
+        scroll = QScrollArea()
+        scroll.setWidgetResizable(True)
+        scroll.setFrameShape(QScrollArea.Shape.NoFrame)
+        scroll.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
+        scroll.setWidget(boxes)
+        scroll.setMinimumHeight(120)
+        side = QSplitter(Qt.Orientation.Vertical)
+        side.addWidget(scroll)
+        side.addWidget(self.lists)
+        side.setSizes([330, 400])
         splitter = QSplitter(Qt.Orientation.Horizontal)
         splitter.addWidget(self.view)
         splitter.addWidget(side)
@@ -242,6 +258,8 @@ class SiteTab(Tab):
         layout.addWidget(splitter)
 
         self.project.points_changed.connect(self.reload)
+        self.runner.succeeded.connect(self._image_loaded)
+        self.runner.failed.connect(lambda error: self.error("Plan image", error))
         self.reload()
 
     # -- model sync ----------------------------------------------------------------------
@@ -257,9 +275,9 @@ class SiteTab(Tab):
         self.count_label.setText(f"{len(points)} points · {len(points) * 8} views to capture")
         self.view.set_points(points)
         self._show_image()
-        walls = getattr(self.context.devices, "building", None)
-        if walls is not None:
-            self.view.set_walls(walls.wall_segments())
+        building = self.context.devices.building
+        if building is not None:
+            self.view.set_walls(building.wall_segments())
         selected = self.plan.get(self.selected) if self.selected in self.plan else None
         self.view.set_selected(selected)
 
@@ -308,6 +326,7 @@ class SiteTab(Tab):
         elif tool == "add":
             point = GridPlan(self.plan.points).add_at(x, y)  # validated label / coordinates first
             self.project.add_points([point])
+            self.undo.push(AddPoints(self.project, [point], self.error))
             self.select(point.label)
         else:
             if self.plan_image is None:
@@ -324,6 +343,7 @@ class SiteTab(Tab):
                 return
             p1, p2 = self._scale_clicks
             self._scale_clicks = []
+            self.set_tool("select")  # done: the next click selects again
             new = FloorPlan.from_clicks(
                 current.image_size, p1, p2, self.scale_distance.value(), origin_px=current.origin_px
             )
@@ -331,6 +351,7 @@ class SiteTab(Tab):
                 new.image_size, new.scale_px_per_m, new.origin_px, current.rotation_rad, current.mirror
             )
         elif tool == "origin":
+            self.set_tool("select")
             new = FloorPlan(
                 current.image_size,
                 current.scale_px_per_m,
@@ -339,11 +360,29 @@ class SiteTab(Tab):
                 current.mirror,
             )
         else:  # axis
+            self.set_tool("select")
             rotation = axis_rotation(current.origin_px, uv)
             new = FloorPlan(
                 current.image_size, current.scale_px_per_m, current.origin_px, rotation, current.mirror
             )
-        self.project.set_floor_plan(self.plan_image, new)
+        self._place(
+            self.plan_image,
+            new,
+            {"scale": "scale the plan", "origin": "set the plan origin"}.get(tool, "set the +X axis"),
+        )
+
+    def _place(self, image: np.ndarray, plan: FloorPlan, text: str) -> None:
+        """Store the plan image and its placement, undoably."""
+        before = (
+            self.plan_image,
+            self.floor_plan or (self._uncalibrated() if self.plan_image is not None else None),
+        )
+        self.project.set_floor_plan(image, plan)
+        self.undo.push(PlacePlan(self.project, before, (image, plan), text, self.error))
+
+    def _row_changed(self, current: QModelIndex, _previous: QModelIndex) -> None:
+        if current.isValid() and current.row() < len(self.table_model.points):
+            self.select(self.table_model.points[current.row()].label)
 
     def select(self, label: str | None) -> None:
         self.selected = label
@@ -380,26 +419,40 @@ class SiteTab(Tab):
     def _add(self, points) -> None:
         GridPlan(self.plan.points).extend(points)  # all labels free?  raises before writing
         self.project.add_points(points)
+        self.undo.push(AddPoints(self.project, list(points), self.error))
         log.info("added %d grid points", len(points))
 
     def edit_point(self, label: str, changes: dict) -> None:
+        before = self.plan.get(label)
         try:
             self.project.update_point(label, **changes)
         except UserInputError as error:
             self.error("Edit point", error)
             self.reload()
+            return
+        after = self.plan.get(changes.get("label", label))
+        self.undo.push(EditPoint(self.project, before, after, self.error))
 
     def remove_selected(self) -> None:
-        """Remove the selected point (refused, with the reason, while it has captures)."""
-        if self.selected is None or self.selected not in self.plan:
-            self.error("Remove point", "select a point first (tool Select, or click its row)")
+        """Remove the highlighted point, after asking (refused, with the reason, while it has
+        captures); Edit ▸ Undo brings it back."""
+        label = self.selected
+        if label is None or label not in self.plan:
+            self.error("Remove point", "select a point first (tool Select, or highlight its row)")
+            return
+        point = self.plan.get(label)
+        if not self.confirm(
+            f"Remove grid point {label} at ({point.x:.3f}, {point.y:.3f}) m? (Ctrl+Z undoes it)"
+        ):
             return
         try:
-            self.project.remove_point(self.selected)
-            log.info("removed grid point %s", self.selected)
-            self.selected = None
+            self.project.remove_point(label)
         except UserInputError as error:
             self.error("Remove point", error)
+            return
+        self.undo.push(RemovePoints(self.project, [point], self.error))
+        log.info("removed grid point %s", label)
+        self.selected = None
 
     def import_csv(self, path: Path) -> None:
         try:
@@ -415,14 +468,18 @@ class SiteTab(Tab):
             self.error("Export CSV", error)
 
     def load_image(self, path: Path) -> None:
-        image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if image is None:
-            self.error("Plan image", f"{path} is not an image OpenCV can read")
-            return
+        """Decode the plan image on the tab's worker (a large scan takes a while), then store it."""
         try:
             self.project.require()
+        except UserInputError as error:
+            self.error("Plan image", error)
+            return
+        self.runner.submit(_read_plan_image, Path(path), name="loading the plan image")
+
+    def _image_loaded(self, image: np.ndarray) -> None:
+        try:
             h, w = image.shape[:2]
-            self.project.set_floor_plan(image, FloorPlan((w, h), 100.0, (0.0, float(h))))
+            self._place(image, FloorPlan((w, h), 100.0, (0.0, float(h))), "load the plan image")
         except UserInputError as error:
             self.error("Plan image", error)
 
@@ -442,3 +499,8 @@ class SiteTab(Tab):
         path, _ = QFileDialog.getSaveFileName(self, "Export grid points", "grid.csv", "CSV (*.csv)")
         if path:
             self.export_csv(Path(path))
+
+
+def _read_plan_image(path: Path, progress=None) -> np.ndarray:
+    """The worker's job: decode a plan image (BGR)."""
+    return read_image(path)
