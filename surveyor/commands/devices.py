@@ -89,21 +89,31 @@ def test_handler(args: argparse.Namespace) -> int:
             print(f"surveyor: {kind} {args.url}: {device.status}", file=sys.stderr)
             return 1
         print(f"{kind} {args.url}: {device.status}")
-        readings = {
+        test = {
             "camera": _test_camera,
             "rangefinder": _test_rangefinder,
             "phone": _test_phone,
             "trigger": _test_trigger,
-        }[kind](device, args.seconds)
-        counts = device.rejects.counts()
-        if counts:
-            print("rejected: " + ", ".join(f"{reason} ×{n}" for reason, n in sorted(counts.items())))
+        }[kind]
+        try:
+            readings = test(device, args.seconds)
+        except StreamDied as died:
+            _print_rejects(device)
+            print(f"surveyor: {died}", file=sys.stderr)
+            return 1
+        _print_rejects(device)
         if kind != "trigger" and readings == 0:
             print(f"surveyor: {kind} {args.url}: no readings ({device.status})", file=sys.stderr)
             return 1
         return 0
     finally:
         device.close()
+
+
+def _print_rejects(device) -> None:
+    counts = device.rejects.counts()
+    if counts:
+        print("rejected: " + ", ".join(f"{reason} ×{n}" for reason, n in sorted(counts.items())))
 
 
 def _until(seconds: float):
@@ -154,28 +164,48 @@ def _print_attitude(estimate) -> None:
     )
 
 
+STALE_AFTER_S = 2.0
+"""A live phone stream with no sample for this long is stale: its attitude is never printed."""
+
+
 def _test_phone(phone, seconds: float) -> int:
     from surveyor.devices.phone_file import PhoneLogFile
 
-    count = 0
     if isinstance(phone, PhoneLogFile):
-        samples = phone.samples(-math.inf)
-        t0, t1 = samples[0].t, samples[-1].t
-        print(f"{phone.format}: {len(samples)} samples over {t1 - t0:.1f} s")
-        for k in range(5):
-            try:
-                _print_attitude(phone.attitude_at(t0 + (t1 - t0) * (k + 0.5) / 5, 0.6))
-                count += 1
-            except DeviceError as error:
-                print(f"error: {error}")
-        return count
+        return _test_phone_log(phone)
+    count = 0
     for _ in _until(seconds):
         time.sleep(0.5)  # pacing the printout, not waiting for a condition
+        quiet_s = phone.seconds_since_data() if hasattr(phone, "seconds_since_data") else 0.0
+        if phone.status.state != DeviceState.READY or quiet_s > STALE_AFTER_S:
+            print(f"stale: no live samples ({phone.status})", flush=True)
+            continue
         try:
             _print_attitude(phone.attitude_at(phone.newest_t() - 0.3, 0.6))
             count += 1
         except DeviceError as error:
             print(f"error: {error} ({phone.status})")
+    quiet_s = phone.seconds_since_data() if hasattr(phone, "seconds_since_data") else 0.0
+    if phone.status.state != DeviceState.READY or quiet_s > STALE_AFTER_S:
+        raise StreamDied(f"{phone.url}: the stream stopped ({phone.status})")
+    return count
+
+
+class StreamDied(DeviceError):
+    """The device was live and then stopped sending (``devices test`` exits 1)."""
+
+
+def _test_phone_log(phone) -> int:
+    samples = phone.samples(-math.inf)
+    t0, t1 = samples[0].t, samples[-1].t
+    print(f"{phone.format}: {len(samples)} samples over {t1 - t0:.1f} s")
+    count = 0
+    for k in range(5):
+        try:
+            _print_attitude(phone.attitude_at(t0 + (t1 - t0) * (k + 0.5) / 5, 0.6))
+            count += 1
+        except DeviceError as error:
+            print(f"error: {error}")
     return count
 
 

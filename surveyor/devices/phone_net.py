@@ -103,17 +103,22 @@ def http_get(url: str, deadline_s: float, limit: int, *, what: str) -> bytes:
     except ValueError as error:  # a port that is not a number
         raise DeviceError(f"{what} at {url}: {error}") from None
     expired = threading.Event()
+    opened: list[socket.socket] = []
 
     def cut_off() -> None:
         expired.set()
-        with contextlib.suppress(OSError):
-            if connection.sock is not None:
-                connection.sock.shutdown(socket.SHUT_RDWR)
+        for sock in opened:  # the response keeps its own reference: shut the socket itself
+            with contextlib.suppress(OSError):
+                sock.shutdown(socket.SHUT_RDWR)
 
     timer = threading.Timer(deadline_s, cut_off)
     timer.daemon = True
     timer.start()
     try:
+        connection.connect()
+        opened.append(connection.sock)
+        if expired.is_set():
+            cut_off()
         connection.request("GET", (parsed.path or "/") + (f"?{parsed.query}" if parsed.query else ""))
         response = connection.getresponse()
         if response.status != 200:

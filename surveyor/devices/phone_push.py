@@ -122,7 +122,7 @@ class SensorLoggerReceiver(StreamingSource):
 
 EPOCH_NS_RANGE = (946_684_800e9, 4_102_444_800e9)
 """Sensor Logger times are UTC epoch nanoseconds: anything outside 2000–2100 is not one."""
-MAX_CONNECTIONS = 8
+MAX_CONNECTIONS = 32
 """Concurrent push connections served; more are closed at once (a flood cannot exhaust threads)."""
 CONNECTION_TIMEOUT_S = 2.0
 """Per-connection socket timeout: an idle or slow client is dropped, never waited on."""
