@@ -68,12 +68,12 @@ def grid_axes(grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return u, v
 
 
-def _samples(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Window sample offsets in squares, ``(n*n, 2)``: about one sample per pixel along the longer
-    projected side (9 to 25 per side)."""
+def _samples(u: np.ndarray, v: np.ndarray, half: float) -> np.ndarray:
+    """Window sample offsets in squares, ``(n*n, 2)``, ``|s|, |t| ≤ half``: about one sample per
+    pixel along the longer projected side (9 to 25 per side)."""
     longest = float(max(np.linalg.norm(u, axis=1).max(), np.linalg.norm(v, axis=1).max()))
-    n = int(np.clip(2 * round(WINDOW_SQUARES * longest) + 1, 9, 25))
-    s = np.linspace(-WINDOW_SQUARES, WINDOW_SQUARES, n)
+    n = int(np.clip(2 * round(half * longest) + 1, 9, 25))
+    s = np.linspace(-half, half, n)
     grid_s, grid_t = np.meshgrid(s, s)
     return np.column_stack([grid_s.ravel(), grid_t.ravel()])
 
@@ -126,11 +126,13 @@ def _shift_in_squares(moved: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.nda
                                 (u[:, 0] * moved[:, 1] - u[:, 1] * moved[:, 0]) / cross])
 
 
-def refine_corners_local(gray: np.ndarray, points: np.ndarray, u: np.ndarray, v: np.ndarray) -> Refined:
+def refine_corners_local(gray: np.ndarray, points: np.ndarray, u: np.ndarray, v: np.ndarray, *,
+                         half: float = WINDOW_SQUARES) -> Refined:
     """Refine corners ``points`` ``(N, 2)`` whose projected square sides are ``u``, ``v`` ``(N, 2)``.
 
     ``gray`` is ``(H, W)`` uint8 or float. Works on any set of corners (a full grid or the
-    visible part of a ChArUco board) as long as each has its ``u`` and ``v``.
+    visible part of a ChArUco board) as long as each has its ``u`` and ``v``. ``half`` is the
+    window's half-size in squares (smaller on a ChArUco board: the markers must stay outside).
     """
     image = np.asarray(gray, np.float32)
     gx = cv2.Sobel(image, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8)
@@ -138,9 +140,9 @@ def refine_corners_local(gray: np.ndarray, points: np.ndarray, u: np.ndarray, v:
     u, v = np.asarray(u, np.float64), np.asarray(v, np.float64)
     start = np.asarray(points, np.float64).reshape(-1, 2)
     q = start.copy()
-    st = _samples(u, v)
+    st = _samples(u, v, half)
     # Gaussian weights over the window (σ = half the window) favour the part nearest the corner.
-    weights = np.exp(-(st ** 2).sum(axis=1) / (2 * (WINDOW_SQUARES / 2) ** 2))
+    weights = np.exp(-(st ** 2).sum(axis=1) / (2 * (half / 2) ** 2))
     active = np.ones(len(q), bool)
     for _ in range(_MAX_ITERATIONS):
         px, py = _window_points(q[active], u[active], v[active], st)

@@ -38,7 +38,7 @@ import cv2
 import numpy as np
 
 from calib_wizard.board import Board, describe_size
-from calib_wizard.corners import refine_grid
+from calib_wizard.corners import WINDOW_SQUARES, refine_corners_local, refine_grid
 from surveyor.errors import UserInputError
 from surveyor.fileio import read_image
 from surveyor.progress import Progress, report
@@ -174,6 +174,57 @@ def probe_visible_size(gray: np.ndarray) -> tuple[int, int] | None:
     return (max(a, b), min(a, b))
 
 
+def _find_checkerboard(gray: np.ndarray, board: Board, fast: bool) -> tuple[np.ndarray | None, str]:
+    """The SB search (small copy, then full size), then the classic detector; unrefined corners
+    ``(N, 1, 2)`` and which detector found them."""
+    small, scale = _search_copy(gray)
+    found, raw = cv2.findChessboardCornersSB(small, board.pattern_size, flags=_SB_FLAGS)
+    if found and scale < 1.0:
+        raw = (raw + 0.5) / scale - 0.5  # pixel centres of the search copy -> full image
+    elif not found and scale < 1.0 and not fast:
+        found, raw = cv2.findChessboardCornersSB(gray, board.pattern_size, flags=_SB_FLAGS)
+    if found:
+        return raw, "sb"
+    if not fast:
+        found, raw = cv2.findChessboardCorners(gray, board.pattern_size, flags=_CLASSIC_FLAGS)
+        if found:
+            return raw, "classic"
+    return None, ""
+
+
+#: Fewest ChArUco corners a partial view is kept with (the calibration's minimum per view).
+MIN_CHARUCO_CORNERS = 6
+
+
+def _find_charuco(gray: np.ndarray, board: Board) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The visible ChArUco corners, refined like checkerboard corners, and their board indices.
+
+    OpenCV numbers the corners as :meth:`Board.object_points` orders them (row-major, x along the
+    columns). Each corner's projected square sides come from the homography of the visible
+    corners, so the same refinement window applies to partial views.
+    """
+    corners, ids, _, _ = cv2.aruco.CharucoDetector(board.charuco()).detectBoard(gray)
+    if ids is None or len(ids) < MIN_CHARUCO_CORNERS:
+        return None, None
+    ids = ids.ravel().astype(np.int64)
+    points = corners.reshape(-1, 2).astype(np.float64)
+    plane = board.object_points()[ids, :2].astype(np.float64)
+    homography, _ = cv2.findHomography(plane, points, 0)
+    if homography is None:
+        return None, None
+    step = board.square_mm
+    sides = [cv2.perspectiveTransform((plane + offset).reshape(-1, 1, 2), homography).reshape(-1, 2)
+             for offset in ((step, 0), (-step, 0), (0, step), (0, -step))]
+    u, v = (sides[0] - sides[1]) / 2, (sides[2] - sides[3]) / 2
+    # The markers start (square - marker) / 2 from each corner: the window stays inside that gap.
+    gap = (board.square_mm - float(board.marker_mm or 0.0)) / 2 / board.square_mm
+    refined = refine_corners_local(gray, points, u, v, half=min(WINDOW_SQUARES, 0.8 * gap))
+    keep = refined.good
+    if keep.sum() < MIN_CHARUCO_CORNERS:
+        return None, None
+    return refined.points[keep], ids[keep]
+
+
 def detect_board(
     gray: np.ndarray, board: Board, *, name: str = "image", probe: bool = True, fast: bool = False
 ) -> Detection:
@@ -195,27 +246,22 @@ def detect_board(
     start = time.perf_counter()
     gray = to_gray(gray)
     height, width = gray.shape[:2]
-    corners, method = None, ""
-    small, scale = _search_copy(gray)
-    found, raw = cv2.findChessboardCornersSB(small, board.pattern_size, flags=_SB_FLAGS)
-    if found and scale < 1.0:
-        raw = (raw + 0.5) / scale - 0.5  # pixel centres of the search copy -> full image
-    elif not found and scale < 1.0 and not fast:
-        found, raw = cv2.findChessboardCornersSB(gray, board.pattern_size, flags=_SB_FLAGS)
-    if found:
-        corners, method = raw, "sb"
-    elif not fast:
-        found, raw = cv2.findChessboardCorners(gray, board.pattern_size, flags=_CLASSIC_FLAGS)
-        if found:
-            corners, method = raw, "classic"
     reason, ids = "", None
-    if corners is not None:
-        corners, ids = refine_corners(gray, corners, board)
-        if len(corners) < MIN_CORNERS_KEPT * board.n_corners:
-            corners, ids = None, None
-            reason = "board found, but most corners are not sharp enough to use"
+    if board.is_charuco:
+        corners, ids = _find_charuco(gray, board)
+        method = "charuco" if corners is not None else ""
+        if corners is None:
+            reason = f"no ChArUco corners found ({board.dictionary} markers)"
+        probe = False
     else:
-        reason = f"board not found ({board.cols}×{board.rows} inner corners)"
+        corners, method = _find_checkerboard(gray, board, fast)
+        if corners is not None:
+            corners, ids = refine_corners(gray, corners, board)
+            if len(corners) < MIN_CORNERS_KEPT * board.n_corners:
+                corners, ids = None, None
+                reason = "board found, but most corners are not sharp enough to use"
+        else:
+            reason = f"board not found ({board.cols}×{board.rows} inner corners)"
     visible = probe_visible_size(gray) if probe else None
     return Detection(
         name=name, corners=corners, image_size=(width, height), method=method, reason=reason,
@@ -264,7 +310,7 @@ def list_images(paths: Sequence[str | os.PathLike]) -> list[Path]:
 
 
 def _serve(conn) -> None:
-    """Worker process loop: receive ``(index, path, board_tuple, probe)``, send the Detection."""
+    """Worker process loop: receive ``(index, path, board, probe)``, send the Detection."""
     conn.send("ready")  # the time limit starts counting only once imports are done
     while True:
         try:
@@ -273,9 +319,9 @@ def _serve(conn) -> None:
             return
         if job is None:
             return
-        index, path, board_args, probe = job
+        index, path, board, probe = job
         try:
-            detection = detect_file(path, Board(*board_args), probe=probe)
+            detection = detect_file(path, board, probe=probe)
         except cv2.error as error:  # an OpenCV assertion on a strange image: that image only
             detection = Detection(Path(path).name, None, None, reason=f"detector error ({error.err})",
                                   source=str(path))
@@ -293,7 +339,7 @@ class _Worker:
         self.ready = False
 
     def submit(self, index: int, path: Path, board: Board, probe: bool) -> None:
-        self.conn.send((index, str(path), (board.cols, board.rows, board.square_mm), probe))
+        self.conn.send((index, str(path), board, probe))
         self.job, self.started = (index, path), time.perf_counter()
 
     def stop(self, kill: bool = False) -> None:
@@ -401,27 +447,74 @@ def _replace(worker: _Worker, context) -> _Worker:
     return _Worker(context)
 
 
-# --- the wrong-size suggestion ----------------------------------------------------------------
+# --- the wrong-size probe ----------------------------------------------------------------------
+
+#: A larger board than entered is reported when the probe sees it in at least this fraction of the
+#: readable images (partial views of the right board probe smaller, never larger).
+LARGER_BOARD_FRACTION = 0.25
+
+
+@dataclass(frozen=True)
+class SizeMismatch:
+    """The images show another board than the one entered.
+
+    Attributes
+    ----------
+    visible:
+        ``(cols, rows)`` inner corners the probe saw most often (larger first).
+    images, readable:
+        In how many of the readable images it was seen.
+    entered:
+        ``(cols, rows)`` entered.
+    found:
+        In how many images the entered board was found (a sub-board of a larger one is found).
+    """
+
+    visible: tuple[int, int]
+    images: int
+    readable: int
+    entered: tuple[int, int]
+    found: int
+
+    @property
+    def sub_board(self) -> bool:
+        """The visible board contains the entered one (only part of each view would be used)."""
+        big, small = self.visible
+        return big >= max(self.entered) and small >= min(self.entered)
+
+    def message(self) -> str:
+        cols, rows = self.visible
+        text = (f"these images show {describe_size(cols, rows)} (in {self.images} of {self.readable} "
+                f"images); you entered {self.entered[0]}×{self.entered[1]}")
+        if self.sub_board and self.found:
+            text += (f", found as a part of the board in {self.found} images: the rest of each view and "
+                     "of the coverage would be thrown away")
+        return text
+
+
+def board_size_mismatch(detections: Sequence[Detection], board: Board) -> SizeMismatch | None:
+    """The mismatch when the images show another board size than ``board``, else None.
+
+    A board larger than the entered one (the entered size is then found as a sub-board) is
+    reported when the probe sees it in at least :data:`LARGER_BOARD_FRACTION` of the images; a
+    smaller or differently shaped one only when it is seen at least as often as the entered board
+    is found.
+    """
+    readable = [d for d in detections if d.image_size is not None]
+    votes = Counter(d.visible_size for d in readable
+                    if d.visible_size is not None and not board.same_size(*d.visible_size))
+    if not votes or board.kind != "checkerboard":
+        return None
+    (cols, rows), count = votes.most_common(1)[0]
+    found = sum(d.found for d in readable)
+    mismatch = SizeMismatch((cols, rows), count, len(readable), board.pattern_size, found)
+    enough = count >= max(1.0, LARGER_BOARD_FRACTION * len(readable))
+    if mismatch.sub_board and enough:
+        return mismatch
+    return mismatch if count >= found else None
 
 
 def suggest_board_size(detections: Sequence[Detection], board: Board) -> str | None:
-    """A message when the images show another board size than ``board``, else None.
-
-    The board size most often seen by the probe wins; the message says in how many images, e.g.
-    ``"found 9×6 inner corners (10×7 squares) in 12 of 13 images; you entered 7×6"``.
-    """
-    readable = [d for d in detections if d.image_size is not None]
-    votes = Counter(d.visible_size for d in readable if d.visible_size is not None)
-    if not votes:
-        return None
-    (cols, rows), count = votes.most_common(1)[0]
-    if board.same_size(cols, rows):
-        return None
-    # A partial view of the right board probes smaller; only a size seen at least as often as the
-    # entered one found the board is worth suggesting.
-    if count < sum(d.found for d in readable):
-        return None
-    return (
-        f"found {describe_size(cols, rows)} in {count} of {len(readable)} images; "
-        f"you entered {board.cols}×{board.rows}"
-    )
+    """:func:`board_size_mismatch` as a message (None when the size is right)."""
+    mismatch = board_size_mismatch(detections, board)
+    return mismatch.message() if mismatch is not None else None

@@ -27,19 +27,37 @@ MARGIN_MM = 10.0
 LABEL_MM = 22.0  # room under the board for the label and the scale bar
 SCALE_BAR_MM = 50.0
 _PAGES = (("A4", 210.0, 297.0), ("A3", 297.0, 420.0))
+#: Largest page written (mm a side): a wide-format plotter's roll.
+MAX_PAGE_MM = 2000.0
+#: Largest PNG written, megapixels (a 2 m page at 300 dpi is 23 × 16 kpx ≈ 370 Mpx).
+MAX_PNG_MEGAPIXELS = 400.0
 
 
 def label(board: Board) -> str:
     cols, rows = board.pattern_size
     sq_c, sq_r = board.squares
-    return (f"{cols}x{rows} inner corners ({sq_c}x{sq_r} squares), {board.square_mm:g} mm squares - "
+    text = (f"{cols}x{rows} inner corners ({sq_c}x{sq_r} squares), {board.square_mm:g} mm squares - "
             f"--corners {cols}x{rows} --square {board.square_mm:g}")
+    if board.is_charuco:
+        text = (f"ChArUco {text} --charuco {board.dictionary} --marker {board.marker_mm:g}")
+    return text
 
 
 def page_size_mm(board: Board) -> tuple[float, float]:
-    """The smallest standard page (A4, A3, either orientation) that holds the board, else a custom one."""
+    """The smallest standard page (A4, A3, either orientation) that holds the board, else a custom one.
+
+    Raises
+    ------
+    UserInputError
+        If the page would be larger than :data:`MAX_PAGE_MM` a side.
+    """
     width, height = board.size_mm
     need_w, need_h = width + 2 * MARGIN_MM, height + 2 * MARGIN_MM + LABEL_MM
+    if max(need_w, need_h) > MAX_PAGE_MM:
+        raise UserInputError(
+            f"the board would be {width / 1000:g}×{height / 1000:g} m; at most {MAX_PAGE_MM / 1000:g} m a "
+            "side is printed (check --square, in millimetres, and --corners)"
+        )
     for _, short, long in _PAGES:
         for page in ((short, long), (long, short)):
             if need_w <= page[0] and need_h <= page[1]:
@@ -50,15 +68,38 @@ def page_size_mm(board: Board) -> tuple[float, float]:
 Rect = tuple[float, float, float, float]
 
 
+def black_cells(board: Board) -> list[Rect]:
+    """Every black rectangle of the board (x, y, w, h), mm from the board's top-left corner.
+
+    A checkerboard: its black squares. A ChArUco board: OpenCV's layout, the squares without a
+    marker in black and each marker's black bit cells (its 1-cell black border included).
+    """
+    s = board.square_mm
+    cols, rows = board.squares
+    if not board.is_charuco:
+        return [(i * s, j * s, s, s) for j in range(rows) for i in range(cols) if (i + j) % 2 == 0]
+    charuco = board.charuco()
+    dictionary = charuco.getDictionary()
+    cells_per_side = dictionary.markerSize + 2
+    cell = float(board.marker_mm) / cells_per_side
+    with_marker = set()
+    rects: list[Rect] = []
+    for marker_id, corners in zip(charuco.getIds().ravel(), charuco.getObjPoints(), strict=True):
+        x, y = corners.reshape(-1, 3)[:, :2].min(axis=0)
+        with_marker.add((int((x + cell) // s), int((y + cell) // s)))
+        bits = dictionary.generateImageMarker(int(marker_id), cells_per_side)
+        rects += [(x + c * cell, y + r * cell, cell, cell)
+                  for r in range(cells_per_side) for c in range(cells_per_side) if bits[r, c] < 128]
+    rects += [(i * s, j * s, s, s) for j in range(rows) for i in range(cols) if (i, j) not in with_marker]
+    return rects
+
+
 def _layout(board: Board) -> tuple[tuple[float, float], float, float, list[Rect]]:
-    """Page size, board origin (top-left, mm from the page's top-left) and black squares (x, y, w, h)."""
+    """Page size, board origin (top-left, mm from the page's top-left) and black rectangles (x, y, w, h)."""
     page = page_size_mm(board)
     x0 = (page[0] - board.size_mm[0]) / 2
     y0 = MARGIN_MM
-    s = board.square_mm
-    squares = [(x0 + i * s, y0 + j * s, s, s)
-               for j in range(board.squares[1]) for i in range(board.squares[0]) if (i + j) % 2 == 0]
-    return page, x0, y0, squares
+    return page, x0, y0, [(x0 + x, y0 + y, w, h) for x, y, w, h in black_cells(board)]
 
 
 def to_svg(board: Board) -> str:
@@ -128,6 +169,10 @@ def to_png(board: Board, dpi: float = 300.0) -> bytes:
         raise UserInputError(f"--dpi must be between 50 and 2400, got {dpi:g}")
     page, board_x0, _, squares = _layout(board)
     px_per_mm = dpi / MM_PER_INCH
+    megapixels = page[0] * page[1] * px_per_mm ** 2 / 1e6
+    if megapixels > MAX_PNG_MEGAPIXELS:
+        raise UserInputError(f"a {page[0]:g}×{page[1]:g} mm page at {dpi:g} dpi is {megapixels:.0f} Mpx "
+                             f"(at most {MAX_PNG_MEGAPIXELS:g}); lower --dpi or write a PDF or SVG")
     image = np.full((round(page[1] * px_per_mm), round(page[0] * px_per_mm)), 255, np.uint8)
     for x, y, w, h in squares:
         top, bottom = round(y * px_per_mm), round((y + h) * px_per_mm)

@@ -33,12 +33,16 @@ def board_texture(board: Board, margin_squares: float = 1.0) -> tuple[np.ndarray
     s = _TEXTURE_PX_PER_SQUARE
     squares_x, squares_y = board.squares
     margin = round(margin_squares * s)
-    texture = np.full((squares_y * s + 2 * margin, squares_x * s + 2 * margin), 255, np.uint8)
-    for j in range(squares_y):
-        for i in range(squares_x):
-            if (i + j) % 2 == 0:
-                y0, x0 = margin + j * s, margin + i * s
-                texture[y0 : y0 + s, x0 : x0 + s] = 0
+    size = (squares_x * s + 2 * margin, squares_y * s + 2 * margin)
+    if board.is_charuco:  # OpenCV draws its own layout: squares of exactly s px inside the margin
+        texture = board.charuco().generateImage(size, marginSize=margin, borderBits=1)
+    else:
+        texture = np.full((size[1], size[0]), 255, np.uint8)
+        for j in range(squares_y):
+            for i in range(squares_x):
+                if (i + j) % 2 == 0:
+                    y0, x0 = margin + j * s, margin + i * s
+                    texture[y0 : y0 + s, x0 : x0 + s] = 0
     px_per_mm = s / board.square_mm
     # Inner corner (0, 0) sits one square in from the outer edge of the squares.
     margin_mm = (margin + s) / px_per_mm

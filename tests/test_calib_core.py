@@ -158,8 +158,8 @@ def test_wrong_board_size_gives_the_suggestion(left_detections):
     detections = detect_images(list_images([CALIB / "opencv_left"])[:6], wrong, time_limit_s=20)
     message = suggest_board_size(detections, wrong)
     assert message is not None
-    assert message.startswith("found 9×6 inner corners (10×7 squares) in ")
-    assert message.endswith(" of 6 images; you entered 7×6")
+    assert message.startswith("these images show 9×6 inner corners (10×7 squares) (in ")
+    assert " of 6 images); you entered 7×6" in message
     assert suggest_board_size(left_detections, BOARD) is None
 
 

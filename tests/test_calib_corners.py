@@ -118,3 +118,26 @@ def test_uncertainty_map_follows_the_covariance():
     assert regions["bottom-right"] > 2 * regions["centre"]
     data = uncertainty.to_dict()
     assert len(data["sigma_px"]) == 18 and data["max_px"] == pytest.approx(uncertainty.max_px)
+
+
+def test_charuco_calibration_with_partial_views():
+    camera = paper_camera()
+    board = Board(11, 7, 20.0, kind="charuco")
+    renderer = Renderer(camera, board)
+    rng = np.random.default_rng(1)
+    detections = []
+    for k, (name, rvec, tvec) in enumerate(paper_poses(camera, board, rng=rng, fill=0.6)[::2]):
+        image = renderer.render(rvec, tvec, rng=rng)
+        if k % 3 == 0:  # a hand over a third of the board
+            image[:, : image.shape[1] // 3] = 128
+        detection = detect_board(image, board, name=name)
+        if detection.found:
+            truth = renderer.project(rvec, tvec)[detection.ids]
+            assert np.abs(detection.corners - truth).max() < 0.2
+        detections.append(detection)
+    partial = [d for d in detections if d.found and len(d.ids) < board.n_corners]
+    assert len(partial) >= 3
+    result = calibrate(detections, board, CalibrationOptions(cross_validate=False))
+    assert {d.name for d in partial} <= set(result.used)
+    for key in ("fx", "fy", "cx", "cy"):
+        assert getattr(result, key) == pytest.approx(getattr(camera, key), rel=0.003)

@@ -8,15 +8,25 @@ requested outputs. The same core functions run the wizard.
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import sys
 from pathlib import Path
 
 from calib_wizard import io
 from calib_wizard.board import Board, parse_size
 from calib_wizard.calibrate import MODELS, CalibrationOptions, CalibrationResult, calibrate
-from calib_wizard.detect import DEFAULT_TIME_LIMIT_S, detect_images, list_images, suggest_board_size
+from calib_wizard.detect import (
+    DEFAULT_TIME_LIMIT_S,
+    Detection,
+    board_size_mismatch,
+    detect_images,
+    list_images,
+)
 from calib_wizard.quality import coverage_fraction, coverage_grid
+from surveyor.commands.board import add_charuco_arguments, board_from_args
 from surveyor.errors import UserInputError
+from surveyor.fileio import write_text_atomic
 from surveyor.progress import Progress
 
 
@@ -42,7 +52,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="mean-error bar for 'accepted' (default 0.5 px, the paper's)")
     parser.add_argument("--time-limit", type=float, default=DEFAULT_TIME_LIMIT_S, metavar="S",
                         help=f"give up on an image after S seconds (default {DEFAULT_TIME_LIMIT_S:g})")
+    parser.add_argument("--allow-sub-board", action="store_true",
+                        help="go on when the images show a larger board than --corners "
+                        "(only that part of each view is used)")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    add_charuco_arguments(parser)
     parser.set_defaults(func=handler)
 
 
@@ -65,26 +79,56 @@ def summary(result: CalibrationResult, n_images: int) -> str:
     return "\n".join(lines)
 
 
+def _check_numbers(args: argparse.Namespace) -> None:
+    if not (math.isfinite(args.time_limit) and args.time_limit > 0):
+        raise UserInputError(f"--time-limit must be a positive number of seconds, got {args.time_limit}")
+    if not (math.isfinite(args.acceptance) and args.acceptance > 0):
+        raise UserInputError(f"--acceptance must be a positive number of pixels, got {args.acceptance}")
+
+
+def _check_board_found(detections: list[Detection], board: Board, args: argparse.Namespace) -> None:
+    """Refuse (exit 2) when the images show another board than entered, unless allowed."""
+    mismatch = board_size_mismatch(detections, board)
+    found = sum(d.found for d in detections)
+    if found == 0:
+        if mismatch is not None:
+            raise UserInputError(f"board not found in any of {len(detections)} images: {mismatch.message()}")
+        raise UserInputError(
+            f"no {board.cols}x{board.rows} {board.kind} found in any of {len(detections)} images "
+            "(check --corners: it counts inner corners)"
+        )
+    if mismatch is None:
+        return
+    cols, rows = mismatch.visible
+    if mismatch.sub_board and args.allow_sub_board:
+        print(f"warning: {mismatch.message()} (--allow-sub-board: going on)", file=sys.stderr)
+        return
+    hint = f"; use --corners {cols}x{rows}"
+    if mismatch.sub_board:
+        hint += " (or --allow-sub-board to go on)"
+    raise UserInputError(mismatch.message() + hint)
+
+
+def json_document(result: CalibrationResult) -> dict:
+    """The ``--json`` document: the cli-json calibration plus the projection uncertainty and the
+    corners each view left out."""
+    data = io.to_json_dict(result)
+    if result.uncertainty is not None:
+        data["projection_uncertainty"] = result.uncertainty.to_dict()
+    data["rejected_corners"] = {name: list(ids) for name, ids in result.rejected_corners.items()}
+    data["corner_ids"] = {name: [int(i) for i in ids] for name, ids in result.corner_ids.items()}
+    return data
+
+
 def handler(args: argparse.Namespace) -> int:
-    board = Board(*parse_size(args.corners), args.square)
-    if args.time_limit <= 0:
-        raise UserInputError("--time-limit must be positive")
+    board = board_from_args(*parse_size(args.corners), args)
+    _check_numbers(args)
     files = list_images(args.images)
     progress = Progress(None if args.quiet else _stderr_progress)
     detections = detect_images(files, board, time_limit_s=args.time_limit, progress=progress.sub(0.0, 0.8))
     if not args.quiet:
         print(file=sys.stderr)
-    suggestion = suggest_board_size(detections, board)
-    found = sum(d.found for d in detections)
-    if found == 0:
-        if suggestion:
-            raise UserInputError(f"board not found in any of {len(files)} images: {suggestion}")
-        raise UserInputError(
-            f"no {board.cols}x{board.rows} checkerboard found in any of {len(files)} images "
-            "(check --corners: it counts inner corners)"
-        )
-    if suggestion:
-        print(f"warning: {suggestion}", file=sys.stderr)
+    _check_board_found(detections, board, args)
     options = CalibrationOptions(model=args.model, reject_outliers=not args.no_reject,
                                  acceptance_px=args.acceptance)
     result = calibrate(detections, board, options, progress=progress.sub(0.8, 1.0))
@@ -93,8 +137,11 @@ def handler(args: argparse.Namespace) -> int:
     print(summary(result, len(files)))
     grid = coverage_grid([result.image_points[n] for n in result.used], result.image_size)
     print(f"coverage {100 * coverage_fraction(grid):.0f} % of the image (8×6 cells)")
+    if result.uncertainty is not None:
+        print(f"projection uncertainty median {result.uncertainty.median_px:.2f} px, max "
+              f"{result.uncertainty.max_px:.2f} px; {result.uncertainty.hint()}")
     if args.json:
-        io.write_json(result, args.json)
+        write_text_atomic(args.json, json.dumps(json_document(result), indent=2) + "\n")
     if args.yaml:
         io.write_opencv_yaml(result, args.yaml)
     if args.ros_yaml:
