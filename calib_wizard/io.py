@@ -303,25 +303,31 @@ def _storage_fields(path: Path, text: str) -> dict[str, Any]:
         raise UserInputError(f"cannot parse as OpenCV YAML/XML ({reason})") from None
 
 
-def _read_text(path: Path) -> str:
+def read_text_file(path: str | os.PathLike, missing: str = "no such file") -> str:
+    """A text file's contents: UTF-8 (a BOM allowed), no NUL byte; else one line naming the file
+    and the line (``missing`` says what a missing file is, e.g. "no such intrinsics file")."""
+    path = Path(path)
     try:
         data = path.read_bytes()
     except FileNotFoundError:
-        raise UserInputError(f"{path}: no such intrinsics file") from None
+        raise UserInputError(f"{path}: {missing}") from None
     except OSError as error:
         raise UserInputError(f"{path}: cannot read ({error.strerror or error})") from None
     if b"\0" in data:
-        raise UserInputError(f"{path}: not a text file (holds a NUL byte)")
+        line = data[:data.index(b"\0")].count(b"\n") + 1
+        raise UserInputError(f"{path} line {line}: holds a NUL byte (not a text file)")
     try:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as error:
-        raise UserInputError(f"{path}: not UTF-8 text (byte {error.start})") from None
+        line = data[:error.start].count(b"\n") + 1
+        raise UserInputError(f"{path} line {line}: not UTF-8 text (byte 0x{data[error.start]:02x}); "
+                             "save it as UTF-8") from None
 
 
 def file_fields(path: str | os.PathLike) -> tuple[str, dict[str, Any]]:
     """``(format, top-level values by lower-case key)`` of a JSON, OpenCV or ROS intrinsics file."""
     path = Path(path)
-    text = _read_text(path)
+    text = read_text_file(path, "no such intrinsics file")
     stripped = text.lstrip()
     try:
         if stripped.startswith("{"):
@@ -405,7 +411,7 @@ def _result_from_fields(fields: dict[str, Any]) -> CalibrationResult:
 def read_opencv_yaml(path: str | os.PathLike) -> CalibrationResult:
     """Read an OpenCV FileStorage calibration (ours, OpenCV's sample's, OpenCV 2.4's capitalised keys)."""
     try:
-        return _result_from_fields(_storage_fields(Path(path), _read_text(Path(path))))
+        return _result_from_fields(_storage_fields(Path(path), read_text_file(path)))
     except UserInputError as error:
         raise UserInputError(f"{path}: {error}") from None
 
@@ -458,7 +464,7 @@ def from_ros_yaml(text: str) -> CalibrationResult:
 
 def read_ros_yaml(path: str | os.PathLike) -> CalibrationResult:
     try:
-        return from_ros_yaml(_read_text(Path(path)))
+        return from_ros_yaml(read_text_file(path))
     except UserInputError as error:
         raise UserInputError(f"{path}: {error}") from None
 

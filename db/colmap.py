@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from calib_wizard.io import read_text_file
 from db.colmap_binary import EMPTY_POINTS3D_BIN, cameras_bin, images_bin, read_cameras_bin, read_images_bin
 from db.models import NewCapture
 from db.repository import Survey, probe_image, validate_pose, writing_survey
@@ -124,13 +125,7 @@ class ColmapImage:
 
 
 def _content_lines(path: Path) -> list[tuple[int, str]]:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise UserInputError(
-            f"{path}: missing (a COLMAP text model needs cameras.txt and images.txt)") from None
-    except (OSError, UnicodeDecodeError) as error:
-        raise UserInputError(f"{path}: cannot read ({error})") from None
+    text = read_text_file(path, "missing (a COLMAP text model needs cameras.txt and images.txt)")
     return [(n, line.rstrip("\r\n")) for n, line in enumerate(text.splitlines(), 1)
             if not line.startswith("#")]
 

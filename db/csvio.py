@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from calib_wizard.io import read_text_file
 from db.colmap import read_image_file, safe_relative_name, unique_camera_name, write_capture_images
 from db.models import ROLES, NewCapture
 from db.repository import Survey, open_survey, writing_survey
@@ -62,7 +63,7 @@ def read_pose_csv(csv_path: str | Path, images_dir: str | Path | None = None, *,
     """
     csv_path = Path(csv_path)
     base = Path(images_dir) if images_dir is not None else csv_path.parent
-    reader = csv.DictReader(io.StringIO(_csv_text(csv_path)))
+    reader = csv.DictReader(io.StringIO(read_text_file(csv_path, "no such CSV file")))
     try:
         columns = [c.strip() for c in (reader.fieldnames or [])]
         reader.fieldnames = columns
@@ -74,26 +75,6 @@ def read_pose_csv(csv_path: str | Path, images_dir: str | Path | None = None, *,
 
 #: Longest field accepted: image names and numbers are short, so a longer one is a damaged file.
 MAX_FIELD = 4096
-
-
-def _csv_text(csv_path: Path) -> str:
-    """The CSV's text: UTF-8 (with or without BOM), no NUL byte."""
-    try:
-        data = csv_path.read_bytes()
-    except FileNotFoundError:
-        raise UserInputError(f"{csv_path}: no such CSV file") from None
-    except OSError as error:
-        raise UserInputError(f"{csv_path}: cannot read ({error.strerror or error})") from None
-    if b"\0" in data:
-        line = data[:data.index(b"\0")].count(b"\n") + 1
-        raise UserInputError(f"{csv_path} line {line}: holds a NUL byte (not a text CSV file)")
-    try:
-        text = data.decode("utf-8-sig")
-    except UnicodeDecodeError as error:
-        line = data[:error.start].count(b"\n") + 1
-        raise UserInputError(f"{csv_path} line {line}: not UTF-8 text (byte 0x{data[error.start]:02x}); "
-                             "save the CSV as UTF-8") from None
-    return text
 
 
 def _rows(csv_path: Path, base: Path, reader: csv.DictReader, columns: list[str],

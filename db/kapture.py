@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from calib_wizard.io import read_text_file
 from db.colmap import (
     ColmapCamera,
     ColmapImage,
@@ -58,15 +59,10 @@ class KaptureSet:
 
 def _table(path: Path, columns: int, *, required: bool = True) -> list[tuple[int, list[str]]]:
     """The rows of a kapture CSV file (``#`` lines are comments), each with at least ``columns`` fields."""
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        if required:
-            raise UserInputError(f"{path}: missing (a kapture folder needs sensors/sensors.txt, "
-                                 "records_camera.txt and trajectories.txt)") from None
+    if not required and not path.exists():
         return []
-    except (OSError, UnicodeDecodeError) as error:
-        raise UserInputError(f"{path}: cannot read ({error})") from None
+    text = read_text_file(path, "missing (a kapture folder needs sensors/sensors.txt, records_camera.txt "
+                                "and trajectories.txt)")
     lines = text.splitlines()
     if lines and lines[0].startswith("# kapture format:"):
         version = lines[0].split(":", 1)[1].strip()

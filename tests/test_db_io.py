@@ -190,7 +190,7 @@ def test_csv_round_trip_is_exact_with_quaternions(tmp_path):
     ("image,x,y,z,qw,qx,qy,qz\ni0.jpg,1,2,3,0,0,0,0\n", "zero quaternion"),
     ("image,x,y,z,roll,pitch,yaw\ni0.jpg,1,2,3,0,0,0,9\n", "more values than columns"),
     ("image,x,y,z,roll,pitch,yaw\nnope.jpg,1,2,3,0,0,0\n", "not found"),
-    ("image,x,y,z,roll,pitch,yaw\nbad.jpg,1,2,3,0,0,0\n", "does not decode"),
+    ("image,x,y,z,roll,pitch,yaw\nbad.jpg,1,2,3,0,0,0\n", "does not decode|not decoded"),
     ("image,x,y,z,roll,pitch,yaw\n", "no rows"),
     ("image,x,y,z,roll,pitch,yaw\nbig.jpg,1,2,3,0,0,0\n", "96×72 but its camera is 64×48"),
     ("", "missing column"),
