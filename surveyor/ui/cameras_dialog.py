@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 
-from PySide6.QtCore import Qt
+from PySide6.QtCore import Qt, Signal
 from PySide6.QtWidgets import (
     QDialog,
     QDialogButtonBox,
@@ -24,6 +24,9 @@ log = logging.getLogger(__name__)
 
 class CamerasDialog(QDialog):
     """A tree: camera → its calibrations (date, RMS, accepted); ★ marks the active calibration."""
+
+    #: A calibration was made active.
+    activated = Signal()
 
     def __init__(self, store, parent: QWidget | None = None) -> None:
         super().__init__(parent)
@@ -93,7 +96,6 @@ class CamerasDialog(QDialog):
         except UserInputError as error:
             show_error(self, "Active calibration", error)
             return
-        if self.parent() is not None and hasattr(self.parent(), "context"):
-            self.parent().context.project.cameras_changed.emit()
+        self.activated.emit()
         log.info("camera %d now uses calibration %d", *ids)
         self.fill()

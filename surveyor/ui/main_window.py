@@ -320,6 +320,7 @@ class MainWindow(QMainWindow):
             show_error(self, "Cameras", error)
             return
         dialog = CamerasDialog(store, self)
+        dialog.activated.connect(self.context.project.cameras_changed.emit)
         dialog.setAttribute(Qt.WidgetAttribute.WA_DeleteOnClose)
         dialog.open()
 

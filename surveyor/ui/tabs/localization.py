@@ -243,8 +243,15 @@ class LocalizationTab(Tab):
         self.model.localizer_key = None
 
     def _project_changed(self) -> None:
+        """Nothing of the previous project stays on screen: queries, results, drawings, tables."""
         self._invalidate()
         self.set_queries([])
+        self.result_label.setText("no result yet")
+        self.thumbs.clear()
+        self.view.clear_results()
+        self.used_lines.clear()
+        self.side.set_scene(np.zeros((0, 3)), np.zeros((0, 3)), None, None)
+        self.show_batch()
 
     # -- queries ---------------------------------------------------------------------------
     def set_queries(self, queries: list[jobs.Query]) -> None:
@@ -282,11 +289,11 @@ class LocalizationTab(Tab):
 
     def grab_live(self) -> None:
         """Use the current live camera frame (the Capture tab's preview) as a query."""
-        frame = getattr(self.context.devices, "last_frame", None)
+        frame = self.context.devices.last_frame
         if frame is None:
             self.error("Live camera", "no live frame yet: the camera is not streaming")
             return
-        prior = getattr(self.context.devices, "last_attitude", None)
+        prior = self.context.devices.last_attitude
         self.set_queries(
             [*self.model.queries, jobs.Query(f"live_{len(self.model.queries) + 1}.png", frame, None, prior)]
         )
@@ -366,6 +373,8 @@ class LocalizationTab(Tab):
             )
             if math.isfinite(result.residual_m):
                 text += f", line residual {result.residual_m:.3f} m"
+            if math.isfinite(result.uncertainty_m):
+                text += f", uncertainty {result.uncertainty_m:.2f} m (the circle on the plan)"
             if query.truth is not None:
                 e3, e2 = position_errors(p, query.truth)
                 text += f"<br>error {e3[0]:.3f} m (3D), {e2[0]:.3f} m (2D)"
@@ -392,6 +401,7 @@ class LocalizationTab(Tab):
         per_method = self.model.results[self.query_list.currentRow()] if self.model.results else {}
         estimates = {m: r.position for m, r in per_method.items() if r.ok}
         self.view.set_estimates(estimates, METHOD_COLOURS, None if query.truth is None else query.truth)
+        self.view.set_uncertainty(estimate, result.uncertainty_m if estimate is not None else None)
         self.side.set_scene(origins, directions, estimate, query.truth, length_m=length)
         retrieved = np.array([r.position for r in result.retrieved], dtype=np.float64).reshape(-1, 3)
         self._fit(np.vstack([origins, retrieved]), estimate, query.truth)

@@ -47,7 +47,7 @@ class SensorsTab(Tab):
     def __init__(self, context: AppContext) -> None:
         super().__init__(context, "sensorsTab")
         self.devices = context.devices
-        clock = getattr(self.devices, "clock", time.time)
+        clock = self.devices.clock
         self.t0 = clock()  # plots show seconds since the tab was made
         self.acc: deque = deque()
         self.mag: deque = deque()
@@ -81,9 +81,8 @@ class SensorsTab(Tab):
         layout.addLayout(top)
         layout.addLayout(grid, 1)
 
-        if hasattr(self.devices, "samples"):
-            self.devices.samples.connect(self.add_samples)
-            self.devices.distance.connect(self.add_distance)
+        self.devices.samples.connect(self.add_samples)
+        self.devices.distance.connect(self.add_distance)
         self._timer = QTimer(self)
         self._timer.setInterval(200)  # redraw at 5 Hz: plots stay cheap whatever the sample rate
         self._timer.timeout.connect(self.refresh)
@@ -105,7 +104,7 @@ class SensorsTab(Tab):
             self._log_buffer.append(reading)
 
     def _attitude(self) -> None:
-        phone = self.devices.get("phone") if hasattr(self.devices, "get") else None
+        phone = self.devices.get("phone")
         if phone is None or not self.acc:
             return
         t = self.acc[-1][0]

@@ -14,7 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 from PySide6.QtCore import QAbstractTableModel, QModelIndex, Qt, Signal
-from PySide6.QtGui import QKeySequence
+from PySide6.QtGui import QKeySequence, QShortcut
 from PySide6.QtWidgets import (
     QAbstractItemView,
     QButtonGroup,
@@ -209,7 +209,9 @@ class SiteTab(Tab):
         export_csv = QPushButton("Export CSV…")
         export_csv.clicked.connect(self._export_dialog)
         remove_point = QPushButton("Remove point (Del)", objectName="removePoint")
-        remove_point.setShortcut(QKeySequence(Qt.Key.Key_Delete))
+        delete = QShortcut(QKeySequence(Qt.Key.Key_Delete), self)
+        delete.setContext(Qt.ShortcutContext.WidgetWithChildrenShortcut)
+        delete.activated.connect(self.remove_selected)
         remove_point.clicked.connect(self.remove_selected)
         csv_row.addWidget(remove_point)
         csv_row.addWidget(import_csv)

@@ -1,0 +1,360 @@
+"""What a survey team hit in a real window (issue 10), each driven through the real widgets."""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+import pytest
+from PySide6.QtCore import QPoint, QPointF, Qt
+from PySide6.QtWidgets import QMessageBox
+
+from surveyor.survey.plan import HEADINGS, heading_yaw
+
+
+def _wait_for_readings(qtbot, capture) -> None:
+    qtbot.waitUntil(
+        lambda: capture.session is not None and bool(capture.session.range_readings), timeout=10000
+    )
+
+
+# -- 1: errors in slots ------------------------------------------------------------------------
+@pytest.mark.qt_no_exception_capture
+def test_an_exception_in_a_slot_becomes_a_dialog_and_a_log_line(window, qtbot, caplog, capsys):
+    def broken() -> None:
+        raise ZeroDivisionError("the slot divided by zero")
+
+    window.context.project.points_changed.connect(broken)
+    with caplog.at_level(logging.ERROR, logger="surveyor"):
+        window.context.project.points_changed.emit()
+    qtbot.waitUntil(lambda: window.findChild(QMessageBox, "exceptionDialog") is not None)
+    dialog = window.findChild(QMessageBox, "exceptionDialog")
+    assert "ZeroDivisionError" in dialog.text() and "divided by zero" in dialog.text()
+    assert any("divided by zero" in r.getMessage() and "Traceback" in r.getMessage() for r in caplog.records)
+    assert "Traceback" not in capsys.readouterr().err  # nothing left for stderr alone
+
+
+def test_a_file_whose_grid_points_cannot_be_read_is_refused_and_nothing_stale_stays(window, qtbot, tmp_path):
+    assert window.create_project(tmp_path / "good.survey", demo_site=True)
+    store = window.context.project.store
+    store.conn.execute("UPDATE grid_points SET kind='virtual' WHERE label='a'")
+    store.conn.commit()
+    window.close_project()
+    assert not window.open_project(tmp_path / "good.survey")
+    qtbot.waitUntil(lambda: window.findChild(QMessageBox, "errorDialog") is not None)
+    assert "grid points cannot be read" in window.findChild(QMessageBox, "errorDialog").text()
+    coverage = window.tab_by_name["coverageTab"]
+    assert coverage.summary.text() == "no project" and coverage.gaps.count() == 0
+
+
+# -- 2 and 4: the window fits a field laptop, a failed shot does not grow it ----------------------
+def test_the_window_fits_1280x720_and_a_failed_shot_keeps_its_size(make_window, qtbot, tmp_path):
+    from surveyor.geometry.attitude import look_rotation
+
+    window = make_window(size=(1280, 720))
+    hint = window.minimumSizeHint()
+    assert hint.width() <= 1280 and hint.height() <= 690, hint  # 30 px left for a title bar
+    assert window.create_project(tmp_path / "small.survey", demo_site=True)
+    devices = window.context.devices
+    devices.start()
+    capture = window.tab_by_name["captureTab"]
+    window.show_tab("captureTab")
+    _wait_for_readings(qtbot, capture)
+    size = window.size()
+    _, C = devices.operator.get()
+    devices.operator.set(look_rotation(heading_yaw(1) + math.radians(25.0)), C)  # turned too far
+    devices.clock.advance(1.2)
+    capture.shoot()
+    qtbot.waitUntil(lambda: "NOT stored" in capture.readouts.verdict.text(), timeout=20000)
+    qtbot.wait(50)
+    assert window.size() == size
+    # The key read-outs are inside the window, whatever the details panel does.
+    frame = window.rect()
+    for label in (
+        capture.readouts.target,
+        capture.readouts.heading,
+        capture.readouts.position,
+        capture.readouts.verdict,
+        capture.readouts.shutter,
+    ):
+        assert label.isVisible()
+        corner = label.mapTo(window, QPoint(label.width() - 1, label.height() - 1))
+        assert frame.contains(label.mapTo(window, QPoint(0, 0))) and frame.contains(corner), (
+            label.objectName()
+        )
+    assert "refused by the checks" in capture.readouts.shutter.text()
+
+
+# -- 3: roses --------------------------------------------------------------------------------------
+def test_rose_sectors_point_along_the_stored_yaw():
+    from surveyor.ui.plan_view import rose_sector
+
+    for h in HEADINGS:
+        outline = rose_sector(h)
+        middle = outline[1:].mean(axis=0)
+        angle = math.atan2(middle[1], middle[0])
+        assert math.isclose(math.remainder(angle - heading_yaw(h), 2 * math.pi), 0.0, abs_tol=1e-9)
+    assert rose_sector(3)[1:, 1].min() > 0  # heading 3 = 90° = north: entirely above the centre
+
+
+@pytest.mark.parametrize(("heading", "direction"), [(1, (1, 0)), (3, (0, -1)), (5, (-1, 0)), (7, (0, 1))])
+def test_rose_sector_is_drawn_where_the_heading_looks(qtbot, heading, direction):
+    """On screen (y down): heading 1 east = right, heading 3 north = up, 5 west, 7 south."""
+    from surveyor.survey.plan import GridPoint
+    from surveyor.ui.app import make_application
+    from surveyor.ui.plan_view import PlanView
+
+    make_application()
+    view = PlanView()
+    qtbot.addWidget(view)
+    view.resize(400, 400)
+    point = GridPoint("p", 0.0, 0.0, 1.5)
+    view.set_roses({("p", heading): "good"}, [point])
+    view.focus((-1.0, 1.0), (-1.0, 1.0), padding=0)
+    view.show()
+    qtbot.waitExposed(view)
+    image = view.grab().toImage()
+    green = [
+        (x, y)
+        for x in range(0, image.width(), 2)
+        for y in range(0, image.height(), 2)
+        if (c := image.pixelColor(x, y)).green() > 140 and c.red() < 90 and c.blue() < 110
+    ]
+    assert green
+    vb = view.getPlotItem().vb
+    centre = view.mapFromScene(vb.mapViewToScene(QPointF(0.0, 0.0)))
+    offset = np.mean(green, axis=0) - (centre.x(), centre.y())
+    assert np.dot(offset / np.linalg.norm(offset), direction) > 0.9, offset
+
+
+# -- 5: nothing stale after File ▸ Open; the check comes back after a restart ----------------------
+def _fake_check(store):
+    from surveyor.ui.check_result import CheckResult
+
+    refs = store.captures("reference")[:3]
+    truths = np.array([c.position for c in refs], dtype=np.float64)
+    estimates = truths + np.array([[0.1, 0.0, 0.0], [0.0, 0.2, 0.0], [math.nan] * 3])
+    return CheckResult(
+        "ours",
+        tuple(c.name for c in refs),
+        tuple(c.point_label for c in refs),
+        truths,
+        estimates,
+        {"method": "ours"},
+    )
+
+
+def test_open_another_project_clears_results_and_the_check_survives_a_restart(make_window, qtbot, tmp_path):
+    window = make_window()
+    assert window.create_project(tmp_path / "a.survey", demo_site=True)
+    devices = window.context.devices
+    devices.start()
+    capture = window.tab_by_name["captureTab"]
+    window.show_tab("captureTab")
+    for _ in range(3):
+        _wait_for_readings(qtbot, capture)
+        with qtbot.waitSignal(capture.committed, timeout=20000):
+            capture.shoot()
+    coverage = window.tab_by_name["coverageTab"]
+    coverage._on_check((_fake_check(window.context.project.store), None))
+    assert (
+        coverage.check_label.text().startswith("ours: mean") and len(coverage.view._errors.getData()[0]) == 4
+    )
+    localization = window.tab_by_name["localizationTab"]
+    localization.thumbs.addItem("a reference")
+    localization.view.set_uncertainty((1.0, 2.0), 0.3)
+
+    assert window.create_project(tmp_path / "b.survey")
+    assert coverage.check_label.text() == "not run yet" and coverage.view._errors.getData()[0] is None
+    assert coverage.gaps.count() == 0 and coverage.summary.text().startswith("0/0")
+    assert localization.thumbs.count() == 0 and localization.view.uncertainty_circle()[0].size == 0
+    assert capture.readouts.verdict.text() == "no shot yet"
+    window.close()
+
+    again = make_window(settings_dir=tmp_path / "config2")
+    assert again.open_project(tmp_path / "a.survey")
+    shown = again.tab_by_name["coverageTab"]
+    assert shown.check_label.text().startswith("ours: mean") and "stored" in shown.check_label.text()
+    assert "1 not localized" in shown.check_label.text()
+
+
+# -- 6: keyboard ----------------------------------------------------------------------------------
+def test_the_distance_field_is_no_keyboard_trap(window, qtbot, tmp_path):
+    from surveyor.survey.plan import GridPoint
+    from surveyor.survey.position import FloorReferences, ReferencePlane
+
+    assert window.create_project(tmp_path / "keys.survey")
+    project = window.context.project
+    project.add_points([GridPoint("P1", 2.0, 3.0, 1.5), GridPoint("P2", 4.0, 3.0, 1.5)])
+    project.set_references(
+        FloorReferences([ReferencePlane("west", "x", 0.0), ReferencePlane("south", "y", 0.0)])
+    )
+    capture = window.tab_by_name["captureTab"]
+    window.show_tab("captureTab")
+    edit = capture.position.reading_edit
+    edit.setFocus()
+    qtbot.keyClicks(edit, "1500mm")  # M types into the field: it is a unit there
+    qtbot.keyClick(edit, Qt.Key.Key_Return)
+    assert [r.distance_m for r in capture.session.range_readings] == [1.5]
+    assert project.captures() == []  # Enter took no shot
+    qtbot.keyClick(edit, Qt.Key.Key_Return)  # a stray Enter in the empty field: nothing
+    assert project.captures() == [] and len(capture.session.range_readings) == 1
+    qtbot.keyClick(edit, Qt.Key.Key_Space)  # the shutter, answered even from the field
+    assert edit.text() == "" and "press by key" in capture.readouts.shutter.text()
+    heading = capture.target.heading
+    qtbot.keyClick(edit, Qt.Key.Key_N)  # skip, not a letter in the field
+    assert edit.text() == "" and capture.target.heading != heading
+    qtbot.keyClick(edit, Qt.Key.Key_Escape)
+    assert not edit.hasFocus()
+
+
+def test_every_shutter_press_is_answered_and_refusals_are_logged(window, qtbot, tmp_path, caplog):
+    assert window.create_project(tmp_path / "press.survey")
+    capture = window.tab_by_name["captureTab"]
+    with caplog.at_level(logging.WARNING, logger="surveyor"):
+        capture.shoot()  # no grid points
+    assert (
+        "refused" in capture.readouts.shutter.text() and "no grid points" in capture.readouts.shutter.text()
+    )
+    assert any("refused" in r.getMessage() for r in caplog.records)
+
+
+# -- 7: Del, confirmation, undo ---------------------------------------------------------------------
+def test_del_removes_the_highlighted_row_after_asking_and_undo_restores_it(window, qtbot, tmp_path):
+    from PySide6.QtGui import QAction
+
+    assert window.create_project(tmp_path / "del.survey")
+    site = window.tab_by_name["siteTab"]
+    window.show_tab("siteTab")
+    site.add_paper_block()
+    site.select("a")  # selected on the plan …
+    asked: list[str] = []
+    site.confirm = lambda text: asked.append(text) or False
+    site.table.setFocus()
+    site.table.setCurrentIndex(site.table_model.index(0, 0))
+    for _ in range(3):
+        qtbot.keyClick(site.table, Qt.Key.Key_Down)  # … then the row of d highlighted by keys
+    qtbot.keyClick(site.table, Qt.Key.Key_Delete)
+    assert asked and "d" in asked[0].split()[3] and len(site.plan) == 24  # declined: nothing removed
+    site.confirm = lambda text: True
+    qtbot.keyClick(site.table, Qt.Key.Key_Delete)
+    assert "d" not in site.plan.labels and "a" in site.plan.labels and len(site.plan) == 23
+    window.findChild(QAction, "actionUndo").trigger()
+    assert "d" in site.plan.labels and len(site.plan) == 24
+    window.findChild(QAction, "actionRedo").trigger()
+    assert "d" not in site.plan.labels
+
+
+def test_plan_edits_undo_block_point_edit_and_placement(window, qtbot, tmp_path):
+    import cv2
+
+    assert window.create_project(tmp_path / "undo.survey")
+    site = window.tab_by_name["siteTab"]
+    undo = window.context.undo
+    site.add_paper_block()
+    site.edit_point("b", {"x": 40.0})
+    assert site.plan.get("b").x == 40.0
+    undo.undo()
+    assert site.plan.get("b").x != 40.0
+    undo.undo()
+    assert len(site.plan) == 0
+    undo.redo()
+    assert len(site.plan) == 24
+    cv2.imwrite(str(tmp_path / "plan.png"), np.full((300, 400, 3), 255, np.uint8))
+    with qtbot.waitSignal(site.runner.finished, timeout=5000):
+        site.load_image(tmp_path / "plan.png")
+    site.set_tool("origin")
+    site.view.click_at(1.0, 1.0)
+    assert site.tool() == "select"  # the tool disarms after its click
+    moved = site.floor_plan.origin_px
+    undo.undo()
+    assert site.floor_plan.origin_px != moved
+
+
+# -- minor -------------------------------------------------------------------------------------------
+def test_menus_settings_shortcut_help_and_save_as(window, qtbot, tmp_path):
+    from PySide6.QtGui import QAction, QKeySequence
+    from PySide6.QtWidgets import QTableWidget
+
+    from surveyor.ui.shortcuts import ShortcutsDialog
+
+    settings = window.findChild(QAction, "actionSettings")
+    assert settings.shortcut() == QKeySequence("Ctrl+,")
+    window.findChild(QAction, "actionShortcuts").trigger()
+    dialog = window.findChild(ShortcutsDialog, "shortcutsDialog")
+    assert dialog is not None and dialog.findChild(QTableWidget, "shortcutTable").rowCount() >= 10
+    assert window.create_project(tmp_path / "orig.survey", demo_site=True)
+    assert window.save_project_as(tmp_path / "copy.survey")
+    assert (
+        window.context.project.path == tmp_path / "copy.survey"
+        and len(window.context.project.grid_plan()) == 24
+    )
+    assert "copy.survey" in window.windowTitle()
+
+
+def test_platform_plugin_hint_names_the_debian_package():
+    from surveyor.ui.app import platform_plugin_problem
+
+    env = {"DISPLAY": ":0"}
+    hint = platform_plugin_problem(env, "linux", lambda name: None)
+    assert "libxcb-cursor0" in hint and "apt-get install" in hint
+    assert platform_plugin_problem(env, "linux", lambda name: f"lib{name}.so.0") is None
+    assert platform_plugin_problem({"QT_QPA_PLATFORM": "offscreen"}, "linux", lambda name: None) is None
+    assert "DISPLAY" in platform_plugin_problem({}, "linux", lambda name: "x")
+
+
+def test_cdf_is_a_step_function_in_metres(qtbot):
+    from surveyor.ui.app import make_application
+    from surveyor.ui.plots import CdfPlot
+
+    make_application()
+    plot = CdfPlot()
+    qtbot.addWidget(plot)
+    plot.set_errors({"ours 3D": [0.004, 0.008, math.nan]})
+    curve = plot.getPlotItem().listDataItems()[0]
+    assert curve.opts["stepMode"] == "center"
+    x, _ = curve.getData()
+    assert x.max() < 0.02  # metres, not millimetres
+    assert not plot.getPlotItem().getAxis("bottom").autoSIPrefix
+
+
+def test_sparse_survey_asks_before_the_check(window, tmp_path):
+    assert window.create_project(tmp_path / "sparse.survey", demo_site=True)
+    coverage = window.tab_by_name["coverageTab"]
+    asked: list[str] = []
+    coverage.confirm = lambda text: asked.append(text) or False
+    coverage.run_check()
+    assert asked and "0 % complete" in asked[0] and not coverage.runner.is_running()
+
+
+def test_acceptance_targets_pass_and_fail():
+    from surveyor.survey.coverage import CaptureSummary, compute_coverage
+    from surveyor.survey.plan import GridPlan, GridPoint
+    from surveyor.ui.check_result import CheckResult
+    from surveyor.ui.tabs.coverage import acceptance_text
+
+    plan = GridPlan([GridPoint("a", 0.0, 0.0, 1.5)])
+    report = compute_coverage(plan, [CaptureSummary("a", h, "pass", h) for h in HEADINGS])
+    truths = np.zeros((10, 3))
+    check = CheckResult(
+        "ours", tuple("abcdefghij"), tuple("abcdefghij"), truths, truths + np.array([0.1, 0, 0]), {}
+    )
+    assert acceptance_text(report, check, 0.95, 0.3).count("PASS") == 2
+    assert "FAIL" in acceptance_text(report, check, 0.95, 0.05)
+    bad = CheckResult("ours", ("a", "b"), ("a", "b"), np.zeros((2, 3)), np.full((2, 3), np.nan), {})
+    assert "∞" in acceptance_text(report, bad, 0.95, 0.3)
+
+
+def test_uncertainty_circle_has_the_results_radius(qtbot):
+    from surveyor.ui.app import make_application
+    from surveyor.ui.plan_view import PlanView
+
+    make_application()
+    view = PlanView()
+    qtbot.addWidget(view)
+    view.set_uncertainty((1.0, 2.0), 0.25)
+    x, y = view.uncertainty_circle()
+    assert np.allclose(np.hypot(x - 1.0, y - 2.0), 0.25)
+    view.set_uncertainty((1.0, 2.0), float("nan"))
+    assert view.uncertainty_circle()[0].size == 0
