@@ -17,6 +17,7 @@ from db.models import (
 from db.samples import SamplesMixin
 from db.sites import SitesMixin
 from surveyor.errors import UserInputError
+from surveyor.fileio import safe_relative_path
 
 
 class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
@@ -26,14 +27,18 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
     def add_capture(self, capture: NewCapture) -> int:
         """Store a capture — image, labels, sensor samples, features — in ONE transaction.
 
-        Everything is validated first (image decodes, pose is a proper rotation, name unique, point
-        exists), so a bad capture raises :class:`UserInputError` and writes nothing.
+        Everything is validated first (name safe as a file name, image decodes, pose is a proper
+        rotation, name unique, point exists), so a bad capture raises :class:`UserInputError` and
+        writes nothing. A reference at a point and heading that already has one is a retake: it
+        becomes the current reference and the earlier one is kept as history only
+        (``replaced_by``; :meth:`captures` lists current captures).
 
         Returns
         -------
         int
             The capture id.
         """
+        safe_relative_path(capture.name)
         C, R = validate_pose(capture.position, capture.rotation_wc, capture.name)
         if capture.role not in ROLES:
             raise UserInputError(f"{capture.name}: role must be one of {ROLES}, got {capture.role!r}")
@@ -58,6 +63,9 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
                 if point_id is None:
                     raise UserInputError(f"{capture.name}: no grid point {capture.point_label!r}")
             image_id = self._add_image(capture.image, capture.name, probed, digest)
+            replaced = self._current_reference(capture.role, point_id, capture.heading)
+            if replaced is not None:  # leave the slot of the one-current-reference index first
+                self.conn.execute("UPDATE captures SET replaced_by=id WHERE id=?", (replaced,))
             capture_id = self.db["captures"].insert({
                 "name": capture.name, "role": capture.role, "floor_id": floor_id, "point_id": point_id,
                 "heading": None if capture.heading is None else int(capture.heading),
@@ -68,16 +76,24 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
                 "operator": capture.operator, "captured_at": capture.captured_at or utc_now(),
                 "source": capture.source,
             }).last_pk
+            if replaced is not None:
+                self.conn.execute("UPDATE captures SET replaced_by=? WHERE id=?", (capture_id, replaced))
             self._insert_samples(capture.sensor_samples, capture_id, "")
             for detector, data in capture.features.items():
                 self.put_features(capture_id, detector, data)
         return int(capture_id)
 
+    def _current_reference(self, role: str, point_id: int | None, heading: int | None) -> int | None:
+        if role != "reference" or point_id is None or heading is None:
+            return None
+        return self._scalar("SELECT id FROM captures WHERE role='reference' AND point_id=? AND heading=? "
+                            "AND replaced_by IS NULL", (point_id, int(heading)))
+
     _CAPTURE_COLUMNS = (
         "c.id", "c.name", "c.role", "c.floor_id", "c.point_id", "g.label", "c.heading", "c.camera_id",
         "c.calibration_id", "c.image_id", "c.x", "c.y", "c.z", "c.rotation_wc", "c.roll_deg", "c.pitch_deg",
         "c.yaw_deg", "c.rangefinder", "c.quality", "c.operator", "c.captured_at", "c.source", "i.sha256",
-        "i.format", "i.size_bytes", "i.width", "i.height")
+        "i.format", "i.size_bytes", "i.width", "i.height", "c.replaced_by")
 
     def _select_captures(self, where: str = "", params: Sequence = ()) -> list[Capture]:
         """Captures of one query. Listing 2,000 must stay well under 200 ms, so the JSON columns are
@@ -107,7 +123,7 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
                 rotation_wc=rotations[k].copy(), euler_deg=None if r[14] is None else (r[14], r[15], r[16]),
                 rangefinder=rangefinders[k], quality=qualities[k], operator=r[19], captured_at=r[20],
                 source=r[21], image_sha256=r[22], image_format=r[23], image_size_bytes=r[24], width=r[25],
-                height=r[26]))
+                height=r[26], replaced_by=r[27]))
         return out
 
     def _decode_columns(self, columns: Sequence[Sequence], named: str | None = None):
@@ -139,9 +155,16 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
                 raise damaged(self.path, f"{named}: {what} is not a JSON object") if named else ValueError
         return rotations_array, positions, rangefinders, qualities
 
-    def captures(self, role: str | None = None) -> list[Capture]:
-        """All captures (``role`` ``"reference"``/``"query"`` to filter), by id, without image bytes."""
-        return self._select_captures("WHERE c.role=?", (role,)) if role else self._select_captures()
+    def captures(self, role: str | None = None, *, history: bool = False) -> list[Capture]:
+        """The current captures (``role`` ``"reference"``/``"query"`` to filter), by id, without image
+        bytes; ``history=True`` adds the references replaced by a retake."""
+        clauses = ([] if history else ["c.replaced_by IS NULL"]) + (["c.role=?"] if role else [])
+        where = "WHERE " + " AND ".join(clauses) if clauses else ""
+        return self._select_captures(where, (role,) if role else ())
+
+    def retaken(self, capture_id: int) -> list[Capture]:
+        """The earlier references a capture replaced (its retake history), oldest first."""
+        return self._select_captures("WHERE c.replaced_by=?", (capture_id,))
 
     def capture(self, capture_id: int) -> Capture:
         found = self._select_captures("WHERE c.id=?", (capture_id,))

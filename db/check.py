@@ -69,11 +69,11 @@ def _check_json_columns(conn, report: CheckReport) -> None:
                 if _json_value(raw, kind) is None:
                     shape = "object" if kind is dict else "array"
                     report.problems.append(f"{table} row {row[0]}: {column} is not a JSON {shape}")
-    for key, raw in conn.execute("SELECT key, value FROM meta WHERE key LIKE 'setting:%'"):
+    for key, raw in conn.execute("SELECT key, value FROM settings"):
         try:
             json.loads(raw)
         except (TypeError, ValueError):
-            report.problems.append(f"setting {key.removeprefix('setting:')!r}: not valid JSON")
+            report.problems.append(f"setting {key!r}: not valid JSON")
 
 
 def _check_intrinsics(conn, report: CheckReport) -> None:

@@ -1,5 +1,5 @@
 """Shared by every part of the repository: value helpers and :class:`SurveyBase` (connection,
-transactions, meta, settings). No other SQL-free module needs these."""
+transactions, meta)."""
 
 from __future__ import annotations
 
@@ -18,6 +18,7 @@ import sqlite_utils
 
 from db.diagnose import explain
 from surveyor.errors import ResourceError, UserInputError
+from surveyor.fileio import decode_image
 
 _IMAGE_MAGIC = (
     (b"\xff\xd8\xff", "jpeg"),
@@ -43,12 +44,10 @@ def probe_image(data: bytes, name: str = "image") -> tuple[str, int, int]:
     Raises
     ------
     UserInputError
-        The bytes do not decode as an image.
+        The bytes do not decode as an image, or it is larger than the decoded-size cap
+        (:func:`surveyor.fileio.decode_image`).
     """
-    array = np.frombuffer(data, dtype=np.uint8)
-    image = cv2.imdecode(array, cv2.IMREAD_GRAYSCALE) if array.size else None
-    if image is None:
-        raise UserInputError(f"{name}: not a readable image (it does not decode)")
+    image = decode_image(data, name, cv2.IMREAD_GRAYSCALE)
     fmt = next((f for magic, f in _IMAGE_MAGIC if data.startswith(magic)), None)
     if fmt is None:
         fmt = "webp" if data[8:12] == b"WEBP" else "other"
@@ -206,27 +205,14 @@ class SurveyBase:
         """The ``meta`` table: ``application``, ``schema_version``, ``program_version``, ``created_with``."""
         return dict(self.conn.execute("SELECT key, value FROM meta").fetchall())
 
-    def set_setting(self, key: str, value) -> None:
-        """Store a JSON-able survey-wide setting (e.g. ``"localizer"``: default solver parameters)."""
-        with self.transaction():
-            self.conn.execute("INSERT OR REPLACE INTO meta(key, value) VALUES (?, ?)",
-                              (f"setting:{key}", _json(value)))
-
-    def setting(self, key: str, default=None):
-        """A setting stored by :meth:`set_setting`, or ``default``."""
-        raw = self._scalar("SELECT value FROM meta WHERE key=?", (f"setting:{key}",))
-        if raw is None:
-            return default
-        try:
-            return json.loads(raw)
-        except ValueError:
-            raise damaged(self.path, f"setting {key!r} is not valid JSON") from None
-
     def counts(self) -> dict[str, int]:
         """Rows per table (sites, floors, cameras, calibrations, grid_points, captures, …)."""
         tables = ("sites", "floors", "cameras", "calibrations", "calibration_images", "grid_points",
                   "captures", "images", "sensor_samples", "features", "runs", "results")
         counts = {t: int(self._scalar(f"SELECT count(*) FROM {t}")) for t in tables}
-        counts["references"] = int(self._scalar("SELECT count(*) FROM captures WHERE role='reference'"))
-        counts["queries"] = counts["captures"] - counts["references"]
+        counts["references"] = int(self._scalar(
+            "SELECT count(*) FROM captures WHERE role='reference' AND replaced_by IS NULL"))
+        counts["queries"] = int(self._scalar("SELECT count(*) FROM captures WHERE role='query'"))
+        counts["retaken"] = int(self._scalar("SELECT count(*) FROM captures WHERE replaced_by IS NOT NULL"))
+        counts["reference_planes"] = int(self._scalar("SELECT count(*) FROM reference_planes"))
         return counts

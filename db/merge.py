@@ -5,19 +5,26 @@ Identical things (same grid point position within 1 mm, same image hash and pose
 *conflict* — the same grid point label at another position, the same capture name with other
 content — is never resolved silently: by default the merge stops and lists every conflict, writing
 nothing; with ``rename=True`` both are kept, the later one renamed ``LABEL@INPUT`` (the input's
-file stem), and every rename is reported. Localization runs are not merged (they describe one file).
+file stem), and every rename is reported. Reference planes (per floor, by name) and settings (the
+solver's) are merged the same way; two settings that differ are a conflict (with ``rename`` the
+first input's value is kept). Localization runs are not merged (they describe one file).
 """
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from db.check import require_sound
 from db.models import NewCapture
-from db.repository import Survey, new_survey_in_place, open_survey
+from db.opening import new_survey_in_place, open_survey
+from db.survey import Survey
 from surveyor.errors import UserInputError
+from surveyor.survey.position import FloorReferences
 
 POSITION_TOLERANCE_M = 1e-3
 
@@ -68,13 +75,14 @@ def find_conflicts(inputs: list[Survey]) -> list[str]:
 
 
 def merge_surveys(out_path: str | Path, in_paths: list[str | Path], *, rename: bool = False) -> MergeReport:
-    """Merge ``in_paths`` into the new file ``out_path`` (built under a temporary name, then moved).
+    """Merge ``in_paths`` into the new file ``out_path`` (built under a temporary name, placed only
+    if ``out_path`` is still absent).
 
     Raises
     ------
     UserInputError
-        ``out_path`` exists or is an input, an input cannot be opened, or there are conflicts and
-        ``rename`` is false (the message lists them).
+        ``out_path`` exists or is an input, an input cannot be opened or is malformed (as ``db
+        check`` says), or there are conflicts and ``rename`` is false (the message lists them).
     """
     out_path = Path(out_path)
     paths = [Path(p) for p in in_paths]
@@ -84,10 +92,12 @@ def merge_surveys(out_path: str | Path, in_paths: list[str | Path], *, rename: b
         raise UserInputError(f"{out_path}: already exists (merge writes a new file)")
     if len({p.resolve() for p in paths}) != len(paths):
         raise UserInputError("db merge: the same input is given twice")
-    inputs = [open_survey(p, readonly=True) for p in paths]
     report = MergeReport(inputs=[str(p) for p in paths])
-    try:
-        report.conflicts = find_conflicts(inputs)
+    with contextlib.ExitStack() as stack:
+        inputs = [stack.enter_context(open_survey(p, readonly=True)) for p in paths]
+        for survey in inputs:
+            require_sound(survey)
+        report.conflicts = find_conflicts(inputs) + _setting_conflicts(inputs) + _plane_conflicts(inputs)
         if report.conflicts and not rename:
             raise UserInputError(
                 f"{len(report.conflicts)} conflict(s), nothing written (use --rename to keep both): "
@@ -98,14 +108,52 @@ def merge_surveys(out_path: str | Path, in_paths: list[str | Path], *, rename: b
                                  declination_deg=first_site["declination_deg"]) as out:
             for survey in inputs:
                 _copy(survey, out, report)
-    finally:
-        for survey in inputs:
-            survey.close()
     return report
+
+
+def _setting_conflicts(inputs: list[Survey]) -> list[str]:
+    """Settings (the solver's) that two inputs set to different values."""
+    seen: dict[str, tuple[object, Path]] = {}
+    conflicts = []
+    for survey in inputs:
+        for key, value in survey.settings().items():
+            if key in seen and seen[key][0] != value:
+                conflicts.append(f"setting {key!r}: {seen[key][0]!r} in {seen[key][1].name}, "
+                                 f"{value!r} in {survey.path.name}")
+            seen.setdefault(key, (value, survey.path))
+    return conflicts
+
+
+def _plane_conflicts(inputs: list[Survey]) -> list[str]:
+    """Reference planes of one floor (site/floor names) with the same name but another axis or place."""
+    seen: dict[tuple[str, str, str], tuple[tuple, Path]] = {}
+    conflicts = []
+    for survey in inputs:
+        for floor in survey.floors():
+            references = survey.reference_planes(floor["id"])
+            for plane in (references.planes.values() if references else ()):
+                key, value = (floor["site"], floor["name"], plane.name), (plane.axis, plane.coordinate_m)
+                if key in seen and (seen[key][0][0] != value[0]
+                                    or abs(seen[key][0][1] - value[1]) > POSITION_TOLERANCE_M):
+                    conflicts.append(f"reference plane {plane.name!r} on {key[0]}/{key[1]}: {seen[key][0]} "
+                                     f"in {seen[key][1].name}, {value} in {survey.path.name}")
+                seen.setdefault(key, (value, survey.path))
+    return conflicts
 
 
 def _copy(src: Survey, out: Survey, report: MergeReport) -> None:
     tag = _tag(src.path)
+    floor_map = _copy_places(src, out, report, tag)
+    camera_map, calibration_map = _copy_cameras(src, out, report, tag)
+    point_labels = _copy_points(src, out, report, tag, floor_map)
+    for key, value in src.settings().items():
+        if out.setting(key) is None:
+            out.set_setting(key, value)
+    _copy_captures(src, out, report, tag, floor_map, camera_map, calibration_map, point_labels)
+
+
+def _copy_places(src: Survey, out: Survey, report: MergeReport, tag: str) -> dict[int, int]:
+    """Sites, floors (with plan and placement) and their reference planes; source → output floor ids."""
     sites = {s["name"]: s["id"] for s in out.sites()}
     site_map = {}
     for site in src.sites():
@@ -123,7 +171,30 @@ def _copy(src: Survey, out: Survey, report: MergeReport) -> None:
                 plan_image=src.floor_plan(floor["id"]), scale_px_per_m=floor["scale_px_per_m"],
                 origin_px=(floor["origin_px_x"], floor["origin_px_y"]), rotation_deg=floor["rotation_deg"])
         floor_map[floor["id"]] = floors[key]
+        _copy_planes(src.reference_planes(floor["id"]), out, floors[key], report, tag, src.path.name)
+    return floor_map
 
+
+def _copy_planes(references: FloorReferences | None, out: Survey, floor_id: int, report: MergeReport,
+                 tag: str, source: str) -> None:
+    if references is None:
+        return
+    existing = out.reference_planes(floor_id)
+    planes = dict(existing.planes) if existing else {}
+    for plane in references.planes.values():
+        same = planes.get(plane.name)
+        if same is not None and same.axis == plane.axis and abs(
+                same.coordinate_m - plane.coordinate_m) <= POSITION_TOLERANCE_M:
+            continue
+        name = plane.name if same is None else f"{plane.name}@{tag}"
+        if same is not None:
+            report.renamed.append(f"reference plane {plane.name!r} from {source} → {name!r}")
+        planes[name] = dataclasses.replace(plane, name=name)
+    out.set_reference_planes(floor_id, FloorReferences(planes.values()))
+
+
+def _copy_cameras(src: Survey, out: Survey, report: MergeReport,
+                  tag: str) -> tuple[dict[int, int], dict[int, int]]:
     cameras = {c.name: c for c in out.cameras()}
     camera_map = {}
     for record in src.cameras():
@@ -147,7 +218,11 @@ def _copy(src: Survey, out: Survey, report: MergeReport) -> None:
             square_mm=cal.square_mm, std_intrinsics=cal.std_intrinsics,
             images=src.calibration_images(cal.id), accepted=cal.accepted,
             camera_id=camera_map[cal.camera_id], apply_to_camera=False, source=cal.source)
+    return camera_map, calibration_map
 
+
+def _copy_points(src: Survey, out: Survey, report: MergeReport, tag: str,
+                 floor_map: dict[int, int]) -> dict[int, str]:
     point_labels: dict[int, str] = {}
     for point in src.grid_points():
         floor_id = floor_map[point.floor_id]
@@ -162,9 +237,16 @@ def _copy(src: Survey, out: Survey, report: MergeReport) -> None:
         out.add_grid_point(label, *point.planned, kind=point.kind, floor_id=floor_id, measured=point.measured)
         point_labels[point.id] = label
         report.grid_points += 1
+    return point_labels
 
-    existing = {c.name: c for c in out.captures()}
-    for capture in src.captures():
+
+def _copy_captures(src: Survey, out: Survey, report: MergeReport, tag: str, floor_map: dict[int, int],
+                   camera_map: dict[int, int], calibration_map: dict[int, int],
+                   point_labels: dict[int, str]) -> None:
+    """Captures in id order with their history: a later retake (or another team's reference at the
+    same point and heading) becomes the current reference, the earlier one history."""
+    existing = {c.name: c for c in out.captures(history=True)}
+    for capture in src.captures(history=True):
         name = capture.name
         if name in existing:
             other = existing[name]

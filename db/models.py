@@ -94,6 +94,7 @@ class Capture:
     ``position`` is ``C_w`` in metres, shape (3,); ``rotation_wc`` is ``R_wc``, shape (3, 3);
     ``euler_deg`` the paper's (α, β, γ) in degrees. A plain record read from the file (slots, not
     frozen: listing thousands must be cheap); changing it changes nothing in the file.
+    ``replaced_by`` is the retake that replaced this reference (``None`` while it is current).
     """
 
     id: int
@@ -119,6 +120,7 @@ class Capture:
     image_size_bytes: int
     width: int
     height: int
+    replaced_by: int | None = None
 
 
 @dataclass(frozen=True)

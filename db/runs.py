@@ -60,3 +60,12 @@ class RunsMixin(SurveyBase):
             r["timings"] = decode_json(r["timings"], f"result {r['id']}: timings", self.path)
             r["data"] = decode_json(r["data"], f"result {r['id']}: data", self.path)
         return rows
+
+    def latest_run(self, kind: str) -> tuple[dict, list[dict]] | None:
+        """The newest stored run of ``kind`` (e.g. ``"localizability"``, ``"coverage"``) and its
+        result rows, or ``None``: what a front end shows again after a restart."""
+        run_id = self._scalar("SELECT max(id) FROM runs WHERE kind=?", (kind,))
+        if run_id is None:
+            return None
+        (run,) = [r for r in self.runs(kind) if r["id"] == run_id]
+        return run, self.results(int(run_id))

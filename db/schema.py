@@ -173,6 +173,49 @@ MIGRATIONS: tuple[tuple[str, ...], ...] = (
         """INSERT INTO image_data(image_id, data) SELECT id, data FROM images""",
         """ALTER TABLE images DROP COLUMN data""",
     ),
+    # 4 → 5: the domain as schema — reference planes per floor and survey settings (the solver's)
+    # leave the meta table's JSON, so `db merge` carries them; a retake marks the reference it
+    # replaces (kept as history, one current reference per point and heading); thumbnails.
+    (
+        """CREATE TABLE reference_planes (
+            id INTEGER PRIMARY KEY,
+            floor_id INTEGER NOT NULL REFERENCES floors(id) ON DELETE CASCADE,
+            name TEXT NOT NULL,
+            axis TEXT NOT NULL CHECK (axis IN ('x', 'y', 'z')),
+            coordinate_m REAL NOT NULL,
+            extent_from_m REAL,
+            extent_to_m REAL,
+            UNIQUE (floor_id, name))""",
+        """INSERT OR IGNORE INTO reference_planes(
+                floor_id, name, axis, coordinate_m, extent_from_m, extent_to_m)
+            SELECT f.id, json_extract(p.value, '$.name'), json_extract(p.value, '$.axis'),
+                   json_extract(p.value, '$.coordinate_m'), json_extract(p.value, '$.extent_m[0]'),
+                   json_extract(p.value, '$.extent_m[1]')
+            FROM meta m JOIN floors f ON m.key = 'setting:reference_planes:floor' || f.id,
+                 json_each(CASE WHEN json_valid(m.value) THEN m.value ELSE '{}' END, '$.planes') p
+            WHERE json_extract(p.value, '$.axis') IN ('x', 'y', 'z')
+              AND typeof(json_extract(p.value, '$.coordinate_m')) IN ('integer', 'real')
+              AND typeof(json_extract(p.value, '$.name')) = 'text'""",
+        """CREATE TABLE settings (key TEXT PRIMARY KEY, value TEXT NOT NULL)""",
+        """INSERT INTO settings(key, value)
+            SELECT substr(key, 9), value FROM meta
+            WHERE key LIKE 'setting:%' AND key NOT LIKE 'setting:reference_planes:floor%'""",
+        """DELETE FROM meta WHERE key LIKE 'setting:%'""",
+        """ALTER TABLE captures ADD COLUMN replaced_by INTEGER REFERENCES captures(id)""",
+        """UPDATE captures SET replaced_by = (
+                SELECT max(newer.id) FROM captures newer WHERE newer.role = 'reference'
+                AND newer.point_id = captures.point_id AND newer.heading = captures.heading)
+            WHERE role = 'reference' AND point_id IS NOT NULL AND heading IS NOT NULL
+              AND id < (SELECT max(newer.id) FROM captures newer WHERE newer.role = 'reference'
+                        AND newer.point_id = captures.point_id AND newer.heading = captures.heading)""",
+        """CREATE UNIQUE INDEX captures_current_reference ON captures(point_id, heading)
+            WHERE role = 'reference' AND replaced_by IS NULL
+              AND point_id IS NOT NULL AND heading IS NOT NULL""",
+        """CREATE TABLE thumbnails (
+            image_id INTEGER PRIMARY KEY REFERENCES images(id) ON DELETE CASCADE,
+            max_side INTEGER NOT NULL,
+            data BLOB NOT NULL)""",
+    ),
 )
 
 #: The schema version this program writes.

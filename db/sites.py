@@ -5,14 +5,13 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-import cv2
-import numpy as np
-
-from db.core import SurveyBase, probe_image, sha256_hex
+from db.core import probe_image
+from db.images import ImagesMixin
 from surveyor.errors import UserInputError
+from surveyor.survey.position import FloorReferences, ReferencePlane
 
 
-class SitesMixin(SurveyBase):
+class SitesMixin(ImagesMixin):
     """Sites and floors, floor plans and their placement, stored images."""
 
     # -- sites and floors ------------------------------------------------------------------------
@@ -65,39 +64,6 @@ class SitesMixin(SurveyBase):
             raise UserInputError(f"{self.path}: the survey has no floor")
         return int(floor_id)
 
-    # -- images ----------------------------------------------------------------------------------
-    def _add_image(self, data: bytes, name: str, probed: tuple[str, int, int] | None = None,
-                   digest: str | None = None) -> int:
-        """Store encoded image bytes (deduplicated by SHA-256); returns the ``images`` row id.
-
-        ``probed`` (from :func:`probe_image`) and ``digest`` may be computed by the caller before
-        its transaction, so the write lock is not held while an image decodes.
-        """
-        digest = digest or sha256_hex(data)
-        existing = self._scalar("SELECT id FROM images WHERE sha256=? AND size_bytes=?", (digest, len(data)))
-        if existing is not None:
-            return int(existing)
-        fmt, width, height = probed or probe_image(data, name)
-        image_id = self.db["images"].insert({
-            "sha256": digest, "format": fmt, "width": width, "height": height, "size_bytes": len(data),
-        }).last_pk
-        self.conn.execute("INSERT INTO image_data(image_id, data) VALUES (?, ?)", (image_id, data))
-        return int(image_id)
-
-    def image_bytes(self, capture_id: int) -> bytes:
-        """The original encoded bytes of a capture's image."""
-        data = self._scalar(
-            "SELECT d.data FROM captures c JOIN image_data d ON d.image_id = c.image_id WHERE c.id=?",
-            (capture_id,)
-        )
-        if data is None:
-            raise KeyError(f"no capture {capture_id}")
-        return bytes(data)
-
-    def image(self, capture_id: int, flags: int = cv2.IMREAD_COLOR) -> np.ndarray:
-        """A capture's image decoded by OpenCV (BGR by default)."""
-        return cv2.imdecode(np.frombuffer(self.image_bytes(capture_id), np.uint8), flags)
-
     def set_floor_plan(self, floor_id: int, plan_image: bytes | None, *, scale_px_per_m: float | None,
                        origin_px: Sequence[float] = (0.0, 0.0), rotation_deg: float = 0.0) -> None:
         """Replace a floor's plan image and its placement in the world, in one transaction.
@@ -115,11 +81,7 @@ class SitesMixin(SurveyBase):
         rotation_deg:
             Angle of +X_w on the plan, counter-clockwise from the image's rightward direction.
         """
-        if scale_px_per_m is not None and not (math.isfinite(scale_px_per_m) and scale_px_per_m > 0):
-            raise UserInputError(f"floor plan scale must be a positive number of px/m, got {scale_px_per_m}")
-        u, v = (float(c) for c in origin_px)
-        if not all(math.isfinite(c) for c in (u, v, float(rotation_deg))):
-            raise UserInputError("floor plan origin and rotation must be finite")
+        u, v, _ = _placement(scale_px_per_m, origin_px, rotation_deg)
         probed = probe_image(plan_image, "floor plan") if plan_image is not None else None
         with self.transaction():
             if self._scalar("SELECT id FROM floors WHERE id=?", (floor_id,)) is None:
@@ -138,3 +100,52 @@ class SitesMixin(SurveyBase):
             (floor_id,)
         )
         return None if data is None else bytes(data)
+
+    def set_floor_placement(self, floor_id: int, *, scale_px_per_m: float | None,
+                            origin_px: Sequence[float] = (0.0, 0.0), rotation_deg: float = 0.0) -> None:
+        """Change where a floor's plan sits in the world (scale, origin, rotation) and nothing else:
+        the plan image is not re-encoded or rewritten (a click on the plan costs one small UPDATE)."""
+        u, v, rotation = _placement(scale_px_per_m, origin_px, rotation_deg)
+        with self.transaction():
+            if self._scalar("SELECT id FROM floors WHERE id=?", (floor_id,)) is None:
+                raise UserInputError(f"no floor {floor_id} in {self.path}")
+            self.db["floors"].update(floor_id, {
+                "scale_px_per_m": None if scale_px_per_m is None else float(scale_px_per_m),
+                "origin_px_x": u, "origin_px_y": v, "rotation_deg": rotation,
+            })
+
+    # -- reference planes ------------------------------------------------------------------------
+    def reference_planes(self, floor_id: int) -> FloorReferences | None:
+        """The floor's reference planes (walls at a known x or y, the floor height), or ``None``
+        when none were stored."""
+        rows = self.conn.execute(
+            "SELECT name, axis, coordinate_m, extent_from_m, extent_to_m FROM reference_planes "
+            "WHERE floor_id=? ORDER BY id", (floor_id,)).fetchall()
+        if not rows:
+            return None
+        return FloorReferences([ReferencePlane(name, axis, float(at), None if lo is None else (lo, hi))
+                                for name, axis, at, lo, hi in rows])
+
+    def set_reference_planes(self, floor_id: int, references: FloorReferences) -> None:
+        """Replace the floor's reference planes, in one transaction."""
+        with self.transaction():
+            if self._scalar("SELECT id FROM floors WHERE id=?", (floor_id,)) is None:
+                raise UserInputError(f"no floor {floor_id} in {self.path}")
+            self.conn.execute("DELETE FROM reference_planes WHERE floor_id=?", (floor_id,))
+            self.conn.executemany(
+                "INSERT INTO reference_planes(floor_id, name, axis, coordinate_m, extent_from_m, "
+                "extent_to_m) VALUES (?, ?, ?, ?, ?, ?)",
+                [(floor_id, p.name, p.axis, float(p.coordinate_m),
+                  *((None, None) if p.extent_m is None else (float(p.extent_m[0]), float(p.extent_m[1]))))
+                 for p in references.planes.values()])
+
+
+def _placement(scale_px_per_m: float | None, origin_px: Sequence[float],
+               rotation_deg: float) -> tuple[float, float, float]:
+    """Validated ``(u, v, rotation_deg)`` of a plan placement."""
+    if scale_px_per_m is not None and not (math.isfinite(scale_px_per_m) and scale_px_per_m > 0):
+        raise UserInputError(f"floor plan scale must be a positive number of px/m, got {scale_px_per_m}")
+    u, v = (float(c) for c in origin_px)
+    if not all(math.isfinite(c) for c in (u, v, float(rotation_deg))):
+        raise UserInputError("floor plan origin and rotation must be finite")
+    return u, v, float(rotation_deg)

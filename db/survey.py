@@ -16,7 +16,8 @@ upgrade) and kept short. One :class:`Survey` per thread: a background worker ope
 
 The methods live with their aggregate: :mod:`db.sites` (sites, floors, plans, images),
 :mod:`db.cameras`, :mod:`db.calibrations`, :mod:`db.grid`, :mod:`db.captures`, :mod:`db.samples`,
-:mod:`db.caches` (features), :mod:`db.runs`; :mod:`db.core` holds the connection and transactions.
+:mod:`db.caches` (features), :mod:`db.runs`, :mod:`db.images` (image store, thumbnails),
+:mod:`db.settings`; :mod:`db.core` holds the connection and transactions.
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ from db.calibrations import CalibrationsMixin
 from db.captures import CapturesMixin
 from db.grid import GridMixin
 from db.runs import RunsMixin
+from db.settings import SettingsMixin
 
 
-class Survey(CapturesMixin, CalibrationsMixin, GridMixin, RunsMixin):
+class Survey(CapturesMixin, CalibrationsMixin, GridMixin, RunsMixin, SettingsMixin):
     """An open survey file. Create with :func:`db.create_survey`, open with :func:`db.open_survey`."""

@@ -59,8 +59,13 @@ def _file_at_version(path: Path, version: int) -> None:
                  "VALUES ('cam', 'OPENCV', ?, ?, ?, ?, ?, ?, '[0,0,0,0,0]')",
                  (cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy))
     data = jpeg(1)
-    conn.execute("INSERT INTO images(sha256, format, width, height, size_bytes, data) "
-                 "VALUES (?, 'jpeg', 64, 48, ?, ?)", (hashlib.sha256(data).hexdigest(), len(data), data))
+    if version < 4:  # schema 4 moved the bytes to image_data
+        conn.execute("INSERT INTO images(sha256, format, width, height, size_bytes, data) "
+                     "VALUES (?, 'jpeg', 64, 48, ?, ?)", (hashlib.sha256(data).hexdigest(), len(data), data))
+    else:
+        conn.execute("INSERT INTO images(sha256, format, width, height, size_bytes) "
+                     "VALUES (?, 'jpeg', 64, 48, ?)", (hashlib.sha256(data).hexdigest(), len(data)))
+        conn.execute("INSERT INTO image_data(image_id, data) VALUES (1, ?)", (data,))
     conn.execute("INSERT INTO captures(name, role, floor_id, camera_id, image_id, x, y, z, rotation_wc, "
                  "captured_at) VALUES ('old.jpg', 'reference', 1, 1, 1, 1.0, 2.0, 1.5, ?, 'then')",
                  (str(look_rotation(0.5).tolist()),))
