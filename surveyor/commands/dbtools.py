@@ -1,4 +1,4 @@
-"""``surveyor db info|check|merge|upgrade``.
+"""``surveyor db info|check|merge|upgrade|copy``.
 
 Thin: parse arguments, call :mod:`db`, print. Bad input raises :class:`UserInputError` (exit 2).
 """
@@ -11,13 +11,16 @@ from pathlib import Path
 
 from db import open_survey
 from db.check import check_survey
+from db.copying import copy_survey
 from db.merge import merge_surveys
-from db.repository import damage_as_user_error
+from db.opening import damage_as_user_error
 from surveyor.errors import UserInputError
+from surveyor.fileio import check_output_file, write_text_atomic
+from surveyor.terminal import for_terminal
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    dbp = subparsers.add_parser("db", help="inspect, check, merge or upgrade survey files")
+    dbp = subparsers.add_parser("db", help="inspect, check, merge, upgrade or copy survey files")
     db_sub = dbp.add_subparsers(dest="action", metavar="ACTION", required=True)
     info = db_sub.add_parser("info", help="counts, sites, calibrations, size")
     info.add_argument("file", metavar="FILE", type=Path)
@@ -35,6 +38,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     upgrade = db_sub.add_parser("upgrade", help="migrate an older survey file to this program's schema")
     upgrade.add_argument("file", metavar="FILE", type=Path)
     upgrade.set_defaults(func=_upgrade)
+    copy = db_sub.add_parser("copy", help="copy a survey to a new file: one consistent file to hand on")
+    copy.add_argument("file", metavar="FILE", type=Path)
+    copy.add_argument("out", metavar="OUT", type=Path)
+    copy.set_defaults(func=_copy)
+
 
 
 def survey_info(path: Path) -> dict:
@@ -57,11 +65,13 @@ def survey_info(path: Path) -> dict:
 
 
 def _info(args: argparse.Namespace) -> int:
+    check_output_file(args.json)
     info = survey_info(args.file)
     counts = info["counts"]
     print(f"{info['file']}: {info['size_bytes'] / 1e6:.1f} MB, schema {info['meta']['schema_version']}, "
           f"last written by surveyor {info['meta'].get('program_version', '?')}")
-    print(f"  sites: {', '.join(info['sites'])}; floors: {', '.join(info['floors'])}")
+    sites, floors = (for_terminal(", ".join(info[key])) for key in ("sites", "floors"))
+    print(f"  sites: {sites}; floors: {floors}")
     print(f"  captures: {counts['captures']} ({counts['references']} references, "
           f"{counts['queries']} queries), "
           f"grid points: {counts['grid_points']}, sensor samples: {counts['sensor_samples']}")
@@ -71,8 +81,9 @@ def _info(args: argparse.Namespace) -> int:
         rms = "—" if cal["rms"] is None else f"{cal['rms']:.3f} px"
         print(f"    calibration {cal['id']} (camera {cal['camera_id']}): rms {rms}, "
               f"{'accepted' if cal['accepted'] else 'not accepted'}")
+    print(f"  to hand it on, copy it with `surveyor db copy {args.file} OUT.survey` (one consistent file)")
     if args.json:
-        args.json.write_text(json.dumps(info, indent=1) + "\n")
+        write_text_atomic(args.json, json.dumps(info, indent=1) + "\n")
     return 0
 
 
@@ -84,9 +95,9 @@ def _check(args: argparse.Namespace) -> int:
         print(f"{args.file}: ok (integrity, foreign keys, {checked})")
         return 0
     for problem in report.problems:
-        print(f"  {problem}")
+        print(f"  {for_terminal(problem)}")
     raise UserInputError(f"{args.file}: damaged survey file, {len(report.problems)} problem(s): "
-                         f"{report.problems[0]}")
+                         f"{for_terminal(report.problems[0])}")
 
 
 def _merge(args: argparse.Namespace) -> int:
@@ -98,11 +109,19 @@ def _merge(args: argparse.Namespace) -> int:
     print(f"merged {len(report.inputs)} surveys into {args.out}: {report.captures} captures, "
           f"{report.grid_points} grid points, {report.duplicates_skipped} identical captures skipped")
     for line in report.renamed:
-        print(f"  renamed: {line}")
+        print(f"  renamed: {for_terminal(line)}")
     return 0
 
 
 def _upgrade(args: argparse.Namespace) -> int:
     with damage_as_user_error(args.file), open_survey(args.file) as survey:
         print(f"{args.file}: schema {survey.meta()['schema_version']}")
+    return 0
+
+
+def _copy(args: argparse.Namespace) -> int:
+    if args.out.resolve() == args.file.resolve():
+        raise UserInputError(f"{args.out}: the copy cannot be the file itself")
+    size = copy_survey(args.file, args.out)
+    print(f"copied {args.file} to {args.out} ({size / 1e6:.1f} MB, one file: nothing beside it is needed)")
     return 0
