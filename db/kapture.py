@@ -9,9 +9,11 @@ qy, qz, tx, ty, tz``, world → device like COLMAP's images.txt) and the images 
 one set (references unless a role is given).
 
 Import keeps roles (mapping → reference, query → query), sensors (one camera each, named by the
-sensor's name) and trajectories (the poses); export writes the same, with ``surveyor.json``
-(:mod:`db.sidecar`) for what kapture has no place for (grid points, headings). Lines are split at
-commas as kapture does, so names holding a comma or a line break are refused on export.
+sensor's name) and trajectories (the poses; a camera in a rig gets the rig's pose composed with
+its place in the rig, ``rigs.txt``, as kapture's ``rigs_remove`` does). Export writes the same,
+one pose per camera (no rigs), with ``surveyor.json`` (:mod:`db.sidecar`) for what kapture has
+no place for (grid points, headings). Lines are split at commas as kapture does, so names holding
+a comma or a line break are refused on export.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ from db.repository import Survey, validate_pose, writing_survey
 from db.sidecar import CaptureLabels, Labels, add_missing_points, read_labels, survey_labels, write_labels
 from surveyor.errors import UserInputError
 from surveyor.fileio import write_text_atomic
-from surveyor.geometry.attitude import colmap_from_pose
+from surveyor.geometry.attitude import colmap_from_pose, matrix_to_quaternion, quaternion_to_matrix
 
 SPLITS = {"mapping": "reference", "query": "query"}
 _HEADER = "# kapture format: 1.1"
@@ -115,16 +117,46 @@ def _cameras(sensors: Path) -> tuple[dict[str, ColmapCamera], dict[str, str]]:
     return cameras, names
 
 
+def _poses(path: Path, columns: int = 9) -> dict[tuple[str, str], list[float]]:
+    """``(key 1, key 2) → [qw, qx, qy, qz, tx, ty, tz]`` of a trajectories or rigs file (checked finite,
+    a quaternion that is not zero)."""
+    poses = {}
+    for line, fields in _table(path, columns, required=path.name != "rigs.txt"):
+        values = [_number(path, line, v) for v in fields[2:9]]
+        if not np.isfinite(values).all() or not np.any(values[:4]):
+            raise UserInputError(f"{path} line {line}: the pose is not finite or its quaternion is zero")
+        poses[(fields[0], fields[1])] = values
+    return poses
+
+
+def _compose(device_from_rig: list[float], rig_from_world: list[float]) -> list[float]:
+    """``device_from_world = device_from_rig ∘ rig_from_world`` (kapture's ``rigs_remove``)."""
+    R_dr, R_rw = quaternion_to_matrix(device_from_rig[:4]), quaternion_to_matrix(rig_from_world[:4])
+    t = R_dr @ np.asarray(rig_from_world[4:]) + np.asarray(device_from_rig[4:])
+    return [*matrix_to_quaternion(R_dr @ R_rw).tolist(), *t.tolist()]
+
+
+def _device_pose(poses: dict, rigs: dict, timestamp: str, device: str) -> list[float] | None:
+    """The device's world-to-device pose at ``timestamp``: its own, or its rig's composed with the rig."""
+    if (timestamp, device) in poses:
+        return poses[(timestamp, device)]
+    for (rig, sensor), device_from_rig in rigs.items():
+        if sensor == device and (timestamp, rig) in poses:
+            return _compose(device_from_rig, poses[(timestamp, rig)])
+    return None
+
+
 def read_kapture_set(root: Path) -> KaptureSet:
-    """One kapture folder (``root/sensors/…``), every record posed, named uniquely and checked."""
+    """One kapture folder (``root/sensors/…``), every record posed (directly or through its rig),
+    named uniquely and checked."""
     sensors = root / "sensors"
-    if _table(sensors / "rigs.txt", 3, required=False):
-        raise UserInputError(f"{sensors / 'rigs.txt'}: camera rigs are not supported (one camera per pose)")
     cameras, names = _cameras(sensors)
-    poses: dict[tuple[str, str], tuple[int, list[float]]] = {}
-    path = sensors / "trajectories.txt"
-    for line, fields in _table(path, 9):
-        poses[(fields[0], fields[1])] = (line, [_number(path, line, v) for v in fields[2:9]])
+    rigs = _poses(sensors / "rigs.txt")
+    nested = {rig for rig, _sensor in rigs} & {sensor for _rig, sensor in rigs}
+    if nested:
+        raise UserInputError(f"{sensors / 'rigs.txt'}: rigs inside rigs ({', '.join(sorted(nested))}) are "
+                             "not supported")
+    poses = _poses(sensors / "trajectories.txt")
     path = sensors / "records_camera.txt"
     by_number = {c.id: c for c in cameras.values()}
     seen: set[str] = set()
@@ -134,10 +166,10 @@ def read_kapture_set(root: Path) -> KaptureSet:
         if device not in cameras:
             raise UserInputError(f"{path} line {line}: {name} is recorded by {device!r}, not a camera of "
                                  "sensors.txt")
-        if (timestamp, device) not in poses:
+        pose = _device_pose(poses, rigs, timestamp, device)
+        if pose is None:
             raise UserInputError(f"{path} line {line}: {name} has no pose in trajectories.txt (Surveyor "
                                  "stores posed images; queries need their ground truth)")
-        _line, pose = poses[(timestamp, device)]
         images.append(checked_image(f"{path} line {line}", len(images) + 1, pose[:4], pose[4:],
                                     cameras[device].id, name, by_number, seen))
     if not images:

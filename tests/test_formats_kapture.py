@@ -104,6 +104,37 @@ def test_published_sample_keeps_roles_sensor_and_the_7scenes_ground_truth(stairs
             np.testing.assert_allclose(caps[name].rotation_wc, pose[:3, :3], atol=2e-4)
 
 
+# The same sample in kapture 1.1 (later commits): the camera is kinect_rgb in the rig "kinect",
+# trajectories are the rig's. sensors.txt: mapping split at commit 60e2f103; rigs.txt: query split
+# at 4f737115; records_camera.txt at 600ca63a; trajectories.txt at 89625d9d (first three rows).
+SENSORS_11 = """# kapture format: 1.1
+# sensor_id, name, sensor_type, [sensor_params]+
+kinect_rgb, kinect_rgb, camera, SIMPLE_PINHOLE, 640, 480, 525, 320, 240
+kinect_depth, kinect_depth, depth, SIMPLE_PINHOLE, 640, 480, 585, 320, 240
+kinect_depth_reg, kinect_depth_reg, depth, SIMPLE_PINHOLE, 640, 480, 525, 320, 240
+"""
+RIGS = """# kapture format: 1.0
+# rig_id, sensor_id, qw, qx, qy, qz, tx, ty, tz
+kinect, kinect_rgb,  1.0,  0.0,  0.0,  0.0,  0.0,  0.0,  0.0
+kinect, kinect_depth,  1.0,  0.0,  0.0,  0.0,  0.0,  0.0,  0.0
+"""
+
+
+def test_published_sample_in_kapture_1_1_with_its_rig(tmp_path):
+    write_split(tmp_path, "query", QUERY_RECORDS.replace("1.0", "1.1").replace("kinect", "kinect_rgb"),
+                QUERY_TRAJECTORIES.replace("1.0", "1.1"), 10)
+    sensors = tmp_path / "query" / "sensors"
+    (sensors / "sensors.txt").write_text(SENSORS_11)
+    (sensors / "rigs.txt").write_text(RIGS)
+    import_kapture(tmp_path / "query", tmp_path / "s.survey", role="query")
+    with open_survey(tmp_path / "s.survey", readonly=True) as survey:
+        capture = survey.capture_by_name("seq-01/frame-000000.color.jpg")
+        assert capture.role == "query" and [c.name for c in survey.cameras()] == ["kinect_rgb"]
+        assert survey.camera(capture.camera_id).fx == 525
+        np.testing.assert_allclose(capture.position, POSE_SEQ01_FRAME0[:3, 3], atol=1e-7)
+        np.testing.assert_allclose(capture.rotation_wc, POSE_SEQ01_FRAME0[:3, :3], atol=2e-4)
+
+
 def test_kapture_round_trip_keeps_roles_sensors_trajectories_and_labels(tmp_path):
     with create_survey(tmp_path / "a.survey") as survey:
         cam = survey.add_camera(CameraModel(64, 48, 50, 51, 32, 24, (0.01, -0.002, 0, 0, 0)), name="pocket2")
@@ -140,7 +171,10 @@ def test_kapture_round_trip_keeps_roles_sensors_trajectories_and_labels(tmp_path
     (lambda r: (r / "query/sensors/records_camera.txt").write_text(
         "0, phone, seq-01/frame-000000.color.jpg\n"), "not a camera of sensors.txt"),
     (lambda r: (r / "query/sensors/sensors.txt").write_text("# kapture format: 7.0\n"), "kapture format 7.0"),
-    (lambda r: (r / "query/sensors/rigs.txt").write_text("rig, kinect, 1, 0, 0, 0, 0, 0, 0\n"), "rigs"),
+    (lambda r: (r / "query/sensors/rigs.txt").write_text(
+        "outer, rig, 1, 0, 0, 0, 0, 0, 0\nrig, kinect, 1, 0, 0, 0, 0, 0, 0\n"), "rigs inside rigs"),
+    (lambda r: (r / "query/sensors/trajectories.txt").write_text("0, kinect, 0, 0, 0, 0, 1, 2, 3\n"),
+     "quaternion is zero"),
     (lambda r: (r / "query/sensors/trajectories.txt").write_text("0, kinect, 1, 0, 0, 0, x, 0, 0\n"),
      "'x' is not a number"),
 ])

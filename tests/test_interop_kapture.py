@@ -90,3 +90,34 @@ def test_we_import_what_kapture_writes(tmp_path):
             assert capture.role == role
             np.testing.assert_allclose(capture.position, C, atol=1e-12)
             np.testing.assert_allclose(capture.rotation_wc, R_wc, atol=1e-12)
+
+
+def test_a_camera_in_a_rig_gets_the_pose_kaptures_rigs_remove_gives(tmp_path):
+    import quaternion
+
+    sensors = kapture.Sensors()
+    sensors["left"] = kapture.Camera(kapture.CameraType.PINHOLE, [64, 48, 50.0, 50.0, 32.0, 24.0],
+                                     name="left")
+    rigs = kapture.Rigs()
+    R_lr, _ = next(random_poses(1, 21))  # the camera's place in the rig: rotated and 12 cm aside
+    rigs["head", "left"] = kapture.PoseTransform(r=quaternion.from_rotation_matrix(R_lr), t=[0.12, 0.0, 0.03])
+    records, trajectories = kapture.RecordsCamera(), kapture.Trajectories()
+    for i, (R_wc, C) in enumerate(random_poses(3, 22)):
+        records[i, "left"] = f"img{i}.jpg"
+        trajectories[i, "head"] = kapture.PoseTransform(r=quaternion.from_rotation_matrix(R_wc.T),
+                                                        t=-R_wc.T @ C)
+    folder = tmp_path / "k"
+    kapture_csv.kapture_to_dir(str(folder), kapture.Kapture(sensors=sensors, rigs=rigs,
+                                                            records_camera=records, trajectories=trajectories))
+    for i in range(3):
+        (folder / "sensors" / "records_data" / f"img{i}.jpg").parent.mkdir(parents=True, exist_ok=True)
+        (folder / "sensors" / "records_data" / f"img{i}.jpg").write_bytes(jpeg(i))
+    import_kapture(folder, tmp_path / "a.survey")
+    expected = kapture.rigs_remove(trajectories, rigs)
+    with open_survey(tmp_path / "a.survey", readonly=True) as survey:
+        for i in range(3):
+            capture = survey.capture_by_name(f"img{i}.jpg")
+            pose = expected[i, "left"]
+            np.testing.assert_allclose(capture.position, pose.inverse().t.ravel(), atol=1e-12)
+            R_cw = quaternion.as_rotation_matrix(pose.r)
+            np.testing.assert_allclose(capture.rotation_wc.T, R_cw, atol=1e-12)
