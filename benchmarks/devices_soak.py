@@ -27,7 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from surveyor.devices.capture_loop import RealClock, run_capture_loop
+from surveyor.devices.capture_loop import run_capture_loop
+from surveyor.devices.clock import RealClock
 from surveyor.devices.registry import open_device
 from surveyor.devices.simulators import PtyRangefinder, RangefinderEmulator
 from surveyor.geometry.attitude import look_rotation

@@ -11,7 +11,7 @@ from polling import poll
 
 from surveyor.cli import main
 from surveyor.devices.base import DeviceState
-from surveyor.devices.capture_loop import ManualClock
+from surveyor.devices.clock import ManualClock
 from surveyor.devices.registry import SCHEMES, open_device, parse_device_url
 from surveyor.devices.simulators import PtyRangefinder, RangefinderEmulator
 from surveyor.devices.trigger import TRIGGER_KEYS, HidReportInterpreter

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from surveyor.devices.base import DeviceError, DeviceState, StaleReadingError
-from surveyor.devices.capture_loop import ManualClock, run_capture_loop
+from surveyor.devices.capture_loop import run_capture_loop
+from surveyor.devices.clock import ManualClock
 from surveyor.devices.phone import estimate_attitude
 from surveyor.devices.registry import open_device
 from surveyor.devices.virtual import FaultSchedule, VirtualOperatorPose

@@ -229,22 +229,36 @@ def check_distance_m(distance_m: float, max_range_m: float = 250.0) -> str | Non
 
 @dataclass(frozen=True)
 class SensorSample:
-    """One phone sensor sample in SI units, Android device axes (x right, y top, z out of screen).
+    """One raw sensor reading in SI units; three-axis sensors in Android device axes.
+
+    The one sample class of the project: the devices produce it and the survey file stores it
+    (``db`` takes it as it is).
 
     Attributes
     ----------
+    sensor:
+        What measured it. Phone sources give ``"acc"`` (specific force with gravity, m/s²; flat
+        and still ≈ (0, 0, +9.81)) and ``"mag"`` (magnetic field, µT); stored logs also use
+        ``"accelerometer"``, ``"magnetometer"``, ``"gyroscope"`` (rad/s) and ``"rangefinder"``
+        (m, in ``x``).
     t:
         Host time (s) — phone clocks are mapped onto the host clock by the source.
-    sensor:
-        ``"acc"`` (specific force with gravity, m/s²; flat and still ≈ (0, 0, +9.81)) or
-        ``"mag"`` (magnetic field, µT).
-    xyz:
-        The three components.
+    x, y, z:
+        The axes (``y``/``z`` are ``None`` for scalar sensors).
+    source:
+        The device URL it came from (empty when not recorded).
     """
 
-    t: float
     sensor: str
-    xyz: tuple[float, float, float]
+    t: float
+    x: float | None
+    y: float | None = None
+    z: float | None = None
+    source: str = ""
+
+    @property
+    def xyz(self) -> tuple[float | None, float | None, float | None]:
+        return (self.x, self.y, self.z)
 
 
 @dataclass(frozen=True)

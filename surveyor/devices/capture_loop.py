@@ -1,48 +1,19 @@
 """A capture loop over live devices that never stores a stale reading: the soak test's subject.
 
 :func:`run_capture_loop` is a plain function with an injectable clock (``now()`` and
-``sleep(s)``): with :class:`ManualClock` and the virtual devices, ten virtual minutes run in
-seconds; with :class:`RealClock` it runs against real devices in real time. Each shutter time
-gets a distance younger than ``max_distance_age_s`` and the phone attitude from a window around
-it, or the capture is recorded as dropped with the reason — never stored with old data.
+``sleep(s)``): with :class:`~surveyor.devices.clock.ManualClock` and the virtual devices, ten
+virtual minutes run in seconds; with :class:`~surveyor.devices.clock.RealClock` it runs against
+real devices in real time. Each shutter time gets a distance younger than
+``max_distance_age_s`` and the phone attitude from a window around it, or the capture is
+recorded as dropped with the reason — never stored with old data.
 """
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 
 from surveyor.devices.base import AttitudeEstimate, DeviceError, DistanceReading
 from surveyor.progress import Progress
-
-
-class RealClock:
-    """Wall-clock time (:func:`time.time`) and real sleeping."""
-
-    def now(self) -> float:
-        return time.time()
-
-    def sleep(self, seconds: float) -> None:
-        time.sleep(max(0.0, seconds))
-
-    def __call__(self) -> float:
-        return self.now()
-
-
-class ManualClock:
-    """A clock that only moves when slept on (deterministic and instant)."""
-
-    def __init__(self, start: float = 0.0) -> None:
-        self.t = start
-
-    def now(self) -> float:
-        return self.t
-
-    def sleep(self, seconds: float) -> None:
-        self.t += max(0.0, seconds)
-
-    def __call__(self) -> float:
-        return self.t
 
 
 @dataclass(frozen=True)

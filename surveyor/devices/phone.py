@@ -290,7 +290,8 @@ class PhoneSourceBase(DeviceBase):
             for sensor, series in self._series.items():
                 i = bisect.bisect_right(series.t, since)
                 out.extend(
-                    SensorSample(t, sensor, xyz) for t, xyz in zip(series.t[i:], series.xyz[i:], strict=True)
+                    SensorSample(sensor, t, *xyz, source=self.url)
+                    for t, xyz in zip(series.t[i:], series.xyz[i:], strict=True)
                 )
         out.sort(key=lambda sample: sample.t)
         return out
