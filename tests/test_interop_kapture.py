@@ -107,8 +107,8 @@ def test_a_camera_in_a_rig_gets_the_pose_kaptures_rigs_remove_gives(tmp_path):
         trajectories[i, "head"] = kapture.PoseTransform(r=quaternion.from_rotation_matrix(R_wc.T),
                                                         t=-R_wc.T @ C)
     folder = tmp_path / "k"
-    kapture_csv.kapture_to_dir(str(folder), kapture.Kapture(sensors=sensors, rigs=rigs,
-                                                            records_camera=records, trajectories=trajectories))
+    data = kapture.Kapture(sensors=sensors, rigs=rigs, records_camera=records, trajectories=trajectories)
+    kapture_csv.kapture_to_dir(str(folder), data)
     for i in range(3):
         (folder / "sensors" / "records_data" / f"img{i}.jpg").parent.mkdir(parents=True, exist_ok=True)
         (folder / "sensors" / "records_data" / f"img{i}.jpg").write_bytes(jpeg(i))
