@@ -12,7 +12,7 @@ import struct
 
 import numpy as np
 import pytest
-from helpers import EXPECTED, jpeg
+from helpers import EXPECTED, jpeg, run
 
 from db import NewCapture, create_survey, open_survey
 from db.colmap import export_colmap, import_colmap
@@ -170,3 +170,38 @@ def test_hostile_image_names_never_enter_a_survey(colmap_model, tmp_path, name):
     with pytest.raises(UserInputError, match="refused"):
         import_colmap(folder, images, tmp_path / "a.survey")
     assert not (tmp_path / "a.survey").exists()
+
+
+def test_command_line_binary_and_kapture_round_trips(tmp_path, capsys):
+    labelled_survey(tmp_path / "a.survey")
+    code, out, err = run(capsys, "export", "colmap", "--binary", "--db", tmp_path / "a.survey",
+                         tmp_path / "bin")
+    assert code == 0 and "COLMAP binary model of 4 images" in out, err
+    code, out, err = run(capsys, "import", "colmap", tmp_path / "bin", "--images",
+                         tmp_path / "bin" / "images", "--db", tmp_path / "b.survey")
+    assert code == 0 and "imported 4 images, 2 camera(s)" in out, err
+    code, out, err = run(capsys, "export", "kapture", "--db", tmp_path / "b.survey", tmp_path / "k")
+    assert code == 0 and "2 mapping, 2 query images" in out, err
+    code, out, err = run(capsys, "import", "kapture", tmp_path / "k", "--db", tmp_path / "c.survey")
+    assert code == 0 and "imported 4 images" in out, err
+    before, after = captures(tmp_path / "a.survey")[0], captures(tmp_path / "c.survey")[0]
+    assert {n: (c.role, c.point_label, c.heading) for n, c in after.items()} == {
+        n: (c.role, c.point_label, c.heading) for n, c in before.items()}
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["export", "kapture", "--role", "query"], "--role does not apply"),
+    (["export", "csv", "--binary"], "--binary is for export colmap only"),
+])
+def test_command_line_option_mistakes_are_one_line(tmp_path, capsys, argv, message):
+    labelled_survey(tmp_path / "a.survey")
+    code, _out, err = run(capsys, *argv, "--db", tmp_path / "a.survey", tmp_path / "out")
+    assert code == 2 and message in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "out").exists()
+
+
+def test_command_line_folder_without_a_model(tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    code, _out, err = run(capsys, "import", "colmap", tmp_path / "empty", "--images", tmp_path,
+                          "--db", tmp_path / "a.survey")
+    assert code == 2 and "no COLMAP model (needs cameras.bin and images.bin, or cameras.txt" in err, err
