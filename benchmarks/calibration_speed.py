@@ -46,7 +46,7 @@ def gui_latency(files, board) -> tuple[float, float]:
     from PySide6.QtCore import QCoreApplication, QElapsedTimer, QTimer
 
     from calib_wizard.session import detect_files
-    from surveyor.ui.worker import TaskRunner
+    from surveyor.qt.worker import TaskRunner
 
     app = QCoreApplication.instance() or QCoreApplication([])
     runner = TaskRunner()

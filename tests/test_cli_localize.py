@@ -223,7 +223,7 @@ def test_bad_localization_input_exits_2_and_writes_nothing(capsys, survey_copy, 
     broken.write_bytes(b"\xff\xd8\xff\xe0 truncated")
     good = qdir / f"{queries[0].label}.png"
     (tmp_path / "bad.csv").write_text("image,x,y\nq.png,1,2\n")
-    (tmp_path / "nan.csv").write_text(f"image,x,y,z\n{good},1,oops,3\n")
+    (tmp_path / "nan.csv").write_text("image,x,y,z\nq.png,1,oops,3\n")
     cases = [
         (("localize", "--db", path, good, broken), "does not decode"),
         (("localize", "--db", path, tmp_path / "missing.png"), "no such image file"),
@@ -233,6 +233,13 @@ def test_bad_localization_input_exits_2_and_writes_nothing(capsys, survey_copy, 
         (("evaluate", "--db", path, "--queries", tmp_path / "nan.csv"), "not a number"),
         (("localize", "--db", path, good, "--intrinsics", tmp_path / "none.json"), "no such intrinsics"),
         (("localize", "--db", path, good, "--json", tmp_path / "no" / "dir.json"), "no such folder"),
+        (("localize", "--db", path, good, "--json", tmp_path), "is a folder"),
+        (("localize", "--db", path, good, "--min-quality", "1.5"), "--min-quality must be within 0…1"),
+        (("localize", "--db", path, good, "--attitude", tmp_path / "bad.csv"), "needs columns image,roll"),
+        (("evaluate", "--db", path, "--leave-one-out", "--plot", tmp_path / "x.xyz"), "unsupported file type"),
+        (("coverage", "--db", path, "--json", tmp_path / "no" / "c.json"), "no such folder"),
+        (("coverage", "--db", path, "--plot", tmp_path / "c.pdf"), "unsupported file type"),
+        (("report", "--db", path, tmp_path / "r.txt"), "unsupported file type"),
     ]
     for argv, message in cases:
         code, _, err = run(capsys, *argv)

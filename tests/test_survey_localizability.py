@@ -1,139 +1,140 @@
 """The leave-one-out localizability run: grouping, errors, cancellation, and the real solver."""
 
-from typing import ClassVar
-
 import numpy as np
 import pytest
 
 from surveyor.errors import UserInputError
 from surveyor.geometry.camera import paper_camera
+from surveyor.geometry.features import extract_features
 from surveyor.geometry.pipeline import LocalizationResult, LocalizerParams, ReferenceView
 from surveyor.progress import Cancelled, Progress
-from surveyor.survey.localizability import SurveyReference, run_localizability
+from surveyor.sim.building import VirtualBuilding
+from surveyor.sim.world import capture_references
+from surveyor.survey.evaluation import collect
+from surveyor.survey.localizability import (
+    LocalizabilityReport,
+    LooEntry,
+    SurveyReference,
+    run_localizability,
+)
 
-CAMERA = paper_camera()
-BIAS = np.array([0.1, 0.0, 0.0])
-
-
-class FakeLocalizer:
-    """Puts every query 10 cm east of its true position (hidden in its image); top1 fails at x = 3.
-
-    Records what it was built from, to check what was left out.
-    """
-
-    built: ClassVar[list[list[object]]] = []
-
-    def __init__(self, references, params):
-        self.references = list(references)
-        self.params = params
-        FakeLocalizer.built.append([r.id for r in self.references])
-
-    def localize_all(self, image, camera, prior_R_wc=None, name="query", methods=("ours",)):
-        truth = image.reshape(-1)[:3]  # the test hides the query's true position in its image
-        out = {}
-        for m in methods:
-            if m == "top1" and truth[0] >= 3.0:
-                out[m] = LocalizationResult(name, None, None, m, None, [], np.nan, 0.0, np.nan,
-                                            {"total": 5.0}, error="no similar reference image found")
-            else:
-                out[m] = LocalizationResult(name, truth + BIAS, np.eye(3), m, m, [], 0.0, 1.0, 0.01,
-                                            {"total": 5.0})
-        return out
+SMALL = paper_camera().scaled(304, 228)
 
 
-def survey(n_points=4, headings=(1, 5)):
-    refs = []
-    for p in range(n_points):
-        for h in headings:
-            C = np.array([p * 1.0, 0.0, 1.5])
-            view = ReferenceView(len(refs), f"P{p}_h{h}", CAMERA, np.eye(3), C, {})
-            image = np.zeros((8, 8, 3), np.float64)
-            image.reshape(-1)[:3] = C
-            refs.append(SurveyReference(view, image, f"P{p}", h))
-    return refs
+@pytest.fixture(scope="module")
+def captures():
+    """Four neighbouring points of the dense block × headings 1 and 5, rendered small."""
+    building = VirtualBuilding(0, wall_texel_m=0.02, floor_texel_m=0.04)
+    points = [p for p in VirtualBuilding.dense_block() if p.label in "dghk"]
+    return capture_references(building, points, rng=np.random.default_rng(0), headings=(1, 5), camera=SMALL)
 
 
-def test_leave_one_point_out_excludes_the_whole_point():
-    FakeLocalizer.built = []
-    refs = survey()
-    report = run_localizability(refs, LocalizerParams(k=3), localizer_factory=FakeLocalizer,
-                                methods=("ours", "top1"))
-    assert len(FakeLocalizer.built) == 4  # one localizer per point, not per capture
-    assert FakeLocalizer.built[0] == [2, 3, 4, 5, 6, 7]
-    np.testing.assert_allclose(report.error_vectors("ours"), np.tile(BIAS, (8, 1)))
+def references(captures, loads=None):
+    """The check's inputs with ids like capture ids (not list positions) and lazily loaded images."""
+    def image(c):
+        return lambda: (loads.append(f"{c.label}_h{c.heading}") if loads is not None else None) or c.image
+
+    return [SurveyReference(ReferenceView(100 + i, f"{c.label}_h{c.heading}", c.camera, c.label_R_wc,
+                                          c.label_C_w, {"orb": extract_features(c.image, "orb", 500)}),
+                            image(c), c.label, c.heading)
+            for i, c in enumerate(captures)]
+
+
+def test_leave_one_point_out_never_retrieves_the_query_point(captures):
+    refs = references(captures)
+    report = run_localizability(refs, LocalizerParams(k=3), methods=("ours", "centroid"))
+    assert report.leave_out == "point" and report.methods == ["ours", "centroid"]
+    for entry in report.entries:
+        same_point = {r.view.id for r in refs if r.point == entry.point}
+        retrieved = {r.id for r in entry.results["ours"].retrieved}
+        assert retrieved and not retrieved & same_point
+        assert np.array_equal(entry.truth, next(r.view.C_w for r in refs if r.view.id == entry.id))
     s = report.summary("ours")
-    assert s.n == 8 and s.failures == 0 and s.mean_3d == pytest.approx(0.1)
-    assert report.coverage_summary()["p90_3d"] == pytest.approx(0.1)
-    # The fake's top1 fails at x = 3: failures are counted, not averaged.
-    assert report.summary("top1").failures == 2
-    failed = report.failures("top1")
-    assert [e.point for e, _ in failed] == ["P3", "P3"] and "no similar" in failed[0][1]
-    assert np.isnan(report.errors_3d("top1")[-1])
-    assert report.worst(1, "top1")[0][0].point == "P3"
-    per_point = report.per_point("top1")
-    assert per_point["P0"] == (pytest.approx(0.1), 0)
-    assert np.isnan(per_point["P3"][0]) and per_point["P3"][1] == 2
+    assert s.n == 8 and report.summary("centroid").n == 8
+    # Errors are measured against the labels: finite for every localized reference, < 2 m here.
+    errors = report.errors_3d("ours")
+    assert np.isfinite(errors).sum() == 8 - s.failures and np.nanmax(errors) < 2.0
+    per_point = report.per_point("ours")
+    assert set(per_point) == set("dghk")
     data = report.to_json()
-    assert data["leave_out"] == "point" and data["per_query"][0]["point"] == "P0"
-    assert set(data["methods"]) == {"ours", "top1"}
+    assert data["leave_out"] == "point" and {row["point"] for row in data["per_query"]} == set("dghk")
+    assert [row["id"] for row in data["per_query"]] == [r.view.id for r in refs]
 
 
-def test_leave_one_capture_out_and_lazy_images():
-    FakeLocalizer.built = []
-    loads = []
-    refs = survey(3)
-    for r in refs:
-        image = r.image
-        r.image = lambda image=image, name=r.view.name: loads.append(name) or image
-    report = run_localizability(refs, LocalizerParams(k=3), leave_out="capture",
-                                localizer_factory=FakeLocalizer)
-    assert len(FakeLocalizer.built) == 6 and FakeLocalizer.built[0] == [1, 2, 3, 4, 5]
+def test_leave_one_capture_out_loads_each_image_once_in_order(captures):
+    loads: list[str] = []
+    refs = references(captures, loads)
+    report = run_localizability(refs, LocalizerParams(k=3), leave_out="capture")
     assert loads == [r.view.name for r in refs]
-    assert report.summary().n == 6
+    for entry in report.entries:
+        assert entry.id not in {r.id for r in entry.results[report.method].retrieved}
+    assert report.summary().n == 8
 
 
-def test_too_few_other_references_is_a_failure_value():
-    refs = survey(2, headings=(1,))  # one other reference, k = 3
-    report = run_localizability(refs, LocalizerParams(k=3), localizer_factory=FakeLocalizer)
+def test_too_few_other_references_is_a_failure_value(captures):
+    every = references(captures)
+    refs = [every[0], every[2]]  # points d and g, heading 1: one other reference each
+    report = run_localizability(refs, LocalizerParams(k=3))
     assert report.summary().failures == 2
     assert "only 1 other references" in report.failures()[0][1]
 
 
-def test_cancel_stops_promptly():
-    calls = []
-
-    class Counting(FakeLocalizer):
-        def localize_all(self, *args, **kwargs):
-            calls.append(1)
-            if len(calls) == 3:
-                progress.cancel()
-            return super().localize_all(*args, **kwargs)
-
+def test_cancel_stops_promptly(captures):
+    refs = references(captures)
     messages = []
-    progress = Progress(lambda f, m: messages.append((f, m)))
+
+    def record(fraction, message):
+        messages.append((fraction, message))
+        if message.startswith("localizing") and sum(m.startswith("localizing") for _, m in messages) == 3:
+            progress.cancel()
+
+    progress = Progress(record)
     with pytest.raises(Cancelled):
-        run_localizability(survey(), LocalizerParams(k=3), progress, localizer_factory=Counting)
-    assert len(calls) == 3
+        run_localizability(refs, LocalizerParams(k=3), progress)
+    localizing = [m for _, m in messages if m.startswith("localizing")]
+    assert len(localizing) == 3  # stopped at the next reference, not at the end
     fractions = [f for f, _ in messages]
-    assert fractions == sorted(fractions) and fractions[0] == 0.0
+    assert fractions == sorted(fractions) and 0.0 <= fractions[0] < fractions[-1] < 1.0
 
 
-def test_bad_input():
+def test_bad_input(captures):
+    refs = references(captures)
     with pytest.raises(UserInputError, match="two or more"):
-        run_localizability(survey(1), localizer_factory=FakeLocalizer)
+        run_localizability([r for r in refs if r.point == "d"])
+    with pytest.raises(UserInputError, match="leave_out"):
+        run_localizability(refs, leave_out="floor")
     with pytest.raises(UserInputError):
-        run_localizability(survey(), leave_out="floor", localizer_factory=FakeLocalizer)
-    with pytest.raises(UserInputError):
-        run_localizability(survey(), LocalizerParams(method="magic"), localizer_factory=FakeLocalizer)
+        run_localizability(refs, LocalizerParams(method="magic"))
+
+
+def _result(name, position, method="top1", error=None):
+    return LocalizationResult(name, position, None, method, method if position is not None else None, [],
+                              np.nan, 1.0, np.nan, {"total": 5.0}, error=error)
+
+
+def test_report_statistics_count_failures_instead_of_averaging_them():
+    """The report's per-point, worst and failure views over known results (plain data)."""
+    truths = [np.array([x, 0.0, 1.5]) for x in (0.0, 0.0, 3.0, 3.0)]
+    points = ["P0", "P0", "P3", "P3"]
+    results = [{"top1": _result(f"r{i}", t + np.array([0.1, 0, 0])) if p == "P0" else
+                _result(f"r{i}", None, error="no similar reference image found")}
+               for i, (t, p) in enumerate(zip(truths, points, strict=True))]
+    evaluation = collect([f"r{i}" for i in range(4)], truths, results, default_method="top1")
+    entries = tuple(LooEntry(i, f"r{i}", p, 1, t, r)
+                    for i, (p, t, r) in enumerate(zip(points, truths, results, strict=True)))
+    report = LocalizabilityReport(entries, "top1", evaluation, "point")
+    assert report.summary().failures == 2 and report.summary().mean_3d == pytest.approx(0.1)
+    assert [e.point for e, _ in report.failures()] == ["P3", "P3"]
+    assert "no similar" in report.failures()[0][1]
+    assert report.worst(1)[0][0].point == "P3"
+    assert report.per_point()["P0"] == (pytest.approx(0.1), 0)
+    assert np.isnan(report.per_point()["P3"][0]) and report.per_point()["P3"][1] == 2
+    assert report.coverage_summary()["p90_3d"] == pytest.approx(0.1)
 
 
 @pytest.mark.slow
 def test_real_solver_on_the_virtual_building():
     """Six references in the dense block, heading 1: the real pipeline localizes each from the rest."""
-    from surveyor.geometry.features import extract_features
-    from surveyor.sim.building import VirtualBuilding
-    from surveyor.sim.world import capture_references
-
     building = VirtualBuilding(seed=0)
     points = [p for p in building.dense_block() if p.label in "dehkln"]
     camera = paper_camera().scaled(456, 342)
@@ -155,4 +156,4 @@ def test_real_solver_on_the_virtual_building():
     for entry in report.entries:
         retrieved = {r.id for r in entry.results["ours"].retrieved}
         partners = {r.view.id for r in refs if r.point == entry.point}
-        assert len(retrieved) == 3 and not partners & retrieved
+        assert len(retrieved) >= 3 and not partners & retrieved

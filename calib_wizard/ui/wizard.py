@@ -1,7 +1,7 @@
 """The calibration wizard: board → source → capture → calibrate → results → save.
 
 The pages are thin views over one :class:`~calib_wizard.session.CalibrationSession`. Detection,
-preliminary and final calibration run on :class:`~surveyor.ui.worker.TaskRunner` workers (the
+preliminary and final calibration run on :class:`~surveyor.qt.worker.TaskRunner` workers (the
 GUI never blocks; results for an older state of the session are dropped by its generation
 counter). Accepting commits one calibration to the project file and writes the chosen exports;
 cancelling writes nothing.
@@ -56,7 +56,7 @@ from calib_wizard.ui.widgets import (
 )
 from surveyor.errors import SurveyorError, UserInputError
 from surveyor.progress import Progress
-from surveyor.ui.worker import TaskRunner
+from surveyor.qt.worker import TaskRunner
 
 MODEL_LABELS = {
     "auto": "automatic (k3 and tangential only where significant)",

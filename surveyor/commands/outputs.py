@@ -18,7 +18,7 @@ import numpy as np
 
 from db import Survey, open_survey
 from surveyor.errors import UserInputError
-from surveyor.fileio import write_text_atomic
+from surveyor.fileio import check_output_file, write_text_atomic
 from surveyor.progress import Progress
 
 #: Extensions OpenCV writes (the plots are drawn with OpenCV).
@@ -33,18 +33,17 @@ def open_for_run(path: Path) -> Survey:
 
 
 def check_output(path: Path | None, option: str, suffixes: Collection[str] | None = None) -> None:
-    """Refuse an output path that cannot be written: a folder, a missing or read-only folder, or
-    (with ``suffixes``) an extension outside them. ``None`` (option not given) passes."""
+    """Refuse an output path that cannot be written (:func:`surveyor.fileio.check_output_file`: a
+    folder, a missing or read-only folder) or, with ``suffixes``, has an extension outside them.
+    ``None`` (option not given) passes."""
     if path is None:
         return
-    if path.is_dir():
-        raise UserInputError(f"{option} {path}: is a folder; give a file name inside it")
-    if not path.parent.is_dir():
-        raise UserInputError(f"{option} {path}: no such folder {path.parent}")
-    if not os.access(path.parent, os.W_OK):
-        raise UserInputError(f"{option} {path}: the folder {path.parent} is not writable")
+    try:
+        check_output_file(path)
+    except UserInputError as error:
+        raise UserInputError(f"{option} {error}") from None
     if suffixes is not None and path.suffix.lower() not in suffixes:
-        raise UserInputError(f"{option} {path}: unknown image type {path.suffix or '(none)'!r}; "
+        raise UserInputError(f"{option} {path}: unsupported file type {path.suffix or '(none)'!r}; "
                              f"use {', '.join(suffixes)}")
 
 

@@ -37,6 +37,7 @@ import cv2
 import numpy as np
 
 from surveyor.errors import UserInputError
+from surveyor.fileio import encode_jpeg
 from surveyor.geometry.attitude import yaw_pitch_roll
 from surveyor.survey.coverage import CaptureSummary, compute_coverage
 from surveyor.survey.plan import HEADINGS, GridPlan, GridPoint, heading_yaw
@@ -224,14 +225,6 @@ class CaptureOutcome:
     record: CaptureRecord | None = None
     capture_id: int | None = None
     next_target: Target | None = None
-
-
-def encode_jpeg(image: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
-    """JPEG bytes of a BGR or grey uint8 image."""
-    ok, buffer = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
-    if not ok:
-        raise UserInputError("the image could not be encoded as JPEG")
-    return buffer.tobytes()
 
 
 def make_thumbnail(image: np.ndarray, width_px: int = THUMBNAIL_WIDTH_PX) -> np.ndarray:
@@ -508,7 +501,7 @@ class CaptureSession:
                                 "vertical_offset_m": self.setup.vertical_offset_m}
         return CaptureRecord(
             name=name, point_label=target.label, heading=target.heading, image=image,
-            image_bytes=encode_jpeg(image), thumbnail=make_thumbnail(image),
+            image_bytes=encode_jpeg(image, JPEG_QUALITY), thumbnail=make_thumbnail(image),
             position=assessment.fix.position.copy(), position_sigma_m=assessment.fix.sigma_m.copy(),
             planned=self.plan.get(target.label).position, rotation_wc=assessment.attitude.R_wc.copy(),
             rangefinder=rangefinder, quality=quality, timestamp=assessment.now, forced=forced)
