@@ -327,3 +327,25 @@ def test_devices_test_bad_csv_names_that_file(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "bad.csv" in err and "sibling.csv" not in err and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(("platform", "upside_down"), [("android", True), ("ios", False)])
+def test_raw_ios_push_is_never_shown_upside_down(no_leaked_threads, platform, upside_down):
+    # CROSSPLATFORM.md (awesome-sensor-logger): iOS gravity is negated unless "Standardise Units &
+    # Frames" is on. Raw iOS values read as Android would put the camera upside down.
+    source = open_device("phone", f"sensorlogger:http://127.0.0.1:0?platform={platform}")
+    try:
+        assert poll(lambda: source.port != 0 and "listening" in source.status.reason, 3.0)
+        body = json.loads(message(T0, n=30))
+        for item in body["payload"]:
+            if item["name"] == "gravity":
+                item["values"] = {axis: -value for axis, value in item["values"].items()}
+        assert push(source.port, json.dumps(body).encode()) == 200
+        t = source.newest_t() - 0.3
+        if upside_down:
+            with pytest.raises(phone.UpsideDownError, match="platform=ios"):
+                source.attitude_at(t, 0.6)
+        else:
+            assert abs(math.degrees(source.attitude_at(t, 0.6).roll_rad)) < 10
+    finally:
+        source.close()

@@ -28,6 +28,7 @@ from surveyor.devices.base import (
     AttitudeEstimate,
     Clock,
     DeviceBase,
+    DeviceError,
     SensorSample,
     StaleReadingError,
 )
@@ -48,6 +49,24 @@ SPREAD_BLOCK_S = 0.1
 """Block length (s) of the steadiness spread: sensor white noise is averaged within a block."""
 MAX_SAMPLES_PER_SENSOR = 65_536
 """Buffer bound per sensor (≈ 2 min at 500 Hz): a flood drops the oldest (counted); memory stays flat."""
+
+
+UPSIDE_DOWN_DEG = 120.0
+"""A camera rolled further than this from upright is no survey capture: the phone data is misread."""
+
+
+def tilt_from_upright_deg(acc: np.ndarray, mount: str | np.ndarray) -> float:
+    """Angle (deg) between the specific force and the camera's up for ``mount`` (0 = upright)."""
+    R_pc = MOUNTS[mount] if isinstance(mount, str) else np.asarray(mount, float)
+    up_phone = R_pc @ np.array([0.0, -1.0, 0.0])  # image y points down: the camera's up is −y_c
+    norm = float(np.linalg.norm(acc))
+    if norm == 0.0:
+        return 0.0
+    return math.degrees(math.acos(float(np.clip(np.dot(acc, up_phone) / norm, -1.0, 1.0))))
+
+
+class UpsideDownError(DeviceError):
+    """The phone's gravity says the camera is upside down: wrong platform sign or wrong mount."""
 
 
 def check_sample(sensor: str, xyz: tuple[float, float, float]) -> str | None:
@@ -131,6 +150,46 @@ class _Series:
         return np.asarray(self.t[i:j], np.float64), np.asarray(self.xyz[i:j], np.float64).reshape(-1, 3)
 
 
+def block_spread_rad(
+    R_wc: np.ndarray,
+    acc_t: np.ndarray,
+    acc: np.ndarray,
+    mag_t: np.ndarray,
+    mag: np.ndarray,
+    compass: tuple,
+    block_s: float = SPREAD_BLOCK_S,
+) -> float:
+    """RMS angle between ``R_wc`` and the attitudes of consecutive ~``block_s`` blocks of samples.
+
+    ``compass`` = ``(mount, declination_rad, x_axis_bearing_rad)`` as for
+    :func:`~surveyor.geometry.attitude.camera_attitude_from_phone`; inf when no block gives one.
+    """
+    # Each accelerometer sample is paired with the magnetometer sample nearest in time.
+    nearest = np.clip(np.searchsorted(mag_t, acc_t), 0, len(mag_t) - 1)
+    earlier = np.clip(nearest - 1, 0, len(mag_t) - 1)
+    use_earlier = np.abs(mag_t[earlier] - acc_t) < np.abs(mag_t[nearest] - acc_t)
+    partner = np.where(use_earlier, earlier, nearest)
+    # Steadiness is judged on the attitudes of consecutive ~block_s blocks of samples (median per
+    # block), not of single samples: a single-sample e-compass attitude jitters by ≈ 0.7° RMS on
+    # a perfectly still phone (0.3 µT noise across a 25 µT horizontal field), which would hide
+    # the motion being looked for under the sensor's white noise. Block medians bring a still
+    # phone down to a few tenths of a degree while a turn or a swing of the phone shows in full.
+    order = np.argsort(acc_t, kind="stable")
+    span = float(acc_t.max() - acc_t.min())
+    n_blocks = min(len(order), max(2, round(span / block_s)))
+    angles = []
+    for block in np.array_split(order, n_blocks):
+        try:
+            R_i = camera_attitude_from_phone(np.median(acc[block], axis=0),
+                                             np.median(mag[partner[block]], axis=0),
+                                             *compass)
+        except ValueError:
+            continue
+        angles.append(rotation_angle_between(R_wc, R_i))
+    spread = float(np.sqrt(np.mean(np.square(angles)))) if angles else math.inf
+    return spread
+
+
 def estimate_attitude(
     t: float,
     acc_t: np.ndarray,
@@ -180,29 +239,9 @@ def estimate_attitude(
         R_wc = camera_attitude_from_phone(acc_median, mag_median, mount, declination_rad, x_axis_bearing_rad)
     except ValueError as error:  # field parallel to gravity etc.
         raise StaleReadingError(f"no attitude from these samples: {error}") from None
-    # Each accelerometer sample is paired with the magnetometer sample nearest in time.
-    nearest = np.clip(np.searchsorted(mag_t, acc_t), 0, len(mag_t) - 1)
-    earlier = np.clip(nearest - 1, 0, len(mag_t) - 1)
-    use_earlier = np.abs(mag_t[earlier] - acc_t) < np.abs(mag_t[nearest] - acc_t)
-    partner = np.where(use_earlier, earlier, nearest)
-    # Steadiness is judged on the attitudes of consecutive ~block_s blocks of samples (median per
-    # block), not of single samples: a single-sample e-compass attitude jitters by ≈ 0.7° RMS on
-    # a perfectly still phone (0.3 µT noise across a 25 µT horizontal field), which would hide
-    # the motion being looked for under the sensor's white noise. Block medians bring a still
-    # phone down to a few tenths of a degree while a turn or a swing of the phone shows in full.
-    order = np.argsort(acc_t, kind="stable")
-    span = float(acc_t.max() - acc_t.min())
-    n_blocks = min(len(order), max(2, round(span / block_s)))
-    angles = []
-    for block in np.array_split(order, n_blocks):
-        try:
-            R_i = camera_attitude_from_phone(np.median(acc[block], axis=0),
-                                             np.median(mag[partner[block]], axis=0),
-                                             mount, declination_rad, x_axis_bearing_rad)
-        except ValueError:
-            continue
-        angles.append(rotation_angle_between(R_wc, R_i))
-    spread = float(np.sqrt(np.mean(np.square(angles)))) if angles else math.inf
+    spread = block_spread_rad(
+        R_wc, acc_t, acc, mag_t, mag, (mount, declination_rad, x_axis_bearing_rad), block_s
+    )
     yaw, pitch, roll = yaw_pitch_roll(R_wc)
     return AttitudeEstimate(
         t=t,
@@ -306,6 +345,12 @@ class PhoneSourceBase(DeviceBase):
         with self._lock:
             acc_t, acc = self._series["acc"].window(t - half, t + half)
             mag_t, mag = self._series["mag"].window(t - half, t + half)
+        if len(acc) and tilt_from_upright_deg(np.median(acc, axis=0), self.mount) > UPSIDE_DOWN_DEG:
+            # Never report an upside-down camera: the usual cause is a sign convention, not the user.
+            raise UpsideDownError(
+                f"the phone's gravity puts the camera upside down: an iOS stream without "
+                f"\"Standardise Units & Frames\" needs platform=ios (or the mount= is wrong) — {self.url}"
+            )
         return estimate_attitude(
             t,
             acc_t,

@@ -16,13 +16,18 @@ Sample times are the log's own (s); :meth:`attitude_at` takes times on that cloc
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
 
 from surveyor.devices.base import Clock, DeviceState
-from surveyor.devices.phone import PHONE_PARAMS, PhoneSourceBase, phone_options
+from surveyor.devices.phone import (
+    PHONE_PARAMS,
+    UPSIDE_DOWN_DEG,
+    PhoneSourceBase,
+    phone_options,
+    tilt_from_upright_deg,
+)
 from surveyor.devices.phone_logs import (
     PLATFORMS,
     PhoneLog,
@@ -35,10 +40,7 @@ from surveyor.devices.phone_logs import (
 )
 from surveyor.devices.registry import DeviceURL
 from surveyor.errors import UserInputError
-from surveyor.geometry.attitude import MOUNTS
 
-UPSIDE_DOWN_DEG = 120.0
-"""A camera rolled further than this from upright is not a survey capture: the log is misread."""
 _SENSOR_LOGGER_NAMES = {
     "accelerometer.csv", "accelerometeruncalibrated.csv", "gravity.csv", "totalacceleration.csv",
     "magnetometer.csv", "magnetometeruncalibrated.csv", "metadata.csv", "orientation.csv",
@@ -85,22 +87,16 @@ def check_gravity_direction(log: PhoneLog, mount: str | np.ndarray, where: str) 
     """Refuse a log whose gravity puts the camera upside down, naming the likely cause."""
     if not log.acc.xyz:
         return
-    R_pc = MOUNTS[mount] if isinstance(mount, str) else np.asarray(mount, float)
-    up_phone = R_pc @ np.array([0.0, -1.0, 0.0])  # the camera's up (image y points down)
-    acc = np.median(np.asarray(log.acc.xyz), axis=0)
-    norm = float(np.linalg.norm(acc))
-    if norm == 0.0:
-        return
-    angle = math.degrees(math.acos(float(np.clip(acc @ up_phone / norm, -1.0, 1.0))))
+    angle = tilt_from_upright_deg(np.median(np.asarray(log.acc.xyz), axis=0), mount)
     if angle <= UPSIDE_DOWN_DEG:
         return
     other = "android" if log.platform == "ios" else "ios"
     mount_name = mount if isinstance(mount, str) else "the given R_pc"
     raise UserInputError(
         f"{where}: gravity puts the camera {angle:.0f}° from upright (upside down) "
-        f"with platform={log.platform} "
-        f"({log.platform_source}) and mount={mount_name}; most likely the log is read with the wrong sign "
-        f"— try platform={other} (iOS without \"Standardise Units & Frames\" is platform=ios), or fix mount="
+        f"with platform={log.platform} ({log.platform_source}) and mount={mount_name}; most likely "
+        f"the log is read with the wrong sign — try platform={other} (iOS without "
+        f"\"Standardise Units & Frames\" is platform=ios), or fix mount="
     )
 
 
