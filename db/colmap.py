@@ -40,7 +40,7 @@ from db.sidecar import (
     write_labels,
 )
 from surveyor.errors import UserInputError
-from surveyor.fileio import safe_path_component, write_bytes_atomic
+from surveyor.fileio import safe_relative_path, write_bytes_atomic
 from surveyor.geometry.attitude import colmap_from_pose, pose_from_colmap
 from surveyor.geometry.camera import CameraModel
 
@@ -220,21 +220,11 @@ def read_images(path: Path, cameras: dict[int, ColmapCamera]) -> list[ColmapImag
     return images
 
 
-def safe_relative_name(name: str, what: str = "image name") -> Path:
-    """``name`` (``a.jpg``, ``cam0/a.jpg``) as a relative path whose every part passes
-    :func:`surveyor.fileio.safe_path_component`: no ``..``, no absolute path, no backslash or
-    control character, so a hostile name never enters a survey nor leaves the export folder."""
-    try:
-        return Path(*(safe_path_component(part, what) for part in str(name).split("/")))
-    except UserInputError as error:
-        raise UserInputError(f"{what} {name!r}: refused ({error})") from None
-
-
 def checked_image(where: str, image_id: int, q: list[float], t: list[float], camera_id: int, name: str,
                    cameras: dict[int, ColmapCamera], names: set[str]) -> ColmapImage:
     """One image entry (text or binary) checked: safe unique name, known camera, finite proper pose."""
     try:
-        safe_relative_name(name)
+        safe_relative_path(name, "image name")
     except UserInputError as error:
         raise UserInputError(f"{where}: {error}") from None
     if camera_id not in cameras:
@@ -357,7 +347,7 @@ def import_colmap(model_dir: str | Path, images_dir: str | Path, db_path: str | 
                              f"{', '.join(extra[:5])}")
     for image in images:
         validate_pose(image.C_w, image.R_wc, image.name)
-    data = {image.name: read_image_file(images_dir / safe_relative_name(image.name), image.name,
+    data = {image.name: read_image_file(images_dir / safe_relative_path(image.name, "image name"), image.name,
                                         cameras[image.camera_id].camera) for image in images}
     refuse_clashes(db_path, names)
     used = {image.camera_id for image in images}
@@ -412,7 +402,7 @@ def export_colmap(survey: Survey, out_dir: str | Path, *, role: str | None = Non
     out_dir = Path(out_dir)
     captures = survey.captures(role)
     for capture in captures:  # a hostile survey's names, before the first write
-        safe_relative_name(capture.name, "capture name")
+        safe_relative_path(capture.name, "capture name")
     out_dir.mkdir(parents=True, exist_ok=True)
     records = {c.id: c for c in survey.cameras()}
     colmap_ids = {cid: i + 1 for i, cid in enumerate(sorted({c.camera_id for c in captures}))}
@@ -439,9 +429,9 @@ def export_colmap(survey: Survey, out_dir: str | Path, *, role: str | None = Non
 
 
 def write_capture_images(survey: Survey, captures: list, folder: Path) -> None:
-    """Each capture's stored bytes as ``folder/NAME`` (names checked by :func:`safe_relative_name`)."""
+    """Each capture's stored bytes as ``folder/NAME`` (names through ``fileio.safe_relative_path``)."""
     for capture in captures:
-        target = folder / safe_relative_name(capture.name, "capture name")
+        target = folder / safe_relative_path(capture.name, "capture name")
         target.parent.mkdir(parents=True, exist_ok=True)
         write_bytes_atomic(target, survey.image_bytes(capture.id))
 

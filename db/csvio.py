@@ -19,12 +19,12 @@ from pathlib import Path
 import numpy as np
 
 from calib_wizard.io import read_text_file
-from db.colmap import read_image_file, safe_relative_name, unique_camera_name, write_capture_images
+from db.colmap import read_image_file, unique_camera_name, write_capture_images
 from db.models import ROLES, NewCapture
 from db.repository import Survey, open_survey, writing_survey
 from db.sidecar import checked_text
 from surveyor.errors import UserInputError
-from surveyor.fileio import safe_path_component, write_bytes_atomic
+from surveyor.fileio import safe_path_component, safe_relative_path, write_bytes_atomic
 from surveyor.geometry.attitude import (
     euler_to_matrix,
     matrix_to_euler,
@@ -115,7 +115,7 @@ def _rows(csv_path: Path, base: Path, reader: csv.DictReader, columns: list[str]
             raise UserInputError(f"{csv_path} line {line}: duplicate image name {name!r} (first on line "
                                  f"{seen[name]})")
         try:
-            relative = safe_relative_name(name)
+            relative = safe_relative_path(name, "image name")
         except UserInputError as error:
             raise UserInputError(f"{csv_path} line {line}: {error}") from None
         seen[name] = line
@@ -197,7 +197,7 @@ def export_csv(survey: Survey, out_dir: str | Path, *, role: str | None = None,
     captures = survey.captures(role)
     cameras = {c.id: c for c in survey.cameras()}
     for capture in captures:
-        safe_relative_name(capture.name, "capture name")
+        safe_relative_path(capture.name, "capture name")
     files = {record.id: safe_path_component(f"intrinsics-{record.name}.json", "camera name")
              for record in cameras.values()}
     out_dir.mkdir(parents=True, exist_ok=True)

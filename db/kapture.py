@@ -33,7 +33,6 @@ from db.colmap import (
     colmap_params,
     read_image_file,
     refuse_clashes,
-    safe_relative_name,
     unique_camera_name,
     write_capture_images,
 )
@@ -41,7 +40,7 @@ from db.models import NewCapture
 from db.repository import Survey, validate_pose, writing_survey
 from db.sidecar import CaptureLabels, Labels, add_missing_points, read_labels, survey_labels, write_labels
 from surveyor.errors import UserInputError
-from surveyor.fileio import write_text_atomic
+from surveyor.fileio import safe_relative_path, write_text_atomic
 from surveyor.geometry.attitude import colmap_from_pose, matrix_to_quaternion, quaternion_to_matrix
 
 SPLITS = {"mapping": "reference", "query": "query"}
@@ -205,7 +204,7 @@ def import_kapture(root: str | Path, db_path: str | Path, *, role: str | None = 
             if image.name in data:
                 raise UserInputError(f"{root}: image {image.name} appears in more than one split")
             validate_pose(image.C_w, image.R_wc, image.name)
-            path = kset.root / "sensors" / "records_data" / safe_relative_name(image.name)
+            path = kset.root / "sensors" / "records_data" / safe_relative_path(image.name, "image name")
             data[image.name] = read_image_file(path, image.name, by_id[image.camera_id].camera)
     refuse_clashes(db_path, set(data))
     with writing_survey(db_path) as survey:
@@ -259,7 +258,7 @@ def export_kapture(survey: Survey, out_dir: str | Path, *, write_images: bool = 
     if not everything:
         raise UserInputError(f"{survey.path}: no captures to export")
     for capture in everything:  # before the first write
-        safe_relative_name(_plain(capture.name, "image name"), "capture name")
+        safe_relative_path(_plain(capture.name, "image name"), "capture name")
         _plain(records[capture.camera_id].name, "camera name")
     for split, captures in splits.items():
         if not captures:

@@ -18,10 +18,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from db import NewCapture, create_survey, open_survey
-from db.colmap import export_colmap, safe_relative_name
+from db.colmap import export_colmap
 from db.csvio import export_csv, import_csv
 from db.kapture import export_kapture
 from surveyor.errors import UserInputError
+from surveyor.fileio import safe_relative_path
 from surveyor.geometry.attitude import look_rotation
 from surveyor.geometry.camera import CameraModel
 
@@ -102,7 +103,7 @@ def test_hostile_survey_names_never_leave_out_dir(tmp_path, exporter, hostile):
 def test_any_name_that_passes_stays_inside_the_folder(name):
     out = Path("/srv/out")
     try:
-        relative = safe_relative_name(name)
+        relative = safe_relative_path(name)
     except UserInputError:
         return
     target = (out / relative).resolve()
