@@ -58,9 +58,16 @@ class ViewQuality:
     tilt_deg: float
 
 
-def _outer_corners(corners: np.ndarray, board: Board) -> np.ndarray:
-    grid = np.asarray(corners, np.float64).reshape(board.rows, board.cols, 2)
-    return np.array([grid[0, 0], grid[0, -1], grid[-1, -1], grid[-1, 0]])
+def _outer_corners(corners: np.ndarray, board: Board, ids: np.ndarray | None) -> np.ndarray:
+    """The board's four outer inner corners in the image (through the homography of the visible
+    corners when some are missing)."""
+    if ids is None:
+        grid = np.asarray(corners, np.float64).reshape(board.rows, board.cols, 2)
+        return np.array([grid[0, 0], grid[0, -1], grid[-1, -1], grid[-1, 0]])
+    plane = board.object_points()[:, :2].astype(np.float64)
+    homography, _ = cv2.findHomography(plane[ids], np.asarray(corners, np.float64), 0)
+    outer = plane[[0, board.cols - 1, board.n_corners - 1, board.n_corners - board.cols]]
+    return cv2.perspectiveTransform(outer.reshape(-1, 1, 2), homography).reshape(-1, 2)
 
 
 def _cross(u: np.ndarray, v: np.ndarray) -> float:
@@ -74,10 +81,12 @@ def guess_camera_matrix(image_size: tuple[int, int]) -> np.ndarray:
 
 
 def view_quality(corners: np.ndarray, board: Board, image_size: tuple[int, int],
-                 camera_matrix: np.ndarray | None = None, dist: np.ndarray | None = None) -> ViewQuality:
-    """Position, size, skew, tilt and viewing direction of one view (corners ``(N, 2)`` px)."""
+                 camera_matrix: np.ndarray | None = None, dist: np.ndarray | None = None,
+                 ids: np.ndarray | None = None) -> ViewQuality:
+    """Position, size, skew, tilt and viewing direction of one view (corners ``(M, 2)`` px, the
+    board corners ``ids``, or all of them in order when ``None``)."""
     width, height = image_size
-    a, b, c, d = _outer_corners(corners, board)
+    a, b, c, d = _outer_corners(corners, board, ids)
     area = 0.5 * abs(_cross(b - a, c - a)) + 0.5 * abs(_cross(c - a, d - a))
     border = np.sqrt(area)
     mean = np.asarray(corners).reshape(-1, 2).mean(axis=0)
@@ -90,7 +99,8 @@ def view_quality(corners: np.ndarray, board: Board, image_size: tuple[int, int],
 
     K = camera_matrix if camera_matrix is not None else guess_camera_matrix(image_size)
     dist = np.zeros(5) if dist is None else dist
-    ok, rvec, _ = cv2.solvePnP(board.object_points(), np.asarray(corners, np.float64).reshape(-1, 1, 2),
+    obj = board.object_points() if ids is None else board.object_points()[ids]
+    ok, rvec, _ = cv2.solvePnP(obj, np.asarray(corners, np.float64).reshape(-1, 1, 2),
                                K, dist, flags=cv2.SOLVEPNP_IPPE)
     normal = cv2.Rodrigues(rvec)[0][:, 2] if ok else np.array([0.0, 0.0, 1.0])
     normal = -normal if normal[2] > 0 else normal  # the board normal pointing back to the camera

@@ -22,7 +22,14 @@ import numpy as np
 from calib_wizard import quality
 from calib_wizard.board import Board
 from calib_wizard.calibrate import CalibrationOptions, CalibrationResult, calibrate
-from calib_wizard.detect import Detection, detect_images, list_images, read_gray, suggest_board_size
+from calib_wizard.detect import (
+    Detection,
+    SizeMismatch,
+    board_size_mismatch,
+    detect_images,
+    list_images,
+    read_gray,
+)
 from surveyor.errors import UserInputError
 from surveyor.progress import Progress
 
@@ -77,6 +84,8 @@ class CalibrationSession:
         self.result: CalibrationResult | None = None
         #: Bumped whenever the views change, so results computed for older views can be dropped.
         self.generation = 0
+        #: Calibrate with the entered board although the images show a larger one.
+        self.allow_sub_board = False
 
     # -- editing -----------------------------------------------------------------------------
     def set_board(self, board: Board) -> None:
@@ -105,7 +114,7 @@ class CalibrationSession:
             view.quality = quality.view_quality(
                 detection.corners, self.board, detection.image_size,
                 prelim.camera_matrix if prelim is not None else None,
-                prelim.dist if prelim is not None else None,
+                prelim.dist if prelim is not None else None, ids=detection.ids,
             )
             view.redundant = quality.is_redundant(view.quality, self.qualities())
         return view
@@ -213,11 +222,23 @@ class CalibrationSession:
         return quality.checklist(self.qualities())
 
     def hint(self) -> str:
-        return quality.next_hint(self.qualities())
+        """Where to put the board next: the paper's positions first, then where the preliminary
+        calibration's projection is least certain."""
+        views = self.qualities()
+        prelim = self.preliminary
+        if prelim is not None and prelim.uncertainty is not None and \
+                set(quality.POSITIONS) <= {v.position for v in views}:
+            return prelim.uncertainty.hint()
+        return quality.next_hint(views)
+
+    def mismatch(self) -> SizeMismatch | None:
+        """The images show another board than :attr:`board` (see :func:`board_size_mismatch`)."""
+        return board_size_mismatch([v.detection for v in self.views.values()], self.board)
 
     def suggestion(self) -> str | None:
         """The wrong-board-size message, if the images show another board."""
-        return suggest_board_size([v.detection for v in self.views.values()], self.board)
+        mismatch = self.mismatch()
+        return mismatch.message() if mismatch is not None else None
 
     def problems(self) -> dict[str, str]:
         """Views that cannot be used, name → reason."""
@@ -232,10 +253,17 @@ class CalibrationSession:
         )
         if not self.views:
             return quality.Readiness(False, ["no views yet"])
+        mismatch = self.mismatch()
         if not self.found_views():
             message = "the board was not found in any image"
-            suggestion = self.suggestion()
+            suggestion = mismatch.message() if mismatch is not None else None
             return quality.Readiness(False, [f"{message}: {suggestion}" if suggestion else message])
+        if mismatch is not None and not (mismatch.sub_board and self.allow_sub_board):
+            cols, rows = mismatch.visible
+            reason = f"{mismatch.message()}; enter {cols}×{rows} on the board page"
+            if mismatch.sub_board:
+                reason += " or allow the part of the board"
+            return quality.Readiness(False, [reason, *state.reasons])
         return state
 
     def detections(self) -> list[Detection]:

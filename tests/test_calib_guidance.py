@@ -165,3 +165,17 @@ def test_calibrate_command(tmp_path, capsys):
     assert main(["calibrate", str(CALIB / "opencv_left" / "left01.jpg"), "--corners", "9x6", "--square",
                  "30", "--quiet"]) == 2
     assert "need at least 3 views" in capsys.readouterr().err
+
+
+def test_where_next_comes_from_the_uncertainty_once_the_positions_are_covered(paper_detections):
+    session = CalibrationSession(BOARD)
+    # The five positions, seen from the front and the left only: nothing from the right/below.
+    chosen = [d for d in paper_detections if d.name.endswith(("_front", "_left"))]
+    for detection in chosen:
+        session.add_detection(detection)
+    assert session.hint().startswith("Put the board at the")  # no calibration yet: the pattern
+    session.set_preliminary(preliminary_calibration(session.detections(), BOARD), session.generation)
+    hint = session.hint()
+    region, sigma = session.preliminary.uncertainty.least_certain()
+    assert hint == session.preliminary.uncertainty.hint() and f"the {region} of the image" in hint
+    assert f"±{sigma:.2f} px" in hint

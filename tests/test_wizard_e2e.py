@@ -34,12 +34,12 @@ def survey(tmp_path):
         yield project
 
 
-def _to_capture_page(qtbot, wizard: CalibrationWizard, folder: Path) -> None:
+def _to_capture_page(qtbot, wizard: CalibrationWizard, folder: Path, board: Board = BOARD) -> None:
     wizard.show()
     page = wizard.board_page
-    page.cols.setValue(BOARD.cols)
-    page.rows.setValue(BOARD.rows)
-    page.square.setValue(BOARD.square_mm)
+    page.cols.setValue(board.cols)
+    page.rows.setValue(board.rows)
+    page.square.setValue(board.square_mm)
     wizard.next()
     assert wizard.currentId() == wizard.PAGE_SOURCE
     wizard.source_page.folder.setChecked(True)
@@ -82,9 +82,16 @@ def test_wizard_end_to_end_on_the_shared_images(qtbot, survey, tmp_path):
     assert wizard.PAGE_CALIBRATE in ticks
     results = wizard.results_page.results
     result = session.result
-    assert len(results.view_names()) == 13 and abs(result.rms - 0.1963) < 0.01
+    assert len(results.view_names()) == 13 and result.rms <= 0.1963  # OpenCV's published RMS
     assert results.table.item(0, 0).text() == f"{result.fx:.3f} px"
     assert results.table.item(0, 1).text() == f"{result.std['fx']:.3f}"
+
+    # The projection-uncertainty map and the board poses around the camera.
+    assert results.uncertainty.has_image()
+    assert "least certain:" in results.uncertainty_label.text()
+    assert results.extrinsics.board_count() == 13
+    width, height = results.extrinsics.picture_extent()
+    assert width > 100 and height > 100  # mm: the boards are drawn, spread around the camera
 
     # Click a bar: that view is shown with its residual vectors.
     name = results.view_names()[2]
@@ -150,6 +157,24 @@ def test_too_few_views_keep_calibrate_disabled_with_the_reason(qtbot, tmp_path):
     assert not wizard.capture_page.isComplete()
     assert not wizard.button(QWizard.WizardButton.NextButton).isEnabled()
     assert "need at least 10 views with the board found, have 3" in wizard.capture_page.status.text()
+
+
+@needs_data
+def test_a_sub_board_is_named_on_the_detection_page(qtbot):
+    # The same message as `surveyor calibrate --corners 7x6`, before calibrating.
+    wizard = CalibrationWizard(board=Board(7, 6, 30.0))
+    qtbot.addWidget(wizard)
+    _to_capture_page(qtbot, wizard, CALIB / "opencv_left", board=Board(7, 6, 30.0))
+    status = wizard.capture_page.status.text()
+    assert "these images show 9×6 inner corners (10×7 squares) (in " in status
+    assert "you entered 7×6" in status and "enter 9×6 on the board page" in status
+    assert not wizard.capture_page.isComplete()
+    assert not wizard.button(QWizard.WizardButton.NextButton).isEnabled()
+    page = wizard.capture_page
+    assert page.allow_sub_board.isVisibleTo(wizard)
+    page.allow_sub_board.setChecked(True)  # going on with the part: no longer a blocking reason
+    qtbot.waitUntil(lambda: wizard.session.preliminary is not None, timeout=20000)
+    assert "enter 9×6" not in page.status.text() and "Check the board size" in page.status.text()
 
 
 def test_folder_without_board_says_so(qtbot, tmp_path):

@@ -1,6 +1,7 @@
 """The results view: per-view error bars (click one to see that view with its residuals), the
-parameter table with ±σ, the undistortion preview, the cross-validation map, notes and
-rejections, and "drop this view and recalibrate". Shows a fresh or a stored calibration."""
+parameter table with ±σ, the undistortion preview, the cross-validation and projection-uncertainty
+maps, the board poses around the camera, notes and rejections, and "drop this view and
+recalibrate". Shows a fresh or a stored calibration."""
 
 from __future__ import annotations
 
@@ -21,11 +22,13 @@ from PySide6.QtWidgets import (
     QPushButton,
     QTableWidget,
     QTableWidgetItem,
+    QTabWidget,
     QVBoxLayout,
     QWidget,
 )
 
 from calib_wizard.calibrate import CalibrationResult, undistort_image
+from calib_wizard.ui.views3d import ExtrinsicsView, heat_map
 from calib_wizard.ui.widgets import ImageView, draw_corners
 
 #: Residual vectors are drawn this many times longer than they are.
@@ -98,6 +101,12 @@ class CalibrationResultsWidget(QWidget):
         self.cross.setMinimumSize(160, 120)
         self.cross_label = QLabel()
         self.cross_label.setWordWrap(True)
+        self.uncertainty = ImageView("projection uncertainty")
+        self.uncertainty.setMinimumSize(160, 120)
+        self.uncertainty_label = QLabel()
+        self.uncertainty_label.setWordWrap(True)
+        self.extrinsics = ExtrinsicsView()
+        self.extrinsics.setMinimumSize(160, 120)
         self.view_label = QLabel()
         self.drop_button = QPushButton("Drop this view and recalibrate")
         self.drop_button.setEnabled(False)
@@ -119,13 +128,13 @@ class CalibrationResultsWidget(QWidget):
         view_layout.addLayout(row)
         undist_box = QGroupBox("undistorted")
         QVBoxLayout(undist_box).addWidget(self.undistorted)
-        cross_box = QGroupBox("two halves disagree by (px)")
-        cross_layout = QVBoxLayout(cross_box)
-        cross_layout.addWidget(self.cross)
-        cross_layout.addWidget(self.cross_label)
+        self.maps = QTabWidget()
+        self.maps.addTab(_captioned(self.uncertainty, self.uncertainty_label), "uncertainty (px)")
+        self.maps.addTab(_captioned(self.cross, self.cross_label), "two halves (px)")
+        self.maps.addTab(self.extrinsics, "board poses")
         images.addWidget(view_box, 0, 0)
         images.addWidget(undist_box, 0, 1)
-        images.addWidget(cross_box, 0, 2)
+        images.addWidget(self.maps, 0, 2)
         notes_box = QGroupBox("model choice and rejected views")
         QVBoxLayout(notes_box).addWidget(self.notes)
         layout = QVBoxLayout(self)
@@ -168,6 +177,8 @@ class CalibrationResultsWidget(QWidget):
         self.plot.setYRange(0, max(float(errors.max()) * 1.15 if len(errors) else 1.0, 0.05), padding=0)
         self._fill_table(result)
         self._fill_cross(result)
+        self._fill_uncertainty(result)
+        self.extrinsics.set_result(result)
         self.notes.clear()
         self.notes.addItems(result.notes)
         self.notes.addItems([f"rejected {name}: {reason}" for name, reason in result.rejected.items()])
@@ -195,15 +206,22 @@ class CalibrationResultsWidget(QWidget):
             self.cross.set_image(None, "not computed (too few views)")
             self.cross_label.setText("")
             return
-        top = max(cv.p95_px, 1e-6)
-        scaled = np.clip(cv.grid / top * 255, 0, 255).astype(np.uint8)
-        width = 240
-        height = round(width * result.image_size[1] / result.image_size[0])
-        heat = cv2.applyColorMap(cv2.resize(scaled, (width, height), interpolation=cv2.INTER_CUBIC),
-                                 cv2.COLORMAP_VIRIDIS)
-        self.cross.set_image(heat)
+        self.cross.set_image(heat_map(cv.grid, result.image_size, cv.p95_px))
         self.cross_label.setText(f"median {cv.median_px:.2f} px, 95 % {cv.p95_px:.2f} px, "
                                  f"max {cv.max_px:.2f} px (yellow = 95 %)")
+
+    def _fill_uncertainty(self, result: CalibrationResult) -> None:
+        uncertainty = result.uncertainty
+        if uncertainty is None:
+            self.uncertainty.set_image(None, "not computed (a stored or imported calibration)")
+            self.uncertainty_label.setText("")
+            return
+        top = float(np.percentile(uncertainty.grid, 95))
+        self.uncertainty.set_image(heat_map(uncertainty.grid, result.image_size, top))
+        region, sigma = uncertainty.least_certain()
+        self.uncertainty_label.setText(
+            f"σ of a projected point: median {uncertainty.median_px:.2f} px, "
+            f"max {uncertainty.max_px:.2f} px; least certain: {region} (±{sigma:.2f} px) — add views there")
 
     # -- selection --------------------------------------------------------------------------------
     def view_names(self) -> list[str]:
@@ -250,12 +268,22 @@ class CalibrationResultsWidget(QWidget):
             self.view_image.set_image(overlay)
             self.undistorted.set_image(undistort_image(gray, result))
         self.view_label.setText(text)
+        self.extrinsics.select(name)
         self.drop_button.setEnabled(len(self._names) > 3)
         self.view_selected.emit(name)
 
     def _on_drop(self) -> None:
         if self.selected is not None:
             self.drop_requested.emit(self.selected)
+
+
+def _captioned(image: QWidget, caption: QLabel) -> QWidget:
+    holder = QWidget()
+    layout = QVBoxLayout(holder)
+    layout.setContentsMargins(2, 2, 2, 2)
+    layout.addWidget(image, 1)
+    layout.addWidget(caption)
+    return holder
 
 
 def _short(name: str, limit: int = 10) -> str:

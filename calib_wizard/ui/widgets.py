@@ -41,7 +41,7 @@ def draw_corners(gray: np.ndarray, corners: np.ndarray | None, board: Board | No
     if corners is None:
         return image
     radius = max(2, round(image.shape[1] / 320))
-    if board is not None and residuals is None:
+    if board is not None and residuals is None and len(corners) == board.n_corners:
         points = corners.reshape(-1, 1, 2).astype(np.float32)
         cv2.drawChessboardCorners(image, board.pattern_size, points, True)
         return image
