@@ -216,6 +216,30 @@ MIGRATIONS: tuple[tuple[str, ...], ...] = (
             max_side INTEGER NOT NULL,
             data BLOB NOT NULL)""",
     ),
+    # 5 → 6: a calibration keeps its evidence — every view's pose, corners (with their board
+    # indices) and residuals, for residual plots and recalibrating later; the lens model (fisheye
+    # calibrations are stored too), the distortion model chosen, σ of every term, the board kind.
+    (
+        """ALTER TABLE calibrations ADD COLUMN lens_model TEXT NOT NULL DEFAULT 'pinhole'""",
+        """ALTER TABLE calibrations ADD COLUMN distortion_model TEXT NOT NULL DEFAULT ''""",
+        """ALTER TABLE calibrations ADD COLUMN std TEXT NOT NULL DEFAULT '{}'""",
+        """ALTER TABLE calibrations ADD COLUMN board_kind TEXT NOT NULL DEFAULT 'checkerboard'""",
+        """ALTER TABLE calibrations ADD COLUMN marker_mm REAL""",
+        """ALTER TABLE calibrations ADD COLUMN dictionary TEXT""",
+        """CREATE TABLE calibration_views (
+            id INTEGER PRIMARY KEY,
+            calibration_id INTEGER NOT NULL REFERENCES calibrations(id) ON DELETE CASCADE,
+            name TEXT NOT NULL,
+            used INTEGER NOT NULL,
+            error_px REAL,
+            rvec TEXT,
+            tvec_mm TEXT,
+            corner_ids TEXT NOT NULL DEFAULT '[]',
+            corners TEXT NOT NULL DEFAULT '[]',
+            residuals TEXT NOT NULL DEFAULT '[]',
+            rejected_corners TEXT NOT NULL DEFAULT '[]',
+            UNIQUE (calibration_id, name))""",
+    ),
 )
 
 #: The schema version this program writes.
