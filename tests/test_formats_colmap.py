@@ -8,7 +8,10 @@ writes are checked against it in ``test_interop_colmap.py``. Here: the hand-writ
 from __future__ import annotations
 
 import json
+import os
 import struct
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -205,3 +208,30 @@ def test_command_line_folder_without_a_model(tmp_path, capsys):
     code, _out, err = run(capsys, "import", "colmap", tmp_path / "empty", "--images", tmp_path,
                           "--db", tmp_path / "a.survey")
     assert code == 2 and "no COLMAP model (needs cameras.bin and images.bin, or cameras.txt" in err, err
+
+
+@pytest.mark.parametrize("fmt", ["colmap", "kapture", "csv"])
+def test_export_onto_a_full_disk_is_one_line(tmp_path, fmt):
+    with create_survey(tmp_path / "a.survey") as survey:
+        cam = survey.add_camera(CameraModel(640, 480, 500, 500, 320, 240), name="cam")
+        big = jpeg(1, (480, 640))  # noise: a JPEG of some 300 kB
+        assert len(big) > 200_000
+        survey.add_capture(NewCapture("big.jpg", big, cam, [0, 0, 1.5], look_rotation(0.0)))
+    # The file size limit stands in for a full disk (EFBIG, as ENOSPC): no file may pass 100 kB.
+    script = ("import resource, signal, sys; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
+              "resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, 100_000)); from surveyor.cli import main; "
+              f"sys.exit(main(['export', {fmt!r}, '--db', {str(tmp_path / 'a.survey')!r}, "
+              f"{str(tmp_path / 'out')!r}]))")
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    # ResourceError.exit_code is 1; cli.main still answers 2 for every UserInputError.
+    assert done.returncode in (1, 2), done.stderr
+    assert "disk full (or the file size limit reached); the survey is untouched" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1 and "Traceback" not in done.stderr
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root may write anywhere")
+def test_export_into_a_read_only_folder_is_refused_before_reading(tmp_path, capsys):
+    labelled_survey(tmp_path / "a.survey")
+    (tmp_path / "ro").mkdir(mode=0o500)
+    code, _out, err = run(capsys, "export", "csv", "--db", tmp_path / "a.survey", tmp_path / "ro" / "out")
+    assert code == 2 and "cannot be written (no permission" in err, err

@@ -6,15 +6,17 @@ Thin: parse arguments, call :mod:`db`, print. Bad input raises :class:`UserInput
 from __future__ import annotations
 
 import argparse
+import errno
+import os
 from pathlib import Path
 
-from db import open_survey
+from db import Survey, open_survey
 from db.colmap import export_colmap, import_colmap
 from db.csvio import export_csv, import_csv
 from db.intrinsics import load_intrinsics
 from db.kapture import export_kapture, import_kapture
 from db.repository import damage_as_user_error
-from surveyor.errors import UserInputError
+from surveyor.errors import ResourceError, UserInputError
 
 _ROLE_HELP = "role of every imported image (default: from surveyor.json / the split, else reference)"
 
@@ -83,25 +85,49 @@ def _import_csv(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_out_dir(out_dir: Path) -> None:
+    """Refuse an export folder that cannot be written, before the survey is read."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise UserInputError(f"{out_dir}: exists and is not a folder")
+    existing = next(p for p in (out_dir, *out_dir.parents) if p.exists())
+    if not existing.is_dir() or not os.access(existing, os.W_OK | os.X_OK):
+        raise UserInputError(f"{out_dir}: cannot be written (no permission in {existing})")
+
+
+def _write_failed(out_dir: Path, error: OSError) -> ResourceError:
+    if error.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
+        reason = "disk full (or the file size limit reached)"
+    elif error.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+        reason = "no permission"
+    else:
+        reason = error.strerror or str(error)
+    return ResourceError(f"{out_dir}: cannot write the export ({reason}); the survey is untouched, the "
+                         "export there is incomplete")
+
+
 def _export(args: argparse.Namespace) -> int:
-    if args.out_dir.exists() and not args.out_dir.is_dir():
-        raise UserInputError(f"{args.out_dir}: exists and is not a folder")
+    _check_out_dir(args.out_dir)
     if args.format != "colmap" and args.binary:
         raise UserInputError("--binary is for export colmap only")
     if args.format == "kapture" and args.role:
         raise UserInputError("export kapture writes references to mapping/ and queries to query/; "
                              "--role does not apply")
     with damage_as_user_error(args.db), open_survey(args.db, readonly=True) as survey:
-        if args.format == "colmap":
-            n = export_colmap(survey, args.out_dir, role=args.role, write_images=not args.no_images,
-                              binary=args.binary)
-            kind = "binary" if args.binary else "text"
-            print(f"wrote a COLMAP {kind} model of {n} images (+ surveyor.json) to {args.out_dir}")
-        elif args.format == "kapture":
-            counts = export_kapture(survey, args.out_dir, write_images=not args.no_images)
-            print(f"wrote kapture to {args.out_dir}: {counts['mapping']} mapping, "
-                  f"{counts['query']} query images")
-        else:
-            path = export_csv(survey, args.out_dir, role=args.role, write_images=not args.no_images)
-            print(f"wrote {path}")
+        try:
+            _write_export(args, survey)
+        except OSError as error:
+            raise _write_failed(args.out_dir, error) from None
     return 0
+
+
+def _write_export(args: argparse.Namespace, survey: Survey) -> None:
+    images = not args.no_images
+    if args.format == "colmap":
+        n = export_colmap(survey, args.out_dir, role=args.role, write_images=images, binary=args.binary)
+        kind = "binary" if args.binary else "text"
+        print(f"wrote a COLMAP {kind} model of {n} images (+ surveyor.json) to {args.out_dir}")
+    elif args.format == "kapture":
+        counts = export_kapture(survey, args.out_dir, write_images=images)
+        print(f"wrote kapture to {args.out_dir}: {counts['mapping']} mapping, {counts['query']} query images")
+    else:
+        print(f"wrote {export_csv(survey, args.out_dir, role=args.role, write_images=images)}")
