@@ -224,17 +224,7 @@ def run_localizability(references: Sequence[SurveyReference], params: LocalizerP
     if len(groups) < 2:
         raise UserInputError("the localizability check needs references at two or more grid points")
     total = len(references)
-    shared: Localizer | None = None
-    span = 0.0
-    if localizer is not None:
-        if len(localizer.references) != total:
-            raise UserInputError(f"the localizer has {len(localizer.references)} references, "
-                                 f"the check {total}")
-        shared = localizer
-    elif total > params.k:
-        span = 0.1  # building the shared retrieval index
-        shared = Localizer([r.view for r in references], params,
-                           progress.sub(0.0, span) if progress is not None else None)
+    shared, span = _shared_localizer(references, params, localizer, progress)
     results: list[dict[str, LocalizationResult] | None] = [None] * total
     done = 0
     report(progress, span, f"leave-one-{leave_out}-out over {total} references")
@@ -260,6 +250,23 @@ def run_localizability(references: Sequence[SurveyReference], params: LocalizerP
     entries = tuple(LooEntry(r.view.id, r.view.name, r.point, r.heading, truth, res)
                     for r, truth, res in zip(references, truths, per_ref, strict=True))
     return LocalizabilityReport(entries, methods[0], evaluation, leave_out)
+
+
+def _shared_localizer(references: Sequence[SurveyReference], params: LocalizerParams,
+                      localizer: Localizer | None,
+                      progress: Progress | None) -> tuple[Localizer | None, float]:
+    """The one localizer over every reference (``None`` when there are too few for ``k``) and
+    the share of the progress bar building it took."""
+    if localizer is not None:
+        if len(localizer.references) != len(references):
+            raise UserInputError(f"the localizer has {len(localizer.references)} references, "
+                                 f"the check {len(references)}")
+        return localizer, 0.0
+    if len(references) <= params.k:
+        return None, 0.0
+    span = 0.1  # building the shared retrieval index
+    return Localizer([r.view for r in references], params,
+                     progress.sub(0.0, span) if progress is not None else None), span
 
 
 def _failed(name: str, method: str, reason: str) -> LocalizationResult:

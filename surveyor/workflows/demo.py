@@ -146,11 +146,7 @@ def run(
     seed = check_seed(seed)
     if features not in DETECTORS:
         raise UserInputError(f"features must be one of {', '.join(DETECTORS)}, got {features!r}")
-    out_dir = Path(out_dir)
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise UserInputError(f"cannot create the output folder {out_dir}: {error.strerror}") from error
+    out_dir = _output_folder(Path(out_dir))
     progress = progress or Progress()
     t0 = time.perf_counter()
     report(progress, 0.0, "building the virtual hall")
@@ -176,27 +172,37 @@ def run(
         add_virtual_captures(survey, [*refs, *queries], points=points)
         run_ = evaluate_stored(survey, methods=METHODS, progress=progress.sub(0.5, 0.98))
         run_.record(survey)
-    evaluation = run_.evaluation
     table = run_.table(f"surveyor demo: {len(queries)} off-grid queries, {run_.n_references} references, "
                        f"features {features}, seed {seed}")
-    files = {
-        "cdf_3d": plot_cdf(
-            {m: evaluation.errors(m)[0] for m in METHODS}, out_dir / "cdf_3d.png", "3D positioning error CDF"
-        ),
-        "cdf_2d": plot_cdf(
-            {m: evaluation.errors(m)[1] for m in METHODS}, out_dir / "cdf_2d.png", "2D positioning error CDF"
-        ),
-        "summary": out_dir / "summary.json",
-        "survey": survey_path,
-    }
-    seconds = time.perf_counter() - t0
-    summary = evaluation.to_json()
-    summary.update(
-        table=table.splitlines(), noise=BENCHMARK_NOISE.as_dict(), labels=label_errors(refs), seconds=seconds
-    )
-    write_text_atomic(files["summary"], json.dumps(summary, indent=2))
+    files = _write_outputs(out_dir, run_.evaluation, table, refs, time.perf_counter() - t0)
+    files["survey"] = survey_path
     report(progress, 1.0, "done")
-    return DemoResult(evaluation, table, refs, queries, files, seconds)
+    return DemoResult(run_.evaluation, table, refs, queries, files, time.perf_counter() - t0)
+
+
+def _output_folder(out_dir: Path) -> Path:
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise UserInputError(f"cannot create the output folder {out_dir}: {error.strerror}") from error
+    return out_dir
+
+
+def _write_outputs(out_dir: Path, evaluation: Evaluation, table: str, refs: list[VirtualCapture],
+                   seconds: float) -> dict[str, Path]:
+    """The CDF plots and ``summary.json`` (the evaluate JSON plus table, noise, label errors)."""
+    files = {
+        "cdf_3d": plot_cdf({m: evaluation.errors(m)[0] for m in METHODS}, out_dir / "cdf_3d.png",
+                           "3D positioning error CDF"),
+        "cdf_2d": plot_cdf({m: evaluation.errors(m)[1] for m in METHODS}, out_dir / "cdf_2d.png",
+                           "2D positioning error CDF"),
+        "summary": out_dir / "summary.json",
+    }
+    summary = evaluation.to_json()
+    summary.update(table=table.splitlines(), noise=BENCHMARK_NOISE.as_dict(), labels=label_errors(refs),
+                   seconds=seconds)
+    write_text_atomic(files["summary"], json.dumps(summary, indent=2))
+    return files
 
 
 def _off_grid_queries(building: VirtualBuilding, points: list[GridPoint], headings: tuple[int, ...],
