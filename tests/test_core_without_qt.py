@@ -5,8 +5,8 @@ import sys
 import textwrap
 
 CORE_PACKAGES = ["surveyor.geometry", "surveyor.survey", "surveyor.sim", "surveyor.devices", "db",
-                 "surveyor.workflows", "calib_wizard", "surveyor.fileio", "surveyor.progress", "surveyor.errors",
-                 "surveyor.terminal"]
+                 "surveyor.workflows", "calib_wizard", "surveyor.fileio", "surveyor.progress",
+                 "surveyor.errors", "surveyor.terminal"]
 
 
 def test_core_packages_import_with_qt_blocked():
