@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import ctypes.util
 import logging
 import os
 import sys
@@ -14,17 +13,58 @@ from surveyor.errors import UserInputError
 log = logging.getLogger(__name__)
 
 
-#: The system libraries Qt's xcb platform plugin needs beyond a bare X client (Qt ≥ 6.5), and the
-#: Debian/Ubuntu package that brings each.
-XCB_LIBRARIES = {"xcb-cursor": "libxcb-cursor0"}
+#: The Debian/Ubuntu package of each shared library Qt's X11 (xcb) platform plugin links to and a
+#: bare system may lack (Qt ≥ 6.5 also needs xcb-cursor).
+XCB_PACKAGES = {
+    "libxcb-cursor.so.0": "libxcb-cursor0",
+    "libxcb-icccm.so.4": "libxcb-icccm4",
+    "libxcb-keysyms.so.1": "libxcb-keysyms1",
+    "libxcb-image.so.0": "libxcb-image0",
+    "libxcb-render-util.so.0": "libxcb-render-util0",
+    "libxcb-randr.so.0": "libxcb-randr0",
+    "libxcb-shape.so.0": "libxcb-shape0",
+    "libxcb-xinerama.so.0": "libxcb-xinerama0",
+    "libxcb-xinput.so.0": "libxcb-xinput0",
+    "libxcb-xkb.so.1": "libxcb-xkb1",
+    "libxkbcommon-x11.so.0": "libxkbcommon-x11-0",
+    "libxcb-util.so.1": "libxcb-util1",
+}
+
+
+def _xcb_plugin_files() -> list[Path]:
+    """Qt's xcb platform plugin and its support library, as shipped with PySide6."""
+    import PySide6
+
+    qt = Path(PySide6.__file__).parent / "Qt"
+    return [qt / "plugins" / "platforms" / "libqxcb.so", *sorted((qt / "lib").glob("libQt6XcbQpa.so*"))[:1]]
+
+
+def missing_libraries(files: list[Path] | None = None) -> list[str]:
+    """The shared libraries (sonames) the xcb plugin needs and the loader cannot find (``ldd``)."""
+    import shutil
+    import subprocess
+
+    ldd = shutil.which("ldd")
+    missing: list[str] = []
+    if ldd is None:
+        return missing
+    for path in files if files is not None else _xcb_plugin_files():
+        if not path.exists():
+            continue
+        output = subprocess.run([ldd, str(path)], capture_output=True, text=True, check=False).stdout
+        for line in output.splitlines():
+            name, _, where = line.strip().partition(" => ")
+            if where.strip() == "not found" and name not in missing:
+                missing.append(name)
+    return missing
 
 
 def platform_plugin_problem(
     env: Mapping[str, str] | None = None,
     platform: str = sys.platform,
-    find_library: Callable[[str], str | None] = ctypes.util.find_library,
+    find_missing: Callable[[], list[str]] = missing_libraries,
 ) -> str | None:
-    """Why Qt's window platform plugin would abort at start, as a hint naming the package to
+    """Why Qt's window platform plugin would abort at start, as a hint naming the packages to
     install; ``None`` when it should load (or another platform than X11 is used)."""
     env = os.environ if env is None else env
     chosen = env.get("QT_QPA_PLATFORM", "")
@@ -37,11 +77,12 @@ def platform_plugin_problem(
             "no X display: set DISPLAY (or run under xvfb-run), or use QT_QPA_PLATFORM=offscreen "
             "for --screenshot"
         )
-    missing = [package for library, package in XCB_LIBRARIES.items() if find_library(library) is None]
+    missing = find_missing()
     if missing:
+        packages = list(dict.fromkeys(XCB_PACKAGES.get(name, name.split(".so")[0]) for name in missing))
         return (
-            f"Qt's X11 platform plugin needs the system package {', '.join(missing)}: "
-            f"sudo apt-get install {' '.join(missing)} (Debian/Ubuntu)"
+            f"Qt's X11 platform plugin cannot load: {', '.join(missing)} not found. "
+            f"Install: sudo apt-get install {' '.join(packages)} (Debian/Ubuntu)"
         )
     return None
 

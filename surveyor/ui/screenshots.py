@@ -61,7 +61,12 @@ def write_screenshots(
         synchronous=True,
     )
     window.confirm = lambda text: True
-    window.resize(1500, 940)
+    window.tab_by_name["coverageTab"].confirm = lambda text: True  # the demo survey is partial on purpose
+    # The screen's size (run under Xvfb at 1280×720 or 1920×1080 to see those), never below the
+    # window's minimum.
+    screen = window.screen().availableGeometry()
+    hint = window.minimumSizeHint()
+    window.resize(max(screen.width(), hint.width()), max(screen.height(), hint.height()))
     window.show()
     project = Path(db) if db else work / "demo-hall.survey"
     if not window.create_project(project, demo_site=True):

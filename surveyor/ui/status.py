@@ -84,7 +84,9 @@ class DeviceStatusBar(QStatusBar):
         self.setObjectName("statusBar")
         self.indicators: dict[str, DeviceIndicator] = {}
         for kind in DEVICE_KINDS:
-            indicator = DeviceIndicator(kind, None if kind == "trigger" else 2.0, self)
+            # The trigger reports only when pressed and the rangefinder only when measuring: an
+            # old reading of theirs is no fault (the Capture tab judges readings per point).
+            indicator = DeviceIndicator(kind, None if kind in ("trigger", "rangefinder") else 2.0, self)
             self.indicators[kind] = indicator
             self.addPermanentWidget(indicator)
         self._timer = QTimer(self)

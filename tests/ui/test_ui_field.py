@@ -294,14 +294,16 @@ def test_menus_settings_shortcut_help_and_save_as(window, qtbot, tmp_path):
 
 
 def test_platform_plugin_hint_names_the_debian_package():
-    from surveyor.ui.app import platform_plugin_problem
+    from surveyor.ui.app import missing_libraries, platform_plugin_problem
 
     env = {"DISPLAY": ":0"}
-    hint = platform_plugin_problem(env, "linux", lambda name: None)
-    assert "libxcb-cursor0" in hint and "apt-get install" in hint
-    assert platform_plugin_problem(env, "linux", lambda name: f"lib{name}.so.0") is None
-    assert platform_plugin_problem({"QT_QPA_PLATFORM": "offscreen"}, "linux", lambda name: None) is None
-    assert "DISPLAY" in platform_plugin_problem({}, "linux", lambda name: "x")
+    hint = platform_plugin_problem(env, "linux", lambda: ["libxcb-cursor.so.0", "libxcb-icccm.so.4"])
+    assert "apt-get install libxcb-cursor0 libxcb-icccm4" in hint
+    assert platform_plugin_problem(env, "linux", lambda: []) is None
+    assert platform_plugin_problem({"QT_QPA_PLATFORM": "offscreen"}, "linux", lambda: ["x.so.1"]) is None
+    assert "DISPLAY" in platform_plugin_problem({}, "linux", lambda: [])
+    # The real plugin's dependencies, through ldd: a list of sonames (empty on a complete system).
+    assert all(".so" in name for name in missing_libraries())
 
 
 def test_cdf_is_a_step_function_in_metres(qtbot):

@@ -118,6 +118,7 @@ class CoverageTab(Tab):
         side_layout.addWidget(self.completeness)
         side_layout.addWidget(self.summary)
         side_layout.addWidget(self._targets_box())
+        side_layout.addWidget(self.acceptance)
         side_layout.addWidget(QLabel("Gaps and poor captures, per point (double-click to capture)"))
         side_layout.addWidget(self.gaps, 2)
         side_layout.addWidget(self._check_box(), 3)
