@@ -101,7 +101,7 @@ def _write_failed(out_dir: Path, error: OSError) -> ResourceError:
         reason = "no permission"
     else:
         reason = error.strerror or str(error)
-    return ResourceError(f"{out_dir}: cannot write the export ({reason}); the survey is untouched, the "
+    return ResourceError(f"{out_dir}: cannot write the export: {reason}; the survey is untouched, the "
                          "export there is incomplete")
 
 
