@@ -256,3 +256,12 @@ def test_hostile_intrinsics_bytes(tmp_path, data, message):
     (tmp_path / "i.yaml").write_bytes(data)
     with pytest.raises(UserInputError, match=message):
         load_intrinsics(tmp_path / "i.yaml")
+
+
+def test_localize_refuses_a_fisheye_intrinsics_file_before_any_work(tmp_path, capsys):
+    io.write_json(FISHEYE, tmp_path / "fisheye.json")
+    (tmp_path / "q.jpg").write_bytes(jpeg(1, (480, 640)))
+    code, _out, err = run(capsys, "localize", "--db", tmp_path / "none.survey", tmp_path / "q.jpg",
+                          "--intrinsics", tmp_path / "fisheye.json")
+    assert code == 2 and "'fisheye' lens model with 4 coefficients" in err, err
+    assert len(err.strip().splitlines()) == 1
