@@ -324,7 +324,7 @@ def test_sensorstream_udp_receiver_with_garbage_and_dropout(no_leaked_threads):
         estimate = source.attitude_at(source.newest_t() - 0.25, 0.5)
         assert math.degrees(rotation_angle_between(estimate.R_wc, TRUE_R_WC)) < 0.5  # %7.3f rounding
         assert poll(lambda: source.rejects.counts().get("bad line", 0) >= 1)
-        assert source.rejects.counts().get("non-finite sample", 0) >= 1
+        assert poll(lambda: source.rejects.counts().get("non-finite sample", 0) >= 1)  # the burst's last line
         assert source.wait_for_state(DeviceState.DISCONNECTED, timeout_s=2.0)  # the phone went quiet
         send_burst(101.0)
         assert source.wait_for_state(DeviceState.READY, timeout_s=2.0)

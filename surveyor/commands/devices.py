@@ -228,7 +228,12 @@ def _test_camera(camera, seconds: float) -> int:
 
 def _test_trigger(trigger, seconds: float) -> int:
     presses = []
-    trigger.add_press_callback(lambda event: presses.append(event) or print(f"press {event.key}", flush=True))
+
+    def pressed(event) -> None:
+        presses.append(event)
+        print(f"press {event.key}", flush=True)
+
+    trigger.add_press_callback(pressed)
     print(f"press the remote's button within {seconds:g} s")
     for _ in _until(seconds):
         time.sleep(0.05)  # presses arrive by callback

@@ -132,7 +132,7 @@ class BleakTransport:
         import bleak  # optional extra; the factory turns its absence into one clear line
 
         self._bleak = bleak
-        self._client = None
+        self._client: bleak.BleakClient | None = None
         self._loop = asyncio.new_event_loop()
         self._thread = threading.Thread(target=self._loop.run_forever, name="bleak event loop", daemon=True)
         self._thread.start()
@@ -140,15 +140,21 @@ class BleakTransport:
     def _run(self, coroutine, timeout_s: float):
         return asyncio.run_coroutine_threadsafe(coroutine, self._loop).result(timeout_s)
 
+    def _connected_client(self):
+        if self._client is None:
+            raise DeviceError("Bluetooth LE: not connected")
+        return self._client
+
     def connect(self, address: str, timeout_s: float) -> None:
         self._client = self._bleak.BleakClient(address, timeout=timeout_s)
         self._run(self._client.connect(), timeout_s + 1.0)
 
     def start_notify(self, characteristic: str, callback: Callable[[bytes], None]) -> None:
-        self._run(self._client.start_notify(characteristic, lambda _char, data: callback(bytes(data))), 5.0)
+        client = self._connected_client()
+        self._run(client.start_notify(characteristic, lambda _char, data: callback(bytes(data))), 5.0)
 
     def write(self, characteristic: str, data: bytes) -> None:
-        self._run(self._client.write_gatt_char(characteristic, data, response=True), 5.0)
+        self._run(self._connected_client().write_gatt_char(characteristic, data, response=True), 5.0)
 
     @property
     def is_connected(self) -> bool:
@@ -267,6 +273,7 @@ class BleRangefinder(RangefinderBase):
 
     def _serve_once(self) -> None:
         transport = self._transport
+        assert transport is not None  # the worker serves only after _connect
         while True:
             try:
                 command = self._commands.get_nowait()

@@ -67,6 +67,7 @@ class SensorLoggerReceiver(StreamingSource):
             self._server = None
 
     def _serve_once(self) -> None:
+        assert self._server is not None  # the worker serves only after _connect
         self._server.handle_request()  # accepts one connection; its handler runs on its own thread
         self._watch_silence(f"listening on port {self.port}, waiting for Sensor Logger")
 
@@ -112,12 +113,13 @@ class SensorLoggerReceiver(StreamingSource):
         if not (EPOCH_NS_RANGE[0] < time_ns < EPOCH_NS_RANGE[1]):
             self.rejects.reject("implausible time", f"{name} time={time_ns!r}"[:80])
             return None
-        xyz = tuple(values.get(axis) for axis in "xyz")
-        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in xyz):
+        xyz = [values.get(axis) for axis in "xyz"]
+        numbers = [float(v) for v in xyz if isinstance(v, (int, float)) and not isinstance(v, bool)]
+        if len(numbers) != 3:
             self.rejects.reject("bad sample", str(item)[:80])
             return None
         sign = -1.0 if kind == "acc" and self.ios else 1.0
-        return kind, time_ns * 1e-9, (sign * xyz[0], sign * xyz[1], sign * xyz[2])
+        return kind, time_ns * 1e-9, (sign * numbers[0], sign * numbers[1], sign * numbers[2])
 
 
 EPOCH_NS_RANGE = (946_684_800e9, 4_102_444_800e9)

@@ -73,17 +73,19 @@ class SensorStreamReceiver(StreamingSource):
             self._socket = None
 
     def _serve_once(self) -> None:
+        sock = self._socket
+        assert sock is not None  # the worker serves only after _connect
         datagrams = []
         try:
-            datagrams.append(self._socket.recvfrom(65536)[0])
+            datagrams.append(sock.recvfrom(65536)[0])
             # Drain what else is queued: one batch is mapped onto the host clock with one offset.
-            self._socket.setblocking(False)
+            sock.setblocking(False)
             while len(datagrams) < 1000:
-                datagrams.append(self._socket.recvfrom(65536)[0])
+                datagrams.append(sock.recvfrom(65536)[0])
         except (TimeoutError, BlockingIOError):
             pass
         finally:
-            self._socket.settimeout(0.1)
+            sock.settimeout(0.1)
         if datagrams:
             self._receive(b"\n".join(datagrams))
         self._watch_silence(f"listening on UDP port {self.port}, waiting for SensorStream")
@@ -106,7 +108,8 @@ class SensorStreamReceiver(StreamingSource):
         for phone_t, sensors in lines:
             for sensor_id, kind in _SENSORSTREAM_KIND.items():
                 if sensor_id in sensors:
-                    accepted += self._add_sample(kind, self.sync.to_host(phone_t), sensors[sensor_id])
+                    x, y, z = sensors[sensor_id]
+                    accepted += self._add_sample(kind, self.sync.to_host(phone_t), (x, y, z))
         self._arrived(accepted)
 
 

@@ -58,8 +58,8 @@ class Addr80Protocol(RangefinderProtocol):
                     return 0, None
                 frame = data[:length]
                 if sum(frame) & 0xFF == 0:
-                    event = self._reading(frame[3:-1])
-                    if event is not False:
+                    is_reading, event = self._reading(frame[3:-1])
+                    if is_reading:
                         return length, event
             self.rejects.reject("bad checksum", data[:12].hex(" "))
             return 1, None
@@ -74,15 +74,15 @@ class Addr80Protocol(RangefinderProtocol):
         self.rejects.reject("unknown frame", data[:3].hex(" "))
         return 1, None
 
-    def _reading(self, text: bytes) -> Event | bool | None:
-        """The event in a data field; False when the field is not a reading at all."""
+    def _reading(self, text: bytes) -> tuple[bool, Event | None]:
+        """``(is a reading, its event)`` for a data field (the event is None for an absurd value)."""
         error = _ADDR80_ERROR.fullmatch(text)
         if error:
             code = error.group(1).decode().upper()
-            return DeviceFault(code, ADDR80_ERRORS.get(code, f"error {code}"))
+            return True, DeviceFault(code, ADDR80_ERRORS.get(code, f"error {code}"))
         if _ADDR80_VALUE.fullmatch(text):
-            return self._distance(float(text))
-        return False
+            return True, self._distance(float(text))
+        return False, None
 
     def measure_command(self) -> bytes:
         return addr80_frame(self.address, 0x06, 0x02)

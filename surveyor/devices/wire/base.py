@@ -64,7 +64,7 @@ class RangefinderProtocol:
     default_baud: ClassVar[int] = 9600
     supports_continuous: ClassVar[bool] = False
     supports_laser: ClassVar[bool] = True
-    sync_bytes: ClassVar[bytes] = b""
+    sync_bytes: bytes = b""
     """Bytes that may start a frame (the resync loop scans for them)."""
     max_buffer: ClassVar[int] = 512
 
