@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 
 from db import NewCapture, create_survey, open_survey
 from db.colmap import export_colmap
-from db.csvio import export_csv, import_csv
+from db.csvio import export_csv, import_csv, read_pose_csv
 from db.kapture import export_kapture
 from surveyor.errors import UserInputError
 from surveyor.fileio import safe_relative_path
@@ -109,3 +109,26 @@ def test_any_name_that_passes_stays_inside_the_folder(name):
     target = (out / relative).resolve()
     assert target.is_relative_to(out) and target != out
     assert not any(ord(c) < 32 for c in str(relative))
+
+
+FIELD = st.one_of(st.sampled_from(["", "1", "-0.5", "nan", "inf", "1e400", "90", "query", "P1", "a.jpg",
+                                   "../a.jpg", '"', "\r", "\x00", "\ufeff", "é"]),
+                  st.text(max_size=6))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.lists(FIELD, min_size=1, max_size=12), min_size=1, max_size=4),
+       st.sampled_from(["image,x,y,z,roll,pitch,yaw", "image,x,y,z,qw,qx,qy,qz,role,point,heading",
+                        "image,x"]))
+def test_any_csv_is_rows_or_one_clear_error(tmp_path_factory, rows, header):
+    path = tmp_path_factory.mktemp("csv") / "p.csv"
+    text = header + "\n" + "\n".join(",".join(r) for r in rows) + "\n"
+    path.write_bytes(text.encode("utf-8", "surrogatepass"))
+    try:
+        parsed = read_pose_csv(path)
+    except UserInputError as error:
+        assert "\n" not in str(error).strip()
+        return
+    for row in parsed:  # what passes is plausible
+        assert row.position.shape == (3,) and all(abs(v) < float("inf") for v in row.position)
+        assert not Path(row.name).is_absolute() and ".." not in Path(row.name).parts
