@@ -108,12 +108,14 @@ def measure_size(n: int, seed: int, keep: Path | None = None) -> None:
 
 
 def measure_localization(n_points: int, seed: int) -> None:
-    """Per-query time of `surveyor localize`'s path (cached features) over 100 references at 640×480."""
-    from db.localization import build_localizer, load_references, survey_params
-    from db.virtual import add_virtual_captures
+    """Per-query time of `surveyor localize`'s path (the workflow, cached features) over 100
+    references at 640×480."""
     from surveyor.sim.building import VirtualBuilding
     from surveyor.sim.world import capture_references, make_queries
     from surveyor.survey.plan import HEADINGS, GridPoint
+    from surveyor.workflows.localize import Query, SurveyLocalizer
+    from surveyor.workflows.settings import solver_params
+    from surveyor.workflows.virtual import add_virtual_captures
 
     rng = np.random.default_rng(seed)
     building = VirtualBuilding(seed)
@@ -121,52 +123,47 @@ def measure_localization(n_points: int, seed: int) -> None:
     points = tuple(VirtualBuilding.dense_block()[:n_points])
     t0 = time.perf_counter()
     refs = capture_references(building, points, rng=rng, headings=HEADINGS, camera=camera)[:100]
-    queries = [make_queries(building, [GridPoint(f"q{i}", p.x + 0.25, p.y + 0.2)], rng, headings=(h,),
-                            camera=camera)[0]
-               for i, (p, h) in enumerate(zip(points[:10], (1, 3, 5, 7, 2, 4, 6, 8, 1, 3), strict=True))]
+    made = [make_queries(building, [GridPoint(f"q{i}", p.x + 0.25, p.y + 0.2)], rng, headings=(h,),
+                         camera=camera)[0]
+            for i, (p, h) in enumerate(zip(points[:10], (1, 3, 5, 7, 2, 4, 6, 8, 1, 3), strict=True))]
+    queries = [Query(q.label, q.image, q.true_C_w, q.phone_R_wc, camera=q.camera) for q in made]
     print(f"rendered {len(refs)} references + {len(queries)} queries at 640×480 "
           f"in {time.perf_counter() - t0:.0f} s")
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "loc.survey"
         with create_survey(path) as survey:
-            add_virtual_captures(survey, refs)
+            add_virtual_captures(survey, refs, points=points)
         for run in ("first (extracts)", "second (cached)"):
             t1 = time.perf_counter()
             with open_survey(path) as survey:
-                params = survey_params(survey)
-                views, stats = load_references(survey, {params.features, params.retrieval_features},
-                                               params=params)
-                t2 = time.perf_counter()
-                localizer = build_localizer(survey, views, params)  # the retrieval index is cached too
-                t3 = time.perf_counter()
-            print(f"{run}: load references {_ms(t2 - t1)} "
-                  f"({stats.cached} cached, {stats.extracted} extracted), "
-                  f"build localizer {_ms(t3 - t2)}")
+                localizer = SurveyLocalizer(survey)  # features and the retrieval index cached in the file
+            stats = localizer.references.stats
+            print(f"{run}: load references + build localizer {_ms(time.perf_counter() - t1)} "
+                  f"({stats.cached} cached, {stats.extracted} extracted)")
         # benchmarks.speed's settings (the solver's speed claim) next to LocalizerParams' defaults.
-        fast = dataclasses.replace(params, max_features=1000, shortlist=3)
         with open_survey(path) as survey:
-            fast_views, _ = load_references(survey, {fast.features}, params=fast)
-            fast_localizer = build_localizer(survey, fast_views, fast)
-        runs = (("defaults", localizer, params), ("max_features 1000, shortlist 3", fast_localizer, fast))
-        for label, loc, run_params in runs:
-            _time_queries(label, loc, run_params, queries, len(views))
+            fast = SurveyLocalizer(survey, dataclasses.replace(solver_params(survey), max_features=1000,
+                                                               shortlist=3))
+        for label, loc in (("defaults", localizer), ("max_features 1000, shortlist 3", fast)):
+            _time_queries(label, loc, queries)
 
 
-def _time_queries(label: str, localizer, params, queries, n_refs: int) -> None:
+def _time_queries(label: str, localizer, queries) -> None:
     """Localize every query (with its phone attitude) and print time per query and stage, and error."""
     times, errors, stages = [], [], {}
     for q in queries:
         t0 = time.perf_counter()
-        result = localizer.localize(q.image, q.camera, q.phone_R_wc, name=q.label)
+        result = localizer.localize([q])[0].result
         times.append(time.perf_counter() - t0)
         for stage, ms in result.timings_ms.items():
             stages.setdefault(stage, []).append(ms)
         if result.position is not None:
-            errors.append(float(np.linalg.norm(result.position - q.true_C_w)))
-    print(f"localize [{label}] ({params.method}, {params.features}, k {params.k}) against {n_refs} "
-          f"references: median {_ms(statistics.median(times))}, max {_ms(max(times))} per query "
-          f"(target < 200 ms); median error {statistics.median(errors):.3f} m over "
-          f"{len(errors)}/{len(queries)} localized")
+            errors.append(float(np.linalg.norm(result.position - q.truth)))
+    params = localizer.params
+    print(f"localize [{label}] ({params.method}, {params.features}, k {params.k}) against "
+          f"{localizer.n_references} references: median {_ms(statistics.median(times))}, max "
+          f"{_ms(max(times))} per query (target < 200 ms); median error {statistics.median(errors):.3f} m "
+          f"over {len(errors)}/{len(queries)} localized")
     medians = ", ".join(f"{k} {statistics.median(v):.0f} ms" for k, v in stages.items())
     print(f"  median stage times: {medians}")
 
