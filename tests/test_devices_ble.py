@@ -179,3 +179,42 @@ def test_real_bleak_transport_fails_as_a_status_not_a_crash(no_leaked_threads):
         assert rf.status.reason
     finally:
         rf.close()
+
+
+def test_without_bleak_the_url_and_the_scan_say_how_to_install_it(monkeypatch, capsys):
+    monkeypatch.setitem(__import__("sys").modules, "bleak", None)  # "import bleak" now fails
+    with pytest.raises(UserInputError, match=r"pip install surveyor\[ble\]"):
+        open_device("rangefinder", "ble:40:79:12:9A:E3:88?protocol=glm")
+    from surveyor.cli import main
+
+    assert main(["devices", "list"]) == 0
+    out = capsys.readouterr().out
+    assert "Bluetooth LE rangefinders: not scanned; install the extra: pip install surveyor[ble]" in out
+
+
+def test_scan_recognises_bosch_and_leica_by_service_or_name(monkeypatch):
+    bleak = pytest.importorskip("bleak")
+    from types import SimpleNamespace
+
+    from surveyor.devices import ble
+
+    def advertised(address, name, uuids):
+        device = SimpleNamespace(address=address, name=name)
+        return device, SimpleNamespace(local_name=name, service_uuids=uuids)
+
+    found = {
+        "A": advertised("40:79:12:9A:E3:88", "GLM50C", [ble.GLM_SERVICE]),
+        "B": advertised("FD:8B:B0:50:BA:A3", "DISTO 1234", []),  # by name (leica-disto-reader)
+        "C": advertised("11:22:33:44:55:66", None, [ble.DISTO_SERVICE.upper()]),
+        "D": advertised("AA:AA:AA:AA:AA:AA", "Headphones", ["0000180f-0000-1000-8000-00805f9b34fb"]),
+    }
+
+    async def discover(timeout=5.0, return_adv=False):
+        return found
+
+    monkeypatch.setattr(bleak.BleakScanner, "discover", staticmethod(discover))
+    assert ble.scan(0.1) == [
+        ("11:22:33:44:55:66", "disto", "Leica DISTO"),
+        ("40:79:12:9A:E3:88", "glm", "GLM50C"),
+        ("FD:8B:B0:50:BA:A3", "disto", "DISTO 1234"),
+    ]

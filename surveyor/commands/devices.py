@@ -75,8 +75,8 @@ def _kind(args: argparse.Namespace) -> str:
     scheme = args.url.partition(":")[0].lower()
     if scheme in _KIND_OF_SCHEME:
         return _KIND_OF_SCHEME[scheme]
-    if scheme == "file" and args.url.lower().endswith(".csv"):
-        return "phone"
+    if scheme == "file" and args.url.lower().partition("?")[0].endswith((".csv", ".zip", ".json")):
+        return "phone"  # phone logs; a folder (file:DIR) may be images or a log: --kind says which
     raise UserInputError(f"{args.url}: say which kind of device with --kind ({', '.join(KINDS)})")
 
 
