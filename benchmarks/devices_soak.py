@@ -12,12 +12,19 @@ It prints how many captures were stored and dropped (by reason), the oldest dist
 attitude spread among the stored ones, every outage injected and whether each capture during
 one was dropped, the parser rejects and the status changes. The fast (virtual-clock) version of
 the same loop is ``tests/test_devices_virtual.py::test_capture_soak_ten_minutes_with_random_dropouts``.
+
+``python -m benchmarks.devices_soak --flood-seconds 30`` instead floods a SensorStream receiver on
+loopback as fast as one Python sender can, twice in fresh processes — with the bounded sample
+buffer (:data:`surveyor.devices.phone.MAX_SAMPLES_PER_SENSOR`) and, as the baseline in the same
+run, with the bound lifted (what today's main did) — and prints resident memory over time,
+samples taken and dropped, and whether the receiver still answers ``attitude_at`` promptly.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import multiprocessing
 import socket
 import tempfile
 import threading
@@ -84,11 +91,85 @@ def phone_sender(port: int, outages: Outages, stop: threading.Event, seed: int) 
         sock.close()
 
 
+def resident_mb() -> float:
+    """This process's resident memory (Linux ``/proc``), MB."""
+    with open("/proc/self/statm") as statm:
+        pages = int(statm.read().split()[1])
+    return pages * (4096 / 2**20)
+
+
+def flood_once(seconds: float, bounded: bool, results) -> None:
+    """One flood in this (fresh) process; puts a result dict on ``results``."""
+    from surveyor.devices import phone as phone_module
+
+    if not bounded:
+        phone_module.MAX_SAMPLES_PER_SENSOR = 10**12  # the baseline: no bound, as before issue 13
+    source = open_device("phone", "sensorstream:udp://127.0.0.1:0")
+    while source.port == 0:
+        time.sleep(0.01)
+    start_mb = resident_mb()
+    acc, mag = (0.0, 4.0, 8.9), (20.0, -5.0, -40.0)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    t0, sent, k, memory = time.time(), 0, 0, []
+    while time.time() - t0 < seconds:
+        lines = [
+            f"{1000.0 + 1e-4 * (k + i):.5f}, 3, {acc[0]:7.3f}, {acc[1]:7.3f}, {acc[2]:7.3f}, "
+            f"5, {mag[0]:7.3f},{mag[1]:7.3f},{mag[2]:7.3f}"
+            for i in range(20)
+        ]
+        k += 20
+        sock.sendto("\n".join(lines).encode(), ("127.0.0.1", source.port))
+        sent += 20
+        if k % 20_000 == 0:
+            memory.append(resident_mb())
+    sock.close()
+    time.sleep(0.5)
+    asked = time.perf_counter()
+    try:
+        source.attitude_at(source.newest_t() - 0.05, 0.1)
+        answer = "ok"
+    except Exception as error:  # report, do not crash the benchmark
+        answer = f"{type(error).__name__}: {error}"
+    attitude_ms = (time.perf_counter() - asked) * 1e3
+    results.put({
+        "bounded": bounded, "seconds": seconds, "sent": sent, "accepted": source.accepted,
+        "buffered": max(len(series.t) for series in source._series.values()),
+        "dropped_oldest": source.rejects.counts().get("buffer full (oldest dropped)", 0),
+        "start_mb": start_mb, "end_mb": resident_mb(), "max_mb": max(memory, default=start_mb),
+        "attitude": answer, "attitude_ms": attitude_ms, "state": str(source.status),
+    })
+    source.close()
+
+
+def flood(seconds: float) -> None:
+    context = multiprocessing.get_context("spawn")
+    results = context.Queue()
+    rows = []
+    for bounded in (True, False):
+        process = context.Process(target=flood_once, args=(seconds, bounded, results))
+        process.start()
+        rows.append(results.get(timeout=seconds + 120))
+        process.join()
+    print(f"loopback UDP flood, {seconds:g} s each, one Python sender, fresh process per run")
+    print("| buffer | lines sent | samples accepted | kept | oldest dropped | RSS start → max → end (MB) "
+          "| attitude_at after |")
+    print("|---|---|---|---|---|---|---|")
+    for row in rows:
+        name = "bounded (this change)" if row["bounded"] else "unbounded (baseline)"
+        print(f"| {name} | {row['sent']} | {row['accepted']} | {row['buffered']} | {row['dropped_oldest']} "
+              f"| {row['start_mb']:.0f} → {row['max_mb']:.0f} → {row['end_mb']:.0f} "
+              f"| {row['attitude']} in {row['attitude_ms']:.1f} ms |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=10.0)
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--flood-seconds", type=float, default=0.0, help="run the UDP flood comparison")
     args = parser.parse_args()
+    if args.flood_seconds > 0:
+        flood(args.flood_seconds)
+        return
     # One generator per thread: numpy generators are not thread-safe.
     rng, rf_chaos_rng, phone_chaos_rng = (np.random.default_rng([args.seed, k]) for k in range(3))
     stop = threading.Event()
