@@ -220,6 +220,15 @@ def read_images(path: Path, cameras: dict[int, ColmapCamera]) -> list[ColmapImag
     return images
 
 
+def check_quaternion(q: list[float], where: str) -> None:
+    """Refuse a zero quaternion or one so long or short that normalising it overflows (it would
+    silently become no rotation at all)."""
+    length = float(np.hypot.reduce(np.asarray(q, dtype=np.float64)))
+    if not 1e-6 < length < 1e6:
+        what = "zero quaternion" if length == 0 else f"quaternion of length {length:g}"
+        raise UserInputError(f"{where}: {what}, not a rotation")
+
+
 def checked_image(where: str, image_id: int, q: list[float], t: list[float], camera_id: int, name: str,
                    cameras: dict[int, ColmapCamera], names: set[str]) -> ColmapImage:
     """One image entry (text or binary) checked: safe unique name, known camera, finite proper pose."""
@@ -234,6 +243,7 @@ def checked_image(where: str, image_id: int, q: list[float], t: list[float], cam
     names.add(name)
     if not np.isfinite([*q, *t]).all():
         raise UserInputError(f"{where}: image {name} has a pose that is not finite")
+    check_quaternion(q, f"{where}: image {name}")
     try:
         R_wc, C_w = pose_from_colmap(q, t)
     except ValueError as error:

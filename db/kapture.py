@@ -29,6 +29,7 @@ from db.colmap import (
     ColmapImage,
     ImportSummary,
     camera_from_colmap,
+    check_quaternion,
     checked_image,
     colmap_params,
     read_image_file,
@@ -122,8 +123,9 @@ def _poses(path: Path, columns: int = 9) -> dict[tuple[str, str], list[float]]:
     poses = {}
     for line, fields in _table(path, columns, required=path.name != "rigs.txt"):
         values = [_number(path, line, v) for v in fields[2:9]]
-        if not np.isfinite(values).all() or not np.any(values[:4]):
-            raise UserInputError(f"{path} line {line}: the pose is not finite or its quaternion is zero")
+        if not np.isfinite(values).all():
+            raise UserInputError(f"{path} line {line}: the pose is not finite")
+        check_quaternion(values[:4], f"{path} line {line}")
         poses[(fields[0], fields[1])] = values
     return poses
 

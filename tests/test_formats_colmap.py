@@ -16,9 +16,11 @@ import sys
 import numpy as np
 import pytest
 from helpers import EXPECTED, jpeg, run
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from db import NewCapture, create_survey, open_survey
-from db.colmap import export_colmap, import_colmap
+from db.colmap import export_colmap, import_colmap, read_binary_model
 from db.colmap_binary import cameras_bin, images_bin
 from surveyor.errors import UserInputError
 from surveyor.geometry.attitude import look_rotation
@@ -154,6 +156,8 @@ def test_foreign_fisheye_camera_is_refused_by_name(colmap_model, tmp_path):
     ("images.bin", lambda b: b[:8] + struct.pack("<I", 1) + struct.pack("<d", float("nan")) + b[20:],
      "not finite"),
     ("images.bin", lambda b: b[:-8] + struct.pack("<Q", 10**9), "claims 1000000000 2D points"),
+    ("images.bin", lambda b: b[:8] + struct.pack("<I", 1) + struct.pack("<d", 1e300) + b[20:],
+     "quaternion of length 1e\\+300, not a rotation"),
 ])
 def test_damaged_binary_models_give_one_clear_line(colmap_model, tmp_path, file, damage, message):
     _model, images = colmap_model
@@ -236,3 +240,19 @@ def test_export_into_a_read_only_folder_is_refused_before_reading(tmp_path, caps
     (tmp_path / "ro").mkdir(mode=0o500)
     code, _out, err = run(capsys, "export", "csv", "--db", tmp_path / "a.survey", tmp_path / "ro" / "out")
     assert code == 2 and "cannot be written (no permission" in err, err
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.sampled_from(["cameras.bin", "images.bin"]), st.integers(0, 10_000),
+       st.binary(min_size=1, max_size=9), st.booleans())
+def test_any_damage_to_a_binary_model_is_a_model_or_one_clear_line(tmp_path_factory, file, at, junk, cut):
+    folder = hand_written_binary(tmp_path_factory.mktemp("m") / "bin")
+    data = (folder / file).read_bytes()
+    at %= len(data)
+    (folder / file).write_bytes(data[:at] if cut else data[:at] + junk + data[at + len(junk):])
+    try:
+        cameras, images = read_binary_model(folder)
+    except UserInputError as error:
+        assert "\n" not in str(error)
+        return
+    assert all(np.isfinite(image.C_w).all() for image in images) and cameras
