@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from calib_wizard.io import read_text_file
-from db.colmap import read_image_file, unique_camera_name, write_capture_images
+from db.colmap import check_quaternion, read_image_file, unique_camera_name, write_capture_images
 from db.models import ROLES, NewCapture
 from db.repository import Survey, open_survey, writing_survey
 from db.sidecar import checked_text
@@ -123,10 +123,8 @@ def _rows(csv_path: Path, base: Path, reader: csv.DictReader, columns: list[str]
         rotation = None
         if has_q:
             q = [number(row, c, line) for c in QUATERNION]
-            try:
-                rotation = quaternion_to_matrix(q)
-            except ValueError as error:
-                raise UserInputError(f"{csv_path} line {line}: {error}") from None
+            check_quaternion(q, f"{csv_path} line {line}")
+            rotation = quaternion_to_matrix(q)
         elif has_e:
             rotation = euler_to_matrix(*(math.radians(number(row, c, line)) for c in EULER))
         role = (row.get("role") or "reference").strip() or "reference"

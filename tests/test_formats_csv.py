@@ -64,6 +64,13 @@ def test_hostile_image_column_is_refused_even_when_the_file_exists(tmp_path, nam
     assert not (tmp_path / "a.survey").exists()
 
 
+def test_an_overflowing_quaternion_is_not_read_as_no_rotation(tmp_path):
+    (tmp_path / "a.jpg").write_bytes(jpeg(1))
+    (tmp_path / "p.csv").write_text("image,x,y,z,qw,qx,qy,qz\na.jpg,1,2,1.5,1e300,1e300,0,0\n")
+    with pytest.raises(UserInputError, match=r"line 2: quaternion of length 1.41421e\+300, not a rotation"):
+        read_pose_csv(tmp_path / "p.csv")
+
+
 def test_subfolder_names_still_import_and_export(tmp_path):
     (tmp_path / "day1").mkdir()
     (tmp_path / "day1" / "p1.jpg").write_bytes(jpeg(1))
