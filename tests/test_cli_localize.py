@@ -271,3 +271,102 @@ def test_features_of_the_old_extractor_are_extracted_again(survey_copy, extracti
     # Another budget or ORB's own selection is another cache entry, extracted once.
     assert db.localization.feature_key("orb", 500, spread=False) != key
     assert db.localization.feature_key("orb", 1000) != key
+
+
+def test_min_quality_reports_weaker_results_as_not_localized(capsys, survey_copy, tmp_path):
+    path, qdir, _refs, queries = survey_copy
+    images = [qdir / f"{q.label}.png" for q in queries]
+    # The centroid of the retrieved references is never fully sure of itself.
+    code, _, err = run(capsys, "localize", "--db", path, *images, "--method", "centroid",
+                       "--json", tmp_path / "all.json")
+    assert code == 0, err
+    qualities = [entry["quality"] for entry in json.loads((tmp_path / "all.json").read_text())]
+    weakest = min(range(len(qualities)), key=qualities.__getitem__)
+    assert qualities[weakest] < 1.0
+    threshold = min(1.0, qualities[weakest] + 1e-3)
+    code, out, err = run(capsys, "localize", "--db", path, *images, "--method", "centroid",
+                         "--min-quality", str(threshold), "--json", tmp_path / "strict.json")
+    assert code == 0, err
+    line = next(x for x in out.splitlines() if x.startswith(images[weakest].name))
+    assert "not localized" in line and "below --min-quality" in line
+    strict = json.loads((tmp_path / "strict.json").read_text())
+    assert strict[weakest]["position"] is None and "below --min-quality" in strict[weakest]["error"]
+    for entry, quality in zip(strict, qualities, strict=True):
+        assert (entry["position"] is not None) == (quality >= threshold)
+    with open_survey(path, readonly=True) as survey:
+        rows = survey.results(survey.runs("localize")[-1]["id"])
+    assert any(r["query"] == images[weakest].name and r["error"] for r in rows)
+
+
+def test_fallbacks_are_visible_in_the_localize_lines_and_the_evaluate_table(capsys, survey_copy):
+    path, qdir, _refs, queries = survey_copy
+    image = qdir / f"{queries[0].label}.png"
+    # A 0.1 mm switch distance: tds always falls back to the centroid (the paper's rule).
+    code, out, err = run(capsys, "localize", "--db", path, image, "--method", "tds", "--threshold", "0.0001")
+    assert code == 0, err
+    assert "via centroid (fallback from tds)" in out
+    code, out, err = run(capsys, "evaluate", "--db", path, "--queries", qdir / "truth.csv", "--method", "tds",
+                         "--threshold", "0.0001")
+    assert code == 0, err
+    header = next(x for x in out.splitlines() if x.startswith("method"))
+    row = next(x for x in out.splitlines() if x.startswith("tds"))
+    assert header.split()[-1] == "fallbk" and row.split()[-1] == str(len(queries))
+
+
+def test_attitude_csv_gives_each_query_its_phone_attitude(capsys, survey_copy, tmp_path):
+    from surveyor.geometry.attitude import matrix_to_euler, matrix_to_quaternion
+    from surveyor.workflows.localize import read_attitude_csv
+
+    path, qdir, _refs, queries = survey_copy
+    names = [f"{q.label}.png" for q in queries]
+    quat = tmp_path / "q.csv"
+    quat.write_text("image,qw,qx,qy,qz\n" + "".join(
+        f"{n},{','.join(map(str, matrix_to_quaternion(q.phone_R_wc)))}\n"
+        for n, q in zip(names, queries, strict=True)))
+    euler = tmp_path / "e.csv"
+    euler.write_text("image,roll,pitch,yaw\n" + "".join(
+        f"{n},{','.join(str(np.degrees(a)) for a in matrix_to_euler(q.phone_R_wc))}\n"
+        for n, q in zip(names, queries, strict=True)))
+    for table in (read_attitude_csv(quat), read_attitude_csv(euler)):
+        for n, q in zip(names, queries, strict=True):
+            np.testing.assert_allclose(table[n], q.phone_R_wc, atol=1e-9)
+    code, _, err = run(capsys, "localize", "--db", path, *(qdir / n for n in names), "--attitude", quat,
+                         "--json", tmp_path / "prior.json")
+    assert code == 0, err
+    for entry, q in zip(json.loads((tmp_path / "prior.json").read_text()), queries, strict=True):
+        assert np.linalg.norm(np.subtract(entry["position"], q.true_C_w)) < 0.5
+    (tmp_path / "typo.csv").write_text("image,qw,qx,qy,qz\nnope.png,1,0,0,0\n")
+    code, _, err = run(capsys, "localize", "--db", path, qdir / names[0], "--attitude", tmp_path / "typo.csv")
+    assert code == 2 and "no query image named nope.png" in err
+
+
+def test_a_run_is_recorded_only_after_its_outputs_are_written(capsys, survey_copy, tmp_path, monkeypatch):
+    import surveyor.commands.localize as command
+    from surveyor.errors import UserInputError
+
+    path, qdir, _refs, _queries = survey_copy
+
+    def full_disk(*_args, **_kwargs):
+        raise UserInputError("plot.png: cannot write (No space left on device)")
+
+    monkeypatch.setattr(command, "plot_cdf", full_disk)
+    code, _, err = run(capsys, "evaluate", "--db", path, "--queries", qdir / "truth.csv", "--plot",
+                       tmp_path / "plot.png")
+    assert code == 2 and "No space left" in err
+    with open_survey(path, readonly=True) as survey:
+        assert survey.runs("evaluate") == []
+
+
+def test_report_command_writes_the_html_report(capsys, survey_copy, tmp_path):
+    path, *_ = survey_copy
+    out = tmp_path / "report.html"
+    code, stdout, err = run(capsys, "report", "--db", path, out)
+    assert code == 0, err
+    assert str(out) in stdout
+    text = out.read_text()
+    assert "<h2>Coverage</h2>" in text and "Localizability" in text
+    assert text.count("data:image/png;base64") == 2  # the plan and the CDF
+    assert "12/24 good" in text  # 3 points × 4 of 8 headings
+    code, _, err = run(capsys, "report", "--db", path, tmp_path / "plain.html", "--no-localizability")
+    assert code == 0, err
+    assert "Localizability" not in (tmp_path / "plain.html").read_text()
