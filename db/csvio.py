@@ -126,7 +126,11 @@ def _rows(csv_path: Path, base: Path, reader: csv.DictReader, columns: list[str]
             check_quaternion(q, f"{csv_path} line {line}")
             rotation = quaternion_to_matrix(q)
         elif has_e:
-            rotation = euler_to_matrix(*(math.radians(number(row, c, line)) for c in EULER))
+            angles = [number(row, c, line) for c in EULER]
+            if any(abs(a) > 360 for a in angles):
+                raise UserInputError(f"{csv_path} line {line}: roll, pitch, yaw are degrees within ±360, got "
+                                     f"{', '.join(f'{a:g}' for a in angles)} (radians? another unit?)")
+            rotation = euler_to_matrix(*(math.radians(a) for a in angles))
         role = (row.get("role") or "reference").strip() or "reference"
         if role not in ROLES:
             raise UserInputError(f"{csv_path} line {line}: role must be reference or query, got {role!r}")

@@ -69,6 +69,9 @@ def test_an_overflowing_quaternion_is_not_read_as_no_rotation(tmp_path):
     (tmp_path / "p.csv").write_text("image,x,y,z,qw,qx,qy,qz\na.jpg,1,2,1.5,1e300,1e300,0,0\n")
     with pytest.raises(UserInputError, match=r"line 2: quaternion of length 1.41421e\+300, not a rotation"):
         read_pose_csv(tmp_path / "p.csv")
+    (tmp_path / "p.csv").write_text("image,x,y,z,roll,pitch,yaw\na.jpg,1,2,1.5,1e300,0,0\n")
+    with pytest.raises(UserInputError, match="line 2: roll, pitch, yaw are degrees within ±360"):
+        read_pose_csv(tmp_path / "p.csv")
 
 
 def test_subfolder_names_still_import_and_export(tmp_path):
