@@ -67,7 +67,9 @@ def test_noise_free_lines_round_trip(method):
     res = solve(method, pairs)
     assert np.linalg.norm(res.position - QUERY) < 0.01
     assert np.allclose(res.R_wc, R_q, atol=1e-6)
-    assert np.nanmax(res.residuals_m) < 1e-6
+    # ours adds a weak prior at the references' centroid (σ = twice their spread), which pulls a
+    # noise-free solution by (line σ / prior σ)² of the distance: tens of micrometres here.
+    assert np.nanmax(res.residuals_m) < (1e-6 if method == "rlm" else 1e-4)
 
 
 def test_all_methods_run_and_tds_switches():

@@ -47,9 +47,13 @@ def test_noise_free_render_round_trip(scene):
         assert np.linalg.norm(r.position - QUERY_C) < 0.01, (m, r.position)
         assert np.degrees(np.arccos((np.trace(r.R_wc.T @ QUERY_R) - 1) / 2)) < 1.0
     assert results["ours"].method_used == "ours:pnp"  # metric structure + PnP, not just lines
-    # One shared retrieval and pose set for all methods.
-    names = {tuple(x.name for x in r.retrieved) for r in results.values()}
-    assert len(names) == 1
+    # One shared retrieval and pose set: ours uses every posed reference (pose_references),
+    # the paper's methods the first k of the same list.
+    posed = [x.name for x in results["ours"].retrieved]
+    assert len(posed) == min(len(refs), loc.params.pose_references)
+    for m, r in results.items():
+        if m != "ours":
+            assert [x.name for x in r.retrieved] == posed[:3]
     timings = results["ours"].timings_ms
     assert set(timings) == {"features", "retrieval", "pose", "solve", "total"}
     assert timings["total"] >= timings["pose"] > 0
@@ -124,10 +128,11 @@ def test_retrieved_ids_lines_and_exclude(scene):
     assert np.linalg.norm(res.position - QUERY_C) < 0.01  # the default estimator (USAC)
     obj = json.loads(json.dumps(res.to_json()))
     ids = [r["id"] for r in obj["retrieved"]]
-    assert set(ids) <= {100, 101, 102, 103} and len(set(ids)) == 3
+    # ours poses every reference here (4 < pose_references): each one once.
+    assert set(ids) == {100, 101, 102, 103} and len(ids) == 4
     assert [views[r.index].id for r in res.retrieved] == ids
     # One line per pair with a pose, from the reference centre towards the query.
-    assert len(res.lines) == 3 and len(obj["lines"]) == 3
+    assert len(res.lines) == len(obj["lines"]) == sum(r["inliers"] > 0 for r in obj["retrieved"]) >= 3
     for line in res.lines:
         origin = next(v.C_w for v in views if v.id == line.ref_id)
         np.testing.assert_allclose(line.origin, origin)
@@ -161,9 +166,9 @@ def test_prebuilt_index_is_used(scene, monkeypatch):
     reused = Localizer(refs, LocalizerParams(k=3), index=index)
     assert reused.index is index and reused._index is index
     calls = []
-    monkeypatch.setattr(index, "query", lambda d, k: calls.append(k) or [])
+    monkeypatch.setattr(index, "scores", lambda d: calls.append(len(d)) or np.zeros(len(index)))
     reused.localize(query, CAM)
-    assert calls == [4]  # max(shortlist, k)
+    assert len(calls) == 1  # the given index ranked the references
     assert Localizer(refs, LocalizerParams(k=3)).index is None
     with pytest.raises(UserInputError, match="index holds"):
         Localizer(refs[:3], LocalizerParams(k=3), index=index)

@@ -12,12 +12,8 @@ from surveyor.geometry.attitude import look_rotation, rotation_angle_between
 from surveyor.geometry.camera import CameraModel, paper_camera
 from surveyor.geometry.features import Features, extract_features
 from surveyor.geometry.lines import line_from_pose, line_parameters, point_line_distances
-from surveyor.geometry.relpose import (
-    estimate_relative_pose,
-    normalized_points,
-    pnp_pose,
-    reference_pair_structure,
-)
+from surveyor.geometry.relpose import estimate_relative_pose, normalized_points
+from surveyor.geometry.structure import pnp_pose, reference_pair_structure
 
 CAM = paper_camera()
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "calib"

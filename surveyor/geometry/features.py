@@ -17,7 +17,7 @@ from surveyor.errors import UserInputError
 
 DETECTORS: tuple[str, ...] = ("orb", "sift")
 #: Keypoints per image unless a caller says otherwise (also the pipeline's default).
-DEFAULT_MAX_FEATURES = 500
+DEFAULT_MAX_FEATURES = 1000
 MATCHERS: tuple[str, ...] = ("bf", "flann")
 FORMAT_VERSION = 1
 _MAGIC = "surveyor-features"

@@ -15,6 +15,7 @@ result with ``position = None`` and ``error`` (a query that cannot be localized)
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Collection, Sequence
@@ -23,7 +24,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from surveyor.errors import UserInputError
-from surveyor.geometry.attitude import yaw_pitch_roll
 from surveyor.geometry.camera import CameraModel
 from surveyor.geometry.features import (
     DEFAULT_MAX_FEATURES,
@@ -35,23 +35,39 @@ from surveyor.geometry.features import (
 from surveyor.geometry.methods import (
     DEFAULT_METHOD,
     METHODS,
-    MethodResult,
     PairEvidence,
     SolverParams,
+    canonical_method,
     solve,
 )
 from surveyor.geometry.relpose import (
     ESTIMATORS,
-    PairStructure,
-    PnPPose,
+    PoseOptions,
     RelativePose,
     estimate_relative_pose,
     normalized_points,
-    pnp_pose,
-    reference_pair_structure,
+)
+from surveyor.geometry.results import (
+    LocalizationResult,
+    PairLine,
+    RetrievedReference,
+    failure_result,
+    to_localization_result,
 )
 from surveyor.geometry.retrieval import RetrievalIndex, match_count_retrieval, verify_candidates
+from surveyor.geometry.shortlist import diverse_selection, facing_references
+from surveyor.geometry.structure import PairStructure, PnPPose, pnp_pose, reference_pair_structure
 from surveyor.progress import Progress, report
+
+__all__ = [
+    "LocalizationResult",
+    "Localizer",
+    "LocalizerParams",
+    "PairLine",
+    "ReferenceView",
+    "RetrievedReference",
+    "to_localization_result",
+]
 
 
 @dataclass
@@ -120,8 +136,18 @@ class LocalizerParams:
         From this many references on, retrieval uses the visual-word index (plus geometric
         verification of a shortlist) instead of brute-force match counting.
     shortlist:
-        Index candidates verified geometrically per query (at least ``k`` are; each one beyond
-        ``k`` costs a full match; ``k + 1`` gives the verification one spare candidate).
+        Candidates (from the index, or from match counting) verified geometrically per query;
+        each costs one match of the retrieval features and one fundamental-matrix RANSAC.
+    pose_references:
+        References posed per query (at least ``k``), chosen among the verified candidates best
+        first and spread in space (:func:`~surveyor.geometry.shortlist.diverse_selection`):
+        ``ours`` uses all of them, the paper's methods the first ``k``.
+    pnp_references:
+        ``ours`` runs PnP against the structure of every pair among the first this-many posed
+        references.
+    max_view_angle_deg:
+        With a query attitude prior, references whose optical axis is farther than this from the
+        query's are not retrieved.
     use_pnp:
         Let ``ours`` triangulate between retrieved references and run PnP.
     solver:
@@ -131,23 +157,25 @@ class LocalizerParams:
     k: int = 3
     method: str = DEFAULT_METHOD
     threshold_m: float = 0.3
-    features: str = "orb"
-    retrieval_features: str = "orb"
+    features: str = "sift"
+    retrieval_features: str = "sift"
     pose: str = "usac"
     structure_pose: str = "usac"
     seed: int = 0
     max_features: int = DEFAULT_MAX_FEATURES
     spread: bool = True
     index_min_references: int = 40
-    shortlist: int = 4
+    shortlist: int = 16
+    pose_references: int = 5
+    pnp_references: int = 4
+    max_view_angle_deg: float = 75.0
     use_pnp: bool = True
     solver: SolverParams = field(default_factory=SolverParams)
 
     def validated(self) -> LocalizerParams:
         if isinstance(self.k, bool) or not isinstance(self.k, int) or self.k < 1:
             raise UserInputError(f"k must be a positive integer, got {self.k!r}")
-        if self.method not in METHODS:
-            raise UserInputError(f"unknown method {self.method!r}; choose one of {', '.join(METHODS)}")
+        method = canonical_method(self.method)
         for name in (self.features, self.retrieval_features):
             if name not in DETECTORS:
                 raise UserInputError(f"unknown features {name!r}; choose one of {', '.join(DETECTORS)}")
@@ -158,178 +186,11 @@ class LocalizerParams:
                 )
         if not (math.isfinite(self.threshold_m) and self.threshold_m > 0):
             raise UserInputError(f"threshold must be a positive number of metres, got {self.threshold_m}")
-        return self
+        return self if method == self.method else dataclasses.replace(self, method=method)
 
     def solver_params(self) -> SolverParams:
         s = self.solver
         return SolverParams(**{**s.__dict__, "threshold_m": self.threshold_m})
-
-
-@dataclass
-class RetrievedReference:
-    """One retrieved reference in a :class:`LocalizationResult`.
-
-    ``id`` is the :attr:`ReferenceView.id` (e.g. the project file's capture id), ``index`` its
-    position in the localizer's reference list.
-    """
-
-    id: object
-    name: str
-    score: float
-    position: np.ndarray
-    inliers: int
-    used: bool
-    pose_reason: str | None = None
-    index: int = -1
-
-    def to_json(self) -> dict:
-        return {
-            "id": _json_id(self.id),
-            "name": self.name,
-            "score": float(self.score),
-            "position": [float(v) for v in self.position],
-            "inliers": int(self.inliers),
-            "used": bool(self.used),
-            "pose_reason": self.pose_reason,
-        }
-
-
-@dataclass(frozen=True)
-class PairLine:
-    """The world line of one retrieved reference, for display (see :mod:`surveyor.geometry.lines`).
-
-    Attributes
-    ----------
-    ref_id:
-        The reference's :attr:`ReferenceView.id`.
-    origin:
-        ``(3,)`` reference centre, metres.
-    direction:
-        ``(3,)`` unit direction from the reference towards the query (world frame).
-    weight:
-        The pair's essential-matrix inliers (what ``ndis`` weights by).
-    used:
-        Whether the method used this line.
-    residual_m:
-        Distance of the estimate to the line (NaN without an estimate).
-    """
-
-    ref_id: object
-    origin: np.ndarray
-    direction: np.ndarray
-    weight: float
-    used: bool
-    residual_m: float
-
-    def to_json(self) -> dict:
-        return {
-            "id": _json_id(self.ref_id),
-            "origin": [float(v) for v in self.origin],
-            "direction": [float(v) for v in self.direction],
-            "weight": float(self.weight),
-            "used": bool(self.used),
-            "residual_m": float(self.residual_m) if math.isfinite(self.residual_m) else None,
-        }
-
-
-def _json_id(value: object) -> int | str:
-    return int(value) if isinstance(value, (int, np.integer)) else str(value)
-
-
-@dataclass
-class LocalizationResult:
-    """The localization of one query image by one method.
-
-    Attributes
-    ----------
-    query:
-        Query name (file name).
-    position:
-        ``(3,)`` metres, or ``None`` with ``error`` set.
-    R_wc:
-        ``(3, 3)`` estimated query attitude, or ``None``.
-    method, method_used:
-        Requested and actually used method.
-    retrieved:
-        The retrieved references, best first.
-    residual_m:
-        RMS distance of ``position`` to the lines of the pairs used (NaN if none).
-    quality, uncertainty_m, note:
-        From :class:`~surveyor.geometry.methods.MethodResult`.
-    timings_ms:
-        ``features``, ``retrieval``, ``pose``, ``solve``, ``total``.
-    error:
-        Why the query could not be localized (``None`` on success).
-    lines:
-        The world line of every retrieved reference whose pair has a pose (:class:`PairLine`).
-    """
-
-    query: str
-    position: np.ndarray | None
-    R_wc: np.ndarray | None
-    method: str
-    method_used: str | None
-    retrieved: list[RetrievedReference]
-    residual_m: float
-    quality: float
-    uncertainty_m: float
-    timings_ms: dict[str, float]
-    error: str | None = None
-    note: str = ""
-    lines: list[PairLine] = field(default_factory=list)
-
-    @property
-    def ok(self) -> bool:
-        return self.position is not None
-
-    def to_json(self) -> dict:
-        """The ``surveyor localize --json`` object (protocols/cli-json.md) plus extra fields."""
-
-        def num(v: float) -> float | None:
-            return float(v) if v is not None and math.isfinite(v) else None
-
-        euler = None
-        if self.R_wc is not None:
-            yaw, pitch, roll = yaw_pitch_roll(self.R_wc)
-            euler = {"yaw": math.degrees(yaw), "pitch": math.degrees(pitch), "roll": math.degrees(roll)}
-        return {
-            "query": self.query,
-            "position": None if self.position is None else [float(v) for v in self.position],
-            "rotation_wc": None if self.R_wc is None else [[float(v) for v in row] for row in self.R_wc],
-            "method": self.method,
-            "method_used": self.method_used,
-            "retrieved": [r.to_json() for r in self.retrieved],
-            "residual_m": num(self.residual_m),
-            "timings_ms": {k: float(v) for k, v in self.timings_ms.items()},
-            "error": self.error,
-            "quality": num(self.quality),
-            "uncertainty_m": num(self.uncertainty_m),
-            "attitude_deg": euler,
-            "note": self.note,
-            "lines": [line.to_json() for line in self.lines],
-        }
-
-
-_STAGES = ("features", "retrieval", "pose", "solve", "total")
-
-
-def _failure(
-    query: str, method: str, error: str, timings: dict[str, float], retrieved=(), lines=()
-) -> LocalizationResult:
-    return LocalizationResult(
-        query,
-        None,
-        None,
-        method,
-        None,
-        list(retrieved),
-        float("nan"),
-        0.0,
-        float("nan"),
-        {s: timings.get(s, 0.0) for s in _STAGES},
-        error=error,
-        lines=list(lines),
-    )
 
 
 class Localizer:
@@ -384,6 +245,8 @@ class Localizer:
             for det in {self.params.features, self.params.retrieval_features}:
                 if det not in ref.features:
                     raise UserInputError(f"reference {ref.name!r} has no {det} features")
+        self._ref_C_w = np.array([r.C_w for r in self.references])
+        self._ref_R_wc = np.array([r.R_wc for r in self.references])
         self._structures: dict[tuple[int, int], PairStructure | None] = {}
         self._ref_points: dict[tuple[str, int], np.ndarray] = {}
         self._index: RetrievalIndex | None = None
@@ -429,31 +292,62 @@ class Localizer:
         return out
 
     def retrieve(
-        self, feats: dict[str, Features], k: int | None = None, exclude: Collection[object] | None = None
+        self,
+        feats: dict[str, Features],
+        k: int | None = None,
+        exclude: Collection[object] | None = None,
+        prior_R_wc: np.ndarray | None = None,
     ) -> list[tuple[int, float, np.ndarray | None]]:
-        """Top-``k`` references ``(index, score, matches or None)``, best first.
+        """The references to pose ``(index, score, matches or None)``, best first.
 
-        ``matches`` are (query, reference) pose-detector index pairs when retrieval already
-        computed them (same detector for both steps), so the pose step can reuse them.
-        ``exclude``: :attr:`ReferenceView.id` values never to retrieve (leave-one-out).
+        Candidates are ranked by the visual-word index (or by match counting when there is none),
+        the first ``params.shortlist`` are verified geometrically (fundamental-matrix inliers of
+        the retrieval features), and up to ``k`` (default ``max(params.k, params.pose_references)``)
+        are chosen, best-verified first and spread in space
+        (:func:`~surveyor.geometry.shortlist.diverse_selection`). With ``prior_R_wc`` (the query
+        phone's attitude), references looking more than ``params.max_view_angle_deg`` away are no
+        candidates. ``score`` is the verification inlier count; ``matches`` are (query, reference)
+        pose-detector index pairs when the two detectors are the same, so the pose step reuses
+        them. ``exclude``: :attr:`ReferenceView.id` values never to retrieve (leave-one-out).
         """
-        k = k or self.params.k
+        k = k or max(self.params.k, self.params.pose_references)
         rdet = self.params.retrieval_features
         q = feats[rdet]
-        skip = {i for i, r in enumerate(self.references) if r.id in exclude} if exclude else set()
-        if self._index is None:
-            allowed = [i for i in range(len(self.references)) if i not in skip]
-            if not allowed:
-                return []
-            descriptors = [self.references[i].features[rdet].descriptors for i in allowed]
-            cands = match_count_retrieval(q.descriptors, descriptors, k, detector=rdet)
-            return [(allowed[c.reference_index], c.score, None) for c in cands]
+        allowed = np.ones(len(self.references), bool)
+        if exclude:
+            allowed &= [r.id not in exclude for r in self.references]
+        if prior_R_wc is not None:
+            allowed &= facing_references(self._ref_R_wc, prior_R_wc, self.params.max_view_angle_deg)
+        if not allowed.any():
+            return []
         want = max(self.params.shortlist, k)
-        ranked = self._index.query(q.descriptors, want + len(skip))
-        shortlist = [c for c in ranked if c.reference_index not in skip][:want]
-        verified = verify_candidates(q, [r.features[rdet] for r in self.references], shortlist, k)
+        if self._index is None:
+            ids = np.flatnonzero(allowed)
+            ranked = match_count_retrieval(
+                q.descriptors,
+                [self.references[i].features[rdet].descriptors for i in ids],
+                want,
+                detector=rdet,
+            )
+            shortlist = [int(ids[c.reference_index]) for c in ranked]
+        else:
+            scores = self._index.scores(q.descriptors)
+            scores[~allowed] = -np.inf
+            order = np.argsort(-scores, kind="stable")[: min(want, int(allowed.sum()))]
+            shortlist = [int(i) for i in order]
+        refs = [r.features[rdet] for r in self.references]
+        verified = verify_candidates(q, refs, shortlist, len(shortlist))
+        pick = diverse_selection(
+            self._ref_C_w[[v.reference_index for v in verified]],
+            [v.inliers for v in verified],
+            k,
+            min_inliers=self.params.solver.min_inliers,
+        )
         same = rdet == self.params.features
-        return [(v.reference_index, float(v.inliers), v.pairs if same else None) for v in verified]
+        return [
+            (verified[i].reference_index, float(verified[i].inliers), verified[i].pairs if same else None)
+            for i in pick
+        ]
 
     def pair_pose(
         self,
@@ -474,8 +368,7 @@ class Localizer:
             camera,
             ref.features[self.params.features],
             ref.camera,
-            estimator=self.params.pose,
-            seed=self.params.seed,
+            PoseOptions(estimator=self.params.pose, seed=self.params.seed),
             matches=matches,
             query_points=query_points,
             ref_points=self.reference_points(ref_index),
@@ -611,9 +504,7 @@ class Localizer:
         dict
             Method name → :class:`LocalizationResult`; failures have ``position None`` and ``error``.
         """
-        for m in methods:
-            if m not in METHODS:
-                raise UserInputError(f"unknown method {m!r}; choose one of {', '.join(METHODS)}")
+        methods = [canonical_method(m) for m in methods]
         if prior_R_wc is not None:
             prior_R_wc = np.asarray(prior_R_wc, float)
             if prior_R_wc.shape != (3, 3) or not np.isfinite(prior_R_wc).all():
@@ -623,23 +514,22 @@ class Localizer:
         try:
             feats = self.query_features(image)
         except UserInputError as error:
-            return {m: _failure(name, m, f"bad query image: {error}", timings) for m in methods}
+            return {m: failure_result(name, m, f"bad query image: {error}", timings) for m in methods}
         timings["features"] = 1000 * (time.perf_counter() - t0)
         qf = feats[self.params.features]
         if len(feats[self.params.retrieval_features]) < 8 or len(qf) < 8:
             timings["total"] = 1000 * (time.perf_counter() - t0)
             return {
-                m: _failure(name, m, "too few features in the query image (no texture?)", timings)
+                m: failure_result(name, m, "too few features in the query image (no texture?)", timings)
                 for m in methods
             }
 
         t1 = time.perf_counter()
-        # Only pass `exclude` when there is one: subclasses may override retrieve(feats, k).
-        hits = self.retrieve(feats, exclude=exclude) if exclude else self.retrieve(feats)
+        hits = self.retrieve(feats, exclude=exclude, prior_R_wc=prior_R_wc)
         timings["retrieval"] = 1000 * (time.perf_counter() - t1)
         if not hits:
             timings["total"] = 1000 * (time.perf_counter() - t0)
-            return {m: _failure(name, m, "no similar reference image found", timings) for m in methods}
+            return {m: failure_result(name, m, "no similar reference image found", timings) for m in methods}
 
         t2 = time.perf_counter()
         # The query's keypoints undistorted once for all its pairs and the PnP.
@@ -647,63 +537,25 @@ class Localizer:
         poses = [self.pair_pose(qf, camera, i, matches, q_points) for i, _, matches in hits]
         pairs = self.evidence([h[0] for h in hits], poses, [h[1] for h in hits])
         use_pnp = self.params.use_pnp and "ours" in methods
-        pnp = self.pnp_estimates(qf, camera, pairs, q_points) if use_pnp else None
+        pnp = (
+            self.pnp_estimates(qf, camera, pairs[: self.params.pnp_references], q_points) if use_pnp else None
+        )
         timings["pose"] = 1000 * (time.perf_counter() - t2)
 
         out = {}
         solver = self.params.solver_params()
         for m in methods:
-            res = solve(m, pairs, prior_R_wc, solver, pnp)
+            # The paper's methods take the paper's k references; `ours` every posed one.
+            evidence = pairs if m == "ours" else pairs[: self.params.k]
+            res = solve(m, evidence, prior_R_wc, solver, pnp)
             t = dict(timings, solve=res.solve_ms)
             t["total"] = timings["features"] + timings["retrieval"] + timings["pose"] + res.solve_ms
             out[m] = to_localization_result(
-                name, res, pairs, t, ids=[self.references[p.ref_id].id for p in pairs], raw=solver.paper_poses
+                name,
+                res,
+                evidence,
+                t,
+                ids=[self.references[p.ref_id].id for p in evidence],
+                raw=solver.paper_poses,
             )
         return out
-
-
-def to_localization_result(
-    name: str,
-    res: MethodResult,
-    pairs: Sequence[PairEvidence],
-    timings: dict[str, float],
-    ids: Sequence[object] | None = None,
-    raw: bool = False,
-) -> LocalizationResult:
-    """Wrap a solver result with its pair evidence into a :class:`LocalizationResult`.
-
-    ``ids`` are the references' :attr:`ReferenceView.id` (default: the pairs' ``ref_id``, i.e.
-    the position in the localizer's list); ``raw``: the lines come from the unrefined poses
-    (:attr:`SolverParams.paper_poses`) for the paper's methods.
-    """
-    ids = list(ids) if ids is not None else [p.ref_id for p in pairs]
-    retrieved = [
-        RetrievedReference(
-            ref_id, p.name, p.score, p.C_w, p.pose.inliers, bool(u), p.pose.reason, index=int(p.ref_id)
-        )
-        for ref_id, p, u in zip(ids, pairs, res.used, strict=True)
-    ]
-    line_raw = raw and res.method != "ours"
-    lines = []
-    for ref_id, p, u, r in zip(ids, pairs, res.used, res.residuals_m, strict=True):
-        if p.pose.usable:
-            wl = p.line(weight=float(p.pose.inliers), raw=line_raw)
-            lines.append(PairLine(ref_id, wl.origin, wl.direction, wl.weight, bool(u), float(r)))
-    used_res = res.residuals_m[res.used & np.isfinite(res.residuals_m)]
-    residual = float(np.sqrt(np.mean(used_res**2))) if used_res.size else float("nan")
-    if res.position is None:
-        return _failure(name, res.method, res.error or "not localized", timings, retrieved, lines)
-    return LocalizationResult(
-        name,
-        res.position,
-        res.R_wc,
-        res.method,
-        res.method_used,
-        retrieved,
-        residual,
-        res.quality,
-        res.uncertainty_m,
-        {s: timings.get(s, 0.0) for s in _STAGES},
-        note=res.note,
-        lines=lines,
-    )

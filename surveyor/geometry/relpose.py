@@ -14,6 +14,7 @@ unknown), its direction in the world is ``R_wc_ref @ (-R.T @ t)``, and the query
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -135,7 +136,7 @@ def normalized_points(points_px: np.ndarray, camera: CameraModel) -> np.ndarray:
     return cv2.undistortPoints(points, camera.K, camera.dist_array).reshape(-1, 2)
 
 
-def _matched_points(
+def matched_points(
     feats: Features, camera: CameraModel, index: np.ndarray, all_points: np.ndarray | None
 ) -> np.ndarray:
     """Normalised coordinates of ``feats.keypoints[index]``, from ``all_points`` when given."""
@@ -162,54 +163,20 @@ def _failure(reason: str, matches: np.ndarray, estimator: str, **extra) -> Relat
     )
 
 
-def _find_essential(p_ref, p_q, method: int, threshold: float, seed: int):
-    cv2.setRNGSeed(seed)
-    return cv2.findEssentialMat(
-        p_ref, p_q, np.eye(3), method=method, prob=0.999, threshold=threshold, maxIters=2000
-    )
+@dataclass(frozen=True)
+class PoseOptions:
+    """Settings of :func:`estimate_relative_pose`.
 
-
-def estimate_relative_pose(
-    query_feats: Features,
-    query_cam: CameraModel,
-    ref_feats: Features,
-    ref_cam: CameraModel,
-    estimator: str = "ransac",
-    seed: int = 0,
-    matches: np.ndarray | None = None,
-    threshold_px: float = 1.0,
-    ratio: float = 0.8,
-    min_matches: int = 15,
-    min_inliers: int = 12,
-    min_parallax_deg: float = 0.5,
-    max_homography_ratio: float = 0.85,
-    max_direction_sigma_deg: float = 0.25,
-    planar_share: float = 0.45,
-    query_points: np.ndarray | None = None,
-    ref_points: np.ndarray | None = None,
-    check_degeneracy: bool = True,
-) -> RelativePose:
-    """Estimate the relative pose of a query image with respect to a reference image.
-
-    Each side is undistorted with its own intrinsics, the essential matrix is fitted on the
-    normalised points (identity camera matrix), ``recoverPose`` keeps the cheirality-consistent
-    decomposition, and a homography fit on the same inliers flags near-planar / pure-rotation
-    pairs.
-
-    Parameters
+    Attributes
     ----------
-    query_feats, ref_feats:
-        Features of the two images (same detector).
-    query_cam, ref_cam:
-        Their cameras (may differ).
     estimator:
-        ``"ransac"``, ``"lmeds"`` or ``"magsac"`` (USAC_MAGSAC).
+        ``"ransac"``, ``"lmeds"``, ``"magsac"`` (USAC_MAGSAC) or ``"usac"`` (USAC_DEFAULT).
     seed:
         Seed of OpenCV's RNG, set before each robust fit: results are deterministic.
-    matches:
-        Precomputed ``(M, 2)`` (query, reference) index pairs; matched here if ``None``.
     threshold_px:
         Inlier threshold in pixels (converted to normalised units with the mean focal length).
+    ratio:
+        Lowe's ratio when the pair is matched here.
     min_matches, min_inliers:
         Below these the result is a failure value.
     min_parallax_deg:
@@ -217,98 +184,212 @@ def estimate_relative_pose(
     max_homography_ratio:
         If one homography explains more than this share of the inliers, the pair is near-planar
         (or a rotation) and the essential matrix is unreliable: flagged degenerate.
-    query_points, ref_points:
-        Optional ``(N, 2)`` normalised coordinates of *all* keypoints of each side
-        (:func:`normalized_points`), so a caller that poses one image against several others
-        undistorts its keypoints once; computed here from the matched keypoints if ``None``.
+    max_direction_sigma_deg, planar_share:
+        Flag the pair degenerate when the first-order standard deviation of the translation
+        direction (:func:`pose_uncertainty`) exceeds ``max_direction_sigma_deg`` while more than
+        ``planar_share`` of the inliers lie on one plane (or exceeds five times it regardless).
+        Board-dominated (near-planar) pairs have a well-fitting but ill-conditioned essential
+        matrix: many inliers, a barely constrained direction.
     check_degeneracy:
         ``False`` skips the parallax, homography and uncertainty checks (and their cost): the
         pose is returned as confident once it has ``min_inliers``, with ``homography_ratio``,
         ``parallax_deg`` and the sigmas NaN. For callers that judge the pose themselves
-        (:func:`reference_pair_structure` checks it against the labelled baseline).
-    max_direction_sigma_deg, planar_share:
-        Flag the pair degenerate when the first-order standard deviation of the translation
-        direction (from the inliers' Sampson residuals, see :func:`pose_uncertainty`) exceeds
-        ``max_direction_sigma_deg`` while more than ``planar_share`` of the inliers lie on one
-        plane (or exceeds five times it regardless). Board-dominated (near-planar) pairs have a
-        well-fitting but ill-conditioned essential matrix: many inliers, a barely constrained
-        direction.
+        (:func:`~surveyor.geometry.structure.reference_pair_structure` checks it against the
+        labelled baseline).
+    """
+
+    estimator: str = "ransac"
+    seed: int = 0
+    threshold_px: float = 1.0
+    ratio: float = 0.8
+    min_matches: int = 15
+    min_inliers: int = 12
+    min_parallax_deg: float = 0.5
+    max_homography_ratio: float = 0.85
+    max_direction_sigma_deg: float = 0.25
+    planar_share: float = 0.45
+    check_degeneracy: bool = True
+
+
+def _find_essential(p_ref, p_q, method: int, threshold: float, seed: int):
+    cv2.setRNGSeed(seed)
+    return cv2.findEssentialMat(
+        p_ref, p_q, np.eye(3), method=method, prob=0.999, threshold=threshold, maxIters=2000
+    )
+
+
+def _fit_essential(p_ref, p_q, threshold: float, opt: PoseOptions):
+    """``(E, mask, estimator used, retries)`` or a failure reason string.
+
+    OpenCV 5.1's 5-point solver raises "solvePoly" on some pairs under RANSAC/LMedS
+    (deterministic); USAC_MAGSAC does not: retry with it and count it.
+    """
+    try:
+        E, mask = _find_essential(p_ref, p_q, ESTIMATORS[opt.estimator], threshold, opt.seed)
+        used, retries = opt.estimator, 0
+    except cv2.error as error:
+        if opt.estimator == "magsac":
+            return f"essential matrix failed: {error.err}", "magsac", 0
+        try:
+            E, mask = _find_essential(p_ref, p_q, cv2.USAC_MAGSAC, threshold, opt.seed)
+            used, retries = "magsac", 1
+        except cv2.error as error2:
+            return f"essential matrix failed: {error2.err}", "magsac", 1
+    if E is None or mask is None or E.shape[0] < 3 or int(mask.sum()) < 5:
+        return "no essential matrix (no inliers)", used, retries
+    return E, mask, used, retries
+
+
+def _best_decomposition(E, mask, p_ref, p_q, n_matches: int):
+    """The cheirality-consistent ``(n_good, R, t, inlier_mask)`` of the stacked candidate E.
+
+    recoverPose runs on the essential-matrix inliers only (it triangulates every point given).
+    """
+    e_in = np.flatnonzero(mask.reshape(-1))
+    best = None
+    for i in range(E.shape[0] // 3):
+        n_good, R, t, pose_mask = cv2.recoverPose(E[3 * i : 3 * i + 3], p_ref[e_in], p_q[e_in], np.eye(3))
+        if best is None or n_good > best[0]:
+            best = (n_good, R, t.reshape(3), pose_mask.reshape(-1).astype(bool))
+    n_good, R, t, sub_mask = best
+    inlier_mask = np.zeros(n_matches, bool)
+    inlier_mask[e_in[sub_mask]] = True
+    return int(n_good), R, t, inlier_mask
+
+
+def _weak_pair(
+    p_ref, p_q, n_good: int, threshold: float, matches, extra: dict, opt: PoseOptions
+) -> RelativePose:
+    """Failure of a pair with too few inliers, telling a rotation-only / flat pair (one homography
+    explains the matches) from plain bad matches: the reason tells the operator what to do."""
+    cv2.setRNGSeed(opt.seed)
+    H, h_mask = cv2.findHomography(p_ref, p_q, cv2.RANSAC, threshold, maxIters=HOMOGRAPHY_ITERS)
+    h_share = float(h_mask.sum()) / len(matches) if H is not None else 0.0
+    if h_share > 0.8:
+        reason = f"pure rotation or flat scene: one homography explains {100 * h_share:.0f} % of the matches"
+    else:
+        reason = f"too few inliers ({n_good} < {opt.min_inliers})"
+    result = _failure(reason, matches, opt.estimator, **extra)
+    result.inliers = n_good
+    result.degenerate = h_share > 0.8
+    result.homography_ratio = h_share
+    return result
+
+
+def _degeneracy(R, t, p_ref, p_q, threshold: float, focal: float, opt: PoseOptions) -> dict:
+    """Parallax, planarity and direction uncertainty of a pose on its inliers, and the verdict."""
+    n = len(p_ref)
+    # Parallax: angle between the query ray and the rotated reference ray of each inlier.
+    rotated = np.c_[p_ref, np.ones(n)] @ R.T
+    b_q = np.c_[p_q, np.ones(n)]
+    cosang = np.sum(rotated * b_q, 1) / (np.linalg.norm(rotated, axis=1) * np.linalg.norm(b_q, axis=1))
+    parallax = float(np.degrees(np.median(np.arccos(np.clip(cosang, -1.0, 1.0)))))
+    # Homography on the essential inliers, same threshold: near-planar or rotation-only pairs.
+    cv2.setRNGSeed(opt.seed)
+    H, h_mask = cv2.findHomography(p_ref, p_q, cv2.RANSAC, threshold, maxIters=HOMOGRAPHY_ITERS)
+    h_ratio = float(h_mask.sum()) / n if H is not None else 0.0
+    sigma_t, sigma_r = pose_uncertainty(R, t, p_ref, p_q, 0.25 / focal)
+    reasons = []
+    # Near-planar: a dominant plane holds many inliers AND the direction is weakly constrained
+    # (board-dominated stereo pairs: σ ≈ 0.29–0.6° with 47–68 % on one plane, good ones ≤ 0.18°).
+    # Either alone is common in good pairs (a textured wall; a long baseline far away).
+    if not sigma_t <= opt.max_direction_sigma_deg * (1.0 if h_ratio > opt.planar_share else 5.0):
+        reasons.append(
+            f"ill-conditioned direction (σ {sigma_t:.2f}°, {100 * h_ratio:.0f} % on one plane): "
+            "near-planar scene"
+        )
+    if parallax < opt.min_parallax_deg:
+        reasons.append(f"pure rotation / tiny parallax (median {parallax:.2f}° < {opt.min_parallax_deg}°)")
+    if h_ratio > opt.max_homography_ratio:
+        reasons.append(f"near-planar scene: one homography explains {100 * h_ratio:.0f} % of the inliers")
+    confidence = (
+        (1.0 - math.exp(-n / 60.0))
+        * min(1.0, max(0.0, (1.0 - h_ratio) / (1.0 - opt.max_homography_ratio) / 2.0))
+        * min(1.0, parallax / (4.0 * opt.min_parallax_deg))
+        * min(1.0, opt.max_direction_sigma_deg / max(sigma_t, 1e-9))
+    )
+    return {
+        "success": not reasons,
+        "reason": "; ".join(reasons) or None,
+        "degenerate": bool(reasons),
+        "homography_ratio": h_ratio,
+        "parallax_deg": parallax,
+        "confidence": float(confidence),
+        "direction_sigma_deg": sigma_t,
+        "rotation_sigma_deg": sigma_r,
+    }
+
+
+def estimate_relative_pose(
+    query_feats: Features,
+    query_cam: CameraModel,
+    ref_feats: Features,
+    ref_cam: CameraModel,
+    options: PoseOptions | str | None = None,
+    *,
+    matches: np.ndarray | None = None,
+    query_points: np.ndarray | None = None,
+    ref_points: np.ndarray | None = None,
+    **overrides,
+) -> RelativePose:
+    """Estimate the relative pose of a query image with respect to a reference image.
+
+    Each side is undistorted with its own intrinsics, the essential matrix is fitted on the
+    normalised points (identity camera matrix), ``recoverPose`` keeps the cheirality-consistent
+    decomposition, a few Gauss-Newton steps refine it, and (unless
+    ``options.check_degeneracy`` is off) parallax, a homography on the same inliers and the
+    direction uncertainty flag near-planar / pure-rotation pairs.
+
+    Parameters
+    ----------
+    query_feats, ref_feats:
+        Features of the two images (same detector).
+    query_cam, ref_cam:
+        Their cameras (may differ).
+    options:
+        :class:`PoseOptions` (default ``PoseOptions()``), or just an estimator name.
+    matches:
+        Precomputed ``(M, 2)`` (query, reference) index pairs; matched here if ``None``.
+    query_points, ref_points:
+        Optional ``(N, 2)`` normalised coordinates of *all* keypoints of each side
+        (:func:`normalized_points`), so a caller that poses one image against several others
+        undistorts its keypoints once; computed here from the matched keypoints if ``None``.
+    overrides:
+        :class:`PoseOptions` fields replacing those of ``options`` (e.g. ``seed=1``).
 
     Returns
     -------
     RelativePose
         Always; see its attributes for the convention and the failure reasons.
     """
-    if estimator not in ESTIMATORS:
-        raise UserInputError(f"unknown pose estimator {estimator!r}; choose one of {', '.join(ESTIMATORS)}")
-    if matches is None:
-        matches = match_features(query_feats, ref_feats, ratio=ratio)
-    matches = np.asarray(matches, np.int32).reshape(-1, 2)
-    if len(matches) < max(min_matches, 5):
-        return _failure(f"too few matches ({len(matches)} < {max(min_matches, 5)})", matches, estimator)
-    p_q = _matched_points(query_feats, query_cam, matches[:, 0], query_points)
-    p_ref = _matched_points(ref_feats, ref_cam, matches[:, 1], ref_points)
-    focal = 0.25 * (query_cam.fx + query_cam.fy + ref_cam.fx + ref_cam.fy)
-    threshold = threshold_px / focal
-
-    used, retries = estimator, 0
-    try:
-        E, mask = _find_essential(p_ref, p_q, ESTIMATORS[estimator], threshold, seed)
-    except cv2.error as error:
-        # OpenCV 5.1's 5-point solver raises "solvePoly" on some pairs under RANSAC/LMedS
-        # (deterministic); USAC_MAGSAC does not. Retry and count it.
-        if estimator == "magsac":
-            return _failure(f"essential matrix failed: {error.err}", matches, estimator)
-        used, retries = "magsac", 1
-        try:
-            E, mask = _find_essential(p_ref, p_q, cv2.USAC_MAGSAC, threshold, seed)
-        except cv2.error as error2:
-            return _failure(
-                f"essential matrix failed: {error2.err}",
-                matches,
-                estimator,
-                estimator_used=used,
-                solvepoly_retries=retries,
-            )
-    if E is None or mask is None or E.shape[0] < 3 or int(mask.sum()) < 5:
-        return _failure(
-            "no essential matrix (no inliers)",
-            matches,
-            estimator,
-            estimator_used=used,
-            solvepoly_retries=retries,
+    opt = PoseOptions(estimator=options) if isinstance(options, str) else options or PoseOptions()
+    if overrides:
+        opt = dataclasses.replace(opt, **overrides)
+    if opt.estimator not in ESTIMATORS:
+        raise UserInputError(
+            f"unknown pose estimator {opt.estimator!r}; choose one of {', '.join(ESTIMATORS)}"
         )
+    if matches is None:
+        matches = match_features(query_feats, ref_feats, ratio=opt.ratio)
+    matches = np.asarray(matches, np.int32).reshape(-1, 2)
+    if len(matches) < max(opt.min_matches, 5):
+        return _failure(
+            f"too few matches ({len(matches)} < {max(opt.min_matches, 5)})", matches, opt.estimator
+        )
+    p_q = matched_points(query_feats, query_cam, matches[:, 0], query_points)
+    p_ref = matched_points(ref_feats, ref_cam, matches[:, 1], ref_points)
+    focal = 0.25 * (query_cam.fx + query_cam.fy + ref_cam.fx + ref_cam.fy)
+    threshold = opt.threshold_px / focal
 
-    # Several candidate E stacked (5-point solutions): keep the one recoverPose likes best.
-    # recoverPose only on the essential-matrix inliers (it triangulates every point it is given).
-    e_in = np.flatnonzero(mask.reshape(-1))
-    best = None
-    for i in range(E.shape[0] // 3):
-        cand = E[3 * i : 3 * i + 3]
-        n_good, R, t, pose_mask = cv2.recoverPose(cand, p_ref[e_in], p_q[e_in], np.eye(3))
-        if best is None or n_good > best[0]:
-            best = (n_good, R, t.reshape(3), pose_mask.reshape(-1).astype(bool))
-    n_good, R, t, sub_mask = best
-    inlier_mask = np.zeros(len(matches), bool)
-    inlier_mask[e_in[sub_mask]] = True
+    fit = _fit_essential(p_ref, p_q, threshold, opt)
+    if isinstance(fit[0], str):
+        reason, used, retries = fit
+        return _failure(reason, matches, opt.estimator, estimator_used=used, solvepoly_retries=retries)
+    E, mask, used, retries = fit
+    n_good, R, t, inlier_mask = _best_decomposition(E, mask, p_ref, p_q, len(matches))
     extra = {"estimator_used": used, "solvepoly_retries": retries}
-    if n_good < min_inliers:
-        # Distinguish a rotation-only / flat pair (one homography explains the matches) from
-        # plain bad matches: both fail, but the reason tells the operator what to do.
-        cv2.setRNGSeed(seed)
-        H, h_mask = cv2.findHomography(p_ref, p_q, cv2.RANSAC, threshold, maxIters=HOMOGRAPHY_ITERS)
-        h_share = float(h_mask.sum()) / len(matches) if H is not None else 0.0
-        if h_share > 0.8:
-            reason = (
-                f"pure rotation or flat scene: one homography explains {100 * h_share:.0f} % of the matches"
-            )
-        else:
-            reason = f"too few inliers ({n_good} < {min_inliers})"
-        result = _failure(reason, matches, estimator, **extra)
-        result.inliers = int(n_good)
-        result.degenerate = h_share > 0.8
-        result.homography_ratio = h_share
-        return result
+    if n_good < opt.min_inliers:
+        return _weak_pair(p_ref, p_q, n_good, threshold, matches, extra, opt)
 
     # OpenCV keeps the best minimal-sample model; a few Gauss-Newton steps on the inliers'
     # Sampson errors recover the accuracy the inliers hold.
@@ -322,60 +403,14 @@ def estimate_relative_pose(
         "matches": matches,
         "inlier_mask": inlier_mask,
         "n_matches": len(matches),
-        "inliers": int(n_good),
-        "estimator": estimator,
-        "estimator_used": used,
-        "solvepoly_retries": retries,
+        "inliers": n_good,
+        "estimator": opt.estimator,
+        **extra,
     }
-    if not check_degeneracy:
+    if not opt.check_degeneracy:
         return RelativePose(success=True, reason=None, confidence=1.0 - math.exp(-n_good / 60.0), **estimate)
-
-    # Parallax: angle between the query ray and the rotated reference ray of each inlier.
-    b_ref = np.c_[p_ref[inlier_mask], np.ones(n_good)]
-    b_q = np.c_[p_q[inlier_mask], np.ones(n_good)]
-    rotated = b_ref @ R.T
-    cosang = np.sum(rotated * b_q, 1) / (np.linalg.norm(rotated, axis=1) * np.linalg.norm(b_q, axis=1))
-    parallax = float(np.degrees(np.median(np.arccos(np.clip(cosang, -1.0, 1.0)))))
-
-    # Homography on the essential inliers, same threshold: near-planar or rotation-only pairs.
-    cv2.setRNGSeed(seed)
-    H, h_mask = cv2.findHomography(
-        p_ref[inlier_mask], p_q[inlier_mask], cv2.RANSAC, threshold, maxIters=HOMOGRAPHY_ITERS
-    )
-    h_ratio = float(h_mask.sum()) / n_good if H is not None else 0.0
-
-    sigma_t, sigma_r = pose_uncertainty(R, t, p_ref[inlier_mask], p_q[inlier_mask], 0.25 / focal)
-
-    reasons = []
-    # Near-planar: a dominant plane holds many inliers AND the direction is weakly constrained
-    # (board-dominated stereo pairs: σ ≈ 0.29–0.6° with 47–68 % on one plane, good ones ≤ 0.18°).
-    # Either alone is common in good pairs (a textured wall; a long baseline far away).
-    if not sigma_t <= max_direction_sigma_deg * (1.0 if h_ratio > planar_share else 5.0):
-        reasons.append(
-            f"ill-conditioned direction (σ {sigma_t:.2f}°, {100 * h_ratio:.0f} % on one plane): "
-            "near-planar scene"
-        )
-    if parallax < min_parallax_deg:
-        reasons.append(f"pure rotation / tiny parallax (median {parallax:.2f}° < {min_parallax_deg}°)")
-    if h_ratio > max_homography_ratio:
-        reasons.append(f"near-planar scene: one homography explains {100 * h_ratio:.0f} % of the inliers")
-    confidence = (
-        (1.0 - math.exp(-n_good / 60.0))
-        * min(1.0, max(0.0, (1.0 - h_ratio) / (1.0 - max_homography_ratio) / 2.0))
-        * min(1.0, parallax / (4.0 * min_parallax_deg))
-        * min(1.0, max_direction_sigma_deg / max(sigma_t, 1e-9))
-    )
-    return RelativePose(
-        success=not reasons,
-        reason="; ".join(reasons) or None,
-        degenerate=bool(reasons),
-        homography_ratio=h_ratio,
-        parallax_deg=parallax,
-        confidence=float(confidence),
-        direction_sigma_deg=sigma_t,
-        rotation_sigma_deg=sigma_r,
-        **estimate,
-    )
+    verdict = _degeneracy(R, t, p_ref[inlier_mask], p_q[inlier_mask], threshold, focal, opt)
+    return RelativePose(**verdict, **estimate)
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -482,201 +517,3 @@ def pose_uncertainty(
         return float("inf"), float("inf")
     diag = np.clip(np.diag(cov), 0.0, None)
     return float(np.degrees(np.sqrt(diag[3:].sum()))), float(np.degrees(np.sqrt(diag[:3].sum())))
-
-
-@dataclass(frozen=True)
-class PairStructure:
-    """Metric 3D points triangulated between two references whose centres are known.
-
-    Attributes
-    ----------
-    ref_a, ref_b:
-        Identifiers of the two references (``a`` is the anchor frame).
-    keypoint_index:
-        ``(P,)`` keypoint indices in reference ``a``'s features.
-    points_a:
-        ``(P, 3)`` points in reference ``a``'s camera frame, metres.
-    baseline_m:
-        ``|C_b − C_a|`` from the labels, which fixes the scale.
-    direction_error_deg:
-        Angle between the essential-matrix baseline direction and the labelled one (in ``a``).
-    """
-
-    ref_a: object
-    ref_b: object
-    keypoint_index: np.ndarray
-    points_a: np.ndarray
-    baseline_m: float
-    direction_error_deg: float
-
-
-def reference_pair_structure(
-    feats_a: Features,
-    cam_a: CameraModel,
-    C_a: np.ndarray,
-    R_wc_a: np.ndarray,
-    feats_b: Features,
-    cam_b: CameraModel,
-    C_b: np.ndarray,
-    ref_a: object = 0,
-    ref_b: object = 1,
-    estimator: str = "ransac",
-    seed: int = 0,
-    max_direction_error_deg: float = 12.0,
-    min_triangulation_deg: float = 1.0,
-    max_reprojection_px: float = 1.5,
-    matches: np.ndarray | None = None,
-    points_a: np.ndarray | None = None,
-    points_b: np.ndarray | None = None,
-) -> PairStructure | None:
-    """Triangulate metric structure between references ``a`` and ``b``.
-
-    Their relative pose comes from the images (the labelled attitudes are too noisy, a few
-    degrees, for triangulation); the labelled centres give the scale (``|C_b − C_a|``) and a
-    sanity check: the image baseline direction must agree with the labelled one within
-    ``max_direction_error_deg`` (a scale-free angle). Points are kept when in front of both
-    cameras, reprojecting within ``max_reprojection_px`` and seen under at least
-    ``min_triangulation_deg``. ``matches`` are optional precomputed ``(b index, a index)`` pairs;
-    ``points_a``, ``points_b`` optional normalised coordinates of all keypoints of each image
-    (:func:`normalized_points`). The estimator defaults to the caller's; the pipeline uses
-    ``"usac"`` here (these poses are internal to ``ours``).
-
-    Returns ``None`` when the pair gives no trustworthy structure.
-    """
-    baseline = float(np.linalg.norm(np.asarray(C_b, float) - np.asarray(C_a, float)))
-    if not np.isfinite(baseline) or baseline < 1e-3:
-        return None
-    # Reference b plays the "query" role: x_b = R x_a + t.
-    pose = estimate_relative_pose(
-        feats_b,
-        cam_b,
-        feats_a,
-        cam_a,
-        estimator=estimator,
-        seed=seed,
-        matches=matches,
-        query_points=points_b,
-        ref_points=points_a,
-        # Judged below by the labelled baseline direction and per-point checks instead.
-        check_degeneracy=False,
-    )
-    if pose.R is None or pose.inliers < 20:
-        return None
-    labelled = np.asarray(R_wc_a, float).T @ (np.asarray(C_b, float) - np.asarray(C_a, float)) / baseline
-    err = float(np.degrees(np.arccos(np.clip(labelled @ pose.query_direction_ref(), -1.0, 1.0))))
-    if err > max_direction_error_deg:
-        return None
-    m = pose.inlier_matches
-    p_b = _matched_points(feats_b, cam_b, m[:, 0], points_b)
-    p_a = _matched_points(feats_a, cam_a, m[:, 1], points_a)
-    P_a = np.hstack([np.eye(3), np.zeros((3, 1))])
-    P_b = np.hstack([pose.R, (pose.t * baseline).reshape(3, 1)])
-    X = cv2.triangulatePoints(P_a, P_b, p_a.T, p_b.T)
-    X = (X[:3] / X[3]).T
-    X_b = X @ pose.R.T + pose.t * baseline
-    with np.errstate(divide="ignore", invalid="ignore"):
-        reproj_a = np.linalg.norm(X[:, :2] / X[:, 2:3] - p_a, axis=1)
-        reproj_b = np.linalg.norm(X_b[:, :2] / X_b[:, 2:3] - p_b, axis=1)
-        ray_b = X - (-pose.R.T @ pose.t * baseline)
-        cos_tri = np.sum(X * ray_b, 1) / (np.linalg.norm(X, axis=1) * np.linalg.norm(ray_b, axis=1))
-    focal = 0.5 * (cam_a.fx + cam_a.fy)
-    good = (
-        (X[:, 2] > 0)
-        & (X_b[:, 2] > 0)
-        & (np.maximum(reproj_a, reproj_b) * focal < max_reprojection_px)
-        & (np.degrees(np.arccos(np.clip(cos_tri, -1.0, 1.0))) > min_triangulation_deg)
-    )
-    if good.sum() < 12:
-        return None
-    return PairStructure(ref_a, ref_b, m[good, 1].copy(), X[good], baseline, err)
-
-
-@dataclass(frozen=True)
-class PnPPose:
-    """A query pose from PnP against a :class:`PairStructure` (world frame).
-
-    Attributes
-    ----------
-    C_w:
-        ``(3,)`` query camera centre, metres.
-    R_wc:
-        ``(3, 3)`` query attitude.
-    inliers, correspondences:
-        PnP inliers and 2D–3D correspondences tried.
-    reprojection_px:
-        RMS reprojection error of the inliers, pixels.
-    ref_a, ref_b:
-        The structure's references.
-    """
-
-    C_w: np.ndarray
-    R_wc: np.ndarray
-    inliers: int
-    correspondences: int
-    reprojection_px: float
-    ref_a: object
-    ref_b: object
-
-
-def pnp_pose(
-    query_feats: Features,
-    query_cam: CameraModel,
-    query_matches_a: np.ndarray,
-    structure: PairStructure,
-    C_a: np.ndarray,
-    R_wc_a: np.ndarray,
-    seed: int = 0,
-    threshold_px: float = 2.0,
-    min_inliers: int = 12,
-    query_points: np.ndarray | None = None,
-    iterations: int = 300,
-) -> PnPPose | None:
-    """Full 6-DoF query pose from 2D–3D correspondences with a reference pair's structure.
-
-    ``query_matches_a`` are ``(M, 2)`` (query keypoint, reference-``a`` keypoint) matches; those
-    whose reference keypoint was triangulated give the correspondences. ``None`` if fewer than
-    ``min_inliers`` survive PnP-RANSAC (EPnP, at most ``iterations`` samples, then LM on the
-    inliers). ``query_points``: optional normalised coordinates of all query keypoints.
-    """
-    lookup = np.full(int(structure.keypoint_index.max()) + 1, -1, np.int64)
-    lookup[structure.keypoint_index] = np.arange(len(structure.keypoint_index))
-    m = np.asarray(query_matches_a).reshape(-1, 2)
-    m = m[m[:, 1] < len(lookup)]
-    idx = lookup[m[:, 1]]
-    keep = idx >= 0
-    if keep.sum() < max(min_inliers, 6):
-        return None
-    obj = structure.points_a[idx[keep]]
-    img = _matched_points(query_feats, query_cam, m[keep, 0], query_points)
-    focal = 0.5 * (query_cam.fx + query_cam.fy)
-    cv2.setRNGSeed(seed)
-    ok, rvec, tvec, inl = cv2.solvePnPRansac(
-        obj,
-        img,
-        np.eye(3),
-        None,
-        iterationsCount=iterations,
-        reprojectionError=threshold_px / focal,
-        confidence=0.999,
-        flags=cv2.SOLVEPNP_EPNP,
-    )
-    if not ok or inl is None or len(inl) < min_inliers:
-        return None
-    inl = inl.reshape(-1)
-    rvec, tvec = cv2.solvePnPRefineLM(obj[inl], img[inl], np.eye(3), None, rvec, tvec)
-    R_qa, _ = cv2.Rodrigues(rvec)
-    proj = obj[inl] @ R_qa.T + tvec.reshape(3)
-    if (proj[:, 2] <= 0).any():
-        return None
-    rms = float(np.sqrt(np.mean(np.sum((proj[:, :2] / proj[:, 2:3] - img[inl]) ** 2, 1)))) * focal
-    C_q_a = -R_qa.T @ tvec.reshape(3)
-    R_wc_a = np.asarray(R_wc_a, float)
-    return PnPPose(
-        np.asarray(C_a, float) + R_wc_a @ C_q_a,
-        R_wc_a @ R_qa.T,
-        len(inl),
-        int(keep.sum()),
-        rms,
-        structure.ref_a,
-        structure.ref_b,
-    )

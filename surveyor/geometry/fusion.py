@@ -1,0 +1,249 @@
+"""``ours`` (descriptive name ``fused``): metric PnP, weighted lines or the centroid, by evidence.
+
+1. Trust a pair only with enough inliers and (given the query phone's attitude) a relative rotation
+   that agrees with it (:func:`trusted_pairs`).
+2. Lines of the trusted pairs: each line's perpendicular uncertainty grows with the distance along
+   it (``s · σ``, σ the pair's angular uncertainty), plus a weak prior on the references'
+   centroid (σ = their spread) for the directions the lines leave open (a sequential database's
+   nearly parallel rays). Solved by iteratively reweighted least squares; a line whose residual
+   is many σ off, or that has the query behind its reference, is dropped
+   (:func:`metric_line_point`). The inverse normal matrix is the position covariance.
+3. PnP against the metric structure of reference pairs (:func:`fuse_pnp`) is taken when it agrees
+   with those lines (median normalised residual of the lines at the PnP position small), or when
+   there are no two lines to check it with but several PnP estimates agree.
+4. Otherwise the centroid, labelled ``centroid`` in ``method_used``.
+
+``uncertainty_m`` is a 3D radius meant to hold about nine errors in ten: from the line covariance,
+the spread of the PnP estimates and the distance to the references (PnP's precision is relative),
+or the references' spread for the centroid.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from surveyor.geometry.attitude import rotation_angle_between
+from surveyor.geometry.evidence import (
+    MethodResult,
+    PairEvidence,
+    SolverParams,
+    average_rotation,
+    centroid,
+    centroid_result,
+    method_result,
+)
+from surveyor.geometry.structure import PnPPose
+
+#: ``uncertainty_m`` = this × the 1-σ radius: the 3D error of an isotropic Gaussian is below
+#: 2.5 σ_r (σ_r = √trace Σ) with probability ≈ 0.95 and below 1.3 σ_r with ≈ 0.8; real pose
+#: errors have heavier tails than the first-order σ, so the factor sits near the middle.
+UNCERTAINTY_FACTOR = 2.0
+#: PnP's relative precision: a metric pose from references ``d`` away is good to about this × ``d``.
+PNP_RELATIVE_SIGMA = 0.04
+
+
+def trusted_pairs(
+    pairs: Sequence[PairEvidence], prior_R_wc, params: SolverParams
+) -> tuple[np.ndarray, list[str]]:
+    """Which pairs ``ours`` trusts, and why the others were dropped."""
+    keep = np.zeros(len(pairs), bool)
+    why = []
+    for i, p in enumerate(pairs):
+        pose = p.pose
+        if not pose.usable:
+            why.append(f"{p.name}: {pose.reason}")
+        elif pose.inliers < params.min_inliers:
+            why.append(f"{p.name}: {pose.inliers} inliers")
+        elif (
+            prior_R_wc is not None
+            and math.degrees(rotation_angle_between(p.query_rotation(), prior_R_wc)) > params.max_prior_deg
+        ):
+            why.append(f"{p.name}: rotation disagrees with the phone attitude")
+        else:
+            keep[i] = True
+    return keep, why
+
+
+@dataclass
+class LineFix:
+    """Result of :func:`metric_line_point`: the point, its covariance, the lines kept, a note."""
+
+    point: np.ndarray
+    covariance: np.ndarray
+    kept: np.ndarray
+    note: str
+
+    @property
+    def sigma_m(self) -> float:
+        """1-σ radius, √trace of the covariance (metres)."""
+        return float(math.sqrt(max(np.trace(self.covariance), 0.0)))
+
+
+def _solve_lines(origins, directions, sigmas, anchor, anchor_sigma):
+    """IRLS: each line weighted by ``1 / (s σ)²`` at the current point, plus the anchor prior."""
+    P = np.eye(3)[None] - directions[:, :, None] * directions[:, None, :]
+    prior = np.eye(3) / anchor_sigma**2
+    x = anchor
+    floor = 0.05 * anchor_sigma  # a point at a reference must not get infinite weight
+    for _ in range(8):
+        s = np.maximum(np.einsum("ij,ij->i", x - origins, directions), floor)
+        w = 1.0 / (s * sigmas) ** 2
+        A = np.einsum("i,ijk->jk", w, P) + prior
+        b = np.einsum("i,ijk,ik->j", w, P, origins) + prior @ anchor
+        x_new = np.linalg.solve(A, b)
+        done = np.linalg.norm(x_new - x) < 1e-6 * anchor_sigma
+        x = x_new
+        if done:
+            break
+    return x, np.linalg.inv(A)
+
+
+def metric_line_point(
+    origins: np.ndarray,
+    directions: np.ndarray,
+    sigmas_rad: np.ndarray,
+    anchor: np.ndarray,
+    anchor_sigma: float,
+    max_sigmas: float = 4.0,
+) -> LineFix:
+    """Most probable point of lines with angular uncertainties, and a weak prior at ``anchor``.
+
+    ``origins``, ``directions``: ``(n, 3)`` reference centres and unit directions towards the
+    query; ``sigmas_rad``: ``(n,)`` angular 1-σ of each direction. A line whose perpendicular
+    residual exceeds ``max_sigmas`` of its own σ at the solution (or that has the solution behind
+    its reference) is dropped, worst first, while more than one line is left.
+    """
+    origins = np.asarray(origins, float).reshape(-1, 3)
+    directions = np.asarray(directions, float).reshape(-1, 3)
+    sigmas = np.asarray(sigmas_rad, float).reshape(-1)
+    kept = np.ones(len(origins), bool)
+    notes = []
+    while True:
+        idx = np.flatnonzero(kept)
+        point, cov = _solve_lines(origins[idx], directions[idx], sigmas[idx], anchor, anchor_sigma)
+        rel = point - origins[idx]
+        s = np.einsum("ij,ij->i", rel, directions[idx])
+        perp = np.linalg.norm(rel - s[:, None] * directions[idx], axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            normalised = np.where(s > 0, perp / (np.maximum(s, 1e-12) * sigmas[idx]), np.inf)
+        worst = int(np.argmax(normalised))
+        if len(idx) > 1 and normalised[worst] > max_sigmas:
+            kept[idx[worst]] = False
+            notes.append("dropped a line" + (" behind its reference" if s[worst] <= 0 else " off the others"))
+            continue
+        return LineFix(point, cov, kept, "; ".join(notes))
+
+
+def _line_sigmas(pairs: Sequence[PairEvidence], idx: np.ndarray, params: SolverParams) -> np.ndarray:
+    own = np.array([pairs[i].pose.direction_sigma_deg for i in idx], float)
+    own = np.where(np.isfinite(own), own, 0.0)
+    return np.radians(np.hypot(own, params.label_sigma_deg))
+
+
+def fuse_pnp(
+    estimates: list[PnPPose], pairs, prior_R_wc, params
+) -> tuple[np.ndarray, np.ndarray, list] | None:
+    """Weighted medoid of the plausible PnP estimates, then the mean of those near it."""
+    good = []
+    spread = max((np.linalg.norm(a.C_w - b.C_w) for a in pairs for b in pairs), default=0.0)
+    middle = centroid(pairs)
+    for e in estimates:
+        if e.inliers < params.pnp_min_inliers:
+            continue
+        if (
+            prior_R_wc is not None
+            and math.degrees(rotation_angle_between(e.R_wc, prior_R_wc)) > params.max_prior_deg
+        ):
+            continue
+        # Scale-free sanity: a query seeing the same scene as its references is within a few
+        # reference spreads of them.
+        if spread > 0 and np.linalg.norm(e.C_w - middle) > 3.0 * spread:
+            continue
+        good.append(e)
+    if not good:
+        return None
+    C = np.array([e.C_w for e in good])
+    w = np.array([e.inliers for e in good], float)
+    cost = [(w * np.linalg.norm(C - c, axis=1)).sum() for c in C]
+    medoid = C[int(np.argmin(cost))]
+    near = np.linalg.norm(C - medoid, axis=1) <= max(0.15 * spread, 1e-9)
+    position = (w[near, None] * C[near]).sum(0) / w[near].sum()
+    R = average_rotation([e.R_wc for e, n in zip(good, near, strict=True) if n], w[near])
+    return position, R, [e for e, n in zip(good, near, strict=True) if n]
+
+
+def _normalised_residuals(point, origins, directions, sigmas) -> np.ndarray:
+    rel = point - origins
+    s = np.einsum("ij,ij->i", rel, directions)
+    perp = np.linalg.norm(rel - s[:, None] * directions, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(s > 0, perp / (np.maximum(s, 1e-12) * sigmas), np.inf)
+
+
+def _pnp_result(pairs, fused, note, lines_sigma, method) -> MethodResult:
+    position, R, used_est = fused
+    ids = {e.ref_a for e in used_est} | {e.ref_b for e in used_est}
+    used = np.array([p.ref_id in ids for p in pairs], bool)
+    nearest = min(np.linalg.norm(p.C_w - position) for p in pairs)
+    spread = float(np.linalg.norm(np.std([e.C_w for e in used_est], axis=0))) if len(used_est) > 1 else 0.0
+    sigma = max(spread, PNP_RELATIVE_SIGMA * nearest, min(lines_sigma, 0.25 * nearest))
+    return method_result(
+        method,
+        "ours:pnp",
+        position,
+        pairs,
+        used,
+        R_wc=R,
+        quality=1.0 if len(used_est) > 1 else 0.8,
+        uncertainty_m=UNCERTAINTY_FACTOR * sigma,
+        note=note,
+        extra={"pnp_inliers": [e.inliers for e in used_est]},
+    )
+
+
+def ours(pairs, params, prior_R_wc=None, pnp=None, method="ours") -> MethodResult:
+    """The ``ours`` method (see the module docstring)."""
+    keep, why = trusted_pairs(pairs, prior_R_wc, params)
+    middle = centroid(pairs)
+    spread = max(float(np.max(np.linalg.norm([p.C_w - middle for p in pairs], axis=1))), 1e-3)
+    note = "; ".join(why)
+    fused = fuse_pnp(pnp, pairs, prior_R_wc, params) if pnp else None
+    fix, idx = None, np.flatnonzero(keep)
+    if len(idx):
+        origins = np.array([pairs[i].C_w for i in idx])
+        directions = np.array([pairs[i].line().direction for i in idx])
+        sigmas = _line_sigmas(pairs, idx, params)
+        fix = metric_line_point(origins, directions, sigmas, middle, 2.0 * spread)
+    n_lines = int(fix.kept.sum()) if fix is not None else 0
+    if fused is not None:
+        agree = n_lines < 2
+        if n_lines >= 2:
+            k = fix.kept
+            r = _normalised_residuals(fused[0], origins[k], directions[k], sigmas[k])
+            agree = float(np.median(r)) <= params.pnp_line_agreement
+        if agree and (n_lines >= 2 or len(fused[2]) > 1 or fused[2][0].inliers >= 2 * params.pnp_min_inliers):
+            return _pnp_result(pairs, fused, note, fix.sigma_m if n_lines >= 2 else math.inf, method)
+        note = "; ".join(n for n in (note, "PnP disagrees with the lines") if n)
+    if n_lines >= 1:
+        used = np.zeros(len(pairs), bool)
+        used[idx[fix.kept]] = True
+        name = "ours:lines" if n_lines >= 2 else "ours:ray"
+        return method_result(
+            method,
+            name,
+            fix.point,
+            pairs,
+            used,
+            quality=min(1.0, n_lines / 3.0) * math.exp(-fix.sigma_m / spread),
+            uncertainty_m=UNCERTAINTY_FACTOR * fix.sigma_m,
+            note="; ".join(n for n in (note, fix.note) if n),
+        )
+    result = centroid_result(
+        pairs, params, method, note="no trusted pair: centroid" + (f" ({note})" if note else "")
+    )
+    result.uncertainty_m = UNCERTAINTY_FACTOR * spread
+    return result

@@ -1,0 +1,86 @@
+"""Choosing which retrieved references to pose: sensor-aided filtering and spatial diversity.
+
+Two steps between the ranking of :mod:`surveyor.geometry.retrieval` and the pose stage:
+
+* :func:`facing_references` — with the query phone's attitude, a reference whose optical axis
+  points more than ``max_angle_deg`` away from the query's cannot show the same scene and is no
+  candidate (what an image-only system cannot know; the e-compass heading is good to a few
+  degrees, far inside any useful cone).
+* :func:`diverse_selection` — among the geometrically verified candidates, the best-verified one
+  first, then the best-verified of those far enough from the ones already chosen. A sequential
+  database (a walk, a video) ranks neighbours 1 cm apart together; their lines to the query are
+  nearly parallel and their baseline too short to triangulate, so the best ``k`` by score carry
+  almost no geometry. The minimum distance is a share of the verified candidates' own spread, so
+  the rule is scale-free.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+
+def facing_references(reference_R_wc: np.ndarray, prior_R_wc: np.ndarray, max_angle_deg: float) -> np.ndarray:
+    """``(N,)`` bool: references whose optical axis is within ``max_angle_deg`` of the query's.
+
+    ``reference_R_wc`` is ``(N, 3, 3)`` (camera → world), ``prior_R_wc`` the query's ``(3, 3)``
+    attitude; the optical axis is the third column.
+    """
+    axes = np.asarray(reference_R_wc, float)[:, :, 2]
+    query_axis = np.asarray(prior_R_wc, float)[:, 2]
+    return axes @ query_axis >= math.cos(math.radians(max_angle_deg))
+
+
+def diverse_selection(
+    positions: np.ndarray,
+    inliers: Sequence[int],
+    count: int,
+    *,
+    min_inliers: int = 15,
+    spread_share: float = 0.2,
+) -> list[int]:
+    """Indices (into ``positions``) of up to ``count`` candidates, best first, spread in space.
+
+    Parameters
+    ----------
+    positions:
+        ``(M, 3)`` labelled centres of the verified candidates.
+    inliers:
+        Their verification inliers (the evidence that a candidate shows the query's scene).
+    count:
+        How many to return (fewer only if there are fewer candidates).
+    min_inliers:
+        Candidates below this are "weak": used only when the strong ones run out.
+    spread_share:
+        A strong candidate closer than this share of the strong candidates' spread (largest
+        distance from the best one) to an already chosen one waits until no farther one is left.
+
+    Returns
+    -------
+    list[int]
+        The best-verified candidate first, then the best-verified of those at least the minimum
+        distance from every chosen one, then (to fill ``count``) the remaining strong ones and
+        finally the weak ones, each by inliers.
+    """
+    positions = np.asarray(positions, float).reshape(-1, 3)
+    inl = np.asarray(inliers, float)
+    order = [int(i) for i in np.argsort(-inl, kind="stable")]
+    if not order:
+        return []
+    strong = [i for i in order if inl[i] >= min_inliers]
+    weak = [i for i in order if inl[i] < min_inliers]
+    if not strong:
+        return order[:count]
+    best = strong[0]
+    spread = float(np.max(np.linalg.norm(positions[strong] - positions[best], axis=1)))
+    min_dist = spread_share * spread
+    chosen = [best]
+    for i in strong[1:]:
+        if len(chosen) >= count:
+            break
+        if np.min(np.linalg.norm(positions[chosen] - positions[i], axis=1)) >= min_dist:
+            chosen.append(i)
+    rest = [i for i in strong if i not in chosen] + weak
+    return (chosen + rest)[:count]
