@@ -349,3 +349,26 @@ def test_raw_ios_push_is_never_shown_upside_down(no_leaked_threads, platform, up
             assert abs(math.degrees(source.attitude_at(t, 0.6).roll_rad)) < 10
     finally:
         source.close()
+
+
+JSON_VALUES = st.recursive(
+    st.none() | st.booleans() | st.floats() | st.integers() | st.text(max_size=8),
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=6), inner, max_size=3),
+    max_leaves=12,
+)
+PUSH_ITEMS = st.fixed_dictionaries({
+    "name": st.sampled_from(["gravity", "magnetometer", "totalacceleration", "orientation"]) | JSON_VALUES,
+    # Mostly plausible epoch nanoseconds (so samples do get stored), also anything at all.
+    "time": st.integers(T0, T0 + 10**10) | st.integers(-2**70, 2**70) | st.floats() | JSON_VALUES,
+    "values": st.fixed_dictionaries({"x": st.floats() | JSON_VALUES, "y": st.floats(), "z": st.floats()})
+    | JSON_VALUES,
+})
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(PUSH_ITEMS, max_size=8) | JSON_VALUES)
+def test_any_push_message_never_raises_and_stores_only_finite(push_source, payload):
+    body = json.dumps({"messageId": 1, "payload": payload}, allow_nan=True).encode()
+    push_source._receive(body)  # the receive path without the socket
+    for sample in push_source.samples(-math.inf):
+        assert math.isfinite(sample.t) and all(math.isfinite(v) for v in sample.xyz)
