@@ -336,16 +336,23 @@ def calibrate(
         uncertainty=projection_uncertainty(result_fit, views, image_size),
     )
     if options.cross_validate:
-        if len(used) >= 2 * (MIN_VIEWS + 1):
-            halves = (used[0::2], used[1::2])
-            fit_a = fit_model(result.model, halves[0], views, image_size)
-            report(progress, 0.8, "cross-validating")
-            fit_b = fit_model(result.model, halves[1], views, image_size)
-            result.cross_validation = compare_halves(fit_a, fit_b, image_size, halves)
-        else:
-            notes.append(f"no cross-validation: needs {2 * (MIN_VIEWS + 1)} views")
+        result.cross_validation = _cross_validate(result, views, notes, progress)
     report(progress, 1.0, "calibrated")
     return result
+
+
+def _cross_validate(result: CalibrationResult, views: dict[str, ViewPoints], notes: list[str],
+                    progress: Progress | None) -> CrossValidation | None:
+    """The two halves of the used views (even / odd in name order), each fitted alone."""
+    used = result.used
+    if len(used) < 2 * (MIN_VIEWS + 1):
+        notes.append(f"no cross-validation: needs {2 * (MIN_VIEWS + 1)} views")
+        return None
+    halves = (used[0::2], used[1::2])
+    fit_a = fit_model(result.model, halves[0], views, result.image_size)
+    report(progress, 0.8, "cross-validating")
+    fit_b = fit_model(result.model, halves[1], views, result.image_size)
+    return compare_halves(fit_a, fit_b, result.image_size, halves)
 
 
 def undistort_image(image: np.ndarray, result: CalibrationResult, alpha: float = 0.0) -> np.ndarray:

@@ -403,34 +403,14 @@ def detect_images(
                 if worker.ready and worker.job is None and pending:
                     worker.submit(*pending.pop(), board, probe)
             ready = wait([w.conn for w in pool if w.job is not None or not w.ready], timeout=0.1)
-            for slot, worker in enumerate(pool):
-                if not worker.ready:
-                    if worker.conn in ready:
-                        worker.ready = worker.conn.recv() == "ready"
+            for slot in range(len(pool)):
+                finished = _poll(pool, slot, ready, context, time_limit_s)
+                if finished is None:
                     continue
-                if worker.job is None:
-                    continue
-                index, path = worker.job
-                if worker.conn in ready:
-                    try:
-                        got_index, detection = worker.conn.recv()
-                    except (EOFError, OSError):  # the worker died (e.g. a crash inside OpenCV)
-                        got_index = index
-                        detection = Detection(path.name, None, None, reason="the detector crashed",
-                                              source=str(path))
-                        pool[slot] = _replace(worker, context)
-                    results[got_index] = detection
-                elif time.perf_counter() - worker.started > time_limit_s:
-                    results[index] = Detection(
-                        path.name, None, None, reason=f"detector gave up after {time_limit_s:g} s",
-                        seconds=time.perf_counter() - worker.started, source=str(path),
-                    )
-                    pool[slot] = _replace(worker, context)
-                else:
-                    continue
-                worker.job = None
+                index, detection = finished
+                results[index] = detection
                 done += 1
-                report(progress, done / len(paths), f"detected {done} of {len(paths)}: {path.name}")
+                report(progress, done / len(paths), f"detected {done} of {len(paths)}: {detection.name}")
             if progress is not None:
                 progress.check()
     except BaseException:
@@ -440,6 +420,34 @@ def detect_images(
     for worker in pool:
         worker.stop()
     return [r for r in results if r is not None]
+
+
+def _poll(pool: list[_Worker], slot: int, ready: list, context,
+          time_limit_s: float) -> tuple[int, Detection] | None:
+    """The job ``pool[slot]`` finished or gave up on, as ``(index, detection)``, else None; a
+    worker that died or ran over the limit is replaced in ``pool``."""
+    worker = pool[slot]
+    if not worker.ready:
+        if worker.conn in ready:
+            worker.ready = worker.conn.recv() == "ready"
+        return None
+    if worker.job is None:
+        return None
+    index, path = worker.job
+    if worker.conn in ready:
+        try:
+            index, detection = worker.conn.recv()
+        except (EOFError, OSError):  # the worker died (e.g. a crash inside OpenCV)
+            detection = Detection(path.name, None, None, reason="the detector crashed", source=str(path))
+            pool[slot] = _replace(worker, context)
+    elif time.perf_counter() - worker.started > time_limit_s:
+        detection = Detection(path.name, None, None, reason=f"detector gave up after {time_limit_s:g} s",
+                              seconds=time.perf_counter() - worker.started, source=str(path))
+        pool[slot] = _replace(worker, context)
+    else:
+        return None
+    worker.job = None
+    return index, detection
 
 
 def _replace(worker: _Worker, context) -> _Worker:

@@ -113,7 +113,7 @@ def fit_model(model: str, names: list[str], views: dict[str, ViewPoints],
         try:
             rms, K, dist, rvecs, tvecs = cv2.fisheye.calibrate(
                 [o.reshape(-1, 1, 3).astype(np.float64) for o in objs],
-                [i.astype(np.float64) for i in imgs], image_size, None, None, flags=flags,
+                [i.astype(np.float64) for i in imgs], image_size, np.zeros((3, 3)), np.zeros(4), flags=flags,
                 criteria=CRITERIA,
             )
         except cv2.error as error:
@@ -124,7 +124,7 @@ def fit_model(model: str, names: list[str], views: dict[str, ViewPoints],
         fit.errors = np.array([np.sqrt(np.mean(norms[n] ** 2)) for n in names])
         return fit
     rms, K, dist, rvecs, tvecs, std_in, _, errors = cv2.calibrateCameraExtended(
-        objs, imgs, image_size, None, None, flags=PINHOLE_FLAGS[model], criteria=CRITERIA
+        objs, imgs, image_size, np.zeros((3, 3)), np.zeros(5), flags=PINHOLE_FLAGS[model], criteria=CRITERIA
     )
     std = dict(zip(STD_NAMES, (float(v) for v in std_in.ravel()[: len(STD_NAMES)]), strict=True))
     return Fit(model, names, float(rms), K, dist.ravel()[:5].copy(), std, errors.ravel(),

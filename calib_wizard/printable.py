@@ -81,7 +81,7 @@ def black_cells(board: Board) -> list[Rect]:
     charuco = board.charuco()
     dictionary = charuco.getDictionary()
     cells_per_side = dictionary.markerSize + 2
-    cell = float(board.marker_mm) / cells_per_side
+    cell = float(board.marker_mm or 0.0) / cells_per_side
     with_marker = set()
     rects: list[Rect] = []
     for marker_id, corners in zip(charuco.getIds().ravel(), charuco.getObjPoints(), strict=True):

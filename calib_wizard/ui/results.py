@@ -74,15 +74,7 @@ class CalibrationResultsWidget(QWidget):
         self.summary.setWordWrap(True)
         self.summary.setTextFormat(Qt.TextFormat.RichText)
 
-        self.plot = pg.PlotWidget(background="w")
-        self.plot.setMinimumHeight(170)
-        self.plot.setLabel("left", "RMS error (px)")
-        self.plot.getAxis("left").enableAutoSIPrefix(False)  # "px", not "px (x0.001)"
-        self.plot.setLabel("bottom", "view (click a bar)")
-        self.plot.showGrid(y=True, alpha=0.3)
-        self.plot.setMouseEnabled(x=False, y=False)
-        self.plot.hideButtons()
-        self.plot.scene().sigMouseClicked.connect(self._on_plot_clicked)
+        self.plot = self._error_plot()
         self._bars: pg.BarGraphItem | None = None
         self._line = pg.InfiniteLine(angle=0, pen=pg.mkPen("#d04040", style=Qt.PenStyle.DashLine))
         self.plot.addItem(self._line)
@@ -144,6 +136,19 @@ class CalibrationResultsWidget(QWidget):
         layout.addWidget(notes_box, 1)
         if result is not None:
             self.set_result(result, image_loader)
+
+    def _error_plot(self) -> pg.PlotWidget:
+        """The per-view error bar chart (clicking a bar selects that view)."""
+        plot = pg.PlotWidget(background="w")
+        plot.setMinimumHeight(170)
+        plot.setLabel("left", "RMS error (px)")
+        plot.getAxis("left").enableAutoSIPrefix(False)  # "px", not "px (x0.001)"
+        plot.setLabel("bottom", "view (click a bar)")
+        plot.showGrid(y=True, alpha=0.3)
+        plot.setMouseEnabled(x=False, y=False)
+        plot.hideButtons()
+        plot.scene().sigMouseClicked.connect(self._on_plot_clicked)
+        return plot
 
     # -- content ---------------------------------------------------------------------------------
     def result(self) -> CalibrationResult | None:
