@@ -32,7 +32,6 @@ from db.colmap_binary import EMPTY_POINTS3D_BIN, cameras_bin, images_bin, read_c
 from db.models import NewCapture
 from db.repository import Survey, probe_image, validate_pose, writing_survey
 from db.sidecar import (
-    SIDECAR_NAME,
     CaptureLabels,
     add_missing_points,
     read_labels,
@@ -349,12 +348,8 @@ def import_colmap(model_dir: str | Path, images_dir: str | Path, db_path: str | 
     if not images_dir.is_dir():
         raise UserInputError(f"{images_dir}: no such image folder")
     cameras, images = read_model(model_dir)
-    labels = read_labels(model_dir)
     names = {image.name for image in images}
-    if labels is not None and set(labels.captures) - names:
-        extra = sorted(set(labels.captures) - names)
-        raise UserInputError(f"{model_dir / SIDECAR_NAME}: names images the model lacks: "
-                             f"{', '.join(extra[:5])}")
+    labels = read_labels(model_dir, names)
     for image in images:
         validate_pose(image.C_w, image.R_wc, image.name)
     data = {image.name: read_image_file(images_dir / safe_relative_path(image.name, "image name"), image.name,

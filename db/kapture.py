@@ -198,7 +198,7 @@ def import_kapture(root: str | Path, db_path: str | Path, *, role: str | None = 
     if not root.is_dir():
         raise UserInputError(f"{root}: not a folder (expected a kapture folder)")
     sets = _sets(root, role)
-    labels = read_labels(root)
+    labels = read_labels(root, {image.name for kset, _role in sets for image in kset.images})
     data: dict[str, bytes] = {}
     for kset, _role in sets:
         by_id = {c.id: c for c in kset.cameras.values()}

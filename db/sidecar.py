@@ -107,8 +107,9 @@ def _point(label: str, entry: Any) -> tuple[list[float], str]:
     return [float(v) for v in planned], checked_text(entry.get("kind", "imported"), f"point {label!r}: kind")
 
 
-def read_labels(model_dir: Path) -> Labels | None:
-    """``model_dir/surveyor.json`` checked, or ``None`` when the model has none (a foreign model)."""
+def read_labels(model_dir: Path, names: set[str]) -> Labels | None:
+    """``model_dir/surveyor.json`` checked against the model's image ``names``, or ``None`` when the
+    model has none (a foreign model)."""
     path = model_dir / SIDECAR_NAME
     if not path.exists():
         return None
@@ -120,6 +121,9 @@ def read_labels(model_dir: Path) -> Labels | None:
         data = _map(data, "the file")
         if data.get("format") != _FORMAT or data.get("version") != 1:
             raise UserInputError(f"not a {_FORMAT} version 1 file")
+        extra = sorted(set(_map(data.get("captures", {}), "captures")) - names)
+        if extra:
+            raise UserInputError(f"names images the model lacks: {', '.join(extra[:5])}")
         return Labels(
             cameras={str(k): checked_text(v, f"camera {k}: name") for k, v in _map(data.get("cameras", {}),
                                                                             "cameras").items()},

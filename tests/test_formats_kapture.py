@@ -173,6 +173,9 @@ def test_kapture_round_trip_keeps_roles_sensors_trajectories_and_labels(tmp_path
     (lambda r: (r / "query/sensors/sensors.txt").write_text("# kapture format: 7.0\n"), "kapture format 7.0"),
     (lambda r: (r / "query/sensors/rigs.txt").write_text(
         "outer, rig, 1, 0, 0, 0, 0, 0, 0\nrig, kinect, 1, 0, 0, 0, 0, 0, 0\n"), "rigs inside rigs"),
+    (lambda r: (r / "surveyor.json").write_text('{"format": "surveyor-labels", "version": 1, '
+                                                '"captures": {"ghost.jpg": {"role": "query"}}}'),
+     "names images the model lacks: ghost.jpg"),
     (lambda r: (r / "query/sensors/trajectories.txt").write_text("0, kinect, 0, 0, 0, 0, 1, 2, 3\n"),
      "zero quaternion, not a rotation"),
     (lambda r: (r / "query/sensors/trajectories.txt").write_text("0, kinect, 1, 0, 0, 0, x, 0, 0\n"),
