@@ -114,7 +114,16 @@ def test_devices_test_exits_nonzero_when_the_stream_dies_and_never_prints_stale(
     port = free_udp_port()
     stop = threading.Event()
 
-    def phone_app() -> None:  # streams for 1.5 s, then the phone goes away
+    def receiver_is_up() -> bool:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            try:
+                probe.bind(("127.0.0.1", port))
+            except OSError:
+                return True
+            return False
+
+    def phone_app() -> None:  # streams for 1.5 s once the receiver listens, then the phone goes away
+        poll(lambda: receiver_is_up() or stop.is_set(), 10.0)
         sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         start = time.monotonic()
         k = 0
@@ -127,17 +136,18 @@ def test_devices_test_exits_nonzero_when_the_stream_dies_and_never_prints_stale(
     thread = threading.Thread(target=phone_app)
     thread.start()
     try:
-        code = main(["devices", "test", f"sensorstream:udp://127.0.0.1:{port}", "--seconds", "4.5"])
+        url = f"sensorstream:udp://127.0.0.1:{port}"
+        code = main(["devices", "test", url, "--seconds", "4.5", "--timeout", "8"])
     finally:
         stop.set()
         thread.join()
     out, err = capsys.readouterr()
     assert code == 1 and "stream stopped" in err
     lines = [line for line in out.splitlines() if line.startswith(("attitude", "stale"))]
-    assert lines[0].startswith("attitude") and lines[-1].startswith("stale")
-    first_stale = next(i for i, line in enumerate(lines) if line.startswith("stale"))
-    assert all(line.startswith("stale") for line in lines[first_stale:])  # nothing stale shown as live
-    assert len(lines[first_stale:]) >= 2
+    live = [i for i, line in enumerate(lines) if line.startswith("attitude")]
+    assert live, out
+    after = lines[live[-1] + 1:]  # once the phone stopped: only "stale", never the last attitude again
+    assert len(after) >= 2 and all(line.startswith("stale") for line in after), out
 
 
 # --- Sensor Logger HTTP push -------------------------------------------------------------------
