@@ -237,3 +237,29 @@ def test_bad_csv_message_names_the_given_file_not_a_sibling(tmp_path):
 def test_platform_option_is_checked():
     with pytest.raises(UserInputError, match="platform must be"):
         open_device("phone", "file:/tmp/x.csv?platform=windows")
+
+
+def test_sensor_logger_zip_export(tmp_path):
+    folder = tmp_path / "rec"
+    write_ios_recording(folder, META_HEADER + "3,iPhone 15,2026-12-17_10-00-00,iOS,false\n")
+    archive = tmp_path / "2026-12-17_10-00-00.zip"
+    with zipfile.ZipFile(archive, "w") as z:
+        for path in folder.iterdir():
+            z.write(path, f"2026-12-17_10-00-00/{path.name}")
+    source = open_device("phone", f"file:{archive}")
+    assert source.platform == "ios" and "Gravity.csv" in source.format
+    assert_true_attitude(source, T_MID)
+
+
+def test_phyphox_set_with_both_sensors_and_two_time_columns(tmp_path):
+    # One export set holding both sensors, each after its own "Time (s)" column.
+    t = [i * 0.02 for i in range(N)]
+    acc = [[ACC[k]] * N for k in range(3)]
+    mag = [[MAG[k]] * N for k in range(3)]
+    columns = [t, *acc, [v + 0.01 for v in t], *mag]
+    names = ANDROID_ACC + ANDROID_MAG
+    (tmp_path / "Raw Data.csv").write_text(phyphox_csv(names, columns, ";", ","))
+    source = open_device("phone", f"file:{tmp_path / 'Raw Data.csv'}")
+    mag_times = [s.t for s in source.samples(-math.inf) if s.sensor == "mag"]
+    assert mag_times[0] == pytest.approx(0.01)  # the magnetometer's own time column
+    assert_true_attitude(source)
