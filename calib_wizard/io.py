@@ -181,6 +181,7 @@ class Intrinsics:
 
 _K_KEYS = ("camera_matrix", "cameramatrix", "k", "intrinsic_matrix")
 _DIST_KEYS = ("distortion_coefficients", "dist_coeffs", "distcoeffs", "dist", "d")
+_MODEL_KEYS = ("model", "distortion_model", "camera_model")
 _MAX_SIDE = 100_000  # pixels; a larger "image size" is a typo or a hostile file
 
 
@@ -238,13 +239,31 @@ def _camera_matrix(fields: dict[str, Any], size: tuple[int, int]) -> np.ndarray:
     return K
 
 
+def _declared_model(fields: dict[str, Any]) -> Any:
+    """The model the file declares. Several keys may say it (Kalibr-style ``camera_model: pinhole``
+    with ``distortion_model: equidistant``): a model no reader takes wins, then fisheye."""
+    said = [fields[k] for k in _MODEL_KEYS if fields.get(k) is not None]
+    kinds = [lens_model(value) for value in said]
+    for wanted in (lambda kind: kind not in ("pinhole", "fisheye"), lambda kind: kind == "fisheye"):
+        for value, kind in zip(said, kinds, strict=True):
+            if wanted(kind):
+                return value
+    return said[0] if said else None
+
+
 def intrinsics_from_fields(fields: dict[str, Any]) -> Intrinsics:
     """Check and interpret the top-level values of an intrinsics file (keys in lower case)."""
     size = _image_size(fields)
     K = _camera_matrix(fields, size)
     dist_value = _first(fields, _DIST_KEYS)
+    if dist_value is None:
+        # A misspelt key (ROS files in the wild say "distortion_coefficents") would silently
+        # mean no distortion; only a file without any such key has none.
+        unknown = sorted(k for k in fields if "dist" in k and k not in _MODEL_KEYS)
+        if unknown:
+            raise UserInputError(f"unknown key {unknown[0]!r} (distortion_coefficients?); no distortion read")
     dist = () if dist_value is None else tuple(_numbers(dist_value, "distortion_coefficients").tolist())
-    declared = _first(fields, ("model", "distortion_model"))
+    declared = _declared_model(fields)
     model = lens_model(declared, fields.get("fisheye_model"))
     name = fields.get("camera_name")
     return Intrinsics(size, K, dist, model, None if declared is None else str(declared),

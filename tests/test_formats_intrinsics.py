@@ -265,3 +265,91 @@ def test_localize_refuses_a_fisheye_intrinsics_file_before_any_work(tmp_path, ca
                           "--intrinsics", tmp_path / "fisheye.json")
     assert code == 2 and "'fisheye' lens model with 4 coefficients" in err, err
     assert len(err.strip().splitlines()) == 1
+
+
+# camera_info files as people publish them. davi1055/project, c++_project/made4/code/workspace/src/
+# jubot/jubot_driver/config/camera_calib/cam_480p.yaml.b ("camera_model" for the model key):
+CAM_480P = """image_width: 640
+image_height: 480
+camera_name: camera_link
+camera_matrix:
+  rows: 3
+  cols: 3
+  data: [ 580.46715,    0.     ,  315.27153,
+            0.     ,  576.62721,  247.47257,
+            0.     ,    0.     ,    1.     ]
+camera_model: plumb_bob
+distortion_coefficients:
+  rows: 1
+  cols: 5
+  data: [0.134462, -0.311908, 0.002304, 0.003083, 0.000000]
+rectification_matrix:
+  rows: 3
+  cols: 3
+  data: [ 1.,  0.,  0.,
+          0.,  1.,  0.,
+          0.,  0.,  1.]
+projection_matrix:
+  rows: 3
+  cols: 4
+  data: [ 587.73773,    0.     ,  316.77307,    0.     ,
+            0.     ,  585.66626,  248.29638,    0.     ,
+            0.     ,    0.     ,    1.     ,    0.     ]
+"""
+# avary-f/robotics_final_project, camera_calibration.py (a misspelt "distortion_coefficents" and a
+# missing comma in the projection matrix; \x20: the file's trailing spaces):
+NARROW_STEREO = """image_width: 1280
+image_height: 800
+camera_name: narrow_stereo
+camera_matrix:\x20
+    rows: 3
+    cols: 3
+    data: [415.12614, 0., 665.52373,
+           0., 410.49986, 460.14929,
+           0., 0., 1.               ]
+distortion_model: plumb_bob
+distortion_coefficents:\x20
+    rows: 1
+    cols: 5
+    data: [-0.017697, -0.007270, 0.005751, -0.000139, 0.]
+rectification_matrix:\x20
+    rows: 3
+    cols: 3
+    data: [1., 0., 0.,
+           0., 1., 0.,
+           0., 0., 1.]
+projection_matrix:
+    rows: 3
+    cols: 4
+    data: [415.12614, 0., 665.52373, 0.,
+           0., 410.27547, 459.89776, 0.
+           0., 0., 1., 0.]"""
+
+
+def test_camera_info_files_from_the_wild(tmp_path):
+    (tmp_path / "cam_480p.yaml").write_text(CAM_480P)
+    assert load_intrinsics(tmp_path / "cam_480p.yaml") == CameraModel(
+        640, 480, 580.46715, 576.62721, 315.27153, 247.47257, (0.134462, -0.311908, 0.002304, 0.003083, 0.0))
+    # A misspelt distortion key must not silently mean "no distortion".
+    (tmp_path / "narrow.yaml").write_text(NARROW_STEREO)
+    with pytest.raises(UserInputError, match=r"unknown key 'distortion_coefficents' \(distortion_coeff"):
+        load_intrinsics(tmp_path / "narrow.yaml")
+    (tmp_path / "fixed.yaml").write_text(NARROW_STEREO.replace("coefficents", "coefficients"))
+    assert load_intrinsics(tmp_path / "fixed.yaml").dist == (-0.017697, -0.00727, 0.005751, -0.000139, 0.0)
+
+
+@pytest.mark.parametrize(("models", "expected"), [
+    ({"camera_model": "pinhole", "distortion_model": "radtan"}, None),
+    ({"camera_model": "pinhole", "distortion_model": "equidistant"}, "'equidistant' lens model"),
+    ({"camera_model": "omni", "distortion_model": "radtan"}, "'omni' lens model"),
+    ({"distortion_model": "rational_polynomial"}, None),
+])
+def test_models_said_by_two_keys(tmp_path, models, expected):
+    dist = [0.1, -0.2, 0.001, 0.002, 0.03, 0.0, 0.0, 0.0] if "rational" in str(models) else [0.1, 0, 0, 0]
+    (tmp_path / "i.json").write_text(json.dumps({"image_size": [640, 480], "camera_matrix": K.tolist(),
+                                                 "dist": dist, **models}))
+    if expected is None:
+        assert len(load_intrinsics(tmp_path / "i.json").dist) in (5, 8)
+    else:
+        with pytest.raises(UserInputError, match=expected):
+            load_intrinsics(tmp_path / "i.json")
