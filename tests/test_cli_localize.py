@@ -138,15 +138,18 @@ def test_localize_matches_the_solver_run_directly(capsys, survey_copy, tmp_path)
     code, _, err = run(capsys, "localize", "--db", path, qdir / f"{queries[0].label}.png", "--method", "tds",
                        "--json", tmp_path / "loc.json")
     assert code == 0, err
+    params = LocalizerParams(method="tds")  # the solver's defaults: the file stores no setting
+    detectors = {params.features, params.retrieval_features}
     with open_survey(path, readonly=True) as survey:
         views = [ReferenceView(c.id, c.name, survey.camera(c.camera_id), c.rotation_wc, c.position,
-                               {"orb": extract_features(survey.image(c.id), "orb")})
+                               {d: extract_features(survey.image(c.id), d, params.max_features,
+                                                    spread=params.spread) for d in detectors})
                  for c in survey.captures("reference")]
         camera = survey.camera(survey.captures()[0].camera_id)
     import cv2
 
     image = cv2.imread(str(qdir / f"{queries[0].label}.png"))
-    direct = Localizer(views, LocalizerParams(method="tds")).localize(image, camera, name="q")
+    direct = Localizer(views, params).localize(image, camera, name="q")
     (ours,) = json.loads((tmp_path / "loc.json").read_text())
     np.testing.assert_allclose(ours["position"], direct.position, atol=1e-12)
     assert ours["method_used"] == direct.method_used
@@ -270,7 +273,7 @@ def test_features_of_the_old_extractor_are_extracted_again(survey_copy, extracti
     assert all(len(v.features["orb"]) <= LocalizerParams().max_features for v in views)
     # Another budget or ORB's own selection is another cache entry, extracted once.
     assert db.localization.feature_key("orb", 500, spread=False) != key
-    assert db.localization.feature_key("orb", 1000) != key
+    assert db.localization.feature_key("orb", LocalizerParams().max_features + 500) != key
 
 
 def test_min_quality_reports_weaker_results_as_not_localized(capsys, survey_copy, tmp_path):

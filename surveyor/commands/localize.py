@@ -21,14 +21,13 @@ from surveyor.commands.outputs import (
     check_output,
     open_for_run,
     terminal_progress,
-    write_image,
     write_text,
 )
 from surveyor.errors import UserInputError
 from surveyor.geometry.features import DETECTORS
 from surveyor.geometry.methods import METHODS
 from surveyor.geometry.relpose import ESTIMATORS
-from surveyor.survey.evaluation import plot_cdf
+from surveyor.survey.evaluation import plot_cdf, save_plot
 from surveyor.survey.localizability import LEAVE_OUT
 from surveyor.terminal import for_terminal
 from surveyor.workflows.coverage import CoverageCheck, coverage_check, floor_coverage
@@ -185,7 +184,7 @@ def _coverage(args: argparse.Namespace) -> int:
             loo = check.localizability
             image = draw_coverage(check.coverage.report, check.coverage.points,
                                   error_arrows(loo) if loo is not None else None)
-            write_image(args.plot, image)
+            save_plot(args.plot, image)
         check.record(survey)
     return 0
 

@@ -13,9 +13,6 @@ import sys
 from collections.abc import Collection
 from pathlib import Path
 
-import cv2
-import numpy as np
-
 from db import Survey, open_survey
 from surveyor.errors import UserInputError
 from surveyor.fileio import check_output_file, write_text_atomic
@@ -53,16 +50,6 @@ def write_text(path: Path, text: str) -> None:
         write_text_atomic(path, text)
     except OSError as error:
         raise UserInputError(f"{path}: cannot write ({error.strerror or error})") from None
-
-
-def write_image(path: Path, image: np.ndarray) -> None:
-    """Write a plot (BGR uint8) as the image type of ``path``'s extension."""
-    try:
-        ok = cv2.imwrite(str(path), image)
-    except cv2.error:
-        ok = False
-    if not ok:
-        raise UserInputError(f"{path}: cannot write the plot")
 
 
 def terminal_progress(style: str = "bar") -> Progress:

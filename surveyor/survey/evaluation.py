@@ -250,11 +250,15 @@ def plot_cdf(
     """Draw cumulative distribution curves of errors (metres) (:func:`draw_cdf`) and write them
     as an image (``.png``, or any type OpenCV writes); returns ``path``."""
     path = Path(path)
-    image = draw_cdf(errors, title, xlabel, max_error, size)
     path.parent.mkdir(parents=True, exist_ok=True)
+    return save_plot(path, draw_cdf(errors, title, xlabel, max_error, size))
+
+
+def save_plot(path: Path, image: np.ndarray) -> Path:
+    """Write a drawn plot (BGR uint8) as the image type of ``path``'s extension."""
     try:
         ok = cv2.imwrite(str(path), image)
-    except cv2.error:
+    except cv2.error:  # an extension OpenCV has no writer for
         ok = False
     if not ok:
         raise UserInputError(f"cannot write the plot to {path}")
