@@ -29,6 +29,7 @@ from surveyor.devices.base import (
 )
 from surveyor.devices.registry import DeviceURL
 from surveyor.devices.wire import PROTOCOLS, Ack, DeviceFault, Measurement, RangefinderProtocol
+from surveyor.devices.wire.base import AddressedProtocol
 from surveyor.devices.worker import ReconnectingWorker
 from surveyor.errors import UserInputError
 
@@ -318,7 +319,7 @@ def open_serial_rangefinder(url: DeviceURL, clock: Clock | None = None, **_conte
         raise UserInputError(f"{url.text}: unknown protocol {name!r} (known: {', '.join(PROTOCOLS)})")
     options: dict = {"max_range_m": url.get_float("max_range_m", 250.0)}
     if "address" in url.params:
-        if name not in ("jrt", "addr80", "egismos"):
+        if not issubclass(PROTOCOLS[name], AddressedProtocol):
             raise UserInputError(f"{url.text}: protocol {name} has no address")
         options["address"] = url.get_int("address", 0)
     if "mode" in url.params:

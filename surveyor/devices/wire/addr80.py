@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import re
 
-from surveyor.devices.wire.base import Ack, DeviceFault, Event, RangefinderProtocol
+from surveyor.devices.wire.base import Ack, AddressedProtocol, DeviceFault, Event
 
 
 def addr80_frame(*body: int) -> bytes:
@@ -35,7 +35,7 @@ ADDR80_ERRORS = {
 }
 
 
-class Addr80Protocol(RangefinderProtocol):
+class Addr80Protocol(AddressedProtocol):
     """The 0x80/0xFA address modules (DFRobot SEN0366, IADIY LRFX0M20PD): ASCII ``ddd.ddd`` metres."""
 
     name = "addr80"
@@ -43,10 +43,11 @@ class Addr80Protocol(RangefinderProtocol):
     default_baud = 9600
     supports_continuous = True
 
-    def __init__(self, max_range_m: float = 250.0, address: int = 0x80) -> None:
-        super().__init__(max_range_m)
-        self.address = address
-        self.sync_bytes = bytes([address])
+    default_address = 0x80
+
+    def __init__(self, max_range_m: float = 250.0, address: int | None = None) -> None:
+        super().__init__(max_range_m, address)
+        self.sync_bytes = bytes([self.address])
 
     def _parse_frame(self, data: bytes) -> tuple[int, Event | None]:
         if len(data) < 3:

@@ -172,6 +172,18 @@ class RangefinderProtocol:
         return None
 
 
+class AddressedProtocol(RangefinderProtocol):
+    """A protocol whose frames carry a module address (``address=`` in the URL)."""
+
+    default_address: ClassVar[int] = 0
+
+    def __init__(self, max_range_m: float = 250.0, address: int | None = None) -> None:
+        super().__init__(max_range_m)
+        self.address = self.default_address if address is None else address
+        if not 0 <= self.address <= 0xFF:
+            raise ProtocolError(f"address must be 0..255, not {self.address}")
+
+
 def _first_of(buffer: bytes | bytearray, candidates: bytes) -> int:
     positions = [i for i in (buffer.find(bytes([c])) for c in candidates) if i >= 0]
     return min(positions) if positions else -1

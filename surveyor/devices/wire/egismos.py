@@ -8,7 +8,7 @@
 
 from __future__ import annotations
 
-from surveyor.devices.wire.base import Ack, DeviceFault, Event, RangefinderProtocol
+from surveyor.devices.wire.base import Ack, AddressedProtocol, DeviceFault, Event
 
 
 def egismos_frame(address: int, command: int, data: bytes = b"") -> bytes:
@@ -26,7 +26,7 @@ _EGISMOS_MEASURE = (0x44, 0x45)
 _EGISMOS_SET = {0x41: "set address", 0x42: "laser on", 0x43: "laser off", 0x46: "stop", 0x47: "buzzer"}
 
 
-class EgismosProtocol(RangefinderProtocol):
+class EgismosProtocol(AddressedProtocol):
     """Egismos laser module v2: ``AA ADDR CMD DATA CS A8``; distances are ASCII millimetres."""
 
     name = "egismos"
@@ -35,10 +35,7 @@ class EgismosProtocol(RangefinderProtocol):
     supports_continuous = True
     sync_bytes = b"\xaa"
     _MAX_LENGTH = 24
-
-    def __init__(self, max_range_m: float = 250.0, address: int = 0x01) -> None:
-        super().__init__(max_range_m)
-        self.address = address
+    default_address = 0x01
 
     def _parse_frame(self, data: bytes) -> tuple[int, Event | None]:
         end = data.find(0xA8, 4, self._MAX_LENGTH)

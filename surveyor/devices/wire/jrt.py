@@ -8,7 +8,7 @@ head & 0xFF; a reply headed ``EE`` is an error reply. Sources: ``MAUI65/jrt-gree
 
 from __future__ import annotations
 
-from surveyor.devices.wire.base import Ack, DeviceFault, Event, RangefinderProtocol
+from surveyor.devices.wire.base import Ack, AddressedProtocol, DeviceFault, Event
 
 JRT_STATUS = {
     0x00: "no error",
@@ -47,7 +47,7 @@ def jrt_frame(address: int, register: int, payload_words: list[int] | None = Non
     return bytes([head]) + body + bytes([sum(body) & 0xFF])
 
 
-class JrtProtocol(RangefinderProtocol):
+class JrtProtocol(AddressedProtocol):
     """Chengdu JRT binary modules (U81B, BA9D, M01/M703 class): ``AA ADDR REG CNT PAYLOAD CS``.
 
     Distances are uint32 big-endian millimetres; a reply headed ``EE`` or a status register with a
@@ -60,10 +60,7 @@ class JrtProtocol(RangefinderProtocol):
     supports_continuous = True
     sync_bytes = b"\xaa\xee"
     _MAX_WORDS = 8
-
-    def __init__(self, max_range_m: float = 250.0, address: int = 0x00) -> None:
-        super().__init__(max_range_m)
-        self.address = address
+    default_address = 0x00
 
     def _parse_frame(self, data: bytes) -> tuple[int, Event | None]:
         if len(data) < 6:
