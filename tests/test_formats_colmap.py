@@ -256,3 +256,51 @@ def test_any_damage_to_a_binary_model_is_a_model_or_one_clear_line(tmp_path_fact
         assert "\n" not in str(error)
         return
     assert all(np.isfinite(image.C_w).all() for image in images) and cameras
+
+
+# A published COLMAP text model: github.com/vork/StatueOfLiberty-Photogrammetry, sparse/0/
+# (cameras.txt at commit 1c9ceea8 verbatim; images.txt at 81670c99: its header and first two
+# images, their POINTS2D lines cut to the first 20 observations; 40 images in the original).
+STATUE_CAMERAS = """# Camera list with one line of data per camera:
+#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]
+# Number of cameras: 1
+1 SIMPLE_RADIAL 800 1200 2468.36 400 600 -0.556541
+"""
+STATUE_IMAGES = """# Image list with two lines of data per image:
+#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME
+#   POINTS2D[] as (X, Y, POINT3D_ID)
+# Number of images: 40, mean observations per image: 194
+1 0.842381 0.215061 0.44459 -0.215599 -2.67344 3.07749 0.697147 1 14268549464_8c6bd2338d_o.jpg
+213.271 57.3046 -1 213.271 57.3046 -1 210.994 70.689 -1 194.751 72.7336 -1 128.054 94.6467 -1 \
+167.411 161.409 -1 107.504 162.458 -1 111.302 167.941 -1 116.769 171.134 -1 116.769 171.134 -1 \
+130.953 176.146 -1 118.586 188.467 -1 185.319 212.542 -1 303.472 416.637 -1 357.352 438.783 -1 \
+413.472 441.108 -1 388.735 444.984 -1 436.982 451.94 -1 433.222 455.737 -1 368.085 458.853 -1
+2 0.833297 0.182007 0.477029 -0.211975 -3.18187 2.12129 2.96735 1 14522296402_8ba47a6b27_o.jpg
+284.226 33.8004 -1 261.001 36.0497 -1 220.64 47.5401 -1 259.673 77.7286 -1 259.673 77.7286 -1 \
+216.786 80.6214 -1 272.3 81.0164 -1 263.838 82.8705 -1 233.113 89.3458 -1 222.762 91.5813 -1 \
+231.698 95.5924 -1 227.864 128.636 -1 259.838 128.899 -1 227.819 149.169 -1 226.307 161.663 -1 \
+229.552 172.628 1655 247.734 236.2 -1 347.523 240.547 -1 269.004 260.995 -1 335.802 263.48 -1
+"""
+
+
+def statue_model(root):
+    model, images = root / "sparse", root / "images"
+    model.mkdir()
+    images.mkdir()
+    (model / "cameras.txt").write_text(STATUE_CAMERAS)
+    (model / "images.txt").write_text(STATUE_IMAGES)
+    for i, line in enumerate(STATUE_IMAGES.splitlines()[4::2]):  # stand-ins of the right size
+        (images / line.split()[-1]).write_bytes(jpeg(i, (1200, 800)))
+    return model, images
+
+
+def test_a_published_colmap_model_with_real_points2d_lines(tmp_path):
+    model, images = statue_model(tmp_path)
+    summary = import_colmap(model, images, tmp_path / "s.survey")
+    assert (summary.captures, summary.cameras) == (2, 1)
+    with open_survey(tmp_path / "s.survey", readonly=True) as survey:
+        (camera,) = survey.cameras()
+        assert camera.model == "SIMPLE_RADIAL"
+        assert camera.camera == CameraModel(800, 1200, 2468.36, 2468.36, 400, 600, (-0.556541, 0, 0, 0, 0))
+        assert sorted(c.name for c in survey.captures()) == ["14268549464_8c6bd2338d_o.jpg",
+                                                             "14522296402_8ba47a6b27_o.jpg"]

@@ -112,3 +112,25 @@ def test_text_and_binary_exports_agree_through_pycolmap(tmp_path):
         other = by_name[image.name]
         np.testing.assert_array_equal(image.projection_center(), other.projection_center())
         np.testing.assert_array_equal(image.camera.params, other.camera.params)
+
+
+def test_a_published_model_gives_pycolmaps_poses(tmp_path):
+    from test_formats_colmap import statue_model
+
+    model, images = statue_model(tmp_path)
+    (model / "points3D.txt").write_text("")
+    import_colmap(model, images, tmp_path / "s.survey")
+    reconstruction = pycolmap.Reconstruction(str(model))
+    with open_survey(tmp_path / "s.survey", readonly=True) as survey:
+        ours = {c.name: c for c in survey.captures()}
+    assert len(ours) == reconstruction.num_images() == 2
+    for image in reconstruction.images.values():
+        # The file's quaternions have 6 digits (|q| - 1 = 9e-8 for image 1): pycolmap uses them as
+        # written, Surveyor normalises them to a proper rotation, hence a few micro-units apart.
+        np.testing.assert_allclose(ours[image.name].position, image.projection_center(), atol=1e-5)
+        R_cw = image.cam_from_world().rotation.matrix()
+        np.testing.assert_allclose(ours[image.name].rotation_wc, R_cw.T, atol=1e-6)
+        q = np.asarray(image.cam_from_world().rotation.quat)  # x, y, z, w
+        exact = pycolmap.Rotation3d(q / np.linalg.norm(q))
+        centre = -exact.matrix().T @ np.asarray(image.cam_from_world().translation)
+        np.testing.assert_allclose(ours[image.name].position, centre, atol=1e-12)
