@@ -40,6 +40,7 @@ from surveyor.workflows.localize import (
     read_query_images,
     with_attitudes,
 )
+from surveyor.workflows.query_attitude import attitudes_from_phone_log
 from surveyor.workflows.report import draw_coverage, error_arrows
 
 
@@ -63,8 +64,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     loc.add_argument("queries", metavar="QUERY", type=Path, nargs="+")
     _solver_options(loc)
     loc.add_argument("--intrinsics", type=Path, metavar="FILE", help="query camera (default: survey camera)")
-    loc.add_argument("--attitude", type=Path, metavar="CSV",
-                     help="the query phone's attitude: image,roll,pitch,yaw (degrees) or image,qw,qx,qy,qz")
+    prior = loc.add_mutually_exclusive_group()
+    prior.add_argument("--attitude", type=Path, metavar="CSV",
+                       help="the query phone's attitude: image,roll,pitch,yaw (degrees) or image,qw,qx,qy,qz")
+    prior.add_argument("--phone-log", type=Path, metavar="LOG",
+                       help="a phone sensor log (Sensor Logger export) read at each photo's EXIF time")
+    loc.add_argument("--utc-offset", metavar="+HH:MM",
+                     help="time zone of the camera's clock, for photos whose EXIF has no OffsetTimeOriginal")
     loc.add_argument("--min-quality", type=float, default=None, metavar="Q",
                      help="report results of quality below Q (0…1) as not localized")
     loc.set_defaults(func=_localize)
@@ -127,6 +133,9 @@ def _localize(args: argparse.Namespace) -> int:
     queries = read_query_images(args.queries)  # every image decodes, before any work
     if args.attitude:
         queries = with_attitudes(queries, read_attitude_csv(args.attitude), args.attitude)
+    elif args.phone_log:
+        attitudes = attitudes_from_phone_log(args.queries, args.phone_log, utc_offset=args.utc_offset)
+        queries = with_attitudes(queries, attitudes, args.phone_log)
     with damage_as_user_error(args.db), open_for_run(args.db) as survey:
         run = localize_queries(survey, queries, min_quality=args.min_quality, intrinsics=intrinsics,
                                progress=terminal_progress(), **solver_overrides(args))
