@@ -10,12 +10,15 @@ both directions.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from helpers import jpeg
 
 from db import NewCapture, create_survey, open_survey
 from db.colmap import export_colmap, import_colmap
+from db.kapture import export_kapture, import_kapture
 from surveyor.geometry.attitude import quaternion_to_matrix
 from surveyor.geometry.camera import CameraModel
 
@@ -134,3 +137,31 @@ def test_a_published_model_gives_pycolmaps_poses(tmp_path):
         exact = pycolmap.Rotation3d(q / np.linalg.norm(q))
         centre = -exact.matrix().T @ np.asarray(image.cam_from_world().translation)
         np.testing.assert_allclose(ours[image.name].position, centre, atol=1e-12)
+
+
+TEDDY = Path(__file__).resolve().parents[2] / "shared" / "data" / "loc" / "tum_fr3_teddy"
+
+
+@pytest.mark.skipif(not TEDDY.is_dir(), reason=f"shared localization set not at {TEDDY}")
+def test_real_tum_set_round_trips_text_binary_kapture(tmp_path):
+    """The TUM fr3/teddy references (135 real Kinect frames, metric poses; data/loc/README.md):
+    text model → survey → binary and kapture exports → back, against pycolmap's reading."""
+    import_colmap(TEDDY / "model", TEDDY / "images", tmp_path / "a.survey")
+    truth = {image.name: image.projection_center()
+             for image in pycolmap.Reconstruction(str(TEDDY / "model")).images.values()}
+    with open_survey(tmp_path / "a.survey", readonly=True) as survey:
+        export_colmap(survey, tmp_path / "bin", binary=True)
+        export_kapture(survey, tmp_path / "k")
+    import_colmap(tmp_path / "bin", tmp_path / "bin" / "images", tmp_path / "b.survey")
+    import_kapture(tmp_path / "k", tmp_path / "c.survey")
+    binary = {image.name: image.projection_center()
+              for image in pycolmap.Reconstruction(str(tmp_path / "bin")).images.values()}
+    assert len(truth) == len(binary) == 135
+    for path in ("a.survey", "b.survey", "c.survey"):
+        with open_survey(tmp_path / path, readonly=True) as survey:
+            got = {c.name: c.position for c in survey.captures()}
+            assert {c.role for c in survey.captures()} == {"reference"}
+        assert set(got) == set(truth)
+        for name, centre in truth.items():
+            np.testing.assert_allclose(got[name], centre, atol=1e-9)
+            np.testing.assert_allclose(binary[name], centre, atol=1e-9)
