@@ -60,3 +60,14 @@ def test_demo_command_registered(capsys):
     except SystemExit as exit_:
         assert exit_.code == 0
     assert "--seed" in capsys.readouterr().out
+
+
+def test_bad_demo_options_are_one_line_and_exit_2(capsys, tmp_path):
+    for argv, message in ((["--seed", "-1"], "--seed must be a whole number from 0 to 4294967295, got -1"),
+                          (["--seed", str(2**70)], f"got {2**70}"),
+                          (["--out", str(tmp_path / "f.txt")], "is a file, not a folder")):
+        (tmp_path / "f.txt").write_text("x")
+        code = main(["demo", *argv])
+        err = capsys.readouterr().err
+        assert code == 2 and message in err and len(err.strip().splitlines()) == 1, (argv, err)
+    assert not list(tmp_path.glob("*.survey"))

@@ -70,3 +70,15 @@ def test_unknown_floor_is_one_clear_error(two_floors):
     with open_survey(path) as survey, pytest.raises(UserInputError, match=r"no floor 'roof'.*hall/upper"):
         floor_coverage(survey, "roof")
 
+
+
+def test_labels_with_terminal_escapes_are_printed_inert(tmp_path, capsys):
+    """Issue 13: a label holding ESC[2J (clear screen) or an OSC title is shown as visible text."""
+    path = tmp_path / "esc.survey"
+    with create_survey(path) as survey:
+        survey.add_grid_point("a\x1b[2J", 0.0, 0.0)
+        survey.add_grid_point("b\x1b]0;pwned\x07", 1.0, 0.0)
+    code, out, err = run(capsys, "coverage", "--db", path, "--no-localizability")
+    assert code == 0, err
+    assert "\x1b" not in out and "\x07" not in out
+    assert "a\\x1b[2J/1" in out and "b\\x1b]0;pwned\\x07/1" in out
