@@ -194,6 +194,7 @@ def test_csv_round_trip_is_exact_with_quaternions(tmp_path):
     ("image,x,y,z,roll,pitch,yaw\n", "no rows"),
     ("image,x,y,z,roll,pitch,yaw\nbig.jpg,1,2,3,0,0,0\n", "96×72 but its camera is 64×48"),
     ("", "missing column"),
+    ("image,x,y,z,roll,pitch,yaw,point\ni0.jpg,1,2,3,0,0,0,P\x1b[2J\n", "line 2: point label .*control"),
 ])
 def test_bad_csv_is_one_clear_error_and_writes_nothing(tmp_path, text, message):
     (tmp_path / "bad.jpg").write_bytes(b"GIF89a garbage")
