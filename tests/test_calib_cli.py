@@ -4,6 +4,7 @@ the --json extras."""
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import cv2
@@ -19,14 +20,16 @@ needs_data = pytest.mark.skipif(not CALIB.is_dir(), reason=f"shared calibration 
 
 
 @needs_data
-def test_a_sub_board_of_the_real_board_is_refused_with_the_real_size(capsys):
+def test_a_sub_board_of_the_real_board_is_refused_with_the_real_size(capsys, tmp_path):
     # OpenCV's tutorial passes 7×6 for this 9×6 board: SB finds a 7×6 part in most images.
     code = main(["calibrate", str(CALIB / "opencv_left"), "--corners", "7x6", "--square", "30", "--quiet"])
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1
     assert "these images show 9×6 inner corners (10×7 squares) (in " in err
     assert "you entered 7×6" in err and "--corners 9x6" in err and "--allow-sub-board" in err
-    code = main(["calibrate", str(CALIB / "opencv_left"), "--corners", "7x6", "--square", "30", "--quiet",
+    for image in sorted((CALIB / "opencv_left").glob("*.jpg"))[:6]:  # six keep it quick
+        shutil.copy(image, tmp_path / image.name)
+    code = main(["calibrate", str(tmp_path), "--corners", "7x6", "--square", "30", "--quiet",
                  "--allow-sub-board"])
     captured = capsys.readouterr()
     assert code == 0 and "views used" in captured.out and "9×6" in captured.err
