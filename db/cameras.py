@@ -22,9 +22,9 @@ class CamerasMixin(SurveyBase):
         with self.transaction():
             if self._scalar("SELECT id FROM cameras WHERE name=?", (name,)) is not None:
                 raise UserInputError(f"camera {name!r} already exists")
-            return self.db["cameras"].insert({
+            return self._insert("cameras", {
                 "name": name, "model": model, "device_url": device_url, **self._intrinsics(camera)
-            }).last_pk
+            })
 
     @staticmethod
     def _intrinsics(camera: CameraModel) -> dict:

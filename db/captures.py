@@ -44,12 +44,12 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
             raise UserInputError(f"{capture.name}: role must be one of {ROLES}, got {capture.role!r}")
         if capture.heading is not None and not 1 <= int(capture.heading) <= 8:
             raise UserInputError(f"{capture.name}: heading must be 1…8, got {capture.heading}")
-        euler = capture.euler_deg
-        if euler is None:
+        if capture.euler_deg is None:
             from surveyor.geometry.attitude import matrix_to_euler
 
-            euler = np.degrees(matrix_to_euler(R))
-        euler = tuple(float(v) for v in euler)
+            euler = tuple(float(v) for v in np.degrees(matrix_to_euler(R)))
+        else:
+            euler = tuple(float(v) for v in capture.euler_deg)
         probed, digest = probe_image(capture.image, capture.name), sha256_hex(capture.image)
         with self.transaction():
             if self._scalar("SELECT id FROM captures WHERE name=?", (capture.name,)) is not None:
@@ -66,7 +66,7 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
             replaced = self._current_reference(capture.role, point_id, capture.heading)
             if replaced is not None:  # leave the slot of the one-current-reference index first
                 self.conn.execute("UPDATE captures SET replaced_by=id WHERE id=?", (replaced,))
-            capture_id = self.db["captures"].insert({
+            capture_id = self._insert("captures", {
                 "name": capture.name, "role": capture.role, "floor_id": floor_id, "point_id": point_id,
                 "heading": None if capture.heading is None else int(capture.heading),
                 "camera_id": capture.camera_id, "calibration_id": capture.calibration_id,
@@ -75,7 +75,7 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
                 "rangefinder": _json(dict(capture.rangefinder)), "quality": _json(dict(capture.quality)),
                 "operator": capture.operator, "captured_at": capture.captured_at or utc_now(),
                 "source": capture.source,
-            }).last_pk
+            })
             if replaced is not None:
                 self.conn.execute("UPDATE captures SET replaced_by=? WHERE id=?", (capture_id, replaced))
             self._insert_samples(capture.sensor_samples, capture_id, "")

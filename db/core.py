@@ -73,7 +73,7 @@ def damaged(path: Path | str, what: str) -> UserInputError:
         f"{path}: damaged survey file ({what}); `surveyor db check {path}` lists every problem")
 
 
-_JSON_KINDS = {dict: "object", list: "array"}
+_JSON_KINDS: dict[type, str] = {dict: "object", list: "array"}
 
 
 def decode_json(raw, what: str, path: Path | str, kind: type = dict):
@@ -195,6 +195,20 @@ class SurveyBase:
         cursor = self.conn.execute(sql, params)
         keys = [d[0] for d in cursor.description]
         return [dict(zip(keys, row, strict=True)) for row in cursor]
+
+    def _insert(self, table: str, row: Mapping[str, object]) -> int:
+        """Insert one row into ``table``; its id."""
+        marks = ", ".join("?" * len(row))
+        cursor = self.conn.execute(f"INSERT INTO {table} ({', '.join(row)}) VALUES ({marks})",
+                                   tuple(row.values()))
+        if cursor.lastrowid is None:
+            raise sqlite3.DatabaseError(f"no row id from an insert into {table}")
+        return cursor.lastrowid
+
+    def _update(self, table: str, row_id: int, changes: Mapping[str, object]) -> None:
+        """Set ``changes`` (column → value) on the row ``row_id`` of ``table``."""
+        assignments = ", ".join(f"{column}=?" for column in changes)
+        self.conn.execute(f"UPDATE {table} SET {assignments} WHERE id=?", (*changes.values(), row_id))
 
     def _scalar(self, sql: str, params: Sequence = ()):
         row = self.conn.execute(sql, params).fetchone()

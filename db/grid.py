@@ -27,11 +27,11 @@ class GridMixin(SitesMixin):
                             (floor_id, label)) is not None:
                 raise UserInputError(f"grid point {label!r} already exists on this floor")
             m = (None, None, None) if measured is None else tuple(float(v) for v in measured)
-            return self.db["grid_points"].insert({
+            return self._insert("grid_points", {
                 "floor_id": floor_id, "label": label, "kind": kind, "planned_x": float(x),
                 "planned_y": float(y), "planned_z": float(z),
                 "measured_x": m[0], "measured_y": m[1], "measured_z": m[2],
-            }).last_pk
+            })
 
     def add_grid_points(self, points: Iterable, *, floor_id: int | None = None) -> list[int]:
         """Add several :class:`surveyor.survey.plan.GridPoint` in one transaction."""
@@ -82,7 +82,7 @@ class GridMixin(SitesMixin):
                     raise UserInputError(f"grid point {new_label!r} already exists on this floor")
                 row["label"] = new_label
             if row:
-                self.db["grid_points"].update(point_id, row)
+                self._update("grid_points", point_id, row)
 
     def remove_grid_point(self, label: str, *, floor_id: int | None = None) -> None:
         """Delete a planned point; refused (:class:`UserInputError`) while captures belong to it."""
@@ -99,7 +99,7 @@ class GridMixin(SitesMixin):
         """Record where the point really is (from the rangefinder), metres."""
         x, y, z = (float(v) for v in position)
         with self.transaction():
-            self.db["grid_points"].update(point_id, {"measured_x": x, "measured_y": y, "measured_z": z})
+            self._update("grid_points", point_id, {"measured_x": x, "measured_y": y, "measured_z": z})
 
     def grid_points(self, floor_id: int | None = None) -> list[GridPointRecord]:
         where, params = ("WHERE floor_id=?", (floor_id,)) if floor_id is not None else ("", ())

@@ -27,11 +27,11 @@ class ImagesMixin(SurveyBase):
         if existing is not None:
             return int(existing)
         fmt, width, height = probed or probe_image(data, name)
-        image_id = self.db["images"].insert({
+        image_id = self._insert("images", {
             "sha256": digest, "format": fmt, "width": width, "height": height, "size_bytes": len(data),
-        }).last_pk
+        })
         self.conn.execute("INSERT INTO image_data(image_id, data) VALUES (?, ?)", (image_id, data))
-        return int(image_id)
+        return image_id
 
     def image_bytes(self, capture_id: int) -> bytes:
         """The original encoded bytes of a capture's image."""
@@ -44,8 +44,8 @@ class ImagesMixin(SurveyBase):
         return bytes(data)
 
     def image(self, capture_id: int, flags: int = cv2.IMREAD_COLOR) -> np.ndarray:
-        """A capture's image decoded by OpenCV (BGR by default)."""
-        return cv2.imdecode(np.frombuffer(self.image_bytes(capture_id), np.uint8), flags)
+        """A capture's image decoded by OpenCV (BGR by default; one clear line if it does not decode)."""
+        return decode_image(self.image_bytes(capture_id), f"capture {capture_id}", flags)
 
 
     def thumbnail(self, capture_id: int, max_side: int = THUMBNAIL_SIDE) -> bytes:

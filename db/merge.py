@@ -234,7 +234,8 @@ def _copy_points(src: Survey, out: Survey, report: MergeReport, tag: str,
                 continue
             label = f"{point.label}@{tag}"
             report.renamed.append(f"grid point {point.label!r} from {src.path.name} → {label!r}")
-        out.add_grid_point(label, *point.planned, kind=point.kind, floor_id=floor_id, measured=point.measured)
+        out.add_grid_point(label, *point.planned, kind=point.kind, floor_id=floor_id,
+                           measured=None if point.measured is None else point.measured.tolist())
         point_labels[point.id] = label
         report.grid_points += 1
     return point_labels
@@ -260,10 +261,11 @@ def _copy_captures(src: Survey, out: Survey, report: MergeReport, tag: str, floo
         out.add_capture(NewCapture(
             name=name, image=src.image_bytes(capture.id), camera_id=camera_map[capture.camera_id],
             position=capture.position, rotation_wc=capture.rotation_wc, role=capture.role,
-            floor_id=floor_map.get(capture.floor_id),
+            floor_id=None if capture.floor_id is None else floor_map.get(capture.floor_id),
             point_label=point_labels.get(capture.point_id) if capture.point_id is not None else None,
             heading=capture.heading,
-            calibration_id=calibration_map.get(capture.calibration_id),
+            calibration_id=(None if capture.calibration_id is None
+                            else calibration_map.get(capture.calibration_id)),
             euler_deg=capture.euler_deg, rangefinder=capture.rangefinder, quality=capture.quality,
             operator=capture.operator, captured_at=capture.captured_at, source=capture.source,
             sensor_samples=src.sensor_samples(capture_id=capture.id), features=src.features_of(capture.id)))

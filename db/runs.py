@@ -24,10 +24,10 @@ class RunsMixin(SurveyBase):
         Errors (``error_3d``/``error_2d``, metres) are computed from ``estimate`` and ``truth``.
         """
         with self.transaction():
-            run_id = self.db["runs"].insert({
+            run_id = self._insert("runs", {
                 "kind": kind, "created_at": utc_now(), "program_version": __version__,
                 "params": _json(dict(params)), "summary": _json(dict(summary or {})),
-            }).last_pk
+            })
             rows = []
             for r in results:
                 est = None if r.estimate is None else np.asarray(r.estimate, float)

@@ -20,9 +20,9 @@ class SitesMixin(ImagesMixin):
         with self.transaction():
             if self._scalar("SELECT id FROM sites WHERE name=?", (name,)) is not None:
                 raise UserInputError(f"site {name!r} already exists")
-            return self.db["sites"].insert(
+            return self._insert("sites",
                 {"name": name, "declination_deg": float(declination_deg), "notes": notes}
-            ).last_pk
+            )
 
     def add_floor(self, name: str, *, site_id: int | None = None, level: int = 0,
                   plan_image: bytes | None = None, scale_px_per_m: float | None = None,
@@ -37,11 +37,11 @@ class SitesMixin(ImagesMixin):
             if site_id is None:
                 raise UserInputError("add a site before its floors")
             plan_id = self._add_image(plan_image, "floor plan") if plan_image is not None else None
-            return self.db["floors"].insert({
+            return self._insert("floors", {
                 "site_id": site_id, "name": name, "level": int(level), "plan_image_id": plan_id,
                 "scale_px_per_m": scale_px_per_m, "origin_px_x": float(origin_px[0]),
                 "origin_px_y": float(origin_px[1]), "rotation_deg": float(rotation_deg),
-            }).last_pk
+            })
 
     def sites(self) -> list[dict]:
         return self._rows("SELECT id, name, declination_deg, notes FROM sites ORDER BY id")
@@ -87,7 +87,7 @@ class SitesMixin(ImagesMixin):
             if self._scalar("SELECT id FROM floors WHERE id=?", (floor_id,)) is None:
                 raise UserInputError(f"no floor {floor_id} in {self.path}")
             plan_id = self._add_image(plan_image, "floor plan", probed) if plan_image is not None else None
-            self.db["floors"].update(floor_id, {
+            self._update("floors", floor_id, {
                 "plan_image_id": plan_id,
                 "scale_px_per_m": None if scale_px_per_m is None else float(scale_px_per_m),
                 "origin_px_x": u, "origin_px_y": v, "rotation_deg": float(rotation_deg),
@@ -109,7 +109,7 @@ class SitesMixin(ImagesMixin):
         with self.transaction():
             if self._scalar("SELECT id FROM floors WHERE id=?", (floor_id,)) is None:
                 raise UserInputError(f"no floor {floor_id} in {self.path}")
-            self.db["floors"].update(floor_id, {
+            self._update("floors", floor_id, {
                 "scale_px_per_m": None if scale_px_per_m is None else float(scale_px_per_m),
                 "origin_px_x": u, "origin_px_y": v, "rotation_deg": rotation,
             })

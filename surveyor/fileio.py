@@ -14,7 +14,7 @@ import math
 import os
 import secrets
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -213,9 +213,10 @@ def quiet_native_stderr() -> Iterator[None]:
     """Silence what native libraries (libpng, libjpeg, libtiff, OpenCV) print on file descriptor 2
     while decoding (``libpng warning: iCCP…``), so a command's one-line error stands alone."""
     with _STDERR_LOCK:
-        previous_level = cv2.getLogLevel() if hasattr(cv2, "getLogLevel") else None
+        set_level: Callable[[int], object] = getattr(cv2, "setLogLevel", lambda level: None)
+        previous_level: int | None = getattr(cv2, "getLogLevel", lambda: None)()
         if previous_level is not None:
-            cv2.setLogLevel(0)  # LOG_LEVEL_SILENT
+            set_level(0)  # LOG_LEVEL_SILENT
         try:
             saved = os.dup(2)
         except OSError:
@@ -230,7 +231,7 @@ def quiet_native_stderr() -> Iterator[None]:
                 os.dup2(saved, 2)
                 os.close(saved)
             if previous_level is not None:
-                cv2.setLogLevel(previous_level)
+                set_level(previous_level)
 
 
 def decode_image(data: bytes | np.ndarray, name: str, flags: int = cv2.IMREAD_COLOR) -> np.ndarray:
