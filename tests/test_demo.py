@@ -4,31 +4,34 @@ import json
 
 import numpy as np
 
+from db import create_survey
 from surveyor.cli import main
 from surveyor.geometry.camera import paper_camera
-from surveyor.geometry.features import DEFAULT_MAX_FEATURES, extract_features
 from surveyor.geometry.methods import METHODS
 from surveyor.sim.building import VirtualBuilding
 from surveyor.sim.world import BENCHMARK_NOISE, capture_references
-from surveyor.workflows.demo import label_errors, reference_views, run
+from surveyor.workflows.demo import label_errors, run
+from surveyor.workflows.virtual import add_virtual_captures
 
 SMALL = paper_camera().scaled(304, 228)
 
 
-def test_reference_views_carry_labels_not_truth():
+def test_virtual_survey_is_stored_with_device_labels_not_truth(tmp_path):
     building = VirtualBuilding(0, wall_texel_m=0.02, floor_texel_m=0.04)
-    caps = capture_references(
-        building, VirtualBuilding.dense_block()[:2], BENCHMARK_NOISE, np.random.default_rng(1), (1, 5), SMALL
-    )
-    views = reference_views(caps, ("orb",), 300)
-    assert [v.name for v in views] == ["a_h1", "a_h5", "b_h1", "b_h5"]
-    for v, c in zip(views, caps, strict=True):
-        assert np.array_equal(v.C_w, c.label_C_w) and np.array_equal(v.R_wc, c.label_R_wc)
-        assert len(v.features["orb"]) > 20
-    # The default budget is the extractor's (and the solver's), not a copy of it.
-    default = reference_views(caps[:1])[0].features["orb"]
-    assert np.array_equal(default.keypoints, extract_features(caps[0].image, "orb").keypoints)
-    assert 300 < len(default) <= DEFAULT_MAX_FEATURES
+    points = VirtualBuilding.dense_block()[:2]
+    caps = capture_references(building, points, BENCHMARK_NOISE, np.random.default_rng(1), (1, 5), SMALL)
+    with create_survey(tmp_path / "v.survey") as survey:
+        ids = add_virtual_captures(survey, caps, points=points)
+        stored = [survey.capture(i) for i in ids]
+        plan = survey.grid_points()
+    assert [c.name for c in stored] == ["a_h1.jpg", "a_h5.jpg", "b_h1.jpg", "b_h5.jpg"]
+    for s, c in zip(stored, caps, strict=True):
+        np.testing.assert_allclose(s.position, c.label_C_w)
+        np.testing.assert_allclose(s.rotation_wc, c.label_R_wc, atol=1e-12)
+        assert not np.allclose(s.position, c.true_C_w)  # the labels carry the devices' errors
+    # The plan's points with the plan's kinds and planned positions (not the tripod's).
+    assert [(p.label, p.kind) for p in plan] == [(p.label, p.kind) for p in points]
+    np.testing.assert_allclose([p.planned for p in plan], [p.position for p in points])
     err = label_errors(caps)
     assert 0.001 < err["position_rms_m"] < 0.06 and 0.05 < err["heading_rms_deg"] < 8.0
 

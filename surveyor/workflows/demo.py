@@ -20,9 +20,8 @@ from db import create_survey
 from surveyor.errors import UserInputError
 from surveyor.fileio import write_text_atomic
 from surveyor.geometry.camera import CameraModel
-from surveyor.geometry.features import DEFAULT_MAX_FEATURES, DETECTORS, extract_features
+from surveyor.geometry.features import DETECTORS
 from surveyor.geometry.methods import METHODS
-from surveyor.geometry.pipeline import ReferenceView
 from surveyor.progress import Progress, report
 from surveyor.sim.building import VirtualBuilding
 from surveyor.sim.world import (
@@ -54,24 +53,6 @@ def check_seed(seed: int) -> int:
 def capture_name(c: VirtualCapture | VirtualQuery) -> str:
     """``<point>_h<heading>``, the image name used in tables and the project file."""
     return f"{c.label}_h{c.heading}"
-
-
-def reference_views(
-    captures: list[VirtualCapture], detectors=("orb",), max_features: int = DEFAULT_MAX_FEATURES
-) -> list[ReferenceView]:
-    """Reference views (labels, not truth) with features extracted for ``detectors``, with the
-    extractor's defaults (the solver's: ``max_features`` spread ORB keypoints)."""
-    return [
-        ReferenceView(
-            i,
-            capture_name(c),
-            c.camera,
-            c.label_R_wc,
-            c.label_C_w,
-            {d: extract_features(c.image, d, max_features) for d in detectors},
-        )
-        for i, c in enumerate(captures)
-    ]
 
 
 def label_errors(captures: list[VirtualCapture]) -> dict[str, float]:
@@ -222,4 +203,4 @@ def _off_grid_queries(building: VirtualBuilding, points: list[GridPoint], headin
     return queries
 
 
-__all__ = ["DemoResult", "capture_name", "label_errors", "reference_views", "run"]
+__all__ = ["DemoResult", "capture_name", "check_seed", "label_errors", "run"]
