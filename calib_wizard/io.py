@@ -349,6 +349,10 @@ def file_fields(path: str | os.PathLike) -> tuple[str, dict[str, Any]]:
     text = read_text_file(path, "no such intrinsics file")
     stripped = text.lstrip()
     try:
+        # OpenCV's own files first: its YAML ("%YAML:1.0", OpenCV 5's "%YAML 1.2" with
+        # !!opencv-matrix), XML, and JSON ("type_id": "opencv-matrix", ".Nan" that json refuses).
+        if stripped.startswith(("%YAML:", "<?xml", "<opencv_storage")) or "opencv-matrix" in text:
+            return "opencv", _storage_fields(path, text)
         if stripped.startswith("{"):
             try:
                 data = json.loads(text)
@@ -357,8 +361,6 @@ def file_fields(path: str | os.PathLike) -> tuple[str, dict[str, Any]]:
             if not isinstance(data, dict):
                 raise UserInputError("expected a JSON object with intrinsics")
             return "json", {str(k).lower(): v for k, v in data.items()}
-        if stripped.startswith(("%YAML:", "<?xml", "<opencv_storage")) or "!!opencv-matrix" in text:
-            return "opencv", _storage_fields(path, text)
         return "ros", _yaml_fields(text)
     except UserInputError as error:
         raise UserInputError(f"{path}: {error}") from None

@@ -179,7 +179,7 @@ def test_opencv_24_capitalised_keys(tmp_path):
     assert result.rms == pytest.approx(0.38441346462381665)
 
 
-@pytest.mark.parametrize("suffix", [".yaml", ".xml"])
+@pytest.mark.parametrize("suffix", [".yaml", ".xml", ".json"])  # OpenCV picks the format by it
 def test_opencv_filestorage_round_trip_through_cv2(tmp_path, suffix):
     path = tmp_path / f"c{suffix}"
     io.write_opencv_yaml(PINHOLE, path)
