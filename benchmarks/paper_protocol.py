@@ -30,7 +30,7 @@ from surveyor.geometry.methods import METHODS, solve_all
 from surveyor.geometry.pipeline import Localizer, LocalizerParams, ReferenceView
 from surveyor.sim.building import TEST_POINTS, VirtualBuilding
 from surveyor.sim.world import BENCHMARK_NOISE, capture_references, make_queries
-from surveyor.survey.demo import capture_name, label_errors
+from surveyor.workflows.demo import capture_name, label_errors
 from surveyor.survey.evaluation import format_table, position_errors, summarize
 from surveyor.survey.plan import HEADINGS
 
@@ -173,6 +173,7 @@ def main(argv: list[str] | None = None) -> int:
             views,
             LocalizerParams(
                 features=args.features,
+                retrieval_features="orb",  # unused here (the triples are given), extracted above
                 pose=e,
                 seed=args.seed,
                 max_features=args.max_features,

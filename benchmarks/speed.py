@@ -256,8 +256,9 @@ def markdown(result: dict) -> str:
     lines = [
         "# Per-query speed (`python -m benchmarks.speed`)",
         "",
-        f"{result['n_references']} references, {result['n_queries']} queries, ORB "
-        f"({prm['max_features']} keypoints), k = {prm['k']}, shortlist {prm['shortlist']}, "
+        f"{result['n_references']} references, {result['n_queries']} queries, "
+        f"{prm.get('features', 'orb').upper()} ({prm['max_features']} keypoints; the paper-style run "
+        "retrieves by brute-force ORB match counting), k = {prm['k']}, shortlist {prm['shortlist']}, "
         f"OpenCV {result['opencv']} with {result['threads']} thread(s), {result['machine']}. "
         f"Command: `{result['command']}`.",
         "",
@@ -355,7 +356,9 @@ def main(argv: list[str] | None = None) -> int:
         lambda: render_queries(building, args.query_places, args.seed + 1),
     )
 
-    print("extracting reference features", file=sys.stderr)
+    # The solver's own detectors, and ORB for the paper-style retrieval.
+    detectors = tuple(dict.fromkeys((defaults.retrieval_features, defaults.features, "orb")))
+    print(f"extracting reference features ({', '.join(detectors)})", file=sys.stderr)
     views = [
         ReferenceView(
             i,
@@ -363,7 +366,7 @@ def main(argv: list[str] | None = None) -> int:
             camera,
             refs.label_R_wc[i],
             refs.label_C_w[i],
-            {"orb": extract_features(im, "orb", args.max_features)},
+            {d: extract_features(im, d, args.max_features) for d in detectors},
         )
         for i, im in enumerate(refs.images)
     ]
@@ -378,8 +381,9 @@ def main(argv: list[str] | None = None) -> int:
     t = time.perf_counter()
     ours_loc = Localizer(views, params)
     build_s = time.perf_counter() - t
-    # The same pipeline with the index switched off: brute-force match counting over all references.
-    paper_loc = Localizer(views, replace(params, index_min_references=len(views) + 1))
+    # The same pipeline with the paper's retrieval: brute-force ORB match counting over all references.
+    paper_params = replace(params, index_min_references=len(views) + 1, retrieval_features="orb")
+    paper_loc = Localizer(views, paper_params)
 
     load_before = os.getloadavg()[0]
     runs = {}
@@ -407,6 +411,8 @@ def main(argv: list[str] | None = None) -> int:
             "k": args.k,
             "methods": methods,
             "max_features": args.max_features,
+            "features": params.features,
+            "retrieval_features": params.retrieval_features,
             "shortlist": args.shortlist,
             "seed": args.seed,
         },

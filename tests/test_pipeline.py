@@ -172,3 +172,22 @@ def test_prebuilt_index_is_used(scene, monkeypatch):
     assert Localizer(refs, LocalizerParams(k=3)).index is None
     with pytest.raises(UserInputError, match="index holds"):
         Localizer(refs[:3], LocalizerParams(k=3), index=index)
+
+
+def test_attitude_prior_keeps_references_looking_away_out(scene):
+    refs, query = scene
+    # Two of the references turned to look the other way (labels only: retrieval must not
+    # consider them once the query's phone says where it looks).
+    turned = [
+        ReferenceView(
+            r.id, r.name, r.camera, look_rotation(np.pi) if r.id in (1, 3) else r.R_wc, r.C_w, r.features
+        )
+        for r in refs
+    ]
+    loc = Localizer(turned, LocalizerParams(k=2, features="sift", max_features=1500))
+    aided = loc.localize(query, CAM, prior_R_wc=QUERY_R, name="q.png")
+    assert {r.index for r in aided.retrieved} == {0, 2}
+    plain = loc.localize(query, CAM, name="q.png")
+    assert {1, 3} & {r.index for r in plain.retrieved}  # image-only retrieval takes them
+    away = loc.localize(query, CAM, prior_R_wc=look_rotation(np.pi) @ QUERY_R, name="q.png")
+    assert away.position is None and away.error == "no similar reference image found"

@@ -283,3 +283,32 @@ def test_vocabulary_size_is_the_closest_tree(wanted, words):
         RetrievalIndex.build(sets, "orb", vocabulary_size=wanted, iterations=1, rng=0).vocabulary_size
         == words
     )
+
+
+# --------------------------------------------------------------------------- shortlist selection
+
+
+def test_facing_references_uses_the_optical_axis():
+    from surveyor.geometry.attitude import look_rotation
+    from surveyor.geometry.shortlist import facing_references
+
+    refs = np.array([look_rotation(np.radians(y)) for y in (0.0, 60.0, 90.0, 180.0)])
+    prior = look_rotation(np.radians(10.0), np.radians(5.0))
+    assert facing_references(refs, prior, 75.0).tolist() == [True, True, False, False]
+    assert facing_references(refs, prior, 45.0).tolist() == [True, False, False, False]
+
+
+def test_diverse_selection_spreads_a_run_of_neighbours():
+    from surveyor.geometry.shortlist import diverse_selection
+
+    # A walk: references 1 cm apart, the best-matching ones next to each other, plus a weak one.
+    positions = np.array([[0.01 * i, 0.0, 0.0] for i in range(10)] + [[5.0, 0.0, 0.0]])
+    inliers = [100, 95, 90, 85, 80, 75, 70, 65, 60, 55, 5]
+    pick = diverse_selection(positions, inliers, 4, min_inliers=15)
+    assert pick[0] == 0  # the best-verified first
+    chosen = positions[pick]
+    gaps = [np.min(np.linalg.norm(np.delete(chosen, i, 0) - chosen[i], axis=1)) for i in range(4)]
+    assert min(gaps) >= 0.2 * 0.09 - 1e-12  # a fifth of the strong candidates' spread apart
+    assert 10 not in pick  # the weak candidate only when the strong ones run out
+    assert diverse_selection(positions, inliers, 11, min_inliers=15)[-1] == 10
+    assert diverse_selection(positions[:0], [], 3) == []

@@ -76,6 +76,7 @@ class LineFix:
     covariance: np.ndarray
     kept: np.ndarray
     note: str
+    variance_factor: float = 1.0
 
     @property
     def sigma_m(self) -> float:
@@ -135,7 +136,11 @@ def metric_line_point(
             kept[idx[worst]] = False
             notes.append("dropped a line" + (" behind its reference" if s[worst] <= 0 else " off the others"))
             continue
-        return LineFix(point, cov, kept, "; ".join(notes))
+        # A-posteriori variance factor: lines that scatter more than their σ say (real poses
+        # often do) widen the covariance by χ² / degrees of freedom (2 per line, 3 unknowns).
+        dof = 2 * len(idx) - 3
+        factor = max(1.0, float(np.sum(normalised**2)) / dof) if dof > 0 else 1.0
+        return LineFix(point, cov * factor, kept, "; ".join(notes), factor)
 
 
 def _line_sigmas(pairs: Sequence[PairEvidence], idx: np.ndarray, params: SolverParams) -> np.ndarray:
@@ -220,12 +225,19 @@ def ours(pairs, params, prior_R_wc=None, pnp=None, method="ours") -> MethodResul
         fix = metric_line_point(origins, directions, sigmas, middle, 2.0 * spread)
     n_lines = int(fix.kept.sum()) if fix is not None else 0
     if fused is not None:
-        agree = n_lines < 2
+        # PnP is refused only when one structure's pose is contradicted by lines that agree among
+        # themselves: it is taken when the lines pass it, when several reference-pair structures
+        # gave the same pose, or when the lines scatter beyond their own σ (then they cannot
+        # speak against it).
+        several = len(fused[2]) > 1
         if n_lines >= 2:
             k = fix.kept
             r = _normalised_residuals(fused[0], origins[k], directions[k], sigmas[k])
-            agree = float(np.median(r)) <= params.pnp_line_agreement
-        if agree and (n_lines >= 2 or len(fused[2]) > 1 or fused[2][0].inliers >= 2 * params.pnp_min_inliers):
+            lines_ok = fix.variance_factor <= params.pnp_line_agreement**2
+            backed = float(np.median(r)) <= params.pnp_line_agreement or several or not lines_ok
+        else:
+            backed = True  # nothing to check it with: the metric pose beats a ray or the centroid
+        if backed:
             return _pnp_result(pairs, fused, note, fix.sigma_m if n_lines >= 2 else math.inf, method)
         note = "; ".join(n for n in (note, "PnP disagrees with the lines") if n)
     if n_lines >= 1:

@@ -148,6 +148,9 @@ class LocalizerParams:
     max_view_angle_deg:
         With a query attitude prior, references whose optical axis is farther than this from the
         query's are not retrieved.
+    guided_verification:
+        Verify the index's shortlist with vocabulary-guided matching
+        (:meth:`~surveyor.geometry.retrieval.RetrievalIndex.match`) instead of full matching.
     use_pnp:
         Let ``ours`` triangulate between retrieved references and run PnP.
     solver:
@@ -169,6 +172,7 @@ class LocalizerParams:
     pose_references: int = 5
     pnp_references: int = 4
     max_view_angle_deg: float = 75.0
+    guided_verification: bool = True
     use_pnp: bool = True
     solver: SolverParams = field(default_factory=SolverParams)
 
@@ -336,14 +340,18 @@ class Localizer:
             order = np.argsort(-scores, kind="stable")[: min(want, int(allowed.sum()))]
             shortlist = [int(i) for i in order]
         refs = [r.features[rdet] for r in self.references]
-        verified = verify_candidates(q, refs, shortlist, len(shortlist))
+        # With an index, the shortlist is verified by vocabulary-guided matching (same-node pairs
+        # only: a fraction of the cost, fewer but enough inliers to rank by); the references
+        # finally posed are then matched in full by the pose step.
+        guided = self._index if self.params.guided_verification else None
+        verified = verify_candidates(q, refs, shortlist, len(shortlist), index=guided)
         pick = diverse_selection(
             self._ref_C_w[[v.reference_index for v in verified]],
             [v.inliers for v in verified],
             k,
             min_inliers=self.params.solver.min_inliers,
         )
-        same = rdet == self.params.features
+        same = rdet == self.params.features and guided is None
         return [
             (verified[i].reference_index, float(verified[i].inliers), verified[i].pairs if same else None)
             for i in pick
