@@ -136,7 +136,11 @@ def lens_model(declared: object, fisheye_flag: object = None) -> str:
     ``declared`` is the file's ``model``/``distortion_model`` (``None`` when absent: pinhole, as
     ROS assumes); ``fisheye_flag`` OpenCV's ``fisheye_model`` 0/1 (ours writes both).
     """
-    flag = None if fisheye_flag is None else bool(fisheye_flag)
+    flag = None
+    if fisheye_flag is not None:
+        if isinstance(fisheye_flag, str) or fisheye_flag not in (0, 1):
+            raise UserInputError(f"fisheye_model must be 0 or 1, got {str(fisheye_flag)[:20]!r}")
+        flag = bool(fisheye_flag)
     if declared is None or (isinstance(declared, str) and not declared.strip()):
         return "fisheye" if flag else "pinhole"
     name = str(declared).strip().lower()

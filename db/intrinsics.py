@@ -14,6 +14,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from calib_wizard.io import Intrinsics, read_intrinsics
+from db.sidecar import checked_text
 from surveyor.errors import UserInputError
 from surveyor.geometry.camera import CameraModel
 
@@ -38,6 +39,13 @@ def pinhole_camera(info: Intrinsics, source: str) -> CameraModel:
     width, height = info.image_size
     return CameraModel(width, height, float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]),
                        tuple(dist))
+
+
+def load_named_intrinsics(path: str | Path) -> tuple[CameraModel, str | None]:
+    """:func:`load_intrinsics` and the camera name the file gives (ROS ``camera_name``), if any."""
+    info = read_intrinsics(path)
+    name = None if info.camera_name is None else checked_text(info.camera_name, f"{path}: camera_name")
+    return pinhole_camera(info, str(path)), name
 
 
 def load_intrinsics(path: str | Path) -> CameraModel:

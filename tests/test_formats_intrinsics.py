@@ -25,6 +25,7 @@ from helpers import jpeg, run
 
 from calib_wizard import io
 from calib_wizard.calibrate import CalibrationResult
+from db import open_survey
 from db.intrinsics import load_intrinsics
 from surveyor.errors import UserInputError
 from surveyor.geometry.camera import CameraModel
@@ -353,3 +354,20 @@ def test_models_said_by_two_keys(tmp_path, models, expected):
     else:
         with pytest.raises(UserInputError, match=expected):
             load_intrinsics(tmp_path / "i.json")
+
+
+@pytest.mark.parametrize(("name", "expected"), [("left cam: #1", "left cam: #1"), ("bad\x1b[2J", None)])
+def test_import_csv_names_the_camera_as_the_ros_file_does(tmp_path, capsys, name, expected):
+    io.write_ros_yaml(CalibrationResult(image_size=(640, 480), board=None, camera_matrix=K,
+                                        dist=np.zeros(5), model="k1k2p1p2k3", rms=0.1, per_view_error={}),
+                      tmp_path / "cam.yaml", camera_name=name)
+    (tmp_path / "a.jpg").write_bytes(jpeg(1, (480, 640)))
+    (tmp_path / "p.csv").write_text("image,x,y,z,roll,pitch,yaw\na.jpg,0,0,1.5,90,-90,0\n")
+    code, _out, err = run(capsys, "import", "csv", tmp_path / "p.csv", "--intrinsics", tmp_path / "cam.yaml",
+                          "--db", tmp_path / "a.survey")
+    if expected is None:
+        assert code == 2 and "camera_name" in err and "control characters" in err, err
+        return
+    assert code == 0, err
+    with open_survey(tmp_path / "a.survey", readonly=True) as survey:
+        assert [c.name for c in survey.cameras()] == [expected]

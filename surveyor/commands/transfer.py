@@ -13,7 +13,7 @@ from pathlib import Path
 from db import Survey, open_survey
 from db.colmap import export_colmap, import_colmap
 from db.csvio import export_csv, import_csv
-from db.intrinsics import load_intrinsics
+from db.intrinsics import load_named_intrinsics
 from db.kapture import export_kapture, import_kapture
 from db.repository import damage_as_user_error
 from surveyor.errors import ResourceError, UserInputError
@@ -77,10 +77,10 @@ def _import_kapture(args: argparse.Namespace) -> int:
 
 
 def _import_csv(args: argparse.Namespace) -> int:
-    intrinsics = load_intrinsics(args.intrinsics)
+    intrinsics, name = load_named_intrinsics(args.intrinsics)
     with damage_as_user_error(args.db):
         n = import_csv(args.csv, args.db, intrinsics, images_dir=args.images,
-                       intrinsics_source=str(args.intrinsics))
+                       camera_name=name or "csv-camera", intrinsics_source=str(args.intrinsics))
     print(f"imported {n} images into {args.db}")
     return 0
 
