@@ -11,12 +11,16 @@ frame-000000.pose.txt``, camera-to-world 4×4) pins down that trajectories are w
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pytest
 from helpers import jpeg
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from db import NewCapture, create_survey, open_survey
-from db.kapture import export_kapture, import_kapture
+from db.kapture import export_kapture, import_kapture, read_kapture_set
 from surveyor.errors import UserInputError
 from surveyor.geometry.attitude import look_rotation
 from surveyor.geometry.camera import CameraModel
@@ -196,3 +200,21 @@ def test_names_kapture_cannot_hold_are_refused_before_writing(tmp_path):
             pytest.raises(UserInputError, match="comma or a line break"):
         export_kapture(survey, tmp_path / "k")
     assert not (tmp_path / "k").exists()
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.sampled_from(["sensors.txt", "records_camera.txt", "trajectories.txt", "rigs.txt"]),
+       st.integers(0, 2000), st.text(alphabet=st.sampled_from(", \n#-.e0123456789xé\x00/"), max_size=8))
+def test_any_edit_of_a_kapture_file_is_a_dataset_or_one_clear_line(stairs, tmp_path_factory, file, at, junk):
+    root = tmp_path_factory.mktemp("k") / "stairs"
+    shutil.copytree(stairs, root)  # a fresh copy for every example
+    path = root / "query" / "sensors" / file
+    text = path.read_text() if path.exists() else ""
+    at = at % (len(text) + 1)
+    path.write_text(text[:at] + junk + text[at + len(junk):])
+    try:
+        kset = read_kapture_set(root / "query")
+    except UserInputError as error:
+        assert "\n" not in str(error)
+        return
+    assert all(np.isfinite(image.C_w).all() for image in kset.images)
