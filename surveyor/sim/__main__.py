@@ -43,12 +43,12 @@ def main(argv: list[str] | None = None) -> int:
           f"height σ {stats['height_sigma_m'] * 1000:.1f} mm")
 
     camera = paper_camera()
-    building.render(look_rotation(0.0), [34.5, 0.0, 1.5], camera)  # per-camera ray cache
+    building.render(look_rotation(0.0), np.array([34.5, 0.0, 1.5]), camera)  # per-camera ray cache
     rng = np.random.default_rng(args.seed)
     cpu, wall = [], []
     for i in range(args.renders):
         R = look_rotation(math.radians(22.5 * i), math.radians(rng.uniform(-5, 5)))
-        C = [34.5 if i % 2 else 9.0, 0.3, 1.5]
+        C = np.array([34.5 if i % 2 else 9.0, 0.3, 1.5])
         c0, t0 = time.process_time(), time.perf_counter()
         building.render(R, C, camera, exposure=1.1, noise_sigma=2.0, blur_sigma=0.6, rng=rng)
         cpu.append(time.process_time() - c0)

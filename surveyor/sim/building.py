@@ -317,6 +317,8 @@ class VirtualBuilding:
         if blur_sigma > 0:
             image = cv2.GaussianBlur(image, (0, 0), blur_sigma)
         if noise_sigma > 0:
+            if rng is None:
+                raise ValueError("noise_sigma > 0 needs rng= (a seeded generator)")
             noise = rng.standard_normal(image.shape, dtype=np.float32)
             noise *= np.float32(noise_sigma)
             image += noise

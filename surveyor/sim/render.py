@@ -352,7 +352,7 @@ class SceneGeometry:
         present = np.flatnonzero(np.bincount(level0, minlength=MIP_LEVELS))
         for lev in present:
             sel = slice(None) if len(present) == 1 else np.flatnonzero(level0 == lev)
-            lower, upper = (_sample(texture.levels[lv], s[sel], r[sel], texture.texel_m, lv)
+            lower, upper = (_sample(texture.levels[lv], s[sel], r[sel], texture.texel_m, int(lv))
                             for lv in (lev, lev + 1))
             upper -= lower
             upper *= frac[sel]

@@ -86,13 +86,15 @@ def fractal_noise(rng: np.random.Generator, rows: int, cols: int, cell: float, o
 
 
 def _colour(rng: np.random.Generator, lo: int = 0, hi: int = 256) -> tuple[int, int, int]:
-    return tuple(int(v) for v in rng.integers(lo, hi, 3))
+    b, g, r = (int(v) for v in rng.integers(lo, hi, 3))
+    return b, g, r
 
 
 def _saturated(rng: np.random.Generator) -> tuple[int, int, int]:
     """A random saturated BGR colour (via HSV), so neighbouring shapes contrast."""
     hsv = np.array([[[rng.integers(0, 180), rng.integers(150, 256), rng.integers(90, 256)]]], np.uint8)
-    return tuple(int(v) for v in cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)[0, 0])
+    b, g, r = (int(v) for v in cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)[0, 0])
+    return b, g, r
 
 
 def _random_word(rng: np.random.Generator, lo: int, hi: int) -> str:
@@ -298,8 +300,8 @@ def _scuffs(rng: np.random.Generator, img: np.ndarray, count: int, top: int, bot
                             cv2.LINE_AA)
         else:
             axes = (int(rng.uniform(0.01, 0.06) * m), int(rng.uniform(0.005, 0.03) * m))
-            tone = _colour(rng, 90, 170)
-            cv2.ellipse(img, (x, y), axes, rng.uniform(0, 180), 0, 360, tone, -1, cv2.LINE_AA)
+            shade = _colour(rng, 90, 170)
+            cv2.ellipse(img, (x, y), axes, rng.uniform(0, 180), 0, 360, shade, -1, cv2.LINE_AA)
 
 
 def wall(rng: np.random.Generator, width_m: float, height_m: float, texel_m: float,
@@ -444,7 +446,7 @@ def ceiling_tiles(rng: np.random.Generator, width_m: float, depth_m: float, texe
     m = 1.0 / texel_m
     step = round(tile_m * m)
     speck = rng.standard_normal((rows, cols)).astype(np.float32)
-    img = 205 + 10 * fractal_noise(rng, rows, cols, 0.4 * m, 4) + 9 * speck
+    img: np.ndarray = 205 + 10 * fractal_noise(rng, rows, cols, 0.4 * m, 4) + 9 * speck
     tone = rng.normal(0, 7, (rows // step + 1, cols // step + 1)).astype(np.float32)
     img += tone[(np.arange(rows) // step)[:, None], (np.arange(cols) // step)[None, :]]
     img = cv2.cvtColor(np.clip(img, 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR)

@@ -217,6 +217,7 @@ def measure_position(building: VirtualBuilding, device_C_w: np.ndarray, rng: np.
             readings[name] = reading
             if math.isfinite(reading) and (best is None or reading < best[0]):
                 _, surface = building.hit_surface(device_C_w, direction)
+                assert surface is not None  # a finite reading hit a surface
                 best = (reading, name, surface.coord)
         if best is None:
             raise ValueError(f"no rangefinder reading along ±{'xy'[axis]} from {device_C_w.tolist()}")
@@ -359,7 +360,7 @@ def off_grid_points(building: VirtualBuilding, count: int, rng: np.random.Genera
         p = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1), 1.5])
         if not building.contains(p, margin_m=clearance_m):
             continue
-        if all(building.cast_ray(p, [math.cos(a), math.sin(a), 0.0]) >= clearance_m
+        if all(building.cast_ray(p, (math.cos(a), math.sin(a), 0.0)) >= clearance_m
                for a in np.radians(np.arange(0, 360, 45))):
             out.append(GridPoint(labels[len(out)], float(p[0]), float(p[1]), 1.5, "manual"))
     if len(out) < count:

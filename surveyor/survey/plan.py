@@ -201,8 +201,11 @@ def line_of_points(start_xy: Sequence[float], end_xy: Sequence[float],
     count = math.floor((length + 1e-3) / spacing_m) + 1
     direction = (end - start) / length
     labels = make_labels(count, prefix=prefix, start=first_number)
-    return [validate_point(GridPoint(label, *(start + k * spacing_m * direction), z=z, kind=kind))
-            for k, label in enumerate(labels)]
+    points = []
+    for k, label in enumerate(labels):
+        x, y = start + k * spacing_m * direction
+        points.append(validate_point(GridPoint(label, float(x), float(y), z=z, kind=kind)))
+    return points
 
 
 # --- the plan ---------------------------------------------------------------------------------
@@ -489,7 +492,7 @@ class FloorPlan:
         try:
             size = data["image_size"]
             origin = data.get("origin_px", (0.0, 0.0))
-            return cls((int(size[0]), int(size[1])), float(data["scale_px_per_m"]),  # type: ignore[index]
+            return cls((int(size[0]), int(size[1])), float(data["scale_px_per_m"]),  # type: ignore[index,arg-type]
                        (float(origin[0]), float(origin[1])),  # type: ignore[index]
                        math.radians(float(data.get("rotation_deg", 0.0))),  # type: ignore[arg-type]
                        bool(data.get("mirror", False)))

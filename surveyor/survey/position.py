@@ -191,7 +191,7 @@ class FloorReferences:
         try:
             planes = [ReferencePlane(str(p["name"]), str(p["axis"]), float(p["coordinate_m"]),
                                      None if p.get("extent_m") is None else tuple(p["extent_m"]))
-                      for p in data["planes"]]  # type: ignore[union-attr]
+                      for p in data["planes"]]  # type: ignore[attr-defined]
         except (KeyError, TypeError, ValueError) as error:
             raise UserInputError(f"reference planes: bad or missing field ({error})") from None
         return cls(planes)
@@ -446,7 +446,7 @@ def position_from_readings(readings: Iterable[RangeReading], references: FloorRe
                                   f"plan: wrong plane, something in the beam, or wrong point?")
     for f in fixes:
         plane = references[f.reading.plane]
-        if plane.extent_m is not None and not plane.covers(position):
+        if plane.extent_m is not None and not plane.covers(position.tolist()):
             lo, hi = plane.extent_m
             issues.append(f"{plane.name!r} does not reach this point (it spans {lo:g}…{hi:g} m): "
                           f"did the beam hit another wall?")

@@ -211,11 +211,11 @@ class QualityReport:
                 Check(str(c["name"]), Verdict(c["verdict"]),
                       math.nan if c.get("value") is None else float(c["value"]),
                       str(c.get("unit", "")), str(c.get("reason", "")), str(c.get("message", "")))
-                for c in data["checks"]  # type: ignore[union-attr]
+                for c in data["checks"]  # type: ignore[attr-defined]
             )
         except (KeyError, TypeError, ValueError) as error:
             raise UserInputError(f"stored quality report is malformed ({error})") from None
-        return cls(checks, int(data.get("settings_version", QUALITY_SETTINGS_VERSION)))  # type: ignore[arg-type]
+        return cls(checks, int(data.get("settings_version", QUALITY_SETTINGS_VERSION)))  # type: ignore[call-overload]
 
 
 # --- grading helpers ----------------------------------------------------------------------------
@@ -288,7 +288,7 @@ def measure_image(image: np.ndarray, settings: QualitySettings | None = None) ->
     settings = settings or QualitySettings()
     gray = working_gray(image, settings.working_width_px)
     sharpness = float(cv2.Laplacian(gray, cv2.CV_64F).var())
-    orb = cv2.ORB_create(nfeatures=settings.orb_max_features)
+    orb = cv2.ORB_create(nfeatures=settings.orb_max_features)  # type: ignore[attr-defined]
     keypoints = orb.detect(gray, None)
     return ImageMetrics(
         sharpness=sharpness,

@@ -198,7 +198,7 @@ class CaptureRecord:
 
     @property
     def verdict(self) -> Verdict:
-        return Verdict(self.quality["verdict"])
+        return Verdict(str(self.quality["verdict"]))
 
     def new_capture_fields(self) -> dict[str, object]:
         """Keyword arguments for ``db.NewCapture`` (the caller adds ``camera_id``, ``floor_id``, …)."""
@@ -355,7 +355,9 @@ class CaptureSession:
     def suggested_readings(self) -> list[tuple[ReferencePlane, str, float]]:
         """What to measure at the current point: ``(plane, direction, expected distance m)`` per axis."""
         point = self.point
-        return [] if point is None else suggested_readings(point.position, self.references, self.setup)
+        if point is None:
+            return []
+        return suggested_readings(point.position.tolist(), self.references, self.setup)
 
     def add_attitude(self, R_wc: np.ndarray, timestamp: float,
                      spread_rad: float = math.nan) -> AttitudeReading:
