@@ -1457,6 +1457,57 @@ def audit(
     return report
 
 
+# -- what the write-back after each commit costs -------------------------------------------------
+def write_back_cost(work: Path, captures: int = 150, rounds: int = 2) -> dict[str, list[tuple[float, float]]]:
+    """Median and p90 (ms) of one capture commit (186 kB JPEG) with the write-back after each
+    commit and, as the baseline in the same run, without it; ``rounds`` alternating runs each."""
+    import statistics
+
+    from db import NewCapture, create_survey
+    from db.core import SurveyBase
+    from surveyor.geometry.attitude import look_rotation
+    from surveyor.geometry.camera import paper_camera
+
+    rng = np.random.default_rng(1)
+    images = [
+        cv2.imencode(".jpg", (rng.random((480, 640)) * 255).astype(np.uint8), [cv2.IMWRITE_JPEG_QUALITY, 80])[
+            1
+        ].tobytes()
+        for _ in range(20)
+    ]
+
+    def one_run(path: Path) -> tuple[float, float]:
+        times = []
+        with create_survey(path) as survey:
+            cam = survey.add_camera(paper_camera(), name="c")
+            for i in range(captures):
+                capture = NewCapture(
+                    name=f"{i}.jpg",
+                    image=images[i % 20] + i.to_bytes(2, "big"),
+                    camera_id=cam,
+                    position=[i, 0, 0],
+                    rotation_wc=look_rotation(0.1 * i),
+                )
+                start = time.perf_counter()
+                survey.add_capture(capture)
+                times.append(1000 * (time.perf_counter() - start))
+        times.sort()
+        return statistics.median(times), times[int(0.9 * len(times))]
+
+    work.mkdir(parents=True, exist_ok=True)
+    original = SurveyBase.write_back
+    results: dict[str, list[tuple[float, float]]] = {"with write-back": [], "without (baseline)": []}
+    try:
+        for k in range(rounds):
+            SurveyBase.write_back = original  # type: ignore[method-assign]
+            results["with write-back"].append(one_run(work / f"with{k}.survey"))
+            SurveyBase.write_back = lambda self, report=False: None  # type: ignore[method-assign]
+            results["without (baseline)"].append(one_run(work / f"without{k}.survey"))
+    finally:
+        SurveyBase.write_back = original  # type: ignore[method-assign]
+    return results
+
+
 # -- the script -----------------------------------------------------------------------------------
 def _print_audit(report: AuditReport) -> None:
     print("\nhostile audit:")
@@ -1475,7 +1526,7 @@ def _print_audit(report: AuditReport) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="a short run of each part")
-    parser.add_argument("--only", choices=("audit", "kill", "race"), help="run one part")
+    parser.add_argument("--only", choices=("audit", "kill", "race", "writeback"), help="run one part")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=1)
     args = parser.parse_args(argv)
@@ -1517,6 +1568,11 @@ def main(argv: list[str] | None = None) -> int:
             for line in race.lost:
                 print(f"  {line}")
             failures += len(race.lost)
+        if args.only in (None, "writeback"):
+            costs = write_back_cost(scratch / "writeback", captures=50 if args.quick else 150)
+            print(f"\ncapture commit, 186 kB JPEG (load {os.getloadavg()[0]:.1f}):")
+            for what, runs in costs.items():
+                print(f"  {what:20s} " + "; ".join(f"median {m:.1f} ms, p90 {p:.1f} ms" for m, p in runs))
     return 1 if failures else 0
 
 

@@ -39,6 +39,7 @@ class MergeReport:
     duplicates_skipped: int = 0
     conflicts: list[str] = field(default_factory=list)
     renamed: list[str] = field(default_factory=list)
+    replaced: list[str] = field(default_factory=list)
 
 
 def _tag(path: Path) -> str:
@@ -247,6 +248,7 @@ def _copy_captures(src: Survey, out: Survey, report: MergeReport, tag: str, floo
     """Captures in id order with their history: a later retake (or another team's reference at the
     same point and heading) becomes the current reference, the earlier one history."""
     existing = {c.name: c for c in out.captures(history=True)}
+    own = {c.name for c in src.captures(history=True)}
     for capture in src.captures(history=True):
         name = capture.name
         if name in existing:
@@ -258,7 +260,7 @@ def _copy_captures(src: Survey, out: Survey, report: MergeReport, tag: str, floo
                 continue
             name = f"{Path(name).stem}@{tag}{Path(name).suffix}"
             report.renamed.append(f"capture {capture.name!r} from {src.path.name} → {name!r}")
-        out.add_capture(NewCapture(
+        new_id = out.add_capture(NewCapture(
             name=name, image=src.image_bytes(capture.id), camera_id=camera_map[capture.camera_id],
             position=capture.position, rotation_wc=capture.rotation_wc, role=capture.role,
             floor_id=None if capture.floor_id is None else floor_map.get(capture.floor_id),
@@ -270,3 +272,7 @@ def _copy_captures(src: Survey, out: Survey, report: MergeReport, tag: str, floo
             operator=capture.operator, captured_at=capture.captured_at, source=capture.source,
             sensor_samples=src.sensor_samples(capture_id=capture.id), features=src.features_of(capture.id)))
         report.captures += 1
+        for old in out.retaken(new_id):
+            if old.name not in own:  # another input's reference at the same point and heading
+                report.replaced.append(f"{name!r} from {src.path.name} is now the reference of point "
+                                       f"{old.point_label} heading {old.heading}; {old.name!r} is history")

@@ -278,3 +278,16 @@ def test_decoding_a_broken_jpeg_prints_nothing_from_the_libraries(tmp_path):
         text=True,
     )
     assert raw.stderr  # without the silencing, the library does print (so the test can fail)
+
+
+def test_merge_says_when_another_teams_reference_becomes_history(tmp_path, survey_path):
+    other = tmp_path / "b.survey"
+    with create_survey(other, site="HQ", floor="F1") as survey:
+        cam = survey.add_camera(paper_camera(), name="cam")
+        survey.add_grid_point("P1", 1.0, 2.0, 1.5)
+        survey.add_capture(shot("team_b.jpg", cam, 7))
+    report = merge_surveys(tmp_path / "m.survey", [survey_path, other])
+    assert len(report.replaced) == 1 and "'team_b.jpg'" in report.replaced[0]
+    with open_survey(tmp_path / "m.survey", readonly=True) as merged:
+        assert [c.name for c in merged.captures("reference")] == ["team_b.jpg"]
+        assert len(merged.captures(history=True)) == 2

@@ -110,6 +110,8 @@ def _merge(args: argparse.Namespace) -> int:
           f"{report.grid_points} grid points, {report.duplicates_skipped} identical captures skipped")
     for line in report.renamed:
         print(f"  renamed: {for_terminal(line)}")
+    for line in report.replaced:
+        print(f"  replaced: {for_terminal(line)}")
     return 0
 
 
