@@ -188,6 +188,13 @@ class CalibrationResult:
             return np.asarray(self.corner_ids[name], np.int64)
         return np.arange(len(self.image_points[name]))
 
+    def has_residuals(self, name: str) -> bool:
+        """Whether view ``name`` has what :meth:`residuals` needs (a pose, corners that are known
+        to be which board corners, the board)."""
+        if self.board is None or name not in self.poses or name not in self.image_points:
+            return False
+        return name in self.corner_ids or len(self.image_points[name]) == self.board.n_corners
+
     def project(self, name: str) -> np.ndarray:
         """The corners view ``name`` uses, projected with this model, ``(M, 2)`` px."""
         if self.board is None:

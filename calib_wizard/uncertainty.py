@@ -76,14 +76,9 @@ def intrinsics_covariance(fit: Fit, views: dict[str, ViewPoints]) -> np.ndarray:
 
 
 @dataclass
-class UncertaintyMap:
-    """Worst-direction σ (px) of the projection over a pixel grid.
-
-    Attributes
-    ----------
-    grid:
-        ``(rows, cols)`` σ in pixels at ``grid_y[i], grid_x[j]``.
-    """
+class PixelMap:
+    """A value in pixels over a regular pixel grid: ``grid`` ``(rows, cols)`` at
+    ``grid_y[i], grid_x[j]``."""
 
     grid: np.ndarray
     grid_x: np.ndarray
@@ -94,8 +89,17 @@ class UncertaintyMap:
         return float(np.median(self.grid))
 
     @property
+    def p95_px(self) -> float:
+        return float(np.percentile(self.grid, 95))
+
+    @property
     def max_px(self) -> float:
         return float(self.grid.max())
+
+
+@dataclass
+class UncertaintyMap(PixelMap):
+    """Worst-direction σ (px) of the projection over a pixel grid (``grid``)."""
 
     def regions(self) -> dict[str, float]:
         """Mean σ per 3×3 image region, by name (:data:`REGIONS`)."""
@@ -144,35 +148,18 @@ def projection_uncertainty(fit: Fit, views: dict[str, ViewPoints], image_size: t
 
 
 @dataclass
-class CrossValidation:
+class CrossValidation(PixelMap):
     """Two halves of the views calibrated apart and compared.
 
     Attributes
     ----------
+    grid:
+        Displacement in pixels when mapping a pixel through half A's model into half B's.
     halves:
         The view names of each half.
-    grid:
-        Displacement in pixels when mapping a pixel through half A's model into half B's, on a
-        regular grid over the image, shape ``(rows, cols)``; ``grid_x``/``grid_y`` its pixel
-        coordinates (``(cols,)`` and ``(rows,)``).
     """
 
-    halves: tuple[list[str], list[str]]
-    grid: np.ndarray
-    grid_x: np.ndarray
-    grid_y: np.ndarray
-
-    @property
-    def median_px(self) -> float:
-        return float(np.median(self.grid))
-
-    @property
-    def p95_px(self) -> float:
-        return float(np.percentile(self.grid, 95))
-
-    @property
-    def max_px(self) -> float:
-        return float(self.grid.max())
+    halves: tuple[list[str], list[str]] = ([], [])
 
 
 def compare_halves(a: Fit, b: Fit, image_size: tuple[int, int],
@@ -194,4 +181,4 @@ def compare_halves(a: Fit, b: Fit, image_size: tuple[int, int],
     else:
         mapped, _ = cv2.projectPoints(rotated, rvec, np.zeros(3), b.K, b.dist)
     shift = np.linalg.norm(mapped.reshape(-1, 2) - grid, axis=1).reshape(len(ys), len(xs))
-    return CrossValidation((list(halves[0]), list(halves[1])), shift, xs, ys)
+    return CrossValidation(shift, xs, ys, halves=(list(halves[0]), list(halves[1])))

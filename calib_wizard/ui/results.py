@@ -258,7 +258,7 @@ class CalibrationResultsWidget(QWidget):
             brushes = [pg.mkBrush("#d08020" if n == name else "#4a7ebb") for n in self._names]
             self._bars.setOpts(brushes=brushes)
         gray = self._loader(name) if self._loader is not None else None
-        has_pose = name in result.poses and name in result.image_points and result.board is not None
+        has_pose = result.has_residuals(name)
         text = f"{name}: {result.per_view_error[name]:.3f} px"
         if gray is None:
             self.view_image.set_image(None, f"{name}: image not available")
