@@ -103,6 +103,29 @@ def test_glm_over_ble_measures_through_exchange_data(opened):
     assert rf.rejects.total == 0  # the zero-result acknowledgement is not a bad distance
 
 
+class LaserOffGlm(FakeBleTransport):
+    """A GLM whose laser is off: the first trigger only switches it on (lasercom README: "This command
+    must be executed twice: the first time to activate the laser and the second time to initiate
+    the measurement")."""
+
+    laser_on = False
+
+    def write(self, characteristic: str, data: bytes) -> None:
+        if data == GLM_TRIGGER and not self.laser_on:
+            self.laser_on = True
+            self.written.append((characteristic, data))
+            return
+        super().write(characteristic, data)
+
+
+def test_glm_trigger_is_pressed_again_when_the_first_press_only_switched_the_laser_on(opened):
+    transport = LaserOffGlm({GLM_TRIGGER: [glm_exchange_frame(2.5)]})
+    rf = opened("ble:40:79:12:9A:E3:88?protocol=glm", transport)
+    assert rf.wait_for_state(DeviceState.READY, timeout_s=2.0)
+    assert rf.measure_distance_m(timeout_s=4.0).distance_m == pytest.approx(2.5, abs=1e-6)
+    assert [data for _, data in transport.written].count(GLM_TRIGGER) == 2
+
+
 def test_glm_button_press_on_the_device_arrives_as_a_reading(opened):
     transport = FakeBleTransport({})
     rf = opened("ble:40:79:12:9A:E3:88?protocol=glm&offset_m=0.040", transport)

@@ -84,6 +84,9 @@ class BleProfile:
     startup: tuple[bytes, ...]
     measure: bytes
     parser: Callable[[float], RangefinderProtocol]
+    retrigger_s: float | None = None
+    """Press the trigger once more after this long without a reading (the first press may only
+    switch the laser on, as the device's own button does)."""
 
 
 PROFILES = {
@@ -96,6 +99,7 @@ PROFILES = {
         (GlmProtocol.exchange_data_request(),),
         bytes.fromhex("C0 56 01 00 1E"),
         lambda max_range_m: GlmProtocol(max_range_m),
+        retrigger_s=1.0,
     ),
     "disto": BleProfile(
         "disto",
@@ -230,6 +234,13 @@ class BleRangefinder(RangefinderBase):
                 generation = self._generation
             self._commands.put(self.profile.measure)
             try:
+                retrigger_s = self.profile.retrigger_s
+                if retrigger_s is not None and timeout_s > retrigger_s:
+                    try:
+                        return self._wait_next(generation, retrigger_s)
+                    except DeviceTimeout:  # that press switched the laser on: press again
+                        self._commands.put(self.profile.measure)
+                        timeout_s -= retrigger_s
                 return self._wait_next(generation, timeout_s)
             except DeviceTimeout:
                 self._set_status(DeviceState.ERROR, "no reply to a measurement (device asleep?)")
