@@ -382,3 +382,22 @@ def test_any_push_message_never_raises_and_stores_only_finite(push_source, paylo
     push_source._receive(body)  # the receive path without the socket
     for sample in push_source.samples(-math.inf):
         assert math.isfinite(sample.t) and all(math.isfinite(v) for v in sample.xyz)
+
+
+PHYPHOX_REPLIES = st.fixed_dictionaries({
+    "buffer": st.dictionaries(
+        st.sampled_from(["acc_time", "accX", "accY", "accZ", "other"]),
+        st.fixed_dictionaries({"buffer": st.lists(st.floats() | JSON_VALUES, max_size=6)}) | JSON_VALUES,
+    ) | JSON_VALUES,
+})
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(PHYPHOX_REPLIES)
+def test_any_phyphox_get_reply_gives_only_finite_rows(no_leaked_threads, reply):
+    source = open_device("phone", "phyphox:http://127.0.0.1:9?start=0")  # port 9: nobody answers
+    try:
+        rows = source._valid_rows("acc", reply, ("acc_time", "accX", "accY", "accZ"))
+        assert all(len(row) == 4 and all(math.isfinite(v) for v in row) for row in rows)
+    finally:
+        source.close()

@@ -106,7 +106,8 @@ class PhyphoxSource(StreamingSource):
                 query[axis] = "full" if math.isnan(after) else f"{after!r}|{t_name}"
         reply = self._request("/get", query)
         arrival = self.clock()
-        status = reply.get("status", {})
+        status = reply.get("status")
+        status = status if isinstance(status, dict) else {}  # not the documented shape: no status
         if self._session is not None and status.get("session") != self._session:
             self._after = {"acc": math.nan, "mag": math.nan}  # another experiment: start over
             self.sync.reset()
