@@ -321,9 +321,17 @@ def _storage_fields(path: Path, text: str) -> dict[str, Any]:
         finally:
             storage.release()
     except (cv2.error, SystemError) as error:
-        # OpenCV's Python binding sometimes wraps a parse error in SystemError.
-        reason = getattr(error, "err", None) or getattr(error.__cause__, "err", None) or "syntax error"
-        raise UserInputError(f"cannot parse as OpenCV YAML/XML ({reason})") from None
+        raise UserInputError(f"cannot parse as OpenCV YAML/XML/JSON ({_parse_reason(error)})") from None
+
+
+def _parse_reason(error: BaseException) -> str:
+    """OpenCV's parse error as words: its parser puts ``(LINE): what`` where the function goes."""
+    cv_error = error if isinstance(error, cv2.error) else error.__cause__  # SystemError wraps it
+    where = str(getattr(cv_error, "func", "") or "")
+    if where.startswith("(") and "):" in where:
+        line, what = where[1:].split("):", 1)
+        return f"line {line}: {what.strip()}"
+    return str(getattr(cv_error, "err", "") or "syntax error")
 
 
 def read_text_file(path: str | os.PathLike, missing: str = "no such file") -> str:

@@ -22,6 +22,8 @@ import numpy as np
 import pytest
 import yaml
 from helpers import jpeg, run
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from calib_wizard import io
 from calib_wizard.calibrate import CalibrationResult
@@ -251,6 +253,8 @@ def test_hostile_intrinsics_at_the_command_line(tmp_path, capsys, payload):
     (b"image_width: \xff\xfe640\n", "not UTF-8"),
     (b"image_width: [640\n", "not valid YAML at line"),
     (b"%YAML:1.0\n::: [ garbage\n", "cannot parse|no image size"),
+    (b"%YAML:1.0\n---\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: [\n",
+     r"cannot parse as OpenCV YAML/XML/JSON \(line 5: Missing , between the elements\)"),
     (b"- just\n- a list\n", "no key: value map"),
 ])
 def test_hostile_intrinsics_bytes(tmp_path, data, message):
@@ -371,3 +375,25 @@ def test_import_csv_names_the_camera_as_the_ros_file_does(tmp_path, capsys, name
     assert code == 0, err
     with open_survey(tmp_path / "a.survey", readonly=True) as survey:
         assert [c.name for c in survey.cameras()] == [expected]
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.sampled_from(["ros", "json", "opencv"]), st.integers(0, 3000),
+       st.text(alphabet=st.sampled_from(":[]{},-!#&*\"' \n0123456789.eE-nafisheyequidt\x00é"), max_size=10))
+def test_any_edit_of_an_intrinsics_file_is_a_camera_or_one_clear_line(tmp_path_factory, kind, at, junk):
+    folder = tmp_path_factory.mktemp("i")
+    path = folder / {"ros": "c.yaml", "json": "c.json", "opencv": "c.yml"}[kind]
+    if kind == "ros":
+        io.write_ros_yaml(PINHOLE, path, camera_name="left cam: #1")
+    else:
+        (io.write_json if kind == "json" else io.write_opencv_yaml)(PINHOLE, path)
+    text = path.read_text()
+    at %= len(text) + 1
+    path.write_text(text[:at] + junk + text[at + len(junk):])
+    try:
+        camera = load_intrinsics(path)
+    except UserInputError as error:
+        assert "\n" not in str(error).strip()
+        return
+    assert camera.fx > 0 and camera.fy > 0 and 0 <= camera.cx <= camera.width
+    assert all(np.isfinite(camera.dist))
