@@ -245,3 +245,26 @@ def test_live_source_through_the_devices_registry_with_space_to_capture(qtbot):
     assert all(v.image is not None and v.detection.found for v in wizard.session.views.values())
     wizard.reject()
     assert wizard.camera is None  # the wizard closed the camera it opened
+
+
+def test_charuco_board_from_the_board_page(qtbot, tmp_path):
+    # Rendered ChArUco views, a third of each covered: partial views are usable views.
+    camera = CameraModel(640, 480, 520.0, 520.0, 320.0, 240.0, (-0.2, 0.05, 0.0, 0.0, 0.0))
+    board = Board(9, 6, 25.0, kind="charuco")
+    renderer = Renderer(camera, board)
+    rng = np.random.default_rng(2)
+    for name, rvec, tvec in paper_poses(camera, board, rng=rng, fill=0.6)[:8]:
+        image = renderer.render(rvec, tvec, rng=rng)
+        image[:, : image.shape[1] // 3] = 128
+        cv2.imwrite(str(tmp_path / f"{name}.png"), image)
+    wizard = CalibrationWizard()
+    qtbot.addWidget(wizard)
+    wizard.board_page.charuco.setChecked(True)
+    wizard.board_page.marker.setValue(0.75 * board.square_mm)
+    _to_capture_page(qtbot, wizard, tmp_path, board=board)
+    assert wizard.session.board == board
+    usable = wizard.session.usable_views()
+    assert len(usable) >= 6
+    assert all(v.detection.method == "charuco" for v in usable)
+    assert sum(len(v.detection.corners) < board.n_corners for v in usable) >= 3
+    assert wizard.capture_page.coverage.grid().sum() == sum(len(v.detection.corners) for v in usable)
