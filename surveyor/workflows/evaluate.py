@@ -88,7 +88,8 @@ class EvaluationRun:
                               summary={m: s.to_json() for m, s in self.summaries().items()})
 
 
-def _methods(params: LocalizerParams, methods: Sequence[str] | None) -> tuple[str, ...]:
+def _methods(methods: Sequence[str] | None) -> tuple[str, ...]:
+    """The methods to evaluate: the given ones, default every method."""
     return tuple(methods) if methods else tuple(METHODS)
 
 
@@ -106,7 +107,7 @@ def evaluate_queries(survey: Survey, queries: Sequence[Query], *, source: str = 
     if localizer is None:
         localizer = SurveyLocalizer(survey, solver_params(survey, **overrides), progress=progress.sub(0, 0.3))
     params = localizer.params
-    results = localizer.localize(queries, _methods(params, methods), intrinsics=intrinsics,
+    results = localizer.localize(queries, _methods(methods), intrinsics=intrinsics,
                                  progress=progress.sub(0.3, 1.0))
     evaluation = collect([q.name for q in queries], [np.asarray(q.truth) for q in queries],
                          [r.results for r in results], default_method=params.method)
@@ -121,9 +122,11 @@ def evaluate_stored(survey: Survey, *, methods: Sequence[str] | None = None, pro
                     **overrides: Any) -> EvaluationRun:
     """:func:`evaluate_queries` on the survey's stored query captures (their position is the truth)."""
     params = solver_params(survey, **overrides)
-    localizer = SurveyLocalizer(survey, params)  # refuses a survey without references first
-    return evaluate_queries(survey, stored_queries(survey), source="stored queries", methods=methods,
-                            localizer=localizer, progress=progress)
+    queries = stored_queries(survey)  # refused before any feature is extracted when there are none
+    progress = progress or Progress()
+    localizer = SurveyLocalizer(survey, params, progress=progress.sub(0, 0.3))
+    return evaluate_queries(survey, queries, source="stored queries", methods=methods, localizer=localizer,
+                            progress=progress.sub(0.3, 1.0))
 
 
 def evaluate_leave_one_out(survey: Survey, *, leave_out: str = "point", methods: Sequence[str] | None = None,
@@ -132,7 +135,7 @@ def evaluate_leave_one_out(survey: Survey, *, leave_out: str = "point", methods:
     """Every reference localized from the others, every method (default)."""
     params = solver_params(survey, **overrides)
     run = check_localizability(survey, params=params, floor_id=floor_id, leave_out=leave_out,
-                               methods=_methods(params, methods), progress=progress)
+                               methods=_methods(methods), progress=progress)
     loo = run.report
     rows = [x for e in loo.entries
             for x in to_result_rows(e.name, e.results, e.truth, e.id if isinstance(e.id, int) else None)]
