@@ -62,13 +62,19 @@ def test_a_spoiled_corner_is_dropped_not_the_view():
     np.testing.assert_allclose(detection.corners, truth[detection.ids], atol=0.15)
 
 
-def test_calibration_drops_single_bad_corners_and_keeps_the_views():
+@pytest.fixture(scope="module")
+def paper_views() -> list[Detection]:
+    """The paper's 25 views of its board through its lens (rendered once for the tests below)."""
     camera = paper_camera()
     renderer = Renderer(camera, BOARD)
     rng = np.random.default_rng(9)
-    detections = []
-    for name, rvec, tvec in paper_poses(camera, BOARD, rng=rng)[:12]:
-        detections.append(detect_board(renderer.render(rvec, tvec, rng=rng), BOARD, name=name, probe=False))
+    return [detect_board(renderer.render(rvec, tvec, rng=rng), BOARD, name=name, probe=False)
+            for name, rvec, tvec in paper_poses(camera, BOARD, rng=rng)]
+
+
+def test_calibration_drops_single_bad_corners_and_keeps_the_views(paper_views):
+    camera = paper_camera()
+    detections = list(paper_views[:12])
     spoiled = detections[3]
     corners = spoiled.corners.copy()
     corners[[5, 40]] += (2.5, -2.0)  # two corners 3 px off: the view is otherwise fine
@@ -83,13 +89,10 @@ def test_calibration_drops_single_bad_corners_and_keeps_the_views():
         assert getattr(result, key) == pytest.approx(getattr(camera, key), rel=0.003)
 
 
-def test_partial_views_count():
+def test_partial_views_count(paper_views):
     camera = paper_camera()
-    renderer = Renderer(camera, BOARD)
-    rng = np.random.default_rng(4)
     detections = []
-    for k, (name, rvec, tvec) in enumerate(paper_poses(camera, BOARD, rng=rng)[:12]):
-        d = detect_board(renderer.render(rvec, tvec, rng=rng), BOARD, name=name, probe=False)
+    for k, d in enumerate(paper_views[:12]):
         if k % 2:  # every other view only shows its left half
             keep = np.flatnonzero(BOARD.object_points()[:, 0] < 6 * BOARD.square_mm)
             d = Detection(d.name, d.corners[keep], d.image_size, d.method, ids=keep)
@@ -100,15 +103,9 @@ def test_partial_views_count():
     assert result.fx == pytest.approx(camera.fx, rel=0.003)
 
 
-def test_uncertainty_map_follows_the_covariance():
-    camera = paper_camera()
-    renderer = Renderer(camera, BOARD)
-    rng = np.random.default_rng(11)
-    detections = []
-    for name, rvec, tvec in paper_poses(camera, BOARD, rng=rng):
-        if name.startswith(("top-left", "top-right", "bottom-left", "centre")):  # none bottom-right
-            image = renderer.render(rvec, tvec, rng=rng)
-            detections.append(detect_board(image, BOARD, name=name, probe=False))
+def test_uncertainty_map_follows_the_covariance(paper_views):
+    corners = ("top-left", "top-right", "bottom-left", "centre")  # none at the bottom-right
+    detections = [d for d in paper_views if d.name.startswith(corners)]
     result = calibrate(detections, BOARD, CalibrationOptions(model="k1k2p1p2k3", cross_validate=False))
     uncertainty = result.uncertainty
     assert uncertainty is not None and uncertainty.grid.shape == (18, 24)
