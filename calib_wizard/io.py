@@ -334,16 +334,21 @@ def _parse_reason(error: BaseException) -> str:
     return str(getattr(cv_error, "err", "") or "syntax error")
 
 
-def read_text_file(path: str | os.PathLike, missing: str = "no such file") -> str:
-    """A text file's contents: UTF-8 (a BOM allowed), no NUL byte; else one line naming the file
-    and the line (``missing`` says what a missing file is, e.g. "no such intrinsics file")."""
-    path = Path(path)
+def read_file_bytes(path: str | os.PathLike, missing: str = "no such file") -> bytes:
+    """A file's bytes, or one line naming it (``missing`` says what a missing file is)."""
     try:
-        data = path.read_bytes()
+        return Path(path).read_bytes()
     except FileNotFoundError:
         raise UserInputError(f"{path}: {missing}") from None
     except OSError as error:
         raise UserInputError(f"{path}: cannot read ({error.strerror or error})") from None
+
+
+def read_text_file(path: str | os.PathLike, missing: str = "no such file") -> str:
+    """A text file's contents: UTF-8 (a BOM allowed), no NUL byte; else one line naming the file
+    and the line (``missing`` says what a missing file is, e.g. "no such intrinsics file")."""
+    path = Path(path)
+    data = read_file_bytes(path, missing)
     if b"\0" in data:
         line = data[:data.index(b"\0")].count(b"\n") + 1
         raise UserInputError(f"{path} line {line}: holds a NUL byte (not a text file)")

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from calib_wizard.io import read_text_file
+from calib_wizard.io import read_file_bytes, read_text_file
 from db.colmap_binary import EMPTY_POINTS3D_BIN, cameras_bin, images_bin, read_cameras_bin, read_images_bin
 from db.models import NewCapture
 from db.repository import Survey, probe_image, validate_pose, writing_survey
@@ -293,12 +293,7 @@ def read_image_file(path: Path, name: str, camera: CameraModel | None = None) ->
         Missing or unreadable file, bytes that do not decode, or an image whose size is not the
         camera's (intrinsics for another resolution would silently spoil every pose).
     """
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise UserInputError(f"{name}: image file not found ({path})") from None
-    except OSError as error:
-        raise UserInputError(f"{name}: cannot read {path} ({error.strerror})") from None
+    data = read_file_bytes(path, f"image file of {name} not found")
     _fmt, width, height = probe_image(data, f"{name} ({path})")
     if camera is not None and (width, height) != camera.size:
         raise UserInputError(f"{name}: the image is {width}×{height} but its camera is "

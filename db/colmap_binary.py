@@ -20,6 +20,7 @@ from __future__ import annotations
 import struct
 from pathlib import Path
 
+from calib_wizard.io import read_file_bytes
 from surveyor.errors import UserInputError
 
 #: COLMAP's model ids (``colmap/sensor/models.h``) and their parameter counts.
@@ -40,12 +41,7 @@ class _Reader:
 
     def __init__(self, path: Path):
         self.path = path
-        try:
-            self.data = path.read_bytes()
-        except FileNotFoundError:
-            raise UserInputError(f"{path}: missing") from None
-        except OSError as error:
-            raise UserInputError(f"{path}: cannot read ({error.strerror or error})") from None
+        self.data = read_file_bytes(path, "missing")
         self.offset = 0
 
     def take(self, size: int, what: str) -> bytes:
