@@ -185,3 +185,21 @@ def test_addr80_low_power_error_surfaces_before_the_timeout(pty_module):
 def test_max_range_must_be_a_positive_finite_number(bad):
     with pytest.raises(UserInputError, match="max_range_m"):
         open_device("rangefinder", f"serial:/dev/null?protocol=jrt&max_range_m={bad}")
+
+
+@pytest.mark.parametrize("url", [
+    "phyphox:http://127.0.0.1:9?poll_s=0",
+    "phyphox:http://127.0.0.1:9?poll_s=-1",
+    "phyphox:http://127.0.0.1:9?silence_s=nan",
+    "sensorstream:udp://127.0.0.1:0?silence_s=0",
+    "sensorlogger:http://127.0.0.1:0?hold_still_deg=inf",
+    "file:/tmp/x.csv?declination_deg=nan",
+])
+def test_phone_timing_and_angle_parameters_are_checked(url):
+    with pytest.raises(UserInputError, match=r"must be|finite"):
+        open_device("phone", url)
+
+
+def test_serial_poll_period_must_be_positive():
+    with pytest.raises(UserInputError, match="poll_s"):
+        open_device("rangefinder", "serial:/dev/null?protocol=letter&poll_s=0")

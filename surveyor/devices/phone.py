@@ -388,5 +388,5 @@ def phone_options(url, context: dict) -> dict:
         options["declination_rad"] = math.radians(url.get_float("declination_deg", 0.0))
     if "x_axis_bearing_deg" in url.params:
         options["x_axis_bearing_rad"] = math.radians(url.get_float("x_axis_bearing_deg", 0.0))
-    options["hold_still_rad"] = math.radians(url.get_float("hold_still_deg", 2.0))
+    options["hold_still_rad"] = math.radians(url.get_float("hold_still_deg", 2.0, 0.0, 90.0))
     return options

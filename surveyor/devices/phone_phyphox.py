@@ -164,9 +164,9 @@ def open_phyphox(url: DeviceURL, clock: Clock | None = None, **context) -> Phyph
         url.text,
         url.target,
         clock,
-        poll_s=url.get_float("poll_s", 0.1),
+        poll_s=url.get_float("poll_s", 0.1, 0.0, 10.0),
         start=url.get_str("start", "1") not in ("0", "false", "no"),
-        silence_s=url.get_float("silence_s", 1.5),
+        silence_s=url.get_float("silence_s", 1.5, 0.0, 60.0),
         **phone_options(url, context),
     )
 

@@ -206,7 +206,7 @@ def open_sensorlogger(url: DeviceURL, clock: Clock | None = None, **context) -> 
         port,
         clock,
         ios=platform == "ios",
-        silence_s=url.get_float("silence_s", 1.5),
+        silence_s=url.get_float("silence_s", 1.5, 0.0, 60.0),
         **phone_options(url, context),
     )
 

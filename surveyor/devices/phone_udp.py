@@ -118,5 +118,10 @@ def open_sensorstream(url: DeviceURL, clock: Clock | None = None, **context) -> 
     url.check_params(PHONE_PARAMS | {"silence_s"})
     host, port = listen_address(url, "udp", "sensorstream:udp://0.0.0.0:5555")
     return SensorStreamReceiver(
-        url.text, host, port, clock, silence_s=url.get_float("silence_s", 1.5), **phone_options(url, context)
+        url.text,
+        host,
+        port,
+        clock,
+        silence_s=url.get_float("silence_s", 1.5, 0.0, 60.0),
+        **phone_options(url, context),
     )

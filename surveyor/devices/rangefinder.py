@@ -336,7 +336,7 @@ def open_serial_rangefinder(url: DeviceURL, clock: Clock | None = None, **_conte
         protocol,
         baud=url.get_int("baud", protocol.default_baud),
         offset_m=url.get_float("offset_m", 0.0),
-        poll_s=url.get_float("poll_s", 0.25),
+        poll_s=url.get_float("poll_s", 0.25, 0.0, 10.0),
         clock=clock,
     )
 

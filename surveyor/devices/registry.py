@@ -79,7 +79,13 @@ class DeviceURL:
     def get_str(self, name: str, default: str) -> str:
         return self.params.get(name, default)
 
-    def get_float(self, name: str, default: float) -> float:
+    def get_float(
+        self, name: str, default: float, low: float | None = None, high: float | None = None
+    ) -> float:
+        """The parameter as a finite number (``default`` when absent), checked against ``[low, high]``.
+
+        ``low`` is exclusive (a period, a timeout or a range must be positive); ``high`` inclusive.
+        """
         value = self.params.get(name)
         if value is None:
             return default
@@ -89,6 +95,9 @@ class DeviceURL:
             raise UserInputError(f"{self.text}: {name}={value!r} is not a number") from None
         if not math.isfinite(number):  # "nan" and "inf" parse as floats but are no setting
             raise UserInputError(f"{self.text}: {name}={value!r} is not a finite number")
+        if (low is not None and number <= low) or (high is not None and number > high):
+            limits = f"above {low:g}" + (f" and at most {high:g}" if high is not None else "")
+            raise UserInputError(f"{self.text}: {name}={value} must be {limits}")
         return number
 
     def get_int(self, name: str, default: int) -> int:
