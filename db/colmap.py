@@ -17,6 +17,10 @@ OPENCV              fx, fy, cx, cy, k1, k2, p1, p2         (k1, k2, p1, p2, 0)
 FULL_OPENCV         fx, fy, cx, cy, k1, k2, p1, p2,        (k1, k2, p1, p2, k3, k4, k5, k6)
                     k3, k4, k5, k6
 ==================  =====================================  =========================
+
+Other models (fisheye and the rest) are refused by name. A ``surveyor.json`` beside the model
+(:mod:`db.sidecar`) carries roles, grid points, headings and camera names through a round trip.
+Image names become paths only through :func:`surveyor.fileio.safe_relative_path`.
 """
 
 from __future__ import annotations
