@@ -151,7 +151,10 @@ class BleakTransport:
 
     def connect(self, address: str, timeout_s: float) -> None:
         self._client = self._bleak.BleakClient(address, timeout=timeout_s)
-        self._run(self._client.connect(), timeout_s + 1.0)
+        try:
+            self._run(self._client.connect(), timeout_s + 1.0)
+        except (FileNotFoundError, ConnectionRefusedError) as error:
+            raise DeviceError(no_bluetooth_service(error)) from None
 
     def start_notify(self, characteristic: str, callback: Callable[[bytes], None]) -> None:
         client = self._connected_client()
@@ -356,11 +359,20 @@ def open_ble_rangefinder(
         raise UserInputError(f"{url.text}: {error}") from None
 
 
+def no_bluetooth_service(error: OSError) -> str:
+    """The message for a machine whose Bluetooth stack cannot be reached (on Linux: no BlueZ / D-Bus)."""
+    reason = error.strerror or error
+    return f"no Bluetooth service on this computer (Linux: BlueZ over the system D-Bus; {reason})"
+
+
 def scan(timeout_s: float = 4.0) -> list[tuple[str, str, str]]:
     """``(address, protocol, name)`` of the BLE rangefinders advertising nearby (needs bleak)."""
     from bleak import BleakScanner
 
-    found = asyncio.run(BleakScanner.discover(timeout=timeout_s, return_adv=True))
+    try:
+        found = asyncio.run(BleakScanner.discover(timeout=timeout_s, return_adv=True))
+    except (FileNotFoundError, ConnectionRefusedError) as error:
+        raise DeviceError(no_bluetooth_service(error)) from None
     out = []
     for device, advertisement in found.values():
         uuids = {u.lower() for u in advertisement.service_uuids}
