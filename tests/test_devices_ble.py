@@ -199,7 +199,7 @@ def test_real_bleak_transport_fails_as_a_status_not_a_crash(no_leaked_threads):
     try:
         # No Bluetooth adapter / BlueZ on a test machine: the connect fails and is reported.
         assert poll(lambda: rf.status.state == DeviceState.DISCONNECTED, 15.0), rf.status
-        assert "Bluetooth" in rf.status.reason or rf.status.reason
+        assert rf.status.reason and "Errno" not in rf.status.reason  # a sentence, not an errno
     finally:
         rf.close()
 
