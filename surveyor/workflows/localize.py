@@ -135,9 +135,8 @@ class QueryResult:
 
 
 def _rejected(result: LocalizationResult, reason: str) -> LocalizationResult:
-    return LocalizationResult(result.query, None, None, result.method, result.method_used, result.retrieved,
-                              result.residual_m, result.quality, result.uncertainty_m, result.timings_ms,
-                              error=reason, note=result.note, lines=result.lines)
+    """``result`` as a failure: no position, the reason as its error (the rest kept for the record)."""
+    return replace(result, position=None, R_wc=None, error=reason)
 
 
 class SurveyLocalizer:
