@@ -149,7 +149,9 @@ def take_still(
             SensorSample(
                 {"acc": "accelerometer", "mag": "magnetometer"}.get(s.sensor, s.sensor),
                 s.t,
-                *s.xyz,
+                s.x,
+                s.y,
+                s.z,
                 source=phone_url,
             )
             for s in phone.samples(t - hold_window_s)

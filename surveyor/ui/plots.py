@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping, Sequence
 
 import numpy as np
 import pyqtgraph as pg
-from PySide6.QtGui import QOpenGLContext, QVector3D
+from PySide6.QtCore import QTimer
+from PySide6.QtGui import QImage, QOpenGLContext, QVector3D
 from PySide6.QtWidgets import QVBoxLayout, QWidget
+
+log = logging.getLogger(__name__)
 
 METHOD_COLOURS = {
     "top1": "#7f7f7f",
@@ -66,6 +70,17 @@ class CdfPlot(pg.PlotWidget):
             item.plot(edges, np.r_[0.0, y], pen=pen, name=name, stepMode="center")
 
 
+def _uniform(image: QImage) -> bool:
+    """Whether every sampled pixel of ``image`` has the same colour (nothing was drawn)."""
+    first = image.pixel(0, 0)
+    step_x, step_y = max(1, image.width() // 40), max(1, image.height() // 40)
+    return all(
+        image.pixel(x, y) == first
+        for x in range(0, image.width(), step_x)
+        for y in range(0, image.height(), step_y)
+    )
+
+
 def opengl_available() -> bool:
     """Whether an OpenGL context can be made (not on the offscreen platform of CI and tests)."""
     context = QOpenGLContext()
@@ -76,13 +91,16 @@ class SideView(QWidget):
     """The 3D view of a localization: pyqtgraph.opengl when OpenGL works, else a 2D x–z side view.
 
     ``set_scene`` takes reference centres ``(N, 3)``, line directions ``(N, 3)``, the estimate
-    ``(3,)`` and the optional truth ``(3,)``, all in world metres.
+    ``(3,)`` and the optional truth ``(3,)``, all in world metres. Some drivers create a context
+    and then draw nothing (seen under Xvfb): the first frame is read back and, when it is blank,
+    the view falls back to the 2D side view.
     """
 
     def __init__(self, parent=None, *, use_opengl: bool | None = None) -> None:
         super().__init__(parent)
-        layout = QVBoxLayout(self)
-        layout.setContentsMargins(0, 0, 0, 0)
+        self._layout = QVBoxLayout(self)
+        self._layout.setContentsMargins(0, 0, 0, 0)
+        self._scene: tuple | None = None
         self.opengl = opengl_available() if use_opengl is None else use_opengl
         if self.opengl:
             import pyqtgraph.opengl as gl
@@ -91,22 +109,49 @@ class SideView(QWidget):
             self.view.setCameraPosition(distance=12, elevation=25, azimuth=-60)
             self.view.addItem(gl.GLGridItem())
             self._gl_items: list = []
+            self._layout.addWidget(self.view)
         else:
-            self.view = pg.PlotWidget(title="Side view (x–z; 3D view needs OpenGL)")
-            item = self.view.getPlotItem()
-            item.setLabel("bottom", "x", units="m")
-            item.setLabel("left", "z (height)", units="m")
-            item.showGrid(x=True, y=True, alpha=0.3)
-            item.setAspectLocked(True)
-            self._lines = item.plot(pen=pg.mkPen("#8040c0", width=1.5), connect="pairs")
-            self._refs = pg.ScatterPlotItem(size=9, symbol="s", brush=pg.mkBrush("#e0c0ff"))
-            self._est = pg.ScatterPlotItem(size=14, symbol="star", brush=pg.mkBrush("#d62728"))
-            self._truth = pg.ScatterPlotItem(
-                size=12, symbol="x", pen=pg.mkPen("k", width=2), brush=pg.mkBrush("k")
-            )
-            for layer in (self._refs, self._est, self._truth):
-                item.addItem(layer)
-        layout.addWidget(self.view)
+            self._build_2d()
+
+    def _build_2d(self) -> None:
+        self.view = pg.PlotWidget(title="Side view x–z (no OpenGL 3D)")
+        item = self.view.getPlotItem()
+        item.setLabel("bottom", "x", units="m")
+        item.setLabel("left", "z (height)", units="m")
+        for axis in ("bottom", "left"):
+            item.getAxis(axis).enableAutoSIPrefix(False)
+        item.showGrid(x=True, y=True, alpha=0.3)
+        item.setAspectLocked(True)
+        self._lines = item.plot(pen=pg.mkPen("#8040c0", width=1.5), connect="pairs")
+        self._refs = pg.ScatterPlotItem(size=9, symbol="s", brush=pg.mkBrush("#e0c0ff"))
+        self._est = pg.ScatterPlotItem(size=14, symbol="star", brush=pg.mkBrush("#d62728"))
+        self._truth = pg.ScatterPlotItem(
+            size=12, symbol="x", pen=pg.mkPen("k", width=2), brush=pg.mkBrush("k")
+        )
+        for layer in (self._refs, self._est, self._truth):
+            item.addItem(layer)
+        self._layout.addWidget(self.view)
+
+    def showEvent(self, event) -> None:
+        super().showEvent(event)
+        if self.opengl:
+            QTimer.singleShot(300, self.check_drawing)
+
+    def check_drawing(self) -> bool:
+        """Fall back to 2D when the GL view's frame is blank (its grid draws lines when GL works);
+        ``True`` while OpenGL is in use."""
+        if not self.opengl or not self.view.isVisible():
+            return self.opengl
+        frame = self.view.grabFramebuffer()
+        if frame.isNull() or _uniform(frame):
+            log.warning("OpenGL draws nothing here: the localization view falls back to the 2D side view")
+            self._layout.removeWidget(self.view)
+            self.view.deleteLater()
+            self.opengl = False
+            self._build_2d()
+            if self._scene is not None:
+                self.set_scene(*self._scene)
+        return self.opengl
 
     def set_scene(
         self,
@@ -116,6 +161,7 @@ class SideView(QWidget):
         truth: np.ndarray | None = None,
         length_m: float = 3.0,
     ) -> None:
+        self._scene = (refs, directions, estimate, truth, length_m)
         refs = np.asarray(refs, dtype=np.float64).reshape(-1, 3)
         directions = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
         norms = np.linalg.norm(directions, axis=1, keepdims=True)

@@ -185,10 +185,13 @@ class ProjectModel(QObject):
 
     def add_capture(self, new_capture) -> int:
         """Commit one capture (one transaction) and tell the tabs."""
-        store = self.require()
-        capture_id = store.add_capture(new_capture)
-        self.captures_changed.emit(store.capture(capture_id))
+        capture_id = self.require().add_capture(new_capture)
+        self.capture_committed(capture_id)
         return capture_id
+
+    def capture_committed(self, capture_id: int) -> None:
+        """Tell the tabs about a capture written to the project (e.g. by ``workflows.capture``)."""
+        self.captures_changed.emit(self.require().capture(capture_id))
 
     # -- floor plan ------------------------------------------------------------------------
     def floor_plan(self):

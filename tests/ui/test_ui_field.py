@@ -360,3 +360,39 @@ def test_uncertainty_circle_has_the_results_radius(qtbot):
     assert np.allclose(np.hypot(x - 1.0, y - 2.0), 0.25)
     view.set_uncertainty((1.0, 2.0), float("nan"))
     assert view.uncertainty_circle()[0].size == 0
+
+
+def test_a_blank_gl_frame_is_recognised_and_the_side_view_draws_in_2d(qtbot):
+    from PySide6.QtGui import QColor, QImage, QPainter
+
+    from surveyor.ui.app import make_application
+    from surveyor.ui.plots import SideView, _uniform
+
+    make_application()
+    blank = QImage(200, 100, QImage.Format.Format_RGB32)
+    blank.fill(QColor("white"))
+    assert _uniform(blank)
+    drawn = blank.copy()
+    painter = QPainter(drawn)
+    painter.setPen(QColor("black"))
+    for x in range(3, 200, 7):  # a grid that does not fall on the sampled pixels only
+        painter.drawLine(x, 0, x, 99)
+    painter.end()
+    assert not _uniform(drawn)
+    view = SideView(use_opengl=False)
+    qtbot.addWidget(view)
+    view.set_scene(np.array([[1.0, 0.0, 1.5]]), np.array([[0.0, 1.0, 0.0]]), np.array([1.0, 1.0, 1.5]))
+    assert not view.check_drawing()  # the 2D view is in use
+    assert view._refs.points().size == 1
+
+
+def test_the_rangefinder_plot_keeps_sparse_readings(window):
+    from surveyor.devices.base import DistanceReading
+
+    sensors = window.tab_by_name["sensorsTab"]
+    window.show_tab("sensorsTab")
+    for t in (0.0, 100.0, 200.0):  # one reading every 100 s, as a surveyor measures
+        sensors.add_distance(DistanceReading(1.5 + t / 1000, sensors.t0 + t))
+    sensors.refresh()
+    x, _ = sensors.dist_curves[0].getData()
+    assert len(x) == 3

@@ -95,8 +95,10 @@ def step_4_localizability_check_runs_in_the_background(session, qtbot):
     # retrieval vocabulary is trained) stretch a few ticks to ~0.1–0.2 s; a frozen GUI would
     # show one gap as long as the whole check.
     ordered = sorted(gaps)
-    print(f"timer gaps during the check: median {ordered[len(gaps) // 2]} ms, "
-          f"95 % {ordered[int(0.95 * len(gaps))]} ms, max {ordered[-1]} ms over {len(gaps)} ticks")
+    print(
+        f"timer gaps during the check: median {ordered[len(gaps) // 2]} ms, "
+        f"95 % {ordered[int(0.95 * len(gaps))]} ms, max {ordered[-1]} ms over {len(gaps)} ticks"
+    )
     assert ordered[int(0.95 * len(gaps))] < 100 and ordered[-1] < 1000, ordered[-10:]
     text = coverage.check_label.text()
     assert text.startswith("tds: mean") and "over 192 references" in text

@@ -221,15 +221,20 @@ def test_site_plan_points_planes_and_active_calibration_survive_reopen(window, q
     planes.table.item(row, 2).setText("6.5")
     # A calibration that is not the camera's current one, made active in Tools ▸ Cameras.
     store = window.context.project.store
-    first = store.add_calibration(image_size=(240, 180), fx=200.0, fy=200.0, cx=120, cy=90,
-                                  dist=[0, 0, 0, 0, 0], camera_name="pocket")
+    first = store.add_calibration(
+        image_size=(240, 180), fx=200.0, fy=200.0, cx=120, cy=90, dist=[0, 0, 0, 0, 0], camera_name="pocket"
+    )
     camera_id = store.calibration(first).camera_id
-    store.add_calibration(image_size=(240, 180), fx=210.0, fy=210.0, cx=120, cy=90,
-                          dist=[0, 0, 0, 0, 0], camera_id=camera_id)
+    store.add_calibration(
+        image_size=(240, 180), fx=210.0, fy=210.0, cx=120, cy=90, dist=[0, 0, 0, 0, 0], camera_id=camera_id
+    )
     dialog = CamerasDialog(store, window)
     qtbot.addWidget(dialog)
-    item = next(dialog.tree.topLevelItem(0).child(i) for i in range(2)
-                if dialog.tree.topLevelItem(0).child(i).data(0, Qt.ItemDataRole.UserRole)[1] == first)
+    item = next(
+        dialog.tree.topLevelItem(0).child(i)
+        for i in range(2)
+        if dialog.tree.topLevelItem(0).child(i).data(0, Qt.ItemDataRole.UserRole)[1] == first
+    )
     dialog.tree.setCurrentItem(item)
     qtbot.mouseClick(dialog.make_active, Qt.MouseButton.LeftButton)
     assert "active" in dialog.tree.topLevelItem(0).child(0).text(4)
@@ -254,8 +259,17 @@ def test_site_plan_points_planes_and_active_calibration_survive_reopen(window, q
     from surveyor.geometry.attitude import look_rotation
 
     jpeg = cv2.imencode(".jpg", np.zeros((48, 64, 3), np.uint8))[1].tobytes()
-    store.add_capture(NewCapture(name="door_h1.jpg", image=jpeg, camera_id=camera_id, position=[0, 0, 1.5],
-                                 rotation_wc=look_rotation(0.0), point_label="door", heading=1))
+    store.add_capture(
+        NewCapture(
+            name="door_h1.jpg",
+            image=jpeg,
+            camera_id=camera_id,
+            position=[0, 0, 1.5],
+            rotation_wc=look_rotation(0.0),
+            point_label="door",
+            heading=1,
+        )
+    )
     site.select("door")
     site.remove_selected()
     qtbot.waitUntil(lambda: site.findChild(QMessageBox, "errorDialog") is not None)
@@ -274,8 +288,9 @@ def test_typed_rangefinder_readings_give_the_position(window, qtbot, tmp_path):
     assert window.create_project(tmp_path / "typed.survey")
     project = window.context.project
     project.add_points([GridPoint("P1", 2.0, 3.0, 1.5)])
-    project.set_references(FloorReferences([ReferencePlane("west", "x", 0.0),
-                                            ReferencePlane("south", "y", 0.0)]))
+    project.set_references(
+        FloorReferences([ReferencePlane("west", "x", 0.0), ReferencePlane("south", "y", 0.0)])
+    )
     capture = window.tab_by_name["captureTab"]
     window.show_tab("captureTab")
     choices = [capture.position.plane_combo.itemData(i) for i in range(capture.position.plane_combo.count())]
@@ -322,8 +337,10 @@ def test_failed_check_blocks_the_shot_until_capture_anyway(window, qtbot, tmp_pa
         capture.shoot_anyway()
     stored = window.context.project.store.capture(blocker.args[0])
     assert stored.quality["forced"] is True and stored.quality["verdict"] == "fail"
-    assert stored.calibration_id is None and len(window.context.project.store.sensor_samples(
-        capture_id=stored.id)) > 0
+    assert (
+        stored.calibration_id is None
+        and len(window.context.project.store.sensor_samples(capture_id=stored.id)) > 0
+    )
 
 
 def test_localization_plan_draws_the_solvers_lines(window):
@@ -335,8 +352,19 @@ def test_localization_plan_draws_the_solvers_lines(window):
     tab = window.tab_by_name["localizationTab"]
     used = PairLine(7, np.array([0.0, 0.0, 1.5]), np.array([0.0, 1.0, 0.0]), 80.0, True, 0.2)
     unused = PairLine(9, np.array([4.0, 0.0, 1.5]), np.array([0.6, 0.8, 0.0]), 20.0, False, 1.5)
-    result = LocalizationResult("q", np.array([0.2, 2.0, 1.5]), np.eye(3), "ours", "ours:lines", [],
-                                0.2, 0.8, 0.1, {"total": 1.0}, lines=[used, unused])
+    result = LocalizationResult(
+        "q",
+        np.array([0.2, 2.0, 1.5]),
+        np.eye(3),
+        "ours",
+        "ours:lines",
+        [],
+        0.2,
+        0.8,
+        0.1,
+        {"total": 1.0},
+        lines=[used, unused],
+    )
     tab._draw(result, jobs.Query("q", np.zeros((8, 8, 3), np.uint8)))
     x, y = tab.used_lines.getData()
     segment = np.c_[x, y]

@@ -18,7 +18,6 @@ The panels are in :mod:`surveyor.ui.tabs.capture_panels`; this module is the con
 from __future__ import annotations
 
 import contextlib
-import functools
 import logging
 import math
 
@@ -29,7 +28,7 @@ from PySide6.QtWidgets import QLabel, QScrollArea, QSplitter, QVBoxLayout, QWidg
 
 from surveyor.errors import SurveyorError, UserInputError
 from surveyor.qt.worker import TaskRunner
-from surveyor.survey.coverage import CaptureSummary, compute_coverage
+from surveyor.survey.coverage import CaptureSummary
 from surveyor.survey.plan import heading_yaw
 from surveyor.survey.position import FloorReferences
 from surveyor.survey.quality import QualitySettings
@@ -51,6 +50,8 @@ from surveyor.ui.tabs.capture_panels import (
 )
 from surveyor.ui.tabs.capture_position import PositionController
 from surveyor.ui.virtual_operator import VirtualWalker
+from surveyor.workflows.capture import commit_capture, retake
+from surveyor.workflows.coverage import capture_summaries, floor_coverage
 
 log = logging.getLogger(__name__)
 
@@ -218,7 +219,6 @@ class CaptureTab(Tab):
                 plan,
                 references if references is not None else FloorReferences(),
                 settings=self.quality_settings(),
-                store=self._store_record,
                 done=resume_done(self._summaries(), plan),
                 existing_names=store.capture_names() if store is not None else set(),
                 # Without a rangefinder an unmeasured axis takes the planned value with a warning.
@@ -238,14 +238,15 @@ class CaptureTab(Tab):
             self._clear_shot()
 
     def _summaries(self) -> list[CaptureSummary]:
-        return [
-            CaptureSummary.from_quality(c.point_label, c.heading, c.quality, c.id)
-            for c in self.project.captures("reference")
-        ]
+        store = self.project.store
+        return [] if store is None else capture_summaries(store, self.project.floor_id)
 
     def _refresh_progress(self) -> None:
-        report = compute_coverage(self.project.grid_plan(), self._summaries())
-        self.readouts.progress.setText(report.summary())
+        store = self.project.store
+        if store is None:
+            self.readouts.progress.setText("no project")
+            return
+        self.readouts.progress.setText(floor_coverage(store, self.project.floor_id).report.summary())
 
     @property
     def target(self) -> Target | None:
@@ -269,10 +270,19 @@ class CaptureTab(Tab):
             self._target_changed()
 
     def retake(self) -> None:
-        """Go back to the last shot's target (the next shot replaces it in the coverage)."""
-        if self.session is not None and self.last is not None:
-            self.session.retake(self.last.label, self.last.heading)
-            self._target_changed()
+        """Go back to the last shot's target: the next shot replaces its reference (the project
+        file keeps the old one as history only)."""
+        if self.session is None or self.last is None or not self.project.is_open:
+            self._shutter("retake refused: no shot taken yet in this session", "fail")
+            return
+        planned = retake(
+            self.project.store, self.session, self.last.label, self.last.heading, self.project.floor_id
+        )
+        replaced = planned.replaces.name if planned.replaces is not None else "nothing stored yet"
+        self._shutter(
+            f"retake {self.last.label} h{self.last.heading}: the next shot replaces {replaced}", "warn"
+        )
+        self._target_changed()
 
     def _remote_key(self, name: str) -> None:
         """A remote's key typed into the window: the ``keys:`` trigger debounces it; its press
@@ -456,23 +466,6 @@ class CaptureTab(Tab):
         self.camera_id = store.add_camera(model, name=name, device_url=url)
         return self.camera_id
 
-    def _store_record(self, record, samples: list | None = None) -> int:
-        """The session's ``store``: one transaction with the image, labels and the phone samples."""
-        from db import NewCapture
-
-        camera_id = self._ensure_camera()
-        active = self.project.require().active_calibration(camera_id)
-        return self.project.add_capture(
-            NewCapture(
-                **record.new_capture_fields(),
-                camera_id=camera_id,
-                calibration_id=None if active is None else active.id,
-                floor_id=self.project.floor_id,
-                source=self.devices.url_for("camera"),
-                sensor_samples=samples or [],
-            )
-        )
-
     def _on_shot(self, still: jobs.Still) -> None:
         if self.session is None or self.target is None:
             return
@@ -482,9 +475,18 @@ class CaptureTab(Tab):
                 self._phone_attitude(phone, still.timestamp)
         except SurveyorError:
             pass  # no attitude: the session refuses to label the shot and says so
-        self.session.store = functools.partial(self._store_record, samples=still.samples)
         try:
-            outcome = self.session.capture(still.image, now=still.timestamp, force=self._force)
+            outcome = commit_capture(
+                self.project.require(),
+                self.session,
+                still.image,
+                camera_id=self._ensure_camera(),
+                now=still.timestamp,
+                force=self._force,
+                floor_id=self.project.floor_id,
+                source=self.devices.url_for("camera"),
+                samples=still.samples,
+            )
         except (UserInputError, OSError) as error:
             self._shutter(f"not stored: {error}", "fail")
             self.error("Capture not stored", error)
@@ -494,6 +496,7 @@ class CaptureTab(Tab):
             self._shutter(f"refused by the checks: {', '.join(outcome.assessment.report.reasons)}", "fail")
             return
         record = outcome.record
+        self.project.capture_committed(outcome.capture_id)
         self._shutter(f"stored {record.name} ({record.verdict})", "pass")
         self.last = Target(record.point_label, record.heading)
         self.shots += 1

@@ -37,7 +37,6 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from db.localization import query_camera
 from surveyor.errors import UserInputError
 from surveyor.geometry.features import DETECTORS
 from surveyor.geometry.methods import DEFAULT_METHOD, METHODS
@@ -51,6 +50,7 @@ from surveyor.ui.plan_view import PlanView
 from surveyor.ui.plots import METHOD_COLOURS, CdfPlot, SideView
 from surveyor.ui.settings import format_length
 from surveyor.ui.tabs.base import ProgressRow, Tab
+from surveyor.workflows.settings import solver_params
 
 log = logging.getLogger(__name__)
 
@@ -160,7 +160,7 @@ class LocalizationTab(Tab):
 
         # -- views
         self.view = PlanView(
-            title="Estimate (★), references (■), the solver's lines (solid: used, dashed: not), truth (×)"
+            title="★ estimate (○ uncertainty) · ■ references · lines (solid: used) · × truth"
         )
         # PlanView draws every line dashed; the used ones are drawn again, solid, right beneath
         # (same pen colour), so they read as solid and the unused stay dashed.
@@ -223,16 +223,38 @@ class LocalizationTab(Tab):
         context.project.changed.connect(self._project_changed)
 
     # -- parameters ----------------------------------------------------------------------
-    def params(self) -> LocalizerParams:
+    def overrides(self) -> dict:
+        """The solver controls, over the survey's stored settings (they start at those)."""
         method = self.method.currentText()
-        return replace(
-            self.model.params,
-            method=DEFAULT_METHOD if method == ALL_METHODS else method,
-            k=self.k.value(),
-            threshold_m=self.threshold.value(),
-            features=self.features.currentText(),
-            pose=self.pose.currentText(),
-        ).validated()
+        return {
+            "method": None if method == ALL_METHODS else method,
+            "k": self.k.value(),
+            "threshold_m": self.threshold.value(),
+            "features": self.features.currentText(),
+            "pose": self.pose.currentText(),
+        }
+
+    def params(self) -> LocalizerParams:
+        """The parameters the localizer runs with: the survey's stored settings, then the controls."""
+        store = self.context.project.store
+        if store is None:
+            method = self.overrides()["method"] or DEFAULT_METHOD
+            return replace(LocalizerParams(), **{**self.overrides(), "method": method}).validated()
+        return solver_params(store, **self.overrides())
+
+    def _show_stored_settings(self) -> None:
+        """Set the controls to the open survey's stored solver settings (what the CLI uses)."""
+        store = self.context.project.store
+        try:
+            params = solver_params(store) if store is not None else LocalizerParams()
+        except UserInputError as error:
+            self.error("Solver settings", error)
+            return
+        self.method.setCurrentText(params.method)
+        self.k.setValue(params.k)
+        self.threshold.setValue(params.threshold_m)
+        self.features.setCurrentText(params.features)
+        self.pose.setCurrentText(params.pose)
 
     def methods(self) -> tuple[str, ...]:
         method = self.method.currentText()
@@ -245,6 +267,7 @@ class LocalizationTab(Tab):
     def _project_changed(self) -> None:
         """Nothing of the previous project stays on screen: queries, results, drawings, tables."""
         self._invalidate()
+        self._show_stored_settings()
         self.set_queries([])
         self.result_label.setText("no result yet")
         self.thumbs.clear()
@@ -313,37 +336,29 @@ class LocalizationTab(Tab):
         if self.model.localizer is None or self.model.localizer_key != key:
             self._pending = "localize"
             self.model.localizer_key = key
-            self.runner.submit(jobs.build_localizer, Path(path), params, name="loading references")
+            self.model.params = params
+            self.runner.submit(
+                jobs.build_localizer, Path(path), name="loading references", **self.overrides()
+            )
             return
         self._run_queries()
 
     def _run_queries(self) -> None:
-        try:
-            cameras = self._query_cameras()
-        except UserInputError as error:
-            self.error("Localization", error)
-            return
         self._pending = "results"
         self.runner.submit(
             jobs.localize_queries,
             self.model.localizer,
-            cameras,
             list(self.model.queries),
             self.methods(),
             name="localizing",
         )
-
-    def _query_cameras(self) -> list:
-        """Intrinsics of each query: the survey camera of its size (or of its aspect, rescaled)."""
-        store = self.context.project.require()
-        return [query_camera(store, q.image.shape[1], q.image.shape[0]) for q in self.model.queries]
 
     def _on_result(self, result) -> None:
         if self._pending == "localize":
             self.model.localizer = result
             self._run_queries()
             return
-        self.model.results = result
+        self.model.results = [query.results for query in result]
         self.show_batch()
         row = max(self.query_list.currentRow(), 0)
         self.query_list.setCurrentRow(row)
@@ -356,7 +371,7 @@ class LocalizationTab(Tab):
         if not 0 <= row < len(self.model.results):
             return None
         per_method = self.model.results[row]
-        return per_method.get(self.params().method) or next(iter(per_method.values()))
+        return per_method.get(self.model.params.method) or next(iter(per_method.values()))
 
     def show_result(self, row: int) -> None:
         result = self.current_result(row)
@@ -393,7 +408,8 @@ class LocalizationTab(Tab):
         # Long enough to pass the estimate, so a line's miss (its residual) shows.
         length = (
             1.2 * float(np.max(np.linalg.norm(estimate[:2] - origins[:, :2], axis=1)))
-            if len(origins) and estimate is not None else 1.0
+            if len(origins) and estimate is not None
+            else 1.0
         )
         length = max(length, 0.1)
         self.view.set_lines(origins[:, :2], directions[:, :2], length_m=length)

@@ -25,6 +25,9 @@ from surveyor.ui.tabs.base import Tab
 log = logging.getLogger(__name__)
 
 WINDOW_S = 30.0
+#: The rangefinder reports only when it measures (a few readings a minute): its plot keeps the
+#: last readings whatever their age, each drawn as a dot.
+RANGE_READINGS = 60
 AXIS_PENS = (pg.mkPen("#d03030", width=1.5), pg.mkPen("#30a030", width=1.5), pg.mkPen("#3050d0", width=1.5))
 DB_SENSOR = {"acc": "accelerometer", "mag": "magnetometer"}
 
@@ -52,7 +55,7 @@ class SensorsTab(Tab):
         self.acc: deque = deque()
         self.mag: deque = deque()
         self.att: deque = deque()
-        self.dist: deque = deque()
+        self.dist: deque = deque(maxlen=RANGE_READINGS)
         self.logging = False
         self._log_buffer: list = []
         self._log_session = ""
@@ -60,7 +63,12 @@ class SensorsTab(Tab):
         self.acc_plot, self.acc_curves = _plot("Accelerometer (m/s²)", "m/s²", ("x", "y", "z"))
         self.mag_plot, self.mag_curves = _plot("Magnetometer (µT)", "µT", ("x", "y", "z", "|B|"))
         self.att_plot, self.att_curves = _plot("Camera attitude (°)", "°", ("heading", "pitch", "roll"))
-        self.dist_plot, self.dist_curves = _plot("Rangefinder (m)", "m", ("distance",))
+        self.dist_plot, self.dist_curves = _plot(
+            f"Rangefinder (m), last {RANGE_READINGS} readings", "m", ("distance",)
+        )
+        self.dist_curves[0].setSymbol("o")
+        self.dist_curves[0].setSymbolSize(6)
+        self.dist_curves[0].setSymbolBrush(pg.mkBrush("#d03030"))
         for plot in (self.acc_plot, self.mag_plot, self.att_plot, self.dist_plot):
             plot.getPlotItem().getAxis("left").enableAutoSIPrefix(False)
 
@@ -123,7 +131,7 @@ class SensorsTab(Tab):
     # -- drawing --------------------------------------------------------------------------
     def refresh(self) -> None:
         now = max([d[-1][0] for d in (self.acc, self.dist) if d] or [self.t0])
-        for buffer in (self.acc, self.mag, self.att, self.dist):
+        for buffer in (self.acc, self.mag, self.att):
             while buffer and buffer[0][0] < now - WINDOW_S:
                 buffer.popleft()
         if self.logging and len(self._log_buffer) >= 200:
