@@ -32,6 +32,9 @@ import numpy as np
 #: edges once blurred); 0.35 measured: synthetic tilt series 0.016–0.029 px mean error, the shared
 #: Bouguet sets RMS 0.172 / 0.175 px with fx within 0.4 px of the published values.
 WINDOW_SQUARES = 0.35
+#: ... and at most this many pixels: on large squares (100+ px) a window of a third of a square
+#: sampled at a few points per side would step over the edges, which are a few pixels wide.
+MAX_HALF_WINDOW_PX = 15
 #: A corner whose saddle contrast is below this fraction of the view's median is not trusted.
 MIN_RELATIVE_CONTRAST = 0.25
 #: A corner that wandered further than this (in squares) from the detector's estimate is lost.
@@ -68,14 +71,16 @@ def grid_axes(grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return u, v
 
 
-def _samples(u: np.ndarray, v: np.ndarray, half: float) -> np.ndarray:
-    """Window sample offsets in squares, ``(n*n, 2)``, ``|s|, |t| ≤ half``: about one sample per
-    pixel along the longer projected side (9 to 25 per side)."""
+def _samples(u: np.ndarray, v: np.ndarray, half: float) -> tuple[np.ndarray, float]:
+    """Window sample offsets in squares, ``(n*n, 2)``, and the half-size used: ``half`` squares,
+    but at most :data:`MAX_HALF_WINDOW_PX` along the longest projected side, sampled at about one
+    point per pixel (9 to 2 × MAX + 1 per side)."""
     longest = float(max(np.linalg.norm(u, axis=1).max(), np.linalg.norm(v, axis=1).max()))
-    n = int(np.clip(2 * round(half * longest) + 1, 9, 25))
+    half = min(half, MAX_HALF_WINDOW_PX / max(longest, 1e-9))
+    n = int(np.clip(2 * round(half * longest) + 1, 9, 2 * MAX_HALF_WINDOW_PX + 1))
     s = np.linspace(-half, half, n)
     grid_s, grid_t = np.meshgrid(s, s)
-    return np.column_stack([grid_s.ravel(), grid_t.ravel()])
+    return np.column_stack([grid_s.ravel(), grid_t.ravel()]), half
 
 
 def _window_points(q: np.ndarray, u: np.ndarray, v: np.ndarray,
@@ -140,7 +145,7 @@ def refine_corners_local(gray: np.ndarray, points: np.ndarray, u: np.ndarray, v:
     u, v = np.asarray(u, np.float64), np.asarray(v, np.float64)
     start = np.asarray(points, np.float64).reshape(-1, 2)
     q = start.copy()
-    st = _samples(u, v, half)
+    st, half = _samples(u, v, half)
     # Gaussian weights over the window (σ = half the window) favour the part nearest the corner.
     weights = np.exp(-(st ** 2).sum(axis=1) / (2 * (half / 2) ** 2))
     active = np.ones(len(q), bool)

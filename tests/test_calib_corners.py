@@ -138,3 +138,20 @@ def test_charuco_calibration_with_partial_views():
     assert {d.name for d in partial} <= set(result.used)
     for key in ("fx", "fy", "cx", "cy"):
         assert getattr(result, key) == pytest.approx(getattr(camera, key), rel=0.003)
+
+
+def test_large_squares_keep_the_window_on_the_edges():
+    # Squares of ~100 px: a third of a square sampled at a few points per side steps over the
+    # edges (the window is capped in pixels; without the cap: 0.37 px mean, 1.1 px worst here).
+    camera = paper_camera().scaled(1600, 1200)
+    board = Board(9, 6, 25.0)
+    renderer = Renderer(camera, board)
+    rng = np.random.default_rng(0)
+    rvec, tvec = tilted_pose(camera, board, 25.0, fill=0.6, rng=rng)
+    image = renderer.render(rvec, tvec, rng=rng)
+    truth = renderer.project(rvec, tvec)
+    detection = detect_board(image, board, probe=False)
+    assert detection.found and detection.ids is None
+    error = _matched_error(detection.corners, truth)
+    assert np.linalg.norm(np.diff(truth.reshape(6, 9, 2), axis=1), axis=2).mean() > 90
+    assert error.mean() < 0.05 and error.max() < 0.15
