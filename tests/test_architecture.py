@@ -18,19 +18,16 @@ MAX_FILE_LINES = 600
 MAX_FUNCTION_LINES = 80
 
 #: path → reason, for files over MAX_FILE_LINES.
-FILE_EXCEPTIONS: dict[str, str] = {
-    "surveyor/geometry/retrieval.py": "H1 (solver) is splitting it (issue 9)",
-}
+FILE_EXCEPTIONS: dict[str, str] = {}
 #: "path:function" → reason, for functions over MAX_FUNCTION_LINES.
 FUNCTION_EXCEPTIONS: dict[str, str] = {
-    "surveyor/geometry/retrieval.py:match": "H1: retrieval split (issue 9)",
-    "surveyor/sim/textures.py:wall": "one procedural texture recipe, step by step (shared sim code)",
-    "surveyor/ui/screenshots.py:write_screenshots": "H3: one scripted tour of every tab",
-    "surveyor/ui/tabs/localization.py:__init__": "H3: tab layout into panels (issue 9)",
-    "surveyor/ui/tabs/site.py:__init__": "H3: tab layout into panels (issue 9)",
-    "calib_wizard/calibrate.py:calibrate": "H6: calibration core split (issue 12)",
-    "calib_wizard/detect.py:detect_images": "H6: detection loop split (issue 12)",
-    "calib_wizard/ui/results.py:__init__": "H6: results page layout",
+    "surveyor/geometry/pipeline.py:localize_all": "H1 (solver): the per-query pipeline, split under way",
+    "surveyor/geometry/relpose.py:estimate_relative_pose": "H1 (solver): options + helpers split under way",
+    "surveyor/sim/textures.py:wall": "one procedural recipe; splitting it must keep the random draws' order, "
+                                     "or the benchmark world's textures change",
+    "surveyor/ui/screenshots.py:write_screenshots": "H3 (GUI): one scripted tour of every tab",
+    "surveyor/ui/tabs/localization.py:__init__": "H3 (GUI): tab layout, panels split under way",
+    "surveyor/ui/tabs/site.py:__init__": "H3 (GUI): tab layout, panels split under way",
 }
 
 
