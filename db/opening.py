@@ -77,8 +77,7 @@ def open_survey(path: str | os.PathLike, *, readonly: bool = False) -> Survey:
     problem = permission_problem(path, writing=not readonly)
     if problem:
         raise ResourceError(problem)
-    if not readonly:
-        remove_dead_temporaries(path)
+    remove_dead_temporaries(path)  # also on a read-only open: they are litter, not the survey
     with explained(path, writing=not readonly):
         # The header may lag behind a WAL that was never checkpointed: ask SQLite itself, without
         # writing, before anything can write.
