@@ -30,9 +30,9 @@ from surveyor.geometry.methods import METHODS, solve_all
 from surveyor.geometry.pipeline import Localizer, LocalizerParams, ReferenceView
 from surveyor.sim.building import TEST_POINTS, VirtualBuilding
 from surveyor.sim.world import BENCHMARK_NOISE, capture_references, make_queries
-from surveyor.workflows.demo import capture_name, label_errors
 from surveyor.survey.evaluation import format_table, position_errors, summarize
 from surveyor.survey.plan import HEADINGS
+from surveyor.workflows.demo import capture_name, label_errors
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ESTIMATORS = ("ransac", "lmeds", "magsac", "usac")  # usac: the solver default

@@ -168,7 +168,7 @@ class PaperStyle:
         return self.C_w[i], d / np.linalg.norm(d)
 
     def localize(self, image: np.ndarray, camera: CameraModel, exclude: set[int]) -> dict:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         q = self.features(image)
         top = self.retrieve(q[0], exclude)
         lines = [ln for ln in (self.line(q, camera, i) for i in top) if ln is not None]
@@ -187,8 +187,8 @@ class PaperStyle:
             rlm = np.linalg.pinv(A) @ b
             rlm = rlm[:3] + centroid
         tds = centroid if rlm is None or np.linalg.norm(rlm - centroid) > TAU_M else rlm
-        ms = 1000 * (time.perf_counter() - t0)
-        return {"rlm": rlm, "tds": tds, "centroid": centroid, "top": top, "ms": ms}
+        ms, cpu = 1000 * (time.perf_counter() - t0), 1000 * (time.process_time() - c0)
+        return {"rlm": rlm, "tds": tds, "centroid": centroid, "top": top, "ms": ms, "cpu_ms": cpu}
 
 
 # ------------------------------------------------------------------ one set
@@ -270,16 +270,23 @@ def run_set(spec: RealSet, work: Path, seed: int, params_override: dict | None =
     per_query = []
     for q, prior in zip(queries, priors, strict=True):
         exclude_idx = {q.ref_index} if q.ref_index >= 0 else set()
-        row: dict = {"query": q.name, "truth": q.C_w.tolist()}
+        row: dict = {
+            "query": q.name,
+            "truth": q.C_w.tolist(),
+            "image_size": f"{q.image.shape[1]}×{q.image.shape[0]}",
+        }
         pp = paper.localize(q.image, q.camera, exclude_idx)
         row["paper"] = {
             m: (None if pp[m] is None else float(np.linalg.norm(pp[m] - q.C_w)))
             for m in ("rlm", "tds", "centroid")
         }
         row["paper_ms"] = pp["ms"]
+        row["paper_cpu_ms"] = pp["cpu_ms"]
         row["bf_top"] = pp["top"]
         for label, p in (("no_prior", None), ("prior", prior)):
+            cpu0 = time.process_time()
             res = localizer.localize_all(q.image, q.camera, p, q.name, METHODS, exclude=q.exclude or None)
+            row[label + "_cpu_ms"] = 1000 * (time.process_time() - cpu0)
             row[label] = {
                 m: {
                     "error": None if r.position is None else float(np.linalg.norm(r.position - q.C_w)),
@@ -307,6 +314,7 @@ def summarize_set(spec: RealSet, params, per_query: list[dict], n_refs: int, bui
         "set": spec.name,
         "references": n_refs,
         "queries": len(per_query),
+        "image_size": per_query[0]["image_size"] if per_query else "",
         "mode": "leave-one-out" if spec.leave_one_out else "queries",
         "default_method": params.method,
         "params": {
@@ -335,6 +343,7 @@ def summarize_set(spec: RealSet, params, per_query: list[dict], n_refs: int, bui
             block[m]["method_used"] = used
         recall = [len(set(r[label][params.method]["retrieved"]) & set(r["bf_top"])) / K for r in per_query]
         top1 = [r["bf_top"][0] in r[label][params.method]["retrieved"] for r in per_query]
+        block["cpu_ms_median"] = float(np.median([r[label + "_cpu_ms"] for r in per_query]))
         block["recall_at_k_vs_brute_force"] = float(np.mean(recall))
         block["brute_force_top1_retrieved"] = float(np.mean(top1))
         out[label] = block
@@ -348,6 +357,7 @@ def summarize_set(spec: RealSet, params, per_query: list[dict], n_refs: int, bui
         if (factor == 1.0)
         else best
     )
+    out["paper_cpu_ms_median"] = float(np.median([r["paper_cpu_ms"] for r in per_query]))
     out["target"] = {
         "factor": factor,
         "against": "paper rlm" if factor == 1.0 else "better of paper rlm/tds",
@@ -438,6 +448,28 @@ def write_markdown(results: list[dict], meta: dict, path: Path) -> None:
             f"{r['index_build_s']:.1f} s.",
             "",
         ]
+    lines += [
+        "## Time per query (median; the machine is shared, so CPU time too)",
+        "",
+        "| set | image size | default wall / CPU ms (no prior) | with prior | paper-style wall / CPU ms "
+        "| CPU ratio |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        dm = r["default_method"]
+        a, b = r["no_prior"], r["prior"]
+        ratio = r["paper_cpu_ms_median"] / a["cpu_ms_median"] if a["cpu_ms_median"] else float("nan")
+        lines.append(
+            f"| {r['set']} | {r['image_size']} | {_f(a[dm]['ms_median'], 0)} / {_f(a['cpu_ms_median'], 0)} | "
+            f"{_f(b[dm]['ms_median'], 0)} / {_f(b['cpu_ms_median'], 0)} | "
+            f"{_f(r['paper']['rlm']['ms_median'], 0)} / {_f(r['paper_cpu_ms_median'], 0)} | {_f(ratio, 1)}× |"
+        )
+    lines += [
+        "",
+        "Default CPU time: one `localize_all` of every method on one retrieval and pose set (what the "
+        "default costs, plus < 1 ms per other method).",
+        "",
+    ]
     lines += [
         "## Calibration of `uncertainty_m` (share of errors below it; target 0.80–0.95)",
         "",

@@ -62,13 +62,9 @@ class SolverParams:
     max_prior_deg:
         ``ours``: a pair whose implied query attitude differs from the phone's by more than this
         (degrees) has a wrong relative rotation and is dropped.
-    min_condition:
-        ``ours``: below this smallest eigenvalue of the mean line projector (dimensionless,
-        ``sin²θ/2`` for two lines at angle ``θ``) the weak direction is regularised toward the
-        references' centroid.
-    max_angular_residual_deg:
-        ``ours``: with three or more lines, a line missing the solution by more than this angle
-        (seen from its reference) is dropped.
+    max_line_sigmas:
+        ``ours``: a line whose residual at the solution exceeds this many of its own standard
+        deviations (or that has the query behind its reference) is dropped.
     label_sigma_deg:
         Attitude uncertainty of a reference label (degrees), added to each pose's own direction
         uncertainty when weighting lines.
@@ -86,8 +82,7 @@ class SolverParams:
     threshold_m: float = 0.3
     min_inliers: int = 15
     max_prior_deg: float = 10.0
-    min_condition: float = 0.03
-    max_angular_residual_deg: float = 10.0
+    max_line_sigmas: float = 4.0
     label_sigma_deg: float = 2.0
     pnp_min_inliers: int = 15
     pnp_line_agreement: float = 3.0

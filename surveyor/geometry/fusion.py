@@ -42,8 +42,12 @@ from surveyor.geometry.structure import PnPPose
 #: 2.5 σ_r (σ_r = √trace Σ) with probability ≈ 0.95 and below 1.3 σ_r with ≈ 0.8; real pose
 #: errors have heavier tails than the first-order σ, so the factor sits near the middle.
 UNCERTAINTY_FACTOR = 2.0
-#: PnP's relative precision: a metric pose from references ``d`` away is good to about this × ``d``.
-PNP_RELATIVE_SIGMA = 0.04
+#: PnP's first-order σ covers the query's reprojection noise only; the triangulated points it
+#: rests on carry about as much again from each of the two references' images.
+PNP_STRUCTURE_FACTOR = math.sqrt(3.0)
+#: The centroid fallback's ``uncertainty_m`` in units of the references' spread (largest distance
+#: from their centroid): a query no pair located lies near them, not necessarily among them.
+CENTROID_UNCERTAINTY = 4.0
 
 
 def trusted_pairs(
@@ -189,13 +193,17 @@ def _normalised_residuals(point, origins, directions, sigmas) -> np.ndarray:
         return np.where(s > 0, perp / (np.maximum(s, 1e-12) * sigmas), np.inf)
 
 
-def _pnp_result(pairs, fused, note, lines_sigma, method) -> MethodResult:
+def _pnp_result(pairs, fused, note, method) -> MethodResult:
     position, R, used_est = fused
     ids = {e.ref_a for e in used_est} | {e.ref_b for e in used_est}
     used = np.array([p.ref_id in ids for p in pairs], bool)
-    nearest = min(np.linalg.norm(p.C_w - position) for p in pairs)
-    spread = float(np.linalg.norm(np.std([e.C_w for e in used_est], axis=0))) if len(used_est) > 1 else 0.0
-    sigma = max(spread, PNP_RELATIVE_SIGMA * nearest, min(lines_sigma, 0.25 * nearest))
+    n = len(used_est)
+    # The fused mean of n estimates: their scatter / √n, with each one's own first-order σ.
+    scatter = (
+        float(np.linalg.norm(np.std([e.C_w for e in used_est], axis=0))) / math.sqrt(n) if n > 1 else 0.0
+    )
+    own = min(e.sigma_m for e in used_est)
+    sigma = math.hypot(scatter, PNP_STRUCTURE_FACTOR * own)
     return method_result(
         method,
         "ours:pnp",
@@ -222,7 +230,7 @@ def ours(pairs, params, prior_R_wc=None, pnp=None, method="ours") -> MethodResul
         origins = np.array([pairs[i].C_w for i in idx])
         directions = np.array([pairs[i].line().direction for i in idx])
         sigmas = _line_sigmas(pairs, idx, params)
-        fix = metric_line_point(origins, directions, sigmas, middle, 2.0 * spread)
+        fix = metric_line_point(origins, directions, sigmas, middle, 2.0 * spread, params.max_line_sigmas)
     n_lines = int(fix.kept.sum()) if fix is not None else 0
     if fused is not None:
         # PnP is refused only when one structure's pose is contradicted by lines that agree among
@@ -230,7 +238,7 @@ def ours(pairs, params, prior_R_wc=None, pnp=None, method="ours") -> MethodResul
         # gave the same pose, or when the lines scatter beyond their own σ (then they cannot
         # speak against it).
         several = len(fused[2]) > 1
-        if n_lines >= 2:
+        if fix is not None and n_lines >= 2:
             k = fix.kept
             r = _normalised_residuals(fused[0], origins[k], directions[k], sigmas[k])
             lines_ok = fix.variance_factor <= params.pnp_line_agreement**2
@@ -238,9 +246,9 @@ def ours(pairs, params, prior_R_wc=None, pnp=None, method="ours") -> MethodResul
         else:
             backed = True  # nothing to check it with: the metric pose beats a ray or the centroid
         if backed:
-            return _pnp_result(pairs, fused, note, fix.sigma_m if n_lines >= 2 else math.inf, method)
+            return _pnp_result(pairs, fused, note, method)
         note = "; ".join(n for n in (note, "PnP disagrees with the lines") if n)
-    if n_lines >= 1:
+    if fix is not None and n_lines >= 1:
         used = np.zeros(len(pairs), bool)
         used[idx[fix.kept]] = True
         name = "ours:lines" if n_lines >= 2 else "ours:ray"
@@ -257,5 +265,6 @@ def ours(pairs, params, prior_R_wc=None, pnp=None, method="ours") -> MethodResul
     result = centroid_result(
         pairs, params, method, note="no trusted pair: centroid" + (f" ({note})" if note else "")
     )
-    result.uncertainty_m = UNCERTAINTY_FACTOR * spread
+    # Nothing located the query among the references: it may be anywhere near them.
+    result.uncertainty_m = CENTROID_UNCERTAINTY * spread
     return result

@@ -150,7 +150,9 @@ class LocalizerParams:
         query's are not retrieved.
     guided_verification:
         Verify the index's shortlist with vocabulary-guided matching
-        (:meth:`~surveyor.geometry.retrieval.RetrievalIndex.match`) instead of full matching.
+        (:meth:`~surveyor.geometry.retrieval.RetrievalIndex.match`) instead of full matching:
+        cheaper, but on tum_fr3_teddy the fewer inliers ranked worse (lines 8–21 cm off where full
+        verification found PnP to 1 cm), so it is off by default.
     use_pnp:
         Let ``ours`` triangulate between retrieved references and run PnP.
     solver:
@@ -172,7 +174,7 @@ class LocalizerParams:
     pose_references: int = 5
     pnp_references: int = 4
     max_view_angle_deg: float = 75.0
-    guided_verification: bool = True
+    guided_verification: bool = False
     use_pnp: bool = True
     solver: SolverParams = field(default_factory=SolverParams)
 

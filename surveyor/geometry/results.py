@@ -185,6 +185,10 @@ def failure_result(
     )
 
 
+def _index(ref_id: object) -> int:
+    return int(ref_id) if isinstance(ref_id, (int, np.integer)) else -1
+
+
 def to_localization_result(
     name: str,
     res: MethodResult,
@@ -202,7 +206,7 @@ def to_localization_result(
     ids = list(ids) if ids is not None else [p.ref_id for p in pairs]
     retrieved = [
         RetrievedReference(
-            ref_id, p.name, p.score, p.C_w, p.pose.inliers, bool(u), p.pose.reason, index=int(p.ref_id)
+            ref_id, p.name, p.score, p.C_w, p.pose.inliers, bool(u), p.pose.reason, index=_index(p.ref_id)
         )
         for ref_id, p, u in zip(ids, pairs, res.used, strict=True)
     ]

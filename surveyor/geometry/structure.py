@@ -90,7 +90,7 @@ def reference_pair_structure(
         query_points=points_b,
         ref_points=points_a,
     )  # no degeneracy checks: judged below by the labelled baseline direction and per point
-    if pose.R is None or pose.inliers < 20:
+    if pose.R is None or pose.t is None or pose.inliers < 20:
         return None
     labelled = np.asarray(R_wc_a, float).T @ (np.asarray(C_b, float) - np.asarray(C_a, float)) / baseline
     err = float(np.degrees(np.arccos(np.clip(labelled @ pose.query_direction_ref(), -1.0, 1.0))))
@@ -137,6 +137,8 @@ class PnPPose:
         RMS reprojection error of the inliers, pixels.
     ref_a, ref_b:
         The structure's references.
+    sigma_m:
+        First-order 1-σ radius of ``C_w`` from the reprojection residuals (metres).
     """
 
     C_w: np.ndarray
@@ -146,6 +148,7 @@ class PnPPose:
     reprojection_px: float
     ref_a: object
     ref_b: object
+    sigma_m: float = float("nan")
 
 
 def pnp_pose(
@@ -209,4 +212,34 @@ def pnp_pose(
         rms,
         structure.ref_a,
         structure.ref_b,
+        _centre_sigma(obj[inl], rvec, tvec, max(rms, 0.5) / focal),
     )
+
+
+def _centre_sigma(obj: np.ndarray, rvec: np.ndarray, tvec: np.ndarray, sigma: float) -> float:
+    """First-order 1-σ radius (metres) of a PnP camera centre ``C = −Rᵀt``.
+
+    Covariance of ``(rvec, tvec)`` from the reprojection Jacobian (``σ² (JᵀJ)⁻¹``, ``σ`` the
+    residuals' RMS in normalised units), carried to the centre by its numerical Jacobian. It
+    ignores the error of the triangulated points, which the caller's factor covers.
+    """
+    _, J = cv2.projectPoints(obj, rvec, tvec, np.eye(3), None)
+    J = J[:, :6]
+    try:
+        cov = np.linalg.inv(J.T @ J) * sigma**2
+    except np.linalg.LinAlgError:
+        return float("inf")
+    t = tvec.reshape(3)
+
+    def centre(r: np.ndarray) -> np.ndarray:
+        return -cv2.Rodrigues(r)[0].T @ t
+
+    r0 = rvec.reshape(3)
+    base = centre(r0)
+    A = np.zeros((3, 6))
+    for i in range(3):
+        step = np.zeros(3)
+        step[i] = 1e-6
+        A[:, i] = (centre(r0 + step) - base) / 1e-6
+    A[:, 3:] = -cv2.Rodrigues(r0)[0].T
+    return float(np.sqrt(max(np.trace(A @ cov @ A.T), 0.0)))

@@ -114,7 +114,7 @@ class Vocabulary:
             # Initialise each node's b children with b distinct random members (cycled when the
             # node has fewer); children of an empty node copy their parent (they stay unused).
             counts = np.bincount(node, minlength=n_nodes)
-            order = np.lexsort((rng.random(n), node))
+            order = np.lexsort((np.asarray(rng.random(n)), node))
             starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
             pick = starts[:, None] + offsets[None, :] % np.maximum(counts, 1)[:, None]
             centres = descriptors[order[np.minimum(pick, n - 1)]].reshape(n_nodes * b, dim).copy()
