@@ -160,9 +160,9 @@ def to_gray(image: np.ndarray) -> np.ndarray:
 def _detector(detector: str, max_features: int):
     if detector == "orb":
         # FAST threshold lowered a little so low-contrast indoor walls still give keypoints.
-        return cv2.ORB_create(nfeatures=max_features, scaleFactor=1.2, nlevels=8, fastThreshold=12)
+        return cv2.ORB.create(nfeatures=max_features, scaleFactor=1.2, nlevels=8, fastThreshold=12)
     if detector == "sift":
-        return cv2.SIFT_create(nfeatures=max_features)
+        return cv2.SIFT.create(nfeatures=max_features)
     raise UserInputError(f"unknown feature detector {detector!r}; choose one of {', '.join(DETECTORS)}")
 
 
@@ -250,6 +250,7 @@ def _matcher(detector: str, method: str):
     if method == "bf":
         return cv2.BFMatcher(cv2.NORM_HAMMING if binary else cv2.NORM_L2)
     if method == "flann":
+        index: dict[str, bool | int | float | str]
         if binary:
             # LSH index for binary descriptors (FLANN_INDEX_LSH = 6).
             index = {"algorithm": 6, "table_number": 6, "key_size": 12, "multi_probe_level": 1}

@@ -437,7 +437,7 @@ class Localizer:
             pa, pb = pb, pa
         if len(pa.pose.matches) == 0 or pa.ref_id == pb.ref_id:
             return None
-        s = self.structure(pa.ref_id, pb.ref_id)
+        s = self.structure(int(pa.ref_id), int(pb.ref_id))  # type: ignore[call-overload]
         if s is None:
             return None
         return pnp_pose(
@@ -565,7 +565,7 @@ class Localizer:
                 res,
                 evidence,
                 t,
-                ids=[self.references[p.ref_id].id for p in evidence],
+                ids=[self.references[int(p.ref_id)].id for p in evidence],  # type: ignore[call-overload]
                 raw=solver.paper_poses,
             )
         return out

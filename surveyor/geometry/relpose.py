@@ -251,6 +251,8 @@ def _best_decomposition(E, mask, p_ref, p_q, n_matches: int):
         n_good, R, t, pose_mask = cv2.recoverPose(E[3 * i : 3 * i + 3], p_ref[e_in], p_q[e_in], np.eye(3))
         if best is None or n_good > best[0]:
             best = (n_good, R, t.reshape(3), pose_mask.reshape(-1).astype(bool))
+    if best is None:  # fewer than 3 rows: no candidate (OpenCV never returns that with inliers)
+        return 0, np.eye(3), np.array([0.0, 0.0, 1.0]), np.zeros(n_matches, bool)
     n_good, R, t, sub_mask = best
     inlier_mask = np.zeros(n_matches, bool)
     inlier_mask[e_in[sub_mask]] = True

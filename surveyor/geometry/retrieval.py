@@ -480,7 +480,7 @@ class RetrievalIndex:
         }
         arrays.update({f"level{i}": c for i, c in enumerate(self._voc.levels)})
         buf = io.BytesIO()
-        np.savez_compressed(buf, **arrays)
+        np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]
         return buf.getvalue()
 
     @classmethod
