@@ -34,7 +34,7 @@ import numpy as np
 WINDOW_SQUARES = 0.35
 #: ... and at most this many pixels: on large squares (100+ px) a window of a third of a square
 #: sampled at a few points per side would step over the edges, which are a few pixels wide.
-MAX_HALF_WINDOW_PX = 15
+MAX_HALF_WINDOW_PX = 20
 #: A corner whose saddle contrast is below this fraction of the view's median is not trusted.
 MIN_RELATIVE_CONTRAST = 0.25
 #: A corner that wandered further than this (in squares) from the detector's estimate is lost.
