@@ -43,9 +43,6 @@ def write_screenshots(
     out_dir: Path, *, settings_dir: Path | None = None, db: Path | None = None
 ) -> list[Path]:
     """Write one PNG per tab into ``out_dir``; returns their paths."""
-    from surveyor.geometry.attitude import look_rotation
-    from surveyor.survey.plan import heading_yaw
-    from surveyor.ui import jobs
     from surveyor.ui.app import build_window, make_application
     from surveyor.ui.demo_world import ManualClock, plan_image
 
@@ -81,8 +78,19 @@ def write_screenshots(
     site = window.tab_by_name["siteTab"]
     site.select("k")
     site.view.focus((27.0, 41.5), (-7.0, 7.0))
+    _survey_corner(app, window, clock)
+    _check_and_localize(window)
+    written = _grab_tabs(app, window, clock, out_dir)
+    window.close()
+    return written
 
-    # Capture: survey a 3×3 corner of the block; one shot is taken off heading (a poor capture).
+
+def _survey_corner(app, window, clock) -> None:
+    """Survey a 3×3 corner of the block; one shot is taken off heading (a poor capture)."""
+    from surveyor.geometry.attitude import look_rotation
+    from surveyor.survey.plan import heading_yaw
+
+    devices = window.context.devices
     capture = window.tab_by_name["captureTab"]
     for n, label in enumerate(SURVEYED):
         # The last point is left half done, as when the operator is at work there.
@@ -101,14 +109,17 @@ def write_screenshots(
         clock.advance(0.1)
         _pump(app, 0.05)
 
-    # Coverage and the localizability check.
+
+def _check_and_localize(window) -> None:
+    """The localizability check and its report, then a batch of queries with every method."""
+    from surveyor.ui import jobs
+
+    devices = window.context.devices
     coverage = window.tab_by_name["coverageTab"]
     window.show_tab("coverageTab")
     coverage.max_features.setValue(1000)
     coverage.run_check()
     coverage.write_report()
-
-    # Localization: a batch of queries near the surveyed points, every method.
     localization = window.tab_by_name["localizationTab"]
     localization.method.setCurrentText("all methods")
     queries = jobs.virtual_queries(
@@ -119,6 +130,10 @@ def write_screenshots(
     localization.query_list.setCurrentRow(1)
     window.show_tab("localizationTab")
 
+
+def _grab_tabs(app, window, clock, out_dir: Path) -> list[Path]:
+    capture = window.tab_by_name["captureTab"]
+    localization = window.tab_by_name["localizationTab"]
     written = []
     for name, file_name in SHOTS:
         window.show_tab(name)
@@ -138,5 +153,4 @@ def write_screenshots(
         path = out_dir / file_name
         window.grab().save(str(path))
         written.append(path)
-    window.close()
     return written

@@ -99,49 +99,6 @@ class LocalizationTab(Tab):
         self.model = LocalizationModel()
         self._pending: str | None = None  # what runs after the localizer is built
 
-        # -- inputs
-        inputs = QGroupBox("Queries")
-        inputs_layout = QVBoxLayout(inputs)
-        buttons = QHBoxLayout()
-        for text, slot in (
-            ("Images…", self._open_images),
-            ("Folder…", self._open_folder),
-            ("CSV with truth…", self._open_csv),
-            ("Live camera", self.grab_live),
-        ):
-            button = QPushButton(text)
-            button.clicked.connect(slot)
-            buttons.addWidget(button)
-        inputs_layout.addLayout(buttons)
-        self.query_list = QListWidget(objectName="queryList")
-        self.query_list.currentRowChanged.connect(self.show_result)
-        inputs_layout.addWidget(self.query_list)
-
-        params = QGroupBox("Solver")
-        form = QFormLayout(params)
-        self.method = QComboBox(objectName="method")
-        self.method.addItems([*METHODS, ALL_METHODS])
-        self.method.setCurrentText(DEFAULT_METHOD)
-        self.k = QSpinBox(objectName="k", minimum=1, maximum=20, value=3)
-        self.threshold = QDoubleSpinBox(
-            objectName="threshold", decimals=2, minimum=0.01, maximum=10.0, value=0.3, suffix=" m"
-        )
-        self.features = QComboBox(objectName="features")
-        self.features.addItems(list(DETECTORS))
-        self.pose = QComboBox(objectName="pose")
-        self.pose.addItems(list(ESTIMATORS))
-        form.addRow("Method", self.method)
-        form.addRow("k (references)", self.k)
-        form.addRow("tds threshold", self.threshold)
-        form.addRow("Features (pose)", self.features)
-        form.addRow("Pose estimator", self.pose)
-        self.run_button = QPushButton("Localize all queries (Ctrl+L)", objectName="localizeButton")
-        self.run_button.setShortcut("Ctrl+L")
-        self.run_button.clicked.connect(self.localize)
-        form.addRow(self.run_button)
-        self.progress_row = ProgressRow(self.runner)
-        form.addRow(self.progress_row)
-
         self.result_label = QLabel("no result yet", objectName="resultLabel")
         self.result_label.setWordWrap(True)
         self.result_label.setTextInteractionFlags(Qt.TextInteractionFlag.TextSelectableByMouse)
@@ -153,12 +110,10 @@ class LocalizationTab(Tab):
         self.thumbs.setFixedHeight(THUMB.height() + 48)
         left = QWidget()
         left_layout = QVBoxLayout(left)
-        left_layout.addWidget(inputs, 1)
-        left_layout.addWidget(params)
+        left_layout.addWidget(self._inputs_box(), 1)
+        left_layout.addWidget(self._solver_box())
         left_layout.addWidget(QLabel("Result"))
         left_layout.addWidget(self.result_label)
-
-        # -- views
         self.view = PlanView(
             title="★ estimate (○ uncertainty) · ■ references · lines (solid: used) · × truth"
         )
@@ -184,6 +139,82 @@ class LocalizationTab(Tab):
             ]
         )
         self.table.verticalHeader().setVisible(False)
+        self.views = QTabWidget(objectName="localizationViews")
+        single = QWidget()
+        single_layout = QVBoxLayout(single)
+        single_split = QSplitter(Qt.Orientation.Horizontal)
+        single_split.addWidget(self.view)
+        single_split.addWidget(self.side)
+        single_split.setSizes([600, 400])
+        single_layout.addWidget(single_split, 1)
+        single_layout.addWidget(QLabel("Retrieved references (inliers)"))
+        single_layout.addWidget(self.thumbs)
+        self.views.addTab(single, "Query")
+        self.views.addTab(self._batch_page(), "Batch")
+
+        splitter = QSplitter(Qt.Orientation.Horizontal)
+        splitter.addWidget(left)
+        splitter.addWidget(self.views)
+        splitter.setSizes([380, 1000])
+        QVBoxLayout(self).addWidget(splitter)
+
+        self.runner.succeeded.connect(self._on_result)
+        self.runner.failed.connect(lambda error: self.error("Localization", error))
+        context.project.captures_changed.connect(self._invalidate)
+        context.project.changed.connect(self._project_changed)
+
+    def _inputs_box(self) -> QGroupBox:
+        """Where the queries come from, and their list."""
+        inputs = QGroupBox("Queries")
+        inputs_layout = QVBoxLayout(inputs)
+        buttons = QHBoxLayout()
+        for text, slot in (
+            ("Images…", self._open_images),
+            ("Folder…", self._open_folder),
+            ("CSV with truth…", self._open_csv),
+            ("Live camera", self.grab_live),
+        ):
+            button = QPushButton(text)
+            button.clicked.connect(slot)
+            buttons.addWidget(button)
+        inputs_layout.addLayout(buttons)
+        self.query_list = QListWidget(objectName="queryList")
+        self.query_list.currentRowChanged.connect(self.show_result)
+        inputs_layout.addWidget(self.query_list)
+
+        return inputs
+
+    def _solver_box(self) -> QGroupBox:
+        """The solver controls (they start at the survey's stored settings) and *Localize*."""
+        params = QGroupBox("Solver")
+        form = QFormLayout(params)
+        self.method = QComboBox(objectName="method")
+        self.method.addItems([*METHODS, ALL_METHODS])
+        self.method.setCurrentText(DEFAULT_METHOD)
+        self.k = QSpinBox(objectName="k", minimum=1, maximum=20, value=3)
+        self.threshold = QDoubleSpinBox(
+            objectName="threshold", decimals=2, minimum=0.01, maximum=10.0, value=0.3, suffix=" m"
+        )
+        self.features = QComboBox(objectName="features")
+        self.features.addItems(list(DETECTORS))
+        self.pose = QComboBox(objectName="pose")
+        self.pose.addItems(list(ESTIMATORS))
+        form.addRow("Method", self.method)
+        form.addRow("k (references)", self.k)
+        form.addRow("tds threshold", self.threshold)
+        form.addRow("Features (pose)", self.features)
+        form.addRow("Pose estimator", self.pose)
+        self.run_button = QPushButton("Localize all queries (Ctrl+L)", objectName="localizeButton")
+        self.run_button.setShortcut("Ctrl+L")
+        self.run_button.clicked.connect(self.localize)
+        form.addRow(self.run_button)
+        self.progress_row = ProgressRow(self.runner)
+        form.addRow(self.progress_row)
+
+        return params
+
+    def _batch_page(self) -> QWidget:
+        """The batch CDF, the method table and the exports."""
         batch = QWidget()
         batch_layout = QVBoxLayout(batch)
         batch_layout.addWidget(self.cdf, 2)
@@ -198,29 +229,7 @@ class LocalizationTab(Tab):
             export.addWidget(button)
         export.addStretch(1)
         batch_layout.addLayout(export)
-        self.views = QTabWidget(objectName="localizationViews")
-        single = QWidget()
-        single_layout = QVBoxLayout(single)
-        single_split = QSplitter(Qt.Orientation.Horizontal)
-        single_split.addWidget(self.view)
-        single_split.addWidget(self.side)
-        single_split.setSizes([600, 400])
-        single_layout.addWidget(single_split, 1)
-        single_layout.addWidget(QLabel("Retrieved references (inliers)"))
-        single_layout.addWidget(self.thumbs)
-        self.views.addTab(single, "Query")
-        self.views.addTab(batch, "Batch")
-
-        splitter = QSplitter(Qt.Orientation.Horizontal)
-        splitter.addWidget(left)
-        splitter.addWidget(self.views)
-        splitter.setSizes([380, 1000])
-        QVBoxLayout(self).addWidget(splitter)
-
-        self.runner.succeeded.connect(self._on_result)
-        self.runner.failed.connect(lambda error: self.error("Localization", error))
-        context.project.captures_changed.connect(self._invalidate)
-        context.project.changed.connect(self._project_changed)
+        return batch
 
     # -- parameters ----------------------------------------------------------------------
     def overrides(self) -> dict:

@@ -125,8 +125,24 @@ class SiteTab(Tab):
 
         self.view = PlanView(title="Floor plan (click: per the tool on the right)")
         self.view.clicked.connect(self._on_plan_click)
+        boxes = (self._image_box(), self._tool_box(), self._block_box())
+        self.planes = ReferencePlanesEditor(self.project, lambda: context.devices.references, context.undo)
+        self.planes.refused.connect(self.error)
+        # The demo's walls and planes come with its devices.
+        context.devices.started.connect(self.reload)
+        context.devices.started.connect(self.planes.reload)
+        self.lists = QTabWidget(objectName="siteLists")
+        self.lists.addTab(self._points_page(), "Grid points")
+        self.lists.addTab(self.planes, "Reference planes")
+        self._lay_out(boxes)
 
-        # -- floor plan image and its calibration
+        self.project.points_changed.connect(self.reload)
+        self.runner.succeeded.connect(self._image_loaded)
+        self.runner.failed.connect(lambda error: self.error("Plan image", error))
+        self.reload()
+
+    def _image_box(self) -> QGroupBox:
+        """The floor plan image and its calibration."""
         image_box = QGroupBox("Floor plan image")
         image_layout = QGridLayout(image_box)
         load = QPushButton("Load plan image…")
@@ -140,8 +156,10 @@ class SiteTab(Tab):
         image_layout.addWidget(QLabel("Scale distance between the two clicks"), 1, 0)
         image_layout.addWidget(self.scale_distance, 1, 1)
         image_layout.addWidget(self.plan_info, 2, 0, 1, 2)
+        return image_box
 
-        # -- the click tool
+    def _tool_box(self) -> QGroupBox:
+        """What a click on the plan does."""
         tool_box = QGroupBox("Click on the plan to…")
         tool_layout = QGridLayout(tool_box)
         self.tools = QButtonGroup(self)
@@ -159,8 +177,10 @@ class SiteTab(Tab):
             self.tools.addButton(button, i)
             tool_layout.addWidget(button, i // 2, i % 2)
         self.tools.button(0).setChecked(True)
+        return tool_box
 
-        # -- block layout
+    def _block_box(self) -> QGroupBox:
+        """A rectangular block of points, or the paper's."""
         block_box = QGroupBox("Add a rectangular block")
         block_form = QFormLayout(block_box)
         self.block_x = QDoubleSpinBox(objectName="blockX", decimals=3, minimum=-1e4, maximum=1e4, suffix=" m")
@@ -192,8 +212,10 @@ class SiteTab(Tab):
         self.add_paper.clicked.connect(self.add_paper_block)
         block_form.addRow(add_block)
         block_form.addRow(self.add_paper)
+        return block_box
 
-        # -- the table and CSV
+    def _points_page(self) -> QWidget:
+        """The grid-point table with remove and CSV import / export."""
         self.table_model = PointTableModel(self)
         self.table_model.edit_requested.connect(self.edit_point)
         self.table = QTableView(objectName="pointTable")
@@ -223,22 +245,14 @@ class SiteTab(Tab):
         points_layout.addWidget(self.count_label)
         points_layout.addWidget(self.table, 1)
         points_layout.addLayout(csv_row)
+        return points_page
 
-        # -- the reference planes the rangefinder measures to (walls, floor)
-        self.planes = ReferencePlanesEditor(self.project, lambda: context.devices.references, context.undo)
-        self.planes.refused.connect(self.error)
-        # The demo's walls and planes come with its devices.
-        context.devices.started.connect(self.reload)
-        context.devices.started.connect(self.planes.reload)
-        self.lists = QTabWidget(objectName="siteLists")
-        self.lists.addTab(points_page, "Grid points")
-        self.lists.addTab(self.planes, "Reference planes")
-
-        # The layout boxes scroll on a small screen; the point table keeps the rest of the height.
+    def _lay_out(self, panels: tuple[QWidget, ...]) -> None:
+        """The layout boxes scroll on a small screen; the point table keeps the rest of the height."""
         boxes = QWidget()
         boxes_layout = QVBoxLayout(boxes)
         boxes_layout.setContentsMargins(0, 0, 0, 0)
-        for widget in (image_box, tool_box, block_box):
+        for widget in panels:
             boxes_layout.addWidget(widget)
         scroll = QScrollArea()
         scroll.setWidgetResizable(True)
@@ -258,11 +272,6 @@ class SiteTab(Tab):
         splitter.setSizes([900, 420])
         layout = QVBoxLayout(self)
         layout.addWidget(splitter)
-
-        self.project.points_changed.connect(self.reload)
-        self.runner.succeeded.connect(self._image_loaded)
-        self.runner.failed.connect(lambda error: self.error("Plan image", error))
-        self.reload()
 
     # -- model sync ----------------------------------------------------------------------
     def reload(self) -> None:
