@@ -522,8 +522,11 @@ def _tree(root: Path) -> dict[str, tuple[int, int]]:
 
 def _allowed(relative: str, attempt: Attempt) -> bool:
     parts = Path(relative).parts
-    if parts[0] != "work":
-        return False
+    if parts[0] != "work":  # only a target the command was told to write there ("../outside")
+        return any(
+            w.startswith("../") and (relative == w[3:] or relative.startswith(w[3:].rstrip("/") + "/"))
+            for w in attempt.writes
+        )
     inside = str(Path(*parts[1:]))
     if inside.startswith("site.survey") and not inside.startswith("site.survey."):
         return True  # the survey itself and its -wal/-shm while it is open
@@ -1088,7 +1091,8 @@ NUMBERS = ["-1", "0", "nan", "inf", "-inf", "1e309", str(2**70), "1e12", "abc", 
 def option_attempts() -> list[Attempt]:
     """Items 8 and 9: output options and numeric options."""
     out = [
-        Attempt(area, name, args, _inputs(), writes=writes, refuse=True)
+        # Every output option here is wrong except the one that names a folder outside on purpose.
+        Attempt(area, name, args, _inputs(), writes=writes, refuse=not name.startswith("OUT_DIR outside"))
         for area, name, args, writes in OPTION_ATTEMPTS
     ]
     numbers = []

@@ -9,6 +9,7 @@ has its image), so a hand-edited or damaged file is named here rather than met a
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import sqlite3
@@ -134,7 +135,7 @@ def _check_places(conn, report: CheckReport) -> None:
             report.problems.append(f"floor {fid} ({name}): plan scale/origin/rotation is not valid")
 
 
-def _check_images(conn, report: CheckReport) -> None:
+def _check_images(conn, report: CheckReport, *, hashes: bool = True) -> None:
     n_images = 0
     for image_id, digest, size, width, height, data in conn.execute(
             "SELECT i.id, i.sha256, i.size_bytes, i.width, i.height, d.data FROM images i "
@@ -142,7 +143,7 @@ def _check_images(conn, report: CheckReport) -> None:
         n_images += 1
         if data is None:
             report.problems.append(f"image {image_id}: its bytes are missing")
-        elif not isinstance(data, bytes) or len(data) != size or sha256_hex(bytes(data)) != digest:
+        elif not isinstance(data, bytes) or len(data) != size or (hashes and sha256_hex(data) != digest):
             report.problems.append(f"image {image_id}: bytes do not match their SHA-256/size")
         if not (isinstance(width, int) and isinstance(height, int) and width > 0 and height > 0):
             report.problems.append(f"image {image_id}: size {width}×{height} is not positive")
@@ -176,8 +177,7 @@ def _check_header(survey: Survey, report: CheckReport) -> None:
                                f"expected {SCHEMA_VERSION}")
 
 
-CHECKS: tuple[Callable, ...] = (_check_json_columns, _check_intrinsics, _check_captures, _check_places,
-                                _check_images)
+CHECKS: tuple[Callable, ...] = (_check_json_columns, _check_intrinsics, _check_captures, _check_places)
 
 
 def check_survey(survey: Survey, *, hashes: bool = True) -> CheckReport:
@@ -189,12 +189,13 @@ def check_survey(survey: Survey, *, hashes: bool = True) -> CheckReport:
     """
     report = CheckReport()
     _check_header(survey, report)
-    checks: Iterable[Callable] = CHECKS if hashes else CHECKS[:-1]
+    checks: Iterable[Callable] = (*CHECKS, functools.partial(_check_images, hashes=hashes))
     for check in checks:
         try:
             check(survey.conn, report)
         except sqlite3.DatabaseError as error:  # a damaged b-tree: integrity_check already said so
-            report.problems.append(f"{check.__name__.removeprefix('_check_')}: cannot be read ({error})")
+            name = getattr(check, "__name__", getattr(check, "func", check).__name__)
+            report.problems.append(f"{name.removeprefix('_check_')}: cannot be read ({error})")
     _check_settings(survey, report)
     return report
 

@@ -7,6 +7,7 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
+from db.core import damaged
 from db.models import (
     GridPointRecord,
 )
@@ -105,8 +106,12 @@ class GridMixin(SitesMixin):
         where, params = ("WHERE floor_id=?", (floor_id,)) if floor_id is not None else ("", ())
         out = []
         for r in self._rows(f"SELECT * FROM grid_points {where} ORDER BY id", params):
-            measured = None if r["measured_x"] is None else np.array(
-                [r["measured_x"], r["measured_y"], r["measured_z"]])
-            out.append(GridPointRecord(r["id"], r["floor_id"], r["label"], r["kind"],
-                                       np.array([r["planned_x"], r["planned_y"], r["planned_z"]]), measured))
+            try:
+                measured = None if r["measured_x"] is None else np.array(
+                    [r["measured_x"], r["measured_y"], r["measured_z"]], dtype=np.float64)
+                planned = np.array([r["planned_x"], r["planned_y"], r["planned_z"]], dtype=np.float64)
+            except (TypeError, ValueError):
+                what = f"grid point {r['id']} ({r['label']!r})"
+                raise damaged(self.path, f"{what}: position is not numbers") from None
+            out.append(GridPointRecord(r["id"], r["floor_id"], r["label"], r["kind"], planned, measured))
         return out

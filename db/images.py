@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from db.core import SurveyBase, probe_image, sha256_hex
+from db.core import SurveyBase, damaged, probe_image, sha256_hex
 from surveyor.fileio import decode_image
 
 #: Longest side of a stored thumbnail (px): the GUI's capture lists and the report draw these.
@@ -35,13 +35,14 @@ class ImagesMixin(SurveyBase):
 
     def image_bytes(self, capture_id: int) -> bytes:
         """The original encoded bytes of a capture's image."""
-        data = self._scalar(
-            "SELECT d.data FROM captures c JOIN image_data d ON d.image_id = c.image_id WHERE c.id=?",
-            (capture_id,)
-        )
-        if data is None:
+        row = self.conn.execute(
+            "SELECT c.name, d.data FROM captures c LEFT JOIN image_data d ON d.image_id = c.image_id "
+            "WHERE c.id=?", (capture_id,)).fetchone()
+        if row is None:
             raise KeyError(f"no capture {capture_id}")
-        return bytes(data)
+        if not isinstance(row[1], bytes):
+            raise damaged(self.path, f"capture {capture_id} ({row[0]!r}): its image bytes are missing")
+        return row[1]
 
     def image(self, capture_id: int, flags: int = cv2.IMREAD_COLOR) -> np.ndarray:
         """A capture's image decoded by OpenCV (BGR by default; one clear line if it does not decode)."""

@@ -291,3 +291,17 @@ def test_merge_says_when_another_teams_reference_becomes_history(tmp_path, surve
     with open_survey(tmp_path / "m.survey", readonly=True) as merged:
         assert [c.name for c in merged.captures("reference")] == ["team_b.jpg"]
         assert len(merged.captures(history=True)) == 2
+
+
+def test_missing_image_bytes_and_text_positions_are_damage_not_crashes(tmp_path, survey_path):
+    conn = sqlite3.connect(survey_path, isolation_level=None)
+    conn.execute("DELETE FROM image_data")
+    conn.execute("UPDATE grid_points SET planned_x='far'")
+    conn.close()
+    with open_survey(survey_path, readonly=True) as survey:
+        with pytest.raises(UserInputError, match="its image bytes are missing"):
+            survey.image_bytes(survey.captures()[0].id)
+        with pytest.raises(UserInputError, match="position is not numbers"):
+            survey.grid_points()
+    with pytest.raises(UserInputError, match="damaged survey file"):
+        merge_surveys(tmp_path / "m.survey", [survey_path])
