@@ -21,13 +21,7 @@ MAX_FUNCTION_LINES = 80
 FILE_EXCEPTIONS: dict[str, str] = {}
 #: "path:function" → reason, for functions over MAX_FUNCTION_LINES.
 FUNCTION_EXCEPTIONS: dict[str, str] = {
-    "surveyor/geometry/pipeline.py:localize_all": "H1 (solver): the per-query pipeline, split under way",
     "surveyor/geometry/relpose.py:estimate_relative_pose": "H1 (solver): options + helpers split under way",
-    "surveyor/sim/textures.py:wall": "one procedural recipe; splitting it must keep the random draws' order, "
-                                     "or the benchmark world's textures change",
-    "surveyor/ui/screenshots.py:write_screenshots": "H3 (GUI): one scripted tour of every tab",
-    "surveyor/ui/tabs/localization.py:__init__": "H3 (GUI): tab layout, panels split under way",
-    "surveyor/ui/tabs/site.py:__init__": "H3 (GUI): tab layout, panels split under way",
 }
 
 

@@ -373,29 +373,36 @@ def wall(rng: np.random.Generator, width_m: float, height_m: float, texel_m: flo
             continue
         occupied.append((s0 - 0.08, s0 + w + 0.08))
         n_items -= 1
-        wc = int(w * m)
-        if kind == "poster":
-            h = w * rng.uniform(1.2, 1.5)
-            tex, z_top = poster(rng, int(h * m), wc), rng.uniform(1.7, 2.3)
-        elif kind == "sign":
-            h = w * rng.uniform(0.3, 0.6)
-            tex, z_top = sign(rng, int(h * m), wc), rng.uniform(1.6, 2.6)
-        elif kind == "board":
-            h = rng.uniform(0.6, 1.0)
-            tex, z_top = notice_board(rng, int(h * m), wc), rng.uniform(1.8, 2.2)
-        elif kind == "white":
-            h = rng.uniform(0.9, 1.2)
-            tex, z_top = whiteboard(rng, int(h * m), wc), rng.uniform(2.0, 2.3)
-        else:
-            # Switch plate / socket / extinguisher box: small but strong corners.
-            h = rng.uniform(0.08, 0.35)
-            tex = np.empty((int(h * m), wc, 3), np.uint8)
-            tex[:] = (30, 30, 200) if h > 0.25 else _colour(rng, 200, 256)
-            cv2.rectangle(tex, (0, 0), (wc - 1, tex.shape[0] - 1), (80, 80, 80), 1)
-            cv2.circle(tex, (wc // 2, tex.shape[0] // 2), max(wc // 6, 1), (60, 60, 60), -1)
-            z_top = rng.uniform(0.4, 1.5)
+        tex, z_top = _wall_item(rng, str(kind), w, int(w * m), m)
         _paste(img, tex, r_of(z_top), int(s0 * m))
     return img
+
+
+def _wall_item(rng: np.random.Generator, kind: str, w: float, wc: int, m: float) -> tuple[np.ndarray, float]:
+    """One item of :func:`wall`, ``wc`` texels wide: its texture and the height of its top (m).
+
+    The random draws are in the order the benchmark world was made with (its textures must not
+    change): height, texture, top.
+    """
+    if kind == "poster":
+        h = w * rng.uniform(1.2, 1.5)
+        return poster(rng, int(h * m), wc), rng.uniform(1.7, 2.3)
+    if kind == "sign":
+        h = w * rng.uniform(0.3, 0.6)
+        return sign(rng, int(h * m), wc), rng.uniform(1.6, 2.6)
+    if kind == "board":
+        h = rng.uniform(0.6, 1.0)
+        return notice_board(rng, int(h * m), wc), rng.uniform(1.8, 2.2)
+    if kind == "white":
+        h = rng.uniform(0.9, 1.2)
+        return whiteboard(rng, int(h * m), wc), rng.uniform(2.0, 2.3)
+    # Switch plate / socket / extinguisher box: small but strong corners.
+    h = rng.uniform(0.08, 0.35)
+    tex = np.empty((int(h * m), wc, 3), np.uint8)
+    tex[:] = (30, 30, 200) if h > 0.25 else _colour(rng, 200, 256)
+    cv2.rectangle(tex, (0, 0), (wc - 1, tex.shape[0] - 1), (80, 80, 80), 1)
+    cv2.circle(tex, (wc // 2, tex.shape[0] // 2), max(wc // 6, 1), (60, 60, 60), -1)
+    return tex, rng.uniform(0.4, 1.5)
 
 
 def floor_tiles(rng: np.random.Generator, width_m: float, depth_m: float, texel_m: float,
