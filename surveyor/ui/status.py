@@ -12,6 +12,17 @@ COLOURS = {"ok": "#c8f0c8", "stale": "#ffe08a", "error": "#ffb3b3", "idle": "#e0
 DEVICE_KINDS = ("camera", "rangefinder", "phone", "trigger")
 
 
+def _age_text(age_s: float) -> str:
+    """``now``, ``0.4 s``, ``12 s``, ``5 min``: short, so four indicators fit a 1280 px status bar."""
+    if age_s < 0.05:
+        return "now"
+    if age_s < 10:
+        return f"{age_s:.1f} s"
+    if age_s < 120:
+        return f"{age_s:.0f} s"
+    return f"{age_s / 60:.0f} min"
+
+
 class DeviceIndicator(QLabel):
     """``camera: ready · 20.1 fps · 0.1 s`` with a background colour by condition.
 
@@ -66,7 +77,7 @@ class DeviceIndicator(QLabel):
             parts.append(self.reading)
         age = self.age_s()
         if age is not None:
-            parts.append(f"{age:.1f} s ago" if age >= 0.05 else "now")
+            parts.append(_age_text(age))
         self.setText(" · ".join(parts))
         condition = self.condition()
         self.setStyleSheet(f"QLabel {{ background: {COLOURS[condition]}; color: black; border-radius: 3px }}")

@@ -396,3 +396,17 @@ def test_the_rangefinder_plot_keeps_sparse_readings(window):
     sensors.refresh()
     x, _ = sensors.dist_curves[0].getData()
     assert len(x) == 3
+
+
+def test_a_second_press_while_shooting_is_refused_not_a_second_shot(window, qtbot, tmp_path):
+    assert window.create_project(tmp_path / "double.survey", demo_site=True)
+    window.context.devices.start()
+    capture = window.tab_by_name["captureTab"]
+    window.show_tab("captureTab")
+    _wait_for_readings(qtbot, capture)
+    with qtbot.waitSignal(capture.committed, timeout=20000):
+        capture.shoot(source="remote (Return)")
+        capture.shoot(source="remote (Return)")  # the stray second press, before the first is in
+        assert "still being taken" in capture.readouts.shutter.text()
+    qtbot.wait(200)
+    assert len(window.context.project.captures("reference")) == 1

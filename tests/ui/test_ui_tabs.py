@@ -100,7 +100,7 @@ def test_status_bar_shows_states_ages_and_colours(window, qtbot, tmp_path):
     camera.set_reading("20 fps")
     assert camera.condition() == "ok" and "camera: ready · 20 fps" in camera.text()
     camera.set_reading("20 fps", time.monotonic() - 10.0)
-    assert camera.condition() == "stale" and "10.0 s ago" in camera.text()
+    assert camera.condition() == "stale" and "10 s" in camera.text()
     camera.set_state("error", "USB cable unplugged")
     assert camera.condition() == "error" and "unplugged" in camera.toolTip()
     assert "#ffb3b3" in camera.styleSheet()
