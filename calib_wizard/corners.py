@@ -1,24 +1,29 @@
-"""Sub-pixel corner refinement on the local saddle model, in a window that follows the board.
+"""Sub-pixel corner refinement in a window that follows the board, checked on the saddle model.
 
-A checkerboard corner is the crossing of two straight edges; blurred by any point-symmetric
-kernel, the image around it stays symmetric under a half-turn about the crossing, so a quadratic
-``a s² + b s t + c t² + d s + e t + f`` fitted over a window *centred* on the crossing has its
-saddle exactly there (the odd terms cancel). :func:`refine_saddle` iterates: sample the window,
-fit, move to the saddle, until the step is below 1e-3 px (mrgingham and libcbdetect fit the same
-model; Bouguet's ``cornerfinder`` the gradient form of it).
+A checkerboard corner is the crossing of two straight edges: every image gradient near it is
+orthogonal to the line from the corner to where the gradient is (``cornerSubPix``'s and
+Bouguet's ``cornerfinder`` condition). :func:`refine_corners_local` solves for the point that
+best satisfies this over a window *centred* on the current estimate and iterates until the step
+is below 0.01 px; blurred by any point-symmetric kernel the image stays symmetric under a
+half-turn about the crossing, so the errors of the condition cancel when the window is centred
+there. Measured against a quadratic saddle fit in the same window (mrgingham's, libcbdetect's
+model), the gradient form matched the published intrinsics of the real Bouguet sets better
+(fx within 0.5 px instead of 1.5 px) at the same accuracy on renders, so the saddle model is used
+to *check* each corner instead (below).
 
 Why the window follows the board: on a tilted board the projected squares are narrow in one
 direction, so a square window in pixels (``cornerSubPix``) either reaches the neighbouring
 squares' edges, which break the symmetry, or is too small to average the noise out. Here each
 corner's window is the parallelogram spanned by its own projected square sides (from the
-neighbouring corners): ``corner + s·u + t·v`` for ``|s|, |t| ≤`` :data:`WINDOW_SQUARES`, so it
-covers the same part of the board at any tilt, distance and resolution, and never reaches
-another corner. In ``(s, t)`` the corner is a right-angle crossing whatever the perspective.
+neighbouring corners): ``corner + s·u + t·v`` for ``|s|, |t| ≤`` :data:`WINDOW_SQUARES` (and at
+most :data:`MAX_HALF_WINDOW_PX`), so it covers the same part of the board at any tilt, distance
+and resolution, and never reaches another corner. In ``(s, t)`` the corner is a right-angle
+crossing whatever the perspective.
 
-Each corner's fit also says whether it is a corner at all: a saddle (``4ac − b² < 0``), with
-a contrast comparable to the view's other corners, that stayed near where the detector put it.
-Corners failing that (glare, a finger, a shadow edge) are reported, so that the caller drops
-those corners instead of the whole view.
+A quadratic ``a s² + b s t + c t² + d s + e t + f`` fitted over each window says whether it is a
+corner at all: a saddle (``4ac − b² < 0``), with a contrast comparable to the view's other
+corners, that stayed near where the detector put it. Corners failing that (glare, a finger, a
+shadow edge) are reported, so that the caller drops those corners instead of the whole view.
 """
 
 from __future__ import annotations
@@ -39,8 +44,8 @@ MAX_HALF_WINDOW_PX = 20
 MIN_RELATIVE_CONTRAST = 0.25
 #: A corner that wandered further than this (in squares) from the detector's estimate is lost.
 MAX_SHIFT_SQUARES = 0.25
-_MAX_ITERATIONS = 12
-_STEP_DONE_PX = 1e-3
+_MAX_ITERATIONS = 6
+_STEP_DONE_PX = 0.01
 
 
 @dataclass(frozen=True)
@@ -116,7 +121,8 @@ def _is_corner(image: np.ndarray, q: np.ndarray, u: np.ndarray, v: np.ndarray, s
     s, t = st[:, 0], st[:, 1]
     root = np.sqrt(weights)
     design = np.column_stack([s * s, s * t, t * t, s, t, np.ones_like(s)]) * root[:, None]
-    a, b, c, *_ = np.linalg.pinv(design) @ (_sample(image, px, py) * root[None, :]).T
+    # einsum, not @: OpenBLAS's threaded product of these thin matrices is 10× slower on a busy machine.
+    a, b, c, *_ = np.einsum("kn,cn->kc", np.linalg.pinv(design), _sample(image, px, py) * root[None, :])
     saddle = 4 * a * c - b * b < 0
     contrast = np.abs(b)
     typical = float(np.median(contrast[saddle])) if saddle.any() else 0.0
