@@ -378,7 +378,7 @@ class PositionFix:
             return Check("readings", Verdict.WARN, float(len(missing)), "axes", "not measured",
                          f"{', '.join(missing)} taken from the plan (no rangefinder reading)")
         return Check("readings", Verdict.PASS, 0.0, "issues", "",
-                     f"position measured to ±{1000 * self.uncertainty_m:.1f} mm")
+                     f"position measured (uncertainty {1000 * self.uncertainty_m:.1f} mm, 1 σ)")
 
     def to_dict(self) -> dict[str, object]:
         """JSON-ready, for the capture's ``rangefinder`` field."""
