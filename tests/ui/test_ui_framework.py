@@ -174,7 +174,9 @@ def test_window_refuses_foreign_file_with_a_readable_dialog(window, tmp_path, qt
     box.close()
 
 
-def test_close_with_job_running_asks_cancels_and_waits(window, qtbot):
+def test_close_with_job_running_asks_cancels_and_waits(window, qtbot, caplog):
+    import logging
+
     gate = threading.Event()  # never opened: only cancellation ends the job
     runner = window.tabs.widget(0).runner
     asked = []
@@ -185,7 +187,12 @@ def test_close_with_job_running_asks_cancels_and_waits(window, qtbot):
     assert asked and "long job" in asked[0]
     assert runner.is_running()  # refused: the job goes on
     window.confirm = lambda text: True
-    assert window.close()
+    shown: list[str] = []
+    window.statusBar().messageChanged.connect(shown.append)
+    with caplog.at_level(logging.INFO, logger="surveyor"):
+        assert window.close()
+    assert any(text.startswith("Stopping long job") for text in shown)  # said while it waits
+    assert any("stopping long job" in r.getMessage() for r in caplog.records)
     assert not runner.busy()
     assert all(r._pool.activeThreadCount() == 0 for r in window.runners())
 
