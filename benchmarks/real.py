@@ -246,7 +246,9 @@ def production_localizer(survey, overrides: dict | None = None):
     return surveyed.params, surveyed.references.views, surveyed.localizer
 
 
-def run_set(spec: RealSet, work: Path, seed: int, params_override: dict | None = None) -> dict:
+def run_set(
+    spec: RealSet, work: Path, seed: int, params_override: dict | None = None, every: int = 1
+) -> dict:
     root = DATA / spec.name
     db_path = work / f"{spec.name}.survey"
     import_colmap(root / "model", root / "images", db_path)
@@ -255,7 +257,7 @@ def run_set(spec: RealSet, work: Path, seed: int, params_override: dict | None =
         t_build = time.perf_counter()
         params, views, localizer = production_localizer(survey, params_override)
         build_s = time.perf_counter() - t_build
-        queries = load_set(spec, survey, views)
+        queries = load_set(spec, survey, views)[:: max(1, every)]
     finally:
         survey.close()
     # The vertical of the heading noise: world z, or the references' mean image-up axis.
@@ -492,8 +494,20 @@ def main(argv: list[str] | None = None) -> int:
         "--sets", default=",".join(s.name for s in SETS), help="comma-separated set names (default: all)"
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the prior noise")
+    parser.add_argument(
+        "--every", type=int, default=1, help="use every N-th query only (a quicker, coarser run)"
+    )
     parser.add_argument("--out", type=Path, default=RESULTS, help="folder for real.md / real.json")
+    parser.add_argument(
+        "--merge",
+        nargs="+",
+        type=Path,
+        metavar="JSON",
+        help="only combine the real.json files of runs of single sets (e.g. run in parallel) into one report",
+    )
     args = parser.parse_args(argv)
+    if args.merge:
+        return merge(args.merge, args.out)
     wanted = [s.strip() for s in args.sets.split(",") if s.strip()]
     known = {s.name: s for s in SETS}
     unknown = [w for w in wanted if w not in known]
@@ -506,10 +520,11 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="surveyor-real-") as tmp:
         for name in wanted:
             print(f"{name} …", file=sys.stderr, flush=True)
-            results.append(run_set(known[name], Path(tmp), args.seed))
+            results.append(run_set(known[name], Path(tmp), args.seed, every=args.every))
     meta = {
         "command": "python -m benchmarks.real"
-        + (f" --sets {args.sets}" if args.sets != parser.get_default("sets") else ""),
+        + (f" --sets {args.sets}" if args.sets != parser.get_default("sets") else "")
+        + (f" --every {args.every}" if args.every > 1 else ""),
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, OpenCV {cv2.__version__}, "
         "one OpenCV thread",
@@ -522,6 +537,28 @@ def main(argv: list[str] | None = None) -> int:
     (args.out / "real.json").write_text(json.dumps({"meta": meta, "sets": results}, indent=1) + "\n")
     write_markdown(results, meta, args.out / "real.md")
     print((args.out / "real.md").read_text())
+    return 0
+
+
+def merge(paths: list[Path], out: Path) -> int:
+    """One report from the ``real.json`` of several single-set runs (their commands and loads kept)."""
+    runs = [json.loads(p.read_text()) for p in paths]
+    results = [r for run in runs for r in run["sets"]]
+    metas = [run["meta"] for run in runs]
+    meta = {
+        "command": "; ".join(m["command"] for m in metas) + " (in parallel), merged with --merge",
+        "date": max(m["date"] for m in metas),
+        "machine": metas[0]["machine"],
+        "load_before": max(m["load_before"] for m in metas),
+        "load_after": max(m["load_after"] for m in metas),
+        "wall_s": max(m["wall_s"] for m in metas),
+        "seed": metas[0]["seed"],
+        "runs": metas,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "real.json").write_text(json.dumps({"meta": meta, "sets": results}, indent=1) + "\n")
+    write_markdown(results, meta, out / "real.md")
+    print((out / "real.md").read_text())
     return 0
 
 

@@ -552,20 +552,25 @@ class Localizer:
         )
         timings["pose"] = 1000 * (time.perf_counter() - t2)
 
+        return self._solve_all(name, methods, pairs, prior_R_wc, pnp, timings)
+
+    def _solve_all(
+        self,
+        name: str,
+        methods: Sequence[str],
+        pairs: list[PairEvidence],
+        prior_R_wc: np.ndarray | None,
+        pnp: list[PnPPose] | None,
+        timings: dict[str, float],
+    ) -> dict[str, LocalizationResult]:
+        """Every method on one set of pair evidence; the paper's take the first k, ``ours`` all."""
         out = {}
         solver = self.params.solver_params()
         for m in methods:
-            # The paper's methods take the paper's k references; `ours` every posed one.
             evidence = pairs if m == "ours" else pairs[: self.params.k]
             res = solve(m, evidence, prior_R_wc, solver, pnp)
             t = dict(timings, solve=res.solve_ms)
             t["total"] = timings["features"] + timings["retrieval"] + timings["pose"] + res.solve_ms
-            out[m] = to_localization_result(
-                name,
-                res,
-                evidence,
-                t,
-                ids=[self.references[int(p.ref_id)].id for p in evidence],  # type: ignore[call-overload]
-                raw=solver.paper_poses,
-            )
+            ids = [self.references[int(p.ref_id)].id for p in evidence]  # type: ignore[call-overload]
+            out[m] = to_localization_result(name, res, evidence, t, ids=ids, raw=solver.paper_poses)
         return out

@@ -322,6 +322,17 @@ def _degeneracy(R, t, p_ref, p_q, threshold: float, focal: float, opt: PoseOptio
     }
 
 
+def _options(options: PoseOptions | str | None, overrides: dict) -> PoseOptions:
+    opt = PoseOptions(estimator=options) if isinstance(options, str) else options or PoseOptions()
+    if overrides:
+        opt = dataclasses.replace(opt, **overrides)
+    if opt.estimator not in ESTIMATORS:
+        raise UserInputError(
+            f"unknown pose estimator {opt.estimator!r}; choose one of {', '.join(ESTIMATORS)}"
+        )
+    return opt
+
+
 def estimate_relative_pose(
     query_feats: Features,
     query_cam: CameraModel,
@@ -338,9 +349,8 @@ def estimate_relative_pose(
 
     Each side is undistorted with its own intrinsics, the essential matrix is fitted on the
     normalised points (identity camera matrix), ``recoverPose`` keeps the cheirality-consistent
-    decomposition, a few Gauss-Newton steps refine it, and (unless
-    ``options.check_degeneracy`` is off) parallax, a homography on the same inliers and the
-    direction uncertainty flag near-planar / pure-rotation pairs.
+    decomposition, Gauss-Newton refines it, and parallax, a homography on the same inliers and the
+    direction uncertainty flag near-planar / pure-rotation pairs (``check_degeneracy``).
 
     Parameters
     ----------
@@ -354,8 +364,7 @@ def estimate_relative_pose(
         Precomputed ``(M, 2)`` (query, reference) index pairs; matched here if ``None``.
     query_points, ref_points:
         Optional ``(N, 2)`` normalised coordinates of *all* keypoints of each side
-        (:func:`normalized_points`), so a caller that poses one image against several others
-        undistorts its keypoints once; computed here from the matched keypoints if ``None``.
+        (:func:`normalized_points`), so a caller posing one image against several undistorts once.
     overrides:
         :class:`PoseOptions` fields replacing those of ``options`` (e.g. ``seed=1``).
 
@@ -364,13 +373,7 @@ def estimate_relative_pose(
     RelativePose
         Always; see its attributes for the convention and the failure reasons.
     """
-    opt = PoseOptions(estimator=options) if isinstance(options, str) else options or PoseOptions()
-    if overrides:
-        opt = dataclasses.replace(opt, **overrides)
-    if opt.estimator not in ESTIMATORS:
-        raise UserInputError(
-            f"unknown pose estimator {opt.estimator!r}; choose one of {', '.join(ESTIMATORS)}"
-        )
+    opt = _options(options, overrides)
     if matches is None:
         matches = match_features(query_feats, ref_feats, ratio=opt.ratio)
     matches = np.asarray(matches, np.int32).reshape(-1, 2)
@@ -382,7 +385,6 @@ def estimate_relative_pose(
     p_ref = matched_points(ref_feats, ref_cam, matches[:, 1], ref_points)
     focal = 0.25 * (query_cam.fx + query_cam.fy + ref_cam.fx + ref_cam.fy)
     threshold = opt.threshold_px / focal
-
     fit = _fit_essential(p_ref, p_q, threshold, opt)
     if isinstance(fit[0], str):
         reason, used, retries = fit
@@ -397,18 +399,16 @@ def estimate_relative_pose(
     # Sampson errors recover the accuracy the inliers hold.
     R_raw, t_raw = R, t / np.linalg.norm(t)
     R, t = refine_pose(R, t, p_ref[inlier_mask], p_q[inlier_mask])
+    t = t / np.linalg.norm(t)
     estimate = {
         "R": R,
-        "t": t / np.linalg.norm(t),
+        "t": t,
         "R_raw": R_raw,
         "t_raw": t_raw,
         "matches": matches,
         "inlier_mask": inlier_mask,
-        "n_matches": len(matches),
-        "inliers": n_good,
-        "estimator": opt.estimator,
-        **extra,
     }
+    estimate.update(n_matches=len(matches), inliers=n_good, estimator=opt.estimator, **extra)
     if not opt.check_degeneracy:
         return RelativePose(success=True, reason=None, confidence=1.0 - math.exp(-n_good / 60.0), **estimate)
     verdict = _degeneracy(R, t, p_ref[inlier_mask], p_q[inlier_mask], threshold, focal, opt)
