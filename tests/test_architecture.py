@@ -20,9 +20,7 @@ MAX_FUNCTION_LINES = 80
 #: path → reason, for files over MAX_FILE_LINES.
 FILE_EXCEPTIONS: dict[str, str] = {}
 #: "path:function" → reason, for functions over MAX_FUNCTION_LINES.
-FUNCTION_EXCEPTIONS: dict[str, str] = {
-    "surveyor/geometry/relpose.py:estimate_relative_pose": "H1 (solver): options + helpers split under way",
-}
+FUNCTION_EXCEPTIONS: dict[str, str] = {}
 
 
 def _sources() -> list[Path]:
