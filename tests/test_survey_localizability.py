@@ -1,5 +1,7 @@
 """The leave-one-out localizability run: grouping, errors, cancellation, and the real solver."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -19,6 +21,8 @@ from surveyor.survey.localizability import (
 )
 
 SMALL = paper_camera().scaled(304, 228)
+# The references below carry ORB features only (fast to extract at this size).
+ORB_K3 = LocalizerParams(k=3, features="orb", retrieval_features="orb")
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +46,7 @@ def references(captures, loads=None):
 
 def test_leave_one_point_out_never_retrieves_the_query_point(captures):
     refs = references(captures)
-    report = run_localizability(refs, LocalizerParams(k=3), methods=("ours", "centroid"))
+    report = run_localizability(refs, ORB_K3, methods=("ours", "centroid"))
     assert report.leave_out == "point" and report.methods == ["ours", "centroid"]
     for entry in report.entries:
         same_point = {r.view.id for r in refs if r.point == entry.point}
@@ -64,7 +68,7 @@ def test_leave_one_point_out_never_retrieves_the_query_point(captures):
 def test_leave_one_capture_out_loads_each_image_once_in_order(captures):
     loads: list[str] = []
     refs = references(captures, loads)
-    report = run_localizability(refs, LocalizerParams(k=3), leave_out="capture")
+    report = run_localizability(refs, ORB_K3, leave_out="capture")
     assert loads == [r.view.name for r in refs]
     for entry in report.entries:
         assert entry.id not in {r.id for r in entry.results[report.method].retrieved}
@@ -74,7 +78,7 @@ def test_leave_one_capture_out_loads_each_image_once_in_order(captures):
 def test_too_few_other_references_is_a_failure_value(captures):
     every = references(captures)
     refs = [every[0], every[2]]  # points d and g, heading 1: one other reference each
-    report = run_localizability(refs, LocalizerParams(k=3))
+    report = run_localizability(refs, ORB_K3)
     assert report.summary().failures == 2
     assert "only 1 other references" in report.failures()[0][1]
 
@@ -90,7 +94,7 @@ def test_cancel_stops_promptly(captures):
 
     progress = Progress(record)
     with pytest.raises(Cancelled):
-        run_localizability(refs, LocalizerParams(k=3), progress)
+        run_localizability(refs, ORB_K3, progress)
     localizing = [m for _, m in messages if m.startswith("localizing")]
     assert len(localizing) == 3  # stopped at the next reference, not at the end
     fractions = [f for f, _ in messages]
@@ -104,7 +108,7 @@ def test_bad_input(captures):
     with pytest.raises(UserInputError, match="leave_out"):
         run_localizability(refs, leave_out="floor")
     with pytest.raises(UserInputError):
-        run_localizability(refs, LocalizerParams(method="magic"))
+        run_localizability(refs, LocalizerParams(features="orb", retrieval_features="orb", method="magic"))
 
 
 def _result(name, position, method="top1", error=None):
@@ -147,7 +151,7 @@ def test_real_solver_on_the_virtual_building():
                             c.image, f"pair{i // 2}", c.heading)
             for i, c in enumerate(captures)]
     # A retrieval index even for six references, to run the shared index with exclusions.
-    params = LocalizerParams(k=3, index_min_references=4, shortlist=5)
+    params = replace(ORB_K3, index_min_references=4, shortlist=5)
     report = run_localizability(refs, params, methods=("ours", "centroid"))
     ours, centroid = report.summary("ours"), report.summary("centroid")
     assert ours.n == 6 and ours.failures <= 1
