@@ -258,7 +258,7 @@ def markdown(result: dict) -> str:
         "",
         f"{result['n_references']} references, {result['n_queries']} queries, "
         f"{prm.get('features', 'orb').upper()} ({prm['max_features']} keypoints; the paper-style run "
-        "retrieves by brute-force ORB match counting), k = {prm['k']}, shortlist {prm['shortlist']}, "
+        f"retrieves by brute-force ORB match counting), k = {prm['k']}, shortlist {prm['shortlist']}, "
         f"OpenCV {result['opencv']} with {result['threads']} thread(s), {result['machine']}. "
         f"Command: `{result['command']}`.",
         "",
