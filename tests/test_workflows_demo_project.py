@@ -9,6 +9,7 @@ solver defaults (ORB) while the CLI used the file's ``features=sift``.
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -85,15 +86,18 @@ def test_gui_jobs_and_cli_give_the_identical_table_on_the_demo_file(demo_file, c
 
 def test_gui_check_and_cli_coverage_agree_on_localizability(demo_file, capsys, tmp_path):
     path, _ = demo_file
+    # A copy whose stored settings make the check cheap (ORB, 300 keypoints: it localizes 96
+    # references); both the CLI and the Coverage tab's job must pick them up from the file.
+    copy = tmp_path / "fast.survey"
+    shutil.copy(path, copy)
+    with open_survey(copy) as survey:
+        survey.set_setting("localizer", {"features": "orb", "retrieval_features": "orb", "max_features": 300,
+                                         "seed": 2})
     out = tmp_path / "coverage.json"
-    # ORB with a small budget for both (the check's cost is 96 localizations); the file's other
-    # settings (seed) apply to both.
-    fast = {"features": "orb", "max_features": 300}
-    code, _, err = run(capsys, "coverage", "--db", path, "--json", out, "--features", "orb",
-                       "--max-features", "300")
+    code, _, err = run(capsys, "coverage", "--db", copy, "--json", out)
     assert code == 0, err
     cli = json.loads(out.read_text())["localizability"]
-    gui = jobs.localizability(path, **fast)  # the Coverage tab's job
+    gui = jobs.localizability(copy)  # the Coverage tab's job
     s = gui.summary()
     assert cli["method"] == gui.method and cli["n"] == s.n == 96
     assert cli["mean_3d"] == pytest.approx(s.mean_3d) and cli["p90_3d"] == pytest.approx(s.p90_3d)
