@@ -7,9 +7,13 @@ import math
 import sys
 import time
 
-from surveyor.devices.base import DeviceError, DeviceState
+from surveyor.devices.base import DeviceError, DeviceState, plain_reason
 from surveyor.devices.registry import KINDS, SCHEMES, open_device
 from surveyor.errors import UserInputError
+from surveyor.terminal import for_terminal
+
+MAX_TEST_SECONDS = 3600.0
+"""Longest ``--seconds`` / ``--timeout``: a test longer than an hour is a typo (``--seconds 3e6``)."""
 
 # Schemes that name their kind; "virtual:" and "file:" exist for several kinds and need --kind.
 _KIND_OF_SCHEME = {
@@ -29,7 +33,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "test",
         help="open a device and print its readings for a few seconds",
         description="Open a device by URL (e.g. serial:/dev/ttyUSB0?protocol=jrt, phyphox:http://PHONE:8080, "
-        "virtual: --kind rangefinder) and print what it reads. Exits 1 with the reason if it cannot.",
+        "virtual: --kind rangefinder) and print what it reads. Exits 1 with the reason if the device "
+        "does not answer, 2 if the URL or an option is wrong.",
     )
     test.add_argument("url", help="device URL")
     test.add_argument("--kind", choices=KINDS, help="needed for virtual: and file:")
@@ -56,17 +61,13 @@ def list_handler(args: argparse.Namespace) -> int:
             print(f"{title}: {missing}")
             continue
         except Exception as error:  # no such facility here (no Bluetooth adapter…): say so
-            print(f"{title}: cannot enumerate ({_first_line(error)})")
+            print(f"{title}: cannot enumerate ({for_terminal(plain_reason(error))})")
             continue
         print(f"{title}:" if found else f"{title}: none found")
         for item in found:
-            print(f"  {item.url:<40} {item.description}")
+            print(f"  {for_terminal(item.url):<40} {for_terminal(item.description)}")
     print("Always available: virtual: (any kind), keyboard: (rangefinder), keys: (trigger)")
     return 0
-
-
-def _first_line(error: BaseException) -> str:
-    return (str(error).strip() or type(error).__name__).splitlines()[0][:200]
 
 
 def _kind(args: argparse.Namespace) -> str:
@@ -80,15 +81,37 @@ def _kind(args: argparse.Namespace) -> str:
     raise UserInputError(f"{args.url}: say which kind of device with --kind ({', '.join(KINDS)})")
 
 
+def _duration(option: str, seconds: float) -> float:
+    if not math.isfinite(seconds) or not 0.0 < seconds <= MAX_TEST_SECONDS:
+        raise UserInputError(
+            f"{option} {seconds:g}: give a number of seconds above 0 and at most {MAX_TEST_SECONDS:g}"
+        )
+    return seconds
+
+
+def _failed(message: str) -> int:
+    """The device did not answer or stopped: one line like every CLI error, but exit 1 (try again)."""
+    print(f"surveyor: error: {for_terminal(message)}", file=sys.stderr)
+    return 1
+
+
 def test_handler(args: argparse.Namespace) -> int:
+    try:
+        return _test(args)
+    except UserInputError as error:  # the URL is echoed back: show its control characters
+        raise UserInputError(for_terminal(error)) from None
+
+
+def _test(args: argparse.Namespace) -> int:
+    seconds = _duration("--seconds", args.seconds)
+    timeout_s = _duration("--timeout", args.timeout)
     kind = _kind(args)
     device = open_device(kind, args.url)
+    url = for_terminal(args.url)
     try:
-        wanted = (DeviceState.READY,)
-        if not device.wait_for_state(*wanted, timeout_s=args.timeout):
-            print(f"surveyor: {kind} {args.url}: {device.status}", file=sys.stderr)
-            return 1
-        print(f"{kind} {args.url}: {device.status}")
+        if not device.wait_for_state(DeviceState.READY, timeout_s=timeout_s):
+            return _failed(f"{kind} {args.url}: {device.status}")
+        print(f"{kind} {url}: {for_terminal(device.status)}")
         test = {
             "camera": _test_camera,
             "rangefinder": _test_rangefinder,
@@ -96,15 +119,13 @@ def test_handler(args: argparse.Namespace) -> int:
             "trigger": _test_trigger,
         }[kind]
         try:
-            readings = test(device, args.seconds)
+            readings = test(device, seconds)
         except StreamDied as died:
             _print_rejects(device)
-            print(f"surveyor: {died}", file=sys.stderr)
-            return 1
+            return _failed(str(died))
         _print_rejects(device)
         if kind != "trigger" and readings == 0:
-            print(f"surveyor: {kind} {args.url}: no readings ({device.status})", file=sys.stderr)
-            return 1
+            return _failed(f"{kind} {args.url}: no readings ({device.status})")
         return 0
     finally:
         device.close()

@@ -18,6 +18,8 @@ Units are in the names: metres, seconds, radians, m/s² and µT.
 from __future__ import annotations
 
 import math
+import os
+import re
 import threading
 import time
 from collections import Counter
@@ -36,6 +38,21 @@ Clock = Callable[[], float]
 
 class DeviceError(SurveyorError):
     """A device could not do what was asked (not connected, timed out, reported an error)."""
+
+
+def plain_reason(error: BaseException) -> str:
+    """One short sentence for why an operation failed, without Python's ``[Errno 2]`` tuples.
+
+    An :class:`OSError` with an errno becomes its system message (``No such file or directory``,
+    ``Connection refused``) plus the file it names; anything else is its first line, with any
+    ``[Errno N]`` prefixes dropped (pyserial nests them: ``[Errno 2] could not open port …``).
+    """
+    errno_ = getattr(error, "errno", None)
+    if isinstance(error, OSError) and isinstance(errno_, int) and errno_ > 0:
+        text = os.strerror(errno_)
+        return f"{text}: {error.filename}" if error.filename else text
+    text = re.sub(r"\[Errno -?\d+\]\s*", "", str(error).strip()) or type(error).__name__
+    return text.splitlines()[0][:200]
 
 
 class DeviceTimeout(DeviceError):

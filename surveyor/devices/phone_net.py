@@ -21,7 +21,7 @@ import threading
 import time
 import urllib.parse
 
-from surveyor.devices.base import Clock, DeviceError, DeviceState
+from surveyor.devices.base import Clock, DeviceError, DeviceState, plain_reason
 from surveyor.devices.phone import ClockSync, PhoneSourceBase
 from surveyor.devices.registry import DeviceURL
 from surveyor.errors import UserInputError
@@ -132,8 +132,8 @@ def http_get(url: str, deadline_s: float, limit: int, *, what: str) -> bytes:
                 f"{what} at {parsed.netloc} too slow: no complete reply within {deadline_s:g} s "
                 "(stalled or dripping connection)"
             ) from None
-        reason = getattr(error, "reason", None) or error
-        raise DeviceError(f"{what} at {parsed.netloc} unreachable: {reason}") from None
+        reason = getattr(error, "reason", None) or error  # urllib wraps the socket error
+        raise DeviceError(f"{what} at {parsed.netloc} unreachable: {plain_reason(reason)}") from None
     finally:
         timer.cancel()
         connection.close()
@@ -144,11 +144,11 @@ def http_get(url: str, deadline_s: float, limit: int, *, what: str) -> bytes:
 
 
 def listen_address(url: DeviceURL, scheme: str, example: str) -> tuple[str, int]:
-    parsed = urllib.parse.urlsplit(url.target)
     try:
+        parsed = urllib.parse.urlsplit(url.target)
         port = parsed.port
-    except ValueError:
-        port = None
+    except ValueError:  # "udp://[::1" (unclosed IPv6 bracket) or a port that is not a number
+        raise UserInputError(f"{url.text}: not a valid URL; expected {example}") from None
     if parsed.scheme != scheme or port is None:
         raise UserInputError(f"{url.text}: expected {example}")
     return parsed.hostname or "0.0.0.0", port

@@ -157,7 +157,13 @@ class PhyphoxSource(StreamingSource):
 def open_phyphox(url: DeviceURL, clock: Clock | None = None, **context) -> PhyphoxSource:
     """Factory for ``phyphox:http://PHONE:8080?poll_s=0.1&start=1&silence_s=1.5``."""
     url.check_params(PHONE_PARAMS | {"poll_s", "start", "silence_s"})
-    parsed = urllib.parse.urlsplit(url.target)
+    try:
+        parsed = urllib.parse.urlsplit(url.target)
+        parsed.port  # noqa: B018 - parsing the port is what refuses "http://PHONE:eighty"
+    except ValueError as error:  # "http://[::1" (an unclosed IPv6 bracket)
+        raise UserInputError(
+            f"{url.text}: not a valid URL ({error}); expected phyphox:http://PHONE:8080"
+        ) from None
     if parsed.scheme not in ("http", "https") or not parsed.netloc:
         raise UserInputError(f"{url.text}: expected phyphox:http://PHONE:8080")
     return PhyphoxSource(

@@ -5,7 +5,7 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable
 
-from surveyor.devices.base import DeviceBase, DeviceState
+from surveyor.devices.base import DeviceBase, DeviceError, DeviceState, plain_reason
 
 
 class ReconnectingWorker:
@@ -68,7 +68,10 @@ class ReconnectingWorker:
             try:
                 self._connect()
             except Exception as error:  # any failure to open is a status, never a crash
-                self._device._set_status(DeviceState.DISCONNECTED, _reason(error))
+                reason = plain_reason(error)
+                if not isinstance(error, DeviceError):  # ours already say what failed
+                    reason = f"cannot open {self._describe}: {reason}"
+                self._device._set_status(DeviceState.DISCONNECTED, reason)
                 self.stop_event.wait(self._retry_s)
                 continue
             self._device._set_status(DeviceState.READY)
@@ -76,13 +79,8 @@ class ReconnectingWorker:
                 while not self.stop_event.is_set():
                     self._serve_once()
             except Exception as error:  # the link dropped: report, release, retry
-                self._device._set_status(DeviceState.DISCONNECTED, _reason(error))
+                self._device._set_status(DeviceState.DISCONNECTED, plain_reason(error))
             finally:
                 self._disconnect()
             if not self.stop_event.is_set():
                 self.stop_event.wait(self._retry_s)
-
-
-def _reason(error: BaseException) -> str:
-    text = str(error).strip() or type(error).__name__
-    return text.splitlines()[0][:200]
