@@ -105,3 +105,24 @@ def test_calibrate_command_stores_the_views(tmp_path, capsys):
         data = survey.calibration_data(1)
     assert data.lens_model == "fisheye" and len([v for v in data.views if v.used]) == 13
     assert all(v.corners.shape == (54, 2) for v in data.views)
+
+
+def test_calibrate_refuses_a_project_file_db_check_calls_malformed(tmp_path, capsys):
+    import sqlite3
+
+    from surveyor.cli import main
+
+    db_path = tmp_path / "p.survey"
+    create_survey(db_path).close()
+    conn = sqlite3.connect(db_path, isolation_level=None)
+    conn.execute("INSERT INTO settings VALUES ('localizer', '{')")  # a hand edit db check names
+    conn.close()
+    before = db_path.read_bytes()
+    image = tmp_path / "board.png"
+    cv2.imwrite(str(image), np.full((60, 80), 255, np.uint8))
+    args = ["calibrate", str(image), "--corners", "9x6", "--square", "30", "--quiet", "--db", str(db_path)]
+    code = main(args)
+    err = capsys.readouterr().err
+    assert code == 2 and "damaged survey file" in err and "db check" in err
+    assert len(err.strip().splitlines()) == 1
+    assert db_path.read_bytes() == before

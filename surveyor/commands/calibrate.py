@@ -120,10 +120,21 @@ def json_document(result: CalibrationResult) -> dict:
     return data
 
 
+def _require_sound_db(path: Path) -> None:
+    """Refuse a project file ``db check`` calls malformed, as ``db merge`` does: never add to it."""
+    from db import open_survey
+    from db.check import require_sound
+
+    with open_survey(path, readonly=True) as survey:
+        require_sound(survey)
+
+
 def handler(args: argparse.Namespace) -> int:
     board = board_from_args(*parse_size(args.corners), args)
     _check_numbers(args)
     files = list_images(args.images)
+    if args.db and args.db.exists():
+        _require_sound_db(args.db)  # before minutes of detection, not after
     progress = Progress(None if args.quiet else _stderr_progress)
     detections = detect_images(files, board, time_limit_s=args.time_limit, progress=progress.sub(0.0, 0.8))
     if not args.quiet:
