@@ -27,7 +27,8 @@ from surveyor.errors import UserInputError
 JSON_COLUMNS: dict[str, dict[str, type]] = {
     "cameras": {"dist": list},
     "calibrations": {"dist": list, "per_view_error": dict, "used": list, "std_intrinsics": dict,
-                     "rejected": dict},
+                     "rejected": dict, "std": dict},
+    "calibration_views": {"corner_ids": list, "corners": list, "residuals": list, "rejected_corners": list},
     "captures": {"rotation_wc": list, "rangefinder": dict, "quality": dict},
     "runs": {"params": dict, "summary": dict},
     "results": {"timings": dict, "data": dict},
@@ -91,6 +92,39 @@ def _check_intrinsics(conn, report: CheckReport) -> None:
                                              or not _finite(*coefficients)):
                 report.problems.append(
                     f"{table} row {rid}: distortion must be 4, 5, 8, 12 or 14 finite numbers")
+
+
+def _points(raw) -> np.ndarray | None:
+    """A JSON list of finite ``[x, y]`` pairs as an (n, 2) array, else ``None``."""
+    try:
+        points = np.asarray(_json_value(raw, list), dtype=float)
+    except (TypeError, ValueError):
+        return None
+    if points.size == 0:
+        return points.reshape(0, 2)
+    return points if points.ndim == 2 and points.shape[1] == 2 and np.isfinite(points).all() else None
+
+
+def _check_calibration_views(conn, report: CheckReport) -> None:
+    """Each view's corners, ids, residuals and pose agree in shape and are finite (JSON decoding is
+    :func:`_check_json_columns`'s; this is what the residual overlay and the merge rely on)."""
+    for vid, name, ids_raw, corners_raw, residuals_raw, rvec, tvec in conn.execute(
+            "SELECT id, name, corner_ids, corners, residuals, rvec, tvec_mm FROM calibration_views"):
+        if any(_json_value(raw, list) is None for raw in (ids_raw, corners_raw, residuals_raw)):
+            continue  # not JSON arrays: _check_json_columns names them
+        ids, corners, residuals = json.loads(ids_raw), _points(corners_raw), _points(residuals_raw)
+        what = f"calibration view {vid} ({name})"
+        if not all(isinstance(i, int) and i >= 0 for i in ids):
+            report.problems.append(f"{what}: corner_ids are not corner numbers")
+        if corners is None or residuals is None:
+            report.problems.append(f"{what}: corners/residuals are not finite [x, y] pairs")
+        elif len(corners) != len(ids) or len(residuals) not in (0, len(ids)):
+            report.problems.append(f"{what}: {len(ids)} corner ids, {len(corners)} corners, "
+                                   f"{len(residuals)} residuals")
+        for column, raw in (("rvec", rvec), ("tvec_mm", tvec)):
+            vector = _json_value(raw, list) if raw is not None else [0.0, 0.0, 0.0]
+            if vector is None or len(vector) != 3 or not _finite(*vector):
+                report.problems.append(f"{what}: {column} is not three finite numbers")
 
 
 def _proper_rotation(raw) -> bool:
@@ -177,7 +211,8 @@ def _check_header(survey: Survey, report: CheckReport) -> None:
                                f"expected {SCHEMA_VERSION}")
 
 
-CHECKS: tuple[Callable, ...] = (_check_json_columns, _check_intrinsics, _check_captures, _check_places)
+CHECKS: tuple[Callable, ...] = (_check_json_columns, _check_intrinsics, _check_calibration_views,
+                                _check_captures, _check_places)
 
 
 def check_survey(survey: Survey, *, hashes: bool = True) -> CheckReport:

@@ -212,13 +212,10 @@ def _copy_cameras(src: Survey, out: Survey, report: MergeReport,
         cameras[name] = out.cameras()[-1]
     calibration_map = {}
     for cal in src.calibrations():
-        calibration_map[cal.id] = out.add_calibration(
-            image_size=cal.camera.size, fx=cal.camera.fx, fy=cal.camera.fy, cx=cal.camera.cx,
-            cy=cal.camera.cy, dist=cal.camera.dist, rms=cal.rms, mean_error=cal.mean_error,
-            per_view_error=cal.per_view_error, used=cal.used, rejected=cal.rejected, board=cal.board,
-            square_mm=cal.square_mm, std_intrinsics=cal.std_intrinsics,
-            images=src.calibration_images(cal.id), accepted=cal.accepted,
-            camera_id=camera_map[cal.camera_id], apply_to_camera=False, source=cal.source)
+        # The whole record, views included (corners, residuals, poses: the evidence behind it).
+        calibration_map[cal.id] = out.store_calibration(
+            src.calibration_data(cal.id), images=src.calibration_images(cal.id),
+            camera_id=camera_map[cal.camera_id], apply_to_camera=False)
     return camera_map, calibration_map
 
 

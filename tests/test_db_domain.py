@@ -305,3 +305,64 @@ def test_missing_image_bytes_and_text_positions_are_damage_not_crashes(tmp_path,
             survey.grid_points()
     with pytest.raises(UserInputError, match="damaged survey file"):
         merge_surveys(tmp_path / "m.survey", [survey_path])
+
+
+def _calibration_with_views():
+    from calib_wizard.store import CalibrationData, CalibrationView
+
+    rng = np.random.default_rng(3)
+    views = [
+        CalibrationView(name=f"v{k}.png", used=k < 2, error_px=0.2 + k, rvec=rng.normal(size=3),
+                        tvec_mm=rng.normal(size=3) * 100, corner_ids=np.array([0, 1, 5, 7]),
+                        corners=rng.uniform(0, 600, (4, 2)), residuals=rng.normal(size=(4, 2)) * 0.1,
+                        rejected_corners=(2, 3))
+        for k in range(3)
+    ]
+    return CalibrationData(camera=paper_camera(), lens_model="pinhole", distortion_model="k1k2p1p2",
+                           rms=0.3, used=["v0.png", "v1.png"], rejected={"v2.png": "blurred"},
+                           board=(9, 6), square_mm=30.0, std={"k1": 0.01}, views=views)
+
+
+def test_merge_keeps_each_calibration_views_evidence(tmp_path, survey_path):
+    with open_survey(survey_path) as survey:
+        cid = survey.store_calibration(_calibration_with_views(), camera_id=survey.cameras()[0].id,
+                                       apply_to_camera=False)
+        original = survey.calibration_data(cid)
+    merged = tmp_path / "m.survey"
+    merge_surveys(merged, [survey_path])
+    with open_survey(merged, readonly=True) as survey:
+        (record,) = survey.calibrations()
+        copy = survey.calibration_data(record.id)
+    assert copy.distortion_model == "k1k2p1p2" and copy.std == {"k1": 0.01}
+    assert [v.name for v in copy.views] == [v.name for v in original.views]
+    for a, b in zip(copy.views, original.views, strict=True):
+        assert a.used == b.used and a.rejected_corners == b.rejected_corners
+        np.testing.assert_array_equal(a.corner_ids, b.corner_ids)
+        np.testing.assert_allclose(a.corners, b.corners)
+        np.testing.assert_allclose(a.residuals, b.residuals)
+        np.testing.assert_allclose(a.rvec, b.rvec)
+        np.testing.assert_allclose(a.tvec_mm, b.tvec_mm)
+
+
+@pytest.mark.parametrize(
+    ("sql", "message"),
+    [
+        ("UPDATE calibration_views SET corners='{' WHERE name='v0.png'", "corners is not a JSON array"),
+        ("UPDATE calibration_views SET corners='[[1, 2]]' WHERE name='v0.png'", "4 corner ids, 1 corners"),
+        ("UPDATE calibration_views SET residuals='[[\"x\", 1]]' WHERE name='v1.png'", "not finite"),
+        ("UPDATE calibration_views SET rvec='[1, 2]' WHERE name='v1.png'", "rvec is not three"),
+        ("UPDATE calibration_views SET corner_ids='[0, -1, 5, 7]' WHERE name='v1.png'", "corner numbers"),
+    ],
+)
+def test_db_check_validates_the_calibration_views(survey_path, sql, message):
+    with open_survey(survey_path) as survey:
+        survey.store_calibration(_calibration_with_views(), camera_id=survey.cameras()[0].id,
+                                 apply_to_camera=False)
+        assert check_survey(survey).ok
+    conn = sqlite3.connect(survey_path, isolation_level=None)
+    conn.execute(sql)
+    conn.close()
+    with open_survey(survey_path, readonly=True) as survey:
+        problems = check_survey(survey).problems
+    assert any("calibration" in p and message in p for p in problems), problems
+    assert len(problems) == 1, problems
