@@ -1,7 +1,8 @@
 """The ``surveyor`` command line: one entry point, one sub-command module each.
 
-Errors a person can fix (:class:`~surveyor.errors.UserInputError`) print one line on stderr and
-exit with code 2; no traceback.
+Errors a person can fix (:class:`~surveyor.errors.UserInputError`, and argparse's own) print one
+line on stderr and exit with code 2; no traceback, no usage block. The machine's problems
+(:class:`~surveyor.errors.ResourceError`: disk full, permission, a lock) exit with code 1.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ import argparse
 import importlib
 import os
 import sys
+from typing import NoReturn
 
 from surveyor import __version__
 from surveyor.errors import UserInputError
@@ -29,8 +31,18 @@ COMMAND_MODULES = (
 )
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, with a mistake reported as one line naming the command's ``--help``.
+
+    Sub-parsers inherit the class (``add_subparsers`` uses the parent's type).
+    """
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"surveyor: error: {message} (see `{self.prog} --help`)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="surveyor",
         description="Build and check visual indoor-positioning reference databases.",
     )
@@ -50,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except UserInputError as error:
         print(f"surveyor: error: {error}", file=sys.stderr)
-        return 2
+        return error.exit_code
     except KeyboardInterrupt:
         print("surveyor: interrupted", file=sys.stderr)
         return 130

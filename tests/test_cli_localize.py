@@ -12,6 +12,7 @@ from helpers import digest, run
 
 import db.localization
 from db import create_survey, open_survey
+from surveyor import cli
 from surveyor.geometry.camera import paper_camera
 from surveyor.geometry.features import extract_features
 from surveyor.geometry.methods import METHODS
@@ -373,3 +374,42 @@ def test_report_command_writes_the_html_report(capsys, survey_copy, tmp_path):
     code, _, err = run(capsys, "report", "--db", path, tmp_path / "plain.html", "--no-localizability")
     assert code == 0, err
     assert "Localizability" not in (tmp_path / "plain.html").read_text()
+
+
+@pytest.mark.parametrize("argv", [
+    ["localize", "--db", "x.survey", "q.jpg", "--seed", "-1"],
+    ["localize", "--db", "x.survey", "q.jpg", "--max-features", str(2**70)],
+    ["coverage", "--db", "x.survey", "--threshold", "nan"],
+    ["coverage", "--db", "x.survey", "--threshold", "-1"],
+    ["evaluate", "--db", "x.survey", "--leave-one-out", "--k", "0"],
+    ["localize", "--db", "x.survey", "q.jpg", "--min-quality", "inf"],
+])
+def test_implausible_solver_options_are_one_line_before_any_work(tmp_path, argv, capsys):
+    """Issue 13 item 9: argparse's usage block and NaN/negative/huge values accepted silently."""
+    with pytest.raises(SystemExit) as stop:
+        cli.main(argv)
+    err = capsys.readouterr().err
+    assert stop.value.code == 2
+    assert len(err.strip().splitlines()) == 1 and err.startswith("surveyor: error: argument --"), err
+    assert "usage:" not in err
+    assert not (tmp_path / "x.survey").exists()
+
+
+def test_the_descriptive_method_name_is_accepted():
+    from surveyor.commands.localize import solver_overrides
+
+    args = cli.build_parser().parse_args(["localize", "--db", "x.survey", "q.jpg", "--method", "fused"])
+    assert solver_overrides(args)["method"] == "ours"
+
+
+def test_a_query_csvs_attitude_is_truth_not_the_phone_prior(tmp_path):
+    """The TUM sets' queries_truth.csv carries the exact attitude: evaluating with it as the
+    prior would report better than any phone allows."""
+    from helpers import jpeg
+
+    from surveyor.workflows.localize import read_query_csv
+    (tmp_path / "q.jpg").write_bytes(jpeg(0, (48, 64)))
+    (tmp_path / "truth.csv").write_text("image,x,y,z,qw,qx,qy,qz\nq.jpg,1,2,3,1,0,0,0\n")
+    [query] = read_query_csv(tmp_path / "truth.csv")
+    assert query.prior_R_wc is None
+    assert list(query.truth) == [1, 2, 3]

@@ -227,8 +227,7 @@ def test_export_onto_a_full_disk_is_one_line(tmp_path, fmt):
               f"sys.exit(main(['export', {fmt!r}, '--db', {str(tmp_path / 'a.survey')!r}, "
               f"{str(tmp_path / 'out')!r}]))")
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
-    # ResourceError.exit_code is 1; cli.main still answers 2 for every UserInputError.
-    assert done.returncode in (1, 2), done.stderr
+    assert done.returncode == 1, done.stderr  # ResourceError: the machine, not the input
     assert "cannot write the export: disk full (or the file size limit reached); the survey is untouched" \
         in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1 and "Traceback" not in done.stderr

@@ -16,6 +16,7 @@ from typing import Any
 
 from db.intrinsics import load_intrinsics
 from db.repository import damage_as_user_error
+from surveyor.commands.argtypes import bounded_float, bounded_int
 from surveyor.commands.outputs import (
     PLOT_SUFFIXES,
     check_output,
@@ -25,7 +26,7 @@ from surveyor.commands.outputs import (
 )
 from surveyor.errors import UserInputError
 from surveyor.geometry.features import DETECTORS
-from surveyor.geometry.methods import METHODS
+from surveyor.geometry.methods import METHOD_ALIASES, METHODS, canonical_method
 from surveyor.geometry.relpose import ESTIMATORS
 from surveyor.survey.evaluation import plot_cdf, save_plot
 from surveyor.survey.localizability import LEAVE_OUT
@@ -46,15 +47,17 @@ from surveyor.workflows.report import draw_coverage, error_arrows
 
 def _solver_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--db", required=True, type=Path, metavar="FILE", help="survey file")
-    parser.add_argument("--k", type=int, default=None, help="references per query (default 3)")
-    parser.add_argument("--method", choices=METHODS, default=None,
+    parser.add_argument("--k", type=bounded_int(1, 50), default=None, help="references per query (default 3)")
+    parser.add_argument("--method", choices=(*METHODS, *METHOD_ALIASES), default=None,
                         help="position method (default: the survey's setting, else the solver's)")
-    parser.add_argument("--threshold", type=float, default=None, metavar="M", help="tds switch distance (m)")
+    parser.add_argument("--threshold", type=bounded_float(0, 1000, low_open=True), default=None, metavar="M",
+                        help="tds switch distance (m)")
     parser.add_argument("--features", choices=DETECTORS, default=None, help="detector of the pose step")
     parser.add_argument("--pose", choices=ESTIMATORS, default=None, help="essential-matrix estimator")
-    parser.add_argument("--seed", type=int, default=None)
-    parser.add_argument("--max-features", type=int, default=None, metavar="N", help="keypoints per image")
-    parser.add_argument("--shortlist", type=int, default=None, metavar="N",
+    parser.add_argument("--seed", type=bounded_int(0, 2**32 - 1), default=None)
+    parser.add_argument("--max-features", type=bounded_int(8, 100_000), default=None, metavar="N",
+                        help="keypoints per image")
+    parser.add_argument("--shortlist", type=bounded_int(1, 10_000), default=None, metavar="N",
                         help="retrieval candidates verified geometrically (with the index)")
     parser.add_argument("--json", type=Path, metavar="OUT")
 
@@ -71,7 +74,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        help="a phone sensor log (Sensor Logger export) read at each photo's EXIF time")
     loc.add_argument("--utc-offset", metavar="+HH:MM",
                      help="time zone of the camera's clock, for photos whose EXIF has no OffsetTimeOriginal")
-    loc.add_argument("--min-quality", type=float, default=None, metavar="Q",
+    loc.add_argument("--min-quality", type=bounded_float(0, 1), default=None, metavar="Q",
                      help="report results of quality below Q (0…1) as not localized")
     loc.set_defaults(func=_localize)
 
@@ -85,6 +88,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _solver_options(ev)
     ev.add_argument("--images", type=Path, metavar="DIR", help="query image folder (default: the CSV's)")
     ev.add_argument("--intrinsics", type=Path, metavar="FILE")
+    ev.add_argument("--attitude", type=Path, metavar="CSV",
+                    help="the query phones' attitude (as for localize); the --queries CSV's own attitude "
+                         "columns are ground truth and never used as the prior")
     ev.add_argument("--leave-out", choices=LEAVE_OUT, default="point",
                     help="leave out the whole grid point (default) or only the capture")
     ev.add_argument("--plot", type=Path, metavar="OUT.png", help="CDF of the 3D errors")
@@ -102,7 +108,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def solver_overrides(args: argparse.Namespace) -> dict[str, Any]:
     """The solver options the user gave (``None``: not given, the survey's setting applies)."""
-    return {"k": args.k, "method": args.method, "threshold_m": args.threshold, "features": args.features,
+    method = canonical_method(args.method) if args.method else None
+    return {"k": args.k, "method": method, "threshold_m": args.threshold, "features": args.features,
             "pose": args.pose, "seed": args.seed, "max_features": args.max_features,
             "shortlist": args.shortlist}
 
@@ -127,8 +134,6 @@ def _result_line(q: QueryResult) -> str:
 
 def _localize(args: argparse.Namespace) -> int:
     _check_outputs(args)
-    if args.min_quality is not None and not (math.isfinite(args.min_quality) and 0 <= args.min_quality <= 1):
-        raise UserInputError(f"--min-quality must be within 0…1, got {args.min_quality}")
     intrinsics = load_intrinsics(args.intrinsics) if args.intrinsics else None
     queries = read_query_images(args.queries)  # every image decodes, before any work
     if args.attitude:
@@ -152,11 +157,13 @@ def _localize(args: argparse.Namespace) -> int:
 
 def _evaluate(args: argparse.Namespace) -> int:
     _check_outputs(args)
-    methods = (args.method,) if args.method else METHODS
+    methods = (canonical_method(args.method),) if args.method else METHODS
     progress = terminal_progress()
     if args.queries:
         intrinsics = load_intrinsics(args.intrinsics) if args.intrinsics else None
         queries = read_query_csv(args.queries, args.images)
+        if args.attitude:
+            queries = with_attitudes(queries, read_attitude_csv(args.attitude), args.attitude)
     with damage_as_user_error(args.db), open_for_run(args.db) as survey:
         overrides = solver_overrides(args)
         if args.leave_one_out:

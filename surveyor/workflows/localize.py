@@ -78,11 +78,13 @@ def read_query_folder(folder: Path) -> list[Query]:
 
 
 def read_query_csv(path: Path, images: Path | None = None) -> list[Query]:
-    """Queries with ground truth from a CSV ``image,x,y,z`` (+ optional ``roll,pitch,yaw`` degrees
-    or ``qw,qx,qy,qz`` as the phone prior): the format of :func:`db.csvio.read_pose_csv`, image
-    paths relative to the CSV's folder unless ``images`` is given."""
+    """Queries with ground truth from a CSV ``image,x,y,z`` (the format of
+    :func:`db.csvio.read_pose_csv`), image paths relative to the CSV's folder unless ``images`` is
+    given. Its optional attitude columns are ground truth too, so they are NOT the phone prior:
+    an evaluation with the exact attitude would report better than any phone allows. Give the
+    phones' own attitude with :func:`with_attitudes`."""
     rows = read_pose_csv(path, images, require_attitude=False)
-    return [Query(row.name, read_image(row.path, row.name), row.position, row.rotation_wc) for row in rows]
+    return [Query(row.name, read_image(row.path, row.name), row.position) for row in rows]
 
 
 def stored_queries(survey: Survey) -> list[Query]:

@@ -55,7 +55,7 @@ def test_disk_full_at_the_write_back_says_so_and_keeps_the_survey(tmp_path):
     outcome = run_surveyor(["import", "csv", csv_path, "--intrinsics", write_intrinsics(tmp_path),
                             "--db", survey], cwd=tmp_path, file_size_limit=size + 400_000)
     assert is_clear_error(outcome), outcome.stderr
-    assert outcome.returncode == 1 or outcome.returncode == 2  # 1 once the CLI honours exit_code
+    assert outcome.returncode == 1  # ResourceError: the machine, not the input
     assert "disk full" in outcome.stderr
     # Never "truncated": the survey opens, passes db check and holds all it held, plus the import
     # (committed, its pages kept in the -wal until there is room).
