@@ -6,8 +6,6 @@ no hardware: every device is ``virtual:`` and shares one virtual operator pose i
 
 from __future__ import annotations
 
-import threading
-import time
 from dataclasses import dataclass
 
 import cv2
@@ -35,25 +33,6 @@ def virtual_building(seed: int = 0):
     from surveyor.devices.virtual import default_building
 
     return default_building(seed)
-
-
-class ManualClock:
-    """A device clock that only moves when told (tests, screenshots): ten virtual minutes in a second.
-
-    Starts at the host time so timestamps look like real ones.
-    """
-
-    def __init__(self, start: float | None = None) -> None:
-        self._t = time.time() if start is None else float(start)
-        self._lock = threading.Lock()
-
-    def __call__(self) -> float:
-        with self._lock:
-            return self._t
-
-    def advance(self, seconds: float) -> None:
-        with self._lock:
-            self._t += float(seconds)
 
 
 def virtual_floor_references():

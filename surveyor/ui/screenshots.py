@@ -43,8 +43,9 @@ def write_screenshots(
     out_dir: Path, *, settings_dir: Path | None = None, db: Path | None = None
 ) -> list[Path]:
     """Write one PNG per tab into ``out_dir``; returns their paths."""
+    from surveyor.devices.clock import ManualClock
     from surveyor.ui.app import build_window, make_application
-    from surveyor.ui.demo_world import ManualClock, plan_image
+    from surveyor.ui.demo_world import plan_image
 
     app = make_application()
     out_dir = Path(out_dir)

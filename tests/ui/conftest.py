@@ -52,8 +52,8 @@ def no_leaked_ui_threads():
 @pytest.fixture
 def make_window(qtbot, tmp_path) -> Callable:
     """``make_window(settings_dir=None, size=(1300, 850), **options)`` → a shown MainWindow."""
+    from surveyor.devices.clock import ManualClock
     from surveyor.ui.app import build_window, make_application
-    from surveyor.ui.demo_world import ManualClock
 
     make_application()
     windows = []
