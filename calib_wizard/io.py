@@ -67,7 +67,8 @@ def to_json_dict(result: CalibrationResult) -> dict:
         "notes": list(result.notes),
         "views": {
             name: {"rvec": rvec.tolist(), "tvec_mm": tvec.tolist(),
-                   "corners": result.image_points[name].tolist()}
+                   "corners": result.image_points[name].tolist(),
+                   "ids": [int(i) for i in result.ids(name)]}  # which board corner each one is
             for name, (rvec, tvec) in result.poses.items() if name in result.image_points
         },
     }
@@ -98,10 +99,28 @@ def from_json_dict(data: dict) -> CalibrationResult:
             poses={n: (np.array(v["rvec"], np.float64), np.array(v["tvec_mm"], np.float64))
                    for n, v in views.items()},
             image_points={n: np.array(v["corners"], np.float32) for n, v in views.items()},
+            corner_ids=_view_corner_ids(views, data.get("corner_ids") or {}, board),
             notes=list(data.get("notes") or []), acceptance_px=float(data.get("acceptance_px", 0.5)),
         )
     except (KeyError, TypeError, ValueError, IndexError, AttributeError) as error:
         raise UserInputError(f"not a calibration JSON ({type(error).__name__}: {error})") from None
+
+
+def _view_corner_ids(views: dict, top_level: dict, board: Board | None) -> dict[str, np.ndarray]:
+    """Each view's board corner indices: its ``ids``, else the ``corner_ids`` map ``calibrate --json``
+    wrote before views carried them; a view with neither uses every corner in order."""
+    out = {}
+    for name, view in views.items():
+        ids = view.get("ids", top_level.get(name))
+        if ids is None:
+            continue
+        ids = np.asarray(ids, np.int64).reshape(-1)
+        n_corners = len(view["corners"])
+        if len(ids) != n_corners or (ids < 0).any() or (board is not None and (ids >= board.n_corners).any()):
+            raise ValueError(f"view {name!r}: {len(ids)} corner ids for {n_corners} corners, or an id "
+                             "outside the board")
+        out[str(name)] = ids
+    return out
 
 
 def write_json(result: CalibrationResult, path: str | os.PathLike) -> None:

@@ -397,3 +397,43 @@ def test_any_edit_of_an_intrinsics_file_is_a_camera_or_one_clear_line(tmp_path_f
         return
     assert camera.fx > 0 and camera.fy > 0 and 0 <= camera.cx <= camera.width
     assert all(np.isfinite(camera.dist))
+
+
+def _partial_view_calibration() -> CalibrationResult:
+    """Two views: one sees the whole 9×6 board, one only the corners a hand covered the rest of."""
+    from calib_wizard.board import Board
+
+    board = Board(9, 6, 30.0)
+    poses, points, ids = {}, {}, {}
+    for k, keep in enumerate((np.arange(54), np.array([0, 1, 2, 9, 10, 11, 30, 31, 53]))):
+        rvec, tvec = np.array([0.1, -0.2 + 0.1 * k, 0.05]), np.array([-120.0, -80.0, 600.0 + 50 * k])
+        projected, _ = cv2.projectPoints(board.object_points(), rvec, tvec, K, PINHOLE.dist)
+        poses[f"v{k}.png"] = (rvec, tvec)
+        points[f"v{k}.png"] = projected.reshape(-1, 2)[keep].astype(np.float32) + 0.25
+        if len(keep) != board.n_corners:
+            ids[f"v{k}.png"] = keep
+    return CalibrationResult(image_size=(640, 480), board=board, camera_matrix=K, dist=PINHOLE.dist,
+                             model="k1k2p1p2k3", rms=0.3, per_view_error={}, poses=poses,
+                             image_points=points, corner_ids=ids)
+
+
+def test_json_round_trip_keeps_each_views_corner_ids():
+    result = _partial_view_calibration()
+    data = json.loads(json.dumps(io.to_json_dict(result)))
+    assert data["views"]["v1.png"]["ids"] == [0, 1, 2, 9, 10, 11, 30, 31, 53]
+    back = io.from_json_dict(data)
+    for name in ("v0.png", "v1.png"):
+        assert back.has_residuals(name)
+        np.testing.assert_allclose(back.residuals(name), result.residuals(name), atol=1e-4)
+    # A file from before views carried ids: whole views still show residuals, a partial one none
+    # (its corners' board positions are unknown), unless calibrate --json's corner_ids map says them.
+    for view in data["views"].values():
+        del view["ids"]
+    old = io.from_json_dict(data)
+    assert old.has_residuals("v0.png") and not old.has_residuals("v1.png")
+    data["corner_ids"] = {"v1.png": [0, 1, 2, 9, 10, 11, 30, 31, 53]}
+    np.testing.assert_allclose(io.from_json_dict(data).residuals("v1.png"), result.residuals("v1.png"),
+                               atol=1e-4)
+    data["views"]["v1.png"]["ids"] = [0, 1, 2]
+    with pytest.raises(UserInputError, match="3 corner ids for 9 corners"):
+        io.from_json_dict(data)
