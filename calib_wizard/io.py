@@ -274,6 +274,21 @@ def _declared_model(fields: dict[str, Any]) -> Any:
     return said[0] if said else None
 
 
+#: The distortion lengths OpenCV's pinhole functions take (k1 k2 p1 p2 [k3 [k4 k5 k6 [s1..s4 [τx τy]]]]).
+PINHOLE_DIST_COUNTS = (4, 5, 8, 12, 14)
+
+
+def _check_distortion_count(count: int, model: str) -> None:
+    """Refuse a vector OpenCV would reject or misread (3 numbers are not k1 k2 k3, they are nothing)."""
+    if count == 0:
+        return  # no distortion
+    if model == "fisheye" and count != 4:
+        raise UserInputError(f"{count} distortion coefficients for a fisheye lens; it takes 4 (k1..k4)")
+    if count not in PINHOLE_DIST_COUNTS:
+        raise UserInputError(f"{count} distortion coefficients; OpenCV takes 4, 5, 8, 12 or 14 "
+                             "(k1 k2 p1 p2 [k3 [k4 k5 k6 [s1..s4 [τx τy]]]])")
+
+
 def intrinsics_from_fields(fields: dict[str, Any]) -> Intrinsics:
     """Check and interpret the top-level values of an intrinsics file (keys in lower case)."""
     size = _image_size(fields)
@@ -288,6 +303,7 @@ def intrinsics_from_fields(fields: dict[str, Any]) -> Intrinsics:
     dist = () if dist_value is None else tuple(_numbers(dist_value, "distortion_coefficients").tolist())
     declared = _declared_model(fields)
     model = lens_model(declared, fields.get("fisheye_model"))
+    _check_distortion_count(len(dist), model)
     name = fields.get("camera_name")
     return Intrinsics(size, K, dist, model, None if declared is None else str(declared),
                       None if name is None else str(name), fields)

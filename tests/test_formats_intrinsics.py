@@ -399,6 +399,28 @@ def test_any_edit_of_an_intrinsics_file_is_a_camera_or_one_clear_line(tmp_path_f
     assert all(np.isfinite(camera.dist))
 
 
+def _accepted_by_opencv(undistort, count: int) -> bool:
+    try:
+        undistort(np.zeros((1, 1, 2)), K, np.zeros(count))
+    except cv2.error:
+        return False
+    return True
+
+
+@pytest.mark.parametrize("model", ["k1k2p1p2k3", "fisheye"])
+def test_distortion_counts_are_the_ones_opencv_takes(tmp_path, model):
+    undistort = cv2.fisheye.undistortPoints if model == "fisheye" else cv2.undistortPoints
+    path = tmp_path / "i.json"
+    for count in range(1, 16):
+        path.write_text(json.dumps({"image_size": [640, 480], "camera_matrix": K.tolist(), "model": model,
+                                    "dist": [0.01] * count}))
+        if _accepted_by_opencv(undistort, count):  # the real library decides, not a list of ours
+            assert len(io.read_intrinsics(path).dist) == count
+        else:
+            with pytest.raises(UserInputError, match=rf"i\.json: {count} distortion coefficients"):
+                io.read_intrinsics(path)
+
+
 def _partial_view_calibration() -> CalibrationResult:
     """Two views: one sees the whole 9×6 board, one only the corners a hand covered the rest of."""
     from calib_wizard.board import Board
