@@ -111,7 +111,7 @@ class CalibrationsMixin(CamerasMixin, SitesMixin):
     def active_calibration(self, camera_id: int) -> CalibrationRecord | None:
         """The calibration whose intrinsics ``camera_id`` uses now (the newest if several match),
         or ``None`` (e.g. intrinsics imported from a COLMAP model)."""
-        current = self._intrinsics(self.camera(camera_id))
+        current = self._intrinsics(self._camera_model(self._camera_row(camera_id)))  # fisheye too
         for record in reversed(self.calibrations(camera_id)):
             if self._intrinsics(record.camera) == current:
                 return record

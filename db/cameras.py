@@ -11,6 +11,10 @@ from db.models import (
 from surveyor.errors import UserInputError
 from surveyor.geometry.camera import CameraModel
 
+#: COLMAP model names a pinhole :class:`CameraModel` (OpenCV distortion) holds exactly; the others
+#: (``OPENCV_FISHEYE`` from a fisheye calibration, an import's ``FOV``…) it would silently misread.
+PINHOLE_MODELS = frozenset({"SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV", "FULL_OPENCV"})
+
 
 class CamerasMixin(SurveyBase):
     """Cameras and their current intrinsics."""
@@ -44,11 +48,31 @@ class CamerasMixin(SurveyBase):
         return [CameraRecord(r["id"], r["name"], r["model"], self._camera_model(r), r["device_url"])
                 for r in self._rows("SELECT * FROM cameras ORDER BY id")]
 
+    def pinhole_cameras(self) -> list[CameraRecord]:
+        """The cameras localization can use (model in :data:`PINHOLE_MODELS`; no fisheye)."""
+        return [record for record in self.cameras() if record.model in PINHOLE_MODELS]
+
     def camera(self, camera_id: int) -> CameraModel:
+        """Camera ``camera_id`` as the pinhole model localization projects with.
+
+        Raises
+        ------
+        UserInputError
+            Its model is not pinhole (a fisheye camera): read as pinhole its k1..k4 would be
+            taken as k1 k2 p1 p2, a silently wrong camera.
+        """
+        row = self._camera_row(camera_id)
+        if row["model"] not in PINHOLE_MODELS:
+            raise UserInputError(
+                f"{self.path}: camera {camera_id} ({row['name']}) has the {row['model']} model; "
+                "localization takes pinhole cameras only (calibrate it with --model auto or k1k2p1p2k3)")
+        return self._camera_model(row)
+
+    def _camera_row(self, camera_id: int) -> Mapping:
         rows = self._rows("SELECT * FROM cameras WHERE id=?", (camera_id,))
         if not rows:
             raise KeyError(f"no camera {camera_id}")
-        return self._camera_model(rows[0])
+        return rows[0]
 
 
     def _unique_camera_name(self, base: str) -> str:

@@ -198,3 +198,26 @@ def test_active_calibration(survey):
         survey.set_active_calibration(other, first)
     with pytest.raises(UserInputError, match="no calibration"):
         survey.set_active_calibration(camera_id, 999)
+
+
+def test_a_fisheye_camera_is_never_read_as_pinhole_for_localization(survey):
+    from calib_wizard.store import CalibrationData
+    from db.localization import load_references
+    from surveyor.geometry.camera import CameraModel
+
+    lens = CameraModel(640, 480, 300.0, 300.0, 320.0, 240.0, (0.05, -0.01, 0.002, -0.0004))  # k1..k4
+    fisheye = CalibrationData(camera=lens, lens_model="fisheye")
+    calibration_id = survey.store_calibration(fisheye, camera_name="wide")
+    camera_id = survey.calibration(calibration_id).camera_id
+    pinhole_id = survey.add_camera(paper_camera(), name="phone")
+    assert [c.model for c in survey.cameras()] == ["OPENCV_FISHEYE", "OPENCV"]
+    with pytest.raises(UserInputError, match=r"camera \d+ \(wide\) has the OPENCV_FISHEYE model"):
+        survey.camera(camera_id)
+    assert [c.id for c in survey.pinhole_cameras()] == [pinhole_id]
+    assert survey.camera(pinhole_id) == paper_camera()
+    assert survey.active_calibration(camera_id).id == calibration_id  # the record itself still reads
+    survey.add_grid_point("P1", 1.0, 2.0, 1.5)
+    survey.add_capture(NewCapture(name="P1_h1.jpg", image=jpeg(1), camera_id=camera_id, point_label="P1",
+                                  rotation_wc=look_rotation(0.0), position=[1.0, 2.0, 1.5]))
+    with pytest.raises(UserInputError, match="OPENCV_FISHEYE"):
+        load_references(survey, ["orb"])
