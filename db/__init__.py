@@ -20,11 +20,11 @@ from db.models import (
     GridPointRecord,
     NewCapture,
     ResultRow,
-    SensorSample,
 )
 from db.opening import create_survey, open_survey
 from db.schema import APPLICATION_ID, SCHEMA_VERSION
 from db.survey import Survey
+from surveyor.devices.base import SensorSample
 
 __all__ = [
     "APPLICATION_ID",

@@ -7,34 +7,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from surveyor.devices.base import SensorSample  # the one sample class: devices make it, db stores it
 from surveyor.geometry.camera import CameraModel
 
 ROLES = ("reference", "query")
-
-
-@dataclass(frozen=True)
-class SensorSample:
-    """One raw sensor reading.
-
-    Attributes
-    ----------
-    sensor:
-        ``"accelerometer"`` (m/s²), ``"magnetometer"`` (µT), ``"gyroscope"`` (rad/s),
-        ``"rangefinder"`` (m, in ``x``) or another name; units are SI as the devices layer gives them.
-    t:
-        Time in seconds (the devices layer's monotonic clock or Unix time; one clock per session).
-    x, y, z:
-        The three axes (``y``/``z`` are ``None`` for scalar sensors).
-    source:
-        Device URL it came from.
-    """
-
-    sensor: str
-    t: float
-    x: float | None
-    y: float | None = None
-    z: float | None = None
-    source: str = ""
 
 
 @dataclass

@@ -5,9 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 
 from db.core import SurveyBase
-from db.models import (
-    SensorSample,
-)
+from surveyor.devices.base import SensorSample
 
 
 class SamplesMixin(SurveyBase):

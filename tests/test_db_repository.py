@@ -221,3 +221,13 @@ def test_a_fisheye_camera_is_never_read_as_pinhole_for_localization(survey):
                                   rotation_wc=look_rotation(0.0), position=[1.0, 2.0, 1.5]))
     with pytest.raises(UserInputError, match="OPENCV_FISHEYE"):
         load_references(survey, ["orb"])
+
+
+def test_samples_from_a_device_are_stored_and_read_as_the_same_class(survey):
+    from surveyor.devices.base import SensorSample as DeviceSample
+
+    assert SensorSample is DeviceSample  # one class, no twin in db
+    samples = [DeviceSample("acc", 1.5, 0.1, -0.2, 9.8, "virtual:"), DeviceSample("rangefinder", 2.0, 3.2)]
+    survey.add_sensor_samples(samples, session="s1")
+    back = survey.sensor_samples(session="s1")
+    assert back == samples and back[0].xyz == (0.1, -0.2, 9.8)
