@@ -58,6 +58,7 @@ def camera_from_colmap(model: str, width: int, height: int, params: list[float])
     if len(params) != PARAM_COUNT[model]:
         raise UserInputError(f"camera model {model} takes {PARAM_COUNT[model]} parameters, got {len(params)}")
     p = params
+    dist: tuple[float, ...]
     if model == "SIMPLE_PINHOLE":
         fx = fy = p[0]
         cx, cy, dist = p[1], p[2], (0.0,) * 5
@@ -82,7 +83,15 @@ def camera_from_colmap(model: str, width: int, height: int, params: list[float])
 
 
 def colmap_params(model: str, camera: CameraModel) -> tuple[str, list[float]]:
-    """``(model, params)`` writing ``camera`` exactly: ``model`` if it can, else (FULL_)OPENCV."""
+    """``(model, params)`` writing ``camera`` exactly: ``model`` if it can, else (FULL_)OPENCV.
+
+    An ``OPENCV_FISHEYE`` camera (a fisheye calibration's) is written as such, its k1..k4 in
+    COLMAP's order; never as OPENCV, which would read them as k1 k2 p1 p2.
+    """
+    if model == "OPENCV_FISHEYE":
+        if len(camera.dist) != 4:
+            raise UserInputError(f"OPENCV_FISHEYE takes 4 distortion coefficients, not {len(camera.dist)}")
+        return model, [camera.fx, camera.fy, camera.cx, camera.cy, *camera.dist]
     d = list(camera.dist) + [0.0] * (8 - len(camera.dist))
     if len(camera.dist) > 8 and any(camera.dist[8:]):
         raise UserInputError("a COLMAP camera holds at most 8 distortion coefficients (FULL_OPENCV)")

@@ -135,12 +135,12 @@ def _rows(csv_path: Path, base: Path, reader: csv.DictReader, columns: list[str]
         if role not in ROLES:
             raise UserInputError(f"{csv_path} line {line}: role must be reference or query, got {role!r}")
         point = (row.get("point") or "").strip() or None
-        heading = None
+        heading: int | None = None
         if (row.get("heading") or "").strip():
-            heading = number(row, "heading", line)
-            if heading not in range(1, 9):
+            value = number(row, "heading", line)
+            if value not in range(1, 9):
                 raise UserInputError(f"{csv_path} line {line}: heading must be 1…8, got {row['heading']!r}")
-            heading = int(heading)
+            heading = int(value)
         if point is not None:
             try:
                 point = checked_text(point, "point label")
@@ -177,6 +177,8 @@ def import_csv(csv_path: str | Path, db_path: str | Path, intrinsics: CameraMode
             source=intrinsics_source)
         labels = {p.label for p in survey.grid_points(survey.default_floor_id())}
         for row in rows:
+            if row.rotation_wc is None:  # read_pose_csv requires an attitude by default
+                raise ValueError(f"{csv_path} line {row.line}: a pose row without an attitude")
             if row.point is not None and row.point not in labels:
                 survey.add_grid_point(row.point, *row.position, kind="imported")
                 labels.add(row.point)
@@ -192,7 +194,7 @@ def export_csv(survey: Survey, out_dir: str | Path, *, role: str | None = None,
     """Write ``OUT_DIR/poses.csv`` (+ ``intrinsics-CAMERA.json`` per camera, images beside the CSV).
 
     Columns ``image,x,y,z,qw,qx,qy,qz,roll,pitch,yaw,role,point,heading,camera``; floats with
-    ``repr`` so the round trip is exact. The intrinsics files say their model (``pinhole``).
+    ``repr`` so the round trip is exact. The intrinsics files say their model (``pinhole``, ``fisheye``).
     Names from the survey are checked before the first write, so none can leave ``OUT_DIR``.
     """
     out_dir = Path(out_dir)
@@ -216,7 +218,8 @@ def export_csv(survey: Survey, out_dir: str | Path, *, role: str | None = None,
         write_capture_images(survey, captures, out_dir)
     for record in cameras.values():
         cam = record.camera
-        payload = {"image_size": [cam.width, cam.height], "model": "pinhole", "camera_matrix": cam.K.tolist(),
+        lens = "fisheye" if record.model == "OPENCV_FISHEYE" else "pinhole"  # readers refuse, not misread
+        payload = {"image_size": [cam.width, cam.height], "model": lens, "camera_matrix": cam.K.tolist(),
                    "fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy, "dist": list(cam.dist)}
         write_bytes_atomic(out_dir / files[record.id], (json.dumps(payload, indent=1) + "\n").encode())
     path = out_dir / "poses.csv"

@@ -303,3 +303,26 @@ def test_a_published_colmap_model_with_real_points2d_lines(tmp_path):
         assert camera.camera == CameraModel(800, 1200, 2468.36, 2468.36, 400, 600, (-0.556541, 0, 0, 0, 0))
         assert sorted(c.name for c in survey.captures()) == ["14268549464_8c6bd2338d_o.jpg",
                                                              "14522296402_8ba47a6b27_o.jpg"]
+
+
+def test_a_fisheye_camera_is_exported_as_opencv_fisheye_never_as_pinhole(tmp_path):
+    """pycolmap 4.2.1 reads the exported model: OPENCV_FISHEYE with k1..k4 in its own order."""
+    import pycolmap
+
+    from calib_wizard.store import CalibrationData
+    from db.csvio import export_csv
+
+    lens = CameraModel(640, 480, 300.0, 301.0, 320.0, 240.0, (0.05, -0.01, 0.002, -0.0004))
+    path = tmp_path / "f.survey"
+    with create_survey(path) as survey:
+        calibration_id = survey.store_calibration(CalibrationData(camera=lens, lens_model="fisheye"))
+        camera_id = survey.calibration(calibration_id).camera_id
+        survey.add_capture(NewCapture(name="a.jpg", image=jpeg(1), camera_id=camera_id,
+                                      rotation_wc=look_rotation(0.0), position=[1.0, 2.0, 1.5]))
+        export_colmap(survey, tmp_path / "colmap", write_images=False)
+        export_csv(survey, tmp_path / "csv", write_images=False)
+    (camera,) = pycolmap.Reconstruction(str(tmp_path / "colmap")).cameras.values()
+    assert camera.model.name == "OPENCV_FISHEYE"
+    np.testing.assert_array_equal(camera.params, [300.0, 301.0, 320.0, 240.0, 0.05, -0.01, 0.002, -0.0004])
+    (intrinsics,) = (tmp_path / "csv").glob("intrinsics-*.json")
+    assert json.loads(intrinsics.read_text())["model"] == "fisheye"
