@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from db.models import ResultRow
+from surveyor.workflows.acceptance import p90_with_failures
 
 #: The ``runs.kind`` of a stored localizability check.
 CHECK_RUN_KIND = "localizability"
@@ -93,10 +94,7 @@ class CheckResult:
 
     def p90_3d_m(self) -> float:
         """The 90th percentile of the 3D error, a failure counting as infinitely wrong."""
-        e3, _ = self.errors()
-        if not len(e3):
-            return math.nan
-        return float(np.percentile(np.where(np.isfinite(e3), e3, np.inf), 90, method="higher"))
+        return p90_with_failures(self.errors()[0])
 
     def text(self) -> str:
         e3, _ = self.errors()

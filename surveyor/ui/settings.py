@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any, get_type_hints
 
 from surveyor.errors import UserInputError
+from surveyor.workflows.acceptance import DEFAULT_TARGET_GOOD, DEFAULT_TARGET_P90_M, Targets
 
 SETTINGS_VERSION = 1
 SETTINGS_FILE = "settings.json"
@@ -63,8 +64,8 @@ class AppSettings:
     declination_deg: float = 0.0
     length_unit: str = "m"
     preview_fps: float = 20.0
-    target_good_fraction: float = 0.95
-    target_p90_m: float = 0.3
+    target_good_fraction: float = DEFAULT_TARGET_GOOD
+    target_p90_m: float = DEFAULT_TARGET_P90_M
     recent_files: list[str] = field(default_factory=list)
 
     def validate(self) -> None:
@@ -74,10 +75,7 @@ class AppSettings:
         for name in ("heading_tolerance_deg", "tilt_tolerance_deg", "position_tolerance_m", "preview_fps"):
             if not getattr(self, name) > 0:
                 raise UserInputError(f"setting {name} must be positive, got {getattr(self, name)}")
-        if not 0.0 < self.target_good_fraction <= 1.0:
-            raise UserInputError(f"coverage target must be in (0, 1], got {self.target_good_fraction}")
-        if not self.target_p90_m > 0:
-            raise UserInputError(f"the leave-one-out target must be positive, got {self.target_p90_m} m")
+        Targets(self.target_good_fraction, self.target_p90_m)  # raises for targets out of range
         if not -180.0 <= self.declination_deg <= 180.0:
             raise UserInputError(f"declination must be within ±180°, got {self.declination_deg}")
 

@@ -1,6 +1,7 @@
 """The HTML survey report (``surveyor report``, the Coverage tab's button) and the coverage plan.
 
-One self-contained file: plan with 8-sector roses and leave-one-out error arrows, the gaps, the
+One self-contained file: pass/fail against the acceptance targets, plan with 8-sector roses and
+leave-one-out error arrows, one row per grid point (its missing and poor headings), the
 localizability table and the largest errors (images embedded as base64 PNG), written atomically.
 The GUI passes screenshots of its own plan and CDF widgets; the CLI draws them with OpenCV
 (:func:`draw_coverage`, :func:`surveyor.survey.evaluation.draw_cdf`).
@@ -27,7 +28,43 @@ from surveyor.survey.coverage import CellState, CoverageReport
 from surveyor.survey.evaluation import draw_cdf
 from surveyor.survey.localizability import LocalizabilityReport
 from surveyor.survey.plan import GridPoint
+from surveyor.workflows.acceptance import Targets, p90_with_failures, point_gaps
 from surveyor.workflows.coverage import coverage_check
+
+
+def _verdict(passed: bool) -> str:
+    return '<b class="pass">PASS</b>' if passed else '<b class="fail">FAIL</b>'
+
+
+def _acceptance_html(coverage: CoverageReport | None, p90_m: float | None, targets: Targets) -> str:
+    rows = []
+    if coverage is not None:
+        rows.append(
+            f"<tr><td>coverage (good)</td><td>{100 * coverage.complete:.1f} %</td>"
+            f"<td>≥ {100 * targets.good_fraction:g} %</td>"
+            f"<td>{_verdict(targets.coverage_passes(coverage))}</td></tr>"
+        )
+    if p90_m is None:
+        rows.append(f"<tr><td>leave-one-out 90 % 3D error</td><td>not run</td><td>≤ {targets.p90_m:g} m</td>"
+                    f"<td>{_verdict(False)}</td></tr>")
+    else:
+        shown = f"{p90_m:.3f} m" if math.isfinite(p90_m) else "∞ (too many failures)"
+        rows.append(f"<tr><td>leave-one-out 90 % 3D error</td><td>{html.escape(shown)}</td>"
+                    f"<td>≤ {targets.p90_m:g} m</td><td>{_verdict(targets.p90_passes(p90_m))}</td></tr>")
+    return ("<h2>Acceptance</h2><table id='acceptance'><tr><th>measure</th><th>survey</th><th>target</th>"
+            "<th>verdict</th></tr>" + "".join(rows) + "</table>")
+
+
+def _points_html(coverage: CoverageReport) -> str:
+    gaps = point_gaps(coverage)
+    rows = "".join(
+        f"<tr class='{'done' if g.done else 'gap'}'><td>{html.escape(g.label)}</td>"
+        f"<td>{g.good}/{len(coverage.headings)}</td><td>{html.escape(g.text())}</td></tr>"
+        for g in gaps
+    )
+    done = sum(g.done for g in gaps)
+    return (f"<h3>Points ({done} of {len(gaps)} complete)</h3><table id='points'><tr><th>point</th>"
+            f"<th>good headings</th><th>to do</th></tr>{rows}</table>")
 
 
 def _img(png: bytes | None, alt: str) -> str:
@@ -52,11 +89,21 @@ def write_html_report(
     localizability: LocalizabilityReport | None = None,
     plan_png: bytes | None = None,
     cdf_png: bytes | None = None,
+    targets: Targets | None = None,
+    p90_m: float | None = None,
 ) -> Path:
-    """Write the report for ``coverage`` and an optional leave-one-out report; returns ``path``."""
+    """Write the report for ``coverage`` and an optional leave-one-out report; returns ``path``.
+
+    Pass/fail is judged against ``targets`` (default: :class:`Targets`), the leave-one-out p90 being
+    ``p90_m`` when given (a stored check's), else that of ``localizability``.
+    """
+    targets = targets or Targets()
+    if p90_m is None and localizability is not None:
+        p90_m = p90_with_failures(localizability.evaluation.errors(localizability.method)[0])
     parts = [
         f"<h1>Survey report — {html.escape(project)}</h1>",
         f"<p>Written {time.strftime('%Y-%m-%d %H:%M')} by Surveyor.</p>",
+        _acceptance_html(coverage, p90_m, targets),
     ]
     if coverage is not None:
         parts.append(f"<h2>Coverage</h2><p>{html.escape(coverage.summary())}</p>")
@@ -67,22 +114,7 @@ def write_html_report(
                 "red arrows = leave-one-out errors",
             )
         )
-        rows = [
-            f"<tr><td>{html.escape(t.label)}</td><td>{t.heading}</td><td>missing</td><td></td></tr>"
-            for t in coverage.missing
-        ]
-        rows += [
-            f"<tr><td>{html.escape(c.target.label)}</td><td>{c.target.heading}</td><td>poor</td>"
-            f"<td>{html.escape(', '.join(c.reasons))}</td></tr>"
-            for c in coverage.poor
-        ]
-        if rows:
-            parts.append(
-                "<h3>Gaps</h3><table><tr><th>point</th><th>heading</th><th>state</th>"
-                "<th>reasons</th></tr>" + "".join(rows) + "</table>"
-            )
-        else:
-            parts.append("<p>No gaps: every point has a good capture at every heading.</p>")
+        parts.append(_points_html(coverage))
     if localizability is not None:
         parts.append("<h2>Localizability (leave one point out)</h2>")
         parts.append(_img(cdf_png, "Error CDF"))
@@ -106,7 +138,8 @@ def write_html_report(
         )
     style = (
         "body{font-family:sans-serif;max-width:1100px;margin:2em auto}table{border-collapse:collapse}"
-        "td,th{border:1px solid #bbb;padding:3px 8px}img{max-width:100%}"
+        "td,th{border:1px solid #bbb;padding:3px 8px}img{max-width:100%}.pass{color:#176b17}"
+        ".fail{color:#b00000}tr.gap td{background:#fff3e0}"
     )
     text = (
         f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(project)} report</title>"
@@ -174,9 +207,10 @@ def png_bytes(image: np.ndarray) -> bytes:
 
 def survey_report(survey: Survey, path: Path, *, floor: str | int | None = None,
                   localizability: bool = True, progress: Progress | None = None,
-                  **overrides: Any) -> Path:
+                  targets: Targets | None = None, **overrides: Any) -> Path:
     """Write the HTML report of ``survey``'s floor (:func:`coverage_check`: coverage, and the
-    leave-one-out check when asked for and the floor has enough references); returns ``path``."""
+    leave-one-out check when asked for and the floor has enough references), judged against
+    ``targets``; returns ``path``."""
     check = coverage_check(survey, floor, localizability=localizability, progress=progress, **overrides)
     loo = check.localizability
     coverage = check.coverage
@@ -187,4 +221,4 @@ def survey_report(survey: Survey, path: Path, *, floor: str | int | None = None,
         cdf = png_bytes(draw_cdf({f"{loo.method} 3D": e3, f"{loo.method} 2D": e2},
                                  "Leave-one-out error CDF"))
     return write_html_report(path, project=Path(survey.path).stem, coverage=coverage.report,
-                             localizability=loo, plan_png=png_bytes(plan), cdf_png=cdf)
+                             localizability=loo, plan_png=png_bytes(plan), cdf_png=cdf, targets=targets)

@@ -335,6 +335,7 @@ def test_acceptance_targets_pass_and_fail():
     from surveyor.survey.plan import GridPlan, GridPoint
     from surveyor.ui.check_result import CheckResult
     from surveyor.ui.tabs.coverage import acceptance_text
+    from surveyor.workflows.acceptance import Targets
 
     plan = GridPlan([GridPoint("a", 0.0, 0.0, 1.5)])
     report = compute_coverage(plan, [CaptureSummary("a", h, "pass", h) for h in HEADINGS])
@@ -342,10 +343,10 @@ def test_acceptance_targets_pass_and_fail():
     check = CheckResult(
         "ours", tuple("abcdefghij"), tuple("abcdefghij"), truths, truths + np.array([0.1, 0, 0]), {}
     )
-    assert acceptance_text(report, check, 0.95, 0.3).count("PASS") == 2
-    assert "FAIL" in acceptance_text(report, check, 0.95, 0.05)
+    assert acceptance_text(report, check, Targets(0.95, 0.3)).count("PASS") == 2
+    assert "FAIL" in acceptance_text(report, check, Targets(0.95, 0.05))
     bad = CheckResult("ours", ("a", "b"), ("a", "b"), np.zeros((2, 3)), np.full((2, 3), np.nan), {})
-    assert "∞" in acceptance_text(report, bad, 0.95, 0.3)
+    assert "∞" in acceptance_text(report, bad, Targets(0.95, 0.3))
 
 
 def test_uncertainty_circle_has_the_results_radius(qtbot):
@@ -410,3 +411,20 @@ def test_a_second_press_while_shooting_is_refused_not_a_second_shot(window, qtbo
         assert "still being taken" in capture.readouts.shutter.text()
     qtbot.wait(200)
     assert len(window.context.project.captures("reference")) == 1
+
+
+def test_report_is_judged_against_the_operators_targets(window, tmp_path):
+    """The Coverage tab's spin boxes (kept in the settings) decide the report's pass/fail, and
+    the report lists one row per grid point, not one per gap."""
+    assert window.create_project(tmp_path / "demo.survey", demo_site=True)
+    coverage = window.tab_by_name["coverageTab"]
+    coverage.refresh()
+    points = len(coverage.coverage.points)
+    coverage.target_good.setValue(1)  # 1 %: an empty survey still fails (0 % good)
+    coverage.target_p90.setValue(0.75)
+    assert window.context.settings.value.target_p90_m == 0.75
+    text = coverage.write_report().read_text(encoding="utf-8")
+    acceptance = text.split("<table id='acceptance'>")[1].split("</table>")[0]
+    assert "≥ 1 %" in acceptance and "≤ 0.75 m" in acceptance and "not run" in acceptance
+    rows = text.split("<table id='points'>")[1].split("</table>")[0].split("<tr")[2:]
+    assert len(rows) == points and all("missing h1, h2, h3, h4, h5, h6, h7, h8" in r for r in rows)

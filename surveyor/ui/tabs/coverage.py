@@ -46,6 +46,7 @@ from surveyor.ui.messages import ask
 from surveyor.ui.plan_view import PlanView
 from surveyor.ui.plots import CdfPlot
 from surveyor.ui.tabs.base import ProgressRow, Tab
+from surveyor.workflows.acceptance import Targets, point_gaps
 from surveyor.workflows.coverage import floor_coverage
 from surveyor.workflows.localizability import check_localizability
 from surveyor.workflows.report import write_html_report
@@ -69,23 +70,22 @@ def run_check(
     return CheckResult.from_report(run.report, params_json(run.params)), run.report
 
 
-def acceptance_text(
-    coverage: CoverageReport | None, check: CheckResult | None, good: float, p90: float
-) -> str:
+def acceptance_text(coverage: CoverageReport | None, check: CheckResult | None, targets: Targets) -> str:
     """``coverage 87 % good (target ≥ 95 %): FAIL · leave-one-out 90 % 0.21 m (≤ 0.30 m): PASS``."""
     parts = []
     if coverage is not None:
-        verdict = "PASS" if coverage.complete >= good - 1e-9 else "FAIL"
+        verdict = "PASS" if targets.coverage_passes(coverage) else "FAIL"
         parts.append(
-            f"coverage {100 * coverage.complete:.0f} % good (target ≥ {100 * good:.0f} %): {verdict}"
+            f"coverage {100 * coverage.complete:.0f} % good (target ≥ {100 * targets.good_fraction:.0f} %): "
+            f"{verdict}"
         )
     if check is None:
         parts.append("leave-one-out: not run yet")
     else:
         value = check.p90_3d_m()
-        verdict = "PASS" if math.isfinite(value) and value <= p90 else "FAIL"
+        verdict = "PASS" if targets.p90_passes(value) else "FAIL"
         shown = f"{value:.2f} m" if math.isfinite(value) else "∞"
-        parts.append(f"leave-one-out 90 % {shown} (target ≤ {p90:.2f} m): {verdict}")
+        parts.append(f"leave-one-out 90 % {shown} (target ≤ {targets.p90_m:.2f} m): {verdict}")
     return " · ".join(parts)
 
 
@@ -235,14 +235,16 @@ class CoverageTab(Tab):
             log.warning("targets not saved: %s", error)
         self._show_acceptance()
 
+    def targets(self) -> Targets:
+        """The operator's acceptance targets as set in the spin boxes (kept in the settings)."""
+        return Targets(self.target_good.value() / 100.0, self.target_p90.value())
+
     def _show_acceptance(self) -> None:
         if self.coverage is None:
             self.acceptance.setText("")
             self.acceptance.setStyleSheet("")
             return
-        text = acceptance_text(
-            self.coverage, self.check, self.target_good.value() / 100, self.target_p90.value()
-        )
+        text = acceptance_text(self.coverage, self.check, self.targets())
         self.acceptance.setText(text)
         failed = "FAIL" in text or "not run" in text
         self.acceptance.setStyleSheet(f"background: {'#ffb3b3' if failed else '#c8f0c8'}; color: black")
@@ -283,33 +285,19 @@ class CoverageTab(Tab):
             self.view.focus((lo[0], hi[0]), (lo[1], hi[1]))
         self.completeness.setValue(round(self.coverage.complete * 1000))
         self.summary.setText(self.coverage.summary())
-        self._fill_gaps()
+        self._fill_gaps(self.coverage)
         self._show_acceptance()
 
-    def _fill_gaps(self) -> None:
+    def _fill_gaps(self, coverage: CoverageReport) -> None:
         """One row per point that is not done: which headings are missing, which poor and why."""
         self.gaps.clear()
-        missing: dict[str, list[int]] = {}
-        poor: dict[str, list[str]] = {}
-        first: dict[str, int] = {}
-        for target in self.coverage.missing:
-            missing.setdefault(target.label, []).append(target.heading)
-            first.setdefault(target.label, target.heading)
-        for cell in self.coverage.poor:
-            target = cell.target
-            poor.setdefault(target.label, []).append(f"h{target.heading} ({', '.join(cell.reasons)})")
-            first.setdefault(target.label, target.heading)
-        for label in self.coverage.points:
-            if label not in first:
+        for gaps in point_gaps(coverage):
+            if gaps.done:
                 continue
-            parts = []
-            if label in missing:
-                parts.append("missing " + ", ".join(f"h{h}" for h in missing[label]))
-            if label in poor:
-                parts.append("poor " + "; ".join(poor[label]))
-            item = QListWidgetItem(f"{label}: {' · '.join(parts)}")
-            item.setData(Qt.ItemDataRole.UserRole, (label, first[label]))
-            if label in poor and label not in missing:
+            item = QListWidgetItem(f"{gaps.label}: {gaps.text()}")
+            first = gaps.missing[0] if gaps.missing else gaps.poor[0][0]  # missing shots first
+            item.setData(Qt.ItemDataRole.UserRole, (gaps.label, first))
+            if not gaps.missing:
                 item.setForeground(Qt.GlobalColor.darkYellow)
             self.gaps.addItem(item)
 
@@ -386,6 +374,8 @@ class CoverageTab(Tab):
                 localizability=self.localizability,
                 plan_png=_png(self.view),
                 cdf_png=_png(self.cdf) if self.check is not None else None,
+                targets=self.targets(),
+                p90_m=self.check.p90_3d_m() if self.check is not None else None,
             )
         except (UserInputError, OSError) as error:
             self.error("HTML report", error)
