@@ -225,19 +225,20 @@ def _usable_views(detections: Sequence[Detection], board: Board, exclude: frozen
         raise UserInputError("two views have the same name; view names must be unique")
     obj = board.object_points()
     views: dict[str, ViewPoints] = {}
-    sizes = set()
+    sizes: set[tuple[int, int]] = set()
     for detection in sorted(detections, key=lambda d: d.name):
         ids = detection.corner_ids(board) if detection.found else None
         if detection.name in exclude:
             rejected[detection.name] = "dropped by the user"
-        elif ids is None or detection.corners is None:
+        elif ids is None or detection.corners is None or detection.image_size is None:
             rejected[detection.name] = detection.reason or "board not found"
         elif len(ids) != len(detection.corners) or len(ids) < MIN_CORNERS or ids.max() >= board.n_corners:
             rejected[detection.name] = f"wrong number of corners ({len(detection.corners)})"
         else:
             views[detection.name] = ViewPoints(detection.name, np.asarray(detection.corners, np.float32),
                                                obj[ids], ids)
-            sizes.add(tuple(detection.image_size))
+            width, height = detection.image_size
+            sizes.add((width, height))
     if len(sizes) > 1:
         shown = ", ".join(f"{w}×{h}" for w, h in sorted(sizes))
         raise UserInputError(
