@@ -382,23 +382,23 @@ def detect_images(
     Workers are *spawned* (not forked: the GUI calls this from a thread of a process with Qt
     threads), so a script calling this needs the usual ``if __name__ == "__main__":`` guard.
     """
-    paths = [Path(p) for p in paths]
-    results: list[Detection | None] = [None] * len(paths)
+    files = [Path(p) for p in paths]
+    results: list[Detection | None] = [None] * len(files)
     if time_limit_s is None:
-        for index, path in enumerate(paths):
-            report(progress, index / max(len(paths), 1), f"detecting {path.name}")
+        for index, path in enumerate(files):
+            report(progress, index / max(len(files), 1), f"detecting {path.name}")
             results[index] = detect_file(path, board, probe=probe)
         report(progress, 1.0, "detection done")
         return [r for r in results if r is not None]
 
     # spawn, not fork: the GUI calls this from a worker thread of a process that has Qt threads.
     context = multiprocessing.get_context("spawn")
-    n_workers = max(1, min(workers or os.cpu_count() or 1, len(paths)))
-    pending = list(enumerate(paths))[::-1]
+    n_workers = max(1, min(workers or os.cpu_count() or 1, len(files)))
+    pending = list(enumerate(files))[::-1]
     pool = [_Worker(context) for _ in range(n_workers)]
     done = 0
     try:
-        while done < len(paths):
+        while done < len(files):
             for worker in pool:
                 if worker.ready and worker.job is None and pending:
                     worker.submit(*pending.pop(), board, probe)
@@ -410,7 +410,7 @@ def detect_images(
                 index, detection = finished
                 results[index] = detection
                 done += 1
-                report(progress, done / len(paths), f"detected {done} of {len(paths)}: {detection.name}")
+                report(progress, done / len(files), f"detected {done} of {len(files)}: {detection.name}")
             if progress is not None:
                 progress.check()
     except BaseException:
