@@ -107,12 +107,15 @@ class CalibrationSession:
     def assess(self, detection: Detection) -> SessionView:
         """How ``detection`` would fit in (quality, redundancy) without adding it."""
         view = SessionView(detection)
-        if detection.found:
-            if self.image_size is not None and detection.image_size != self.image_size:
+        corners, size = detection.corners, detection.image_size
+        if corners is not None:
+            if size is None:  # corners come from a read image, so its size is known
+                raise ValueError(f"{detection.name}: corners found but no image size recorded")
+            if self.image_size is not None and size != self.image_size:
                 return view
             prelim = self.preliminary
             view.quality = quality.view_quality(
-                detection.corners, self.board, detection.image_size,
+                corners, self.board, size,
                 prelim.camera_matrix if prelim is not None else None,
                 prelim.dist if prelim is not None else None, ids=detection.ids,
             )
@@ -129,10 +132,10 @@ class CalibrationSession:
         """
         if detection.name in self.views:
             raise UserInputError(f"there is already a view named {detection.name}")
-        size = self.image_size
-        if detection.found and size is not None and detection.image_size != size:
+        size, got = self.image_size, detection.image_size
+        if detection.found and size is not None and got is not None and got != size:
             raise UserInputError(
-                f"{detection.name} is {detection.image_size[0]}×{detection.image_size[1]}, the other "
+                f"{detection.name} is {got[0]}×{got[1]}, the other "
                 f"views are {size[0]}×{size[1]}; calibrate one camera mode at a time"
             )
         view = self.assess(detection)
@@ -213,7 +216,8 @@ class CalibrationSession:
         size = self.image_size
         if size is None:
             return np.zeros((cells[1], cells[0]), int)
-        return quality.coverage_grid([v.detection.corners for v in self.usable_views()], size, cells)
+        corners = [v.detection.corners for v in self.usable_views() if v.detection.corners is not None]
+        return quality.coverage_grid(corners, size, cells)
 
     def bars(self) -> dict[str, float]:
         return quality.bars(self.qualities())
