@@ -167,7 +167,10 @@ def from_calibration_data(data: CalibrationData) -> CalibrationResult:
     camera = data.camera
     board = _board(data)
     model = data.distortion_model or ("fisheye" if data.lens_model == "fisheye" else "k1k2p1p2k3")
-    used = [v for v in data.views if v.used and v.rvec is not None and v.tvec_mm is not None]
+    # the views with a stored pose; built as a dict first so the pose's type is known not None
+    poses = {v.name: (v.rvec, v.tvec_mm) for v in data.views
+             if v.used and v.rvec is not None and v.tvec_mm is not None}
+    used = [v for v in data.views if v.used and v.name in poses]
     full = board.n_corners if board else -1
     result = CalibrationResult(
         image_size=(camera.width, camera.height), board=board, camera_matrix=camera.K,
@@ -175,7 +178,7 @@ def from_calibration_data(data: CalibrationData) -> CalibrationResult:
         rms=float(data.rms) if data.rms is not None else float("nan"),
         per_view_error=dict(data.per_view_error), rejected=dict(data.rejected),
         std=dict(data.std or data.std_intrinsics), notes=[data.source] if data.source else [],
-        poses={v.name: (v.rvec, v.tvec_mm) for v in used},
+        poses=poses,
         image_points={v.name: v.corners.astype(np.float32) for v in used},
         corner_ids={v.name: v.corner_ids for v in used if len(v.corner_ids) != full},
         rejected_corners={v.name: list(v.rejected_corners) for v in used if v.rejected_corners},
