@@ -220,19 +220,18 @@ class ProjectModel(QObject):
         """Store ``image`` (BGR) placed by ``plan`` (a :class:`~surveyor.survey.plan.FloorPlan`) as the
         floor's plan (PNG inside the project file)."""
         store = self.require()
-        if plan.mirror:
-            raise UserInputError("mirrored floor plans cannot be stored yet: flip the image instead")
+        placement = _placement(plan)
         ok, encoded = cv2.imencode(".png", image)
         if not ok:
             raise UserInputError("cannot encode the floor-plan image")
-        store.set_floor_plan(
-            self.floor_id,
-            encoded.tobytes(),
-            scale_px_per_m=plan.scale_px_per_m,
-            origin_px=plan.origin_px,
-            rotation_deg=math.degrees(plan.rotation_rad),
-        )
+        store.set_floor_plan(self.floor_id, encoded.tobytes(), **placement)
         self._plan_cache = None
+        self.points_changed.emit()
+
+    def set_floor_placement(self, plan) -> None:
+        """Place the stored plan image by ``plan`` (scale, origin, +X direction) without re-encoding
+        or rewriting the image: a scale/origin/axis click costs one small UPDATE."""
+        self.require().set_floor_placement(self.floor_id, **_placement(plan))
         self.points_changed.emit()
 
     # -- stored check results ------------------------------------------------------------------
@@ -250,3 +249,14 @@ class ProjectModel(QObject):
         store = self.require()
         store.add_run(CHECK_RUN_KIND, result.params, result.result_rows(), summary=result.summary_dict())
         self.checks_changed.emit()
+
+
+def _placement(plan) -> dict:
+    """The store's placement arguments of a :class:`~surveyor.survey.plan.FloorPlan`."""
+    if plan.mirror:
+        raise UserInputError("mirrored floor plans cannot be stored yet: flip the image instead")
+    return {
+        "scale_px_per_m": plan.scale_px_per_m,
+        "origin_px": plan.origin_px,
+        "rotation_deg": math.degrees(plan.rotation_rad),
+    }

@@ -115,6 +115,20 @@ class SetReferences(DoneCommand):
         self.project.set_references(self.before)
 
 
+class MovePlan(DoneCommand):
+    """The floor plan's placement (scale, origin, +X direction); the stored image stays as it is."""
+
+    def __init__(self, project, before, after, text: str, report: Reporter) -> None:
+        super().__init__(text, report)
+        self.project, self.before, self.after = project, before, after
+
+    def do(self) -> None:
+        self.project.set_floor_placement(self.after)
+
+    def revert(self) -> None:
+        self.project.set_floor_placement(self.before)
+
+
 class PlacePlan(DoneCommand):
     """The floor plan's image and its placement (scale, origin, +X direction)."""
 

@@ -272,6 +272,49 @@ def test_plan_edits_undo_block_point_edit_and_placement(window, qtbot, tmp_path)
     assert site.floor_plan.origin_px != moved
 
 
+def test_plan_placement_clicks_do_not_rewrite_the_plan_image(window, qtbot, tmp_path, monkeypatch):
+    """Scale, origin and axis clicks (and their undo/redo) update the placement only: the stored
+    image row and its bytes stay, and the image is never re-encoded (it cost ~0.35 s a click)."""
+    import cv2
+
+    assert window.create_project(tmp_path / "place.survey")
+    site = window.tab_by_name["siteTab"]
+    image = np.full((300, 400, 3), 255, np.uint8)
+    cv2.line(image, (50, 250), (250, 250), (0, 0, 0), 2)
+    cv2.imwrite(str(tmp_path / "plan.png"), image)
+    with qtbot.waitSignal(site.runner.finished, timeout=5000):
+        site.load_image(tmp_path / "plan.png")
+    store = window.context.project.store
+    floor_id = window.context.project.floor_id
+    image_id = next(f for f in store.floors() if f["id"] == floor_id)["plan_image_id"]
+    stored = store.floor_plan(floor_id)
+    images = store.conn.execute("SELECT COUNT(*) FROM images").fetchone()[0]
+    encodes: list[int] = []
+    real_imencode = cv2.imencode
+    monkeypatch.setattr(cv2, "imencode", lambda *a, **k: encodes.append(1) or real_imencode(*a, **k))
+
+    site.set_tool("scale")
+    site.scale_distance.setValue(5.0)
+    world = site.floor_plan.pixel_to_world
+    site.view.click_at(*world((50.0, 250.0)))
+    site.view.click_at(*world((250.0, 250.0)))
+    site.set_tool("origin")
+    site.view.click_at(*site.floor_plan.pixel_to_world((50.0, 250.0)))
+    site.set_tool("axis")
+    site.view.click_at(*site.floor_plan.pixel_to_world((50.0, 50.0)))
+    placed = site.floor_plan.to_dict()
+    assert placed["scale_px_per_m"] == pytest.approx(40.0) and placed["rotation_deg"] == pytest.approx(90.0)
+    window.context.undo.undo()
+    assert site.floor_plan.to_dict()["rotation_deg"] == pytest.approx(0.0)
+    window.context.undo.redo()
+    assert site.floor_plan.to_dict() == placed
+
+    assert encodes == []
+    assert next(f for f in store.floors() if f["id"] == floor_id)["plan_image_id"] == image_id
+    assert store.floor_plan(floor_id) == stored
+    assert store.conn.execute("SELECT COUNT(*) FROM images").fetchone()[0] == images
+
+
 # -- minor -------------------------------------------------------------------------------------------
 def test_menus_settings_shortcut_help_and_save_as(window, qtbot, tmp_path):
     from PySide6.QtGui import QAction, QKeySequence

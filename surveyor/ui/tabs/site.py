@@ -52,7 +52,7 @@ from surveyor.ui.messages import ask
 from surveyor.ui.plan_view import PlanView
 from surveyor.ui.references_editor import ReferencePlanesEditor
 from surveyor.ui.tabs.base import Tab
-from surveyor.ui.undo import AddPoints, EditPoint, PlacePlan, RemovePoints
+from surveyor.ui.undo import AddPoints, EditPoint, MovePlan, PlacePlan, RemovePoints
 
 log = logging.getLogger(__name__)
 
@@ -376,11 +376,9 @@ class SiteTab(Tab):
             new = FloorPlan(
                 current.image_size, current.scale_px_per_m, current.origin_px, rotation, current.mirror
             )
-        self._place(
-            self.plan_image,
-            new,
-            {"scale": "scale the plan", "origin": "set the plan origin"}.get(tool, "set the +X axis"),
-        )
+        text = {"scale": "scale the plan", "origin": "set the plan origin"}.get(tool, "set the +X axis")
+        self.project.set_floor_placement(new)  # the stored image stays: no re-encoding per click
+        self.undo.push(MovePlan(self.project, current, new, text, self.error))
 
     def _place(self, image: np.ndarray, plan: FloorPlan, text: str) -> None:
         """Store the plan image and its placement, undoably."""
