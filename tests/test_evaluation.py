@@ -66,3 +66,15 @@ def test_cdf_png(tmp_path):
     # Curves were drawn in colour (not only black axes on white).
     colourful = (img.max(axis=2).astype(int) - img.min(axis=2)) > 60
     assert colourful.sum() > 500
+
+
+def test_tds_keeping_its_rlm_point_is_not_a_fallback():
+    """The demo's table counted every tds answer as a fallback (12 of 12) because tds reports the
+    rlm point it keeps as method_used 'rlm'; only its switch to the centroid is one."""
+    from surveyor.survey.evaluation import is_fallback
+
+    assert not is_fallback("tds", "rlm")
+    assert is_fallback("tds", "centroid")
+    assert not is_fallback("ours", "ours:pnp")
+    assert is_fallback("ours", "centroid")
+    assert not is_fallback("rlm", None)

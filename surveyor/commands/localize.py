@@ -28,7 +28,7 @@ from surveyor.errors import UserInputError
 from surveyor.geometry.features import DETECTORS
 from surveyor.geometry.methods import METHOD_ALIASES, METHODS, canonical_method
 from surveyor.geometry.relpose import ESTIMATORS
-from surveyor.survey.evaluation import plot_cdf, save_plot
+from surveyor.survey.evaluation import is_fallback, plot_cdf, save_plot
 from surveyor.survey.localizability import LEAVE_OUT
 from surveyor.terminal import for_terminal
 from surveyor.workflows.coverage import CoverageCheck, coverage_check, floor_coverage
@@ -126,7 +126,7 @@ def _result_line(q: QueryResult) -> str:
         return f"{name}: not localized ({for_terminal(q.rejection())})"
     x, y, z = r.position  # type: ignore[misc]
     used = r.method_used or r.method
-    fallback = f" (fallback from {r.method})" if used.split(":")[0] != r.method else ""
+    fallback = f" (fallback from {r.method})" if is_fallback(r.method, r.method_used) else ""
     sure = f", ±{r.uncertainty_m:.2f} m" if math.isfinite(r.uncertainty_m) else ""
     return (f"{name}: ({x:.3f}, {y:.3f}, {z:.3f}) m via {used}{fallback}, quality {r.quality:.2f}{sure}, "
             f"{r.timings_ms.get('total', math.nan):.0f} ms")

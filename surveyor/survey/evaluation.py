@@ -157,9 +157,18 @@ class Evaluation:
         }
 
 
+# Answers that are a method's own design, not a fallback: the paper's ``tds`` *is* ``rlm`` until
+# its switch fires (then ``centroid``, a fallback).
+_OWN_ANSWERS = {"tds": ("rlm",)}
+
+
 def is_fallback(method: str, method_used: str | None) -> bool:
-    """Whether a position of ``method`` came from another method (``ours:pnp`` is ``ours``'s own)."""
-    return method_used is not None and method_used.split(":")[0] != method
+    """Whether a position of ``method`` came from another method (``ours:pnp`` is ``ours``'s own,
+    ``rlm`` is ``tds``'s own)."""
+    if method_used is None:
+        return False
+    used = method_used.split(":")[0]
+    return used != method and used not in _OWN_ANSWERS.get(method, ())
 
 
 def collect(
