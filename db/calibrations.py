@@ -82,17 +82,17 @@ class CalibrationsMixin(CamerasMixin, SitesMixin):
                 camera_id = self.add_camera(camera, name=self._unique_camera_name(camera_name),
                                             model="OPENCV_FISHEYE" if fisheye else "OPENCV")
             elif apply_to_camera and not fisheye:
-                self.db["cameras"].update(camera_id, self._intrinsics(camera))
-            calibration_id = self.db["calibrations"].insert(
-                {"camera_id": camera_id, "created_at": utc_now(), **self._intrinsics(camera),
-                 **_calibration_columns(calibration)}).last_pk
+                self._update("cameras", camera_id, self._intrinsics(camera))
+            calibration_id = self._insert("calibrations", {
+                "camera_id": camera_id, "created_at": utc_now(), **self._intrinsics(camera),
+                **_calibration_columns(calibration)})
             for view in calibration.views:
-                self.db["calibration_views"].insert({"calibration_id": calibration_id, **_view_columns(view)})
+                self._insert("calibration_views", {"calibration_id": calibration_id, **_view_columns(view)})
             for name, data in images:
-                self.db["calibration_images"].insert({
+                self._insert("calibration_images", {
                     "calibration_id": calibration_id, "name": name, "image_id": self._add_image(data, name),
                 })
-        return int(calibration_id)
+        return calibration_id
 
     def set_active_calibration(self, camera_id: int, calibration_id: int) -> None:
         """Make a stored calibration the one ``camera_id`` uses for new captures.
@@ -106,7 +106,7 @@ class CalibrationsMixin(CamerasMixin, SitesMixin):
                 raise UserInputError(f"no calibration {calibration_id}")
             if owner != camera_id:
                 raise UserInputError(f"calibration {calibration_id} belongs to another camera")
-            self.db["cameras"].update(camera_id, self._intrinsics(self.calibration(calibration_id).camera))
+            self._update("cameras", camera_id, self._intrinsics(self.calibration(calibration_id).camera))
 
     def active_calibration(self, camera_id: int) -> CalibrationRecord | None:
         """The calibration whose intrinsics ``camera_id`` uses now (the newest if several match),
