@@ -471,3 +471,44 @@ def test_report_is_judged_against_the_operators_targets(window, tmp_path):
     assert "≥ 1 %" in acceptance and "≤ 0.75 m" in acceptance and "not run" in acceptance
     rows = text.split("<table id='points'>")[1].split("</table>")[0].split("<tr")[2:]
     assert len(rows) == points and all("missing h1, h2, h3, h4, h5, h6, h7, h8" in r for r in rows)
+
+
+def test_capture_thumbnails_come_from_the_stored_thumbnails(window, tmp_path, monkeypatch):
+    """The Capture tab's heading strip shows the db's stored 160 px thumbnail, made once: it never
+    decodes the full reference image (a 12 MP reference took ~0.1 s per thumbnail)."""
+    import cv2
+
+    from db import NewCapture
+    from surveyor.geometry.attitude import look_rotation
+    from surveyor.geometry.camera import paper_camera
+    from surveyor.ui.images import thumbnail_pixmap
+
+    assert window.create_project(tmp_path / "thumbs.survey", demo_site=True)
+    store = window.context.project.store
+    camera_id = store.add_camera(paper_camera().scaled(1200, 900), name="cam")
+    full = np.zeros((900, 1200, 3), np.uint8)
+    full[:, 600:] = (0, 0, 255)  # right half red: the thumbnail must show the picture, not a blank
+    capture_id = store.add_capture(NewCapture(
+        name="a_h2.jpg", image=cv2.imencode(".jpg", full)[1].tobytes(), camera_id=camera_id,
+        position=[0.0, 0.0, 1.5], rotation_wc=look_rotation(np.radians(45.0)), point_label="a", heading=2))
+    survey_type = type(store)
+
+    def full_decode(*_args, **_kwargs):
+        raise AssertionError("the full image was decoded for a thumbnail")
+
+    monkeypatch.setattr(survey_type, "image", full_decode)
+    capture = window.tab_by_name["captureTab"]
+    capture._fill_thumbs("a")
+    pixmap = capture.strip.thumbs[2].pixmap()
+    assert pixmap is not None and not pixmap.isNull() and pixmap.width() <= 80
+    picture = pixmap.toImage()
+    left, right = picture.pixelColor(5, picture.height() // 2), picture.pixelColor(picture.width() - 5, 10)
+    assert left.red() < 40 and right.red() > 200
+    assert store.conn.execute("SELECT max_side FROM thumbnails").fetchall() == [(160,)]
+    # Made once: later strips read the stored JPEG, not the image bytes.
+    monkeypatch.setattr(survey_type, "image_bytes", full_decode)
+    capture._fill_thumbs("a")
+    assert not capture.strip.thumbs[2].pixmap().isNull()
+    assert thumbnail_pixmap(store, capture_id).width() == 160
+    with pytest.raises(KeyError):  # a reference deleted since: the Localization tab shows no icon
+        thumbnail_pixmap(store, capture_id + 100)

@@ -36,6 +36,7 @@ from surveyor.survey.session import CaptureSession, resume_done
 from surveyor.survey.walk import Target
 from surveyor.ui import jobs
 from surveyor.ui.context import AppContext
+from surveyor.ui.images import thumbnail_pixmap, to_pixmap
 from surveyor.ui.plan_view import PlanView
 from surveyor.ui.preview import LivePreview, PreviewWidget
 from surveyor.ui.tabs.base import Tab
@@ -502,7 +503,7 @@ class CaptureTab(Tab):
         self.shots += 1
         log.info("captured %s: %s", record.name, record.verdict)
         self._refresh_progress()
-        self.strip.set_thumb(record.heading, record.image, str(record.verdict))
+        self.strip.set_thumb(record.heading, to_pixmap(record.image), str(record.verdict))
         self._target_changed()
         self.committed.emit(outcome.capture_id)
 
@@ -535,8 +536,8 @@ class CaptureTab(Tab):
             if capture is None:
                 self.strip.set_missing(h)
             else:
-                image = self.project.store.image(capture.id)
-                self.strip.set_thumb(h, image, str(capture.quality.get("verdict", "pass")))
+                pixmap = thumbnail_pixmap(self.project.store, capture.id)
+                self.strip.set_thumb(h, pixmap, str(capture.quality.get("verdict", "pass")))
 
     # -- life cycle -------------------------------------------------------------------------
     def runners(self) -> list[TaskRunner]:

@@ -9,9 +9,8 @@ from __future__ import annotations
 
 import html
 
-import numpy as np
 from PySide6.QtCore import QEvent, QSize, Qt, Signal
-from PySide6.QtGui import QKeyEvent
+from PySide6.QtGui import QKeyEvent, QPixmap
 from PySide6.QtWidgets import (
     QComboBox,
     QFormLayout,
@@ -25,7 +24,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from surveyor.ui.images import to_pixmap
+from surveyor.ui.images import fit
 
 VERDICT_COLOURS = {"pass": "#c8f0c8", "warn": "#ffe08a", "fail": "#ffb3b3", "idle": "#e8e8e8"}
 THUMB_BORDERS = {"pass": "#30a040", "warn": "#f0a020", "fail": "#d02020"}
@@ -210,7 +209,7 @@ class ThumbStrip(QWidget):
         widget.setText(f"h{heading}\n{45 * (heading - 1)}°\nmissing")
         widget.setStyleSheet("border: 3px solid #d0d0d0; background: #f4f4f4; color: black")
 
-    def set_thumb(self, heading: int, image: np.ndarray, verdict: str) -> None:
+    def set_thumb(self, heading: int, pixmap: QPixmap, verdict: str) -> None:
         widget = self.thumbs[heading]
-        widget.setPixmap(to_pixmap(image, QSize(THUMB_W, THUMB_H)))
+        widget.setPixmap(fit(pixmap, QSize(THUMB_W, THUMB_H)))
         widget.setStyleSheet(f"border: 3px solid {THUMB_BORDERS.get(verdict, '#d0d0d0')}")

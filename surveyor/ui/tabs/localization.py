@@ -45,7 +45,7 @@ from surveyor.geometry.relpose import ESTIMATORS
 from surveyor.survey.evaluation import collect, position_errors
 from surveyor.ui import jobs
 from surveyor.ui.context import AppContext
-from surveyor.ui.images import to_pixmap
+from surveyor.ui.images import thumbnail_pixmap, to_pixmap
 from surveyor.ui.plan_view import PlanView
 from surveyor.ui.plots import METHOD_COLOURS, CdfPlot, SideView
 from surveyor.ui.settings import format_length
@@ -436,7 +436,7 @@ class LocalizationTab(Tab):
             icon = QIcon()
             if store is not None and isinstance(ref.id, int):
                 with contextlib.suppress(KeyError):  # a reference deleted since: no thumbnail
-                    icon = QIcon(to_pixmap(store.image(ref.id), THUMB))
+                    icon = QIcon(thumbnail_pixmap(store, ref.id, THUMB))
             mark = "" if ref.used else " (not used)"
             self.thumbs.addItem(QListWidgetItem(icon, f"{ref.name}\n{ref.inliers} inliers{mark}"))
 
