@@ -166,6 +166,27 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
         """The earlier references a capture replaced (its retake history), oldest first."""
         return self._select_captures("WHERE c.replaced_by=?", (capture_id,))
 
+    def make_current_reference(self, capture_id: int) -> int | None:
+        """Make a reference that a retake replaced current again (undo of the retake; redo is the
+        same call with the retake's id). The reference it displaces is kept as its history, so
+        nothing is deleted and one current reference per point and heading stays; returns the
+        displaced capture's id (``None``: the slot was empty, or it is current already)."""
+        with self.transaction():
+            row = self.conn.execute("SELECT role, point_id, heading, replaced_by FROM captures WHERE id=?",
+                                    (capture_id,)).fetchone()
+            if row is None:
+                raise KeyError(f"no capture {capture_id}")
+            role, point_id, heading, replaced_by = row
+            if role != "reference" or point_id is None or heading is None:
+                raise UserInputError(f"capture {capture_id} is not a reference at a grid point and heading")
+            if replaced_by is None:
+                return None
+            current = self._current_reference(role, point_id, heading)
+            if current is not None:  # leave the slot of the one-current-reference index first
+                self.conn.execute("UPDATE captures SET replaced_by=? WHERE id=?", (capture_id, current))
+            self.conn.execute("UPDATE captures SET replaced_by=NULL WHERE id=?", (capture_id,))
+        return current
+
     def capture(self, capture_id: int) -> Capture:
         found = self._select_captures("WHERE c.id=?", (capture_id,))
         if not found:
