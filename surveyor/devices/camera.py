@@ -70,7 +70,10 @@ class OpenCVCamera(DeviceBase):
             self._capture = None
 
     def _serve_once(self) -> None:
-        ok, image = self._capture.read()
+        capture = self._capture
+        if capture is None:  # the worker serves only after _connect succeeded
+            raise DeviceError(f"camera {self.source} not open")
+        ok, image = capture.read()
         if not ok:
             self._failures += 1
             if self._failures > 10:
@@ -87,7 +90,10 @@ class OpenCVCamera(DeviceBase):
         with self._cond:
             if not self._cond.wait_for(lambda: self._count > after, timeout_s):
                 raise DeviceTimeout(f"no camera frame within {timeout_s:g} s ({self.status})")
-            return self._frame
+            frame = self._frame
+            if frame is None:  # a count above zero means a frame was stored with it
+                raise DeviceError("camera frame count without a frame")
+            return frame
 
     def read_frame(self, timeout_s: float = 1.0) -> Frame:
         with self._cond:
