@@ -38,7 +38,7 @@ def hid_devices() -> list[Found]:
         import hid
     except ImportError:
         return []
-    found = {}
+    found: dict[str, Found] = {}
     for info in hid.enumerate():
         url = f"hid:{info['vendor_id']:04x}:{info['product_id']:04x}"
         name = (
