@@ -24,6 +24,7 @@ import urllib.parse
 from surveyor.devices.base import Clock, DeviceError, DeviceState, plain_reason
 from surveyor.devices.phone import ClockSync, PhoneSourceBase
 from surveyor.devices.registry import DeviceURL
+from surveyor.devices.worker import ReconnectingWorker
 from surveyor.errors import UserInputError
 
 BATCH_SPAN_S = 60.0
@@ -36,6 +37,8 @@ MAX_REPLY_BYTES = 8 << 20
 
 class StreamingSource(PhoneSourceBase):
     """Silence watchdog shared by the live sources."""
+
+    _worker: ReconnectingWorker  # each source starts its own in its __init__
 
     def __init__(self, url: str, clock: Clock | None, silence_s: float, **options) -> None:
         super().__init__(url, clock, **options)
