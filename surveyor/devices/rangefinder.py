@@ -16,6 +16,7 @@ import re
 import threading
 import time
 from collections.abc import Callable
+from typing import Protocol
 
 from surveyor.devices.base import (
     CallbackList,
@@ -107,6 +108,16 @@ class RangefinderBase(DeviceBase):
         raise DeviceError(f"{self.url}: the laser cannot be switched")
 
 
+class SerialLink(Protocol):
+    """The part of a pyserial port the rangefinder uses."""
+
+    in_waiting: int
+
+    def write(self, data: bytes) -> int | None: ...
+    def read(self, size: int = 1) -> bytes: ...
+    def close(self) -> None: ...
+
+
 class SerialRangefinder(RangefinderBase):
     """A rangefinder on a serial or Bluetooth SPP port.
 
@@ -156,7 +167,7 @@ class SerialRangefinder(RangefinderBase):
         self.silence_s = silence_s
         self.supports_continuous = True  # emulated by polling where the protocol has no command
         self.supports_laser = type(protocol).laser_command is not RangefinderProtocol.laser_command
-        self._serial = None
+        self._serial: SerialLink | None = None
         self._commands: queue.Queue[bytes] = queue.Queue()
         self._continuous = False
         self._pending_request = False
@@ -231,10 +242,12 @@ class SerialRangefinder(RangefinderBase):
     def _connect(self) -> None:
         import serial  # pyserial; imported here so the registry works without it
 
-        self._serial = serial.serial_for_url(self.port, baudrate=self.baud, timeout=0.05, write_timeout=1.0)
+        link: SerialLink = serial.serial_for_url(self.port, baudrate=self.baud, timeout=0.05,
+                                                 write_timeout=1.0)
+        self._serial = link
         self.protocol.reset()
         for command in self.protocol.startup_commands():
-            self._serial.write(command)
+            link.write(command)
         if self._continuous:  # resume after a reconnect
             self._commands.put(self._continuous_request())
         self._last_rx = self._last_tx = time.monotonic()
@@ -248,6 +261,8 @@ class SerialRangefinder(RangefinderBase):
 
     def _serve_once(self) -> None:
         link = self._serial
+        if link is None:  # the worker serves only after _connect succeeded
+            raise DeviceError(f"{self.port}: serial port not open")
         while True:
             try:
                 command = self._commands.get_nowait()
