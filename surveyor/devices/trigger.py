@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable
+from typing import Protocol
 
 from surveyor.devices.base import CallbackList, Clock, DeviceBase, DeviceError, DeviceState, TriggerEvent
 from surveyor.devices.registry import DeviceURL
@@ -102,6 +103,14 @@ class HidReportInterpreter:
         return "Button"
 
 
+class HidDevice(Protocol):
+    """The part of hidapi's ``hid.device`` the trigger uses."""
+
+    def open(self, vendor_id: int, product_id: int) -> None: ...
+    def read(self, max_length: int, timeout_ms: int = 0) -> list[int]: ...
+    def close(self) -> None: ...
+
+
 class HidTrigger(_TriggerBase):
     """Background hidapi listener for a shutter remote ``VID:PID``.
 
@@ -117,13 +126,13 @@ class HidTrigger(_TriggerBase):
         clock: Clock | None = None,
         *,
         debounce_s: float = 0.2,
-        device_factory: Callable | None = None,
+        device_factory: Callable[[], HidDevice] | None = None,
         retry_s: float = 0.5,
     ) -> None:
         super().__init__(url, clock, debounce_s)
         self.vendor_id, self.product_id = vendor_id, product_id
         self._factory = device_factory
-        self._device = None
+        self._device: HidDevice | None = None
         self._interpreter = HidReportInterpreter()
         self._worker = ReconnectingWorker(
             self,
@@ -161,7 +170,10 @@ class HidTrigger(_TriggerBase):
             self._device = None
 
     def _serve_once(self) -> None:
-        report = self._device.read(64, timeout_ms=100)  # raises OSError when the remote is gone
+        device = self._device
+        if device is None:  # the worker serves only after _connect succeeded
+            raise DeviceError("HID remote not connected")
+        report = device.read(64, timeout_ms=100)  # raises OSError when the remote is gone
         if report:
             key = self._interpreter.feed(bytes(report))
             if key is not None:
