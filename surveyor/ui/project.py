@@ -193,6 +193,13 @@ class ProjectModel(QObject):
         """Tell the tabs about a capture written to the project (e.g. by ``workflows.capture``)."""
         self.captures_changed.emit(self.require().capture(capture_id))
 
+    def make_current_reference(self, capture_id: int) -> None:
+        """Make a reference a retake replaced current again (the retake kept as its history):
+        undo and redo of a retake."""
+        store = self.require()
+        store.make_current_reference(capture_id)
+        self.captures_changed.emit(store.capture(capture_id))
+
     # -- floor plan ------------------------------------------------------------------------
     def floor_plan(self):
         """``(image BGR ndarray or None, FloorPlan or None)`` of the current floor."""

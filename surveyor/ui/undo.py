@@ -147,3 +147,22 @@ class PlacePlan(DoneCommand):
 
     def revert(self) -> None:
         self._apply(self.before)
+
+
+class RetakeShot(DoneCommand):
+    """A shot that replaced a point's reference at a heading: undo makes the replaced reference
+    current again, redo the retake; the project file keeps both (one current at a time)."""
+
+    def __init__(self, project, replaced_id: int, retake_id: int, text: str, report: Reporter,
+                 changed: Callable[[], None]) -> None:
+        super().__init__(text, report)
+        self.project, self.replaced_id, self.retake_id = project, replaced_id, retake_id
+        self.changed = changed
+
+    def do(self) -> None:
+        self.project.make_current_reference(self.retake_id)
+        self.changed()
+
+    def revert(self) -> None:
+        self.project.make_current_reference(self.replaced_id)
+        self.changed()

@@ -512,3 +512,44 @@ def test_capture_thumbnails_come_from_the_stored_thumbnails(window, tmp_path, mo
     assert thumbnail_pixmap(store, capture_id).width() == 160
     with pytest.raises(KeyError):  # a reference deleted since: the Localization tab shows no icon
         thumbnail_pixmap(store, capture_id + 100)
+
+
+def test_undo_of_a_retake_brings_the_replaced_reference_back(window, qtbot, tmp_path):
+    """R then a shot replaces the reference; Ctrl+Z makes the old one current again (its thumbnail
+    back in the strip), Ctrl+Shift+Z the retake; the project file keeps both, one current."""
+    from PySide6.QtCore import QSize
+
+    from surveyor.ui.images import fit, thumbnail_pixmap
+    from surveyor.ui.tabs.capture_panels import THUMB_H, THUMB_W
+
+    assert window.create_project(tmp_path / "retake.survey", demo_site=True)
+    window.context.devices.start()
+    project = window.context.project
+    capture = window.tab_by_name["captureTab"]
+    window.show_tab("captureTab")
+    capture.jump_to("a", 1)
+    qtbot.waitUntil(lambda: bool(capture.session.range_readings), timeout=10000)
+    with qtbot.waitSignal(capture.committed, timeout=20000) as first:
+        capture.shoot_anyway()
+    capture.retake()
+    assert (capture.target.label, capture.target.heading) == ("a", 1)
+    qtbot.waitUntil(lambda: bool(capture.session.range_readings), timeout=10000)
+    with qtbot.waitSignal(capture.committed, timeout=20000) as second:
+        capture.shoot_anyway()
+    old, new = first.args[0], second.args[0]
+
+    def current() -> list[int]:
+        return [c.id for c in project.captures("reference") if (c.point_label, c.heading) == ("a", 1)]
+
+    def strip_shows(capture_id: int) -> bool:
+        expected = fit(thumbnail_pixmap(project.store, capture_id), QSize(THUMB_W, THUMB_H))
+        return capture.strip.thumbs[1].pixmap().toImage() == expected.toImage()
+
+    undo = window.context.undo
+    assert current() == [new] and undo.undoText() == "retake a h1"
+    undo.undo()
+    assert current() == [old] and [c.id for c in project.store.retaken(old)] == [new]
+    assert strip_shows(old)
+    undo.redo()
+    assert current() == [new] and strip_shows(new)
+    assert len(project.store.captures(history=True)) == 2

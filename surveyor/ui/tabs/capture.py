@@ -50,6 +50,7 @@ from surveyor.ui.tabs.capture_panels import (
     colour,
 )
 from surveyor.ui.tabs.capture_position import PositionController
+from surveyor.ui.undo import RetakeShot
 from surveyor.ui.virtual_operator import VirtualWalker
 from surveyor.workflows.capture import commit_capture, retake
 from surveyor.workflows.coverage import capture_summaries, floor_coverage
@@ -504,8 +505,23 @@ class CaptureTab(Tab):
         log.info("captured %s: %s", record.name, record.verdict)
         self._refresh_progress()
         self.strip.set_thumb(record.heading, to_pixmap(record.image), str(record.verdict))
+        self._retake_undoable(outcome.capture_id)
         self._target_changed()
         self.committed.emit(outcome.capture_id)
+
+    def _retake_undoable(self, capture_id: int) -> None:
+        """A shot that replaced a reference goes on the undo stack (Ctrl+Z: the old one is back)."""
+        replaced = self.project.store.retaken(capture_id)
+        if replaced:
+            new = self.project.store.capture(capture_id)
+            text = f"retake {new.point_label} h{new.heading}"
+            self.context.undo.push(
+                RetakeShot(self.project, replaced[-1].id, capture_id, text, self.error, self._refill_thumbs)
+            )
+
+    def _refill_thumbs(self) -> None:
+        if self._thumbs_point is not None:
+            self._fill_thumbs(self._thumbs_point)
 
     def _show_quality(self, report, *, stored: bool) -> None:
         verdict = str(report.verdict)
