@@ -82,14 +82,12 @@ def test_layer_contracts_name_existing_modules_and_the_whole_calibration_core():
         assert _module_exists(name), name
 
 
-def test_mypy_checks_the_core_and_lists_only_existing_unclean_modules():
+def test_mypy_checks_the_whole_core_with_no_module_exempt():
     mypy = _pyproject()["tool"]["mypy"]
     assert {"surveyor/geometry", "surveyor/survey", "surveyor/sim", "surveyor/devices", "db",
             "surveyor/workflows", "calib_wizard"} <= set(mypy["files"])
-    for override in mypy.get("overrides", []):
-        if override.get("ignore_errors"):
-            missing = [m for m in override["module"] if not _module_exists(m)]
-            assert not missing, f"delete these from the mypy ignore list (module gone): {missing}"
+    exempt = [m for o in mypy.get("overrides", []) if o.get("ignore_errors") for m in o["module"]]
+    assert not exempt, f"the core is type-clean: fix these modules instead of exempting them: {exempt}"
 
 
 def test_ci_runs_the_layer_and_type_checks_before_the_tests():
