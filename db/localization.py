@@ -217,7 +217,7 @@ def query_camera(survey: Survey, width: int, height: int,
     UserInputError
         No camera of the survey fits and no intrinsics were given.
     """
-    candidates = [intrinsics] if intrinsics is not None else [c.camera for c in survey.cameras()]
+    candidates = [intrinsics] if intrinsics is not None else [c.camera for c in survey.pinhole_cameras()]
     camera = pick_camera(candidates, width, height)
     if camera is None:
         raise UserInputError(f"no intrinsics for a {width}×{height} query image; give --intrinsics FILE")

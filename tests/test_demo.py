@@ -58,10 +58,7 @@ def test_demo_runs_and_writes_outputs(tmp_path):
 
 
 def test_demo_command_registered(capsys):
-    try:
-        main(["demo", "--help"])
-    except SystemExit as exit_:
-        assert exit_.code == 0
+    assert main(["demo", "--help"]) == 0
     assert "--seed" in capsys.readouterr().out
 
 

@@ -96,9 +96,8 @@ def test_localize_takes_the_attitude_from_the_phone_log(capsys, tmp_path, monkey
     assert code == 0, err
     assert len(seen) == 1 and math.degrees(rotation_angle_between(seen[0], R_wc)) < 0.01
     assert json.loads((tmp_path / "out.json").read_text())[0]["query"] == "q.jpg"
-    with pytest.raises(SystemExit) as exit_:  # argparse: one or the other
-        run(capsys, "localize", "--db", survey_path, shot, "--phone-log", log, "--attitude", log)
-    assert exit_.value.code == 2 and "not allowed with argument" in capsys.readouterr().err
+    code, _, err = run(capsys, "localize", "--db", survey_path, shot, "--phone-log", log, "--attitude", log)
+    assert code == 2 and "not allowed with argument" in err  # argparse: one or the other
 
 
 def _small_survey(path: Path) -> None:

@@ -163,7 +163,7 @@ class SurveyLocalizer:
         self.references = ReferenceSet.load(survey, self.params, floor_id=floor_id,
                                             progress=progress.sub(0, 0.8))
         self.localizer = self.references.localizer(survey, progress.sub(0.8, 1.0))
-        self._cameras = [record.camera for record in survey.cameras()]
+        self._cameras = [record.camera for record in survey.pinhole_cameras()]
         self.source = str(survey.path)
 
     @property
