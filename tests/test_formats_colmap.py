@@ -305,10 +305,7 @@ def test_a_published_colmap_model_with_real_points2d_lines(tmp_path):
                                                              "14522296402_8ba47a6b27_o.jpg"]
 
 
-def test_a_fisheye_camera_is_exported_as_opencv_fisheye_never_as_pinhole(tmp_path):
-    """pycolmap 4.2.1 reads the exported model: OPENCV_FISHEYE with k1..k4 in its own order."""
-    import pycolmap
-
+def _export_a_fisheye_survey(tmp_path):
     from calib_wizard.store import CalibrationData
     from db.csvio import export_csv
 
@@ -321,8 +318,28 @@ def test_a_fisheye_camera_is_exported_as_opencv_fisheye_never_as_pinhole(tmp_pat
                                       rotation_wc=look_rotation(0.0), position=[1.0, 2.0, 1.5]))
         export_colmap(survey, tmp_path / "colmap", write_images=False)
         export_csv(survey, tmp_path / "csv", write_images=False)
-    (camera,) = pycolmap.Reconstruction(str(tmp_path / "colmap")).cameras.values()
-    assert camera.model.name == "OPENCV_FISHEYE"
-    np.testing.assert_array_equal(camera.params, [300.0, 301.0, 320.0, 240.0, 0.05, -0.01, 0.002, -0.0004])
+
+
+FISHEYE_PARAMS = [300.0, 301.0, 320.0, 240.0, 0.05, -0.01, 0.002, -0.0004]
+
+
+def test_a_fisheye_camera_is_exported_as_opencv_fisheye_never_as_pinhole(tmp_path):
+    """COLMAP's cameras.txt line is ``ID MODEL W H PARAMS…``; OPENCV would read k1..k4 as k1 k2 p1 p2."""
+    _export_a_fisheye_survey(tmp_path)
+    lines = [line.split() for line in (tmp_path / "colmap" / "cameras.txt").read_text().splitlines()
+             if line and not line.startswith("#")]
+    [[_, model, width, height, *params]] = lines
+    assert (model, width, height) == ("OPENCV_FISHEYE", "640", "480")
+    np.testing.assert_allclose([float(v) for v in params], FISHEYE_PARAMS)
     (intrinsics,) = (tmp_path / "csv").glob("intrinsics-*.json")
     assert json.loads(intrinsics.read_text())["model"] == "fisheye"
+
+
+@pytest.mark.interop
+def test_pycolmap_reads_an_exported_fisheye_camera_as_opencv_fisheye(tmp_path):
+    """pycolmap 4.2.1 reads the exported model: OPENCV_FISHEYE with k1..k4 in its own order."""
+    pycolmap = pytest.importorskip("pycolmap")
+    _export_a_fisheye_survey(tmp_path)
+    (camera,) = pycolmap.Reconstruction(str(tmp_path / "colmap")).cameras.values()
+    assert camera.model.name == "OPENCV_FISHEYE"
+    np.testing.assert_array_equal(camera.params, FISHEYE_PARAMS)
