@@ -2,12 +2,23 @@
 
 from __future__ import annotations
 
-from PySide6.QtCore import Signal
-from PySide6.QtWidgets import QHBoxLayout, QProgressBar, QPushButton, QWidget
+from PySide6.QtCore import Qt, Signal
+from PySide6.QtWidgets import QHBoxLayout, QProgressBar, QPushButton, QScrollArea, QWidget
 
 from surveyor.qt.worker import TaskRunner
 from surveyor.ui.context import AppContext
 from surveyor.ui.messages import show_error
+
+
+def vertical_scroll(content: QWidget, object_name: str = "") -> QScrollArea:
+    """``content`` in a frameless area that scrolls up and down only: the side panels of the tabs,
+    so their read-outs stay reachable on a 1280×720 screen without a sideways scroll bar."""
+    scroll = QScrollArea(objectName=object_name)
+    scroll.setWidgetResizable(True)
+    scroll.setFrameShape(QScrollArea.Shape.NoFrame)
+    scroll.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
+    scroll.setWidget(content)
+    return scroll
 
 
 class Tab(QWidget):

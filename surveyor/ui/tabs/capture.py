@@ -24,7 +24,7 @@ import math
 import numpy as np
 from PySide6.QtCore import Qt, QTimer, Signal
 from PySide6.QtGui import QKeySequence, QShortcut
-from PySide6.QtWidgets import QLabel, QScrollArea, QSplitter, QVBoxLayout, QWidget
+from PySide6.QtWidgets import QLabel, QSplitter, QVBoxLayout, QWidget
 
 from surveyor.errors import SurveyorError, UserInputError
 from surveyor.qt.worker import TaskRunner
@@ -39,7 +39,7 @@ from surveyor.ui.context import AppContext
 from surveyor.ui.images import thumbnail_pixmap, to_pixmap
 from surveyor.ui.plan_view import PlanView
 from surveyor.ui.preview import LivePreview, PreviewWidget
-from surveyor.ui.tabs.base import Tab
+from surveyor.ui.tabs.base import Tab, vertical_scroll
 from surveyor.ui.tabs.capture_panels import (
     AttitudeDetails,
     ChecksTable,
@@ -117,11 +117,7 @@ class CaptureTab(Tab):
         for widget in (self.attitude, self.position, QLabel("Checks of the last shot"), self.checks):
             details_layout.addWidget(widget)
         details_layout.addStretch(1)
-        scroll = QScrollArea(objectName="captureDetails")
-        scroll.setWidgetResizable(True)
-        scroll.setFrameShape(QScrollArea.Shape.NoFrame)
-        scroll.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
-        scroll.setWidget(details)
+        scroll = vertical_scroll(details, "captureDetails")
         side = QWidget()
         side.setMinimumWidth(300)
         side.setMaximumWidth(460)

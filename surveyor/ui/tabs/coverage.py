@@ -27,7 +27,6 @@ from PySide6.QtWidgets import (
     QListWidgetItem,
     QProgressBar,
     QPushButton,
-    QScrollArea,
     QSpinBox,
     QSplitter,
     QVBoxLayout,
@@ -45,7 +44,7 @@ from surveyor.ui.context import AppContext
 from surveyor.ui.messages import ask
 from surveyor.ui.plan_view import PlanView
 from surveyor.ui.plots import CdfPlot
-from surveyor.ui.tabs.base import ProgressRow, Tab
+from surveyor.ui.tabs.base import ProgressRow, Tab, vertical_scroll
 from surveyor.workflows.acceptance import Targets, point_gaps
 from surveyor.workflows.coverage import floor_coverage
 from surveyor.workflows.localizability import check_localizability
@@ -124,11 +123,7 @@ class CoverageTab(Tab):
         side_layout.addWidget(QLabel("Gaps and poor captures, per point (double-click to capture)"))
         side_layout.addWidget(self.gaps, 2)
         side_layout.addWidget(self._check_box(), 3)
-        scroll = QScrollArea()
-        scroll.setWidgetResizable(True)
-        scroll.setFrameShape(QScrollArea.Shape.NoFrame)
-        scroll.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
-        scroll.setWidget(side)
+        scroll = vertical_scroll(side)
         scroll.setMinimumWidth(380)
         # The plan and the CDF share the left column, so both show on a 1280×720 screen.
         left = QSplitter(Qt.Orientation.Vertical)

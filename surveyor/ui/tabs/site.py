@@ -27,7 +27,6 @@ from PySide6.QtWidgets import (
     QHeaderView,
     QLabel,
     QPushButton,
-    QScrollArea,
     QSpinBox,
     QSplitter,
     QTableView,
@@ -51,7 +50,7 @@ from surveyor.ui.context import AppContext
 from surveyor.ui.messages import ask
 from surveyor.ui.plan_view import PlanView
 from surveyor.ui.references_editor import ReferencePlanesEditor
-from surveyor.ui.tabs.base import Tab
+from surveyor.ui.tabs.base import Tab, vertical_scroll
 from surveyor.ui.undo import AddPoints, EditPoint, MovePlan, PlacePlan, RemovePoints
 
 log = logging.getLogger(__name__)
@@ -254,11 +253,7 @@ class SiteTab(Tab):
         boxes_layout.setContentsMargins(0, 0, 0, 0)
         for widget in panels:
             boxes_layout.addWidget(widget)
-        scroll = QScrollArea()
-        scroll.setWidgetResizable(True)
-        scroll.setFrameShape(QScrollArea.Shape.NoFrame)
-        scroll.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
-        scroll.setWidget(boxes)
+        scroll = vertical_scroll(boxes)
         scroll.setMinimumHeight(120)
         side = QSplitter(Qt.Orientation.Vertical)
         side.addWidget(scroll)
