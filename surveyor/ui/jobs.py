@@ -22,18 +22,11 @@ from surveyor.progress import Progress, report
 from surveyor.survey.localizability import LocalizabilityReport
 from surveyor.workflows.localizability import check_localizability
 from surveyor.workflows.localize import (
-    IMAGE_SUFFIXES,
     Query,
     QueryResult,
     SurveyLocalizer,
 )
-from surveyor.workflows.localize import read_query_csv as queries_from_csv
-from surveyor.workflows.localize import read_query_folder as queries_from_folder
-from surveyor.workflows.localize import read_query_images as queries_from_files
 from surveyor.workflows.settings import solver_params
-
-# The query readers under the names the tabs used before the workflows layer (same functions).
-__all__ = ["IMAGE_SUFFIXES", "Query", "queries_from_csv", "queries_from_files", "queries_from_folder"]
 
 
 def localizability(path: Path, methods: Sequence[str] | None = None, progress: Progress | None = None,

@@ -347,7 +347,7 @@ def test_localization_plan_draws_the_solvers_lines(window):
     """The solver's lines, not rays to the estimate: used solid (the tab's item), every line
     dashed on the plan, each from its reference centre along the solver's direction."""
     from surveyor.geometry.pipeline import LocalizationResult, PairLine
-    from surveyor.ui import jobs
+    from surveyor.workflows.localize import Query
 
     tab = window.tab_by_name["localizationTab"]
     used = PairLine(7, np.array([0.0, 0.0, 1.5]), np.array([0.0, 1.0, 0.0]), 80.0, True, 0.2)
@@ -365,7 +365,7 @@ def test_localization_plan_draws_the_solvers_lines(window):
         {"total": 1.0},
         lines=[used, unused],
     )
-    tab._draw(result, jobs.Query("q", np.zeros((8, 8, 3), np.uint8)))
+    tab._draw(result, Query("q", np.zeros((8, 8, 3), np.uint8)))
     x, y = tab.used_lines.getData()
     segment = np.c_[x, y]
     assert segment.shape == (2, 2) and np.allclose(segment[0], [0.0, 0.0])

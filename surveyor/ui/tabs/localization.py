@@ -50,6 +50,7 @@ from surveyor.ui.plan_view import PlanView
 from surveyor.ui.plots import METHOD_COLOURS, CdfPlot, SideView
 from surveyor.ui.settings import format_length
 from surveyor.ui.tabs.base import ProgressRow, Tab
+from surveyor.workflows.localize import Query, read_query_csv, read_query_folder, read_query_images
 from surveyor.workflows.settings import solver_params
 
 log = logging.getLogger(__name__)
@@ -76,7 +77,7 @@ class LocalizationModel:
 
     params: LocalizerParams = field(default_factory=LocalizerParams)
     methods: tuple[str, ...] = (DEFAULT_METHOD,)
-    queries: list[jobs.Query] = field(default_factory=list)
+    queries: list[Query] = field(default_factory=list)
     results: list[dict] = field(default_factory=list)  # per query: {method: LocalizationResult}
     localizer: object | None = None
     localizer_key: tuple | None = None  # (params, reference count) the localizer was built for
@@ -286,7 +287,7 @@ class LocalizationTab(Tab):
         self.show_batch()
 
     # -- queries ---------------------------------------------------------------------------
-    def set_queries(self, queries: list[jobs.Query]) -> None:
+    def set_queries(self, queries: list[Query]) -> None:
         self.model.queries = list(queries)
         self.model.results = []
         self.query_list.clear()
@@ -305,19 +306,19 @@ class LocalizationTab(Tab):
     def _open_images(self) -> None:
         paths, _ = QFileDialog.getOpenFileNames(self, "Query images", "", "Images (*.png *.jpg *.jpeg *.bmp)")
         if paths:
-            self._load(jobs.queries_from_files, [Path(p) for p in paths])
+            self._load(read_query_images, [Path(p) for p in paths])
 
     def _open_folder(self) -> None:
         folder = QFileDialog.getExistingDirectory(self, "Folder of query images")
         if folder:
-            self._load(jobs.queries_from_folder, Path(folder))
+            self._load(read_query_folder, Path(folder))
 
     def _open_csv(self) -> None:
         path, _ = QFileDialog.getOpenFileName(
             self, "Queries with ground truth", "", "CSV (image,x,y,z) (*.csv)"
         )
         if path:
-            self._load(jobs.queries_from_csv, Path(path))
+            self._load(read_query_csv, Path(path))
 
     def grab_live(self) -> None:
         """Use the current live camera frame (the Capture tab's preview) as a query."""
@@ -327,7 +328,7 @@ class LocalizationTab(Tab):
             return
         prior = self.context.devices.last_attitude
         self.set_queries(
-            [*self.model.queries, jobs.Query(f"live_{len(self.model.queries) + 1}.png", frame, None, prior)]
+            [*self.model.queries, Query(f"live_{len(self.model.queries) + 1}.png", frame, None, prior)]
         )
 
     # -- running ---------------------------------------------------------------------------
