@@ -102,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--structure-pose",
         default=LocalizerParams().structure_pose,
-        help="estimator of ours' reference–reference structure (default: the solver's default)",
+        help="estimator of fused's reference–reference structure (default: the solver's default)",
     )
     ap.add_argument(
         "--max-features",
@@ -277,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
         noise.describe(),
         "```",
         f"Pose features: {args.features}, {args.max_features} keypoints per image "
-        f"({'strongest first' if args.no_spread else 'spread over the image'}); `ours`' "
+        f"({'strongest first' if args.no_spread else 'spread over the image'}); `fused`' "
         f"reference–reference poses: {args.structure_pose}; labels vs truth: "
         + ", ".join(f"{k} {v:.3f}" for k, v in report["labels"].items())
         + "  ",
@@ -286,7 +286,7 @@ def main(argv: list[str] | None = None) -> int:
         "",
         "Rows top1 … tds are the paper's methods on the paper's pipeline (OpenCV essential matrix +",
         "recoverPose, no refinement); rows marked * are the same line methods on the Gauss-Newton",
-        "refined pair poses that `ours` uses. `paper` = the paper's Table 4 mean 3D error.",
+        "refined pair poses that `fused` uses. `paper` = the paper's Table 4 mean 3D error.",
         "",
     ]
     for (xi, est), rows in sorted(trials.items()):
@@ -317,14 +317,14 @@ def main(argv: list[str] | None = None) -> int:
         md += [
             "## Table 2 (Pos_k, RANSAC): 90 % errors by source range ξ",
             "",
-            "| ξ | trials | tds p90 2D | tds p90 3D | ours p90 2D | ours p90 3D "
+            "| ξ | trials | tds p90 2D | tds p90 3D | fused p90 2D | fused p90 3D "
             "| paper tds p90 2D | paper tds p90 3D |",
             "|---|---|---|---|---|---|---|---|",
         ]
         for xi in xis:
             rows = [(qi, r) for qi, r in trials[(xi, "ransac")] if queries[qi].label == "k"]
             line = [str(xi), str(len(rows))]
-            for m in ("tds", "ours"):
+            for m in ("tds", "fused"):
                 est_pos = np.array([np.full(3, np.nan) if r[m][0] is None else r[m][0] for _, r in rows])
                 e3, e2 = position_errors(est_pos, truths[[qi for qi, _ in rows]])
                 s = summarize(e3, e2)

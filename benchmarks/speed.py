@@ -321,9 +321,9 @@ def main(argv: list[str] | None = None) -> int:
     defaults = LocalizerParams()
     ap.add_argument(
         "--methods",
-        default="ours,tds",
+        default="fused,tds",
         help="comma-separated; the requirement and the paper-style run use the first "
-        "(default: the default method ours, then the paper's tds)",
+        "(default: the default method fused, then the paper's tds)",
     )
     ap.add_argument(
         "--max-features", type=int, default=defaults.max_features, help="default: the solver's default"

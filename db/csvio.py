@@ -63,11 +63,40 @@ def read_pose_csv(csv_path: str | Path, images_dir: str | Path | None = None, *,
     """
     csv_path = Path(csv_path)
     base = Path(images_dir) if images_dir is not None else csv_path.parent
+    return _read(csv_path, lambda reader, columns: _rows(csv_path, base, reader, columns, require_attitude))
+
+
+def read_attitude_csv(csv_path: str | Path) -> dict[str, np.ndarray]:
+    """The query phone's attitude per image: ``image`` plus ``roll,pitch,yaw`` (degrees) or
+    ``qw,qx,qy,qz`` (``R_wc``), no position. Returns image file name → ``(3, 3)`` ``R_wc``.
+
+    The rows are checked as :func:`read_pose_csv` checks them (one parser for both).
+    """
+    csv_path = Path(csv_path)
+
+    def attitudes(reader: csv.DictReader, columns: list[str]) -> dict[str, np.ndarray]:
+        if "image" not in columns or not (set(QUATERNION) <= set(columns) or set(EULER) <= set(columns)):
+            raise UserInputError(f"{csv_path}: needs columns image,roll,pitch,yaw (degrees) or "
+                                 f"image,qw,qx,qy,qz; found {','.join(columns) or 'nothing'}")
+        table = _RowParser(csv_path, columns)
+        out: dict[str, np.ndarray] = {}
+        for line, row in enumerate(reader, start=2):
+            name = table.name(row, line)
+            if name is not None:
+                out[Path(name).name] = table.rotation(row, line)
+        if not out:
+            raise UserInputError(f"{csv_path}: no rows")
+        return out
+
+    return _read(csv_path, attitudes)
+
+
+def _read(csv_path: Path, parse):
     reader = csv.DictReader(io.StringIO(read_text_file(csv_path, "no such CSV file")))
     try:
         columns = [c.strip() for c in (reader.fieldnames or [])]
         reader.fieldnames = columns
-        return _rows(csv_path, base, reader, columns, require_attitude)
+        return parse(reader, columns)
     except csv.Error as error:
         # line_num counts the lines read before the record that failed.
         raise UserInputError(f"{csv_path} line {reader.line_num + 1}: not a valid CSV ({error})") from None
@@ -77,67 +106,86 @@ def read_pose_csv(csv_path: str | Path, images_dir: str | Path | None = None, *,
 MAX_FIELD = 4096
 
 
+class _RowParser:
+    """The checks every row of a pose or attitude CSV gets: numbers, names, attitudes."""
+
+    def __init__(self, csv_path: Path, columns: list[str]) -> None:
+        self.csv_path = csv_path
+        self.has_q = all(c in columns for c in QUATERNION)
+        self.has_e = all(c in columns for c in EULER)
+        self.seen: dict[str, int] = {}
+
+    def number(self, row: dict, column: str, line: int) -> float:
+        raw = (row.get(column) or "").strip()
+        try:
+            value = float(raw)
+        except ValueError:
+            raise UserInputError(
+                f"{self.csv_path} line {line}: column {column!r} is not a number: {raw!r}") from None
+        if not math.isfinite(value):
+            raise UserInputError(f"{self.csv_path} line {line}: column {column!r} is not finite: {raw!r}")
+        return value
+
+    def name(self, row: dict, line: int) -> str | None:
+        """The row's image name (checked, not seen before), or ``None`` for a blank line."""
+        if None in row:
+            raise UserInputError(f"{self.csv_path} line {line}: more values than columns")
+        if any(len(value or "") > MAX_FIELD for value in row.values()):
+            raise UserInputError(f"{self.csv_path} line {line}: a value longer than {MAX_FIELD} characters")
+        name = (row.get("image") or "").strip()
+        if not name:
+            if not any((v or "").strip() for v in row.values()):
+                return None
+            raise UserInputError(f"{self.csv_path} line {line}: empty image name")
+        if name in self.seen:
+            raise UserInputError(f"{self.csv_path} line {line}: duplicate image name {name!r} (first on "
+                                 f"line {self.seen[name]})")
+        self.seen[name] = line
+        return name
+
+    def rotation(self, row: dict, line: int) -> np.ndarray | None:
+        """``R_wc`` from the quaternion (exact, preferred) or the Euler angles; ``None`` without."""
+        if self.has_q:
+            q = [self.number(row, c, line) for c in QUATERNION]
+            check_quaternion(q, f"{self.csv_path} line {line}")
+            return quaternion_to_matrix(q)
+        if self.has_e:
+            angles = [self.number(row, c, line) for c in EULER]
+            if any(abs(a) > 360 for a in angles):
+                shown = ", ".join(f"{a:g}" for a in angles)
+                raise UserInputError(f"{self.csv_path} line {line}: roll, pitch, yaw are degrees within "
+                                     f"±360, got {shown} (radians? another unit?)")
+            return euler_to_matrix(*(math.radians(a) for a in angles))
+        return None
+
+
 def _rows(csv_path: Path, base: Path, reader: csv.DictReader, columns: list[str],
           require_attitude: bool) -> list[PoseRow]:
     missing = [c for c in ("image", "x", "y", "z") if c not in columns]
     if missing:
         raise UserInputError(f"{csv_path}: missing column(s) {', '.join(missing)} "
                              f"(needs image,x,y,z; found {','.join(columns) or 'nothing'})")
-    has_q = all(c in columns for c in QUATERNION)
-    has_e = all(c in columns for c in EULER)
-    if require_attitude and not (has_q or has_e):
+    table = _RowParser(csv_path, columns)
+    if require_attitude and not (table.has_q or table.has_e):
         raise UserInputError(f"{csv_path}: needs attitude columns roll,pitch,yaw (degrees) or qw,qx,qy,qz")
-
-    def number(row: dict, column: str, line: int) -> float:
-        raw = (row.get(column) or "").strip()
-        try:
-            value = float(raw)
-        except ValueError:
-            raise UserInputError(
-                f"{csv_path} line {line}: column {column!r} is not a number: {raw!r}") from None
-        if not math.isfinite(value):
-            raise UserInputError(f"{csv_path} line {line}: column {column!r} is not finite: {raw!r}")
-        return value
-
     rows: list[PoseRow] = []
-    seen: dict[str, int] = {}
     for line, row in enumerate(reader, start=2):
-        if None in row:
-            raise UserInputError(f"{csv_path} line {line}: more values than columns")
-        if any(len(value or "") > MAX_FIELD for value in row.values()):
-            raise UserInputError(f"{csv_path} line {line}: a value longer than {MAX_FIELD} characters")
-        name = (row.get("image") or "").strip()
-        if not name:
-            if not any((v or "").strip() for v in row.values()):
-                continue  # blank line
-            raise UserInputError(f"{csv_path} line {line}: empty image name")
-        if name in seen:
-            raise UserInputError(f"{csv_path} line {line}: duplicate image name {name!r} (first on line "
-                                 f"{seen[name]})")
+        name = table.name(row, line)
+        if name is None:
+            continue  # blank line
         try:
             relative = safe_relative_path(name, "image name")
         except UserInputError as error:
             raise UserInputError(f"{csv_path} line {line}: {error}") from None
-        seen[name] = line
-        position = np.array([number(row, c, line) for c in ("x", "y", "z")])
-        rotation = None
-        if has_q:
-            q = [number(row, c, line) for c in QUATERNION]
-            check_quaternion(q, f"{csv_path} line {line}")
-            rotation = quaternion_to_matrix(q)
-        elif has_e:
-            angles = [number(row, c, line) for c in EULER]
-            if any(abs(a) > 360 for a in angles):
-                raise UserInputError(f"{csv_path} line {line}: roll, pitch, yaw are degrees within ±360, got "
-                                     f"{', '.join(f'{a:g}' for a in angles)} (radians? another unit?)")
-            rotation = euler_to_matrix(*(math.radians(a) for a in angles))
+        position = np.array([table.number(row, c, line) for c in ("x", "y", "z")])
+        rotation = table.rotation(row, line)
         role = (row.get("role") or "reference").strip() or "reference"
         if role not in ROLES:
             raise UserInputError(f"{csv_path} line {line}: role must be reference or query, got {role!r}")
         point = (row.get("point") or "").strip() or None
         heading: int | None = None
         if (row.get("heading") or "").strip():
-            value = number(row, "heading", line)
+            value = table.number(row, "heading", line)
             if value not in range(1, 9):
                 raise UserInputError(f"{csv_path} line {line}: heading must be 1…8, got {row['heading']!r}")
             heading = int(value)

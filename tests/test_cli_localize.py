@@ -318,8 +318,8 @@ def test_fallbacks_are_visible_in_the_localize_lines_and_the_evaluate_table(caps
 
 
 def test_attitude_csv_gives_each_query_its_phone_attitude(capsys, survey_copy, tmp_path):
+    from db.csvio import read_attitude_csv
     from surveyor.geometry.attitude import matrix_to_euler, matrix_to_quaternion
-    from surveyor.workflows.localize import read_attitude_csv
 
     path, qdir, _refs, queries = survey_copy
     names = [f"{q.label}.png" for q in queries]
@@ -397,7 +397,7 @@ def test_the_descriptive_method_name_is_accepted():
     from surveyor.commands.localize import solver_overrides
 
     args = cli.build_parser().parse_args(["localize", "--db", "x.survey", "q.jpg", "--method", "fused"])
-    assert solver_overrides(args)["method"] == "ours"
+    assert solver_overrides(args)["method"] == "fused"
 
 
 def test_a_query_csvs_attitude_is_truth_not_the_phone_prior(tmp_path):

@@ -40,13 +40,13 @@ def test_demo_runs_and_writes_outputs(tmp_path):
     coarse = VirtualBuilding(3, wall_texel_m=0.02, floor_texel_m=0.04)
     result = run(tmp_path, seed=3, quick=True, camera=SMALL, building=coarse)
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert summary["default_method"] == "ours" and set(summary["methods"]) == set(METHODS)
+    assert summary["default_method"] == "fused" and set(summary["methods"]) == set(METHODS)
     assert summary["n"] == 6 and len(summary["per_query"]) == 6
     for name in ("cdf_3d.png", "cdf_2d.png"):
         assert (tmp_path / name).stat().st_size > 5000
     s = result.evaluation.summaries()
-    assert s["ours"].failures == 0 and s["ours"].mean_3d < s["centroid"].mean_3d
-    assert "ours" in result.table and "mean3D" in result.table
+    assert s["fused"].failures == 0 and s["fused"].mean_3d < s["centroid"].mean_3d
+    assert "fused" in result.table and "mean3D" in result.table
     # The project file holds the survey, and `surveyor evaluate` on it reproduces the demo's table.
     survey_file = tmp_path / "demo.survey"
     out = tmp_path / "evaluate.json"

@@ -31,12 +31,12 @@ def _res(pos, ms=5.0):
 
 def test_collect_to_json_matches_cli_protocol():
     results = [
-        {"tds": _res([0, 0, 1]), "ours": _res([0, 0, 0.1])},
-        {"tds": _res(None), "ours": _res([1, 0, 0])},
+        {"tds": _res([0, 0, 1]), "fused": _res([0, 0, 0.1])},
+        {"tds": _res(None), "fused": _res([1, 0, 0])},
     ]
-    ev = collect(["q1", "q2"], [[0, 0, 0], [1, 0, 0]], results, default_method="ours")
+    ev = collect(["q1", "q2"], [[0, 0, 0], [1, 0, 0]], results, default_method="fused")
     obj = json.loads(json.dumps(ev.to_json()))
-    assert obj["n"] == 2 and obj["default_method"] == "ours"
+    assert obj["n"] == 2 and obj["default_method"] == "fused"
     assert set(obj["methods"]["tds"]) >= {
         "mean_3d",
         "median_3d",
@@ -46,14 +46,15 @@ def test_collect_to_json_matches_cli_protocol():
         "failures",
         "mean_ms",
     }
-    assert obj["methods"]["tds"]["failures"] == 1 and obj["methods"]["ours"]["mean_3d"] == pytest.approx(0.05)
+    assert obj["methods"]["tds"]["failures"] == 1
+    assert obj["methods"]["fused"]["mean_3d"] == pytest.approx(0.05)
     assert obj["per_query"][1] == {
         "query": "q2",
         "truth": [1.0, 0.0, 0.0],
-        "estimates": {"tds": None, "ours": [1.0, 0.0, 0.0]},
+        "estimates": {"tds": None, "fused": [1.0, 0.0, 0.0]},
     }
     table = format_table(ev.summaries(), "title", paper={"tds": 0.315})
-    assert table.splitlines()[0] == "title" and "0.315" in table and "ours" in table
+    assert table.splitlines()[0] == "title" and "0.315" in table and "fused" in table
 
 
 def test_cdf_png(tmp_path):
@@ -75,6 +76,6 @@ def test_tds_keeping_its_rlm_point_is_not_a_fallback():
 
     assert not is_fallback("tds", "rlm")
     assert is_fallback("tds", "centroid")
-    assert not is_fallback("ours", "ours:pnp")
-    assert is_fallback("ours", "centroid")
+    assert not is_fallback("fused", "fused:pnp")
+    assert is_fallback("fused", "centroid")
     assert not is_fallback("rlm", None)

@@ -9,9 +9,11 @@
 
 from __future__ import annotations
 
+import re
 import sqlite3
 from pathlib import Path
 
+import numpy as np
 import pytest
 from helpers import jpeg, run
 from hypothesis import given, settings
@@ -142,3 +144,26 @@ def test_any_csv_is_rows_or_one_clear_error(tmp_path_factory, rows, header):
     for row in parsed:  # what passes is plausible
         assert row.position.shape == (3,) and all(abs(v) < float("inf") for v in row.position)
         assert not Path(row.name).is_absolute() and ".." not in Path(row.name).parts
+
+
+def test_the_attitude_csv_gets_the_pose_csv_checks(tmp_path):
+    """`surveyor localize --attitude` reads its CSV with the pose CSV's row checks (one parser)."""
+    from db.csvio import read_attitude_csv
+    from surveyor.geometry.attitude import euler_to_matrix
+
+    path = tmp_path / "a.csv"
+    path.write_text("image,roll,pitch,yaw\nq1.jpg,0,0,90\nq2.jpg,0,0,1.57\n")
+    table = read_attitude_csv(path)
+    assert set(table) == {"q1.jpg", "q2.jpg"}
+    np.testing.assert_allclose(table["q1.jpg"], euler_to_matrix(0.0, 0.0, np.radians(90.0)), atol=1e-12)
+    for body, said in (
+        ("image,roll,pitch,yaw\nq1.jpg,0,0,90\nq1.jpg,0,0,91\n", "duplicate image name 'q1.jpg'"),
+        ("image,roll,pitch,yaw\nq1.jpg,0,0,400\n", "radians? another unit?"),
+        ("image,qw,qx,qy,qz\nq1.jpg,0,0,0,0\n", "line 2"),
+        ("image,roll,pitch,yaw\nq1.jpg,0,0,nan\n", "not finite"),
+        ("image,x,y,z\nq1.jpg,0,0,0\n", "needs columns image,roll,pitch,yaw"),
+        ("image,roll,pitch,yaw\n" + "q" * 5000 + ",0,0,0\n", "longer than 4096"),
+    ):
+        path.write_text(body)
+        with pytest.raises(UserInputError, match=re.escape(said)):
+            read_attitude_csv(path)

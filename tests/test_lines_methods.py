@@ -61,13 +61,13 @@ def test_line_from_pose_puts_query_in_front():
         assert point_line_distances(QUERY, [line])[0] < 1e-9
 
 
-@pytest.mark.parametrize("method", ["rlm", "ours"])
+@pytest.mark.parametrize("method", ["rlm", "fused"])
 def test_noise_free_lines_round_trip(method):
     pairs, R_q = _pairs(REFS)
     res = solve(method, pairs)
     assert np.linalg.norm(res.position - QUERY) < 0.01
     assert np.allclose(res.R_wc, R_q, atol=1e-6)
-    # ours adds a weak prior at the references' centroid (σ = twice their spread), which pulls a
+    # fused adds a weak prior at the references' centroid (σ = twice their spread), which pulls a
     # noise-free solution by (line σ / prior σ)² of the distance: tens of micrometres here.
     assert np.nanmax(res.residuals_m) < (1e-6 if method == "rlm" else 1e-4)
 
@@ -108,11 +108,11 @@ def test_rank_deficient_cases():
 
 def test_ours_with_nearly_collinear_opposite_rays():
     # The query between two references on a line (sequential database): the rays are opposite
-    # and collinear; ours must stay bounded (centroid along the weak direction), never blow up.
+    # and collinear; fused must stay bounded (centroid along the weak direction), never blow up.
     refs = [(0.0, 0.0, 1.5), (2.0, 0.0, 1.5)]
     q = np.array([1.0, 0.0, 1.5])
     pairs, _ = _pairs(refs, C_q=q)
-    res = solve("ours", pairs)
+    res = solve("fused", pairs)
     assert np.linalg.norm(res.position - q) < 0.05
 
 
@@ -121,13 +121,13 @@ def test_ours_drops_line_behind_reference_and_bad_rotation():
     # Flip one line: the query now lies behind that reference (s < 0).
     bad = pairs[3].pose
     bad.t = -bad.t
-    res = solve("ours", pairs, prior_R_wc=R_q)
+    res = solve("fused", pairs, prior_R_wc=R_q)
     assert not res.used[3]
     assert np.linalg.norm(res.position - QUERY) < 0.01
     # A pair whose rotation disagrees with the phone prior by 30 degrees is not trusted.
     pairs2, R_q = _pairs([*REFS, (2.4, 1.2, 1.5)])
     pairs2[3].pose.R = pairs2[3].pose.R @ look_rotation(0.5, 0).T @ look_rotation(0.0, 0)
-    res2 = solve("ours", pairs2, prior_R_wc=R_q)
+    res2 = solve("fused", pairs2, prior_R_wc=R_q)
     assert not res2.used[3]
     assert "phone attitude" in res2.note
 
@@ -137,7 +137,7 @@ def test_no_usable_pose_falls_back_to_centroid():
     for p in pairs:
         p.pose.R = p.pose.t = None
         p.pose.reason = "too few matches"
-    for m in ("rlm", "tds", "dis", "ours"):
+    for m in ("rlm", "tds", "dis", "fused"):
         res = solve(m, pairs)
         assert res.method_used.endswith("centroid") and np.allclose(res.position, np.mean(REFS, axis=0))
 
@@ -153,7 +153,7 @@ def test_bad_input():
         solve("rlm", pairs)
     # A NaN prior is ignored, not propagated.
     pairs, _ = _pairs(REFS)
-    res = solve("ours", pairs, prior_R_wc=np.full((3, 3), np.nan))
+    res = solve("fused", pairs, prior_R_wc=np.full((3, 3), np.nan))
     assert np.isfinite(res.position).all()
 
 

@@ -37,24 +37,24 @@ def test_noise_free_render_round_trip(scene):
     # As many query keypoints as the references have: the round trip pins the geometry, not the
     # default keypoint budget (with fewer SIFT query keypoints rlm's lines drift ~0.1 m here).
     # The paper's RANSAC: with USAC (the default) one of these noise-free SIFT pairs tilts its
-    # line by ~7° and rlm misses by 4 cm; ours stays under 1 cm with either (next test).
+    # line by ~7° and rlm misses by 4 cm; fused stays under 1 cm with either (next test).
     loc = Localizer(refs, LocalizerParams(k=3, features="sift", max_features=1500, pose="ransac"))
     results = loc.localize_all(query, CAM, prior_R_wc=QUERY_R, name="q.png")
     assert set(results) == set(METHODS)
-    for m in ("rlm", "ours"):
+    for m in ("rlm", "fused"):
         r = results[m]
         assert r.error is None
         assert np.linalg.norm(r.position - QUERY_C) < 0.01, (m, r.position)
         assert np.degrees(np.arccos((np.trace(r.R_wc.T @ QUERY_R) - 1) / 2)) < 1.0
-    assert results["ours"].method_used == "ours:pnp"  # metric structure + PnP, not just lines
-    # One shared retrieval and pose set: ours uses every posed reference (pose_references),
+    assert results["fused"].method_used == "fused:pnp"  # metric structure + PnP, not just lines
+    # One shared retrieval and pose set: fused uses every posed reference (pose_references),
     # the paper's methods the first k of the same list.
-    posed = [x.name for x in results["ours"].retrieved]
+    posed = [x.name for x in results["fused"].retrieved]
     assert len(posed) == min(len(refs), loc.params.pose_references)
     for m, r in results.items():
-        if m != "ours":
+        if m != "fused":
             assert [x.name for x in r.retrieved] == posed[:3]
-    timings = results["ours"].timings_ms
+    timings = results["fused"].timings_ms
     assert set(timings) == {"features", "retrieval", "pose", "solve", "total"}
     assert timings["total"] >= timings["pose"] > 0
 
@@ -123,12 +123,12 @@ def test_retrieved_ids_lines_and_exclude(scene):
     refs, query = scene
     # Ids that are not list positions, as the project file's capture ids.
     views = [ReferenceView(100 + r.id, r.name, r.camera, r.R_wc, r.C_w, r.features) for r in refs]
-    loc = Localizer(views, LocalizerParams(k=3, method="ours", features="sift", max_features=1500))
+    loc = Localizer(views, LocalizerParams(k=3, method="fused", features="sift", max_features=1500))
     res = loc.localize(query, CAM, prior_R_wc=QUERY_R, name="q.png")
     assert np.linalg.norm(res.position - QUERY_C) < 0.01  # the default estimator (USAC)
     obj = json.loads(json.dumps(res.to_json()))
     ids = [r["id"] for r in obj["retrieved"]]
-    # ours poses every reference here (4 < pose_references): each one once.
+    # fused poses every reference here (4 < pose_references): each one once.
     assert set(ids) == {100, 101, 102, 103} and len(ids) == 4
     assert [views[r.index].id for r in res.retrieved] == ids
     # One line per pair with a pose, from the reference centre towards the query.
@@ -191,3 +191,11 @@ def test_attitude_prior_keeps_references_looking_away_out(scene):
     assert {1, 3} & {r.index for r in plain.retrieved}  # image-only retrieval takes them
     away = loc.localize(query, CAM, prior_R_wc=look_rotation(np.pi) @ QUERY_R, name="q.png")
     assert away.position is None and away.error == "no similar reference image found"
+
+
+def test_old_method_name_ours_is_read_as_fused():
+    """Project files written before 2026-12-17 store ``"method": "ours"`` in their solver settings."""
+    from surveyor.geometry.methods import canonical_method
+
+    assert canonical_method("ours") == "fused"
+    assert LocalizerParams(method="ours").validated().method == "fused"

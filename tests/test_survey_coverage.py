@@ -71,14 +71,14 @@ def test_full_survey_reaches_100_percent_and_feeds_the_walk():
 
 def test_json_matches_cli_format():
     captures = [CaptureSummary("P01", 2, Verdict.FAIL, ("blurred",), 12)]
-    loo = {"mean_3d": np.float64(0.2), "p90_3d": float("nan"), "n": np.int64(4), "method": "ours"}
+    loo = {"mean_3d": np.float64(0.2), "p90_3d": float("nan"), "n": np.int64(4), "method": "fused"}
     data = compute_coverage(PLAN, captures).to_json(loo)
     json.dumps(data, allow_nan=False)
     assert data["points"] == 2 and data["headings"] == 8
     assert data["complete"] == 0.0
     assert {"point": "P01", "heading": 1} in data["missing"] and len(data["missing"]) == 15
     assert data["poor"][0]["capture"] == 12 and data["poor"][0]["reasons"] == ["blurred"]
-    assert data["localizability"] == {"mean_3d": 0.2, "p90_3d": None, "n": 4, "method": "ours"}
+    assert data["localizability"] == {"mean_3d": 0.2, "p90_3d": None, "n": 4, "method": "fused"}
     assert compute_coverage(PLAN, []).to_json()["localizability"] is None
 
 

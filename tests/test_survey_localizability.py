@@ -46,19 +46,19 @@ def references(captures, loads=None):
 
 def test_leave_one_point_out_never_retrieves_the_query_point(captures):
     refs = references(captures)
-    report = run_localizability(refs, ORB_K3, methods=("ours", "centroid"))
-    assert report.leave_out == "point" and report.methods == ["ours", "centroid"]
+    report = run_localizability(refs, ORB_K3, methods=("fused", "centroid"))
+    assert report.leave_out == "point" and report.methods == ["fused", "centroid"]
     for entry in report.entries:
         same_point = {r.view.id for r in refs if r.point == entry.point}
-        retrieved = {r.id for r in entry.results["ours"].retrieved}
+        retrieved = {r.id for r in entry.results["fused"].retrieved}
         assert retrieved and not retrieved & same_point
         assert np.array_equal(entry.truth, next(r.view.C_w for r in refs if r.view.id == entry.id))
-    s = report.summary("ours")
+    s = report.summary("fused")
     assert s.n == 8 and report.summary("centroid").n == 8
     # Errors are measured against the labels: finite for every localized reference, < 2 m here.
-    errors = report.errors_3d("ours")
+    errors = report.errors_3d("fused")
     assert np.isfinite(errors).sum() == 8 - s.failures and np.nanmax(errors) < 2.0
-    per_point = report.per_point("ours")
+    per_point = report.per_point("fused")
     assert set(per_point) == set("dghk")
     data = report.to_json()
     assert data["leave_out"] == "point" and {row["point"] for row in data["per_query"]} == set("dghk")
@@ -152,12 +152,12 @@ def test_real_solver_on_the_virtual_building():
             for i, c in enumerate(captures)]
     # A retrieval index even for six references, to run the shared index with exclusions.
     params = replace(ORB_K3, index_min_references=4, shortlist=5)
-    report = run_localizability(refs, params, methods=("ours", "centroid"))
-    ours, centroid = report.summary("ours"), report.summary("centroid")
-    assert ours.n == 6 and ours.failures <= 1
-    assert ours.median_3d < 0.3  # references ≥ 0.6 m away: the lines beat picking a neighbour
-    assert ours.median_3d < centroid.median_3d
+    report = run_localizability(refs, params, methods=("fused", "centroid"))
+    fused, centroid = report.summary("fused"), report.summary("centroid")
+    assert fused.n == 6 and fused.failures <= 1
+    assert fused.median_3d < 0.3  # references ≥ 0.6 m away: the lines beat picking a neighbour
+    assert fused.median_3d < centroid.median_3d
     for entry in report.entries:
-        retrieved = {r.id for r in entry.results["ours"].retrieved}
+        retrieved = {r.id for r in entry.results["fused"].retrieved}
         partners = {r.view.id for r in refs if r.point == entry.point}
         assert len(retrieved) >= 3 and not partners & retrieved

@@ -58,25 +58,25 @@ class SolverParams:
     threshold_m:
         ``tds`` switch distance (the paper's τ = 0.3 m).
     min_inliers:
-        ``ours``: pairs with fewer essential-matrix inliers are not trusted.
+        ``fused``: pairs with fewer essential-matrix inliers are not trusted.
     max_prior_deg:
-        ``ours``: a pair whose implied query attitude differs from the phone's by more than this
+        ``fused``: a pair whose implied query attitude differs from the phone's by more than this
         (degrees) has a wrong relative rotation and is dropped.
     max_line_sigmas:
-        ``ours``: a line whose residual at the solution exceeds this many of its own standard
+        ``fused``: a line whose residual at the solution exceeds this many of its own standard
         deviations (or that has the query behind its reference) is dropped.
     label_sigma_deg:
         Attitude uncertainty of a reference label (degrees), added to each pose's own direction
         uncertainty when weighting lines.
     pnp_min_inliers:
-        ``ours``: minimum PnP inliers for a metric 6-DoF estimate to count.
+        ``fused``: minimum PnP inliers for a metric 6-DoF estimate to count.
     pnp_line_agreement:
-        ``ours``: the PnP position is taken when the trusted lines pass it within this median
+        ``fused``: the PnP position is taken when the trusted lines pass it within this median
         number of their own standard deviations.
     paper_poses:
         Let the paper's methods (top1 … tds) use OpenCV's unrefined pair poses, as the paper's
         pipeline has them (the benchmark's Table 4 rows); by default they get the refined poses
-        ``ours`` uses.
+        ``fused`` uses.
     """
 
     threshold_m: float = 0.3
@@ -191,7 +191,7 @@ def method_result(method, used_name, position, pairs, used, R_wc=None, raw=False
 
 
 def centroid_result(pairs, params, method="centroid", note=""):
-    raw = params.paper_poses and method != "ours"
+    raw = params.paper_poses and method != "fused"
     return method_result(
         method, "centroid", centroid(pairs), pairs, np.ones(len(pairs), bool), raw=raw, note=note
     )

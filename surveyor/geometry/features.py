@@ -209,7 +209,7 @@ def extract_features(
     spread:
         ORB only: detect ``3 × max_features`` candidates and keep the strongest of each cell of
         a ~48-cell grid in turn, so the keypoints cover the image. On the paper protocol
-        (quick, 600 keypoints) this took `ours` from 0.18 m to 0.05 m mean error: poses and
+        (quick, 600 keypoints) this took `fused` from 0.18 m to 0.05 m mean error: poses and
         PnP need correspondences spread over the image more than the very strongest corners.
         ``False``: ORB's own strongest-first selection.
 

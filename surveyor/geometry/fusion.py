@@ -1,4 +1,4 @@
-"""``ours`` (descriptive name ``fused``): metric PnP, weighted lines or the centroid, by evidence.
+"""``fused`` (called ``ours`` until 2026-12-17): metric PnP, weighted lines or the centroid, by evidence.
 
 1. Trust a pair only with enough inliers and (given the query phone's attitude) a relative rotation
    that agrees with it (:func:`trusted_pairs`).
@@ -53,7 +53,7 @@ CENTROID_UNCERTAINTY = 4.0
 def trusted_pairs(
     pairs: Sequence[PairEvidence], prior_R_wc, params: SolverParams
 ) -> tuple[np.ndarray, list[str]]:
-    """Which pairs ``ours`` trusts, and why the others were dropped."""
+    """Which pairs ``fused`` trusts, and why the others were dropped."""
     keep = np.zeros(len(pairs), bool)
     why = []
     for i, p in enumerate(pairs):
@@ -193,8 +193,8 @@ def _normalised_residuals(point, origins, directions, sigmas) -> np.ndarray:
         return np.where(s > 0, perp / (np.maximum(s, 1e-12) * sigmas), np.inf)
 
 
-def _pnp_result(pairs, fused, note, method) -> MethodResult:
-    position, R, used_est = fused
+def _pnp_result(pairs, pnp_fix, note, method) -> MethodResult:
+    position, R, used_est = pnp_fix
     ids = {e.ref_a for e in used_est} | {e.ref_b for e in used_est}
     used = np.array([p.ref_id in ids for p in pairs], bool)
     n = len(used_est)
@@ -206,7 +206,7 @@ def _pnp_result(pairs, fused, note, method) -> MethodResult:
     sigma = math.hypot(scatter, PNP_STRUCTURE_FACTOR * own)
     return method_result(
         method,
-        "ours:pnp",
+        "fused:pnp",
         position,
         pairs,
         used,
@@ -218,13 +218,13 @@ def _pnp_result(pairs, fused, note, method) -> MethodResult:
     )
 
 
-def ours(pairs, params, prior_R_wc=None, pnp=None, method="ours") -> MethodResult:
-    """The ``ours`` method (see the module docstring)."""
+def fused(pairs, params, prior_R_wc=None, pnp=None, method="fused") -> MethodResult:
+    """The ``fused`` method (see the module docstring)."""
     keep, why = trusted_pairs(pairs, prior_R_wc, params)
     middle = centroid(pairs)
     spread = max(float(np.max(np.linalg.norm([p.C_w - middle for p in pairs], axis=1))), 1e-3)
     note = "; ".join(why)
-    fused = fuse_pnp(pnp, pairs, prior_R_wc, params) if pnp else None
+    pnp_fix = fuse_pnp(pnp, pairs, prior_R_wc, params) if pnp else None
     fix, idx = None, np.flatnonzero(keep)
     if len(idx):
         origins = np.array([pairs[i].C_w for i in idx])
@@ -232,26 +232,26 @@ def ours(pairs, params, prior_R_wc=None, pnp=None, method="ours") -> MethodResul
         sigmas = _line_sigmas(pairs, idx, params)
         fix = metric_line_point(origins, directions, sigmas, middle, 2.0 * spread, params.max_line_sigmas)
     n_lines = int(fix.kept.sum()) if fix is not None else 0
-    if fused is not None:
+    if pnp_fix is not None:
         # PnP is refused only when one structure's pose is contradicted by lines that agree among
         # themselves: it is taken when the lines pass it, when several reference-pair structures
         # gave the same pose, or when the lines scatter beyond their own σ (then they cannot
         # speak against it).
-        several = len(fused[2]) > 1
+        several = len(pnp_fix[2]) > 1
         if fix is not None and n_lines >= 2:
             k = fix.kept
-            r = _normalised_residuals(fused[0], origins[k], directions[k], sigmas[k])
+            r = _normalised_residuals(pnp_fix[0], origins[k], directions[k], sigmas[k])
             lines_ok = fix.variance_factor <= params.pnp_line_agreement**2
             backed = float(np.median(r)) <= params.pnp_line_agreement or several or not lines_ok
         else:
             backed = True  # nothing to check it with: the metric pose beats a ray or the centroid
         if backed:
-            return _pnp_result(pairs, fused, note, method)
+            return _pnp_result(pairs, pnp_fix, note, method)
         note = "; ".join(n for n in (note, "PnP disagrees with the lines") if n)
     if fix is not None and n_lines >= 1:
         used = np.zeros(len(pairs), bool)
         used[idx[fix.kept]] = True
-        name = "ours:lines" if n_lines >= 2 else "ours:ray"
+        name = "fused:lines" if n_lines >= 2 else "fused:ray"
         return method_result(
             method,
             name,

@@ -13,12 +13,12 @@ dis         2D: pairwise intersections of the floor-projected lines, the one wit
 ndis        as ``dis``, the distances weighted by the lines' correct-match counts (ref [34])
 rlm         3D point of least squared distance to the lines, SVD (paper Eq. 24–42)
 tds         ``rlm``, or ``centroid`` when the two are more than ``threshold_m`` apart (§3.2.4)
-ours        metric structure between the references + PnP (6-DoF), else robust scale-free lines
+fused       metric structure between the references + PnP (6-DoF), else robust scale-free lines
             (gated by inliers, pose conditioning, the query's phone attitude and ``s > 0``,
             regularised along badly conditioned directions), else the centroid
 ==========  =====================================================================================
 
-The paper's methods use every pair that produced an essential matrix, as the paper does; ``ours``
+The paper's methods use every pair that produced an essential matrix, as the paper does; ``fused``
 uses only the pairs it can trust.
 """
 
@@ -42,7 +42,7 @@ from surveyor.geometry.evidence import (
     method_result,
     usable_mask,
 )
-from surveyor.geometry.fusion import ours
+from surveyor.geometry.fusion import fused
 from surveyor.geometry.lines import floor_distances, floor_intersection, least_squares_point
 from surveyor.geometry.structure import PnPPose
 
@@ -59,15 +59,15 @@ __all__ = [
     "solve_all",
 ]
 
-METHODS: tuple[str, ...] = ("top1", "centroid", "dis", "ndis", "rlm", "tds", "ours")
-DEFAULT_METHOD = "ours"
-#: Descriptive names accepted for a method (``fused``: metric PnP, lines or centroid, chosen by
-#: the evidence); results keep the short key of :data:`METHODS`.
-METHOD_ALIASES: dict[str, str] = {"fused": "ours"}
+METHODS: tuple[str, ...] = ("top1", "centroid", "dis", "ndis", "rlm", "tds", "fused")
+DEFAULT_METHOD = "fused"
+#: Older names still accepted for a method: ``ours`` was ``fused``'s name until 2026-12-17, and
+#: project files written before then store it in their solver settings.
+METHOD_ALIASES: dict[str, str] = {"ours": "fused"}
 
 
 def canonical_method(name: str) -> str:
-    """The :data:`METHODS` key of ``name`` (a key or an alias such as ``"fused"``).
+    """The :data:`METHODS` key of ``name`` (a key or an older name such as ``"ours"``).
 
     Raises
     ------
@@ -182,12 +182,12 @@ def solve(
     pairs:
         Pair evidence in retrieval order (best first); at least one.
     prior_R_wc:
-        The query's own attitude from its phone (``ours`` uses it to reject bad pair rotations);
+        The query's own attitude from its phone (``fused`` uses it to reject bad pair rotations);
         ignored if not finite.
     params:
         :class:`SolverParams`.
     pnp:
-        Metric 6-DoF query poses from reference-pair structures (``ours`` only).
+        Metric 6-DoF query poses from reference-pair structures (``fused`` only).
     """
     params = params or SolverParams()
     method = canonical_method(method)
@@ -195,8 +195,8 @@ def solve(
     if prior_R_wc is not None and not np.isfinite(prior_R_wc).all():
         prior_R_wc = None
     start = time.perf_counter()
-    if method == "ours":
-        result = ours(pairs, params, prior_R_wc, pnp)
+    if method == "fused":
+        result = fused(pairs, params, prior_R_wc, pnp)
     else:
         result = _SOLVERS[method](pairs, params, method=method)
     result.solve_ms = 1000.0 * (time.perf_counter() - start)

@@ -4,7 +4,7 @@ This is the one entry point the CLI (``surveyor localize``/``evaluate``), the GU
 the benchmarks use::
 
     refs = [ReferenceView(id, name, camera, R_wc, C_w, {"orb": feats}), ...]
-    loc = Localizer(refs, LocalizerParams(k=3, method="ours"))
+    loc = Localizer(refs, LocalizerParams(k=3, method="fused"))
     result = loc.localize(image, camera, prior_R_wc=phone_R_wc)
     result.to_json()            # the `surveyor localize --json` object
 
@@ -117,17 +117,17 @@ class LocalizerParams:
     pose:
         Essential-matrix estimator of the query–reference pairs: ``"usac"`` (default,
         USAC_DEFAULT: about 6× faster than RANSAC per pair, and on the paper protocol as
-        accurate for `ours` and more accurate for the paper's line methods), or the paper's
+        accurate for `fused` and more accurate for the paper's line methods), or the paper's
         ``"ransac"``, ``"lmeds"``, ``"magsac"`` (what ``benchmarks.paper_protocol`` evaluates).
     structure_pose:
-        Estimator of the reference–reference poses behind ``ours``' metric structure
-        (internal to ``ours``; ``"usac"`` = USAC_ACCURATE, about 6× faster than RANSAC per pair).
+        Estimator of the reference–reference poses behind ``fused``' metric structure
+        (internal to ``fused``; ``"usac"`` = USAC_ACCURATE, about 6× faster than RANSAC per pair).
     seed:
         Seed of every random step (retrieval vocabulary, RANSAC).
     max_features:
         Keypoints per query image (and what the benchmarks extract per reference). Brute-force
         matching is quadratic in it; with ORB's spread selection
-        (:func:`~surveyor.geometry.features.extract_features`) 500 gave `ours` a lower paper-
+        (:func:`~surveyor.geometry.features.extract_features`) 500 gave `fused` a lower paper-
         protocol error than 2000 strongest-first keypoints did, at a fraction of the cost.
     spread:
         ORB query keypoints spread over the image (``extract_features(..., spread=)``); the
@@ -141,9 +141,9 @@ class LocalizerParams:
     pose_references:
         References posed per query (at least ``k``), chosen among the verified candidates best
         first and spread in space (:func:`~surveyor.geometry.shortlist.diverse_selection`):
-        ``ours`` uses all of them, the paper's methods the first ``k``.
+        ``fused`` uses all of them, the paper's methods the first ``k``.
     pnp_references:
-        ``ours`` runs PnP against the structure of every pair among the first this-many posed
+        ``fused`` runs PnP against the structure of every pair among the first this-many posed
         references.
     max_view_angle_deg:
         With a query attitude prior, references whose optical axis is farther than this from the
@@ -154,7 +154,7 @@ class LocalizerParams:
         cheaper, but on tum_fr3_teddy the fewer inliers ranked worse (lines 8–21 cm off where full
         verification found PnP to 1 cm), so it is off by default.
     use_pnp:
-        Let ``ours`` triangulate between retrieved references and run PnP.
+        Let ``fused`` triangulate between retrieved references and run PnP.
     solver:
         :class:`~surveyor.geometry.methods.SolverParams` (``threshold_m`` overrides its own).
     """
@@ -500,7 +500,7 @@ class Localizer:
         camera:
             Its intrinsics.
         prior_R_wc:
-            Optional ``(3, 3)`` attitude from the query's phone (used by ``ours``); NaN is ignored.
+            Optional ``(3, 3)`` attitude from the query's phone (used by ``fused``); NaN is ignored.
         name:
             Reported as ``query``.
         methods:
@@ -546,7 +546,7 @@ class Localizer:
         q_points = normalized_points(qf.keypoints, camera)
         poses = [self.pair_pose(qf, camera, i, matches, q_points) for i, _, matches in hits]
         pairs = self.evidence([h[0] for h in hits], poses, [h[1] for h in hits])
-        use_pnp = self.params.use_pnp and "ours" in methods
+        use_pnp = self.params.use_pnp and "fused" in methods
         pnp = (
             self.pnp_estimates(qf, camera, pairs[: self.params.pnp_references], q_points) if use_pnp else None
         )
@@ -563,11 +563,11 @@ class Localizer:
         pnp: list[PnPPose] | None,
         timings: dict[str, float],
     ) -> dict[str, LocalizationResult]:
-        """Every method on one set of pair evidence; the paper's take the first k, ``ours`` all."""
+        """Every method on one set of pair evidence; the paper's take the first k, ``fused`` all."""
         out = {}
         solver = self.params.solver_params()
         for m in methods:
-            evidence = pairs if m == "ours" else pairs[: self.params.k]
+            evidence = pairs if m == "fused" else pairs[: self.params.k]
             res = solve(m, evidence, prior_R_wc, solver, pnp)
             t = dict(timings, solve=res.solve_ms)
             t["total"] = timings["features"] + timings["retrieval"] + timings["pose"] + res.solve_ms

@@ -30,7 +30,7 @@ ESTIMATORS: dict[str, int] = {
     "lmeds": cv2.LMEDS,
     "magsac": cv2.USAC_MAGSAC,
     # USAC_DEFAULT (LO-RANSAC with SPRT): ~6x faster per pair than plain RANSAC at maxIters
-    # 2000, and more inliers found; what `ours` uses for its reference–reference structure.
+    # 2000, and more inliers found; what `fused` uses for its reference–reference structure.
     "usac": cv2.USAC_DEFAULT,
 }
 #: RANSAC iterations of the homography fitted for the degeneracy check. It runs on the

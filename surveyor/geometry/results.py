@@ -210,7 +210,7 @@ def to_localization_result(
         )
         for ref_id, p, u in zip(ids, pairs, res.used, strict=True)
     ]
-    line_raw = raw and res.method != "ours"
+    line_raw = raw and res.method != "fused"
     lines = []
     for ref_id, p, u, r in zip(ids, pairs, res.used, res.residuals_m, strict=True):
         if p.pose.usable:

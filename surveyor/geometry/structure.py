@@ -2,7 +2,7 @@
 
 The labelled centres of two references fix the scale of their image-based relative pose, so the
 points triangulated between them are metric; a query matched to one of them then gets a full
-6-DoF pose by PnP (:func:`pnp_pose`) — what ``ours`` prefers when the lines agree with it.
+6-DoF pose by PnP (:func:`pnp_pose`) — what ``fused`` prefers when the lines agree with it.
 """
 
 from __future__ import annotations
@@ -72,7 +72,7 @@ def reference_pair_structure(
     ``min_triangulation_deg``. ``matches`` are optional precomputed ``(b index, a index)`` pairs;
     ``points_a``, ``points_b`` optional normalised coordinates of all keypoints of each image
     (:func:`normalized_points`). The estimator defaults to the caller's; the pipeline uses
-    ``"usac"`` here (these poses are internal to ``ours``).
+    ``"usac"`` here (these poses are internal to ``fused``).
 
     Returns ``None`` when the pair gives no trustworthy structure.
     """

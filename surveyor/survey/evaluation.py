@@ -123,7 +123,7 @@ class Evaluation:
     truths: np.ndarray
     estimates: dict[str, np.ndarray]
     times_ms: dict[str, np.ndarray] = field(default_factory=dict)
-    default_method: str = "ours"
+    default_method: str = "fused"
     fallbacks: dict[str, int] = field(default_factory=dict)
 
     def errors(self, method: str) -> tuple[np.ndarray, np.ndarray]:
@@ -163,7 +163,7 @@ _OWN_ANSWERS = {"tds": ("rlm",)}
 
 
 def is_fallback(method: str, method_used: str | None) -> bool:
-    """Whether a position of ``method`` came from another method (``ours:pnp`` is ``ours``'s own,
+    """Whether a position of ``method`` came from another method (``fused:pnp`` is ``fused``'s own,
     ``rlm`` is ``tds``'s own)."""
     if method_used is None:
         return False
@@ -175,7 +175,7 @@ def collect(
     queries: Sequence[str],
     truths: Sequence[Sequence[float] | np.ndarray],
     results: Sequence[Mapping[str, Any]],
-    default_method: str = "ours",
+    default_method: str = "fused",
 ) -> Evaluation:
     """Build an :class:`Evaluation` from per-query ``{method: LocalizationResult}`` dicts.
 

@@ -20,7 +20,7 @@ METHOD_COLOURS = {
     "ndis": "#17becf",
     "rlm": "#1f77b4",
     "tds": "#ff7f0e",
-    "ours": "#d62728",
+    "fused": "#d62728",
 }
 
 

@@ -10,8 +10,6 @@ the CLI uses. Queries come from image files, a folder, the one query CSV reader
 
 from __future__ import annotations
 
-import csv
-import io
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -21,12 +19,11 @@ from typing import Any
 import numpy as np
 
 from db import Survey
-from db.csvio import EULER, QUATERNION, read_pose_csv
+from db.csvio import read_pose_csv
 from db.localization import pick_camera, to_result_rows
 from db.models import ResultRow
 from surveyor.errors import UserInputError
 from surveyor.fileio import read_image
-from surveyor.geometry.attitude import euler_to_matrix, quaternion_to_matrix
 from surveyor.geometry.camera import CameraModel
 from surveyor.geometry.pipeline import LocalizationResult, LocalizerParams
 from surveyor.progress import Progress, report
@@ -251,41 +248,6 @@ def localize_queries(survey: Survey, queries: Sequence[Query], *, methods: Seque
     stats = localizer.references.stats
     return LocalizeRun(localizer.params, localizer.n_references, stats.cached, stats.extracted, results,
                        localizer.references.capture_ids())
-
-
-def read_attitude_csv(path: Path) -> dict[str, np.ndarray]:
-    """The query phone's attitude per image: a CSV ``image,roll,pitch,yaw`` (the paper's Euler
-    angles, degrees, ``R_wc = Rx(roll) Ry(pitch) Rz(yaw)``) or ``image,qw,qx,qy,qz`` (``R_wc`` as a
-    unit quaternion). Returns image name → ``(3, 3)`` ``R_wc``."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise UserInputError(f"{path}: no such attitude CSV") from None
-    except (OSError, UnicodeDecodeError) as error:
-        raise UserInputError(f"{path}: cannot read ({error})") from None
-    reader = csv.DictReader(io.StringIO(text))
-    columns = [c.strip() for c in reader.fieldnames or []]
-    reader.fieldnames = columns
-    kind = next((k for k in (QUATERNION, EULER) if "image" in columns and set(k) <= set(columns)), None)
-    if kind is None:
-        raise UserInputError(f"{path}: needs columns image,roll,pitch,yaw (degrees) or image,qw,qx,qy,qz; "
-                             f"found {','.join(columns) or 'nothing'}")
-    out: dict[str, np.ndarray] = {}
-    for line, row in enumerate(reader, start=2):
-        name = (row.get("image") or "").strip()
-        try:
-            values = [float(row[c]) for c in kind]
-            if not name or not all(math.isfinite(v) for v in values):
-                raise ValueError
-            out[Path(name).name] = (quaternion_to_matrix(values) if kind is QUATERNION
-                                    else euler_to_matrix(*np.radians(values)))
-        except (TypeError, ValueError) as error:
-            raise UserInputError(f"{path} line {line}: needs an image name and finite "
-                                 f"{','.join(kind)} ({error or 'not a number'})") from None
-    if not out:
-        raise UserInputError(f"{path}: no rows")
-    return out
 
 
 def with_attitudes(queries: Sequence[Query], attitudes: Mapping[str, np.ndarray],

@@ -136,12 +136,12 @@ def _fake_check(store):
     truths = np.array([c.position for c in refs], dtype=np.float64)
     estimates = truths + np.array([[0.1, 0.0, 0.0], [0.0, 0.2, 0.0], [math.nan] * 3])
     return CheckResult(
-        "ours",
+        "fused",
         tuple(c.name for c in refs),
         tuple(c.point_label for c in refs),
         truths,
         estimates,
-        {"method": "ours"},
+        {"method": "fused"},
     )
 
 
@@ -159,7 +159,7 @@ def test_open_another_project_clears_results_and_the_check_survives_a_restart(ma
     coverage = window.tab_by_name["coverageTab"]
     coverage._on_check((_fake_check(window.context.project.store), None))
     assert (
-        coverage.check_label.text().startswith("ours: mean") and len(coverage.view._errors.getData()[0]) == 4
+        coverage.check_label.text().startswith("fused: mean") and len(coverage.view._errors.getData()[0]) == 4
     )
     localization = window.tab_by_name["localizationTab"]
     localization.thumbs.addItem("a reference")
@@ -175,7 +175,7 @@ def test_open_another_project_clears_results_and_the_check_survives_a_restart(ma
     again = make_window(settings_dir=tmp_path / "config2")
     assert again.open_project(tmp_path / "a.survey")
     shown = again.tab_by_name["coverageTab"]
-    assert shown.check_label.text().startswith("ours: mean") and "stored" in shown.check_label.text()
+    assert shown.check_label.text().startswith("fused: mean") and "stored" in shown.check_label.text()
     assert "1 not localized" in shown.check_label.text()
 
 
@@ -356,7 +356,7 @@ def test_cdf_is_a_step_function_in_metres(qtbot):
     make_application()
     plot = CdfPlot()
     qtbot.addWidget(plot)
-    plot.set_errors({"ours 3D": [0.004, 0.008, math.nan]})
+    plot.set_errors({"fused 3D": [0.004, 0.008, math.nan]})
     curve = plot.getPlotItem().listDataItems()[0]
     assert curve.opts["stepMode"] == "center"
     x, _ = curve.getData()
@@ -384,11 +384,11 @@ def test_acceptance_targets_pass_and_fail():
     report = compute_coverage(plan, [CaptureSummary("a", h, "pass", h) for h in HEADINGS])
     truths = np.zeros((10, 3))
     check = CheckResult(
-        "ours", tuple("abcdefghij"), tuple("abcdefghij"), truths, truths + np.array([0.1, 0, 0]), {}
+        "fused", tuple("abcdefghij"), tuple("abcdefghij"), truths, truths + np.array([0.1, 0, 0]), {}
     )
     assert acceptance_text(report, check, Targets(0.95, 0.3)).count("PASS") == 2
     assert "FAIL" in acceptance_text(report, check, Targets(0.95, 0.05))
-    bad = CheckResult("ours", ("a", "b"), ("a", "b"), np.zeros((2, 3)), np.full((2, 3), np.nan), {})
+    bad = CheckResult("fused", ("a", "b"), ("a", "b"), np.zeros((2, 3)), np.full((2, 3), np.nan), {})
     assert "∞" in acceptance_text(report, bad, Targets(0.95, 0.3))
 
 
