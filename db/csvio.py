@@ -82,8 +82,9 @@ def read_attitude_csv(csv_path: str | Path) -> dict[str, np.ndarray]:
         out: dict[str, np.ndarray] = {}
         for line, row in enumerate(reader, start=2):
             name = table.name(row, line)
-            if name is not None:
-                out[Path(name).name] = table.rotation(row, line)
+            rotation = table.rotation(row, line) if name is not None else None
+            if name is not None and rotation is not None:  # the columns are checked above
+                out[Path(name).name] = rotation
         if not out:
             raise UserInputError(f"{csv_path}: no rows")
         return out
