@@ -31,7 +31,8 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
         rotation, name unique, point exists), so a bad capture raises :class:`UserInputError` and
         writes nothing. A reference at a point and heading that already has one is a retake: it
         becomes the current reference and the earlier one is kept as history only
-        (``replaced_by``; :meth:`captures` lists current captures).
+        (``replaced_by``; :meth:`captures` lists current captures). A deleted reference
+        (:meth:`delete_capture`) holds no slot: the new shot is then a fresh one, not a retake.
 
         Returns
         -------
@@ -87,13 +88,13 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
         if role != "reference" or point_id is None or heading is None:
             return None
         return self._scalar("SELECT id FROM captures WHERE role='reference' AND point_id=? AND heading=? "
-                            "AND replaced_by IS NULL", (point_id, int(heading)))
+                            "AND replaced_by IS NULL AND deleted_at IS NULL", (point_id, int(heading)))
 
     _CAPTURE_COLUMNS = (
         "c.id", "c.name", "c.role", "c.floor_id", "c.point_id", "g.label", "c.heading", "c.camera_id",
         "c.calibration_id", "c.image_id", "c.x", "c.y", "c.z", "c.rotation_wc", "c.roll_deg", "c.pitch_deg",
         "c.yaw_deg", "c.rangefinder", "c.quality", "c.operator", "c.captured_at", "c.source", "i.sha256",
-        "i.format", "i.size_bytes", "i.width", "i.height", "c.replaced_by")
+        "i.format", "i.size_bytes", "i.width", "i.height", "c.replaced_by", "c.deleted_at")
 
     def _select_captures(self, where: str = "", params: Sequence = ()) -> list[Capture]:
         """Captures of one query. Listing 2,000 must stay well under 200 ms, so the JSON columns are
@@ -123,7 +124,7 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
                 rotation_wc=rotations[k].copy(), euler_deg=None if r[14] is None else (r[14], r[15], r[16]),
                 rangefinder=rangefinders[k], quality=qualities[k], operator=r[19], captured_at=r[20],
                 source=r[21], image_sha256=r[22], image_format=r[23], image_size_bytes=r[24], width=r[25],
-                height=r[26], replaced_by=r[27]))
+                height=r[26], replaced_by=r[27], deleted_at=r[28]))
         return out
 
     def _decode_columns(self, columns: Sequence[Sequence], named: str | None = None):
@@ -155,16 +156,71 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
                 raise damaged(self.path, f"{named}: {what} is not a JSON object") if named else ValueError
         return rotations_array, positions, rangefinders, qualities
 
-    def captures(self, role: str | None = None, *, history: bool = False) -> list[Capture]:
+    def captures(self, role: str | None = None, *, history: bool = False,
+                 deleted: bool = False) -> list[Capture]:
         """The current captures (``role`` ``"reference"``/``"query"`` to filter), by id, without image
-        bytes; ``history=True`` adds the references replaced by a retake."""
-        clauses = ([] if history else ["c.replaced_by IS NULL"]) + (["c.role=?"] if role else [])
+        bytes; ``history=True`` adds the references replaced by a retake, ``deleted=True`` the
+        deleted captures (every capture of the file with both)."""
+        clauses = [] if history else ["c.replaced_by IS NULL"]
+        clauses += ([] if deleted else ["c.deleted_at IS NULL"]) + (["c.role=?"] if role else [])
         where = "WHERE " + " AND ".join(clauses) if clauses else ""
         return self._select_captures(where, (role,) if role else ())
 
+    def deleted_captures(self, role: str | None = None) -> list[Capture]:
+        """The deleted captures (kept in the file, restorable), by id."""
+        return self._select_captures("WHERE c.deleted_at IS NOT NULL" + (" AND c.role=?" if role else ""),
+                                     (role,) if role else ())
+
     def retaken(self, capture_id: int) -> list[Capture]:
-        """The earlier references a capture replaced (its retake history), oldest first."""
-        return self._select_captures("WHERE c.replaced_by=?", (capture_id,))
+        """The earlier references a capture replaced (its retake history, deleted ones left out),
+        oldest first."""
+        return self._select_captures("WHERE c.replaced_by=? AND c.deleted_at IS NULL", (capture_id,))
+
+    def delete_capture(self, capture_id: int, *, at: str | None = None) -> None:
+        """Delete a capture softly: it is marked deleted (``at``, default now, UTC) and kept with its
+        image, samples and features, so :meth:`restore_capture` brings it back; it is no longer a
+        current capture anywhere (:meth:`captures`). A reference it replaced stays history: deleting
+        a retake leaves its point and heading without a reference, it does not bring the old one back.
+
+        Raises
+        ------
+        UserInputError
+            No such capture, or it is deleted already.
+        """
+        with self.transaction():
+            row = self.conn.execute("SELECT name, deleted_at FROM captures WHERE id=?",
+                                    (capture_id,)).fetchone()
+            if row is None:
+                raise UserInputError(f"no capture {capture_id}")
+            if row[1] is not None:
+                raise UserInputError(f"{row[0]}: already deleted (at {row[1]})")
+            self.conn.execute("UPDATE captures SET deleted_at=? WHERE id=?", (at or utc_now(), capture_id))
+
+    def restore_capture(self, capture_id: int) -> None:
+        """Undo :meth:`delete_capture`: the capture is what it was before (current, or history of a
+        retake). A reference whose point and heading has got another current reference since is
+        refused, naming it: nothing is displaced silently.
+
+        Raises
+        ------
+        UserInputError
+            No such capture, it is not deleted, or its slot is taken.
+        """
+        with self.transaction():
+            row = self.conn.execute("SELECT name, role, point_id, heading, replaced_by, deleted_at "
+                                    "FROM captures WHERE id=?", (capture_id,)).fetchone()
+            if row is None:
+                raise UserInputError(f"no capture {capture_id}")
+            name, role, point_id, heading, replaced_by, deleted_at = row
+            if deleted_at is None:
+                raise UserInputError(f"{name}: is not deleted")
+            current = None if replaced_by is not None else self._current_reference(role, point_id, heading)
+            if current is not None:
+                other = self._scalar("SELECT name FROM captures WHERE id=?", (current,))
+                raise UserInputError(
+                    f"{name}: cannot be restored, {other} is the reference of its point and heading now "
+                    "(delete that one first)")
+            self.conn.execute("UPDATE captures SET deleted_at=NULL WHERE id=?", (capture_id,))
 
     def make_current_reference(self, capture_id: int) -> int | None:
         """Make a reference that a retake replaced current again (undo of the retake; redo is the
@@ -172,13 +228,15 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
         nothing is deleted and one current reference per point and heading stays; returns the
         displaced capture's id (``None``: the slot was empty, or it is current already)."""
         with self.transaction():
-            row = self.conn.execute("SELECT role, point_id, heading, replaced_by FROM captures WHERE id=?",
-                                    (capture_id,)).fetchone()
+            row = self.conn.execute("SELECT role, point_id, heading, replaced_by, name, deleted_at "
+                                    "FROM captures WHERE id=?", (capture_id,)).fetchone()
             if row is None:
                 raise KeyError(f"no capture {capture_id}")
-            role, point_id, heading, replaced_by = row
+            role, point_id, heading, replaced_by, name, deleted_at = row
             if role != "reference" or point_id is None or heading is None:
                 raise UserInputError(f"capture {capture_id} is not a reference at a grid point and heading")
+            if deleted_at is not None:
+                raise UserInputError(f"{name}: is deleted (restore it first)")
             if replaced_by is None:
                 return None
             current = self._current_reference(role, point_id, heading)

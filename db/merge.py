@@ -7,7 +7,8 @@ content — is never resolved silently: by default the merge stops and lists eve
 nothing; with ``rename=True`` both are kept, the later one renamed ``LABEL@INPUT`` (the input's
 file stem), and every rename is reported. Reference planes (per floor, by name) and settings (the
 solver's) are merged the same way; two settings that differ are a conflict (with ``rename`` the
-first input's value is kept). Localization runs are not merged (they describe one file).
+first input's value is kept). Localization runs are not merged (they describe one file). A deleted
+capture is carried as deleted (restorable in the output, never a current reference there).
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ class MergeReport:
     captures: int = 0
     grid_points: int = 0
     duplicates_skipped: int = 0
+    deleted: int = 0
     conflicts: list[str] = field(default_factory=list)
     renamed: list[str] = field(default_factory=list)
     replaced: list[str] = field(default_factory=list)
@@ -243,10 +245,11 @@ def _copy_captures(src: Survey, out: Survey, report: MergeReport, tag: str, floo
                    camera_map: dict[int, int], calibration_map: dict[int, int],
                    point_labels: dict[int, str]) -> None:
     """Captures in id order with their history: a later retake (or another team's reference at the
-    same point and heading) becomes the current reference, the earlier one history."""
-    existing = {c.name: c for c in out.captures(history=True)}
-    own = {c.name for c in src.captures(history=True)}
-    for capture in src.captures(history=True):
+    same point and heading) becomes the current reference, the earlier one history. A deleted
+    capture is copied, then deleted again, so the reference a deleted retake replaced stays history."""
+    existing = {c.name: c for c in out.captures(history=True, deleted=True)}
+    own = {c.name for c in src.captures(history=True, deleted=True)}
+    for capture in src.captures(history=True, deleted=True):
         name = capture.name
         if name in existing:
             other = existing[name]
@@ -269,6 +272,9 @@ def _copy_captures(src: Survey, out: Survey, report: MergeReport, tag: str, floo
             operator=capture.operator, captured_at=capture.captured_at, source=capture.source,
             sensor_samples=src.sensor_samples(capture_id=capture.id), features=src.features_of(capture.id)))
         report.captures += 1
+        if capture.deleted_at is not None:
+            out.delete_capture(new_id, at=capture.deleted_at)
+            report.deleted += 1
         for old in out.retaken(new_id):
             if old.name not in own:  # another input's reference at the same point and heading
                 report.replaced.append(f"{name!r} from {src.path.name} is now the reference of point "

@@ -70,7 +70,9 @@ class Capture:
     ``position`` is ``C_w`` in metres, shape (3,); ``rotation_wc`` is ``R_wc``, shape (3, 3);
     ``euler_deg`` the paper's (α, β, γ) in degrees. A plain record read from the file (slots, not
     frozen: listing thousands must be cheap); changing it changes nothing in the file.
-    ``replaced_by`` is the retake that replaced this reference (``None`` while it is current).
+    ``replaced_by`` is the retake that replaced this reference (``None`` while it is current);
+    ``deleted_at`` the UTC time it was deleted (``None``: not deleted; a deleted capture is kept,
+    restorable, and is never a current capture).
     """
 
     id: int
@@ -97,6 +99,7 @@ class Capture:
     width: int
     height: int
     replaced_by: int | None = None
+    deleted_at: str | None = None
 
 
 @dataclass(frozen=True)

@@ -240,6 +240,16 @@ MIGRATIONS: tuple[tuple[str, ...], ...] = (
             rejected_corners TEXT NOT NULL DEFAULT '[]',
             UNIQUE (calibration_id, name))""",
     ),
+    # 6 → 7: a capture can be deleted softly: ``deleted_at`` (UTC time) marks it, it stays in the
+    # file (image, samples, features, its retake history) and can be restored; it is no longer a
+    # current capture, so the one-current-reference index skips it (a new shot may take its slot).
+    (
+        """ALTER TABLE captures ADD COLUMN deleted_at TEXT""",
+        """DROP INDEX captures_current_reference""",
+        """CREATE UNIQUE INDEX captures_current_reference ON captures(point_id, heading)
+            WHERE role = 'reference' AND replaced_by IS NULL AND deleted_at IS NULL
+              AND point_id IS NOT NULL AND heading IS NOT NULL""",
+    ),
 )
 
 #: The schema version this program writes.

@@ -1,4 +1,4 @@
-"""``surveyor db info|check|merge|upgrade|copy``.
+"""``surveyor db info|check|merge|upgrade|copy|delete|restore|deleted``.
 
 Thin: parse arguments, call :mod:`db`, print. Bad input raises :class:`UserInputError` (exit 2).
 """
@@ -17,6 +17,7 @@ from db.opening import damage_as_user_error
 from surveyor.errors import UserInputError
 from surveyor.fileio import check_output_file, write_text_atomic
 from surveyor.terminal import for_terminal
+from surveyor.workflows.capture import delete_capture, deleted_captures, describe_capture, restore_capture
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -42,6 +43,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     copy.add_argument("file", metavar="FILE", type=Path)
     copy.add_argument("out", metavar="OUT", type=Path)
     copy.set_defaults(func=_copy)
+    for name, what, func in (("delete", "delete captures (kept in the file as deleted, restorable)", _delete),
+                             ("restore", "restore deleted captures", _restore)):
+        sub = db_sub.add_parser(name, help=what)
+        sub.add_argument("file", metavar="FILE", type=Path)
+        sub.add_argument("captures", metavar="CAPTURE", nargs="+", help="capture name or id")
+        sub.set_defaults(func=func)
+    deleted = db_sub.add_parser("deleted", help="list the deleted captures")
+    deleted.add_argument("file", metavar="FILE", type=Path)
+    deleted.set_defaults(func=_deleted)
 
 
 
@@ -53,7 +63,8 @@ def survey_info(path: Path) -> dict:
             "file": str(path),
             "size_bytes": size,
             "meta": survey.meta(),
-            "counts": survey.counts(),
+            "counts": {**survey.counts(), "references": len(survey.captures("reference")),
+                       "queries": len(survey.captures("query")), "deleted": len(survey.deleted_captures())},
             "sites": [s["name"] for s in survey.sites()],
             "floors": [f"{f['site']}/{f['name']}" for f in survey.floors()],
             "cameras": [{"id": c.id, "name": c.name, "model": c.model, **c.camera.to_dict()}
@@ -73,7 +84,7 @@ def _info(args: argparse.Namespace) -> int:
     sites, floors = (for_terminal(", ".join(info[key])) for key in ("sites", "floors"))
     print(f"  sites: {sites}; floors: {floors}")
     print(f"  captures: {counts['captures']} ({counts['references']} references, "
-          f"{counts['queries']} queries), "
+          f"{counts['queries']} queries, {counts['deleted']} deleted), "
           f"grid points: {counts['grid_points']}, sensor samples: {counts['sensor_samples']}")
     print(f"  cameras: {counts['cameras']}, calibrations: {counts['calibrations']}, "
           f"cached features: {counts['features']}, runs: {counts['runs']}")
@@ -126,4 +137,33 @@ def _copy(args: argparse.Namespace) -> int:
         raise UserInputError(f"{args.out}: the copy cannot be the file itself")
     size = copy_survey(args.file, args.out)
     print(f"copied {args.file} to {args.out} ({size / 1e6:.1f} MB, one file: nothing beside it is needed)")
+    return 0
+
+
+def _delete(args: argparse.Namespace) -> int:
+    """All or nothing: one transaction for every capture named."""
+    with damage_as_user_error(args.file), open_survey(args.file) as survey, survey.transaction():
+        done = [delete_capture(survey, which) for which in args.captures]
+    for capture in done:
+        print(f"deleted {for_terminal(describe_capture(capture))}")
+    print(f"  `surveyor db restore {args.file} NAME` brings a deleted capture back")
+    return 0
+
+
+def _restore(args: argparse.Namespace) -> int:
+    with damage_as_user_error(args.file), open_survey(args.file) as survey, survey.transaction():
+        done = [restore_capture(survey, which) for which in args.captures]
+    for capture in done:
+        state = "current" if capture.replaced_by is None else "history of a retake"
+        print(f"restored {for_terminal(describe_capture(capture))}: {state}")
+    return 0
+
+
+def _deleted(args: argparse.Namespace) -> int:
+    with damage_as_user_error(args.file), open_survey(args.file, readonly=True) as survey:
+        captures = deleted_captures(survey)
+    for capture in captures:
+        print(f"{capture.id}\t{for_terminal(capture.name)}\tdeleted {capture.deleted_at}\t"
+              f"{for_terminal(describe_capture(capture))}")
+    print(f"{args.file}: {len(captures)} deleted capture(s)")
     return 0

@@ -143,6 +143,10 @@ class MainWindow(QMainWindow):
         redo.setObjectName("actionRedo")
         edit.addAction(undo)
         edit.addAction(redo)
+        edit.addSeparator()
+        self._action(
+            edit, "&Delete selected shot… (Del on Capture)", self._delete_shot, None, "actionEditDeleteShot"
+        )
 
         tools = bar.addMenu("&Tools")
         self._action(tools, "&Calibrate camera…", self.open_calibration, "Ctrl+K", "actionCalibrate")
@@ -164,6 +168,11 @@ class MainWindow(QMainWindow):
         help_menu = bar.addMenu("&Help")
         self._action(help_menu, "&Keyboard shortcuts…", lambda: show_shortcuts(self), "F1", "actionShortcuts")
         self._action(help_menu, "&About Surveyor", self._about, None, "actionAbout")
+
+    def _delete_shot(self) -> None:
+        """Edit ▸ Delete selected shot: the Capture tab's selected thumbnail (it asks first)."""
+        self.show_tab("captureTab")
+        self.tab_by_name["captureTab"].deleter.delete_selected()
 
     def _fill_recent(self) -> None:
         self.recent_menu.clear()

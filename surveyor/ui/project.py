@@ -22,6 +22,7 @@ from surveyor.errors import UserInputError
 from surveyor.survey.plan import FloorPlan, GridPlan, GridPoint
 from surveyor.survey.position import FloorReferences
 from surveyor.ui.check_result import CHECK_RUN_KIND, CheckResult
+from surveyor.workflows.capture import delete_capture, restore_capture
 
 log = logging.getLogger(__name__)
 
@@ -42,7 +43,8 @@ class ProjectModel(QObject):
     points_changed():
         The grid plan or the floor plan changed.
     captures_changed(object):
-        A capture was added; the argument is its :class:`db.Capture` (``None`` for a bulk change).
+        A capture was added or made current; the argument is its :class:`db.Capture` (``None`` for
+        a bulk change: a project opened or closed, a capture deleted or restored).
     cameras_changed():
         A camera or calibration was added or made active.
     checks_changed():
@@ -199,6 +201,20 @@ class ProjectModel(QObject):
         store = self.require()
         store.make_current_reference(capture_id)
         self.captures_changed.emit(store.capture(capture_id))
+
+    def delete_capture(self, capture_id: int):
+        """Delete a capture softly (``workflows.capture.delete_capture``: kept in the file as deleted,
+        no longer a current capture anywhere) and tell the tabs; returns it as it was."""
+        capture = delete_capture(self.require(), capture_id)
+        self.captures_changed.emit(None)
+        return capture
+
+    def restore_capture(self, capture_id: int):
+        """Bring a deleted capture back (undo of a delete; refused, with the reason, when its point
+        and heading has another reference now) and tell the tabs; returns it restored."""
+        capture = restore_capture(self.require(), capture_id)
+        self.captures_changed.emit(None)
+        return capture
 
     # -- floor plan ------------------------------------------------------------------------
     def floor_plan(self):

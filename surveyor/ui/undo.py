@@ -1,4 +1,4 @@
-"""Undo / redo of plan edits (QUndoStack commands over the project model).
+"""Undo / redo of plan edits, retakes and capture deletes (QUndoStack commands over the project model).
 
 Every edit is done (and validated) *before* its command is pushed, so a refused edit never
 reaches the stack; the first ``redo()`` Qt calls on push is then skipped. Undoing writes the
@@ -165,4 +165,23 @@ class RetakeShot(DoneCommand):
 
     def revert(self) -> None:
         self.project.make_current_reference(self.replaced_id)
+        self.changed()
+
+
+class DeleteShot(DoneCommand):
+    """A capture deleted (kept in the file as deleted): undo restores it as it was, redo deletes it
+    again. Composes with :class:`RetakeShot`: deleting a retake leaves the shot it replaced as
+    history, so undoing the delete and then the retake walks back exactly the way it came."""
+
+    def __init__(self, project, capture_id: int, text: str, report: Reporter,
+                 changed: Callable[[], None]) -> None:
+        super().__init__(text, report)
+        self.project, self.capture_id, self.changed = project, capture_id, changed
+
+    def do(self) -> None:
+        self.project.delete_capture(self.capture_id)
+        self.changed()
+
+    def revert(self) -> None:
+        self.project.restore_capture(self.capture_id)
         self.changed()

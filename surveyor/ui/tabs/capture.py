@@ -24,7 +24,7 @@ import math
 import numpy as np
 from PySide6.QtCore import Qt, QTimer, Signal
 from PySide6.QtGui import QKeySequence, QShortcut
-from PySide6.QtWidgets import QLabel, QSplitter, QVBoxLayout, QWidget
+from PySide6.QtWidgets import QHBoxLayout, QLabel, QSplitter, QToolButton, QVBoxLayout, QWidget
 
 from surveyor.errors import SurveyorError, UserInputError
 from surveyor.qt.worker import TaskRunner
@@ -37,9 +37,11 @@ from surveyor.survey.walk import Target
 from surveyor.ui import jobs
 from surveyor.ui.context import AppContext
 from surveyor.ui.images import thumbnail_pixmap, to_pixmap
+from surveyor.ui.messages import ask
 from surveyor.ui.plan_view import PlanView
 from surveyor.ui.preview import LivePreview, PreviewWidget
 from surveyor.ui.tabs.base import Tab, vertical_scroll
+from surveyor.ui.tabs.capture_delete import ShotDeleter
 from surveyor.ui.tabs.capture_panels import (
     AttitudeDetails,
     ChecksTable,
@@ -93,6 +95,8 @@ class CaptureTab(Tab):
         self.plan_view = PlanView(title="Click a point to shoot it")
         self.plan_view.setMinimumHeight(120)
         self.plan_view.clicked.connect(self._on_plan_click)
+        self.confirm = lambda text: ask(self, text)
+        self.deleter = ShotDeleter(self, self.strip, self._captures_edited)
         self._lay_out()
         self.positioning = PositionController(self, self.position, self.readouts.position)
         self._connect_keys()
@@ -134,7 +138,13 @@ class CaptureTab(Tab):
         left_split.addWidget(self.plan_view)
         left_split.setSizes([560, 220])
         left_layout.addWidget(left_split, 1)
-        left_layout.addWidget(QLabel("This point's 8 headings (border: green good, orange warn, red fail)"))
+        strip_row = QHBoxLayout()
+        strip_row.addWidget(QLabel("This point's 8 headings (border: green good, orange warn, red fail; "
+                                   "click to select)"), 1)
+        delete_button = QToolButton(objectName="deleteShotButton")
+        delete_button.setDefaultAction(self.deleter.action)
+        strip_row.addWidget(delete_button)
+        left_layout.addLayout(strip_row)
         left_layout.addWidget(self.strip)
         splitter = QSplitter(Qt.Orientation.Horizontal)
         splitter.addWidget(left)
@@ -500,7 +510,7 @@ class CaptureTab(Tab):
         self.shots += 1
         log.info("captured %s: %s", record.name, record.verdict)
         self._refresh_progress()
-        self.strip.set_thumb(record.heading, to_pixmap(record.image), str(record.verdict))
+        self.strip.set_thumb(record.heading, to_pixmap(record.image), str(record.verdict), outcome.capture_id)
         self._retake_undoable(outcome.capture_id)
         self._target_changed()
         self.committed.emit(outcome.capture_id)
@@ -518,6 +528,11 @@ class CaptureTab(Tab):
     def _refill_thumbs(self) -> None:
         if self._thumbs_point is not None:
             self._fill_thumbs(self._thumbs_point)
+
+    def _captures_edited(self) -> None:
+        """A capture was deleted or restored: the done targets, the strip and the progress follow."""
+        self.reload()
+        self._refill_thumbs()
 
     def _show_quality(self, report, *, stored: bool) -> None:
         verdict = str(report.verdict)
@@ -538,6 +553,8 @@ class CaptureTab(Tab):
 
     # -- thumbnails -------------------------------------------------------------------------
     def _fill_thumbs(self, label: str) -> None:
+        if self._thumbs_point != label:
+            self.strip.select(None)
         self._thumbs_point = label
         latest = {}
         for capture in self.project.captures("reference"):
@@ -549,7 +566,7 @@ class CaptureTab(Tab):
                 self.strip.set_missing(h)
             else:
                 pixmap = thumbnail_pixmap(self.project.store, capture.id)
-                self.strip.set_thumb(h, pixmap, str(capture.quality.get("verdict", "pass")))
+                self.strip.set_thumb(h, pixmap, str(capture.quality.get("verdict", "pass")), capture.id)
 
     # -- life cycle -------------------------------------------------------------------------
     def runners(self) -> list[TaskRunner]:

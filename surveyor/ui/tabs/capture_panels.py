@@ -186,30 +186,70 @@ class ShutterButtons(QWidget):
         layout.addLayout(second)
 
 
+class ThumbLabel(QLabel):
+    """One heading's thumbnail; a press (left or right button) selects it."""
+
+    pressed = Signal()
+
+    def mousePressEvent(self, event) -> None:
+        self.pressed.emit()
+        super().mousePressEvent(event)
+
+
 class ThumbStrip(QWidget):
-    """The 8 headings of the current point, bordered by verdict."""
+    """The 8 headings of the current point, bordered by verdict; a click selects one (the shot
+    *Delete shot* acts on; its right-click menu holds the same action)."""
+
+    #: The selected heading changed (0: none).
+    selection_changed = Signal(int)
 
     def __init__(self) -> None:
         super().__init__()
         layout = QHBoxLayout(self)
         layout.setContentsMargins(0, 0, 0, 0)
         self.thumbs: dict[int, QLabel] = {}
+        #: heading → id of the capture shown there.
+        self.captures: dict[int, int] = {}
+        self.selected: int | None = None
+        self._styles: dict[int, str] = {}
         for h in range(1, 9):
-            label = QLabel(objectName=f"thumb{h}")
+            label = ThumbLabel(objectName=f"thumb{h}")
             label.setFixedSize(THUMB_W + 6, THUMB_H + 6)
             label.setAlignment(Qt.AlignmentFlag.AlignCenter)
+            label.pressed.connect(lambda h=h: self.select(h))
             self.thumbs[h] = label
             layout.addWidget(label)
             self.set_missing(h)
         layout.addStretch(1)
+        self.setContextMenuPolicy(Qt.ContextMenuPolicy.ActionsContextMenu)
+        self.setToolTip("Click a shot to select it; Del or the right-click menu deletes it (asks first)")
+
+    def _style(self, heading: int, style: str) -> None:
+        self._styles[heading] = style
+        selected = "; background: #9cc3ff" if heading == self.selected else ""
+        self.thumbs[heading].setStyleSheet(style + selected)
+
+    def select(self, heading: int | None) -> None:
+        """Select ``heading`` (1…8) or nothing (``None``)."""
+        previous, self.selected = self.selected, heading
+        for h in {previous, heading} - {None}:
+            self._style(h, self._styles[h])
+        self.selection_changed.emit(heading or 0)
+
+    def selected_capture(self) -> int | None:
+        """The id of the capture in the selected thumbnail (``None``: none selected, or missing)."""
+        return None if self.selected is None else self.captures.get(self.selected)
 
     def set_missing(self, heading: int) -> None:
         widget = self.thumbs[heading]
         widget.clear()
+        self.captures.pop(heading, None)
         widget.setText(f"h{heading}\n{45 * (heading - 1)}°\nmissing")
-        widget.setStyleSheet("border: 3px solid #d0d0d0; background: #f4f4f4; color: black")
+        self._style(heading, "border: 3px solid #d0d0d0; background: #f4f4f4; color: black")
 
-    def set_thumb(self, heading: int, pixmap: QPixmap, verdict: str) -> None:
+    def set_thumb(self, heading: int, pixmap: QPixmap, verdict: str, capture_id: int | None = None) -> None:
         widget = self.thumbs[heading]
         widget.setPixmap(fit(pixmap, QSize(THUMB_W, THUMB_H)))
-        widget.setStyleSheet(f"border: 3px solid {THUMB_BORDERS.get(verdict, '#d0d0d0')}")
+        if capture_id is not None:
+            self.captures[heading] = capture_id
+        self._style(heading, f"border: 3px solid {THUMB_BORDERS.get(verdict, '#d0d0d0')}")
