@@ -41,3 +41,13 @@ def bounded_float(low: float, high: float, *, low_open: bool = False) -> Callabl
         return value
 
     return parse
+
+
+def scheduler_address(text: str) -> str:
+    """An argparse ``type`` for a Dask scheduler address, e.g. ``tcp://10.0.0.5:8786``."""
+    from surveyor.workflows.distributed import SCHEDULER_SCHEMES
+
+    address = text.strip()
+    if not address.startswith(SCHEDULER_SCHEMES) or not address.split("://", 1)[1]:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a scheduler address like tcp://HOST:8786")
+    return address

@@ -17,7 +17,7 @@ from typing import Any
 from db.csvio import read_attitude_csv
 from db.intrinsics import load_intrinsics
 from db.repository import damage_as_user_error
-from surveyor.commands.argtypes import bounded_float, bounded_int
+from surveyor.commands.argtypes import bounded_float, bounded_int, scheduler_address
 from surveyor.commands.outputs import (
     PLOT_SUFFIXES,
     check_output,
@@ -33,6 +33,7 @@ from surveyor.survey.evaluation import is_fallback, plot_cdf, save_plot
 from surveyor.survey.localizability import LEAVE_OUT
 from surveyor.terminal import for_terminal
 from surveyor.workflows.coverage import CoverageCheck, coverage_check, floor_coverage
+from surveyor.workflows.distributed import cluster_options
 from surveyor.workflows.evaluate import evaluate_leave_one_out, evaluate_queries, evaluate_stored
 from surveyor.workflows.localize import (
     QueryResult,
@@ -94,6 +95,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ev.add_argument("--leave-out", choices=LEAVE_OUT, default="point",
                     help="leave out the whole grid point (default) or only the capture")
     ev.add_argument("--plot", type=Path, metavar="OUT.png", help="CDF of the 3D errors")
+    _cluster_options(ev)
     ev.set_defaults(func=_evaluate)
 
     cov = subparsers.add_parser("coverage", help="missing/poor captures per grid point and heading, "
@@ -104,6 +106,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     cov.add_argument("--leave-out", choices=LEAVE_OUT, default="point")
     cov.add_argument("--plot", type=Path, metavar="OUT.png", help="plan with one 8-sector rose per point")
     cov.set_defaults(func=_coverage)
+
+
+def _cluster_options(parser: argparse.ArgumentParser) -> None:
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=bounded_int(1, 1024), default=None, metavar="N",
+                       help="run on a local Dask cluster of N worker processes (1: here, serially)")
+    where.add_argument("--scheduler", type=scheduler_address, default=None, metavar="tcp://HOST:8786",
+                       help="run on an existing Dask cluster (docs/cluster.md)")
 
 
 def solver_overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -157,6 +167,7 @@ def _localize(args: argparse.Namespace) -> int:
 
 def _evaluate(args: argparse.Namespace) -> int:
     _check_outputs(args)
+    cluster = cluster_options(args.workers, args.scheduler)  # refused now when Dask is missing
     methods = (canonical_method(args.method),) if args.method else METHODS
     progress = terminal_progress()
     if args.queries:
@@ -168,12 +179,12 @@ def _evaluate(args: argparse.Namespace) -> int:
         overrides = solver_overrides(args)
         if args.leave_one_out:
             run = evaluate_leave_one_out(survey, leave_out=args.leave_out, methods=methods, progress=progress,
-                                         **overrides)
+                                         cluster=cluster, **overrides)
         elif args.stored_queries:
-            run = evaluate_stored(survey, methods=methods, progress=progress, **overrides)
+            run = evaluate_stored(survey, methods=methods, progress=progress, cluster=cluster, **overrides)
         else:
             run = evaluate_queries(survey, queries, source=str(args.queries), methods=methods,
-                                   intrinsics=intrinsics, progress=progress, **overrides)
+                                   intrinsics=intrinsics, progress=progress, cluster=cluster, **overrides)
         print(run.table(f"surveyor evaluate: {for_terminal(run.title())}"))
         print(f"reference features: {run.cached} cached, {run.extracted} extracted")
         if args.json:

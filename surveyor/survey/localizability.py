@@ -170,6 +170,57 @@ class LocalizabilityReport:
         return data
 
 
+@dataclass(frozen=True)
+class LooJob:
+    """One reference to localize from the others.
+
+    Attributes
+    ----------
+    index:
+        Position in the check's references.
+    exclude:
+        :attr:`ReferenceView.id` values left out with it (its group).
+    reason:
+        Why it cannot be localized (too few other references for ``k``), ``""`` when it can.
+    """
+
+    index: int
+    exclude: frozenset
+    reason: str = ""
+
+
+#: ``executor(localizer, references, jobs, methods, use_phone_attitude, progress)`` → one
+#: method → result dict per job, in the order of ``jobs``.
+LooExecutor = Callable[[Localizer, Sequence[SurveyReference], Sequence[LooJob], tuple[str, ...], bool,
+                        Progress | None], list[dict[str, LocalizationResult]]]
+
+
+def loo_jobs(references: Sequence[SurveyReference], groups: Sequence[Sequence[int]], k: int) -> list[LooJob]:
+    """One job per reference, group by group (the order the serial run localizes them in)."""
+    jobs: list[LooJob] = []
+    for group in groups:
+        n_others = len(references) - len(group)
+        reason = f"only {n_others} other references for k = {k}" if n_others < k else ""
+        exclude = frozenset(references[i].view.id for i in group)
+        jobs.extend(LooJob(i, exclude, reason) for i in group)
+    return jobs
+
+
+def localize_serially(localizer: Localizer, references: Sequence[SurveyReference], jobs: Sequence[LooJob],
+                      methods: tuple[str, ...], use_phone_attitude: bool,
+                      progress: Progress | None) -> list[dict[str, LocalizationResult]]:
+    """The default :data:`LooExecutor`: every job in this process, in order; each image is loaded
+    only when its turn comes; cancelling stops before the next one."""
+    out = []
+    for n, job in enumerate(jobs):
+        ref = references[job.index]
+        report(progress, n / len(jobs), f"localizing {ref.view.name} ({n + 1}/{len(jobs)})")
+        prior = ref.view.R_wc if use_phone_attitude else None
+        out.append(localizer.localize_all(ref.load_image(), ref.view.camera, prior_R_wc=prior,
+                                          name=ref.view.name, methods=methods, exclude=job.exclude))
+    return out
+
+
 def _groups(references: Sequence[SurveyReference], leave_out: str) -> list[list[int]]:
     """Indices of the references left out together, in input order of first appearance."""
     groups: dict[object, list[int]] = {}
@@ -182,7 +233,8 @@ def _groups(references: Sequence[SurveyReference], leave_out: str) -> list[list[
 def run_localizability(references: Sequence[SurveyReference], params: LocalizerParams | None = None,
                        progress: Progress | None = None, *, leave_out: str = "point",
                        methods: Sequence[str] | None = None, use_phone_attitude: bool = True,
-                       localizer: Localizer | None = None) -> LocalizabilityReport:
+                       localizer: Localizer | None = None,
+                       executor: LooExecutor | None = None) -> LocalizabilityReport:
     """Localize every reference from the others and measure the errors.
 
     Parameters
@@ -203,6 +255,11 @@ def run_localizability(references: Sequence[SurveyReference], params: LocalizerP
     localizer:
         A localizer over exactly these references' views (e.g. one whose retrieval index came
         from the project file's cache); default: built here.
+    executor:
+        Runs the localizations (:data:`LooExecutor`); default :func:`localize_serially`, one
+        after the other in this process. :mod:`surveyor.workflows.distributed` runs them on a Dask
+        cluster instead, with the same results: each job is a pure function of the localizer's
+        references and parameters, the query image and the left-out ids.
 
     One localizer over all references serves every query; its retrieval skips the left-out
     group (the solver's ``exclude=``, by :attr:`ReferenceView.id`). The retrieval index (about
@@ -226,23 +283,20 @@ def run_localizability(references: Sequence[SurveyReference], params: LocalizerP
     total = len(references)
     shared, span = _shared_localizer(references, params, localizer, progress)
     results: list[dict[str, LocalizationResult] | None] = [None] * total
-    done = 0
     report(progress, span, f"leave-one-{leave_out}-out over {total} references")
-    for group in groups:
-        n_others = total - len(group)
-        reason = f"only {n_others} other references for k = {params.k}" if n_others < params.k else ""
-        exclude = {references[i].view.id for i in group}
-        for i in group:
-            ref = references[i]
-            report(progress, span + (1.0 - span) * done / total,
-                   f"localizing {ref.view.name} ({done + 1}/{total})")
-            if shared is None or reason:
-                results[i] = {m: _failed(ref.view.name, m, reason) for m in methods}
-            else:
-                prior = ref.view.R_wc if use_phone_attitude else None
-                results[i] = shared.localize_all(ref.load_image(), ref.view.camera, prior_R_wc=prior,
-                                                 name=ref.view.name, methods=methods, exclude=exclude)
-            done += 1
+    jobs = loo_jobs(references, groups, params.k)
+    todo = [job for job in jobs if shared is not None and not job.reason]
+    for job in jobs:
+        if shared is None or job.reason:
+            results[job.index] = {m: _failed(references[job.index].view.name, m, job.reason) for m in methods}
+    run = executor or localize_serially
+    sub = progress.sub(span, 1.0) if progress is not None else None
+    if shared is not None and todo:
+        done = run(shared, references, todo, methods, use_phone_attitude, sub)
+        if len(done) != len(todo):
+            raise RuntimeError(f"the executor returned {len(done)} results for {len(todo)} references")
+        for job, result in zip(todo, done, strict=True):
+            results[job.index] = result
     report(progress, 1.0, f"localized {total} references")
     per_ref = [r for r in results if r is not None]
     truths = [np.asarray(r.view.C_w, dtype=np.float64).reshape(3) for r in references]

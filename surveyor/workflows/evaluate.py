@@ -23,6 +23,7 @@ from surveyor.geometry.pipeline import LocalizerParams
 from surveyor.progress import Progress
 from surveyor.survey.evaluation import Evaluation, MethodSummary, collect, format_table
 from surveyor.survey.localizability import LocalizabilityReport
+from surveyor.workflows.distributed import ClusterOptions, extracting_on, localize_queries_on, open_cluster
 from surveyor.workflows.localizability import check_localizability
 from surveyor.workflows.localize import Query, QueryResult, SurveyLocalizer, stored_queries
 from surveyor.workflows.settings import params_json, solver_params
@@ -96,19 +97,28 @@ def _methods(methods: Sequence[str] | None) -> tuple[str, ...]:
 def evaluate_queries(survey: Survey, queries: Sequence[Query], *, source: str = "queries",
                      methods: Sequence[str] | None = None, intrinsics: CameraModel | None = None,
                      localizer: SurveyLocalizer | None = None, progress: Progress | None = None,
-                     **overrides: Any) -> EvaluationRun:
+                     cluster: ClusterOptions | None = None, **overrides: Any) -> EvaluationRun:
     """Localize ``queries`` (each with a ``truth``) with ``methods`` (default every method) and
     measure the errors. ``localizer``: reuse one already built for the same survey (the GUI keeps
-    one); default a new one with the survey's stored settings plus ``overrides``."""
+    one); default a new one with the survey's stored settings plus ``overrides``. ``cluster``:
+    the localizations (and a new localizer's missing reference features) on Dask
+    (:mod:`surveyor.workflows.distributed`), with the same results."""
     missing = [q.name for q in queries if q.truth is None]
     if missing:
         raise UserInputError(f"no ground truth for {', '.join(missing[:5])}: evaluation needs image,x,y,z")
     progress = progress or Progress()
-    if localizer is None:
-        localizer = SurveyLocalizer(survey, solver_params(survey, **overrides), progress=progress.sub(0, 0.3))
+    with open_cluster(cluster, progress.sub(0, 0.02)) as engine:
+        if localizer is None:
+            with extracting_on(engine, survey, progress.sub(0.02, 0.25)):
+                localizer = SurveyLocalizer(survey, solver_params(survey, **overrides),
+                                            progress=progress.sub(0.25, 0.3))
+        if engine is None:
+            results = localizer.localize(queries, _methods(methods), intrinsics=intrinsics,
+                                         progress=progress.sub(0.3, 1.0))
+        else:
+            results = localize_queries_on(engine, localizer, queries, _methods(methods),
+                                          intrinsics=intrinsics, progress=progress.sub(0.3, 1.0))
     params = localizer.params
-    results = localizer.localize(queries, _methods(methods), intrinsics=intrinsics,
-                                 progress=progress.sub(0.3, 1.0))
     evaluation = collect([q.name for q in queries], [np.asarray(q.truth) for q in queries],
                          [r.results for r in results], default_method=params.method)
     rows = [row for q, r in zip(queries, results, strict=True)
@@ -119,23 +129,21 @@ def evaluate_queries(survey: Survey, queries: Sequence[Query], *, source: str = 
 
 
 def evaluate_stored(survey: Survey, *, methods: Sequence[str] | None = None, progress: Progress | None = None,
-                    **overrides: Any) -> EvaluationRun:
+                    cluster: ClusterOptions | None = None, **overrides: Any) -> EvaluationRun:
     """:func:`evaluate_queries` on the survey's stored query captures (their position is the truth)."""
-    params = solver_params(survey, **overrides)
+    solver_params(survey, **overrides)  # a bad option is refused before the queries are read
     queries = stored_queries(survey)  # refused before any feature is extracted when there are none
-    progress = progress or Progress()
-    localizer = SurveyLocalizer(survey, params, progress=progress.sub(0, 0.3))
-    return evaluate_queries(survey, queries, source="stored queries", methods=methods, localizer=localizer,
-                            progress=progress.sub(0.3, 1.0))
+    return evaluate_queries(survey, queries, source="stored queries", methods=methods, progress=progress,
+                            cluster=cluster, **overrides)
 
 
 def evaluate_leave_one_out(survey: Survey, *, leave_out: str = "point", methods: Sequence[str] | None = None,
                            floor_id: int | None = None, progress: Progress | None = None,
-                           **overrides: Any) -> EvaluationRun:
-    """Every reference localized from the others, every method (default)."""
+                           cluster: ClusterOptions | None = None, **overrides: Any) -> EvaluationRun:
+    """Every reference localized from the others, every method (default); ``cluster``: on Dask."""
     params = solver_params(survey, **overrides)
     run = check_localizability(survey, params=params, floor_id=floor_id, leave_out=leave_out,
-                               methods=_methods(methods), progress=progress)
+                               methods=_methods(methods), progress=progress, cluster=cluster)
     loo = run.report
     rows = [x for e in loo.entries
             for x in to_result_rows(e.name, e.results, e.truth, e.id if isinstance(e.id, int) else None)]

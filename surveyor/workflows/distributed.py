@@ -1,0 +1,440 @@
+"""Batch work on a Dask cluster: the leave-one-out check, batch evaluation, reference features.
+
+``surveyor evaluate --workers N`` (a local cluster of N one-thread worker processes) or
+``--scheduler tcp://HOST:8786`` (an existing cluster, docs/cluster.md) run the same workflow
+functions as the serial path; only the loop over queries (and over the references whose features
+are missing) is handed to :class:`Cluster`. ``dask.distributed`` is imported only here and only
+when a cluster is asked for (the ``cluster`` extra): without one nothing changes.
+
+How the references reach the workers: the client builds the :class:`~surveyor.geometry.pipeline.
+Localizer` exactly as the serial run does (features from the file's cache, the trained retrieval
+index from its cache), then *broadcasts* its inputs once — the reference views (features,
+intrinsics, labels), the parameters and the index as bytes (:class:`ReferencePayload`) — with
+``client.scatter(..., broadcast=True)``. Each worker builds one Localizer from them, once, and
+keeps it (:func:`_worker_localizer`) for every chunk of queries it is given. The queries travel in
+chunks: a stored reference as its encoded image bytes straight from the file (decoded on the worker
+by the same :func:`~surveyor.fileio.decode_image` the file uses), a query image from disk as its
+pixels. So workers never open the project file: its path need not be shared, and SQLite in WAL
+mode must not be used over a network file system anyway (WAL needs shared memory between the
+readers, which NFS/SMB do not give). The price is the broadcast: about 0.5 MB of SIFT per reference
+(1000 keypoints), so ~250 MB for 500 references, sent once per worker.
+
+Results are identical to the serial run: each localization is a pure function of the references,
+the parameters (every random step is seeded by ``params.seed``), the query and its left-out ids;
+the per-reference caches a Localizer fills (pair structures, undistorted keypoints) hold values
+that do not depend on which query computed them first. Results are put back in submission order.
+(On a cluster of *different* CPUs the float kernels of NumPy/OpenCV may round differently; the
+identity is tested on one machine, tests/test_distributed.py.)
+
+Cancelling (:class:`~surveyor.progress.Progress`, Ctrl+C) cancels the outstanding futures and
+closes the client (and a local cluster); the check polls every quarter second, so the GUI's
+cancel is seen promptly even while a chunk runs.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import uuid
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from db import Capture, Survey
+from surveyor.errors import ResourceError, UserInputError
+from surveyor.fileio import decode_image
+from surveyor.geometry.camera import CameraModel
+from surveyor.geometry.features import Features, extract_features
+from surveyor.geometry.pipeline import LocalizationResult, Localizer, LocalizerParams, ReferenceView
+from surveyor.geometry.retrieval import RetrievalIndex
+from surveyor.progress import Progress, report
+from surveyor.survey.localizability import LooExecutor, LooJob, SurveyReference
+from surveyor.workflows.localize import Query, QueryResult, SurveyLocalizer
+
+log = logging.getLogger(__name__)
+
+#: What to install for ``--workers``/``--scheduler`` (the ``cluster`` extra of pyproject.toml).
+INSTALL_HINT = "pip install 'surveyor[cluster]' (dask[distributed])"
+#: Seconds to wait for a scheduler (and for its first worker) before giving up.
+DEFAULT_TIMEOUT_S = 10.0
+#: How often a waiting client checks for cancellation (seconds).
+POLL_S = 0.25
+#: The address schemes a Dask scheduler listens on.
+SCHEDULER_SCHEMES = ("tcp://", "tls://", "inproc://", "ucx://", "ws://", "wss://")
+
+
+@dataclass(frozen=True)
+class ClusterOptions:
+    """Where batch work runs.
+
+    Attributes
+    ----------
+    workers:
+        Local cluster size; ``None`` or 1 (and no ``scheduler``) is the serial path, no Dask.
+    scheduler:
+        Address of an existing scheduler (``tcp://HOST:8786``, ``tls://…``); ``workers`` is then
+        ignored (the cluster has its own).
+    timeout_s:
+        Connection (and first-worker) timeout.
+    processes:
+        Local cluster: one process per worker (True: real parallelism) or threads in this
+        process (False: cheap to start, for tests).
+    """
+
+    workers: int | None = None
+    scheduler: str | None = None
+    timeout_s: float = DEFAULT_TIMEOUT_S
+    processes: bool = True
+
+    @property
+    def serial(self) -> bool:
+        return not self.scheduler and (self.workers or 1) <= 1
+
+    def describe(self) -> str:
+        if self.scheduler:
+            return f"the Dask scheduler at {self.scheduler}"
+        return f"a local Dask cluster of {self.workers} workers"
+
+
+def cluster_options(workers: int | None = None, scheduler: str | None = None,
+                    timeout_s: float | None = None) -> ClusterOptions | None:
+    """Options from the CLI or the GUI's settings; ``None`` for the serial path. A scheduler
+    address must look like ``tcp://HOST:PORT`` (or ``tls://``, ``inproc://``, ``ucx://``)."""
+    scheduler = (scheduler or "").strip() or None
+    if scheduler is not None and not scheduler.startswith(SCHEDULER_SCHEMES):
+        raise UserInputError(f"--scheduler {scheduler!r}: give an address like tcp://HOST:8786")
+    if workers is not None and workers < 1:
+        raise UserInputError(f"--workers must be at least 1, got {workers}")
+    options = ClusterOptions(workers, scheduler, DEFAULT_TIMEOUT_S if timeout_s is None else timeout_s)
+    if options.serial:
+        return None
+    require_dask()
+    return options
+
+
+def require_dask() -> None:
+    """Refuse (one line, exit 2) when ``dask.distributed`` is not installed."""
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        raise UserInputError(f"--workers/--scheduler need Dask, not installed: {INSTALL_HINT}") from None
+
+
+@dataclass
+class ReferencePayload:
+    """What every worker needs to localize: broadcast once per run.
+
+    ``key`` names this reference set (a worker keeps one Localizer per key); ``index`` is the
+    client's retrieval index as :meth:`RetrievalIndex.to_bytes` (``None``: brute-force retrieval).
+    """
+
+    key: str
+    views: list[ReferenceView]
+    params: LocalizerParams
+    index: bytes | None
+
+
+@dataclass
+class QueryItem:
+    """One localization for a worker: the image as pixels or as encoded bytes (decoded there)."""
+
+    name: str
+    camera: CameraModel
+    prior_R_wc: np.ndarray | None
+    exclude: frozenset | None = None
+    image: np.ndarray | None = None
+    encoded: bytes | None = None
+    label: str = ""  # the decoder's name for the image in its error message
+
+    def pixels(self) -> np.ndarray:
+        if self.image is not None:
+            return self.image
+        assert self.encoded is not None
+        return decode_image(self.encoded, self.label or self.name)
+
+
+# -- on the workers -----------------------------------------------------------------------------
+_LOCALIZERS: dict[tuple[str, int], Localizer] = {}
+_LOCALIZERS_LOCK = threading.Lock()
+
+
+def _worker_localizer(payload: ReferencePayload) -> Localizer:
+    """This worker thread's Localizer over the payload's references (built on first use; one
+    reference set per worker at a time, so a new run frees the previous one)."""
+    key = (payload.key, threading.get_ident())
+    with _LOCALIZERS_LOCK:
+        localizer = _LOCALIZERS.get(key)
+        if localizer is None:
+            for old in [k for k in _LOCALIZERS if k[0] != payload.key]:
+                del _LOCALIZERS[old]
+            index = RetrievalIndex.from_bytes(payload.index) if payload.index is not None else None
+            localizer = Localizer(payload.views, payload.params, index=index)
+            _LOCALIZERS[key] = localizer
+    return localizer
+
+
+def _localize_chunk(items: Sequence[QueryItem], payload: ReferencePayload,
+                    methods: tuple[str, ...]) -> list[dict[str, LocalizationResult]]:
+    localizer = _worker_localizer(payload)
+    return [localizer.localize_all(item.pixels(), item.camera, item.prior_R_wc, item.name, methods,
+                                   exclude=item.exclude) for item in items]
+
+
+def _extract_chunk(items: Sequence[tuple[int, bytes, tuple[str, ...]]], max_features: int,
+                   spread: bool) -> list[dict[str, Features]]:
+    """Features of stored images (capture id, encoded bytes, detectors), decoded as the file does."""
+    out = []
+    for capture_id, data, detectors in items:
+        image = decode_image(data, f"capture {capture_id}")
+        out.append({d: extract_features(image, d, max_features, spread=spread) for d in detectors})
+    return out
+
+
+def _one_opencv_thread() -> None:
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
+# -- on the client ------------------------------------------------------------------------------
+class Cluster:
+    """An open Dask client and what Surveyor runs on it (:func:`open_cluster` makes one)."""
+
+    def __init__(self, client: Any, options: ClusterOptions) -> None:
+        self.client = client
+        self.options = options
+
+    @property
+    def n_workers(self) -> int:
+        return max(1, len(self.client.scheduler_info().get("workers", {})))
+
+    def chunk_size(self, n_items: int) -> int:
+        """Items per task: about four tasks per worker (load balance, progress), at most 8."""
+        return max(1, min(8, math.ceil(n_items / (4 * self.n_workers))))
+
+    def run_chunks(self, fn: Callable[..., list], chunks: Sequence[Callable[[], Sequence[Any]]],
+                   args: tuple, progress: Progress | None, message: str) -> list:
+        """``fn(chunk, *args)`` per chunk on the workers; the flattened results in chunk order.
+
+        ``chunks`` build their inputs on the client when submitted (so at most a window of about
+        three chunks per worker is in memory); ``args`` may hold futures (the broadcast payload).
+        Worker ``w`` of ``W`` is given the ``w``-th contiguous block of the chunks first
+        (:func:`_block_order`): neighbouring queries retrieve the same references, so a worker's
+        Localizer reuses the reference-pair structures it computed for the previous ones.
+        Reports per finished chunk; cancelling cancels every outstanding future.
+        """
+        from distributed import wait
+
+        results: list[list | None] = [None] * len(chunks)
+        in_flight: dict[Any, int] = {}
+        workers = sorted(self.client.scheduler_info().get("workers", {})) or [None]
+        order = _block_order(len(chunks), len(workers))
+        window, submitted, finished = 3 * len(workers), 0, 0
+        report(progress, 0.0, f"{message} on {len(workers)} workers")
+        try:
+            while submitted < len(chunks) or in_flight:
+                while submitted < len(chunks) and len(in_flight) < window:
+                    index, block = order[submitted]
+                    where = {} if workers[block] is None else {"workers": [workers[block]],
+                                                                "allow_other_workers": True}
+                    future = self.client.submit(fn, list(chunks[index]()), *args, pure=False, **where)
+                    in_flight[future] = index
+                    submitted += 1
+                try:
+                    with self.client.as_current():
+                        done = wait(list(in_flight), timeout=POLL_S, return_when="FIRST_COMPLETED").done
+                except TimeoutError:
+                    done = set()
+                for future in done:
+                    results[in_flight.pop(future)] = _result(future)
+                    finished += 1
+                report(progress, finished / len(chunks),
+                       f"{message} on {len(workers)} workers ({finished}/{len(chunks)} chunks)")
+        except BaseException:
+            self.client.cancel(list(in_flight))
+            raise
+        return [x for part in results for x in (part or [])]
+
+    def broadcast(self, localizer: Localizer) -> Any:
+        """Send the localizer's references, parameters and index to every worker once."""
+        index = localizer.index.to_bytes() if localizer.index is not None else None
+        payload = ReferencePayload(uuid.uuid4().hex, list(localizer.references), localizer.params, index)
+        return self.client.scatter(payload, broadcast=True, hash=False)
+
+    def localize(self, localizer: Localizer, items: Sequence[Callable[[], QueryItem]],
+                 methods: tuple[str, ...], progress: Progress | None = None,
+                 ) -> list[dict[str, LocalizationResult]]:
+        """Every item localized by a copy of ``localizer`` on the workers, in the order given."""
+        report(progress, 0.0, f"sending {len(localizer.references)} references to the workers")
+        payload = self.broadcast(localizer)
+        size = self.chunk_size(len(items))
+        chunks = [_lazy_chunk(items[i:i + size]) for i in range(0, len(items), size)]
+        return self.run_chunks(_localize_chunk, chunks, (payload, methods), progress, "localizing")
+
+    def loo_executor(self, survey: Survey | None = None) -> LooExecutor:
+        """A :data:`~surveyor.survey.localizability.LooExecutor` running the check's jobs here.
+
+        With ``survey``, a reference (``view.id`` = capture id) travels as the file's encoded image
+        bytes; without, as the pixels its ``load_image`` gives.
+        """
+
+        def execute(localizer: Localizer, references: Sequence[SurveyReference], jobs: Sequence[LooJob],
+                    methods: tuple[str, ...], use_phone_attitude: bool,
+                    progress: Progress | None) -> list[dict[str, LocalizationResult]]:
+            def item(job: LooJob) -> Callable[[], QueryItem]:
+                ref = references[job.index]
+                prior = ref.view.R_wc if use_phone_attitude else None
+
+                def build() -> QueryItem:
+                    view = ref.view
+                    if survey is not None and isinstance(view.id, int):
+                        return QueryItem(view.name, view.camera, prior, job.exclude,
+                                         encoded=survey.image_bytes(view.id), label=f"capture {view.id}")
+                    return QueryItem(view.name, view.camera, prior, job.exclude, image=ref.load_image())
+
+                return build
+
+            return self.localize(localizer, [item(job) for job in jobs], methods, progress)
+
+        return execute
+
+    def feature_extractor(self, survey: Survey, progress: Progress | None = None,
+                          ) -> Callable[[Sequence[tuple[Capture, str]], int, bool],
+                                        Mapping[tuple[int, str], Features]]:
+        """The ``extract=`` hook of :func:`db.localization.load_references`: the missing
+        ``(capture, detector)`` feature sets extracted on the workers from the stored images."""
+
+        def extract(missing: Sequence[tuple[Capture, str]], max_features: int,
+                    spread: bool) -> Mapping[tuple[int, str], Features]:
+            wanted: dict[int, list[str]] = {}
+            for capture, detector in missing:
+                wanted.setdefault(capture.id, []).append(detector)
+            ids = list(wanted)
+            if not ids:
+                return {}
+            size = self.chunk_size(len(ids))
+
+            def chunk(part: list[int]) -> Callable[[], list[tuple[int, bytes, tuple[str, ...]]]]:
+                return lambda: [(i, survey.image_bytes(i), tuple(wanted[i])) for i in part]
+
+            chunks = [chunk(ids[i:i + size]) for i in range(0, len(ids), size)]
+            found = self.run_chunks(_extract_chunk, chunks, (max_features, spread), progress,
+                                    f"extracting the features of {len(ids)} references")
+            return {(i, d): feats for i, per in zip(ids, found, strict=True) for d, feats in per.items()}
+
+        return extract
+
+
+def _block_order(n_chunks: int, n_workers: int) -> list[tuple[int, int]]:
+    """``(chunk index, worker block)`` in submission order: chunks split into ``n_workers``
+    contiguous blocks, taken round-robin (the first chunk of every block, then the second, …)."""
+    blocks = [range(b * n_chunks // n_workers, (b + 1) * n_chunks // n_workers) for b in range(n_workers)]
+    longest = max((len(b) for b in blocks), default=0)
+    return [(blocks[b][j], b) for j in range(longest) for b in range(n_workers) if j < len(blocks[b])]
+
+
+def _lazy_chunk(items: Sequence[Callable[[], QueryItem]]) -> Callable[[], list[QueryItem]]:
+    return lambda: [build() for build in items]
+
+
+def _result(future: Any) -> list:
+    """A finished future's value; a worker that died is one line, not a Dask traceback."""
+    from distributed import KilledWorker
+
+    try:
+        return list(future.result())
+    except KilledWorker as error:
+        raise ResourceError(f"a Dask worker died while running {error.task!r} (out of memory?); "
+                            "the survey file is not changed") from None
+
+
+@contextmanager
+def open_cluster(options: ClusterOptions | None,
+                 progress: Progress | None = None) -> Iterator[Cluster | None]:
+    """A :class:`Cluster` for ``options`` (``None`` or serial: yields ``None``, imports nothing),
+    closed (a local one shut down) on exit, also on cancel or Ctrl+C.
+
+    Raises
+    ------
+    UserInputError
+        Dask is not installed, the scheduler is not reachable within ``options.timeout_s``, or it
+        has no worker within that time.
+    """
+    if options is None or options.serial:
+        yield None
+        return
+    require_dask()
+    import distributed
+
+    report(progress, 0.0, f"connecting to {options.describe()}")
+    cluster, client = _connect(distributed, options)
+    try:
+        if options.processes and not options.scheduler:
+            client.run(_one_opencv_thread)  # N one-thread workers on N cores, not N × OpenCV's pool
+        yield Cluster(client, options)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _connect(distributed: Any, options: ClusterOptions) -> tuple[Any, Any]:
+    """``(local cluster or None, client)``."""
+    if not options.scheduler:
+        where = {"host": "127.0.0.1"} if options.processes else {}  # never listen beyond this machine
+        cluster = distributed.LocalCluster(n_workers=options.workers, threads_per_worker=1,
+                                           processes=options.processes, dashboard_address=None,
+                                           silence_logs=logging.ERROR, **where)
+        return cluster, distributed.Client(cluster, set_as_default=False)
+    try:
+        client = distributed.Client(options.scheduler, timeout=options.timeout_s, set_as_default=False)
+    except (OSError, TimeoutError) as error:
+        raise UserInputError(f"cannot reach the Dask scheduler at {options.scheduler} within "
+                             f"{options.timeout_s:g} s ({type(error).__name__})") from None
+    try:
+        client.wait_for_workers(1, timeout=options.timeout_s)
+    except (OSError, TimeoutError):
+        client.close()
+        raise UserInputError(f"the Dask scheduler at {options.scheduler} has no workers "
+                             f"(waited {options.timeout_s:g} s)") from None
+    return None, client
+
+
+@contextmanager
+def extracting_on(cluster: Cluster | None, survey: Survey,
+                  progress: Progress | None = None) -> Iterator[None]:
+    """Within the block, :func:`db.localization.load_references` (so :class:`ReferenceSet.load`)
+    extracts the features missing from ``survey``'s cache on ``cluster`` (``None``: here, as ever).
+    Scoped to this thread's context: another thread's loads are not affected."""
+    if cluster is None:
+        yield
+        return
+    from db.localization import EXTRACTOR  # the hook of load_references
+
+    token = EXTRACTOR.set(cluster.feature_extractor(survey, progress))
+    try:
+        yield
+    finally:
+        EXTRACTOR.reset(token)
+
+
+def localize_queries_on(cluster: Cluster, localizer: SurveyLocalizer, queries: Sequence[Query],
+                        methods: Sequence[str] | None = None, *, intrinsics: CameraModel | None = None,
+                        progress: Progress | None = None) -> list[QueryResult]:
+    """:meth:`SurveyLocalizer.localize` (no ``min_quality``, no ``exclude``) with the
+    localizations on ``cluster``; the same results in the same order."""
+    methods = tuple(methods or (localizer.params.method,))
+    cameras = [localizer.camera_for(q, intrinsics) for q in queries]  # a bad query fails before any work
+
+    def item(query: Query, camera: CameraModel) -> Callable[[], QueryItem]:
+        return lambda: QueryItem(query.name, camera, query.prior_R_wc, image=query.image)
+
+    found = cluster.localize(localizer.localizer, [item(q, c) for q, c in zip(queries, cameras, strict=True)],
+                             methods, progress)
+    method = localizer.params.method
+    return [QueryResult(q, results, method if method in results else methods[0])
+            for q, results in zip(queries, found, strict=True)]
