@@ -77,6 +77,12 @@ class SolverParams:
         Let the paper's methods (top1 … tds) use OpenCV's unrefined pair poses, as the paper's
         pipeline has them (the benchmark's Table 4 rows); by default they get the refined poses
         ``fused`` uses.
+    uncertainty_scales:
+        ``(family or method, scale)`` pairs of the survey's calibration
+        (:mod:`surveyor.geometry.confidence`): ``uncertainty_m`` = scale × the raw radius of the
+        result's evidence family; empty: the raw radius (uncalibrated).
+    uncertainty_floor_m:
+        ``uncertainty_m`` is never below this (metres).
     """
 
     threshold_m: float = 0.3
@@ -87,6 +93,8 @@ class SolverParams:
     pnp_min_inliers: int = 15
     pnp_line_agreement: float = 3.0
     paper_poses: bool = False
+    uncertainty_scales: tuple[tuple[str, float], ...] = ()
+    uncertainty_floor_m: float = 0.0
 
 
 @dataclass
@@ -110,7 +118,9 @@ class MethodResult:
     quality:
         In [0, 1]: 1 for a well-conditioned, consistent solution.
     uncertainty_m:
-        Rough 1-σ position uncertainty (metres), NaN when unknown.
+        3D radius (metres) meant to hold about nine errors in ten: the method's raw radius
+        scaled by the survey's calibration (:func:`surveyor.geometry.methods.solve`); NaN only
+        without a position.
     note:
         How the result came about (fallbacks, rank deficiency).
     error:

@@ -31,6 +31,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from surveyor.errors import UserInputError
+from surveyor.geometry.confidence import calibrated_radius
 from surveyor.geometry.evidence import (
     MethodResult,
     PairEvidence,
@@ -156,6 +157,13 @@ def _ndis(pairs, params, method="ndis"):
     return _dis(pairs, params, method, weighted=True)
 
 
+def spread_radius(pairs: Sequence[PairEvidence]) -> float:
+    """Raw radius of the paper's methods: the retrieved references' spread (largest distance from
+    their centroid, at least 1 mm); their errors scale with it, the calibration sets the factor."""
+    middle = centroid(pairs)
+    return max(float(np.max(np.linalg.norm([p.C_w - middle for p in pairs], axis=1))), 1e-3)
+
+
 _SOLVERS = {
     "top1": _top1,
     "centroid": centroid_result,
@@ -199,6 +207,11 @@ def solve(
         result = fused(pairs, params, prior_R_wc, pnp)
     else:
         result = _SOLVERS[method](pairs, params, method=method)
+    if result.position is not None:
+        raw = result.uncertainty_m if math.isfinite(result.uncertainty_m) else spread_radius(pairs)
+        result.uncertainty_m = calibrated_radius(
+            raw, method, result.method_used, params.uncertainty_scales, params.uncertainty_floor_m
+        )
     result.solve_ms = 1000.0 * (time.perf_counter() - start)
     return result
 

@@ -15,6 +15,7 @@ from surveyor.errors import UserInputError
 from surveyor.geometry.pipeline import Localizer, LocalizerParams, ReferenceView
 from surveyor.progress import Progress
 from surveyor.survey.localizability import SurveyReference
+from surveyor.workflows.confidence import calibrate_localizer
 
 
 def reference_captures(survey: Survey, params: LocalizerParams, floor_id: int | None = None) -> list[Capture]:
@@ -61,9 +62,15 @@ class ReferenceSet:
         return cls(params, captures, views, stats)
 
     def localizer(self, survey: Survey, progress: Progress | None = None) -> Localizer:
-        """The solver over these references (retrieval index cached in the file), built once."""
+        """The solver over these references (retrieval index cached in the file), built once, with
+        the survey's calibration of ``uncertainty_m`` (:mod:`surveyor.workflows.confidence`,
+        cached in the file too); ``params`` then carries the calibration's scales."""
         if self._localizer is None:
-            self._localizer = build_localizer(survey, self.views, self.params, progress)
+            progress = progress or Progress()
+            localizer = build_localizer(survey, self.views, self.params, progress.sub(0.0, 0.3))
+            calibrate_localizer(survey, localizer, self.views, self.captures, progress.sub(0.3, 1.0))
+            self._localizer = localizer
+            self.params = localizer.params
         return self._localizer
 
     def for_leave_one_out(self, survey: Survey) -> list[SurveyReference]:
