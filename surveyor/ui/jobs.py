@@ -20,6 +20,7 @@ import numpy as np
 from db import open_survey
 from surveyor.progress import Progress, report
 from surveyor.survey.localizability import LocalizabilityReport
+from surveyor.workflows.distributed import parse_cluster
 from surveyor.workflows.localizability import check_localizability
 from surveyor.workflows.localize import (
     Query,
@@ -30,12 +31,16 @@ from surveyor.workflows.settings import solver_params
 
 
 def localizability(path: Path, methods: Sequence[str] | None = None, progress: Progress | None = None,
-                   **overrides: Any) -> LocalizabilityReport:
+                   cluster: str = "", **overrides: Any) -> LocalizabilityReport:
     """The leave-one-point-out check of the project's references
     (:func:`surveyor.workflows.localizability.check_localizability`, the survey's stored settings
-    plus ``overrides``)."""
+    plus ``overrides``); ``cluster``: the settings' batch-work line
+    (:func:`~surveyor.workflows.distributed.parse_cluster`: here, N local Dask workers or a
+    scheduler). The job runs on the tab's worker thread; a Dask run only waits there (polling for
+    the cancel every quarter second), so the GUI stays as responsive as with the serial run."""
     with open_survey(path) as survey:
-        return check_localizability(survey, methods=methods, progress=progress, **overrides).report
+        return check_localizability(survey, methods=methods, progress=progress,
+                                    cluster=parse_cluster(cluster), **overrides).report
 
 
 def build_localizer(path: Path, progress: Progress | None = None, **overrides: Any) -> SurveyLocalizer:

@@ -50,6 +50,10 @@ class AppSettings:
         Acceptance: the fraction of targets (point × heading) with a good capture a survey needs.
     target_p90_m:
         Acceptance: the largest leave-one-out 90th-percentile 3D error (metres).
+    cluster:
+        Where batch work (the localizability check) runs: ``""`` here, ``"N"`` a local Dask
+        cluster of N workers, ``tcp://HOST:8786`` an existing one
+        (:func:`surveyor.workflows.distributed.parse_cluster`, docs/cluster.md).
     recent_files:
         Most recently opened project files, newest first.
     """
@@ -66,6 +70,7 @@ class AppSettings:
     preview_fps: float = 20.0
     target_good_fraction: float = DEFAULT_TARGET_GOOD
     target_p90_m: float = DEFAULT_TARGET_P90_M
+    cluster: str = ""
     recent_files: list[str] = field(default_factory=list)
 
     def validate(self) -> None:

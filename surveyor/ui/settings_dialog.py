@@ -20,6 +20,7 @@ from PySide6.QtWidgets import (
 
 from surveyor.errors import UserInputError
 from surveyor.ui.settings import AppSettings
+from surveyor.workflows.distributed import parse_cluster
 
 # (field, label, minimum, maximum, decimals, suffix) of the numeric settings.
 _NUMBERS = (
@@ -83,6 +84,14 @@ class SettingsDialog(QDialog):
         survey_form.addRow("Show lengths in", self.unit)
         layout.addWidget(survey)
 
+        batch = QGroupBox("Batch work (the localizability check; docs/cluster.md)")
+        batch_form = QFormLayout(batch)
+        self.cluster = QLineEdit(settings.cluster)
+        self.cluster.setObjectName("cluster")
+        self.cluster.setPlaceholderText("empty: here  |  2: local Dask workers  |  tcp://HOST:8786")
+        batch_form.addRow("Run on", self.cluster)
+        layout.addWidget(batch)
+
         self.message = QLabel()
         self.message.setStyleSheet("color: #b00000")
         self.message.setWordWrap(True)
@@ -98,6 +107,8 @@ class SettingsDialog(QDialog):
         values = {name: edit.text().strip() for name, edit in self.url_edits.items()}
         values.update({name: spin.value() for name, spin in self.number_edits.items()})
         values["length_unit"] = self.unit.currentText()
+        values["cluster"] = self.cluster.text().strip()
+        parse_cluster(values["cluster"])  # a bad address, or Dask missing: said here, not at the check
         settings = dataclasses.replace(self._original, **values)
         for name, label in _URLS:
             if not values[name]:

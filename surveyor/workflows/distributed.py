@@ -438,3 +438,15 @@ def localize_queries_on(cluster: Cluster, localizer: SurveyLocalizer, queries: S
     method = localizer.params.method
     return [QueryResult(q, results, method if method in results else methods[0])
             for q, results in zip(queries, found, strict=True)]
+
+
+def parse_cluster(text: str) -> ClusterOptions | None:
+    """The GUI's one-line setting: ``""`` or ``"1"`` (serial, here), ``"N"`` (a local cluster of
+    N workers) or a scheduler address ``tcp://HOST:8786``; refused (one line) when it is none of
+    these or Dask is missing."""
+    text = (text or "").strip()
+    if not text:
+        return None
+    if text.isdigit():
+        return cluster_options(int(text), None)
+    return cluster_options(None, text)

@@ -47,6 +47,7 @@ from surveyor.ui.plots import CdfPlot
 from surveyor.ui.tabs.base import ProgressRow, Tab, vertical_scroll
 from surveyor.workflows.acceptance import Targets, point_gaps
 from surveyor.workflows.coverage import floor_coverage
+from surveyor.workflows.distributed import parse_cluster
 from surveyor.workflows.localizability import check_localizability
 from surveyor.workflows.report import write_html_report
 from surveyor.workflows.settings import params_json, solver_params
@@ -61,11 +62,13 @@ SPARSE_FRACTION = 0.5
 
 
 def run_check(
-    path: Path, floor_id: int | None, overrides: dict, progress: Progress | None = None
+    path: Path, floor_id: int | None, overrides: dict, progress: Progress | None = None, cluster: str = ""
 ) -> tuple[CheckResult, LocalizabilityReport]:
-    """The worker's job: the check on its own connection to the project file."""
+    """The worker's job: the check on its own connection to the project file (on Dask when the
+    settings' ``cluster`` says so)."""
     with open_survey(path) as survey:
-        run = check_localizability(survey, floor_id=floor_id, progress=progress, **overrides)
+        run = check_localizability(survey, floor_id=floor_id, progress=progress,
+                                   cluster=parse_cluster(cluster), **overrides)
     return CheckResult.from_report(run.report, params_json(run.params)), run.report
 
 
@@ -324,7 +327,8 @@ class CoverageTab(Tab):
             if not self.confirm(question):
                 return
         self.runner.submit(
-            run_check, Path(store.path), self.project.floor_id, self.overrides(), name="localizability check"
+            run_check, Path(store.path), self.project.floor_id, self.overrides(), name="localizability check",
+            cluster=self.context.settings.value.cluster,
         )
 
     def _on_check(self, outcome: tuple[CheckResult, LocalizabilityReport]) -> None:
