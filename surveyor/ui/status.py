@@ -1,11 +1,19 @@
-"""The status bar: each device's state, its last reading and the reading's age."""
+"""The status bar: each device's state, its last reading and the reading's age.
+
+Four indicators with readings do not fit beside each other on a 1280 px laptop screen at full
+length, and a QLabel cannot be narrower than its text: the status bar then overflowed and the
+right-most indicator was cut off. Each indicator therefore asks for its full text but accepts
+being narrowed down to ``kind: state…``; what does not fit is elided with "…" (the whole text is
+in the tooltip), so every indicator stays inside the window with its state readable.
+"""
 
 from __future__ import annotations
 
 import time
 
-from PySide6.QtCore import QTimer
-from PySide6.QtWidgets import QLabel, QStatusBar, QWidget
+from PySide6.QtCore import QSize, Qt, QTimer
+from PySide6.QtGui import QPainter, QPaintEvent, QPalette
+from PySide6.QtWidgets import QLabel, QSizePolicy, QStatusBar, QStyle, QStyleOption, QWidget
 
 #: Background colours by condition (readable on light and dark themes with black text).
 COLOURS = {"ok": "#c8f0c8", "stale": "#ffe08a", "error": "#ffb3b3", "idle": "#e0e0e0"}
@@ -45,7 +53,35 @@ class DeviceIndicator(QLabel):
         self.reading = ""
         self.reading_time: float | None = None  # time.monotonic() of the last reading
         self.setMargin(2)
+        self.setSizePolicy(QSizePolicy.Policy.Preferred, QSizePolicy.Policy.Preferred)
         self.refresh()
+
+    # -- size: the full text if there is room, ``kind: state…`` at least --------------------------
+    def _padding(self) -> int:
+        return 2 * self.margin() + 8
+
+    def minimumSizeHint(self) -> QSize:
+        hint = super().minimumSizeHint()
+        width = self.fontMetrics().horizontalAdvance(f"{self.kind}: {self.state}…") + self._padding()
+        return QSize(min(hint.width(), width), hint.height())
+
+    def sizeHint(self) -> QSize:
+        hint = super().sizeHint()
+        return QSize(self.fontMetrics().horizontalAdvance(self.text()) + self._padding(), hint.height())
+
+    def shown_text(self) -> str:
+        """The text as drawn: the whole of it, or its start elided with "…" to the width given."""
+        width = self.contentsRect().width() - self._padding() + 4
+        return self.fontMetrics().elidedText(self.text(), Qt.TextElideMode.ElideRight, max(0, width))
+
+    def paintEvent(self, event: QPaintEvent) -> None:
+        painter = QPainter(self)
+        option = QStyleOption()
+        option.initFrom(self)
+        self.style().drawPrimitive(QStyle.PrimitiveElement.PE_Widget, option, painter, self)  # the colour
+        painter.setPen(self.palette().color(QPalette.ColorRole.WindowText))
+        rect = self.contentsRect().adjusted(self.margin() + 2, 0, -self.margin() - 2, 0)
+        painter.drawText(rect, Qt.AlignmentFlag.AlignVCenter | Qt.AlignmentFlag.AlignLeft, self.shown_text())
 
     def set_state(self, state: str, reason: str = "") -> None:
         self.state, self.reason = state, reason
@@ -84,7 +120,7 @@ class DeviceIndicator(QLabel):
         tip = f"{self.kind} is {self.state}"
         if self.reason:
             tip += f": {self.reason}"
-        self.setToolTip(tip)
+        self.setToolTip(f"{tip}\n{self.text()}")
 
 
 class DeviceStatusBar(QStatusBar):

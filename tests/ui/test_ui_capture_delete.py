@@ -12,7 +12,7 @@ from PySide6.QtWidgets import QApplication, QMessageBox
 from surveyor.geometry.pipeline import LocalizerParams
 from surveyor.ui.images import fit, thumbnail_pixmap
 from surveyor.ui.messages import ask
-from surveyor.ui.tabs.capture_panels import THUMB_H, THUMB_W
+from surveyor.ui.tabs.capture_panels import SELECTED_FRAME, THUMB_H, THUMB_W
 from surveyor.workflows.references import reference_captures
 
 
@@ -31,7 +31,7 @@ def answer_next_question(button: QMessageBox.StandardButton, seen: list[str]) ->
 
 
 def refocus(qtbot, window, widget) -> None:
-    """Give ``window`` the focus again after a modal dialog (a real window manager does that)."""
+    """Wait until ``window`` is active again after a modal dialog (keyboard shortcuts need that)."""
     window.activateWindow()
     qtbot.waitUntil(lambda: QApplication.activeWindow() is window)
     widget.setFocus()
@@ -79,6 +79,8 @@ def test_delete_a_retaken_shot_asks_names_it_and_undo_restores_it(window, qtbot,
     # Click h1's thumbnail, press Del: the real confirmation names the shot; No keeps it.
     qtbot.mouseClick(strip.thumbs[1], Qt.MouseButton.LeftButton)
     assert strip.selected == 1 and strip.selected_capture() == new
+    frame = strip.thumbs[1].pixmap().toImage().pixelColor(1, THUMB_H // 2)
+    assert frame.name() == SELECTED_FRAME  # the selection is drawn over the picture
     capture.confirm = lambda text: ask(capture, text)
     asked: list[str] = []
     name = project.store.capture(new).name
@@ -89,7 +91,7 @@ def test_delete_a_retaken_shot_asks_names_it_and_undo_restores_it(window, qtbot,
     assert current() == [new] and strip.captures[1] == new
 
     # Yes deletes it: h1 has no reference (the retaken shot is NOT back), everywhere.
-    refocus(qtbot, window, capture)  # the offscreen platform gives no window the focus back
+    refocus(qtbot, window, capture)  # the tab asks for the focus back; activation is asynchronous
     answer_next_question(QMessageBox.StandardButton.Yes, asked)
     qtbot.keyClick(capture, Qt.Key.Key_Delete)
     assert len(asked) == 2

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 
@@ -84,6 +85,34 @@ def test_the_window_fits_1280x720_and_a_failed_shot_keeps_its_size(make_window, 
             label.objectName()
         )
     assert "refused by the checks" in capture.readouts.shutter.text()
+
+
+@pytest.mark.parametrize("width", [1280, 1366])
+def test_every_status_indicator_fits_inside_the_window_with_its_state_readable(make_window, qtbot, width):
+    """Four indicators with long readings at 1280 px: the right-most one used to be cut off at the
+    window's edge. Now each is inside the status bar, none overlaps the next, and each shows at
+    least ``kind: state`` (the rest elided with "…", the whole text in its tooltip)."""
+    window = make_window(size=(width, 720))
+    bar = window.statusBar()
+    long = {"camera": "20.1 fps", "rangefinder": "12.345 m", "phone": "1218 samples", "trigger": "Volume Up"}
+    for kind, indicator in bar.indicators.items():
+        indicator.set_state("ready")
+        indicator.set_reading(long[kind] + " · 99 % battery · firmware 1.2.3")
+    qtbot.wait(50)
+    assert window.width() == width
+    edges = []
+    for kind, indicator in bar.indicators.items():
+        left = indicator.mapTo(window, QPoint(0, 0)).x()
+        right = indicator.mapTo(window, QPoint(indicator.width(), 0)).x()
+        assert indicator.isVisible() and left >= 0 and right <= width, (kind, left, right)
+        state = f"{kind}: ready"
+        assert indicator.shown_text().startswith(state), (kind, indicator.shown_text())
+        assert indicator.width() >= indicator.fontMetrics().horizontalAdvance(state), kind
+        assert indicator.text() in indicator.toolTip()
+        edges.append((left, right))
+    assert all(a[1] <= b[0] for a, b in itertools.pairwise(edges)), edges
+    elided = [i for i in bar.indicators.values() if i.shown_text() != i.text()]
+    assert all(i.shown_text().endswith("…") for i in elided)
 
 
 # -- 3: roses --------------------------------------------------------------------------------------

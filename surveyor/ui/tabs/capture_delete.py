@@ -71,7 +71,10 @@ class ShotDeleter:
             return False
         store = tab.project.store
         capture = store.capture(capture_id)
-        if not tab.confirm(confirmation_text(store, capture)):
+        answer = tab.confirm(confirmation_text(store, capture))
+        tab.window().activateWindow()  # the keys (Space, Del, Ctrl+Z) are the tab's again after the
+        tab.setFocus()  # dialog, also where no window manager hands the focus back
+        if not answer:
             return False
         try:
             tab.project.delete_capture(capture_id)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import html
 
 from PySide6.QtCore import QEvent, QSize, Qt, Signal
-from PySide6.QtGui import QKeyEvent, QPixmap
+from PySide6.QtGui import QColor, QKeyEvent, QPainter, QPen, QPixmap
 from PySide6.QtWidgets import (
     QComboBox,
     QFormLayout,
@@ -29,6 +29,7 @@ from surveyor.ui.images import fit
 VERDICT_COLOURS = {"pass": "#c8f0c8", "warn": "#ffe08a", "fail": "#ffb3b3", "idle": "#e8e8e8"}
 THUMB_BORDERS = {"pass": "#30a040", "warn": "#f0a020", "fail": "#d02020"}
 THUMB_W, THUMB_H = 80, 60
+SELECTED_FRAME = "#1e5bd8"
 
 
 def colour(label: QLabel, verdict: str) -> None:
@@ -212,6 +213,7 @@ class ThumbStrip(QWidget):
         self.captures: dict[int, int] = {}
         self.selected: int | None = None
         self._styles: dict[int, str] = {}
+        self._pixmaps: dict[int, QPixmap] = {}  # as fitted, without the selection frame
         for h in range(1, 9):
             label = ThumbLabel(objectName=f"thumb{h}")
             label.setFixedSize(THUMB_W + 6, THUMB_H + 6)
@@ -225,9 +227,19 @@ class ThumbStrip(QWidget):
         self.setToolTip("Click a shot to select it; Del or the right-click menu deletes it (asks first)")
 
     def _style(self, heading: int, style: str) -> None:
+        """The verdict border; the selected one also gets a blue frame inside it (over its picture)."""
         self._styles[heading] = style
-        selected = "; background: #9cc3ff" if heading == self.selected else ""
-        self.thumbs[heading].setStyleSheet(style + selected)
+        selected = heading == self.selected
+        self.thumbs[heading].setStyleSheet(style + ("; background: #9cc3ff" if selected else ""))
+        pixmap = self._pixmaps.get(heading)
+        if pixmap is not None:
+            if selected:
+                pixmap = pixmap.copy()
+                painter = QPainter(pixmap)
+                painter.setPen(QPen(QColor(SELECTED_FRAME), 6))
+                painter.drawRect(pixmap.rect())
+                painter.end()
+            self.thumbs[heading].setPixmap(pixmap)
 
     def select(self, heading: int | None) -> None:
         """Select ``heading`` (1…8) or nothing (``None``)."""
@@ -244,12 +256,12 @@ class ThumbStrip(QWidget):
         widget = self.thumbs[heading]
         widget.clear()
         self.captures.pop(heading, None)
+        self._pixmaps.pop(heading, None)
         widget.setText(f"h{heading}\n{45 * (heading - 1)}°\nmissing")
         self._style(heading, "border: 3px solid #d0d0d0; background: #f4f4f4; color: black")
 
     def set_thumb(self, heading: int, pixmap: QPixmap, verdict: str, capture_id: int | None = None) -> None:
-        widget = self.thumbs[heading]
-        widget.setPixmap(fit(pixmap, QSize(THUMB_W, THUMB_H)))
+        self._pixmaps[heading] = fit(pixmap, QSize(THUMB_W, THUMB_H))
         if capture_id is not None:
             self.captures[heading] = capture_id
         self._style(heading, f"border: 3px solid {THUMB_BORDERS.get(verdict, '#d0d0d0')}")
