@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from surveyor.geometry.confidence import coverage_of, scale_for
 from surveyor.geometry.features import extract_features, match_features
 from surveyor.geometry.methods import METHODS, solve_all
 from surveyor.geometry.pipeline import Localizer, LocalizerParams, ReferenceView
@@ -32,6 +33,7 @@ from surveyor.sim.building import TEST_POINTS, VirtualBuilding
 from surveyor.sim.world import BENCHMARK_NOISE, capture_references, make_queries
 from surveyor.survey.evaluation import format_table, position_errors, summarize
 from surveyor.survey.plan import HEADINGS
+from surveyor.workflows.confidence import calibrate_views
 from surveyor.workflows.demo import capture_name, label_errors
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -54,6 +56,40 @@ PAPER_TABLE2 = {4: (0.27, 0.32), 8: (0.54, 0.54), 10: (0.62, 0.63), 14: (0.79, 0
 REFINED = ("dis", "ndis", "rlm", "tds")
 ROWS = (*METHODS, *(f"{m}*" for m in REFINED))
 XI_RADIUS = {4: 0.61, 8: 0.86, 10: 1.21, 14: 1.35}
+
+
+def coverage_section(trials, truths, calibrations, report) -> list[str]:
+    """Share of the trials' 3D errors below ``uncertainty_m`` (calibrated) and below the raw radius."""
+    md = [
+        "## Calibration of `uncertainty_m` (share of 3D errors below it; target 0.80–0.95)",
+        "",
+        "Scales from a leave-one-point-out sample of the references (`surveyor.workflows.confidence`,"
+        " as a survey's); raw = the solver's radius before scaling.",
+        "",
+        "| ξ, estimator | method | trials | calibrated | raw | scales used |",
+        "|---|---|---|---|---|---|",
+    ]
+    report["calibration"] = {}
+    for (xi, est), rows in sorted(trials.items()):
+        cal = calibrations.get(est)
+        scales = cal.scales if cal is not None else ()
+        for m in ("fused", "rlm", "tds", "rlm*"):
+            base = m.rstrip("*")
+            errs, after, before, used = [], [], [], {}
+            for qi, r in rows:
+                pos, method_used, u = r[m]
+                errs.append(None if pos is None else float(np.linalg.norm(pos - truths[qi])))
+                scale, source = scale_for(scales, base, method_used)
+                after.append(u)
+                before.append(u / scale)
+                used[source] = used.get(source, 0) + 1
+            a, b = coverage_of(errs, after), coverage_of(errs, before)
+            report["calibration"][f"xi{xi}_{est}_{m}"] = {"calibrated": a, "raw": b, "sources": used}
+            src = ", ".join(f"{k} {v}" for k, v in sorted(used.items()))
+            md.append(f"| {xi}, {est} | {m} | {len(rows)} | {a:.2f} | {b:.2f} | {src} |")
+    if any(c is not None for c in calibrations.values()):
+        report["scales"] = {e: dict(c.scales) for e, c in calibrations.items() if c is not None}
+    return [*md, ""]
 
 
 def neighbours(points, label: str, xi: int) -> list[int]:
@@ -117,6 +153,11 @@ def main(argv: list[str] | None = None) -> int:
         "pipeline; with --max-features 2000 the configuration before 2026-12-14)",
     )
     ap.add_argument("--no-cache", action="store_true", help="render again even if cached renders exist")
+    ap.add_argument(
+        "--no-calibration",
+        action="store_true",
+        help="raw uncertainty radii (skip the leave-one-point-out calibration of uncertainty_m)",
+    )
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
     estimators = (
@@ -184,6 +225,15 @@ def main(argv: list[str] | None = None) -> int:
         )
         for e in estimators
     }
+    # uncertainty_m calibrated as a survey's would be (surveyor.workflows.confidence): a seeded
+    # sample of the references localized leave-one-point-out, conformal scales per family.
+    calibrations = {
+        e: None
+        if args.no_calibration
+        else calibrate_views(localizers[e], views, lambda i: refs[i].image, [c.label for c in refs])
+        for e in estimators
+    }
+    print(f"uncertainty calibrated ({time.perf_counter() - t_start:.0f} s)", flush=True)
     qfeats = []
     for q in queries:
         feats = localizers[estimators[0]].query_features(q.image)  # same detector for every estimator
@@ -199,8 +249,13 @@ def main(argv: list[str] | None = None) -> int:
     retries = failures_pose = n_poses = 0
     for est in estimators:
         loc = localizers[est]
-        paper_params = dataclasses.replace(loc.params.solver_params(), paper_poses=True)
-        refined = dataclasses.replace(loc.params.solver_params(), paper_poses=False)
+        scales = calibrations[est].scales if calibrations[est] is not None else ()
+        paper_params = dataclasses.replace(
+            loc.params.solver_params(), paper_poses=True, uncertainty_scales=scales
+        )
+        refined = dataclasses.replace(
+            loc.params.solver_params(), paper_poses=False, uncertainty_scales=scales
+        )
         for qi, q in enumerate(queries):
             tp, h = q.label, q.heading
             for xi in xis:
@@ -247,7 +302,9 @@ def main(argv: list[str] | None = None) -> int:
                     )
                     for m, r in res.items():
                         solve_ms[m].append(r.solve_ms)
-                    out.append((qi, {m: (r.position, r.method_used) for m, r in res.items()}))
+                    out.append(
+                        (qi, {m: (r.position, r.method_used, r.uncertainty_m) for m, r in res.items()})
+                    )
         print(f"{est}: done ({time.perf_counter() - t_start:.0f} s)", flush=True)
 
     truths = np.array([q.true_C_w for q in queries])
@@ -312,6 +369,7 @@ def main(argv: list[str] | None = None) -> int:
             "method_used": {m: {str(k): int(v) for k, v in used[m].items()} for m in ROWS},
             "paper_mean_3d": paper,
         }
+    md += coverage_section(trials, truths, calibrations, report)
     # Table 2: Pos_k only, per ξ (RANSAC).
     if "ransac" in estimators:
         md += [

@@ -98,6 +98,9 @@ def test_every_method_reports_a_radius_scaled_by_solver_params(method):
     assert pooled.uncertainty_m == pytest.approx(0.5 * raw.uncertainty_m)
     floored = solve(method, pairs, params=SolverParams(uncertainty_floor_m=1e3))
     assert floored.uncertainty_m == 1e3
+    assert "uncalibrated" not in scaled.note and "uncalibrated" not in raw.note
+    unseen = solve(method, pairs, params=SolverParams(uncertainty_scales=(("other/other", 2.0),)))
+    assert unseen.uncertainty_m == pytest.approx(raw.uncertainty_m) and "uncalibrated" in unseen.note
 
 
 class _FakeLocalizer:

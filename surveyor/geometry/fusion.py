@@ -13,9 +13,11 @@
    there are no two lines to check it with but several PnP estimates agree.
 4. Otherwise the centroid, labelled ``centroid`` in ``method_used``.
 
-``uncertainty_m`` is a 3D radius meant to hold about nine errors in ten: from the line covariance,
-the spread of the PnP estimates and the distance to the references (PnP's precision is relative),
-or the references' spread for the centroid.
+``uncertainty_m`` here is the *raw* 3D radius of the evidence: from the line covariance, the
+first-order σ and the spread of the PnP estimates, or the references' spread for the centroid.
+:func:`surveyor.geometry.methods.solve` scales it by the survey's calibration
+(:mod:`surveyor.geometry.confidence`, ``SolverParams.uncertainty_scales``) so that about nine
+errors in ten fall below it; without a calibration the raw radius is reported.
 """
 
 from __future__ import annotations
@@ -38,9 +40,9 @@ from surveyor.geometry.evidence import (
 )
 from surveyor.geometry.structure import PnPPose
 
-#: ``uncertainty_m`` = this × the 1-σ radius: the 3D error of an isotropic Gaussian is below
-#: 2.5 σ_r (σ_r = √trace Σ) with probability ≈ 0.95 and below 1.3 σ_r with ≈ 0.8; real pose
-#: errors have heavier tails than the first-order σ, so the factor sits near the middle.
+#: Raw radius = this × the 1-σ radius: the 3D error of an isotropic Gaussian is below
+#: 2.5 σ_r (σ_r = √trace Σ) with probability ≈ 0.95 and below 1.3 σ_r with ≈ 0.8. Real pose
+#: errors have heavier tails, by a survey-dependent amount: the calibration's scale corrects it.
 UNCERTAINTY_FACTOR = 2.0
 #: PnP's first-order σ covers the query's reprojection noise only; the triangulated points it
 #: rests on carry about as much again from each of the two references' images.

@@ -31,7 +31,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from surveyor.errors import UserInputError
-from surveyor.geometry.confidence import calibrated_radius
+from surveyor.geometry.confidence import calibrated_radius, scale_for
 from surveyor.geometry.evidence import (
     MethodResult,
     PairEvidence,
@@ -212,6 +212,10 @@ def solve(
         result.uncertainty_m = calibrated_radius(
             raw, method, result.method_used, params.uncertainty_scales, params.uncertainty_floor_m
         )
+        _, source = scale_for(params.uncertainty_scales, method, result.method_used)
+        if params.uncertainty_scales and source == "uncalibrated":
+            # The survey's calibration never saw this evidence: say the radius is the raw one.
+            result.note = "; ".join(n for n in (result.note, "uncertainty_m uncalibrated (raw radius)") if n)
     result.solve_ms = 1000.0 * (time.perf_counter() - start)
     return result
 
