@@ -472,20 +472,72 @@ def write_markdown(results: list[dict], meta: dict, path: Path) -> None:
         "default costs, plus < 1 ms per other method).",
         "",
     ]
-    lines += [
+    lines += calibration_section(results, path.parent / "confidence.json")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _family_coverage(per_query: list[dict], label: str, method: str) -> str:
+    """``method_used n: share`` of one method's results in this run, by evidence family."""
+    fams: dict[str, list[bool]] = {}
+    for r in per_query:
+        d = r[label][method]
+        if d["error"] is None:
+            continue
+        u = d["uncertainty_m"]
+        fams.setdefault(str(d["method_used"]), []).append(u is not None and d["error"] <= u)
+    return ", ".join(f"{k} {sum(v)}/{len(v)}" for k, v in sorted(fams.items()))
+
+
+def calibration_section(results: list[dict], confidence_json: Path | None = None) -> list[str]:
+    """The calibration tables: this run's default (share of errors below ``uncertainty_m``, by
+    evidence family), then the latest ``python -m benchmarks.confidence`` run (calibrated against
+    raw radii, every set and the virtual world), if its JSON is there."""
+    lines = [
         "## Calibration of `uncertainty_m` (share of errors below it; target 0.80–0.95)",
         "",
-        "| set | default, no prior | default, with prior | results without uncertainty |",
-        "|---|---|---|---|",
+        "`uncertainty_m` is scaled per survey by split-conformal calibration on a leave-one-out sample "
+        "of the survey's own references (`surveyor.workflows.confidence`, cached in the project file); "
+        "see `docs/solver.md`, Uncertainty.",
+        "",
+        "| set | default, no prior | default, with prior | results without uncertainty | "
+        "covered by family (no prior) |",
+        "|---|---|---|---|---|",
     ]
     for r in results:
         dm = r["default_method"]
         a, b = r["no_prior"][dm], r["prior"][dm]
         lines.append(
             f"| {r['set']} | {_f(a['calibration'], 2)} | {_f(b['calibration'], 2)} | "
-            f"{a['uncertainty_missing']} / {b['uncertainty_missing']} |"
+            f"{a['uncertainty_missing']} / {b['uncertainty_missing']} | "
+            f"{_family_coverage(r.get('per_query', []), 'no_prior', dm)} |"
         )
-    path.write_text("\n".join(lines) + "\n")
+    if confidence_json is None or not confidence_json.exists():
+        return [*lines, ""]
+    run = json.loads(confidence_json.read_text())
+    meta = run["meta"]
+    lines += [
+        "",
+        f"Calibrated against raw radii (`{meta['command'].strip()}`, {meta['date']}, load "
+        f"{meta['load_before']} / {meta['load_after']}, {meta['cpu_s']:.0f} s CPU; raw = the solver's "
+        "radius before the survey's scale, i.e. the fixed factors of before):",
+        "",
+        "| set | refs / queries | fused, no prior: calibrated (raw) | fused, with prior | "
+        "rlm, no prior | tds, no prior | scales (fused families) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for s in run["sets"]:
+        a, b = s["no_prior"], s["prior"]
+        scales = ", ".join(
+            f"{k.split('/')[-1]} {v:.2f}" for k, v in sorted(s["scales"].items()) if k.startswith("fused/")
+        )
+        lines.append(
+            f"| {s['set']} | {s['references']} / {s['queries']} | {_f(a['fused']['after'], 2)} "
+            f"({_f(a['fused']['before'], 2)}) | {_f(b['fused']['after'], 2)} "
+            f"({_f(b['fused']['before'], 2)}) | "
+            f"{_f(a['rlm']['after'], 2)} ({_f(a['rlm']['before'], 2)}) | "
+            f"{_f(a['tds']['after'], 2)} ({_f(a['tds']['before'], 2)}) | {scales or 'none (raw)'} |"
+        )
+    return [*lines, ""]
 
 
 def main(argv: list[str] | None = None) -> int:
