@@ -232,12 +232,25 @@ def is_quiet_success(outcome: Outcome) -> bool:
 # -- the worker processes -------------------------------------------------------------------------
 def _worker(argv: list[str]) -> int:
     """``worker capture DB PREFIX COUNT SEED``: commit captures, printing each name after its commit.
-    ``worker hold DB``: take the write lock, say ``holding`` and wait to be killed."""
+    ``worker hold DB``: take the write lock, say ``holding`` and wait to be killed.
+    ``worker blob DB KEY MB``: commit one ``MB`` MiB cache entry, say ``committed``, write it back
+    into the file (:meth:`db.core.SurveyBase.write_back`), then say ``done SECONDS`` (of the
+    write-back)."""
     from db import NewCapture, open_survey
     from surveyor.geometry.attitude import look_rotation
 
     role, path, *rest = argv
     with open_survey(path) as survey:
+        if role == "blob":
+            data = random.Random(rest[0]).randbytes(int(float(rest[1]) * 2**20))
+            survey.write_back = lambda **_: None  # type: ignore[method-assign]  # not yet
+            survey.put_cache(rest[0], data)
+            del survey.write_back
+            print("committed", flush=True)
+            started = time.perf_counter()
+            survey.write_back()
+            print(f"done {time.perf_counter() - started:.4f}", flush=True)
+            return 0
         if role == "hold":
             with survey.transaction():
                 print("holding", flush=True)
@@ -403,6 +416,69 @@ def kill_loop(work: Path, kills: int = 50, seed: int = 1) -> KillReport:
             process = start_surveyor(["db", "upgrade", old], work)
             _kill_at_random(process, rng, 2.5)
             _expect(old, names, copies, tag, report)
+    return report
+
+
+def write_back_kill_loop(work: Path, kills: int = 6, seed: int = 1, megabytes: float = 3.5) -> KillReport:
+    """SIGKILL a writer INSIDE its write-back, ``kills`` times: each time one commit of a
+    ``megabytes`` MiB cache entry (below SQLite's automatic checkpoint) into the same small
+    survey, killed at a random moment of the
+    write-back that follows it (30–100 % of what a first, unkilled run took), the ``.survey`` copied alone
+    over and over until then and once right after the kill: every copy must open, pass ``db check``
+    and hold every capture (``reported`` counts the copies). SQLite's in-place write-back left
+    copies short (the header counts pages not yet written)."""
+    rng = random.Random(seed)
+    report = KillReport()
+    copies = work / "copies"
+    copies.mkdir(parents=True)
+    template = work / "template.survey"
+    names = set(survey_with_captures(template, "blob", 3))
+    main = work / "blob.survey"
+
+    def commit(key: str) -> tuple[subprocess.Popen, str]:
+        for suffix in ("-wal", "-shm"):
+            Path(f"{main}{suffix}").unlink(missing_ok=True)
+        shutil.copyfile(template, main)  # the same commit into the same file every time
+        process = start_worker("blob", main, key, megabytes)
+        assert process.stdout is not None
+        return process, process.stdout.readline().strip()
+
+    process, line = commit("timing")
+    assert process.stdout is not None and process.stderr is not None
+    out, err = process.stdout.read(), process.stderr.read()
+    process.wait()
+    if line != "committed" or not out.startswith("done"):
+        report.failures.append(f"timing run: {line!r} {out!r} {err.strip()[-300:]!r}")
+        return report
+    took = float(out.split()[1])
+    for k in range(kills):
+        report.kills["write-back"] += 1
+        process, line = commit(f"kill{k}")
+        # Copies of the file alone, taken one after the other while the write-back runs, then one
+        # right after the SIGKILL at a random moment of it: every one must be a whole survey.
+        seen: set[str] = set()
+        deadline = time.monotonic() + rng.uniform(0.3, 1.0) * took
+        taken = 0
+        while True:
+            last = time.monotonic() >= deadline
+            if last:
+                process.send_signal(signal.SIGKILL)
+                process.communicate()
+            copy = _survey_alone(main, copies, f"{k:02d}-{taken:03d}")
+            taken += 1
+            digest = hashlib.sha1(copy.read_bytes()).hexdigest()
+            if digest not in seen:
+                seen.add(digest)
+                names_found = _captures_of(copy)
+                if isinstance(names_found, str) or not names <= names_found:
+                    report.raw_copy_failures.append(
+                        f"{k:02d}-write-back: copy {taken} of the file alone: "
+                        f"{names_found if isinstance(names_found, str) else 'captures missing'}")
+            copy.unlink()
+            if last:
+                break
+        report.reported += taken
+        _expect(main, names, copies, f"{k:02d}-write-back", report)
     return report
 
 
@@ -1562,6 +1638,17 @@ def main(argv: list[str] | None = None) -> int:
             for line in kills.failures + kills.raw_copy_failures:
                 print(f"  {line}")
             failures += len(kills.failures) + len(kills.raw_copy_failures)
+            start = time.monotonic()
+            inside = write_back_kill_loop(scratch / "kill-write-back", kills=10 if args.quick else 40,
+                                          seed=args.seed)
+            print(
+                f"\nkills inside the write-back of a 3.5 MiB commit: {sum(inside.kills.values())} SIGKILLs; "
+                f"failures: {len(inside.failures)}; copies of the .survey alone that fail: "
+                f"{len(inside.raw_copy_failures)} ({time.monotonic() - start:.0f} s)"
+            )
+            for line in inside.failures + inside.raw_copy_failures:
+                print(f"  {line}")
+            failures += len(inside.failures) + len(inside.raw_copy_failures)
         if args.only in (None, "race"):
             start = time.monotonic()
             race = creation_race(scratch / "race", runs=6 if args.quick else 20)

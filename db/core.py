@@ -7,8 +7,10 @@ import contextlib
 import datetime as dt
 import hashlib
 import json
+import os
 import sqlite3
-from collections.abc import Iterator, Mapping, Sequence
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Self
 
@@ -16,6 +18,7 @@ import cv2
 import numpy as np
 import sqlite_utils
 
+from db import writeback
 from db.diagnose import explain
 from surveyor.errors import ResourceError, UserInputError
 from surveyor.fileio import decode_image
@@ -67,6 +70,19 @@ def validate_pose(position, rotation_wc, name: str) -> tuple[np.ndarray, np.ndar
     return C, R
 
 
+#: Default size up to which every commit is written back into the file (``SURVEYOR_WRITE_BACK_MB``).
+WRITE_BACK_EVERY_COMMIT_MB = 32.0
+
+
+def write_back_every_commit_bytes() -> float:
+    """Up to this file size every commit is written back (:meth:`SurveyBase.write_back`)."""
+    try:
+        value = float(os.environ.get("SURVEYOR_WRITE_BACK_MB", WRITE_BACK_EVERY_COMMIT_MB))
+    except ValueError:
+        value = WRITE_BACK_EVERY_COMMIT_MB
+    return value * 2**20 if value == value and value >= 0 else WRITE_BACK_EVERY_COMMIT_MB * 2**20
+
+
 def damaged(path: Path | str, what: str) -> UserInputError:
     """The one-line error for a survey file whose contents are broken (hand-edited or damaged)."""
     return UserInputError(
@@ -112,13 +128,21 @@ class SurveyBase:
     :class:`db.Survey` combines them.
     """
 
-    def __init__(self, path: Path, conn: sqlite3.Connection, *, readonly: bool) -> None:
+    def __init__(self, path: Path, conn: sqlite3.Connection, *, readonly: bool,
+                 reconnect: Callable[[], sqlite3.Connection] | None = None, private: bool = False) -> None:
+        """``reconnect`` opens a new connection to ``path`` (``None``: the file cannot be written,
+        so nothing is written back); ``private``: a temporary file being built, which nobody
+        copies, written back in place."""
         self.path = path
         self.readonly = readonly
         self.conn = conn
         self.db = sqlite_utils.Database(conn, execute_plugins=False)
         self._depth = 0
         self._closed = False
+        self._reconnect = reconnect
+        self._private = private
+        self._key = writeback.register(path)
+        self._last_write_back = (0.0, 0.0)  # (when it ended, how long it took), monotonic seconds
 
     # -- lifecycle -------------------------------------------------------------------------------
     def close(self) -> None:
@@ -134,31 +158,84 @@ class SurveyBase:
             return
         self._closed = True
         try:
-            if not self.readonly:
-                self.write_back(report=True)
+            self.write_back(report=not self.readonly)
         finally:
             self.conn.close()
+            writeback.unregister(self._key)
 
-    def write_back(self, *, report: bool = False) -> None:
-        """Copy committed changes from the ``-wal`` into the survey file itself, so the file alone
-        holds them (a copy of just the ``.survey`` is complete). A PASSIVE checkpoint: it never
-        waits for readers, and a reader's snapshot may keep the newest pages in the ``-wal`` for now.
+    def write_back(self, *, report: bool = False) -> bool:
+        """Move committed changes from the ``-wal`` into the survey file itself, so the file alone
+        holds them (a copy of just the ``.survey`` is complete), ATOMICALLY: a new file is written
+        beside it and renamed over it, never a page changed in place (:mod:`db.writeback` says
+        why). Done only when no other connection has the file open; otherwise the changes stay in
+        the ``-wal`` for the last connection's close (or the next open) and this returns ``False``.
 
         A failure is raised only with ``report`` (at close); after a commit it is left for the
         close to retry, because the commit itself succeeded.
         """
+        if self._reconnect is None or writeback.wal_is_empty(self.path):
+            return False
+        if self._private:
+            return self._checkpoint_in_place(report)
+        started = time.monotonic()
+        try:
+            with writeback.folder_lock(self.path, exclusive=True, wait_s=2.0) as held:
+                if not held or writeback.others_have_it_open(self.path):
+                    return False
+                try:
+                    writeback.replace_with_snapshot(self.conn, self.path)
+                except writeback.NotReplaceable:
+                    return False
+                # SQLite sees that this connection's file was moved and closes it without writing
+                # anything back or deleting the -wal. The new connection reads the new file plus
+                # the -wal, whose frames are that file's pages already; its checkpoint rewrites them
+                # unchanged (page 1 with an equally valid header) and empties the -wal.
+                old, self.conn = self.conn, None  # type: ignore[assignment]
+                old.close()
+                writeback.unregister(self._key)
+                self.conn = self._reconnect()
+                self.db = sqlite_utils.Database(self.conn, execute_plugins=False)
+                self.conn.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchone()
+                self._key = writeback.register(self.path)
+        except (OSError, sqlite3.Error) as error:
+            if self.conn is None:  # closed the old one, reopening failed
+                self.conn = sqlite3.connect(":memory:")
+                self._closed = True
+            if not report:
+                return False
+            self._raise_write_back_failure(error)
+        self._last_write_back = (time.monotonic(), time.monotonic() - started)
+        return True
+
+    def _checkpoint_in_place(self, report: bool) -> bool:
         try:
             self.conn.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchone()
         except sqlite3.OperationalError as error:
-            if not report:
-                return
-            problem = explain(self.path, error)
-            if "disk full" in str(problem):
-                raise ResourceError(
-                    f"{self.path}: disk full while writing the last changes back into the file; they "
-                    f"are committed and safe in {self.path.name}-wal beside it (keep the two files "
-                    f"together) — free some space, then run `surveyor db check {self.path}`") from None
-            raise problem from None
+            if report:
+                self._raise_write_back_failure(error)
+            return False
+        return True
+
+    def _raise_write_back_failure(self, error: BaseException) -> None:
+        problem = explain(self.path, error)
+        if "disk full" in str(problem):
+            raise ResourceError(
+                f"{self.path}: disk full while writing the last changes back into the file; they "
+                f"are committed and safe in {self.path.name}-wal beside it (keep the two files "
+                f"together) — free some space, then run `surveyor db check {self.path}`") from None
+        raise problem from None
+
+    def _write_back_after_commit(self) -> None:
+        """After each commit while the file is at most :func:`write_back_every_commit_bytes`; above
+        that, when the time since the last write-back is ten times what it took (a replacement
+        costs a copy of the whole file), and always at close."""
+        try:
+            size = os.stat(self.path).st_size
+        except OSError:
+            return
+        ended, took = self._last_write_back
+        if size <= write_back_every_commit_bytes() or time.monotonic() - ended >= 10 * took:
+            self.write_back()
 
     def __enter__(self) -> Self:
         return self
@@ -189,7 +266,7 @@ class SurveyBase:
             raise
         self._depth = 0
         self.conn.execute("COMMIT")
-        self.write_back()
+        self._write_back_after_commit()
 
     def _rows(self, sql: str, params: Sequence | Mapping = ()) -> list[dict]:
         cursor = self.conn.execute(sql, params)

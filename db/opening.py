@@ -20,6 +20,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+from db import writeback
 from db.diagnose import busy_timeout_s, disk_full_message, explained, lock_holders, permission_problem
 from db.schema import APPLICATION_ID, SCHEMA_VERSION, check_openable, migrate, read_header, refuse_newer
 from db.survey import Survey
@@ -57,7 +58,14 @@ def _connect(path: Path, *, readonly: bool, create: bool = False) -> sqlite3.Con
         # NORMAL is durable against a killed process in WAL mode (only power loss can drop the last
         # commits), and much faster than FULL for a capture loop.
         conn.execute("PRAGMA synchronous = NORMAL")
+        # SQLite's own write-back overwrites the file in place; ours replaces it (db.writeback).
+        conn.execute("PRAGMA wal_autocheckpoint = 0")
     return conn
+
+
+def _can_write_back(path: Path, readonly: bool) -> bool:
+    """Whether a connection :func:`_connect` opens may write the file back (not ``mode=ro``)."""
+    return not readonly or permission_problem(path, writing=True) is None
 
 
 def _stored_version(conn: sqlite3.Connection) -> int:
@@ -73,20 +81,53 @@ def open_survey(path: str | os.PathLike, *, readonly: bool = False) -> Survey:
     problem is a :class:`ResourceError` saying which.
     """
     path = Path(path)
-    check_openable(path, read_header(path))
+    # Reading the header with plain file I/O is skipped while this process has the file open
+    # already: closing that descriptor would drop SQLite's locks (db.writeback.open_here).
+    if not writeback.open_here(path):
+        check_openable(path, read_header(path))
     problem = permission_problem(path, writing=not readonly)
     if problem:
         raise ResourceError(problem)
     remove_dead_temporaries(path)  # also on a read-only open: they are litter, not the survey
-    with explained(path, writing=not readonly):
-        # The header may lag behind a WAL that was never checkpointed: ask SQLite itself, without
-        # writing, before anything can write.
-        probe = _connect(path, readonly=True)
-        try:
-            version = _stored_version(probe)
-            (app_id,) = probe.execute("PRAGMA application_id").fetchone()
-        finally:
-            probe.close()
+    # Nobody replaces the file (db.writeback) while this opens it, until its connection holds
+    # SQLite's shared lock.
+    with writeback.folder_lock(path, exclusive=False, wait_s=busy_timeout_s()), \
+            explained(path, writing=not readonly):
+        conn, version = _open_checked(path, readonly)
+    reconnect = (lambda: _connect(path, readonly=readonly)) if _can_write_back(path, readonly) else None
+    try:
+        with explained(path, writing=not readonly):
+            if not readonly:
+                conn.execute("PRAGMA journal_mode = WAL")
+                version = _stored_version(conn)
+                refuse_newer(path, version)
+                if version < SCHEMA_VERSION:
+                    migrate(conn, version, program_version=__version__)
+            survey = Survey(path, conn, readonly=readonly, reconnect=reconnect)
+    except BaseException:
+        conn.close()
+        raise
+    try:
+        with explained(path, writing=not readonly):
+            survey.meta()  # fails early on a damaged schema
+            if not readonly:
+                # Finish the write-back a killed writer left in the -wal, so the file alone is whole.
+                survey.write_back()
+    except BaseException:
+        survey.conn.close()
+        writeback.unregister(survey._key)
+        raise
+    return survey
+
+
+def _open_checked(path: Path, readonly: bool) -> tuple[sqlite3.Connection, int]:
+    """A connection to ``path`` (holding SQLite's shared lock) once its version and application
+    are known to be ours; the header may lag behind a WAL never written back, so SQLite is asked,
+    first by a connection that cannot write."""
+    probe = _connect(path, readonly=True)
+    try:
+        version = _stored_version(probe)
+        (app_id,) = probe.execute("PRAGMA application_id").fetchone()
         refuse_newer(path, version)
         if (app_id & 0xFFFFFFFF) != APPLICATION_ID:
             raise UserInputError(f"{path}: not a survey file (an SQLite database of another application)")
@@ -96,20 +137,13 @@ def open_survey(path: str | os.PathLike, *, readonly: bool = False) -> Survey:
                 f"run `surveyor db upgrade {path}` first")
         conn = _connect(path, readonly=readonly)
         try:
-            if not readonly:
-                conn.execute("PRAGMA journal_mode = WAL")
-                version = _stored_version(conn)
-                refuse_newer(path, version)
-                if version < SCHEMA_VERSION:
-                    migrate(conn, version, program_version=__version__)
-                # Finish the write-back a killed writer left in the -wal, so the file alone is whole.
-                conn.execute("PRAGMA wal_checkpoint(PASSIVE)")
-            survey = Survey(path, conn, readonly=readonly)
-            survey.meta()  # fails early on a damaged schema
+            _stored_version(conn)  # takes SQLite's shared lock before the probe lets go of its own
         except BaseException:
             conn.close()
             raise
-        return survey
+    finally:
+        probe.close()  # never the last connection here, so SQLite writes nothing back in place
+    return conn, version
 
 
 def _temporary_name(path: Path) -> Path:
@@ -219,7 +253,8 @@ def _build(tmp: Path, *, site: str, floor: str, declination_deg: float) -> Surve
     try:
         conn.execute("PRAGMA journal_mode = WAL")
         migrate(conn, 0, program_version=__version__)
-        survey = Survey(tmp, conn, readonly=False)
+        survey = Survey(tmp, conn, readonly=False, reconnect=lambda: _connect(tmp, readonly=False),
+                        private=True)
         survey.add_site(site, declination_deg=declination_deg)
         survey.add_floor(floor)
     except BaseException:

@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
-import sqlite3
 from pathlib import Path
 
 import cv2
@@ -18,6 +16,7 @@ import numpy as np
 from PySide6.QtCore import QObject, Signal
 
 from db import create_survey, open_survey
+from db.copying import copy_survey
 from surveyor.errors import UserInputError
 from surveyor.survey.plan import FloorPlan, GridPlan, GridPoint
 from surveyor.survey.position import FloorReferences
@@ -103,18 +102,13 @@ class ProjectModel(QObject):
         self._set(store, Path(path))
 
     def save_as(self, path: Path) -> None:
-        """Copy the open project to ``path`` (a consistent SQLite backup, atomic) and open the copy."""
-        store = self.require()
+        """Copy the open project to ``path`` (``db copy``'s consistent backup, fsynced and renamed
+        into place) and open the copy."""
+        self.require()
         path = Path(path)
         if path.resolve() == Path(self.path or "").resolve():
             raise UserInputError(f"{path} is the open project: choose another file name")
-        partial = path.with_name(f".{path.name}.partial")
-        target = sqlite3.connect(partial)
-        try:
-            store.conn.backup(target)
-        finally:
-            target.close()
-        os.replace(partial, path)
+        copy_survey(Path(self.path or ""), path, overwrite=True)
         self._set(open_survey(path), path)
 
     def _set(self, store, path: Path) -> None:

@@ -17,6 +17,7 @@ from benchmarks.hostile import (
     run_surveyor,
     start_worker,
     survey_with_captures,
+    write_back_kill_loop,
     write_intrinsics,
     write_pose_csv,
 )
@@ -177,11 +178,16 @@ def test_temporaries_of_dead_processes_are_removed_on_the_next_open(tmp_path):
 
 @pytest.mark.slow
 def test_kill_loop_then_the_file_alone_is_whole(tmp_path):
-    """Item 11's kill loop, short (benchmarks/hostile.py runs 50): every kind of writer killed."""
-    report = kill_loop(tmp_path, kills=10, seed=11)
+    """Item 11's kill loop, short (benchmarks/hostile.py runs 50): every kind of writer killed; and
+    kills INSIDE the write-back, with the file copied alone throughout it and right after the
+    kill. The in-place write-back (SQLite's checkpoint) left such copies truncated in 2 to 5 of 6
+    kills; the atomic one (db.writeback) never may: every copy opens, passes db check and holds
+    every capture reported committed."""
+    report = kill_loop(tmp_path / "loop", kills=10, seed=11)
     assert sum(report.kills.values()) == 10 and len(report.kills) == 5
     assert report.failures == []
-    # A copy of the .survey alone taken right after a kill inside a write-back can lack the pages
-    # the write-back had not reached (seen once in about 40 kills; the file itself, reopened, is
-    # whole). Still open in issue 13; benchmarks/hostile.py counts them. Anything else is a bug.
-    assert all("truncated survey file" in line for line in report.raw_copy_failures), report.raw_copy_failures
+    assert report.raw_copy_failures == []
+    inside = write_back_kill_loop(tmp_path / "inside", kills=6, seed=2)
+    assert inside.kills["write-back"] == 6 and inside.reported >= 12  # copies taken
+    assert inside.failures == []
+    assert inside.raw_copy_failures == []
