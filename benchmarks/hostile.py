@@ -243,7 +243,7 @@ def _worker(argv: list[str]) -> int:
     with open_survey(path) as survey:
         if role == "blob":
             data = random.Random(rest[0]).randbytes(int(float(rest[1]) * 2**20))
-            survey.write_back = lambda **_: None  # type: ignore[method-assign]  # not yet
+            survey.write_back = lambda **_: False  # type: ignore[method-assign]  # not yet
             survey.put_cache(rest[0], data)
             del survey.write_back
             print("committed", flush=True)
@@ -1603,7 +1603,45 @@ def _print_audit(report: AuditReport) -> None:
             print(f"  {line!r}"[:400])
 
 
+class _Tee:
+    """Standard output that is also kept, for the result file."""
+
+    def __init__(self, stream) -> None:
+        self.stream, self.kept = stream, []
+
+    def write(self, text: str) -> int:
+        self.kept.append(text)
+        return self.stream.write(text)
+
+    def flush(self) -> None:
+        self.stream.flush()
+
+
+def _write_result(args: argparse.Namespace, text: str, started: str, took_s: float) -> Path:
+    """``benchmarks/results/hostile[_PART][_quick].md``: the command, when, the load, the output."""
+    name = "hostile" + (f"_{args.only}" if args.only else "") + ("_quick" if args.quick else "")
+    out = ROOT / "benchmarks" / "results" / f"{name}.md"
+    command = "python -m benchmarks.hostile " + " ".join(sys.argv[1:])
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    out.write_text(
+        f"# `{command.strip()}`\n\nStarted {started} UTC, {took_s / 60:.1f} min, "
+        f"{os.cpu_count()} cores, load average at the end {load}.\n\n```\n{text.strip()}\n```\n",
+        encoding="utf-8",
+    )
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
+    tee = _Tee(sys.stdout)
+    started = time.strftime("%Y-%m-%d %H:%M", time.gmtime())
+    begin = time.monotonic()
+    with contextlib.redirect_stdout(tee):
+        failures, args = _run(argv)
+    print(f"result: {_write_result(args, ''.join(tee.kept), started, time.monotonic() - begin)}")
+    return 1 if failures else 0
+
+
+def _run(argv: list[str] | None) -> tuple[int, argparse.Namespace]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="a short run of each part")
     parser.add_argument("--only", choices=("audit", "kill", "race", "writeback"), help="run one part")
@@ -1664,7 +1702,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"\ncapture commit, 186 kB JPEG (load {os.getloadavg()[0]:.1f}):")
             for what, runs in costs.items():
                 print(f"  {what:20s} " + "; ".join(f"median {m:.1f} ms, p90 {p:.1f} ms" for m, p in runs))
-    return 1 if failures else 0
+    return failures, args
 
 
 if __name__ == "__main__":

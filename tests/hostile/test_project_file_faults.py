@@ -6,6 +6,8 @@ from __future__ import annotations
 import os
 import shutil
 import sqlite3
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -191,3 +193,51 @@ def test_kill_loop_then_the_file_alone_is_whole(tmp_path):
     assert inside.kills["write-back"] == 6 and inside.reported >= 12  # copies taken
     assert inside.failures == []
     assert inside.raw_copy_failures == []
+
+
+def test_a_second_open_in_the_same_process_keeps_the_first_ones_locks(tmp_path):
+    """The GUI opens a second Survey of its project for a background job: reading the header with
+    plain file I/O closed a descriptor of the file, which drops every POSIX lock of the process on
+    it, SQLite's too; the next process to close the file then took itself for the last one and
+    deleted the -wal and -shm the GUI was still writing into."""
+    survey = tmp_path / "site.survey"
+    survey_with_captures(survey, "p", 2)
+    with open_survey(survey) as first:
+        with open_survey(survey, readonly=True) as second:
+            assert len(second.captures()) == 2
+        script = ("import sqlite3, sys; c = sqlite3.connect(sys.argv[1]); "
+                  "c.execute('SELECT count(*) FROM captures').fetchone(); c.close()")
+        other = subprocess.run([sys.executable, "-c", script, str(survey)], capture_output=True, text=True)
+        assert other.returncode == 0, other.stderr
+        assert Path(f"{survey}-shm").exists() and Path(f"{survey}-wal").exists()
+        assert len(first.captures()) == 2
+
+
+def test_the_write_back_replaces_the_file_only_when_alone_and_keeps_its_mode(tmp_path):
+    survey = tmp_path / "site.survey"
+    survey_with_captures(survey, "p", 1)
+    survey.chmod(0o640)
+    before = survey.stat().st_ino
+    with open_survey(survey) as writer:
+        writer.set_setting("a", 1)
+        assert survey.stat().st_ino != before  # replaced, not changed in place
+        assert Path(f"{survey}-wal").stat().st_size == 0
+        # Another process reading it: the commit stays in the -wal, the file is left alone.
+        script = ("import sqlite3, sys, time; c = sqlite3.connect(sys.argv[1]); "
+                  "c.execute('SELECT count(*) FROM captures').fetchone(); print('reading', flush=True); "
+                  "sys.stdin.readline()")
+        reader = subprocess.Popen([sys.executable, "-c", script, str(survey)], stdin=subprocess.PIPE,
+                                  stdout=subprocess.PIPE, text=True)
+        assert reader.stdout is not None and reader.stdout.readline().strip() == "reading"
+        held = survey.stat().st_ino
+        writer.set_setting("b", 2)
+        assert survey.stat().st_ino == held and Path(f"{survey}-wal").stat().st_size > 0
+        reader.communicate("\n")
+        writer.set_setting("c", 3)  # alone again: written back
+        assert survey.stat().st_ino != held
+    assert oct(survey.stat().st_mode & 0o777) == oct(0o640)
+    assert side_files(tmp_path) == []
+    copy = tmp_path / "alone.survey"
+    shutil.copyfile(survey, copy)
+    with open_survey(copy, readonly=True) as copied:
+        assert [copied.setting(k) for k in "abc"] == [1, 2, 3]
