@@ -14,11 +14,13 @@ import json
 import math
 import shutil
 import sys
+import threading
 
 import cv2
 import numpy as np
 import pytest
 from helpers import run
+from polling import poll
 
 from db import create_survey, open_survey
 from surveyor.geometry.camera import paper_camera
@@ -152,10 +154,17 @@ def test_cancel_stops_the_cluster_run(survey_file, tmp_path):
 
     progress = Progress(cancel_once_localizing)
     path = _copy(survey_file, tmp_path, "x.survey")
+    before = set(threading.enumerate())
     with open_survey(path) as survey, pytest.raises(Cancelled):
         check_localizability(survey, methods=("fused",), progress=progress,
                              cluster=ClusterOptions(2, processes=False))
     assert not any("localized 12 references" in m for m in seen)
+
+    def left() -> list[threading.Thread]:  # Dask's one process-wide offload pool may stay
+        return [t for t in threading.enumerate()
+                if t not in before and t.is_alive() and not t.name.startswith("Dask-Offload")]
+
+    assert poll(lambda: not left(), 5.0), left()  # the client, the cluster and its workers are closed
 
 
 def test_serial_options_import_no_dask():

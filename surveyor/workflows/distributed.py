@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import logging
 import math
+import signal
 import threading
 import uuid
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -382,13 +383,30 @@ def open_cluster(options: ClusterOptions | None,
             cluster.close()
 
 
+@contextmanager
+def _workers_ignore_ctrl_c() -> Iterator[None]:
+    """Ctrl+C goes to the terminal's whole process group, the local workers included: started
+    with SIGINT ignored (inherited across exec), they do not die with a traceback each; this
+    process cancels and closes them instead. (From the main thread only; the GUI's worker thread
+    has no Ctrl+C.)"""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def _connect(distributed: Any, options: ClusterOptions) -> tuple[Any, Any]:
     """``(local cluster or None, client)``."""
     if not options.scheduler:
         where = {"host": "127.0.0.1"} if options.processes else {}  # never listen beyond this machine
-        cluster = distributed.LocalCluster(n_workers=options.workers, threads_per_worker=1,
-                                           processes=options.processes, dashboard_address=None,
-                                           silence_logs=logging.ERROR, **where)
+        with _workers_ignore_ctrl_c():
+            cluster = distributed.LocalCluster(n_workers=options.workers, threads_per_worker=1,
+                                               processes=options.processes, dashboard_address=None,
+                                               silence_logs=logging.ERROR, **where)
         return cluster, distributed.Client(cluster, set_as_default=False)
     try:
         client = distributed.Client(options.scheduler, timeout=options.timeout_s, set_as_default=False)
