@@ -9,7 +9,7 @@ when a cluster is asked for (the ``cluster`` extra): without one nothing changes
 How the references reach the workers: the client builds the :class:`~surveyor.geometry.pipeline.
 Localizer` exactly as the serial run does (features from the file's cache, the trained retrieval
 index from its cache), then *broadcasts* its inputs once — the reference views (features,
-intrinsics, labels), the parameters and the index as bytes (:class:`ReferencePayload`) — with
+intrinsics, labels), the parameters and the trained index (:class:`ReferencePayload`) — with
 ``client.scatter(..., broadcast=True)``. Each worker builds one Localizer from them, once, and
 keeps it (:func:`_worker_localizer`) for every chunk of queries it is given. The queries travel in
 chunks: a stored reference as its encoded image bytes straight from the file (decoded on the worker
@@ -51,7 +51,6 @@ from surveyor.fileio import decode_image
 from surveyor.geometry.camera import CameraModel
 from surveyor.geometry.features import Features, extract_features
 from surveyor.geometry.pipeline import LocalizationResult, Localizer, LocalizerParams, ReferenceView
-from surveyor.geometry.retrieval import RetrievalIndex
 from surveyor.progress import Progress, report
 from surveyor.survey.localizability import LooExecutor, LooJob, SurveyReference
 from surveyor.workflows.localize import Query, QueryResult, SurveyLocalizer
@@ -130,13 +129,14 @@ class ReferencePayload:
     """What every worker needs to localize: broadcast once per run.
 
     ``key`` names this reference set (a worker keeps one Localizer per key); ``index`` is the
-    client's retrieval index as :meth:`RetrievalIndex.to_bytes` (``None``: brute-force retrieval).
+    client's trained retrieval index itself (pickled by Dask; ``None``: brute-force retrieval,
+    fewer references than ``params.index_min_references``), so no worker trains one.
     """
 
     key: str
     views: list[ReferenceView]
     params: LocalizerParams
-    index: bytes | None
+    index: Any
 
 
 @dataclass
@@ -172,8 +172,7 @@ def _worker_localizer(payload: ReferencePayload) -> Localizer:
         if localizer is None:
             for old in [k for k in _LOCALIZERS if k[0] != payload.key]:
                 del _LOCALIZERS[old]
-            index = RetrievalIndex.from_bytes(payload.index) if payload.index is not None else None
-            localizer = Localizer(payload.views, payload.params, index=index)
+            localizer = Localizer(payload.views, payload.params, index=payload.index)
             _LOCALIZERS[key] = localizer
     return localizer
 
@@ -262,8 +261,8 @@ class Cluster:
 
     def broadcast(self, localizer: Localizer) -> Any:
         """Send the localizer's references, parameters and index to every worker once."""
-        index = localizer.index.to_bytes() if localizer.index is not None else None
-        payload = ReferencePayload(uuid.uuid4().hex, list(localizer.references), localizer.params, index)
+        payload = ReferencePayload(uuid.uuid4().hex, list(localizer.references), localizer.params,
+                                   localizer.index)
         return self.client.scatter(payload, broadcast=True, hash=False)
 
     def localize(self, localizer: Localizer, items: Sequence[Callable[[], QueryItem]],
