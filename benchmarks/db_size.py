@@ -2,6 +2,9 @@
 
     python -m benchmarks.db_size                 # 2,000 captures (targets: open+list < 200 ms,
                                                  #   read one image < 10 ms)
+    python -m benchmarks.db_size --captures 20000 --small --out benchmarks/results/db_size_20k.md
+                                                 # building scale: 20,000 captures of 228×171
+                                                 #   JPEG (+ coverage of the floor < 1 s)
     python -m benchmarks.db_size --localize      # + 100 rendered references at 640×480, per-query
                                                  #   localization time (target < 200 ms)
 
@@ -13,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import statistics
 import tempfile
 import time
@@ -30,9 +34,10 @@ def _ms(seconds: float) -> str:
     return f"{1000 * seconds:7.2f} ms"
 
 
-def camera_like_jpegs(n_bases: int, rng: np.random.Generator) -> list[np.ndarray]:
-    """Base images with a realistic JPEG size: smooth shading, edges, texture and sensor noise."""
-    h, w = 684, 912
+def camera_like_jpegs(n_bases: int, rng: np.random.Generator, small: bool = False) -> list[np.ndarray]:
+    """Base images with a realistic JPEG size: smooth shading, edges, texture and sensor noise
+    (``small``: 228×171, a quarter of the size each way, so 20,000 captures write in minutes)."""
+    h, w = (171, 228) if small else (684, 912)
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     bases = []
     for _ in range(n_bases):
@@ -45,44 +50,61 @@ def camera_like_jpegs(n_bases: int, rng: np.random.Generator) -> list[np.ndarray
     return bases
 
 
-def build(path: Path, n: int, rng: np.random.Generator) -> tuple[float, int]:
+def _add_capture(survey, cam: int, bases: list[np.ndarray], i: int, rng: np.random.Generator,
+                 small: bool) -> int:
+    """Capture ``i`` (heading ``i % 8`` at point ``i // 8``) with a uniquely stamped JPEG; its bytes."""
+    image = bases[i % len(bases)].copy()
+    # A unique stamp so every JPEG differs (identical bytes would be stored once).
+    cv2.putText(image, f"{i:05d}", (10, 40) if small else (20, 60), cv2.FONT_HERSHEY_SIMPLEX,
+                0.5 if small else 2, (255, 255, 255), 1 if small else 3)
+    jpeg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 92])[1].tobytes()
+    p, h = divmod(i, 8)
+    survey.add_capture(NewCapture(
+        name=f"P{p:04d}_h{h + 1}.jpg", image=jpeg, camera_id=cam,
+        position=[0.6 * (p % 40), 0.6 * (p // 40), 1.5],
+        rotation_wc=look_rotation(np.radians(45 * h)), point_label=f"P{p:04d}", heading=h + 1,
+        rangefinder={"x": 3.2, "y": 1.1}, quality={"verdict": "pass", "blur": 150.0},
+        sensor_samples=[SensorSample(s, t * 0.02, *rng.normal(size=3))
+                        for t in range(20) for s in ("accelerometer", "magnetometer")]))
+    return len(jpeg)
+
+
+def build(path: Path, n: int, rng: np.random.Generator, small: bool = False) -> tuple[float, int]:
     """Write ``n`` captures (image + labels + 40 sensor samples each); returns (seconds, bytes of JPEG)."""
-    bases = camera_like_jpegs(16, rng)
+    bases = camera_like_jpegs(16, rng, small)
     t0 = time.perf_counter()
     total = 0
     with create_survey(path, site="bench", floor="F1") as survey:
         cam = survey.add_camera(paper_camera(), name="pocket2")
-        for p in range(n // 8 + 1):
-            survey.add_grid_point(f"P{p:04d}", 0.6 * (p % 40), 0.6 * (p // 40))
-        for i in range(n):
-            image = bases[i % len(bases)].copy()
-            # A unique stamp so every JPEG differs (identical bytes would be stored once).
-            cv2.putText(image, f"{i:05d}", (20, 60), cv2.FONT_HERSHEY_SIMPLEX, 2, (255, 255, 255), 3)
-            jpeg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 92])[1].tobytes()
-            total += len(jpeg)
-            p, h = divmod(i, 8)
-            survey.add_capture(NewCapture(
-                name=f"P{p:04d}_h{h + 1}.jpg", image=jpeg, camera_id=cam,
-                position=[0.6 * (p % 40), 0.6 * (p // 40), 1.5],
-                rotation_wc=look_rotation(np.radians(45 * h)), point_label=f"P{p:04d}", heading=h + 1,
-                rangefinder={"x": 3.2, "y": 1.1}, quality={"verdict": "pass", "blur": 150.0},
-                sensor_samples=[SensorSample(s, t * 0.02, *rng.normal(size=3))
-                                for t in range(20) for s in ("accelerometer", "magnetometer")]))
+        with survey.transaction():
+            for p in range(n // 8 + 1):
+                survey.add_grid_point(f"P{p:04d}", 0.6 * (p % 40), 0.6 * (p // 40))
+        batch = 500 if small else 1  # building scale: 500 captures per transaction (an import)
+        for start in range(0, n, batch):
+            with survey.transaction():
+                for i in range(start, min(n, start + batch)):
+                    total += _add_capture(survey, cam, bases, i, rng, small)
     return time.perf_counter() - t0, total
 
 
-def measure_size(n: int, seed: int, keep: Path | None = None) -> None:
+def measure_size(n: int, seed: int, keep: Path | None = None, small: bool = False) -> list[str]:
+    """Build (or reuse) the file and time open + list, floor coverage and image reads; the lines."""
+    from surveyor.workflows.coverage import floor_coverage
+
     rng = np.random.default_rng(seed)
+    lines = []
     with tempfile.TemporaryDirectory() as tmp:
         path = keep or Path(tmp) / "bench.survey"
+        size_px = "228×171" if small else "912×684"
         if not path.exists():
-            seconds, jpeg_bytes = build(path, n, rng)
+            seconds, jpeg_bytes = build(path, n, rng, small)
             size = path.stat().st_size
-            print(f"{n} captures of 912×684 JPEG written in {seconds:.1f} s "
-                  f"({1000 * seconds / n:.1f} ms/capture "
-                  f"incl. JPEG encoding); file {size / 1e6:.1f} MB, JPEG payload {jpeg_bytes / 1e6:.1f} MB "
-                  f"(overhead {100 * (size - jpeg_bytes) / jpeg_bytes:.1f} %)")
-        open_list, opens, reads, decodes = [], [], [], []
+            lines.append(f"{n} captures of {size_px} JPEG written in {seconds:.1f} s "
+                         f"({1000 * seconds / n:.1f} ms/capture incl. JPEG encoding); file "
+                         f"{size / 1e6:.1f} MB, JPEG payload {jpeg_bytes / 1e6:.1f} MB "
+                         f"(overhead {100 * (size - jpeg_bytes) / jpeg_bytes:.1f} %)")
+            print(lines[-1])
+        open_list, opens, reads, decodes, coverage = [], [], [], [], []
         for _ in range(9):
             t0 = time.perf_counter()
             with open_survey(path) as survey:
@@ -98,13 +120,23 @@ def measure_size(n: int, seed: int, keep: Path | None = None) -> None:
                     cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
                     reads.append(t3 - t2)
                     decodes.append(time.perf_counter() - t3)
+                t4 = time.perf_counter()
+                cov = floor_coverage(survey)
+                coverage.append(time.perf_counter() - t4)
         n = len(captures)
-        print(f"open + list {n} captures: median {_ms(statistics.median(open_list))}, "
-              f"max {_ms(max(open_list))}   (target < 200 ms; open alone median "
-              f"{_ms(statistics.median(opens))}); runs: {', '.join(f'{1000 * t:.0f}' for t in open_list)} ms")
-        print(f"read one image (bytes):   median {_ms(statistics.median(reads))}, "
-              f"p95 {_ms(float(np.percentile(reads, 95)))}   (target < 10 ms)")
-        print(f"decode it (OpenCV, not the file's cost): median {_ms(statistics.median(decodes))}")
+        lines += [
+            f"open + list {n} captures: median {_ms(statistics.median(open_list))}, "
+            f"max {_ms(max(open_list))}   (target < 200 ms; open alone median "
+            f"{_ms(statistics.median(opens))}); runs: {', '.join(f'{1000 * t:.0f}' for t in open_list)} ms",
+            f"coverage of the floor (workflows.coverage.floor_coverage, {len(cov.plan.points)} grid points): "
+            f"median {_ms(statistics.median(coverage))}, max {_ms(max(coverage))}   (target < 1 s)",
+            f"read one image (bytes):   median {_ms(statistics.median(reads))}, "
+            f"p95 {_ms(float(np.percentile(reads, 95)))}   (target < 10 ms)",
+            f"decode it (OpenCV, not the file's cost): median {_ms(statistics.median(decodes))}",
+        ]
+        for line in lines[-4:]:
+            print(line)
+    return lines
 
 
 def measure_localization(n_points: int, seed: int) -> None:
@@ -176,9 +208,19 @@ def main() -> None:
     parser.add_argument("--keep", type=Path, help="build the file here (or reuse it if it exists)")
     parser.add_argument("--localize", action="store_true", help="also time localization over 100 references")
     parser.add_argument("--only-localize", action="store_true")
+    parser.add_argument("--small", action="store_true", help="228×171 images (building-scale counts)")
+    parser.add_argument("--out", type=Path, help="also write the size figures to this Markdown file")
     args = parser.parse_args()
     if not args.only_localize:
-        measure_size(args.captures, args.seed, args.keep)
+        t0 = time.perf_counter()
+        lines = measure_size(args.captures, args.seed, args.keep, args.small)
+        if args.out:
+            load = os.getloadavg()[0]
+            args.out.write_text(f"# Survey file at {args.captures:,} captures (`python -m benchmarks.db_size "
+                                f"--captures {args.captures}{' --small' if args.small else ''}`)\n\n"
+                                f"1-min load average {load:.1f} on {os.cpu_count()} shared cores; "
+                                f"{time.perf_counter() - t0:.0f} s in all.\n\n"
+                                + "".join(f"- {line}\n" for line in lines))
     if args.localize or args.only_localize:
         measure_localization(13, args.seed)
 

@@ -40,3 +40,13 @@ class CachesMixin(SurveyBase):
     def cache(self, key: str) -> bytes | None:
         data = self._scalar("SELECT data FROM caches WHERE key=?", (key,))
         return None if data is None else bytes(data)
+
+    def cache_keys(self, prefix: str = "") -> list[str]:
+        """Keys of the opaque cache entries starting with ``prefix`` (no data read)."""
+        return [key for (key,) in self.conn.execute(
+            "SELECT key FROM caches WHERE substr(key, 1, ?) = ? ORDER BY key", (len(prefix), prefix))]
+
+    def delete_cache(self, key: str) -> None:
+        """Remove one opaque cache entry (nothing happens when there is none)."""
+        with self.transaction():
+            self.conn.execute("DELETE FROM caches WHERE key=?", (key,))

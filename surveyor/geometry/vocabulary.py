@@ -8,6 +8,8 @@ in Hamming space (as DBoW2), SIFT by k-means on RootSIFT; every level's nodes it
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 #: Work arrays of the tree descent are processed in chunks of about this many bytes.
@@ -74,9 +76,14 @@ class Vocabulary:
         out = np.empty(len(x), np.int64)
         step = max(1, CHUNK_BYTES // (b * x.shape[1] * x.itemsize))
         offsets = np.arange(b)
+        # Float: |c|² − 2 x·c ranks like |x − c|² and needs no (n, b, D) difference array (1.4× faster).
+        sq = None if self.binary else np.einsum("kd,kd->k", centres, centres)
         for s in range(0, len(x), step):
             cand = node[s : s + step, None] * b + offsets
-            d = self._distances(x[s : s + step], centres[cand])
+            if sq is None:
+                d = self._distances(x[s : s + step], centres[cand])
+            else:
+                d = sq[cand] - 2 * np.einsum("nd,nbd->nb", x[s : s + step], centres[cand])
             out[s : s + step] = cand[np.arange(len(cand)), np.argmin(d, axis=1)]
         return out
 
@@ -154,6 +161,48 @@ class Vocabulary:
 
 
 # --------------------------------------------------------------------------- the index
+
+
+def train_vocabulary(sets: list[np.ndarray], binary: bool, vocabulary_size: int, branching: int,
+                     iterations: int, max_training_descriptors: int, rng: np.random.Generator) -> Vocabulary:
+    """A tree of about ``vocabulary_size`` words (see ``RetrievalIndex.build``) trained on a random
+    sample of at most ``max_training_descriptors`` of the descriptors in ``sets`` (checked arrays)."""
+    counts = np.array([len(d) for d in sets], np.int64)
+    total = int(counts.sum())
+    pick = np.arange(total)
+    if total > max_training_descriptors:
+        pick = np.sort(rng.choice(total, max_training_descriptors, replace=False))
+    # Gather the sample per reference (never concatenating 20,000 references' descriptors).
+    ends = np.cumsum(counts)
+    owner = np.searchsorted(ends, pick, side="right")
+    cut = np.searchsorted(owner, np.arange(len(sets) + 1))
+    train = np.concatenate([sets[i][pick[cut[i]:cut[i + 1]] - (ends[i] - counts[i])]
+                            for i in range(len(sets)) if cut[i + 1] > cut[i]])
+    if not binary:
+        train = root_sift(train)
+    branching = min(branching, vocabulary_size)
+    depth = max(1, math.ceil(math.log(vocabulary_size) / math.log(branching) - 1e-9))
+    # The fewest levels with at most `branching` children, then the branching whose power is
+    # closest to the wanted size (1280 words -> 6^4 = 1296, not 8^4 = 4096).
+    branching = max(2, round(vocabulary_size ** (1.0 / depth)))
+    return Vocabulary.train(train, branching, depth, binary, iterations, rng)
+
+
+
+
+def scaled_vocabulary_size(n_references: int) -> int:
+    """Visual words for a database of ``n_references`` images: 32 per image up to 4096 words (the
+    pipeline's choice on one floor), then 8 per image, so that a word's postings — what a query
+    visits — stay about as long at 50,000 references as at 500 (``docs/retrieval.md``, "At scale")."""
+    return max(min(4096, 32 * n_references), 8 * n_references)
+
+
+def training_descriptors(vocabulary_size: int) -> int:
+    """Descriptors sampled to train a vocabulary: 4 per word, at least 50,000 (training cost
+    grows with the sample, not with the database)."""
+    return max(50_000, 4 * vocabulary_size)
+
+
 
 
 def bag(words: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
