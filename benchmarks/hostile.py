@@ -1680,9 +1680,9 @@ def _run(argv: list[str] | None) -> tuple[int, argparse.Namespace]:
             inside = write_back_kill_loop(scratch / "kill-write-back", kills=10 if args.quick else 40,
                                           seed=args.seed)
             print(
-                f"\nkills inside the write-back of a 3.5 MiB commit: {sum(inside.kills.values())} SIGKILLs; "
-                f"failures: {len(inside.failures)}; copies of the .survey alone that fail: "
-                f"{len(inside.raw_copy_failures)} ({time.monotonic() - start:.0f} s)"
+                f"\nkills inside the write-back of a 3.5 MiB commit: {sum(inside.kills.values())} SIGKILLs, "
+                f"{inside.reported} copies of the file alone; failures: {len(inside.failures)}; "
+                f"copies that fail: {len(inside.raw_copy_failures)} ({time.monotonic() - start:.0f} s)"
             )
             for line in inside.failures + inside.raw_copy_failures:
                 print(f"  {line}")
