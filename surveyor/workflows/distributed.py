@@ -383,6 +383,21 @@ def open_cluster(options: ClusterOptions | None,
 
 
 @contextmanager
+def _local_worker_config() -> Iterator[None]:
+    """Dask's worker defaults tuned for the solver, for the local cluster's workers: Dask's
+    ``MALLOC_TRIM_THRESHOLD_=65536`` makes every large NumPy temporary a fresh ``mmap`` (2.5× the
+    page faults, measured +15–20 % CPU per localization here), and its statistical profiler
+    samples every thread 100 times a second; one BLAS/OpenMP thread per worker is kept."""
+    import dask
+
+    environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
+               if k != "MALLOC_TRIM_THRESHOLD_"}
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": environ,
+                          "distributed.worker.profile.enabled": False}):
+        yield
+
+
+@contextmanager
 def _workers_ignore_ctrl_c() -> Iterator[None]:
     """Ctrl+C goes to the terminal's whole process group, the local workers included: started
     with SIGINT ignored (inherited across exec), they do not die with a traceback each; this
@@ -402,7 +417,7 @@ def _connect(distributed: Any, options: ClusterOptions) -> tuple[Any, Any]:
     """``(local cluster or None, client)``."""
     if not options.scheduler:
         where = {"host": "127.0.0.1"} if options.processes else {}  # never listen beyond this machine
-        with _workers_ignore_ctrl_c():
+        with _workers_ignore_ctrl_c(), _local_worker_config():
             cluster = distributed.LocalCluster(n_workers=options.workers, threads_per_worker=1,
                                                processes=options.processes, dashboard_address=None,
                                                silence_logs=logging.ERROR, **where)
