@@ -1,11 +1,15 @@
 """End to end on the file ``surveyor demo`` writes: open it in the window, see its points and
 coverage, retake a shot, run the check, write and reopen the report, open another project (no
-stale state), undo a point delete."""
+stale state), undo a point delete.
+
+The file is written by the demo's own workflow (:func:`surveyor.workflows.demo.run`, what
+``surveyor demo --quick`` runs: the virtual survey with its device labels, grid points of kind
+``virtual``, the queries, every method's evaluation run, the cached features) with a 304×228
+camera and coarse textures instead of 912×684 in a subprocess: the same file, a tenth of the
+pixels (the command itself is tested in ``tests/test_demo.py``).
+"""
 
 from __future__ import annotations
-
-import subprocess
-import sys
 
 import pytest
 
@@ -14,13 +18,13 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def demo_file(tmp_path_factory):
+    from surveyor.geometry.camera import paper_camera
+    from surveyor.sim.building import VirtualBuilding
+    from surveyor.workflows import demo
+
     out = tmp_path_factory.mktemp("demo")
-    subprocess.run(
-        [sys.executable, "-m", "surveyor", "demo", "--quick", "--out", str(out)],
-        check=True,
-        capture_output=True,
-        timeout=600,
-    )
+    building = VirtualBuilding(0, wall_texel_m=0.02, floor_texel_m=0.04)
+    demo.run(out, seed=0, quick=True, camera=paper_camera().scaled(304, 228), building=building)
     return out / "demo.survey"
 
 

@@ -1,15 +1,21 @@
 """End to end through the real window (offscreen): plan → virtual survey by key presses →
 coverage 100 % → localizability check → localize a query, reading the results from the widgets.
 
-The survey is the paper's 24-point block × 8 headings = 192 captures, rendered at 240×180 on a
-manual device clock (the virtual operator arrives and holds still at once), so it takes seconds.
+The survey is a 3 × 3 block of the paper's 0.6 m spacing around the paper block's point k (where
+the query is taken) × 8 headings = 72 captures — enough for the retrieval index (≥ 40 references)
+and for every step below, at a third of the paper block's 192 shots. Rendered at 240×180 on a
+manual device clock (the virtual operator arrives and holds still at once). Each step prints its
+wall and CPU time.
 """
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 from PySide6.QtCore import QElapsedTimer, Qt, QTimer
+from PySide6.QtWidgets import QPushButton
 
 pytestmark = pytest.mark.slow
 
@@ -24,7 +30,14 @@ def test_survey_end_to_end(make_window, tmp_path, qtbot):
         step_4_localizability_check_runs_in_the_background,
         step_5_localize_a_query_and_read_the_result,
     ):
+        wall, cpu = time.perf_counter(), time.process_time()
         step(session, qtbot)
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+        print(f"{step.__name__}: {wall:.1f} s wall, {cpu:.1f} s CPU")
+
+
+#: The block: 3 × 3 points, 0.6 m apart, centred on the paper block's k at (34.5, 0.0) m.
+BLOCK_NX, BLOCK_NY, SHOTS = 3, 3, 72
 
 
 def step_1_create_project_and_lay_out_the_block(session, qtbot):
@@ -32,11 +45,17 @@ def step_1_create_project_and_lay_out_the_block(session, qtbot):
     assert window.create_project(session["tmp"] / "hall.survey")
     site = window.tab_by_name["siteTab"]
     window.show_tab("siteTab")
-    qtbot.mouseClick(site.add_paper, Qt.MouseButton.LeftButton)
-    assert site.table_model.rowCount() == 24
-    assert site.count_label.text().startswith("24 points")
-    labels = [site.table_model.index(r, 0).data() for r in range(24)]
-    assert labels[:3] == ["a", "b", "c"] and "k" in labels
+    site.block_x.setValue(33.9)
+    site.block_y.setValue(-0.6)
+    site.block_nx.setValue(BLOCK_NX)
+    site.block_ny.setValue(BLOCK_NY)
+    site.block_spacing.setValue(0.6)
+    qtbot.mouseClick(site.findChild(QPushButton, "addBlock"), Qt.MouseButton.LeftButton)
+    assert site.table_model.rowCount() == 9
+    assert site.count_label.text().startswith("9 points")
+    labels = [site.table_model.index(r, 0).data() for r in range(9)]
+    assert labels == [f"P{i:02d}" for i in range(1, 10)]
+    assert site.plan.get("P05").x == pytest.approx(34.5) and site.plan.get("P05").y == pytest.approx(0.0)
 
 
 def step_2_virtual_survey_by_key_presses(session, qtbot):
@@ -47,7 +66,7 @@ def step_2_virtual_survey_by_key_presses(session, qtbot):
     capture.setFocus()
     qtbot.waitUntil(lambda: capture.target is not None)
     shots = 0
-    while capture.target is not None and shots < 200:
+    while capture.target is not None and shots < SHOTS + 8:
         target = capture.target
         # On arriving at a new point the virtual operator measures the walls and the floor.
         qtbot.waitUntil(
@@ -57,9 +76,9 @@ def step_2_virtual_survey_by_key_presses(session, qtbot):
         with qtbot.waitSignal(capture.committed, timeout=20000):
             qtbot.keyClick(capture, Qt.Key.Key_Space)
         shots += 1
-    assert shots == 192
+    assert shots == SHOTS
     assert capture.readouts.target.text().startswith("Survey complete")
-    assert "192/192 good" in capture.readouts.progress.text()
+    assert f"{SHOTS}/{SHOTS} good" in capture.readouts.progress.text()
     # The readings gave the position: the last point's is within a few cm of its plan.
     assert "cm from the plan" in capture.readouts.position.text()
     assert capture.strip.thumbs[8].pixmap() is not None and not capture.strip.thumbs[8].pixmap().isNull()
@@ -71,7 +90,7 @@ def step_3_coverage_reaches_100_percent(session, qtbot):
     window.show_tab("coverageTab")
     qtbot.waitUntil(lambda: coverage.completeness.value() == 1000)
     assert coverage.gaps.count() == 0
-    assert coverage.summary.text().startswith("192/192 good")
+    assert coverage.summary.text().startswith(f"{SHOTS}/{SHOTS} good")
 
 
 def step_4_localizability_check_runs_in_the_background(session, qtbot):
@@ -101,7 +120,7 @@ def step_4_localizability_check_runs_in_the_background(session, qtbot):
     )
     assert ordered[int(0.95 * len(gaps))] < 100 and ordered[-1] < 1000, ordered[-10:]
     text = coverage.check_label.text()
-    assert text.startswith("tds: mean") and "over 192 references" in text
+    assert text.startswith("tds: mean") and f"over {SHOTS} references" in text
     mean = float(text.split("mean ")[1].split(" m")[0])
     assert 0.0 < mean < 1.5
     report = coverage.write_report()
