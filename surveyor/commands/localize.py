@@ -35,14 +35,17 @@ from surveyor.terminal import for_terminal
 from surveyor.workflows.coverage import CoverageCheck, coverage_check, floor_coverage
 from surveyor.workflows.distributed import cluster_options
 from surveyor.workflows.evaluate import evaluate_leave_one_out, evaluate_queries, evaluate_stored
+from surveyor.workflows.floors import BarometerSettings
 from surveyor.workflows.localize import (
     QueryResult,
     localize_queries,
+    read_pressure_csv,
     read_query_csv,
     read_query_images,
     with_attitudes,
+    with_pressures,
 )
-from surveyor.workflows.query_attitude import attitudes_from_phone_log
+from surveyor.workflows.query_attitude import attitudes_from_phone_log, pressures_from_phone_log
 from surveyor.workflows.report import draw_coverage, error_arrows
 
 
@@ -77,6 +80,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      help="time zone of the camera's clock, for photos whose EXIF has no OffsetTimeOriginal")
     loc.add_argument("--min-quality", type=bounded_float(0, 1), default=None, metavar="Q",
                      help="report results of quality below Q (0…1) as not localized")
+    _pressure_options(loc)
     loc.set_defaults(func=_localize)
 
     ev = subparsers.add_parser("evaluate", help="accuracy of every method on queries with ground truth")
@@ -95,6 +99,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ev.add_argument("--leave-out", choices=LEAVE_OUT, default="point",
                     help="leave out the whole grid point (default) or only the capture")
     ev.add_argument("--plot", type=Path, metavar="OUT.png", help="CDF of the 3D errors")
+    ev.add_argument("--pressure", type=Path, metavar="CSV|LOG",
+                    help="the query phone's barometer (as for localize): restricts retrieval to that floor")
     _cluster_options(ev)
     ev.set_defaults(func=_evaluate)
 
@@ -114,6 +120,41 @@ def _cluster_options(parser: argparse.ArgumentParser) -> None:
                        help="run on a local Dask cluster of N worker processes (1: here, serially)")
     where.add_argument("--scheduler", type=scheduler_address, default=None, metavar="tcp://HOST:8786",
                        help="run on an existing Dask cluster (docs/cluster.md)")
+
+
+def _pressure_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--pressure", type=Path, metavar="CSV|LOG",
+                        help="the query phone's barometer: image,pressure_hpa[,time] CSV, or a phone log "
+                             "(Sensor Logger, phyphox) read at each photo's EXIF time; restricts retrieval "
+                             "to the floor(s) the pressure says (docs/floors.md)")
+    parser.add_argument("--pressure-offset", type=bounded_float(-100, 100), default=None, metavar="HPA",
+                        help="query phone minus survey phone (hPa; 0 = the survey phone itself); default: "
+                             "estimated from the session's localized queries")
+
+
+def _with_pressure(args: argparse.Namespace, queries: list, photos: list[Path]) -> list:
+    """``queries`` with the ``--pressure`` readings (a CSV with ``pressure_hpa``, else a phone log)."""
+    if not getattr(args, "pressure", None):
+        return queries
+    if args.pressure.suffix.lower() == ".csv" and "pressure_hpa" in _first_line(args.pressure):
+        return with_pressures(queries, read_pressure_csv(args.pressure), args.pressure)
+    readings = pressures_from_phone_log(photos, args.pressure, utc_offset=getattr(args, "utc_offset", None))
+    return with_pressures(queries, readings, args.pressure)
+
+
+def _first_line(path: Path) -> str:
+    try:
+        with open(path, encoding="utf-8-sig", errors="replace") as f:
+            return f.readline().lower()
+    except OSError as error:
+        raise UserInputError(f"{path}: cannot read ({error.strerror or error})") from None
+
+
+def _floor_text(q: QueryResult) -> str:
+    d = q.floor
+    if d is None or d.status == "single floor":
+        return ""
+    return f", floor {for_terminal(d.floor or '?')} ({d.status})"
 
 
 def solver_overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -139,7 +180,7 @@ def _result_line(q: QueryResult) -> str:
     fallback = f" (fallback from {r.method})" if is_fallback(r.method, r.method_used) else ""
     sure = f", ±{r.uncertainty_m:.2f} m" if math.isfinite(r.uncertainty_m) else ""
     return (f"{name}: ({x:.3f}, {y:.3f}, {z:.3f}) m via {used}{fallback}, quality {r.quality:.2f}{sure}, "
-            f"{r.timings_ms.get('total', math.nan):.0f} ms")
+            f"{r.timings_ms.get('total', math.nan):.0f} ms{_floor_text(q)}")
 
 
 def _localize(args: argparse.Namespace) -> int:
@@ -151,14 +192,18 @@ def _localize(args: argparse.Namespace) -> int:
     elif args.phone_log:
         attitudes = attitudes_from_phone_log(args.queries, args.phone_log, utc_offset=args.utc_offset)
         queries = with_attitudes(queries, attitudes, args.phone_log)
+    queries = _with_pressure(args, queries, args.queries)
+    barometer = BarometerSettings(offset_hpa=args.pressure_offset)
     with damage_as_user_error(args.db), open_for_run(args.db) as survey:
         run = localize_queries(survey, queries, min_quality=args.min_quality, intrinsics=intrinsics,
-                               progress=terminal_progress(), **solver_overrides(args))
+                               barometer=barometer, progress=terminal_progress(), **solver_overrides(args))
         p = run.params
         print(f"{run.n_references} references (features: {run.cached} cached, {run.extracted} extracted), "
               f"method {p.method}, k {p.k}, features {p.features}, pose {p.pose}")
         for result in run.results:
             print(_result_line(result))
+            if result.floor is not None and result.floor.note:
+                print(f"  note: {for_terminal(result.floor.note)}")
         if args.json:
             write_text(args.json, json.dumps(run.to_json(), indent=1) + "\n")
         run.record(survey)
@@ -175,6 +220,10 @@ def _evaluate(args: argparse.Namespace) -> int:
         queries = read_query_csv(args.queries, args.images)
         if args.attitude:
             queries = with_attitudes(queries, read_attitude_csv(args.attitude), args.attitude)
+        folder = args.images or args.queries.parent
+        queries = _with_pressure(args, queries, [folder / q.name for q in queries])
+    elif args.pressure:
+        raise UserInputError("--pressure goes with --queries (stored queries carry their own pressure)")
     with damage_as_user_error(args.db), open_for_run(args.db) as survey:
         overrides = solver_overrides(args)
         if args.leave_one_out:

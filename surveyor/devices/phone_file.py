@@ -11,7 +11,9 @@ than :data:`UPSIDE_DOWN_DEG` from upright for the declared mount) is refused wit
 cause — a raw iOS log read as Android (or the reverse), or the wrong ``mount=`` — never imported
 upside down.
 
-Sample times are the log's own (s); :meth:`attitude_at` takes times on that clock.
+Sample times are the log's own (s); :meth:`attitude_at` takes times on that clock. A log with a
+barometer (Sensor Logger ``Barometer.csv``, phyphox ``Pressure (hPa)``) also gives
+:meth:`PhoneLogFile.pressure_at` and ``"pressure"`` samples (hPa).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from surveyor.devices.base import Clock, DeviceState
+from surveyor.devices.base import Clock, DeviceState, SensorSample
 from surveyor.devices.phone import (
     PHONE_PARAMS,
     UPSIDE_DOWN_DEG,
@@ -38,12 +40,13 @@ from surveyor.devices.phone_logs import (
     read_sensor_logger_json,
     read_zip,
 )
+from surveyor.devices.phone_pressure import PressureBuffer, merged
 from surveyor.devices.registry import DeviceURL
 from surveyor.errors import UserInputError
 
 _SENSOR_LOGGER_NAMES = {
     "accelerometer.csv", "accelerometeruncalibrated.csv", "gravity.csv", "totalacceleration.csv",
-    "magnetometer.csv", "magnetometeruncalibrated.csv", "metadata.csv", "orientation.csv",
+    "magnetometer.csv", "magnetometeruncalibrated.csv", "metadata.csv", "orientation.csv", "barometer.csv",
 }
 
 
@@ -117,6 +120,11 @@ class PhoneLogFile(PhoneSourceBase):
                 self.rejects.reject("bad row", f"{kind} row that is not numbers")
             for t, xyz in zip(series.t, series.xyz, strict=True):
                 self._add_sample(kind, t, xyz)
+        self.pressure = PressureBuffer(self.rejects)
+        for _ in range(log.pressure.bad_rows):
+            self.rejects.reject("bad row", "pressure row that is not numbers")
+        for t, hpa in zip(log.pressure.t, log.pressure.hpa, strict=True):
+            self.pressure.add(t, hpa)
         counts = {kind: len(series.t) for kind, series in self._series.items()}
         if min(counts.values()) < 3:
             raise UserInputError(
@@ -124,6 +132,14 @@ class PhoneLogFile(PhoneSourceBase):
                 f"magnetometer samples ({self._reject_summary()}); nothing to take an attitude from"
             )
         self._set_status(DeviceState.READY, f"{self.format} log, {self.accepted} samples")
+
+    def samples(self, since: float) -> list[SensorSample]:
+        """Attitude samples and, when the log has a barometer, ``"pressure"`` samples (hPa)."""
+        return merged(super().samples(since), self.pressure.samples(since, self.url))
+
+    def pressure_at(self, t: float, window_s: float = 1.0) -> float:
+        """Median pressure (hPa) around ``t``; :class:`StaleReadingError` without samples there."""
+        return self.pressure.at(t, window_s)
 
     def _reject_summary(self) -> str:
         counts = self.rejects.counts()

@@ -73,6 +73,17 @@ class Series:
 
 
 @dataclass
+class PressureSeries:
+    """Barometer samples: times (s, the log's clock) and pressure (hPa)."""
+
+    t: list[float] = field(default_factory=list)
+    hpa: list[float] = field(default_factory=list)
+    bad_rows: int = 0
+    source: str = ""
+    """The table it came from, e.g. ``"Barometer.csv"`` (empty: the log has no barometer)."""
+
+
+@dataclass
 class PhoneLog:
     """What a log holds: the accelerometer-with-gravity and magnetometer series and where they came from."""
 
@@ -82,6 +93,8 @@ class PhoneLog:
     platform: str
     platform_source: str
     """Why that platform: ``"platform=ios"``, ``"Metadata.csv"``, ``"default"`` …"""
+    pressure: PressureSeries = field(default_factory=PressureSeries)
+    """The barometer, when the log recorded it (Sensor Logger ``Barometer``, phyphox ``Pressure (hPa)``)."""
 
 
 # --- tables ----------------------------------------------------------------------------------
@@ -235,7 +248,8 @@ def read_sensor_logger(tables: dict[str, Table], where: str, override: str | Non
     acc, mag = Series(), Series()
     _add_rows(acc, choice, acc_columns, 1e-9, sign * unit)
     _add_rows(mag, mag_table, _sensor_logger_columns(mag_table) or {}, 1e-9, 1.0)
-    return PhoneLog(f"Sensor Logger ({choice.name} + {mag_table.name})", acc, mag, platform, why)
+    return PhoneLog(f"Sensor Logger ({choice.name} + {mag_table.name})", acc, mag, platform, why,
+                    read_pressure(tables))
 
 
 # --- phyphox ---------------------------------------------------------------------------------
@@ -290,4 +304,55 @@ def read_phyphox(tables: dict[str, Table], where: str) -> PhoneLog | None:
     _add_rows(acc, *found["acc"], 1.0, 1.0)
     _add_rows(mag, *found["mag"], 1.0, 1.0)
     comma = " (decimal comma)" if found["acc"][0].decimal_comma else ""
-    return PhoneLog(f"phyphox{comma}", acc, mag, "android", "phyphox uses Android axes on both platforms")
+    return PhoneLog(f"phyphox{comma}", acc, mag, "android", "phyphox uses Android axes on both platforms",
+                    read_pressure(tables))
+
+
+# --- barometer -------------------------------------------------------------------------------
+
+_UNIT_HPA = re.compile(r"\((?:hPa|mbar)\)", re.IGNORECASE)
+
+
+def _pressure_columns(table: Table) -> tuple[int, int, float] | None:
+    """``(time column, pressure column, seconds per time unit)`` of a barometer table, or None.
+
+    Sensor Logger ``Barometer.csv``: ``time`` (epoch ns) and ``pressure`` (hPa = mbar, UNITS.md);
+    phyphox: ``"Pressure (hPa)"`` with the nearest ``"Time (s)"`` column before it
+    (``pressure.phyphox``'s export set).
+    """
+    names = [h.lower() for h in table.header]
+    if "time" in names and "pressure" in names:
+        return names.index("time"), names.index("pressure"), 1e-9
+    last_time = None
+    for i, name in enumerate(table.header):
+        if name.lower().startswith("time"):
+            last_time = i
+        elif name.lower().startswith("pressure") and _UNIT_HPA.search(name) and last_time is not None:
+            return last_time, i, 1.0
+    return None
+
+
+def read_pressure(tables: dict[str, Table]) -> PressureSeries:
+    """The barometer series of an export's tables (empty when none has one; rows that are not
+    numbers are counted in ``bad_rows``). Sensor Logger's ``Barometer.csv`` is preferred; the Apple
+    Watch's ``WatchBarometer`` (kPa unless standardised) is not read."""
+    ordered = sorted(tables.items(), key=lambda item: item[0] != "barometer.csv")
+    for key, table in ordered:
+        if key.startswith("meta/") or key.startswith("watch"):
+            continue
+        columns = _pressure_columns(table)
+        if columns is None:
+            continue
+        t_col, p_col, scale_t = columns
+        series = PressureSeries(source=table.name)
+        for row in table.rows:
+            try:
+                t = _number(row[t_col], table.decimal_comma) * scale_t
+                p = _number(row[p_col], table.decimal_comma)
+            except (ValueError, IndexError):
+                series.bad_rows += 1
+                continue
+            series.t.append(t)
+            series.hpa.append(p)
+        return series
+    return PressureSeries()

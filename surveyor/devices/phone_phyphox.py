@@ -7,7 +7,7 @@ import json
 import math
 import urllib.parse
 
-from surveyor.devices.base import Clock, DeviceError, DeviceState
+from surveyor.devices.base import Clock, DeviceError, DeviceState, SensorSample
 from surveyor.devices.phone import PHONE_PARAMS, phone_options
 from surveyor.devices.phone_net import (
     MAX_REPLY_BYTES,
@@ -16,6 +16,7 @@ from surveyor.devices.phone_net import (
     http_get,
     no_json_constant,
 )
+from surveyor.devices.phone_pressure import PressureBuffer, merged
 from surveyor.devices.registry import DeviceURL
 from surveyor.devices.worker import ReconnectingWorker
 from surveyor.errors import UserInputError
@@ -30,7 +31,10 @@ class PhyphoxSource(StreamingSource):
     ``/config`` finds the accelerometer and magnetometer buffers, ``/control?cmd=start`` starts
     the experiment (``start=0`` to leave it alone), then ``/get`` is polled every ``poll_s`` with
     thresholds on the time buffers so each poll returns only new values. phyphox is slow and
-    single-threaded: requests are serialised (one thread) with a 1 s timeout.
+    single-threaded: requests are serialised (one thread) with a 1 s timeout. When the experiment
+    also has a ``pressure`` input (phyphox's ``pressure.phyphox``: ``outputX="pressure"``,
+    ``outputT="p_time"``, hPa), its buffers are polled the same way and kept as ``"pressure"``
+    samples.
     """
 
     def __init__(
@@ -53,8 +57,10 @@ class PhyphoxSource(StreamingSource):
             "acc": ("acc_time", "accX", "accY", "accZ"),
             "mag": ("mag_time", "magX", "magY", "magZ"),
         }
-        self._after = {"acc": math.nan, "mag": math.nan}
+        self._after = {"acc": math.nan, "mag": math.nan, "pressure": math.nan}
         self._started = False
+        self._pressure_names: tuple[str, str] | None = None
+        self.pressure = PressureBuffer(self.rejects)
         self._worker = ReconnectingWorker(
             self, self._connect, self._serve_once, lambda: None, describe=self.base_url
         )
@@ -76,6 +82,7 @@ class PhyphoxSource(StreamingSource):
     def _connect(self) -> None:
         config = self._request("/config")
         found = {}
+        self._pressure_names = None
         inputs = config.get("inputs")
         for source in inputs if isinstance(inputs, list) else []:
             if not isinstance(source, dict) or not isinstance(source.get("outputs"), list):
@@ -84,6 +91,8 @@ class PhyphoxSource(StreamingSource):
             kind = {"accelerometer": "acc", "magnetic_field": "mag"}.get(str(source.get("source")))
             if kind and all(isinstance(outputs.get(axis), str) for axis in "xyzt"):
                 found[kind] = (outputs["t"], outputs["x"], outputs["y"], outputs["z"])
+            elif source.get("source") == "pressure" and all(isinstance(outputs.get(a), str) for a in "xt"):
+                self._pressure_names = (outputs["t"], outputs["x"])
         missing = sorted({"acc", "mag"} - set(found))
         if missing:
             raise DeviceError(
@@ -91,7 +100,7 @@ class PhyphoxSource(StreamingSource):
                 f"{' and '.join(missing)}: load resources/surveyor.phyphox"
             )
         self._buffers = found
-        self._after = {"acc": math.nan, "mag": math.nan}
+        self._after = {"acc": math.nan, "mag": math.nan, "pressure": math.nan}
         self.sync.reset()
         if self.start and not self._request("/control", {"cmd": "start"}).get("result", False):
             raise DeviceError("phyphox refused to start the experiment")
@@ -104,12 +113,17 @@ class PhyphoxSource(StreamingSource):
             query[t_name] = "full" if math.isnan(after) else repr(after)
             for axis in axes:
                 query[axis] = "full" if math.isnan(after) else f"{after!r}|{t_name}"
+        if self._pressure_names is not None:
+            t_name, p_name = self._pressure_names
+            after = self._after["pressure"]
+            query[t_name] = "full" if math.isnan(after) else repr(after)
+            query[p_name] = "full" if math.isnan(after) else f"{after!r}|{t_name}"
         reply = self._request("/get", query)
         arrival = self.clock()
         status = reply.get("status")
         status = status if isinstance(status, dict) else {}  # not the documented shape: no status
         if self._session is not None and status.get("session") != self._session:
-            self._after = {"acc": math.nan, "mag": math.nan}  # another experiment: start over
+            self._after = {"acc": math.nan, "mag": math.nan, "pressure": math.nan}  # another experiment
             self.sync.reset()
         self._session = status.get("session")
         samples = {kind: self._valid_rows(kind, reply, names) for kind, names in self._buffers.items()}
@@ -123,6 +137,11 @@ class PhyphoxSource(StreamingSource):
                     continue  # already have it
                 self._after[kind] = phone_t
                 accepted += self._add_sample(kind, self.sync.to_host(phone_t), (x, y, z))
+        if self._pressure_names is not None:
+            for phone_t, hpa in self._valid_rows("pressure", reply, self._pressure_names):
+                if math.isnan(self._after["pressure"]) or phone_t > self._after["pressure"]:
+                    self._after["pressure"] = phone_t
+                    self.pressure.add(self.sync.to_host(phone_t), hpa)
         if status.get("measuring") is False:
             self._set_status(DeviceState.ERROR, "phyphox is not measuring (press ▶ on the phone)")
         else:
@@ -146,6 +165,13 @@ class PhyphoxSource(StreamingSource):
             rows.append(tuple(float(v) for v in values))
         keep = self._plausible(kind, [row[0] for row in rows])
         return [row for row, ok in zip(rows, keep, strict=True) if ok]
+
+    def samples(self, since: float) -> list[SensorSample]:
+        return merged(super().samples(since), self.pressure.samples(since, self.url))
+
+    def pressure_at(self, t: float, window_s: float = 1.0) -> float:
+        """Median pressure (hPa) around host time ``t`` (:class:`StaleReadingError` without a barometer)."""
+        return self.pressure.at(t, window_s)
 
     def close(self) -> None:
         super().close()

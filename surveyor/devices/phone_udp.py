@@ -5,12 +5,13 @@ from __future__ import annotations
 import math
 import socket
 
-from surveyor.devices.base import Clock
+from surveyor.devices.base import Clock, SensorSample
 from surveyor.devices.phone import PHONE_PARAMS, phone_options
 from surveyor.devices.phone_net import (
     StreamingSource,
     listen_address,
 )
+from surveyor.devices.phone_pressure import PressureBuffer, merged
 from surveyor.devices.registry import DeviceURL
 from surveyor.devices.worker import ReconnectingWorker
 
@@ -20,6 +21,8 @@ from surveyor.devices.worker import ReconnectingWorker
 # Values per sensor id ("Sensorstream IMU+GPS"); lines are parsed by id.
 SENSORSTREAM_VALUES = {1: 3, 3: 3, 4: 3, 5: 3, 6: 3, 7: 3, 8: 3, 81: 3, 82: 3, 83: 3, 84: 3, 85: 1, 86: 1}
 _SENSORSTREAM_KIND = {3: "acc", 5: "mag"}
+SENSORSTREAM_PRESSURE = 85
+"""The pressure id (one value, hPa: Android's ``TYPE_PRESSURE`` unit)."""
 
 
 def parse_sensorstream_line(line: str) -> tuple[float, dict[int, tuple[float, ...]]]:
@@ -47,7 +50,8 @@ def parse_sensorstream_line(line: str) -> tuple[float, dict[int, tuple[float, ..
 
 
 class SensorStreamReceiver(StreamingSource):
-    """Receives "Sensorstream IMU+GPS" UDP CSV lines (ids 3 = accelerometer, 5 = magnetometer)."""
+    """Receives "Sensorstream IMU+GPS" UDP CSV lines (ids 3 = accelerometer, 5 = magnetometer,
+    85 = pressure in hPa, kept as ``"pressure"`` samples)."""
 
     def __init__(
         self, url: str, host: str, port: int, clock: Clock | None = None, *, silence_s: float = 1.5, **options
@@ -55,6 +59,7 @@ class SensorStreamReceiver(StreamingSource):
         super().__init__(url, clock, silence_s, **options)
         self.host, self.port = host, port
         self._socket: socket.socket | None = None
+        self.pressure = PressureBuffer(self.rejects)
         self._worker = ReconnectingWorker(
             self, self._connect, self._serve_once, self._disconnect, describe=f"udp://{host}:{port}"
         )
@@ -110,7 +115,16 @@ class SensorStreamReceiver(StreamingSource):
                 if sensor_id in sensors:
                     x, y, z = sensors[sensor_id]
                     accepted += self._add_sample(kind, self.sync.to_host(phone_t), (x, y, z))
+            if SENSORSTREAM_PRESSURE in sensors:
+                self.pressure.add(self.sync.to_host(phone_t), sensors[SENSORSTREAM_PRESSURE][0])
         self._arrived(accepted)
+
+    def samples(self, since: float) -> list[SensorSample]:
+        return merged(super().samples(since), self.pressure.samples(since, self.url))
+
+    def pressure_at(self, t: float, window_s: float = 1.0) -> float:
+        """Median pressure (hPa) around host time ``t`` (:class:`StaleReadingError` without id 85)."""
+        return self.pressure.at(t, window_s)
 
 
 def open_sensorstream(url: DeviceURL, clock: Clock | None = None, **context) -> SensorStreamReceiver:

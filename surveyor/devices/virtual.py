@@ -24,6 +24,7 @@ import numpy as np
 
 from surveyor.devices.base import Clock, DeviceBase, DeviceError, DeviceState, DistanceReading, Frame
 from surveyor.devices.phone import PHONE_PARAMS, PhoneSourceBase, phone_options
+from surveyor.devices.phone_pressure import PressureBuffer, merged
 from surveyor.devices.rangefinder import RangefinderBase
 from surveyor.devices.registry import DeviceURL
 from surveyor.errors import UserInputError
@@ -255,6 +256,10 @@ class VirtualPhoneSource(_Virtual, PhoneSourceBase):
     delivered calibrated (the phone's hard-iron estimate subtracted), like Android's. The
     accelerometer bias is constant while the phone stays at one place (see
     :data:`RESEAT_DISTANCE_M`), so a still phone shows only the sensors' white noise.
+
+    ``barometer`` (a :class:`surveyor.sim.barometer.VirtualBarometer`: the weather, 0.12 hPa per
+    metre of height, noise and this phone's offset) adds ``"pressure"`` samples (hPa) at its rate,
+    at the operator's height and the clock's time; :meth:`pressure_at` reads them.
     """
 
     def __init__(
@@ -268,9 +273,15 @@ class VirtualPhoneSource(_Virtual, PhoneSourceBase):
         faults: FaultSchedule | None = None,
         rate_hz: float = 50.0,
         tick_s: float | None = None,
+        barometer=None,
         **options,
     ) -> None:
         PhoneSourceBase.__init__(self, url, clock, **options)
+        self.barometer = barometer
+        self.pressure = PressureBuffer(self.rejects)
+        self._next_pressure_t: float | None = None
+        # Its own noise stream: the attitude samples stay exactly what they were without a barometer.
+        self._pressure_rng = np.random.default_rng(0x6261_726F)
         self.operator = operator
         self.rng = rng
         self.rate_hz = rate_hz
@@ -315,6 +326,30 @@ class VirtualPhoneSource(_Virtual, PhoneSourceBase):
                     self._add_sample("acc", float(t), tuple(acc[k]))
                     self._add_sample("mag", float(t), tuple(mag[k]))
                 self._next_t = float(times[-1]) + dt
+            if self.barometer is not None:
+                self._generate_pressure(now, float(C_w[2]))
+
+    def _generate_pressure(self, now: float, z_m: float) -> None:
+        """Barometer samples up to ``now`` at height ``z_m`` (called with the generation lock held)."""
+        dt = 1.0 / self.barometer.spec.rate_hz
+        if self._next_pressure_t is None:
+            self._next_pressure_t = now - 1.0
+        self._next_pressure_t = max(self._next_pressure_t, now - 5.0)
+        if self._next_pressure_t > now:
+            return
+        n = int((now - self._next_pressure_t) / dt) + 1
+        for k in range(n):
+            t = self._next_pressure_t + k * dt
+            if self.faults.down(t):
+                continue
+            times, values = self.barometer.read(z_m, t, self._pressure_rng)
+            self.pressure.add(float(times[0]), float(values[0]))
+        self._next_pressure_t += n * dt
+
+    def pressure_at(self, t: float, window_s: float = 1.0) -> float:
+        """Median pressure (hPa) around ``t`` (:class:`StaleReadingError` without a barometer)."""
+        self._refresh()
+        return self.pressure.at(t, window_s)
 
     def _refresh(self) -> bool:
         self._generate()
@@ -322,7 +357,7 @@ class VirtualPhoneSource(_Virtual, PhoneSourceBase):
 
     def samples(self, since: float):
         self._refresh()
-        return super().samples(since)
+        return merged(super().samples(since), self.pressure.samples(since, self.url))
 
     def attitude_at(self, t: float, window_s: float = 0.6):
         self._refresh()
@@ -408,10 +443,13 @@ def open_virtual_rangefinder(url: DeviceURL, **context) -> VirtualRangefinderDev
 
 
 def open_virtual_phone(url: DeviceURL, **context) -> VirtualPhoneSource:
-    """Factory for ``virtual:?seed=N`` phones; declination/bearing default to the virtual site's."""
+    """Factory for ``virtual:?seed=N&barometer=1`` phones; declination/bearing default to the
+    virtual site's. The phone has a barometer (``barometer=0``: none) in the weather of ``seed``
+    with its own offset; context ``barometer`` gives one (a :class:`VirtualBarometer`)."""
+    from surveyor.sim.barometer import VirtualBarometer, Weather
     from surveyor.sim.world import BENCHMARK_NOISE, make_phone
 
-    url.check_params(_VIRTUAL_PARAMS | PHONE_PARAMS)
+    url.check_params(_VIRTUAL_PARAMS | PHONE_PARAMS | {"barometer"})
     site = BENCHMARK_NOISE.site
     context = {
         "declination_rad": site.declination_rad,
@@ -421,6 +459,10 @@ def open_virtual_phone(url: DeviceURL, **context) -> VirtualPhoneSource:
     options = phone_options(url, context)  # validates before the (slow) default building is built
     c = _common(url, context)
     phone = make_phone(c["building"], c["rng"], mount=options["mount"])
+    barometer = context.get("barometer")
+    if barometer is None and url.get_str("barometer", "1") not in ("0", "false", "no"):
+        seed = url.get_int("seed", 0)
+        barometer = VirtualBarometer.create(Weather(seed), np.random.default_rng([seed, 0x6261]))
     return VirtualPhoneSource(
         url.text,
         c["operator"],
@@ -429,5 +471,6 @@ def open_virtual_phone(url: DeviceURL, **context) -> VirtualPhoneSource:
         clock=c["clock"],
         faults=c["faults"],
         tick_s=c["tick_s"],
+        barometer=barometer,
         **options,
     )

@@ -153,6 +153,12 @@ class VirtualCapture:
     hard_iron_uT: np.ndarray
     rangefinder_m: dict[str, float]
     exposure: float
+    floor: int = 0
+    """Index of the floor in a :class:`~surveyor.sim.floors.MultiFloorBuilding` (0 on one floor)."""
+    pressure_t: np.ndarray | None = None
+    """POSIX times (s) of the phone's barometer samples in the capture window, or ``None``."""
+    pressure_hpa: np.ndarray | None = None
+    """The barometer samples (hPa), or ``None`` (no barometer simulated)."""
 
 
 @dataclass
@@ -170,6 +176,9 @@ class VirtualQuery:
     mag: np.ndarray
     hard_iron_uT: np.ndarray
     exposure: float
+    floor: int = 0
+    pressure_t: np.ndarray | None = None
+    pressure_hpa: np.ndarray | None = None
 
 
 @functools.lru_cache(maxsize=8)

@@ -10,8 +10,9 @@ the CLI uses. Queries come from image files, a folder, the one query CSV reader
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,8 @@ from surveyor.fileio import read_image
 from surveyor.geometry.camera import CameraModel
 from surveyor.geometry.pipeline import LocalizationResult, LocalizerParams
 from surveyor.progress import Progress, report
+from surveyor.survey.barometer import check_pressure, window_pressure
+from surveyor.workflows.floors import BarometerSettings, FloorContext, FloorDecision, localize_on_floors
 from surveyor.workflows.references import ReferenceSet
 from surveyor.workflows.settings import params_json, solver_params
 
@@ -51,6 +54,9 @@ class Query:
         The stored query capture it came from, if any.
     camera:
         Its intrinsics, if known (else the survey camera of its size is used).
+    pressure_hpa, time_s:
+        The query phone's barometer reading (hPa) and when it was taken (POSIX s), if known:
+        they restrict retrieval to the floor(s) the pressure says (:mod:`.floors`).
     """
 
     name: str
@@ -59,6 +65,8 @@ class Query:
     prior_R_wc: np.ndarray | None = None
     capture_id: int | None = None
     camera: CameraModel | None = None
+    pressure_hpa: float | None = None
+    time_s: float | None = None
 
 
 def read_query_images(paths: Sequence[Path]) -> list[Query]:
@@ -89,8 +97,16 @@ def stored_queries(survey: Survey) -> list[Query]:
     captures = survey.captures("query")
     if not captures:
         raise UserInputError(f"{survey.path}: no query captures stored (import some with --role query)")
-    return [Query(Path(c.name).stem, survey.image(c.id), c.position, c.rotation_wc, c.id,
-                  survey.camera(c.camera_id)) for c in captures]
+    out = []
+    for c in captures:
+        pressure = survey.sensor_samples(capture_id=c.id, sensor="pressure")
+        t, hpa = None, None
+        if pressure:
+            with contextlib.suppress(ValueError):  # no plausible reading: the query has no barometer
+                t, hpa, _ = window_pressure([p.t for p in pressure], [p.x for p in pressure])  # type: ignore[misc]
+        out.append(Query(Path(c.name).stem, survey.image(c.id), c.position, c.rotation_wc, c.id,
+                         survey.camera(c.camera_id), hpa, t))
+    return out
 
 
 @dataclass
@@ -105,6 +121,7 @@ class QueryResult:
     results: dict[str, LocalizationResult]
     method: str
     min_quality: float | None = None
+    floor: FloorDecision | None = None
 
     @property
     def result(self) -> LocalizationResult:
@@ -160,6 +177,7 @@ class SurveyLocalizer:
         self.references = ReferenceSet.load(survey, self.params, floor_id=floor_id,
                                             progress=progress.sub(0, 0.8))
         self.localizer = self.references.localizer(survey, progress.sub(0.8, 1.0))
+        self.floors = FloorContext.load(survey, self.references.captures)
         self.params = self.localizer.params  # with the survey's uncertainty calibration
         self._cameras = [record.camera for record in survey.pinhole_cameras()]
         self.source = str(survey.path)
@@ -182,24 +200,35 @@ class SurveyLocalizer:
     def localize(self, queries: Sequence[Query], methods: Sequence[str] | None = None, *,
                  min_quality: float | None = None, intrinsics: CameraModel | None = None,
                  exclude: Mapping[int, set[object]] | None = None,
+                 barometer: BarometerSettings | None = None,
                  progress: Progress | None = None) -> list[QueryResult]:
         """Localize each query with ``methods`` (default: the params' method); one retrieval and
         one set of pair poses per query serve every method.
 
         Every query's intrinsics are resolved before the first one is localized, so a bad query
         fails fast. ``exclude`` maps a query index to reference ids to leave out (leave-one-out).
+        Queries with a pressure reading are localized on the floor(s) it says
+        (:func:`~surveyor.workflows.floors.localize_on_floors`, ``barometer`` settings).
         """
         if min_quality is not None and not (math.isfinite(min_quality) and 0.0 <= min_quality <= 1.0):
             raise UserInputError(f"--min-quality must be within 0…1, got {min_quality}")
         methods = tuple(methods or (self.params.method,))
         cameras = [self.camera_for(q, intrinsics) for q in queries]
-        out = []
-        for i, (query, camera) in enumerate(zip(queries, cameras, strict=True)):
-            report(progress, i / max(len(queries), 1), f"localizing {query.name}")
-            results = self.localizer.localize_all(query.image, camera, query.prior_R_wc, query.name, methods,
-                                                  exclude=(exclude or {}).get(i))
-            out.append(QueryResult(query, results, self.params.method if self.params.method in results
-                                   else methods[0], min_quality))
+        method = self.params.method if self.params.method in methods else methods[0]
+        calls = [0]
+
+        def run(i: int, leave_out: Collection[object] | None) -> dict[str, LocalizationResult]:
+            report(progress, min(calls[0] / max(len(queries), 1), 0.99), f"localizing {queries[i].name}")
+            calls[0] += 1
+            q = queries[i]
+            return self.localizer.localize_all(q.image, cameras[i], q.prior_R_wc, q.name, methods,
+                                               exclude=leave_out)
+
+        readings = [(q.pressure_hpa, q.time_s) for q in queries]
+        done = localize_on_floors(len(queries), readings, run, self.floors, method, barometer,
+                                  base_exclude=lambda i: (exclude or {}).get(i))
+        out = [QueryResult(q, results, method, min_quality, decision)
+               for q, (results, decision) in zip(queries, done, strict=True)]
         report(progress, 1.0, f"{len(queries)} queries localized")
         return out
 
@@ -226,6 +255,8 @@ class LocalizeRun:
             data = q.shown_results()[q.method].to_json()
             for entry in data["retrieved"]:
                 entry["id"] = self.reference_ids.get(entry["name"], entry["id"])
+            if q.floor is not None:
+                data["floor"] = q.floor.to_json()
             out.append(data)
         return out
 
@@ -238,6 +269,7 @@ class LocalizeRun:
 
 def localize_queries(survey: Survey, queries: Sequence[Query], *, methods: Sequence[str] | None = None,
                      min_quality: float | None = None, intrinsics: CameraModel | None = None,
+                     barometer: BarometerSettings | None = None,
                      progress: Progress | None = None, **overrides: Any) -> LocalizeRun:
     """Localize ``queries`` against ``survey`` with its stored settings plus ``overrides``
     (``k=``, ``method=``, ``features=``, …; ``None`` = not given). Nothing is stored: call
@@ -245,7 +277,7 @@ def localize_queries(survey: Survey, queries: Sequence[Query], *, methods: Seque
     progress = progress or Progress()
     localizer = SurveyLocalizer(survey, solver_params(survey, **overrides), progress=progress.sub(0, 0.5))
     results = localizer.localize(queries, methods, min_quality=min_quality, intrinsics=intrinsics,
-                                 progress=progress.sub(0.5, 1.0))
+                                 barometer=barometer, progress=progress.sub(0.5, 1.0))
     stats = localizer.references.stats
     return LocalizeRun(localizer.params, localizer.n_references, stats.cached, stats.extracted, results,
                        localizer.references.capture_ids())
@@ -260,3 +292,45 @@ def with_attitudes(queries: Sequence[Query], attitudes: Mapping[str, np.ndarray]
     if unknown:
         raise UserInputError(f"{source}: no query image named {', '.join(unknown[:5])}")
     return [replace(q, prior_R_wc=attitudes.get(q.name, q.prior_R_wc)) for q in queries]
+
+
+def with_pressures(queries: Sequence[Query], pressures: Mapping[str, tuple[float, float | None]],
+                   source: Path) -> list[Query]:
+    """``queries`` with their barometer reading ``(hPa, POSIX time or None)`` from ``pressures``
+    (by file name); a name that is no query, or an implausible pressure, is refused."""
+    names = {q.name for q in queries}
+    unknown = sorted(set(pressures) - names)
+    if unknown:
+        raise UserInputError(f"{source}: no query image named {', '.join(unknown[:5])}")
+    for name, (hpa, _) in pressures.items():
+        problem = check_pressure(hpa)
+        if problem:
+            raise UserInputError(f"{source}: {name}: {problem}")
+    return [replace(q, pressure_hpa=pressures[q.name][0], time_s=pressures[q.name][1])
+            if q.name in pressures else q for q in queries]
+
+
+def read_pressure_csv(path: Path) -> dict[str, tuple[float, float | None]]:
+    """``image,pressure_hpa[,time]`` (time: POSIX seconds) → image name → ``(hPa, time or None)``."""
+    import csv
+
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as f:
+            rows = list(csv.DictReader(f))
+    except (OSError, UnicodeDecodeError) as error:
+        raise UserInputError(f"{path}: cannot read ({error})") from None
+    out: dict[str, tuple[float, float | None]] = {}
+    for n, row in enumerate(rows, start=2):
+        try:
+            name = (row.get("image") or "").strip()
+            hpa = float(row["pressure_hpa"])
+            when = float(row["time"]) if (row.get("time") or "").strip() else None
+        except (KeyError, TypeError, ValueError):
+            raise UserInputError(f"{path}:{n}: expected columns image,pressure_hpa[,time] with numbers"
+                                 ) from None
+        if not name:
+            raise UserInputError(f"{path}:{n}: no image name")
+        out[Path(name).name] = (hpa, when)
+    if not out:
+        raise UserInputError(f"{path}: no rows (expected image,pressure_hpa[,time])")
+    return out

@@ -6,6 +6,8 @@ is read by :mod:`surveyor.devices` (Sensor Logger and phyphox exports, the same 
 ``file:`` phone device) and the attitude at that moment is its e-compass estimate
 (:meth:`PhoneSourceBase.attitude_at`). Only logs with absolute times (Sensor Logger's epoch
 nanoseconds) can be aligned; a log that does not cover a photo's moment is refused by name.
+The same alignment gives the query's barometer reading (:func:`pressures_from_phone_log`), which
+restricts retrieval to its floor (:mod:`surveyor.workflows.floors`).
 """
 
 from __future__ import annotations
@@ -18,8 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from surveyor.devices.base import DeviceError
-from surveyor.devices.phone_file import PhoneLogFile
+from surveyor.devices.base import DeviceError, RejectLog
+from surveyor.devices.phone_file import PhoneLogFile, load_tables
+from surveyor.devices.phone_logs import read_pressure
+from surveyor.devices.phone_pressure import PressureBuffer
 from surveyor.errors import UserInputError
 
 _DATETIME_ORIGINAL, _SUBSEC_ORIGINAL, _OFFSET_ORIGINAL, _EXIF_IFD = 0x9003, 0x9291, 0x9011, 0x8769
@@ -134,3 +138,40 @@ def attitudes_from_phone_log(photos: Sequence[Path], log: Path, *, utc_offset: s
 
 def _utc(t: float) -> str:
     return f"{dt.datetime.fromtimestamp(t, dt.UTC):%Y-%m-%d %H:%M:%S} UTC" if math.isfinite(t) else "nothing"
+
+
+def pressures_from_phone_log(photos: Sequence[Path], log: Path, *, utc_offset: str | None = None,
+                             window_s: float = 2.0) -> dict[str, tuple[float, float]]:
+    """Photo file name → ``(pressure hPa, POSIX time)`` from the log's barometer at the photo's moment.
+
+    The log may hold the barometer alone (Sensor Logger ``Barometer.csv``, phyphox ``Pressure
+    (hPa)``): only its times must be absolute (Sensor Logger's epoch nanoseconds). The reading is
+    the median of the samples within ``window_s / 2`` of the moment.
+
+    Raises
+    ------
+    UserInputError
+        No barometer in the log, or a photo's moment it does not cover (with the log's span).
+    """
+    path = Path(log)
+    if not path.exists():
+        raise UserInputError(f"{path}: no such file or folder")
+    series = read_pressure(load_tables(path))
+    buffer = PressureBuffer(RejectLog())
+    for t, hpa in zip(series.t, series.hpa, strict=True):
+        buffer.add(t, hpa)
+    if not len(buffer):
+        raise UserInputError(f"{path.name}: no barometer in this phone log (record Barometer in Sensor "
+                             "Logger, or use resources/surveyor-barometer.phyphox in phyphox)")
+    logged = buffer.samples(-math.inf)
+    out = {}
+    for photo in photos:
+        t = photo_time(Path(photo), utc_offset)
+        try:
+            out[Path(photo).name] = (buffer.at(t, window_s), t)
+        except DeviceError as error:
+            raise UserInputError(
+                f"{Path(photo).name}: the phone log {path.name} has no pressure at the photo's time "
+                f"{_utc(t)} ({error}); its barometer covers {_utc(logged[0].t)} to {_utc(logged[-1].t)}"
+                " — check the camera's clock and --utc-offset") from None
+    return out
