@@ -149,3 +149,17 @@ def test_calibration_is_cached_in_the_file_and_invalidated_by_references_and_par
         wconf.survey_calibration(survey, _FakeLocalizer(other), views, captures)  # a setting changed
         assert calls == [10, 10, 10]
         assert wconf.survey_calibration(survey, _FakeLocalizer(params), views[:5], captures[:5]) is None
+
+
+def test_every_workflow_localizer_carries_the_survey_calibration(monkeypatch):
+    """ReferenceSet.localizer (behind SurveyLocalizer and the localizability check) applies it."""
+    from db.localization import FeatureStats
+    from surveyor.workflows import references
+
+    cal = UncertaintyCalibration((("fused/fused:pnp", 2.5),), (("fused/fused:pnp", 10),), samples=10)
+    monkeypatch.setattr(references, "build_localizer", lambda _s, _v, params, _p: _FakeLocalizer(params))
+    monkeypatch.setattr(wconf, "survey_calibration", lambda *args, **kwargs: cal)
+    refs = references.ReferenceSet(LocalizerParams(), [], [], FeatureStats())
+    loc = refs.localizer(None)
+    assert loc.params.solver.uncertainty_scales == cal.scales == refs.params.solver.uncertainty_scales
+    assert loc.params.solver_params().uncertainty_scales == cal.scales  # what _solve_all hands to solve()

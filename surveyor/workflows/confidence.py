@@ -23,6 +23,7 @@ import numpy as np
 
 from db import Capture, Survey
 from surveyor import __version__
+from surveyor.errors import UserInputError
 from surveyor.geometry.confidence import Sample, UncertaintyCalibration, calibrate
 from surveyor.geometry.methods import METHODS
 from surveyor.geometry.pipeline import Localizer, LocalizerParams, ReferenceView
@@ -80,7 +81,11 @@ def view_samples(localizer: Localizer, views: Sequence[ReferenceView], image_of:
         view, point = views[i], groups[i]
         group = {v.id for v, g in zip(views, groups, strict=True) if point is not None and g == point}
         prior = view.R_wc if j % 2 else None  # half with the phone attitude the reference was labelled with
-        results = localizer.localize_all(image_of(i), view.camera, prior, view.name, METHODS,
+        try:
+            image = image_of(i)
+        except (UserInputError, KeyError):
+            continue  # an unreadable reference image (damaged file) is left out of the sample
+        results = localizer.localize_all(image, view.camera, prior, view.name, METHODS,
                                          exclude=group | {view.id})
         for method, r in results.items():
             if r.position is None or r.method_used is None or not math.isfinite(r.uncertainty_m):
