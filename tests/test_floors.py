@@ -312,3 +312,28 @@ def test_virtual_phone_pressure_follows_height_and_stays_out_of_the_attitude_noi
     assert low - high == pytest.approx(1.5 * HPA_PER_M, abs=0.04)
     assert any(s.sensor == "pressure" for s in phone.samples(clock[0] - 1.0))
     phone.close()
+
+
+def test_cli_localize_with_a_pressure_csv_reports_the_floor(repeated_survey, tmp_path, capsys):
+    import json
+
+    import cv2
+    from helpers import run
+
+    building, survey, barometer, refs, camera, _ = repeated_survey
+    rng = np.random.default_rng(21)
+    vq = make_queries(building.building(1), [(9.0, 0.2)], rng, headings=(1,), camera=camera)[0]
+    cv2.imwrite(str(tmp_path / "q.png"), vq.image)
+    t = float(refs[-1].pressure_t[0]) + 30.0  # type: ignore[index]
+    _, values = barometer.read(vq.true_C_w[2] + building.elevation_m(1), t, rng)
+    (tmp_path / "p.csv").write_text(f"image,pressure_hpa,time\nq.png,{np.median(values):.3f},{t}\n")
+    code, out, err = run(capsys, "localize", "--db", survey.path, tmp_path / "q.png", "--pressure",
+                         tmp_path / "p.csv", "--pressure-offset", "0", "--json", tmp_path / "out.json")
+    assert code == 0, err
+    floor = json.loads((tmp_path / "out.json").read_text())[0]["floor"]
+    assert floor["barometer_floors"] == ["L2"] and floor["status"] == "restricted"
+    assert "(restricted)" in out
+    (tmp_path / "bad.csv").write_text("image,pressure_hpa\nq.png,101.3\n")  # kPa
+    code, _, err = run(capsys, "localize", "--db", survey.path, tmp_path / "q.png", "--pressure",
+                       tmp_path / "bad.csv")
+    assert code == 2 and "outside 300" in err and len(err.strip().splitlines()) == 1
