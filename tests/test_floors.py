@@ -337,3 +337,49 @@ def test_cli_localize_with_a_pressure_csv_reports_the_floor(repeated_survey, tmp
     code, _, err = run(capsys, "localize", "--db", survey.path, tmp_path / "q.png", "--pressure",
                        tmp_path / "bad.csv")
     assert code == 2 and "outside 300" in err and len(err.strip().splitlines()) == 1
+
+
+def test_phyphox_remote_access_polls_the_pressure_buffers():
+    import json
+    import time
+
+    from polling import poll
+    from test_devices_phone import FakePhyphox
+
+    from surveyor.devices.base import DeviceState
+    from surveyor.devices.registry import open_device
+
+    class WithBarometer(FakePhyphox):
+        """The experiment of resources/surveyor-barometer.phyphox: a pressure input as well."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.buffers["pressure"] = ("p_time", "pressure", "", "")
+
+        def series(self, sensor: str) -> dict:
+            if sensor != "pressure":
+                return super().series(sensor)
+            n = int((time.monotonic() - self.t0) * 10) if self.measuring else 0  # 10 Hz
+            return {"p_time": [i / 10 for i in range(n)], "pressure": [1009.75 + 0.001 * i for i in range(n)]}
+
+        def handle(self, path: str, query: dict) -> tuple[int, bytes]:
+            if path != "/config":
+                return super().handle(path, query)
+            inputs = [{"source": s, "outputs": [{"x": n[1]}, {"y": n[2]}, {"z": n[3]}, {"t": n[0]}]}
+                      for s, n in self.buffers.items() if s != "pressure"]
+            inputs.append({"source": "pressure", "outputs": [{"x": "pressure"}, {"t": "p_time"}]})
+            return 200, json.dumps({"title": "Surveyor attitude + barometer", "inputs": inputs}).encode()
+
+    fake = WithBarometer()
+    source = open_device("phone", f"phyphox:{fake.url}?poll_s=0.05")
+    try:
+        assert source.wait_for_state(DeviceState.READY, timeout_s=3.0), source.status
+        assert poll(lambda: len([s for s in source.samples(-math.inf) if s.sensor == "pressure"]) >= 5)
+        pressure = [s for s in source.samples(-math.inf) if s.sensor == "pressure"]
+        assert len({s.t for s in pressure}) == len(pressure)  # none delivered twice
+        assert all(1009.7 < s.x < 1010.0 for s in pressure)
+        assert any("%7Cp_time" in r for r in fake.requests)  # later polls use the threshold
+        assert 1009.7 < source.pressure_at(pressure[-1].t) < 1010.0
+    finally:
+        source.close()
+        fake.close()

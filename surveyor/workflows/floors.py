@@ -108,6 +108,8 @@ class FloorContext:
         names: dict[int | None, str] = {f["id"]: f["name"] for f in survey.floors()}
         names[None] = "(no floor)"
         ref_floor: dict[object, int | None] = {c.id: c.floor_id for c in captures}
+        if len(set(ref_floor.values())) < 2:  # nothing to decide: no sample is read
+            return cls(names, ref_floor, None, "one floor")
         observations = []
         for c in captures:
             samples = survey.sensor_samples(capture_id=c.id, sensor="pressure")
@@ -118,9 +120,6 @@ class FloorContext:
             except ValueError:
                 continue
             observations.append(PressureObservation(c.floor_id, t, hpa))
-        floors = set(ref_floor.values())
-        if len(floors) < 2:
-            return cls(names, ref_floor, None, "one floor")
         try:
             table = FloorTable.calibrate(observations)
         except ValueError:
