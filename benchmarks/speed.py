@@ -24,11 +24,18 @@ with index + verification, the paper's brute force and the index alone. Results 
 
 from __future__ import annotations
 
+import os
+
+# One BLAS thread, like the one OpenCV thread: OpenBLAS's own threads spin on a shared 2-core
+# machine (one 671 × 606 SIFT matching product took 7.8 ms CPU with them, 2.0 ms without;
+# a tum_fr3_teddy query 834 → 431 ms CPU). Set before numpy is first imported.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 import argparse
 import hashlib
 import json
 import math
-import os
 import platform
 import sys
 import tempfile

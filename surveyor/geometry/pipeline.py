@@ -303,50 +303,33 @@ class Localizer:
         k: int | None = None,
         exclude: Collection[object] | None = None,
         prior_R_wc: np.ndarray | None = None,
-    ) -> list[tuple[int, float, np.ndarray | None]]:
-        """The references to pose ``(index, score, matches or None)``, best first.
+    ) -> list[tuple[int, float, np.ndarray | None, np.ndarray | None]]:
+        """The references to pose ``(index, score, matches or None, verified or None)``, best first.
 
         Candidates are ranked by the visual-word index (or by match counting when there is none),
         the first ``params.shortlist`` are verified geometrically (fundamental-matrix inliers of
-        the retrieval features), and up to ``k`` (default ``max(params.k, params.pose_references)``)
-        are chosen, best-verified first and spread in space
+        the retrieval features by USAC, :func:`~surveyor.geometry.retrieval.verify_candidates`),
+        and up to ``k`` (default ``max(params.k, params.pose_references)``) are chosen,
+        best-verified first and spread in space
         (:func:`~surveyor.geometry.shortlist.diverse_selection`). With ``prior_R_wc`` (the query
         phone's attitude), references looking more than ``params.max_view_angle_deg`` away are no
         candidates. ``score`` is the verification inlier count; ``matches`` are (query, reference)
         pose-detector index pairs when the two detectors are the same, so the pose step reuses
-        them. ``exclude``: :attr:`ReferenceView.id` values never to retrieve (leave-one-out).
+        them, and ``verified`` the bool mask of those the fundamental matrix kept (the pose's
+        essential matrix is fitted on them, PnP uses all matches). ``exclude``:
+        :attr:`ReferenceView.id` values never to retrieve (leave-one-out).
         """
         k = k or max(self.params.k, self.params.pose_references)
         rdet = self.params.retrieval_features
-        q = feats[rdet]
-        allowed = np.ones(len(self.references), bool)
-        if exclude:
-            allowed &= [r.id not in exclude for r in self.references]
-        if prior_R_wc is not None:
-            allowed &= facing_references(self._ref_R_wc, prior_R_wc, self.params.max_view_angle_deg)
-        if not allowed.any():
+        shortlist = self._shortlist(feats[rdet], exclude, prior_R_wc, max(self.params.shortlist, k))
+        if not shortlist:
             return []
-        want = max(self.params.shortlist, k)
-        if self._index is None:
-            ids = np.flatnonzero(allowed)
-            ranked = match_count_retrieval(
-                q.descriptors,
-                [self.references[i].features[rdet].descriptors for i in ids],
-                want,
-                detector=rdet,
-            )
-            shortlist = [int(ids[c.reference_index]) for c in ranked]
-        else:
-            scores = self._index.scores(q.descriptors)
-            scores[~allowed] = -np.inf
-            order = np.argsort(-scores, kind="stable")[: min(want, int(allowed.sum()))]
-            shortlist = [int(i) for i in order]
         refs = [r.features[rdet] for r in self.references]
         # With an index, the shortlist is verified by vocabulary-guided matching (same-node pairs
         # only: a fraction of the cost, fewer but enough inliers to rank by); the references
         # finally posed are then matched in full by the pose step.
         guided = self._index if self.params.guided_verification else None
-        verified = verify_candidates(q, refs, shortlist, len(shortlist), index=guided)
+        verified = verify_candidates(feats[rdet], refs, shortlist, len(shortlist), index=guided)
         pick = diverse_selection(
             self._ref_C_w[[v.reference_index for v in verified]],
             [v.inliers for v in verified],
@@ -355,9 +338,41 @@ class Localizer:
         )
         same = rdet == self.params.features and guided is None
         return [
-            (verified[i].reference_index, float(verified[i].inliers), verified[i].pairs if same else None)
-            for i in pick
+            (v.reference_index, float(v.inliers), v.pairs, v.inlier_mask)
+            if same
+            else (v.reference_index, float(v.inliers), None, None)
+            for v in (verified[i] for i in pick)
         ]
+
+    def _shortlist(
+        self,
+        q: Features,
+        exclude: Collection[object] | None,
+        prior_R_wc: np.ndarray | None,
+        want: int,
+    ) -> list[int]:
+        """The first ``want`` allowed references by the index's score (or match counting)."""
+        rdet = self.params.retrieval_features
+        allowed = np.ones(len(self.references), bool)
+        if exclude:
+            allowed &= [r.id not in exclude for r in self.references]
+        if prior_R_wc is not None:
+            allowed &= facing_references(self._ref_R_wc, prior_R_wc, self.params.max_view_angle_deg)
+        if not allowed.any():
+            return []
+        if self._index is None:
+            ids = np.flatnonzero(allowed)
+            ranked = match_count_retrieval(
+                q.descriptors,
+                [self.references[i].features[rdet].descriptors for i in ids],
+                want,
+                detector=rdet,
+            )
+            return [int(ids[c.reference_index]) for c in ranked]
+        scores = self._index.scores(q.descriptors)
+        scores[~allowed] = -np.inf
+        order = np.argsort(-scores, kind="stable")[: min(want, int(allowed.sum()))]
+        return [int(i) for i in order]
 
     def pair_pose(
         self,
@@ -366,11 +381,13 @@ class Localizer:
         ref_index: int,
         matches: np.ndarray | None = None,
         query_points: np.ndarray | None = None,
+        fit_mask: np.ndarray | None = None,
     ) -> RelativePose:
         """Relative pose of the query w.r.t. reference ``ref_index`` (pose detector features).
 
         ``query_points``: optional normalised coordinates of all query keypoints
-        (:func:`~surveyor.geometry.relpose.normalized_points`), shared by the query's pairs.
+        (:func:`~surveyor.geometry.relpose.normalized_points`), shared by the query's pairs;
+        ``fit_mask``: the matches the essential matrix is fitted on (``estimate_relative_pose``).
         """
         ref = self.references[ref_index]
         return estimate_relative_pose(
@@ -382,6 +399,7 @@ class Localizer:
             matches=matches,
             query_points=query_points,
             ref_points=self.reference_points(ref_index),
+            fit_mask=fit_mask,
         )
 
     def evidence(
@@ -544,7 +562,7 @@ class Localizer:
         t2 = time.perf_counter()
         # The query's keypoints undistorted once for all its pairs and the PnP.
         q_points = normalized_points(qf.keypoints, camera)
-        poses = [self.pair_pose(qf, camera, i, matches, q_points) for i, _, matches in hits]
+        poses = [self.pair_pose(qf, camera, i, matches, q_points, mask) for i, _, matches, mask in hits]
         pairs = self.evidence([h[0] for h in hits], poses, [h[1] for h in hits])
         use_pnp = self.params.use_pnp and "fused" in methods
         pnp = (

@@ -38,6 +38,10 @@ ESTIMATORS: dict[str, int] = {
 #: with probability > 0.999 within 200 samples of 4; the default 2000 cost as much as the
 #: essential matrix itself.
 HOMOGRAPHY_ITERS = 200
+#: Its robust estimator: USAC_FAST (SPRT, local optimisation) took 0.33 ms per pair on
+#: tum_fr3_teddy's essential-matrix inliers against 4.5 ms for RANSAC with 200 iterations (whose
+#: final refinement dominates), and found planar shares of 0.32 against 0.29 on average.
+HOMOGRAPHY_METHOD = cv2.USAC_FAST
 
 
 @dataclass
@@ -265,7 +269,7 @@ def _weak_pair(
     """Failure of a pair with too few inliers, telling a rotation-only / flat pair (one homography
     explains the matches) from plain bad matches: the reason tells the operator what to do."""
     cv2.setRNGSeed(opt.seed)
-    H, h_mask = cv2.findHomography(p_ref, p_q, cv2.RANSAC, threshold, maxIters=HOMOGRAPHY_ITERS)
+    H, h_mask = cv2.findHomography(p_ref, p_q, HOMOGRAPHY_METHOD, threshold, maxIters=HOMOGRAPHY_ITERS)
     h_share = float(h_mask.sum()) / len(matches) if H is not None else 0.0
     if h_share > 0.8:
         reason = f"pure rotation or flat scene: one homography explains {100 * h_share:.0f} % of the matches"
@@ -288,7 +292,7 @@ def _degeneracy(R, t, p_ref, p_q, threshold: float, focal: float, opt: PoseOptio
     parallax = float(np.degrees(np.median(np.arccos(np.clip(cosang, -1.0, 1.0)))))
     # Homography on the essential inliers, same threshold: near-planar or rotation-only pairs.
     cv2.setRNGSeed(opt.seed)
-    H, h_mask = cv2.findHomography(p_ref, p_q, cv2.RANSAC, threshold, maxIters=HOMOGRAPHY_ITERS)
+    H, h_mask = cv2.findHomography(p_ref, p_q, HOMOGRAPHY_METHOD, threshold, maxIters=HOMOGRAPHY_ITERS)
     h_ratio = float(h_mask.sum()) / n if H is not None else 0.0
     sigma_t, sigma_r = pose_uncertainty(R, t, p_ref, p_q, 0.25 / focal)
     reasons = []
@@ -343,6 +347,7 @@ def estimate_relative_pose(
     matches: np.ndarray | None = None,
     query_points: np.ndarray | None = None,
     ref_points: np.ndarray | None = None,
+    fit_mask: np.ndarray | None = None,
     **overrides,
 ) -> RelativePose:
     """Estimate the relative pose of a query image with respect to a reference image.
@@ -365,6 +370,13 @@ def estimate_relative_pose(
     query_points, ref_points:
         Optional ``(N, 2)`` normalised coordinates of *all* keypoints of each side
         (:func:`normalized_points`), so a caller posing one image against several undistorts once.
+    fit_mask:
+        Optional ``(M,)`` bool over ``matches``: only these are given to the essential matrix and
+        the checks (the pipeline passes the inliers of the fundamental matrix that verified the
+        pair, so the robust fit starts from a high inlier ratio: the 5-point USAC ran its 2000
+        samples, 35–55 ms, on real pairs with ~40 % inliers). The result's ``matches`` and
+        ``inlier_mask`` still refer to all ``matches``. Ignored when it keeps fewer than
+        ``min_matches``.
     overrides:
         :class:`PoseOptions` fields replacing those of ``options`` (e.g. ``seed=1``).
 
@@ -377,6 +389,26 @@ def estimate_relative_pose(
     if matches is None:
         matches = match_features(query_feats, ref_feats, ratio=opt.ratio)
     matches = np.asarray(matches, np.int32).reshape(-1, 2)
+    if fit_mask is not None:
+        keep = np.flatnonzero(np.asarray(fit_mask, bool).reshape(-1))
+        if (
+            len(fit_mask) == len(matches)
+            and len(keep) >= max(opt.min_matches, 5)
+            and len(keep) < len(matches)
+        ):
+            pose = estimate_relative_pose(
+                query_feats,
+                query_cam,
+                ref_feats,
+                ref_cam,
+                opt,
+                matches=matches[keep],
+                query_points=query_points,
+                ref_points=ref_points,
+            )
+            inlier_mask = np.zeros(len(matches), bool)
+            inlier_mask[keep[pose.inlier_mask]] = True
+            return dataclasses.replace(pose, matches=matches, inlier_mask=inlier_mask, n_matches=len(matches))
     if len(matches) < max(opt.min_matches, 5):
         return _failure(
             f"too few matches ({len(matches)} < {max(opt.min_matches, 5)})", matches, opt.estimator
@@ -476,7 +508,8 @@ def refine_pose(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Gauss-Newton refinement of a relative pose on inlier Sampson errors (normalised points).
 
-    Steps that do not lower the squared error are rejected, so the result is never worse.
+    Steps that do not lower the squared error are rejected, so the result is never worse; it
+    stops once a step lowers it by less than 1e-4 of itself.
     """
     x_ref = np.c_[p_ref, np.ones(len(p_ref))]
     x_q = np.c_[p_q, np.ones(len(p_q))]
@@ -490,10 +523,13 @@ def refine_pose(
         except np.linalg.LinAlgError:
             break
         R2, t2 = _perturbed(R, _pose_frame(t), step)
-        if np.sum(_sampson(_skew(t2) @ R2, x_ref, x_q) ** 2) >= np.sum(r0**2):
+        cost, new_cost = float(np.sum(r0**2)), float(np.sum(_sampson(_skew(t2) @ R2, x_ref, x_q) ** 2))
+        if new_cost >= cost:
             break
         R, t = R2, t2
-        if np.linalg.norm(step) < 1e-9:
+        # Converged: Gauss-Newton gets there in 2–3 steps on real pairs; the rest changed the
+        # squared error by < 1e-5 of itself and cost as much as the first steps.
+        if np.linalg.norm(step) < 1e-9 or cost - new_cost < 1e-4 * cost:
             break
     return R, t
 

@@ -35,7 +35,7 @@ def facing_references(reference_R_wc: np.ndarray, prior_R_wc: np.ndarray, max_an
 
 def diverse_selection(
     positions: np.ndarray,
-    inliers: Sequence[int],
+    inliers: Sequence[float],
     count: int,
     *,
     min_inliers: int = 15,
