@@ -508,6 +508,9 @@ class RetrievalIndex:
 # --------------------------------------------------------------------------- geometric verification
 
 
+_FM_METHODS = {"usac": cv2.USAC_FM_8PTS, "ransac": cv2.FM_RANSAC}
+
+
 def verify_candidates(
     query: Features,
     references: Sequence[Features],
@@ -520,14 +523,15 @@ def verify_candidates(
     ransac_threshold_px: float = 3.0,
     confidence: float = 0.99,
     min_matches: int = 8,
+    estimator: str = "usac",
 ) -> list[VerifiedCandidate]:
     """Re-rank a retrieval shortlist by geometric consistency and keep the best ``k``.
 
     For each candidate: :func:`~surveyor.geometry.features.match_features` (the matcher the pose
-    stage uses, so it can reuse ``pairs``), then a fundamental matrix by RANSAC on pixel
-    coordinates (no intrinsics needed, so query and reference cameras may differ; OpenCV seeds this
-    RANSAC internally, so results are deterministic). Candidates are ordered by inlier count, then
-    match count, then their retrieval order.
+    stage uses, so it can reuse ``pairs``), then a fundamental matrix by robust fitting on pixel
+    coordinates (no intrinsics needed, so query and reference cameras may differ; OpenCV's RNG is
+    seeded before each fit, so results are deterministic). Candidates are ordered by inlier count,
+    then match count, then their retrieval order.
 
     Parameters
     ----------
@@ -548,6 +552,12 @@ def verify_candidates(
         reference features must be the ones the index was built with.
     ransac_threshold_px, confidence:
         RANSAC inlier threshold (pixels) and confidence.
+    estimator:
+        ``"usac"`` (default): OpenCV's USAC with the 8-point solver (``USAC_FM_8PTS``, SPRT
+        model rejection, local optimisation, at most 1000 samples); ``"ransac"``: plain
+        ``FM_RANSAC`` (up to 1000 iterations of the 7-point solver on every candidate). On
+        tum_fr3_teddy's 16-candidate shortlists USAC took ~1 ms per candidate against ~6 ms
+        (up to 20 ms on the hopeless ones) and found a few more inliers on good pairs.
     min_matches:
         Below this many matches (at least 8) no fundamental matrix is fitted and inliers are 0.
 
@@ -556,6 +566,10 @@ def verify_candidates(
     Up to ``k`` :class:`VerifiedCandidate`, best first.
     """
     k = _check_k(k)
+    if estimator not in _FM_METHODS:
+        raise UserInputError(
+            f"unknown verification estimator {estimator!r}; choose one of {', '.join(_FM_METHODS)}"
+        )
     out = []
     for rank, cand in enumerate(candidates):
         idx, score = (cand.reference_index, cand.score) if isinstance(cand, Candidate) else (int(cand), 0.0)
@@ -568,12 +582,14 @@ def verify_candidates(
             pairs = index.match(query.descriptors, idx, ref.descriptors, ratio=ratio, cross_check=cross_check)
         mask = np.zeros(len(pairs), bool)
         if len(pairs) >= max(min_matches, 8):
+            cv2.setRNGSeed(0)
             _, m = cv2.findFundamentalMat(
                 query.keypoints[pairs[:, 0]],
                 ref.keypoints[pairs[:, 1]],
-                cv2.FM_RANSAC,
+                _FM_METHODS[estimator],
                 ransac_threshold_px,
                 confidence,
+                1000,
             )
             if m is not None and len(m) == len(pairs):
                 mask = m.ravel().astype(bool)

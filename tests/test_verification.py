@@ -1,0 +1,34 @@
+"""Geometric verification of a retrieval shortlist (``retrieval.verify_candidates``) on renders."""
+
+import numpy as np
+import pytest
+
+from surveyor.errors import UserInputError
+from surveyor.geometry.attitude import look_rotation
+from surveyor.geometry.camera import paper_camera
+from surveyor.geometry.features import extract_features
+from surveyor.geometry.retrieval import verify_candidates
+from surveyor.sim.building import VirtualBuilding
+
+CAM = paper_camera().scaled(456, 342)
+
+
+def test_usac_and_ransac_verification_rank_alike_and_bad_names_are_refused():
+    building = VirtualBuilding(0)
+    image = building.render(look_rotation(0.1, 0.03), np.array([34.2, 0.25, 1.55]), CAM)
+    query = extract_features(image, "sift")
+    refs = [
+        extract_features(building.render(look_rotation(yaw), np.array([x, y, 1.5]), CAM), "sift")
+        for x, y, yaw in ((33.9, 0.6, 0.0), (34.5, 0.0, 0.0), (34.5, 0.0, np.pi), (30.0, 0.0, np.pi / 2))
+    ]
+    usac = verify_candidates(query, refs, [3, 2, 1, 0], 4)
+    ransac = verify_candidates(query, refs, [3, 2, 1, 0], 4, estimator="ransac")
+    # The two references that see the query's scene come first with either, nearly all inliers.
+    assert {v.reference_index for v in usac[:2]} == {v.reference_index for v in ransac[:2]} == {0, 1}
+    assert all(v.inliers >= 0.8 * v.matches > 40 for v in usac[:2])
+    assert all(v.inliers < 0.5 * usac[1].inliers for v in usac[2:])
+    # Deterministic.
+    again = verify_candidates(query, refs, [3, 2, 1, 0], 4)
+    assert [(v.reference_index, v.inliers) for v in again] == [(v.reference_index, v.inliers) for v in usac]
+    with pytest.raises(UserInputError, match="verification estimator"):
+        verify_candidates(query, refs, [0], 1, estimator="lmeds")
