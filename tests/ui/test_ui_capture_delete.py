@@ -102,8 +102,7 @@ def test_delete_a_retaken_shot_asks_names_it_and_undo_restores_it(window, qtbot,
     assert "deleted" in capture.readouts.shutter.text()
     ids = {c.id for c in reference_captures(project.store, LocalizerParams(k=1))}
     assert ids == {other}
-    window.show_tab("coverageTab")
-    coverage.refresh()
+    window.show_tab("coverageTab")  # recomputed when shown (the delete marked it stale)
     assert [s.value for s in coverage.coverage.rose("a")][:2] == ["missing", "good"]
     assert coverage.summary.text().startswith("1/")
     window.show_tab("captureTab")
