@@ -240,7 +240,7 @@ def test_query_cost_grows_slowly_with_the_database():
     t_small, t_large = seconds(small), seconds(large)
     assert top1(large.query(query, 3)) == 10
     # Only the postings of the query's words are visited: a fraction of all postings.
-    total_postings = sum(len(w) for w, _ in large._docs)
+    total_postings = large._inv.total_postings
     assert large.last_postings_visited < 0.2 * total_postings
     assert t_large < 3.0 * t_small, (t_small, t_large)
 

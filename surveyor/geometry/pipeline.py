@@ -57,6 +57,7 @@ from surveyor.geometry.results import (
 from surveyor.geometry.retrieval import RetrievalIndex, match_count_retrieval, verify_candidates
 from surveyor.geometry.shortlist import diverse_selection, facing_references
 from surveyor.geometry.structure import PairStructure, PnPPose, pnp_pose, reference_pair_structure
+from surveyor.geometry.vocabulary import scaled_vocabulary_size, training_descriptors
 from surveyor.progress import Progress, report
 
 __all__ = [
@@ -267,9 +268,9 @@ class Localizer:
             self._index = RetrievalIndex.build(
                 [r.features[self.params.retrieval_features].descriptors for r in self.references],
                 detector=self.params.retrieval_features,
-                # ~32 words per reference: enough to tell them apart, cheap to train.
-                vocabulary_size=min(4096, 32 * len(self.references)),
-                max_training_descriptors=50_000,
+                # ~32 words per reference up to 4096, then 8 (docs/retrieval.md, "At scale").
+                vocabulary_size=scaled_vocabulary_size(len(self.references)),
+                max_training_descriptors=training_descriptors(scaled_vocabulary_size(len(self.references))),
                 rng=self.params.seed,
             )
         report(progress, 1.0, "retrieval ready")

@@ -25,7 +25,6 @@ for ``"sift"`` (L2 distance). Keypoints are ``(N, 2)`` pixel coordinates.
 from __future__ import annotations
 
 import io
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -35,7 +34,8 @@ import numpy as np
 
 from surveyor.errors import UserInputError
 from surveyor.geometry.features import Features, match_features
-from surveyor.geometry.vocabulary import Vocabulary, bag, root_sift, same_node_matches
+from surveyor.geometry.inverted_file import InvertedFile, top_k
+from surveyor.geometry.vocabulary import Vocabulary, bag, root_sift, same_node_matches, train_vocabulary
 
 __all__ = [
     "Candidate",
@@ -47,7 +47,7 @@ __all__ = [
 
 #: Detector names and whether their descriptors are binary (Hamming) or float (L2).
 _BINARY = {"orb": True, "sift": False}
-_FORMAT_VERSION = 1
+_FORMAT_VERSION = 2
 # Distances are computed in chunks of about this many bytes of gathered centres, so that training
 # on 10^5 descriptors or a flat vocabulary of 10^4 words does not allocate gigabytes.
 
@@ -188,19 +188,19 @@ def match_count_retrieval(
 class RetrievalIndex:
     """Bag-of-visual-words index with TF-IDF weights and an inverted file.
 
-    Build it with :meth:`build` (trains the vocabulary on the reference descriptors), extend it with
-    :meth:`add`, ask it with :meth:`query`, store it with :meth:`to_bytes` / :meth:`from_bytes`.
-
-    Scoring: ``"l1"`` (default) is the histogram intersection of L1-normalised TF-IDF vectors, i.e.
-    ``1 - ||q - d||_1 / 2`` as in Nistér & Stewénius 2006; ``"l2"`` is their cosine. Both lie in
-    ``[0, 1]`` and only the postings of the query's words are visited.
+    Build it with :meth:`build` (trains the vocabulary), extend it with :meth:`add`, ask it with
+    :meth:`query`, store it with :meth:`to_bytes` / :meth:`from_bytes`. Scoring: ``"l1"``
+    (default) is the histogram intersection of L1-normalised TF-IDF vectors (``1 - ||q - d||_1 / 2``,
+    Nistér & Stewénius 2006), ``"l2"`` their cosine; only the postings of the query's words are
+    visited (:class:`~surveyor.geometry.inverted_file.InvertedFile`).
 
     The IDF weights ``log(N / n_w)`` follow the database: after :meth:`add` they are recomputed (lazily,
     on the next query), so an index grown by :meth:`add` scores like one built on all images at once
-    with the same vocabulary.
+    with the same vocabulary. :attr:`trained_references` says how many references the vocabulary
+    was trained for (callers retrain when the database has outgrown it).
 
-    Queries update small caches (the inverted file after :meth:`add`, the last query's words), so
-    one index should not be queried from several threads at once.
+    Queries update small caches (IDF and norms after :meth:`add`, the last query's words): one
+    index should not be queried from several threads at once.
     """
 
     def __init__(self, vocabulary: Vocabulary, detector: str, scoring: str = "l1") -> None:
@@ -209,15 +209,12 @@ class RetrievalIndex:
         self._voc = vocabulary
         self.detector = detector.lower()
         self.scoring = scoring
-        # Per reference: the word of every descriptor (for guided matching) and its bag of words.
+        self._inv = InvertedFile(vocabulary.size, scoring)
+        # Per reference the word of every descriptor (guided matching): one int32 array each.
         self._words: list[np.ndarray] = []
-        self._docs: list[tuple[np.ndarray, np.ndarray]] = []
         self._last_query: tuple[np.ndarray | None, np.ndarray] = (None, np.zeros(0, np.int64))
-        self._dirty = True
-        #: Postings visited by the last :meth:`query` (a machine-independent measure of its cost).
-        self.last_postings_visited = 0
-
-    # ---- construction
+        #: References the vocabulary was trained on (0: unknown).
+        self.trained_references = 0
 
     @classmethod
     def build(
@@ -231,6 +228,7 @@ class RetrievalIndex:
         iterations: int = 8,
         max_training_descriptors: int = 100_000,
         rng: np.random.Generator | int | None = None,
+        training_sets: Sequence[np.ndarray] | None = None,
     ) -> RetrievalIndex:
         """Train a vocabulary on reference descriptors and index those references.
 
@@ -242,64 +240,94 @@ class RetrievalIndex:
         detector:
             ``"orb"`` or ``"sift"`` (SIFT descriptors are turned into RootSIFT).
         vocabulary_size:
-            Wanted number of visual words. The tree gets ``depth = ceil(log_branching(size))``
-            levels and ``b = round(size ** (1 / depth))`` children per node, so it has ``b ** depth``
-            words, the closest such number (4096 → 8⁴, 1280 → 6⁴ = 1296, 256 → 6³ = 216).
+            Wanted number of visual words (:func:`~.vocabulary.scaled_vocabulary_size` of the database):
+            ``b ** depth``, the closest with ``b <= branching`` (4096 → 8⁴, 1280 → 6⁴ = 1296).
         branching:
-            Largest number of children per node; ``branching >= vocabulary_size`` gives a flat
-            vocabulary.
+            Largest number of children per node (``>= vocabulary_size``: a flat vocabulary).
         scoring:
             ``"l1"`` or ``"l2"``, see the class docstring.
         iterations:
             Lloyd iterations per tree level (stops early when assignments no longer change).
         max_training_descriptors:
-            Training uses a random subset of at most this many descriptors.
+            Training uses a random subset of at most this many (:func:`~.vocabulary.training_descriptors`).
         rng:
             Seed or ``numpy.random.Generator``; the same seed gives the same index.
+        training_sets:
+            Train on these descriptor sets (e.g. a sample of a large database) instead of
+            ``descriptor_sets``, which may then be empty (fill the index with :meth:`add_words`).
         """
         binary = _detector_is_binary(detector)
         if vocabulary_size < 2 or branching < 2:
             raise UserInputError("vocabulary_size and branching must be at least 2")
         sets = [_check_descriptors(d, binary, f"reference {i}") for i, d in enumerate(descriptor_sets)]
-        nonempty = [d for d in sets if len(d)]
-        if not nonempty:
+        train = sets if training_sets is None else [_check_descriptors(d, binary, "training set")
+                                                    for d in training_sets]
+        if not any(len(d) for d in train):
             raise UserInputError("cannot build a retrieval index: no reference has any descriptors")
-        widths = {d.shape[1] for d in nonempty}
+        widths = {d.shape[1] for d in train + sets if len(d)}
         if len(widths) != 1:
             raise UserInputError(f"reference descriptors have different widths: {sorted(widths)}")
-        rng = np.random.default_rng(rng)
-        train = np.concatenate(nonempty)
-        if not binary:
-            train = root_sift(train)
-        if len(train) > max_training_descriptors:
-            train = train[np.sort(rng.choice(len(train), max_training_descriptors, replace=False))]
-        branching = min(branching, vocabulary_size)
-        depth = max(1, math.ceil(math.log(vocabulary_size) / math.log(branching) - 1e-9))
-        # The fewest levels with at most `branching` children, then the branching whose power is
-        # closest to the wanted size (1280 words -> 6^4 = 1296, not 8^4 = 4096).
-        branching = max(2, round(vocabulary_size ** (1.0 / depth)))
-        voc = Vocabulary.train(train, branching, depth, binary, iterations, rng)
+        voc = train_vocabulary(train, binary, vocabulary_size, branching, iterations,
+                               max_training_descriptors, np.random.default_rng(rng))
         index = cls(voc, detector, scoring)
-        for d in sets:
-            index.add(d)
+        for start in range(0, len(sets), 256):  # one tree descent per 256 references
+            chunk = sets[start:start + 256]
+            words = index.words(np.concatenate(chunk)) if any(len(d) for d in chunk) else np.zeros(0)
+            for w in np.split(words, np.cumsum([len(d) for d in chunk])[:-1]):
+                index.add_words(w)
+        index.trained_references = len(sets)
         return index
+
+    def words(self, descriptors: np.ndarray | None) -> np.ndarray:
+        """Visual word of each descriptor, ``(N,)`` int64 (bulk quantisation for :meth:`add_words`)."""
+        return self._words_of(descriptors, "descriptors")
+
+    def add_words(self, words: np.ndarray) -> int:
+        """Append one reference given its descriptors' :meth:`words`; returns its index."""
+        w = np.asarray(words)
+        if w.ndim != 1 or (len(w) and not (w.min() >= 0 and w.max() < self._voc.size)):
+            raise UserInputError(f"words must be a 1-D array of word numbers below {self._voc.size}")
+        self._append(w.astype(np.int32))
+        return len(self._words) - 1
 
     def add(self, descriptors: np.ndarray | None) -> int:
         """Append one reference image; returns its index. The vocabulary is not retrained."""
-        self._append(self._words_of(descriptors, f"reference {len(self._docs)}").astype(np.int32))
-        return len(self._docs) - 1
+        self._append(self._words_of(descriptors, f"reference {len(self._words)}").astype(np.int32))
+        return len(self._words) - 1
 
     def _append(self, words: np.ndarray) -> None:
         self._words.append(words)
-        self._docs.append(bag(words))
-        self._dirty = True
+        self._inv.append(*bag(words))
+
+    def subset(self, entries: Sequence[int | np.ndarray | None]) -> RetrievalIndex:
+        """A new index on the same vocabulary (no training) of ``entries`` in order: an int reuses
+        that reference of this one, an array (or ``None``) is a new reference's descriptors."""
+        index = RetrievalIndex(self._voc, self.detector, self.scoring)
+        for e in entries:
+            if e is None or isinstance(e, np.ndarray):
+                index.add(e)
+            else:
+                index._append(self._words[int(e)])
+        index.trained_references = self.trained_references
+        return index
 
     def __len__(self) -> int:
-        return len(self._docs)
+        return len(self._words)
 
     @property
     def vocabulary_size(self) -> int:
         return self._voc.size
+
+    @property
+    def last_postings_visited(self) -> int:
+        """Postings visited by the last :meth:`query` (a machine-independent measure of its cost)."""
+        return self._inv.last_postings_visited
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the index's arrays: vocabulary, inverted file and per-descriptor words."""
+        return (sum(c.nbytes for c in self._voc.levels) + self._inv.nbytes
+                + sum(w.nbytes for w in self._words))
 
     # ---- querying
 
@@ -326,65 +354,32 @@ class RetrievalIndex:
             self._last_query = (descriptors, words)
         return words
 
-    def _normalise(self, w: np.ndarray, doc: np.ndarray | None, n_docs: int) -> np.ndarray:
-        """Divide weights by their per-document norm (``doc`` maps entries to documents)."""
-        if doc is None:
-            norm = np.abs(w).sum() if self.scoring == "l1" else np.sqrt((w * w).sum())
-            return w / norm if norm > 0 else w
-        p = w if self.scoring == "l1" else w * w
-        norm = np.bincount(doc, weights=p, minlength=n_docs)
-        if self.scoring == "l2":
-            norm = np.sqrt(norm)
-        return w / np.where(norm > 0, norm, 1.0)[doc]
+    def scores(self, descriptors: np.ndarray | None, allowed: np.ndarray | None = None) -> np.ndarray:
+        """Similarity of the query to every reference, ``(len(self),)`` float64 in ``[0, 1]``.
 
-    def _rebuild(self) -> None:
-        """Inverted file in CSR form: the postings of word ``w`` are ``[ptr[w], ptr[w + 1])``."""
-        n_docs = len(self._docs)
-        words = np.concatenate([w for w, _ in self._docs]) if n_docs else np.zeros(0, np.int32)
-        tf = np.concatenate([c for _, c in self._docs]) if n_docs else np.zeros(0, np.float32)
-        doc = np.repeat(np.arange(n_docs, dtype=np.int32), [len(w) for w, _ in self._docs])
-        df = np.bincount(words, minlength=self._voc.size)
-        self._idf = np.where(df > 0, np.log(max(n_docs, 1) / np.maximum(df, 1)), 0.0).astype(np.float32)
-        weights = self._normalise(tf * self._idf[words], doc, n_docs).astype(np.float32)
-        order = np.argsort(words, kind="stable")
-        self._post_doc = doc[order]
-        self._post_w = weights[order]
-        self._ptr = np.concatenate(([0], np.cumsum(df))).astype(np.int64)
-        self._dirty = False
-
-    def scores(self, descriptors: np.ndarray | None) -> np.ndarray:
-        """Similarity of the query to every reference, ``(len(self),)`` float64 in ``[0, 1]``."""
-        if self._dirty:
-            self._rebuild()
+        ``allowed``: optional bool mask over the references (a floor or heading filter); the
+        others score 0, and their postings are dropped before any weight is computed.
+        """
+        if allowed is not None:
+            allowed = np.asarray(allowed, bool)
+            if allowed.shape != (len(self),):
+                raise UserInputError(f"allowed must be {len(self)} booleans, got shape {allowed.shape}")
         words, tf = bag(self._words_of(descriptors, "query", remember=True))
-        q = self._normalise(tf * self._idf[words], None, 1)
-        keep = q > 0  # words in no reference (or in all of them: idf 0) cannot change a score
-        words, q = words[keep], q[keep]
-        starts, ends = self._ptr[words], self._ptr[words + 1]
-        lengths = ends - starts
-        total = int(lengths.sum())
-        self.last_postings_visited = total
-        if total == 0:
-            return np.zeros(len(self._docs))
-        # Flat indices of all postings of the query's words, without a Python loop.
-        idx = np.repeat(starts - np.concatenate(([0], np.cumsum(lengths)[:-1])), lengths) + np.arange(total)
-        qw = np.repeat(q, lengths)
-        dw = self._post_w[idx]
-        contrib = np.minimum(qw, dw) if self.scoring == "l1" else qw * dw
-        return np.bincount(self._post_doc[idx], weights=contrib, minlength=len(self._docs))
+        return self._inv.scores(words, tf, allowed)
 
-    def query(self, descriptors: np.ndarray | None, k: int) -> list[Candidate]:
-        """The ``k`` most similar references, best first.
+    def query(self, descriptors: np.ndarray | None, k: int,
+              allowed: np.ndarray | None = None) -> list[Candidate]:
+        """The ``k`` most similar references, best first (ties: the lower index).
 
         ``k`` larger than the database is clamped to its size; ``k < 1`` is a
         :class:`~surveyor.errors.UserInputError`. A query without descriptors, or one sharing no
-        informative word with any reference, returns an empty list (nothing was retrieved).
+        informative word with any (allowed) reference, returns an empty list (nothing was
+        retrieved). ``allowed`` as in :meth:`scores`. The top ``k`` are found by a partial
+        selection (linear in the database, not a sort).
         """
         k = _check_k(k)
-        s = self.scores(descriptors)
-        if not np.any(s > 0):
-            return []
-        return _top(s, k)
+        s = self.scores(descriptors, allowed)
+        return [Candidate(int(i), float(s[i])) for i in top_k(s, k)]
 
     # ---- guided matching
 
@@ -409,12 +404,9 @@ class RetrievalIndex:
 
         Parameters
         ----------
-        query_descriptors:
-            ``(N, D)`` query descriptors (their words are reused from the last :meth:`query`).
-        reference_index:
-            Which indexed reference.
-        reference_descriptors:
-            ``(M, D)``: the descriptors that reference was indexed with.
+        query_descriptors, reference_index, reference_descriptors:
+            ``(N, D)`` query descriptors (their words are reused from the last :meth:`query`), which
+            indexed reference, and the ``(M, D)`` descriptors it was indexed with.
         ratio:
             Lowe's ratio (best < ratio × second best within the node).
         cross_check:
@@ -467,37 +459,47 @@ class RetrievalIndex:
     # ---- serialisation
 
     def to_bytes(self) -> bytes:
-        """Serialise vocabulary and inverted file (``numpy.savez``, no pickle)."""
-        lengths = np.array([len(w) for w in self._words], np.int64)
+        """Vocabulary, postings and descriptor words (``numpy.savez``, uncompressed, no pickle)."""
+        ptr, doc, tf = self._inv.postings()
         arrays = {
             "meta": np.array(
-                [_FORMAT_VERSION, self._voc.branching, len(self._voc.levels), int(self._voc.binary)], np.int64
+                [_FORMAT_VERSION, self._voc.branching, len(self._voc.levels), int(self._voc.binary),
+                 len(self), self.trained_references], np.int64
             ),
             "detector": np.array(self.detector),
             "scoring": np.array(self.scoring),
-            "doc_lengths": lengths,
+            "doc_lengths": np.array([len(w) for w in self._words], np.int64),
             "words": np.concatenate(self._words) if self._words else np.zeros(0, np.int32),
+            "ptr": ptr,
+            "doc": doc,
+            "tf": tf,
         }
         arrays.update({f"level{i}": c for i, c in enumerate(self._voc.levels)})
         buf = io.BytesIO()
-        np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]
+        np.savez(buf, **arrays)  # type: ignore[arg-type]
         return buf.getvalue()
 
     @classmethod
     def from_bytes(cls, data: bytes) -> RetrievalIndex:
-        """Inverse of :meth:`to_bytes`; a corrupt or foreign blob is a UserInputError."""
+        """Inverse of :meth:`to_bytes` ; a corrupt or foreign blob: UserInputError."""
         try:
             with np.load(io.BytesIO(data), allow_pickle=False) as z:
-                version, branching, depth, binary = (int(v) for v in z["meta"])
+                meta = [int(v) for v in z["meta"]]
+                version, branching, depth, binary = meta[:4]
                 if version != _FORMAT_VERSION:
                     raise UserInputError(f"retrieval index format {version} is not supported")
                 levels = [z[f"level{i}"] for i in range(depth)]
                 index = cls(
                     Vocabulary(levels, branching, bool(binary)), str(z["detector"]), str(z["scoring"])
                 )
-                if len(z["doc_lengths"]):
-                    for words in np.split(z["words"], np.cumsum(z["doc_lengths"])[:-1]):
-                        index._append(words)
+                lengths = z["doc_lengths"]
+                index._words = list(np.split(z["words"], np.cumsum(lengths)[:-1])) if len(lengths) else []
+                index._inv = InvertedFile.from_postings(
+                    index._voc.size, index.scoring, meta[4], z["ptr"], z["doc"], z["tf"]
+                )
+                index.trained_references = meta[5]
+                if len(index._words) != index._inv.n_docs:
+                    raise UserInputError("retrieval index: words and postings disagree")
         except UserInputError:
             raise
         except Exception as exc:  # zip/npz/key errors: all mean "not an index blob"

@@ -1,0 +1,170 @@
+"""Retrieval at scale: the compact inverted file, incremental growth, filters, and the index kept
+up to date in the survey file without retraining."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_retrieval import texture, transformed
+
+from db import create_survey, open_survey
+from db.index_cache import cached_index, index_key, needs_training
+from surveyor.errors import UserInputError
+from surveyor.geometry.attitude import look_rotation
+from surveyor.geometry.camera import paper_camera
+from surveyor.geometry.features import extract_features
+from surveyor.geometry.inverted_file import InvertedFile, top_k
+from surveyor.geometry.pipeline import LocalizerParams, ReferenceView
+from surveyor.geometry.retrieval import RetrievalIndex
+from surveyor.geometry.vocabulary import bag, scaled_vocabulary_size, training_descriptors
+
+
+def random_bags(rng: np.random.Generator, n: int, words: int = 5000) -> list[tuple[np.ndarray, np.ndarray]]:
+    return [bag(rng.integers(0, words, int(rng.integers(50, 300)))) for _ in range(n)]
+
+
+@pytest.mark.parametrize("scoring", ["l1", "l2"])
+def test_grown_inverted_file_scores_like_one_built_at_once(scoring):
+    rng = np.random.default_rng(1)
+    docs = random_bags(rng, 700)
+    grown = InvertedFile(5000, scoring)
+    for w, c in docs[:600]:
+        grown.append(w, c)
+    q = bag(rng.integers(0, 5000, 400))
+    before = grown.scores(*q)  # 600 documents: the delta was merged into the main segment
+    assert grown._main_docs == 600
+    for w, c in docs[600:]:
+        grown.append(w, c)
+    after = grown.scores(*q)
+    assert grown._main_docs == 600 and len(grown._delta_bags) == 100  # a delta, no merge
+    whole = InvertedFile(5000, scoring)
+    for w, c in docs:
+        whole.append(w, c)
+    np.testing.assert_allclose(after, whole.scores(*q), rtol=1e-6, atol=1e-9)
+    assert not np.allclose(before, after[:600])  # IDF and norms followed the new documents
+    # Stored and read back: the same postings, the same scores.
+    again = InvertedFile.from_postings(5000, scoring, grown.n_docs, *grown.postings())
+    np.testing.assert_allclose(again.scores(*q), after, rtol=1e-6, atol=1e-9)
+    # Brute force: the L1 score is the histogram intersection of the normalised TF-IDF vectors.
+    if scoring == "l1":
+        idf = np.log(700 / np.maximum(np.bincount(np.concatenate([w for w, _ in docs]), minlength=5000), 1))
+        def vec(w, c):
+            v = np.zeros(5000)
+            v[w] = c * idf[w]
+            return v / v.sum()
+        qv = vec(*q)
+        expected = [np.minimum(qv, vec(w, c)).sum() for w, c in docs[:50]]
+        np.testing.assert_allclose(after[:50], expected, rtol=1e-5)
+
+
+def test_filter_mask_and_partial_top_k():
+    rng = np.random.default_rng(2)
+    docs = random_bags(rng, 300)
+    inv = InvertedFile(5000)
+    for w, c in docs:
+        inv.append(w, c)
+    q = docs[17]
+    full = inv.scores(*q)
+    assert top_k(full, 3)[0] == 17
+    allowed = np.ones(300, bool)
+    allowed[17] = False
+    masked = inv.scores(*q, allowed)
+    assert masked[17] == 0 and np.allclose(masked[allowed], full[allowed])
+    assert 17 not in top_k(masked, 5)
+    # Ties go to the lower index, as a stable sort would order them.
+    s = np.array([0.0, 0.5, 0.9, 0.5, 0.5, 0.9, 0.1] * 20)
+    assert top_k(s, 4).tolist() == np.argsort(-s, kind="stable")[:4].tolist()
+    assert top_k(np.zeros(5), 3).tolist() == []  # nothing shares a word: nothing retrieved
+
+
+def test_index_allowed_argument_and_nbytes():
+    rng = np.random.default_rng(3)
+    sets = [rng.integers(0, 256, (200, 32), dtype=np.uint8) for _ in range(30)]
+    index = RetrievalIndex.build(sets, "orb", vocabulary_size=512, iterations=2, rng=0)
+    allowed = np.arange(30) % 2 == 0
+    assert index.query(sets[4], 1, allowed=allowed)[0].reference_index == 4
+    assert index.query(sets[5], 3, allowed=allowed)[0].reference_index != 5
+    with pytest.raises(UserInputError, match="allowed"):
+        index.scores(sets[0], allowed=np.ones(3, bool))
+    assert index.nbytes > 30 * 200 * 4  # at least the per-descriptor words
+
+
+def test_vocabulary_grows_with_the_database():
+    assert scaled_vocabulary_size(40) == 1280 and scaled_vocabulary_size(500) == 4096
+    assert scaled_vocabulary_size(20_000) == 160_000
+    assert training_descriptors(4096) == 50_000 and training_descriptors(160_000) == 640_000
+
+
+# --------------------------------------------------------------------------- the project file
+
+N = 24
+
+
+@pytest.fixture(scope="module")
+def views() -> list[ReferenceView]:
+    cam = paper_camera()
+    return [ReferenceView(100 + i, f"r{i}", cam, look_rotation(0.1 * i), np.array([i, 0.0, 1.5]),
+                          {"orb": extract_features(texture(i), "orb", 500, spread=False)})
+            for i in range(N)]
+
+
+@pytest.fixture(scope="module")
+def queries() -> list[np.ndarray]:
+    return [extract_features(transformed(texture(i), 100 + i), "orb", 500, spread=False).descriptors
+            for i in range(N)]
+
+
+PARAMS = LocalizerParams(retrieval_features="orb", features="orb", index_min_references=4)
+
+
+def test_index_in_the_file_is_updated_not_retrained(tmp_path, views, queries, monkeypatch):
+    path = tmp_path / "s.survey"
+    with create_survey(path) as survey:
+        survey.put_cache("retrieval-index:0123abcd", b"an index of the former key scheme")
+        index, how = cached_index(survey, views[:20], PARAMS)
+        assert how == "trained" and len(index) == 20 and index.trained_references == 20
+        assert survey.cache_keys("retrieval-index") == [index_key(PARAMS), index_key(PARAMS) + ":refs"]
+    trained = RetrievalIndex.build
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("trained again")
+
+    monkeypatch.setattr(RetrievalIndex, "build", no_training)
+    with open_survey(path) as survey:
+        again, how = cached_index(survey, views[:20], PARAMS)
+        assert how == "stored" and len(again) == 20
+        # Four captures added: the stored vocabulary indexes them, the old postings stay.
+        grown, how = cached_index(survey, views, PARAMS)
+        assert how == "updated" and len(grown) == N and grown.trained_references == 20
+        for i in (2, 21, 23):
+            assert grown.query(queries[i], 1)[0].reference_index == i
+        # Exactly the scores of an index over all 24 on that vocabulary.
+        whole = again.subset([v.features["orb"].descriptors for v in views])
+        np.testing.assert_allclose(grown.scores(queries[22]), whole.scores(queries[22]), atol=1e-12)
+        assert cached_index(survey, views, PARAMS)[1] == "stored"  # written back
+        # One removed and two swapped: reordered on the same vocabulary, positions follow the views.
+        changed = [v for v in views if v.id != 105]
+        changed[0], changed[1] = changed[1], changed[0]
+        moved, how = cached_index(survey, changed, PARAMS)
+        assert how == "updated" and len(moved) == N - 1
+        for pos in (0, 1, 9, 20):
+            i = changed[pos].id - 100
+            assert moved.query(queries[i], 1)[0].reference_index == pos
+    # Outgrown (more than twice the references it was trained on): trained again.
+    monkeypatch.setattr(RetrievalIndex, "build", trained)
+    with create_survey(tmp_path / "t.survey") as survey:
+        assert cached_index(survey, views[:8], PARAMS)[1] == "trained"
+        assert cached_index(survey, views[:16], PARAMS)[1] == "updated"
+        assert cached_index(survey, views, PARAMS)[1] == "trained"  # 24 > 2 × 8
+    assert needs_training(100, 100, 201) and not needs_training(100, 100, 200)
+    assert needs_training(100, 40, 100) and not needs_training(100, 50, 100)
+
+
+def test_read_only_file_is_used_without_writing(tmp_path, views):
+    path = tmp_path / "s.survey"
+    with create_survey(path) as survey:
+        cached_index(survey, views[:12], PARAMS)
+    with open_survey(path, readonly=True) as survey:
+        index, how = cached_index(survey, views[:14], PARAMS)
+        assert how == "updated" and len(index) == 14
+        assert cached_index(survey, views[:14], PARAMS)[1] == "updated"  # nothing was stored
