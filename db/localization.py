@@ -10,7 +10,6 @@ applied, used through :mod:`surveyor.workflows.settings` and by ``db check``).
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -18,14 +17,13 @@ from typing import Any
 
 import numpy as np
 
+from db.index_cache import cached_index
 from db.models import Capture, ResultRow
 from db.repository import Survey
-from surveyor import __version__
 from surveyor.errors import UserInputError
 from surveyor.geometry.camera import CameraModel
 from surveyor.geometry.features import Features, extract_features
 from surveyor.geometry.pipeline import LocalizationResult, Localizer, LocalizerParams, ReferenceView
-from surveyor.geometry.retrieval import RetrievalIndex
 from surveyor.progress import Progress, report
 from surveyor.survey.localizability import SurveyReference
 
@@ -159,39 +157,19 @@ def load_references(survey: Survey, detectors: Sequence[str], *, params: Localiz
     return views, stats
 
 
-def _index_key(views: Sequence[ReferenceView], params: LocalizerParams) -> str:
-    """Cache key of a retrieval index: detector, seed and exactly which references with which features."""
-    digest = hashlib.sha256(f"{__version__}:{params.retrieval_features}:{params.seed}".encode())
-    for view in views:
-        digest.update(f"|{view.id}:{len(view.features[params.retrieval_features])}".encode())
-        digest.update(view.features[params.retrieval_features].descriptors.tobytes()[:4096])
-    return f"retrieval-index:{digest.hexdigest()}"
-
-
 def build_localizer(survey: Survey, views: Sequence[ReferenceView], params: LocalizerParams,
                     progress: Progress | None = None) -> Localizer:
-    """A :class:`Localizer` over ``views`` whose retrieval index is cached in the survey file.
+    """A :class:`Localizer` over ``views`` whose retrieval index is kept in the survey file.
 
-    Training the vocabulary takes tens of seconds for a hundred references, so the trained index
-    is stored (``caches`` table) under a key of the detector, seed and reference set, and reused by
-    the next run (``Localizer(..., index=)``); with fewer references than
-    ``params.index_min_references`` there is no index and nothing is cached.
+    Training the vocabulary takes tens of seconds for a hundred references, so the index is
+    stored (``caches`` table, :mod:`db.index_cache`) and reused by the next run; when references
+    were added or removed it is updated with the stored vocabulary instead of trained again. With
+    fewer references than ``params.index_min_references`` there is no index and nothing is cached.
     """
     if len(views) < params.index_min_references:
         return Localizer(views, params, progress)
-    key = _index_key(views, params)
-    blob = survey.cache(key)
-    if blob is not None:
-        try:
-            index = RetrievalIndex.from_bytes(blob)
-        except UserInputError:
-            index = None  # unreadable (another version's format): train again
-        if index is not None and len(index) == len(views):
-            return Localizer(views, params, progress, index=index)
-    localizer = Localizer(views, params, progress)
-    if localizer.index is not None and not survey.readonly:
-        survey.put_cache(key, localizer.index.to_bytes())
-    return localizer
+    index, _ = cached_index(survey, views, params, progress)
+    return Localizer(views, params, progress, index=index)
 
 
 def pick_camera(cameras: Sequence[CameraModel], width: int, height: int) -> CameraModel | None:
