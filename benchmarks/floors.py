@@ -2,8 +2,8 @@
 
 ``python -m benchmarks.floors`` builds the virtual tower of :func:`surveyor.sim.floors.repeated_tower`
 (4 storeys, 3.8 m apart: ``L0`` a lobby with its own textures, ``L1``–``L3`` the *same* floor three
-times — same walls, posters, doors), surveys every floor with one phone (17 grid points × 8
-headings per floor, a capture every 30 s, 5 min on the stairs between floors; the survey phone's
+times — same walls, posters, doors), surveys every floor with one phone (17 grid points × 4
+headings per floor (1, 3, 5, 7), a capture every 30 s, 5 min on the stairs between floors; the survey phone's
 barometer stored with each capture as ``"pressure"`` samples), stores it in a survey file through
 the workflows (:func:`surveyor.workflows.floors.add_floor_survey`), then takes queries on every
 floor with *another* phone (its own compass, its own barometer offset) starting 20 min after the
@@ -23,8 +23,9 @@ the virtual phone's (:class:`surveyor.sim.barometer.BarometerSpec`: σ 0.03 hPa 
 random trend). A barometer-only table (no images) gives the floor-classification error against
 sensor noise.
 
-Affordable: images at **half size (456×342)**, 12 query places × 2 headings per floor (96 queries).
-``--quick``: 3 floors, 4 headings per point, 4 places per floor.
+Affordable (minutes on a shared 2-core machine): images at **half size (456×342)**, 4 of the 8
+headings per grid point (272 references), 10 query places × 2 random headings per floor (80
+queries), every 8th reference for the leave-one-out row. ``--quick``: 3 floors, 4 places per floor.
 """
 
 from __future__ import annotations
@@ -209,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     cv2.setNumThreads(1)
-    n_floors, headings, per_floor = (3, (1, 3, 5, 7), 4) if args.quick else (4, tuple(range(1, 9)), 12)
+    n_floors, headings, per_floor = (3, (1, 3, 5, 7), 4) if args.quick else (4, (1, 3, 5, 7), 10)
     wall = time.time()
     camera = paper_camera().scaled(456, 342)
     building = repeated_tower(n_floors, distinct=(0,), seed=args.seed)
@@ -324,7 +325,8 @@ def _markdown(r: dict) -> str:
         f"floors {', '.join('L' + str(i) for i in r['building']['repeated'])} identical (same textures), "
         "L0 its own. "
         f"{r['references']} references ({r['image_size'][0]}×{r['image_size'][1]}, half the benchmark "
-        f"world's size), {r['queries']} queries by another phone from 20 min after the survey. Solver "
+        f"world's size; headings 1, 3, 5, 7 of each grid point), {r['queries']} queries by another phone "
+        "from 20 min after the survey. Solver "
         f"defaults: method {r['solver']['method']}, k {r['solver']['k']}, pose features "
         f"{r['solver']['features']}, retrieval {r['solver']['retrieval_features']}.",
         "",
