@@ -49,6 +49,7 @@ class Vocabulary:
         self.levels = levels
         self.branching = branching
         self.binary = binary
+        self._sq: list[np.ndarray] | None = None  # squared norms of float centres, per level
 
     @property
     def size(self) -> int:
@@ -70,14 +71,17 @@ class Vocabulary:
         diff = centres - x[:, None, :]
         return np.einsum("nbd,nbd->nb", diff, diff)
 
-    def _descend(self, x: np.ndarray, node: np.ndarray, centres: np.ndarray) -> np.ndarray:
-        """Nearest child (row of ``centres``) of each row's current ``node``, chunked."""
+    def _descend(self, x: np.ndarray, node: np.ndarray, centres: np.ndarray,
+                 sq: np.ndarray | None = None) -> np.ndarray:
+        """Nearest child (row of ``centres``) of each row's current ``node``, chunked; ``sq``: the
+        centres' squared norms if known (float descriptors)."""
         b = self.branching
         out = np.empty(len(x), np.int64)
         step = max(1, CHUNK_BYTES // (b * x.shape[1] * x.itemsize))
         offsets = np.arange(b)
         # Float: |c|² − 2 x·c ranks like |x − c|² and needs no (n, b, D) difference array (1.4× faster).
-        sq = None if self.binary else np.einsum("kd,kd->k", centres, centres)
+        if sq is None and not self.binary:
+            sq = np.einsum("kd,kd->k", centres, centres)
         for s in range(0, len(x), step):
             cand = node[s : s + step, None] * b + offsets
             if sq is None:
@@ -91,8 +95,12 @@ class Vocabulary:
         """Leaf word of each descriptor, ``(N,)`` int64 in ``[0, size)``."""
         x = self._prepare(descriptors)
         node = np.zeros(len(x), np.int64)
-        for centres in self.levels:
-            node = self._descend(x, node, self._prepare(centres))
+        if not self.binary and self._sq is None:
+            # Per level once: a query's 1000 descriptors touch 7 of a level's 117,649 centres each.
+            self._sq = [np.einsum("kd,kd->k", c, c) for c in self.levels]
+        norms: list[np.ndarray | None] = list(self._sq) if self._sq else [None] * len(self.levels)
+        for centres, sq in zip(self.levels, norms, strict=True):
+            node = self._descend(x, node, self._prepare(centres), sq)
         return node
 
     @classmethod
