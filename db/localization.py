@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable, Mapping, Sequence
+from contextvars import ContextVar
 from dataclasses import dataclass
 from typing import Any
 
@@ -88,6 +89,14 @@ def feature_key(detector: str, max_features: int, spread: bool = True) -> str:
     return f"{detector}:{max_features}"
 
 
+#: ``extract(missing (capture, detector) pairs, max_features, spread)`` → ``{(capture id, detector):
+#: features}``: extracts the reference features missing from the cache elsewhere, all at once
+#: (:meth:`surveyor.workflows.distributed.Cluster.feature_extractor` on a Dask cluster).
+FeatureExtractor = Callable[[Sequence[tuple[Capture, str]], int, bool], Mapping[tuple[int, str], Features]]
+#: The extractor :func:`load_references` uses in this context (thread); ``None``: extract here.
+EXTRACTOR: ContextVar[FeatureExtractor | None] = ContextVar("surveyor_feature_extractor", default=None)
+
+
 @dataclass
 class FeatureStats:
     """How many reference feature sets came from the cache and how many were extracted."""
@@ -123,6 +132,9 @@ def load_references(survey: Survey, detectors: Sequence[str], *, params: Localiz
     max_features = params.max_features if max_features is None else max_features
     keys = {d: feature_key(d, max_features, params.spread) for d in detectors}
     cache = {d: survey.features_for(keys[d]) for d in detectors}
+    extract = EXTRACTOR.get()
+    prefetched = extract([(c, d) for c in captures for d in detectors if c.id not in cache[d]],
+                         max_features, params.spread) if extract is not None else {}
     cameras: dict[int, CameraModel] = {}
     stats = FeatureStats()
     views = []
@@ -139,6 +151,11 @@ def load_references(survey: Survey, detectors: Sequence[str], *, params: Localiz
                     stats.cached += 1
                 except UserInputError:
                     feats = None  # a stale/foreign cache entry: extract again
+            if feats is None and (capture.id, detector) in prefetched:  # extracted by EXTRACTOR
+                feats = prefetched[(capture.id, detector)]
+                if not survey.readonly:
+                    survey.put_features(capture.id, keys[detector], feats.to_bytes(), len(feats))
+                stats.extracted += 1
             if feats is None:
                 if image is None:
                     image = survey.image(capture.id)
