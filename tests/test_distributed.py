@@ -177,6 +177,8 @@ def test_without_dask_the_cli_says_so_in_one_line(survey_file, tmp_path, capsys,
     code, out, err = run(capsys, "evaluate", "--db", survey_file, "--leave-one-out", "--workers", "2")
     assert code == 2 and out == ""
     assert err.count("\n") == 1 and "need Dask" in err and "surveyor[cluster]" in err
+    code, out, err = run(capsys, "coverage", "--db", survey_file, "--scheduler", "tcp://127.0.0.1:8786")
+    assert code == 2 and out == "" and err.count("\n") == 1 and "need Dask" in err
 
 
 def test_unreachable_scheduler_is_one_line_and_exit_2(survey_file, tmp_path, capsys, monkeypatch):

@@ -111,6 +111,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     cov.add_argument("--no-localizability", action="store_true", help="skip the leave-one-out run")
     cov.add_argument("--leave-out", choices=LEAVE_OUT, default="point")
     cov.add_argument("--plot", type=Path, metavar="OUT.png", help="plan with one 8-sector rose per point")
+    _cluster_options(cov)
     cov.set_defaults(func=_coverage)
 
 
@@ -247,11 +248,12 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 def _coverage(args: argparse.Namespace) -> int:
     _check_outputs(args)
+    cluster = cluster_options(args.workers, args.scheduler)  # refused now when Dask is missing
     with damage_as_user_error(args.db), open_for_run(args.db) as survey:
         if not floor_coverage(survey, args.floor).points:  # cheap: before the leave-one-out run
             raise UserInputError(f"{args.db}: no grid points, so there is no coverage to compute")
         check = coverage_check(survey, args.floor, localizability=not args.no_localizability,
-                               leave_out=args.leave_out, progress=terminal_progress(),
+                               leave_out=args.leave_out, progress=terminal_progress(), cluster=cluster,
                                **solver_overrides(args))
         _print_coverage(check)
         if args.json:

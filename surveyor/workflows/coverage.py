@@ -15,6 +15,7 @@ from surveyor.progress import Progress
 from surveyor.survey.coverage import CaptureSummary, CoverageReport, compute_coverage
 from surveyor.survey.localizability import LocalizabilityReport
 from surveyor.survey.plan import GridPlan, GridPoint
+from surveyor.workflows.distributed import ClusterOptions
 from surveyor.workflows.localizability import check_localizability, enough_references
 from surveyor.workflows.settings import solver_params
 
@@ -105,9 +106,10 @@ class CoverageCheck:
 
 def coverage_check(survey: Survey, floor: str | int | None = None, *, localizability: bool = True,
                    leave_out: str = "point", progress: Progress | None = None,
-                   **overrides: Any) -> CoverageCheck:
+                   cluster: ClusterOptions | None = None, **overrides: Any) -> CoverageCheck:
     """:func:`floor_coverage`, then (``localizability``) the leave-one-out check of the floor's
-    references with the survey's stored settings plus ``overrides``, when there are enough."""
+    references with the survey's stored settings plus ``overrides``, when there are enough
+    (``cluster``: on Dask, :mod:`surveyor.workflows.distributed`)."""
     coverage = floor_coverage(survey, floor)
     if not localizability:
         return CoverageCheck(coverage, None, leave_out)
@@ -115,5 +117,5 @@ def coverage_check(survey: Survey, floor: str | int | None = None, *, localizabi
     if not enough_references(survey, params, coverage.floor_id):
         return CoverageCheck(coverage, None, leave_out, "localizability skipped: too few references")
     run = check_localizability(survey, params=params, floor_id=coverage.floor_id, leave_out=leave_out,
-                               progress=progress)
+                               progress=progress, cluster=cluster)
     return CoverageCheck(coverage, run.report, leave_out)
