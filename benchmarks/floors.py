@@ -2,8 +2,8 @@
 
 ``python -m benchmarks.floors`` builds the virtual tower of :func:`surveyor.sim.floors.repeated_tower`
 (4 storeys, 3.8 m apart: ``L0`` a lobby with its own textures, ``L1``–``L3`` the *same* floor three
-times — same walls, posters, doors), surveys every floor with one phone (17 grid points × 4
-headings per floor (1, 3, 5, 7), a capture every 30 s, 5 min on the stairs between floors; the survey phone's
+times — same walls, posters, doors), surveys every floor with one phone (17 grid points × 8
+headings per floor, a capture every 30 s, 5 min on the stairs between floors; the survey phone's
 barometer stored with each capture as ``"pressure"`` samples), stores it in a survey file through
 the workflows (:func:`surveyor.workflows.floors.add_floor_survey`), then takes queries on every
 floor with *another* phone (its own compass, its own barometer offset) starting 20 min after the
@@ -23,9 +23,10 @@ the virtual phone's (:class:`surveyor.sim.barometer.BarometerSpec`: σ 0.03 hPa 
 random trend). A barometer-only table (no images) gives the floor-classification error against
 sensor noise.
 
-Affordable (minutes on a shared 2-core machine): images at **half size (456×342)**, 4 of the 8
-headings per grid point (272 references), 10 query places × 2 random headings per floor (80
-queries), every 8th reference for the leave-one-out row. ``--quick``: 3 floors, 4 places per floor.
+Affordable (about 5 min of CPU): images at **half size (456×342)** (544 references), 12 query
+places × 2 random headings per floor (96 queries), every 8th reference for the leave-one-out row.
+Renders are cached in the temp folder by configuration (``--no-cache`` renders again).
+``--quick``: 3 floors, headings 1, 3, 5, 7, 4 places per floor.
 """
 
 from __future__ import annotations
@@ -210,16 +211,15 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     cv2.setNumThreads(1)
-    n_floors, headings, per_floor = (3, (1, 3, 5, 7), 4) if args.quick else (4, (1, 3, 5, 7), 10)
+    n_floors, headings, per_floor = (3, (1, 3, 5, 7), 4) if args.quick else (4, tuple(range(1, 9)), 12)
     wall = time.time()
     camera = paper_camera().scaled(456, 342)
     building = repeated_tower(n_floors, distinct=(0,), seed=args.seed)
     repeated = {i for group in building.repeated_groups() if len(group) > 1 for i in group}
     weather = Weather(args.seed)
     t0 = time.time()
-    cache = (
-        Path(tempfile.gettempdir()) / f"surveyor-floors-v{CACHE_VERSION}-{args.seed}-{int(args.quick)}.pkl"
-    )
+    key = f"v{CACHE_VERSION}-{args.seed}-{n_floors}x{len(headings)}x{per_floor}"
+    cache = Path(tempfile.gettempdir()) / f"surveyor-floors-{key}.pkl"
     if cache.exists() and not args.no_cache:
         refs, virtual_queries, survey_baro, query_baro, start_q = pickle.loads(cache.read_bytes())
     else:
@@ -318,15 +318,17 @@ def _markdown(r: dict) -> str:
         "",
         f"`{r['command']}` — {r['date_utc']} UTC, load average "
         f"{', '.join(f'{v:.2f}' for v in r['load_average'])}, "
-        f"wall {r['wall_s']:.0f} s (renders {r['render_wall_s']:.0f} s, reference features "
+        f"wall {r['wall_s']:.0f} s (renders {r['render_wall_s']:.0f} s, a few s when cached; reference "
+        "features "
         f"{r['reference_features_cpu_s']:.0f} s CPU).",
         "",
         f"Tower: {len(r['building']['floors'])} floors {r['building']['floor_height_m']} m apart; "
         f"floors {', '.join('L' + str(i) for i in r['building']['repeated'])} identical (same textures), "
         "L0 its own. "
         f"{r['references']} references ({r['image_size'][0]}×{r['image_size'][1]}, half the benchmark "
-        f"world's size; headings 1, 3, 5, 7 of each grid point), {r['queries']} queries by another phone "
-        "from 20 min after the survey. Solver "
+        f"world's size; {r['references'] // (17 * len(r['building']['floors']))} headings at each of 17 "
+        f"grid points per floor), {r['queries']} queries by another phone from 20 min after the survey "
+        f"({r['queries'] // (2 * len(r['building']['floors']))} places × 2 headings per floor). Solver "
         f"defaults: method {r['solver']['method']}, k {r['solver']['k']}, pose features "
         f"{r['solver']['features']}, retrieval {r['solver']['retrieval_features']}.",
         "",
