@@ -158,6 +158,16 @@ def _floor_text(q: QueryResult) -> str:
     return f", floor {for_terminal(d.floor or '?')} ({d.status})"
 
 
+def _print_floor_summary(results: list[QueryResult]) -> None:
+    """One line of floor decisions on a survey of several floors (nothing on one floor)."""
+    counts: dict[str, int] = {}
+    for q in results:
+        if q.floor is not None and q.floor.status != "single floor":
+            counts[q.floor.status] = counts.get(q.floor.status, 0) + 1
+    if counts:
+        print("floors (barometer vs images): " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
+
+
 def solver_overrides(args: argparse.Namespace) -> dict[str, Any]:
     """The solver options the user gave (``None``: not given, the survey's setting applies)."""
     method = canonical_method(args.method) if args.method else None
@@ -237,6 +247,7 @@ def _evaluate(args: argparse.Namespace) -> int:
                                    intrinsics=intrinsics, progress=progress, cluster=cluster, **overrides)
         print(run.table(f"surveyor evaluate: {for_terminal(run.title())}"))
         print(f"reference features: {run.cached} cached, {run.extracted} extracted")
+        _print_floor_summary(run.queries)
         if args.json:
             write_text(args.json, json.dumps(run.to_json(), indent=1) + "\n")
         if args.plot:
