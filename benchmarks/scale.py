@@ -300,6 +300,10 @@ def run(args: argparse.Namespace) -> dict:
         index, build = build_index(survey, dis, n, args.seed)
         row = {"build": build, "index_bytes": index.nbytes, "postings": index._inv.total_postings,
                "index": query_index(index, survey)}
+        for stop in args.stop_df:  # stop words: skip the query's words in > stop × the mean df
+            index._inv.stop_df = stop
+            row.setdefault("index_stop", {})[str(stop)] = query_index(index, survey)
+        index._inv.stop_df = args.pipeline_stop
         views = ref_views(survey, dis, n)
         if not args.no_pipeline:
             row["pipeline"] = run_pipeline(Localizer(views, params, index=index), survey, f"{n} index",
@@ -332,6 +336,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--add-at", type=int, default=20000)
     ap.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "surveyor-scale-cache")
     ap.add_argument("--speed-cache", type=Path, default=Path(tempfile.gettempdir()) / "surveyor-speed-cache")
+    ap.add_argument("--stop-df", type=lambda s: [float(v) for v in s.split(",")], default=[],
+                    help="also query with these stop-word cuts (multiples of the mean postings per word)")
+    ap.add_argument("--pipeline-stop", type=float, default=None, help="stop-word cut of the pipeline's index")
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--reuse", type=Path, help="JSON {size: row}: take the brute-force runs from there")
     args = ap.parse_args(argv)

@@ -48,6 +48,20 @@ def markdown(r: dict) -> str:
             f"({row['index_bytes'] / int(n):,.0f}) | {b['build_cpu_s']:.0f} ({b['train_cpu_s']:.0f} + "
             f"{b['build_cpu_s'] - b['train_cpu_s']:.0f}) | {_pipe(row.get('pipeline'))} "
             f"| {_pipe(row.get('brute_force'))} |")
+    stops = sorted({k for row in sizes.values() for k in row.get("index_stop", {})}, key=float)
+    if stops:
+        lines += ["", "Stop words (query words whose postings exceed *s* × the mean postings per word are "
+                  "skipped), same indexes and queries: index query CPU ms median (p90), recall@3, postings "
+                  "visited (median):", "",
+                  "| references | " + " | ".join(f"s = {s}" for s in stops) + " |",
+                  "|---|" + "---|" * len(stops)]
+        for n, row in sizes.items():
+            cells = []
+            for st in stops:
+                ix = row.get("index_stop", {}).get(st)
+                cells.append(f"{ix['cpu_ms']['median']:.2f} ({ix['cpu_ms']['p90']:.2f}), {ix['recall']:.3f}, "
+                             f"{ix['postings_visited']['median']:,.0f}" if ix else "–")
+            lines.append(f"| {int(n):,} | " + " | ".join(cells) + " |")
     base = sizes.get("500")
     lines.append("")
     if base:

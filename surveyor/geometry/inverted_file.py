@@ -84,6 +84,8 @@ class InvertedFile:
         self._stale = False
         #: Postings visited by the last :meth:`scores` (a machine-independent measure of its cost).
         self.last_postings_visited = 0
+        #: Skip query words in more than this many times the mean documents per word (None: none).
+        self.stop_df: float | None = None
 
     # ---- building
 
@@ -164,6 +166,8 @@ class InvertedFile:
         q = tf * self._idf[words]
         norm = np.abs(q).sum() if self.scoring == "l1" else np.sqrt((q * q).sum())
         keep = q > 0  # words in no document (or in all of them: idf 0) cannot change a score
+        if self.stop_df is not None:  # stop words: the query's words with the longest postings
+            keep &= self._df[words] <= self.stop_df * max(self.total_postings / self.n_words, 1.0)
         words, q = words[keep], (q[keep] / norm if norm > 0 else q[keep]).astype(np.float32)
         visited = 0
         for seg in (self._main, self._delta):
