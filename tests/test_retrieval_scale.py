@@ -168,3 +168,18 @@ def test_read_only_file_is_used_without_writing(tmp_path, views):
         index, how = cached_index(survey, views[:14], PARAMS)
         assert how == "updated" and len(index) == 14
         assert cached_index(survey, views[:14], PARAMS)[1] == "updated"  # nothing was stored
+
+
+def test_stop_words_skip_the_longest_postings():
+    rng = np.random.default_rng(4)
+    # Zipf-like words: a few very frequent ones, as real vocabularies have.
+    docs = [bag(np.minimum(rng.zipf(1.3, 400), 4999)) for _ in range(200)]
+    inv = InvertedFile(5000)
+    for w, c in docs:
+        inv.append(w, c)
+    full = inv.scores(*docs[7])
+    visited = inv.last_postings_visited
+    inv.stop_df = 2.0
+    stopped = inv.scores(*docs[7])
+    assert inv.last_postings_visited < 0.5 * visited
+    assert top_k(stopped, 1)[0] == top_k(full, 1)[0] == 7
