@@ -301,9 +301,13 @@ class SurveyBase:
         tables = ("sites", "floors", "cameras", "calibrations", "calibration_images", "grid_points",
                   "captures", "images", "sensor_samples", "features", "runs", "results")
         counts = {t: int(self._scalar(f"SELECT count(*) FROM {t}")) for t in tables}
+        # A retaken or deleted reference is history: only current ones count as references.
         counts["references"] = int(self._scalar(
-            "SELECT count(*) FROM captures WHERE role='reference' AND replaced_by IS NULL"))
-        counts["queries"] = int(self._scalar("SELECT count(*) FROM captures WHERE role='query'"))
+            "SELECT count(*) FROM captures WHERE role='reference' AND replaced_by IS NULL"
+            " AND deleted_at IS NULL"))
+        counts["queries"] = int(self._scalar(
+            "SELECT count(*) FROM captures WHERE role='query' AND deleted_at IS NULL"))
+        counts["deleted"] = int(self._scalar("SELECT count(*) FROM captures WHERE deleted_at IS NOT NULL"))
         counts["retaken"] = int(self._scalar("SELECT count(*) FROM captures WHERE replaced_by IS NOT NULL"))
         counts["reference_planes"] = int(self._scalar("SELECT count(*) FROM reference_planes"))
         return counts

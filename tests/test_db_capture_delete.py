@@ -214,3 +214,5 @@ def test_cli_delete_list_and_restore(survey_path, capsys):
     with open_survey(survey_path, readonly=True) as survey:
         assert names(survey.deleted_captures()) == ["new.jpg"]
         assert np.isfinite(survey.capture_by_name("q.jpg").position).all()
+        counts = survey.counts()  # what `db info` and the GUI's project summary read
+        assert counts["deleted"] == 1 and counts["references"] == len(survey.captures("reference"))

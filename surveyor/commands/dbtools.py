@@ -63,8 +63,7 @@ def survey_info(path: Path) -> dict:
             "file": str(path),
             "size_bytes": size,
             "meta": survey.meta(),
-            "counts": {**survey.counts(), "references": len(survey.captures("reference")),
-                       "queries": len(survey.captures("query")), "deleted": len(survey.deleted_captures())},
+            "counts": survey.counts(),
             "sites": [s["name"] for s in survey.sites()],
             "floors": [f"{f['site']}/{f['name']}" for f in survey.floors()],
             "cameras": [{"id": c.id, "name": c.name, "model": c.model, **c.camera.to_dict()}
