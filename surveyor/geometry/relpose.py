@@ -355,35 +355,22 @@ def estimate_relative_pose(
     Each side is undistorted with its own intrinsics, the essential matrix is fitted on the
     normalised points (identity camera matrix), ``recoverPose`` keeps the cheirality-consistent
     decomposition, Gauss-Newton refines it, and parallax, a homography on the same inliers and the
-    direction uncertainty flag near-planar / pure-rotation pairs (``check_degeneracy``).
+    direction uncertainty flag near-planar / pure-rotation pairs (``check_degeneracy``). Always
+    returns a :class:`RelativePose` (its attributes: the convention and the failure reasons).
 
     Parameters
     ----------
-    query_feats, ref_feats:
-        Features of the two images (same detector).
-    query_cam, ref_cam:
-        Their cameras (may differ).
-    options:
-        :class:`PoseOptions` (default ``PoseOptions()``), or just an estimator name.
+    query_feats, query_cam, ref_feats, ref_cam:
+        Features (same detector) and cameras (may differ) of the two images.
+    options, overrides:
+        :class:`PoseOptions` (default ``PoseOptions()``) or just an estimator name; ``overrides``
+        replace its fields (e.g. ``seed=1``).
     matches:
         Precomputed ``(M, 2)`` (query, reference) index pairs; matched here if ``None``.
     query_points, ref_points:
-        Optional ``(N, 2)`` normalised coordinates of *all* keypoints of each side
-        (:func:`normalized_points`), so a caller posing one image against several undistorts once.
+        Optional normalised coordinates of *all* keypoints of each side (undistorted once).
     fit_mask:
-        Optional ``(M,)`` bool over ``matches``: only these are given to the essential matrix and
-        the checks (the pipeline passes the inliers of the fundamental matrix that verified the
-        pair, so the robust fit starts from a high inlier ratio: the 5-point USAC ran its 2000
-        samples, 35–55 ms, on real pairs with ~40 % inliers). The result's ``matches`` and
-        ``inlier_mask`` still refer to all ``matches``. Ignored when it keeps fewer than
-        ``min_matches``.
-    overrides:
-        :class:`PoseOptions` fields replacing those of ``options`` (e.g. ``seed=1``).
-
-    Returns
-    -------
-    RelativePose
-        Always; see its attributes for the convention and the failure reasons.
+        Optional ``(M,)`` bool: only these matches are fitted (:func:`_pose_on_subset`).
     """
     opt = _options(options, overrides)
     if matches is None:
@@ -391,24 +378,9 @@ def estimate_relative_pose(
     matches = np.asarray(matches, np.int32).reshape(-1, 2)
     if fit_mask is not None:
         keep = np.flatnonzero(np.asarray(fit_mask, bool).reshape(-1))
-        if (
-            len(fit_mask) == len(matches)
-            and len(keep) >= max(opt.min_matches, 5)
-            and len(keep) < len(matches)
-        ):
-            pose = estimate_relative_pose(
-                query_feats,
-                query_cam,
-                ref_feats,
-                ref_cam,
-                opt,
-                matches=matches[keep],
-                query_points=query_points,
-                ref_points=ref_points,
-            )
-            inlier_mask = np.zeros(len(matches), bool)
-            inlier_mask[keep[pose.inlier_mask]] = True
-            return dataclasses.replace(pose, matches=matches, inlier_mask=inlier_mask, n_matches=len(matches))
+        if len(fit_mask) == len(matches) and max(opt.min_matches, 5) <= len(keep) < len(matches):
+            pair = (query_feats, query_cam, ref_feats, ref_cam)
+            return _pose_on_subset(pair, opt, matches, keep, query_points, ref_points)
     if len(matches) < max(opt.min_matches, 5):
         return _failure(
             f"too few matches ({len(matches)} < {max(opt.min_matches, 5)})", matches, opt.estimator
@@ -445,6 +417,36 @@ def estimate_relative_pose(
         return RelativePose(success=True, reason=None, confidence=1.0 - math.exp(-n_good / 60.0), **estimate)
     verdict = _degeneracy(R, t, p_ref[inlier_mask], p_q[inlier_mask], threshold, focal, opt)
     return RelativePose(**verdict, **estimate)
+
+
+def _pose_on_subset(
+    pair: tuple[Features, CameraModel, Features, CameraModel],
+    opt: PoseOptions,
+    matches: np.ndarray,
+    keep: np.ndarray,
+    query_points: np.ndarray | None,
+    ref_points: np.ndarray | None,
+) -> RelativePose:
+    """The pose fitted on ``matches[keep]``, reported over all ``matches``.
+
+    The pipeline keeps the inliers of the fundamental matrix that verified the pair, so the
+    robust fit starts from a high inlier ratio: on the whole match set the 5-point USAC ran its
+    2000 samples (35–55 ms) on real pairs with ~40 % inliers.
+    """
+    q_feats, q_cam, r_feats, r_cam = pair
+    pose = estimate_relative_pose(
+        q_feats,
+        q_cam,
+        r_feats,
+        r_cam,
+        opt,
+        matches=matches[keep],
+        query_points=query_points,
+        ref_points=ref_points,
+    )
+    inlier_mask = np.zeros(len(matches), bool)
+    inlier_mask[keep[pose.inlier_mask]] = True
+    return dataclasses.replace(pose, matches=matches, inlier_mask=inlier_mask, n_matches=len(matches))
 
 
 def _skew(v: np.ndarray) -> np.ndarray:

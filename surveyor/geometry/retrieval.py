@@ -555,23 +555,16 @@ def verify_candidates(
     ransac_threshold_px, confidence:
         RANSAC inlier threshold (pixels) and confidence.
     estimator:
-        ``"usac"`` (default): OpenCV's USAC with the 8-point solver (``USAC_FM_8PTS``, SPRT
-        model rejection, local optimisation, at most 1000 samples); ``"ransac"``: plain
-        ``FM_RANSAC`` (up to 1000 iterations of the 7-point solver on every candidate). On
-        tum_fr3_teddy's 16-candidate shortlists USAC took ~1 ms per candidate against ~6 ms
-        (up to 20 ms on the hopeless ones) and found a few more inliers on good pairs.
+        ``"usac"`` (default, ``USAC_FM_8PTS``: ~1 ms per tum_fr3_teddy candidate) or
+        ``"ransac"`` (``FM_RANSAC``: ~6 ms, up to 20 ms on hopeless ones); at most 1000 samples.
     min_matches:
         Below this many matches (at least 8) no fundamental matrix is fitted and inliers are 0.
 
-    Returns
-    -------
-    Up to ``k`` :class:`VerifiedCandidate`, best first.
+    Returns up to ``k`` :class:`VerifiedCandidate`, best first.
     """
     k = _check_k(k)
     if estimator not in _FM_METHODS:
-        raise UserInputError(
-            f"unknown verification estimator {estimator!r}; choose one of {', '.join(_FM_METHODS)}"
-        )
+        raise UserInputError(f"unknown verification estimator {estimator!r}; choose usac or ransac")
     out = []
     for rank, cand in enumerate(candidates):
         idx, score = (cand.reference_index, cand.score) if isinstance(cand, Candidate) else (int(cand), 0.0)
