@@ -104,13 +104,14 @@ def measure_size(n: int, seed: int, keep: Path | None = None, small: bool = Fals
                          f"{size / 1e6:.1f} MB, JPEG payload {jpeg_bytes / 1e6:.1f} MB "
                          f"(overhead {100 * (size - jpeg_bytes) / jpeg_bytes:.1f} %)")
             print(lines[-1])
-        open_list, opens, reads, decodes, coverage = [], [], [], [], []
+        open_list, opens, reads, decodes, coverage, cpu_list, cpu_cov = [], [], [], [], [], [], []
         for _ in range(9):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             with open_survey(path) as survey:
                 t_open = time.perf_counter()
                 captures = survey.captures()
                 t1 = time.perf_counter()
+                cpu_list.append(time.process_time() - c0)
                 open_list.append(t1 - t0)
                 opens.append(t_open - t0)
                 for cid in rng.choice([c.id for c in captures], 50, replace=False):
@@ -120,16 +121,19 @@ def measure_size(n: int, seed: int, keep: Path | None = None, small: bool = Fals
                     cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
                     reads.append(t3 - t2)
                     decodes.append(time.perf_counter() - t3)
-                t4 = time.perf_counter()
+                t4, c4 = time.perf_counter(), time.process_time()
                 cov = floor_coverage(survey)
                 coverage.append(time.perf_counter() - t4)
+                cpu_cov.append(time.process_time() - c4)
         n = len(captures)
         lines += [
             f"open + list {n} captures: median {_ms(statistics.median(open_list))}, "
             f"max {_ms(max(open_list))}   (target < 200 ms; open alone median "
-            f"{_ms(statistics.median(opens))}); runs: {', '.join(f'{1000 * t:.0f}' for t in open_list)} ms",
+            f"{_ms(statistics.median(opens))}; process CPU median {_ms(statistics.median(cpu_list))}); "
+            f"runs: {', '.join(f'{1000 * t:.0f}' for t in open_list)} ms",
             f"coverage of the floor (workflows.coverage.floor_coverage, {len(cov.plan.points)} grid points): "
-            f"median {_ms(statistics.median(coverage))}, max {_ms(max(coverage))}   (target < 1 s)",
+            f"median {_ms(statistics.median(coverage))}, max {_ms(max(coverage))}, process CPU median "
+            f"{_ms(statistics.median(cpu_cov))}   (target < 1 s)",
             f"read one image (bytes):   median {_ms(statistics.median(reads))}, "
             f"p95 {_ms(float(np.percentile(reads, 95)))}   (target < 10 ms)",
             f"decode it (OpenCV, not the file's cost): median {_ms(statistics.median(decodes))}",
