@@ -25,7 +25,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from db.colmap import import_colmap
 from db.repository import open_survey
 from surveyor.geometry.confidence import coverage_of, family, scale_for
 from surveyor.geometry.methods import METHODS
@@ -50,28 +49,15 @@ def _rows(localizer, items) -> list[dict]:
 
 
 def real_set(name: str, work: Path, every: int, seed: int) -> tuple[dict, list[dict]]:
-    from benchmarks.real import DATA, SETS, load_set, noisy_prior, production_localizer
+    from benchmarks.real import SETS, prepare_set
 
-    spec = {s.name: s for s in SETS}[name]
-    root = DATA / name
-    path = work / f"{name}.survey"
-    import_colmap(root / "model", root / "images", path)
-    survey = open_survey(path)
-    try:
-        t0 = time.perf_counter()
-        params, views, localizer = production_localizer(survey)
-        build_s = time.perf_counter() - t0
-        queries = load_set(spec, survey, views)[:: max(1, every)]
-    finally:
-        survey.close()
-    up = np.array([0.0, 0.0, 1.0]) if spec.z_up else -np.mean([v.R_wc[:, 1] for v in views], axis=0)
-    rng = np.random.default_rng(seed)
-    priors = [noisy_prior(q.R_wc, up, rng) for q in queries]
+    prepared = prepare_set({s.name: s for s in SETS}[name], work, seed, every=every)
     items = [(q.name, q.image, q.camera, q.C_w, p, q.exclude or None)
-             for q, prior in zip(queries, priors, strict=True) for p in (None, prior)]
-    meta = {"set": name, "references": len(views), "queries": len(queries), "calibrate_and_build_s": build_s,
-            "scales": dict(params.solver.uncertainty_scales)}
-    return meta, _rows(localizer, items)
+             for q, prior in zip(prepared.queries, prepared.priors, strict=True) for p in (None, prior)]
+    meta = {"set": name, "references": len(prepared.views), "queries": len(prepared.queries),
+            "calibrate_and_build_s": prepared.build_s,
+            "scales": dict(prepared.params.solver.uncertainty_scales)}
+    return meta, _rows(prepared.localizer, items)
 
 
 def virtual_set(work: Path, seed: int) -> tuple[dict, list[dict]]:

@@ -239,23 +239,29 @@ def _stats(errors: list[float], ms: list[float], unc: list[float] | None = None)
 
 def production_localizer(survey, overrides: dict | None = None):
     """``(params, views, localizer)`` exactly as ``surveyor evaluate`` builds them: the survey's
-    stored settings over the defaults (the workflows layer where it exists)."""
-    try:
-        from surveyor.workflows.localize import SurveyLocalizer
-        from surveyor.workflows.settings import solver_params
-    except ImportError:  # before the workflows layer: the same steps from db.localization
-        from db.localization import build_localizer, load_references, survey_params
+    stored settings over the defaults, through the workflows layer."""
+    from surveyor.workflows.localize import SurveyLocalizer
+    from surveyor.workflows.settings import solver_params
 
-        params = survey_params(survey, **(overrides or {}))
-        views, _ = load_references(survey, {params.features, params.retrieval_features}, params=params)
-        return params, views, build_localizer(survey, views, params)
     surveyed = SurveyLocalizer(survey, solver_params(survey, **(overrides or {})))
     return surveyed.params, surveyed.references.views, surveyed.localizer
 
 
-def run_set(
-    spec: RealSet, work: Path, seed: int, params_override: dict | None = None, every: int = 1
-) -> dict:
+@dataclass
+class PreparedSet:
+    """A real set imported into a survey file, its production localizer and its queries, each
+    with a seeded noisy phone prior (what both this benchmark and ``benchmarks.confidence`` run)."""
+
+    params: object
+    views: list
+    localizer: object
+    queries: list[Query]
+    priors: list[np.ndarray]
+    build_s: float
+
+
+def prepare_set(spec: RealSet, work: Path, seed: int, params_override: dict | None = None,
+                every: int = 1) -> PreparedSet:
     root = DATA / spec.name
     db_path = work / f"{spec.name}.survey"
     import_colmap(root / "model", root / "images", db_path)
@@ -271,7 +277,16 @@ def run_set(
     up = np.array([0.0, 0.0, 1.0]) if spec.z_up else -np.mean([v.R_wc[:, 1] for v in views], axis=0)
     rng = np.random.default_rng(seed)
     priors = [noisy_prior(q.R_wc, up, rng) for q in queries]
+    return PreparedSet(params, views, localizer, queries, priors, build_s)
 
+
+def run_set(
+    spec: RealSet, work: Path, seed: int, params_override: dict | None = None, every: int = 1
+) -> dict:
+    root = DATA / spec.name
+    prepared = prepare_set(spec, work, seed, params_override, every)
+    params, views, localizer = prepared.params, prepared.views, prepared.localizer
+    queries, priors, build_s = prepared.queries, prepared.priors, prepared.build_s
     ref_images = [cv2.imread(str(root / "images" / v.name), cv2.IMREAD_COLOR) for v in views]
     paper = PaperStyle(ref_images, [v.camera for v in views], [v.C_w for v in views], [v.R_wc for v in views])
     del ref_images
