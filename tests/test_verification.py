@@ -32,3 +32,26 @@ def test_usac_and_ransac_verification_rank_alike_and_bad_names_are_refused():
     assert [(v.reference_index, v.inliers) for v in again] == [(v.reference_index, v.inliers) for v in usac]
     with pytest.raises(UserInputError, match="verification estimator"):
         verify_candidates(query, refs, [0], 1, estimator="lmeds")
+
+
+def test_a_usac_failure_on_a_degenerate_match_set_falls_back_to_ransac(monkeypatch):
+    """OpenCV 5's USAC raised ``!model.empty()`` inside verification on the demo's 304×228 renders
+    (tests/test_workflows_demo_project.py failed with it): such a fit is redone by FM_RANSAC."""
+    import cv2
+
+    building = VirtualBuilding(0)
+    image = building.render(look_rotation(0.1, 0.03), np.array([34.2, 0.25, 1.55]), CAM)
+    query = extract_features(image, "sift")
+    refs = [extract_features(building.render(look_rotation(0.0), np.array([33.9, 0.6, 1.5]), CAM), "sift")]
+    real = cv2.findFundamentalMat
+
+    def usac_fails(p, q, method, *args):
+        if method == cv2.USAC_FM_8PTS:
+            raise cv2.error("OpenCV(5.1.0) estimator.cpp:418: error: (-215:Assertion failed) !model.empty()")
+        return real(p, q, method, *args)
+
+    monkeypatch.setattr(cv2, "findFundamentalMat", usac_fails)
+    (fallback,) = verify_candidates(query, refs, [0], 1)
+    monkeypatch.setattr(cv2, "findFundamentalMat", real)
+    (ransac,) = verify_candidates(query, refs, [0], 1, estimator="ransac")
+    assert fallback.inliers == ransac.inliers > 40

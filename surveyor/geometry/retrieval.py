@@ -509,7 +509,6 @@ class RetrievalIndex:
 
 # --------------------------------------------------------------------------- geometric verification
 
-
 _FM_METHODS = {"usac": cv2.USAC_FM_8PTS, "ransac": cv2.FM_RANSAC}
 
 
@@ -577,17 +576,25 @@ def verify_candidates(
             pairs = index.match(query.descriptors, idx, ref.descriptors, ratio=ratio, cross_check=cross_check)
         mask = np.zeros(len(pairs), bool)
         if len(pairs) >= max(min_matches, 8):
-            cv2.setRNGSeed(0)
-            _, m = cv2.findFundamentalMat(
-                query.keypoints[pairs[:, 0]],
-                ref.keypoints[pairs[:, 1]],
-                _FM_METHODS[estimator],
-                ransac_threshold_px,
-                confidence,
-                1000,
-            )
+            p, q = query.keypoints[pairs[:, 0]], ref.keypoints[pairs[:, 1]]
+            m = _fundamental_inliers(p, q, _FM_METHODS[estimator], ransac_threshold_px, confidence)
             if m is not None and len(m) == len(pairs):
                 mask = m.ravel().astype(bool)
         out.append((rank, VerifiedCandidate(idx, float(score), len(pairs), int(mask.sum()), pairs, mask)))
     out.sort(key=lambda rv: (-rv[1].inliers, -rv[1].matches, rv[0]))
     return [v for _, v in out[:k]]
+
+
+def _fundamental_inliers(p: np.ndarray, q: np.ndarray, method: int, threshold_px: float,
+                         confidence: float) -> np.ndarray | None:
+    """The inlier mask of a seeded fundamental-matrix fit (``None``: no model). OpenCV 5's USAC
+    raises (``!model.empty()``) on some degenerate match sets (seen on 304×228 demo renders) where
+    FM_RANSAC finds a weak or no model: those are fitted by FM_RANSAC, as before USAC."""
+    try:
+        cv2.setRNGSeed(0)
+        return cv2.findFundamentalMat(p, q, method, threshold_px, confidence, 1000)[1]
+    except cv2.error:
+        if method == cv2.FM_RANSAC:
+            raise
+    cv2.setRNGSeed(0)
+    return cv2.findFundamentalMat(p, q, cv2.FM_RANSAC, threshold_px, confidence, 1000)[1]
