@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import gc
 import json
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -18,6 +20,19 @@ from db.samples import SamplesMixin
 from db.sites import SitesMixin
 from surveyor.errors import UserInputError
 from surveyor.fileio import safe_relative_path
+
+
+@contextmanager
+def _gc_paused() -> Iterator[None]:
+    """Python's cyclic garbage collector off while a listing builds its many small objects (none of
+    them cyclic): at 20,000 captures its passes over the growing heap cost more than the listing."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
 
 
 class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
@@ -97,15 +112,22 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
         "i.format", "i.size_bytes", "i.width", "i.height", "c.replaced_by", "c.deleted_at")
 
     def _select_captures(self, where: str = "", params: Sequence = ()) -> list[Capture]:
-        """Captures of one query. Listing 2,000 must stay well under 200 ms, so the JSON columns are
-        decoded in one ``json.loads`` per column rather than one per row."""
+        """Captures of one query. Listing 20,000 should take under 200 ms, so the JSON columns are
+        decoded in one ``json.loads`` per column rather than one per row, and the garbage collector
+        waits until the listing is built."""
+        with _gc_paused():
+            return self._build_captures(where, params)
+
+    def _build_captures(self, where: str, params: Sequence) -> list[Capture]:
         rows = self.conn.execute(
             f"SELECT {', '.join(self._CAPTURE_COLUMNS)} FROM captures c "
             "LEFT JOIN images i ON i.id = c.image_id "
             f"LEFT JOIN grid_points g ON g.id = c.point_id {where} ORDER BY c.id", params).fetchall()
         if not rows:
             return []
-        columns = list(zip(*rows, strict=True))
+        # Only the columns decoded in bulk are transposed (the pose and the JSON columns).
+        columns: list[Sequence] = [[r[i] for r in rows] if i in (10, 11, 12, 13, 17, 18) else ()
+                                   for i in range(len(self._CAPTURE_COLUMNS))]
         try:
             rotations, positions, rangefinders, qualities = self._decode_columns(columns)
         except (TypeError, ValueError):
@@ -116,20 +138,18 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
         missing = [r for r in rows if r[22] is None]
         if missing:
             raise damaged(self.path, f"capture {missing[0][0]} ({missing[0][1]!r}): its image row is missing")
-        out = []
-        for k, r in enumerate(rows):
-            out.append(Capture(
-                id=r[0], name=r[1], role=r[2], floor_id=r[3], point_id=r[4], point_label=r[5], heading=r[6],
-                camera_id=r[7], calibration_id=r[8], image_id=r[9], position=positions[k].copy(),
-                rotation_wc=rotations[k].copy(), euler_deg=None if r[14] is None else (r[14], r[15], r[16]),
-                rangefinder=rangefinders[k], quality=qualities[k], operator=r[19], captured_at=r[20],
-                source=r[21], image_sha256=r[22], image_format=r[23], image_size_bytes=r[24], width=r[25],
-                height=r[26], replaced_by=r[27], deleted_at=r[28]))
-        return out
+        # Each capture's position and rotation are its own rows of the listing's two arrays (views,
+        # not copies: changing one capture's array changes no other capture, nor the file).
+        return [Capture(
+            r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8], r[9], position, rotation,
+            None if r[14] is None else (r[14], r[15], r[16]), rangefinder, quality, r[19], r[20],
+            r[21], r[22], r[23], r[24], r[25], r[26], r[27], r[28])
+            for r, position, rotation, rangefinder, quality
+            in zip(rows, positions, rotations, rangefinders, qualities, strict=True)]
 
     def _decode_columns(self, columns: Sequence[Sequence], named: str | None = None):
         """Rotations (n, 3, 3), positions (n, 3), rangefinder and quality dicts of the listed rows."""
-        n = len(columns[0])
+        n = len(columns[13])
 
         def decode(index: int, what: str) -> list:
             try:
@@ -146,7 +166,7 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
         rangefinders, qualities = decode(17, "rangefinder"), decode(18, "quality")
         try:
             rotations_array = np.array(rotations, dtype=np.float64).reshape(n, 3, 3)
-            positions = np.array(columns[10:13], dtype=np.float64).T.reshape(n, 3)
+            positions = np.ascontiguousarray(np.array(columns[10:13], dtype=np.float64).T)
         except (TypeError, ValueError):
             if named:
                 raise damaged(self.path, f"{named}: the pose is not 3 numbers and a 3×3 matrix") from None
@@ -165,6 +185,32 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
         clauses += ([] if deleted else ["c.deleted_at IS NULL"]) + (["c.role=?"] if role else [])
         where = "WHERE " + " AND ".join(clauses) if clauses else ""
         return self._select_captures(where, (role,) if role else ())
+
+    def coverage_rows(self, floor_id: int) -> list[tuple[int, str | None, int | None, dict]]:
+        """``(id, point label, heading, quality dict)`` of the current references of the floor and of
+        those stored without a floor, by id: what coverage reads, without building full
+        :class:`Capture` objects (the same rows and quality dicts as :meth:`captures`)."""
+        where = ("WHERE c.replaced_by IS NULL AND c.deleted_at IS NULL AND c.role='reference' "
+                 "AND (c.floor_id=? OR c.floor_id IS NULL)")
+        with _gc_paused():
+            rows = self.conn.execute(
+                "SELECT c.id, c.name, g.label, c.heading, c.quality, i.id FROM captures c "
+                "LEFT JOIN images i ON i.id = c.image_id "
+                f"LEFT JOIN grid_points g ON g.id = c.point_id {where} ORDER BY c.id", (floor_id,)).fetchall()
+            if not rows:
+                return []
+            try:
+                qualities = json.loads("[" + ",".join(r[4] for r in rows) + "]")
+                if len(qualities) != len(rows) or not all(isinstance(q, dict) for q in qualities):
+                    raise ValueError
+            except (TypeError, ValueError):
+                self._select_captures(where, (floor_id,))  # names the damaged capture and column
+                raise damaged(self.path, "a capture's JSON columns do not decode") from None
+            missing = [r for r in rows if r[5] is None]
+            if missing:
+                first = missing[0]
+                raise damaged(self.path, f"capture {first[0]} ({first[1]!r}): its image row is missing")
+            return [(r[0], r[2], r[3], q) for r, q in zip(rows, qualities, strict=True)]
 
     def deleted_captures(self, role: str | None = None) -> list[Capture]:
         """The deleted captures (kept in the file, restorable), by id."""

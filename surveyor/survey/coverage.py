@@ -24,6 +24,10 @@ from surveyor.survey.plan import HEADINGS, GridPlan, GridPoint
 from surveyor.survey.quality import Verdict
 from surveyor.survey.walk import Target
 
+#: Verdict by its value (``Verdict(value)`` without the enum machinery, once per capture).
+_VERDICT_OF: dict[str, Verdict] = {v.value: v for v in Verdict}
+_VERDICTS = tuple(Verdict)
+
 
 class CellState(StrEnum):
     """State of one grid point × heading."""
@@ -65,11 +69,10 @@ class CaptureSummary:
         A capture stored without quality data counts as passed (e.g. imported references).
         """
         quality = quality or {}
-        try:
-            verdict = Verdict(str(quality.get("verdict", Verdict.PASS)))
-        except ValueError:
+        verdict = _VERDICT_OF.get(str(quality.get("verdict", Verdict.PASS)))
+        if verdict is None:
             raise UserInputError(f"capture {capture_id}: unknown quality verdict "
-                                 f"{quality.get('verdict')!r}") from None
+                                 f"{quality.get('verdict')!r}")
         raw = quality.get("reasons") or ()
         reasons = tuple(str(r) for r in raw) if isinstance(raw, list | tuple) else (str(raw),)
         return cls(point, heading, verdict, reasons, capture_id)
@@ -222,32 +225,34 @@ def compute_coverage(plan: GridPlan | Iterable[GridPoint], captures: Iterable[Ca
     labels = [p.label for p in plan]
     if len(set(labels)) != len(labels):
         raise UserInputError("coverage needs unique grid point labels")
-    planned = {Target(label, h) for label in labels for h in headings}
-    latest: dict[Target, CaptureSummary] = {}
-    attempts: dict[Target, int] = {}
+    # Plain (label, heading) tuples as keys: they hash and compare as Target does, at a tenth of
+    # the cost (20,000 captures and cells at building scale).
+    cell_targets = [((label, h), Target(label, h)) for label in labels for h in headings]
+    planned = {key for key, _ in cell_targets}
+    latest: dict[tuple, CaptureSummary] = {}
+    attempts: dict[tuple, int] = {}
     unplanned: list[CaptureSummary] = []
     for capture in captures:
         if capture.heading is not None and capture.heading not in HEADINGS:
             raise UserInputError(f"capture {capture.capture_id}: heading must be 1…8, got {capture.heading}")
-        if capture.verdict not in tuple(Verdict):
+        if capture.verdict not in _VERDICTS:
             raise UserInputError(f"capture {capture.capture_id}: unknown quality verdict {capture.verdict!r}")
-        target = (Target(capture.point, capture.heading)
-                  if capture.point is not None and capture.heading is not None else None)
-        if target is None or target not in planned:
+        key = (capture.point, capture.heading)
+        if capture.point is None or capture.heading is None or key not in planned:
             unplanned.append(capture)
             continue
-        latest[target] = capture
-        attempts[target] = attempts.get(target, 0) + 1
+        latest[key] = capture
+        attempts[key] = attempts.get(key, 0) + 1
+    state_of: dict[object, CellState] = {}  # verdict -> state, decided once per distinct verdict
     cells = []
-    for label in labels:
-        for h in headings:
-            target = Target(label, h)
-            deciding = latest.get(target)
-            if deciding is None:
-                state = CellState.MISSING
-            elif Verdict(deciding.verdict) in poor_verdicts:
-                state = CellState.POOR
-            else:
-                state = CellState.GOOD
-            cells.append(Cell(target, state, deciding, attempts.get(target, 0)))
+    for key, target in cell_targets:
+        deciding = latest.get(key)
+        if deciding is None:
+            state = CellState.MISSING
+        elif deciding.verdict in state_of:
+            state = state_of[deciding.verdict]
+        else:
+            state = CellState.POOR if Verdict(deciding.verdict) in poor_verdicts else CellState.GOOD
+            state_of[deciding.verdict] = state
+        cells.append(Cell(target, state, deciding, attempts.get(key, 0)))
     return CoverageReport(tuple(cells), tuple(unplanned), tuple(headings))

@@ -64,8 +64,8 @@ class FloorCoverage:
 
 def capture_summaries(survey: Survey, floor_id: int) -> list[CaptureSummary]:
     """What coverage needs of the floor's reference captures (oldest first)."""
-    return [CaptureSummary.from_quality(c.point_label, c.heading, c.quality, c.id)
-            for c in survey.captures("reference") if c.floor_id in (floor_id, None)]
+    return [CaptureSummary.from_quality(label, heading, quality, capture_id)
+            for capture_id, label, heading, quality in survey.coverage_rows(floor_id)]
 
 
 def floor_coverage(survey: Survey, floor: str | int | None = None) -> FloorCoverage:

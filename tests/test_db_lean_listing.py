@@ -1,0 +1,113 @@
+"""The building-scale listing paths (issue 14) give what the full capture objects give.
+
+Coverage reads a lean query (:meth:`db.Survey.coverage_rows`) instead of every :class:`Capture`;
+``captures()`` shares one position and one rotation array per listing. Both must stay equal to the
+full path: same rows, same order, same quality dicts, the same coverage, the same damage errors.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+
+import numpy as np
+import pytest
+from helpers import jpeg
+
+from db import NewCapture, create_survey, open_survey
+from surveyor.errors import UserInputError
+from surveyor.geometry.attitude import look_rotation
+from surveyor.geometry.camera import paper_camera
+from surveyor.survey.coverage import CaptureSummary, CellState, compute_coverage
+from surveyor.workflows.coverage import floor_coverage, grid_plan
+
+
+@pytest.fixture
+def mixed(tmp_path):
+    """Two floors; passes, warnings, failures with reasons; a retake; a deleted shot; a query; a
+    reference stored without a floor; a shot at an unplanned heading of another floor's point."""
+    path = tmp_path / "mixed.survey"
+    qualities = [{"verdict": "pass"}, {"verdict": "fail", "reasons": ["blurred"]}, {},
+                 {"verdict": "warn", "reasons": "heading off"}, {"verdict": "pass", "blur": 150.0}]
+    with create_survey(path, site="hall", floor="ground") as survey:
+        ground = survey.default_floor_id()
+        upper = survey.add_floor("upper", level=1)
+        camera = survey.add_camera(paper_camera().scaled(64, 48), name="cam")
+        for floor in (ground, upper):
+            survey.add_grid_point("a", 0.0, 0.0, floor_id=floor)
+            survey.add_grid_point("b", 1.0, 0.0, floor_id=floor)
+        shots = [(ground, "a", h) for h in range(1, 9)] + [(ground, "b", 3), (ground, "b", 3),
+                                                           (upper, "a", 1), (upper, "b", 5)]
+        ids = []
+        for i, (floor, label, heading) in enumerate(shots):
+            ids.append(survey.add_capture(NewCapture(
+                name=f"{floor}_{label}_h{heading}_{i}.jpg", image=jpeg(i), camera_id=camera,
+                position=[0.1 * i, 0.2, 1.5], rotation_wc=look_rotation(np.radians(45 * (heading - 1))),
+                floor_id=floor, point_label=label, heading=heading, quality=qualities[i % len(qualities)],
+                rangefinder={"x": float(i)})))
+        survey.delete_capture(ids[4])
+        for role, name in (("reference", "loose.jpg"), ("query", "q.jpg")):
+            survey.add_capture(NewCapture(name=name, image=jpeg(50 + len(name)), camera_id=camera,
+                                          position=[1.0, 2.0, 3.0], rotation_wc=look_rotation(0.3),
+                                          role=role, quality={"verdict": "fail"}))
+    return path, ground, upper
+
+
+def _full_summaries(survey, floor_id):
+    """The coverage input as it was read before the lean query: from the full capture objects."""
+    return [CaptureSummary.from_quality(c.point_label, c.heading, c.quality, c.id)
+            for c in survey.captures("reference") if c.floor_id in (floor_id, None)]
+
+
+def test_coverage_rows_and_coverage_equal_the_full_objects(mixed):
+    path, ground, upper = mixed
+    with open_survey(path, readonly=True) as survey:
+        for floor in (ground, upper):
+            full = [(c.id, c.point_label, c.heading, c.quality)
+                    for c in survey.captures("reference") if c.floor_id in (floor, None)]
+            assert survey.coverage_rows(floor) == full and len(full) >= 3
+            expected = compute_coverage(grid_plan(survey, floor), _full_summaries(survey, floor))
+            report = floor_coverage(survey, floor).report
+            assert report.cells == expected.cells and report.unplanned == expected.unplanned
+            assert report.to_json() == expected.to_json()
+        down = floor_coverage(survey, ground).report
+        retake = down.cell("b", 3)  # the retake decides; the shot it replaced is history
+        shots = [c.id for c in survey.captures(history=True) if c.point_label == "b" and c.heading == 3]
+        assert retake.attempts == 1 and len(shots) == 2 and retake.capture.capture_id == max(shots)
+        assert down.count(CellState.POOR) >= 1 and down.count(CellState.GOOD) >= 1
+        assert [u.point for u in down.unplanned] == [None]  # the reference stored without a floor
+
+
+def test_listing_arrays_are_each_capture_s_own(mixed):
+    path, _ground, _upper = mixed
+    with open_survey(path, readonly=True) as survey:
+        first, second = survey.captures(), survey.captures()
+        single = [survey.capture(c.id) for c in first]
+        for a, b, c in zip(first, second, single, strict=True):
+            assert a.id == b.id == c.id and a.name == b.name == c.name
+            assert a.position.shape == (3,) and a.rotation_wc.shape == (3, 3)
+            assert a.position.flags.c_contiguous and a.rotation_wc.flags.c_contiguous  # as OpenCV needs
+            assert np.array_equal(a.position, c.position) and np.array_equal(a.rotation_wc, c.rotation_wc)
+            assert a.quality == c.quality and a.rangefinder == c.rangefinder and a.euler_deg == c.euler_deg
+        first[0].position[:] = 99.0
+        first[0].rotation_wc[:] = 0.0
+        assert not np.any(first[1].position == 99.0) and np.any(first[1].rotation_wc)
+        assert np.array_equal(survey.captures()[0].position, single[0].position)
+
+
+@pytest.mark.parametrize(("sql", "message"), [
+    ("UPDATE captures SET quality='{'", "quality is not valid JSON"),
+    ("UPDATE captures SET quality='[]'", "quality is not a JSON object"),
+    ("DELETE FROM images", "its image row is missing"),
+])
+def test_coverage_names_a_damaged_capture_like_the_listing(mixed, sql, message):
+    path, ground, _upper = mixed
+    conn = sqlite3.connect(path, isolation_level=None)
+    conn.execute("PRAGMA foreign_keys = OFF")
+    conn.execute(sql)
+    conn.close()
+    with open_survey(path, readonly=True) as survey:
+        with pytest.raises(UserInputError, match=message) as listing:
+            survey.captures()
+        with pytest.raises(UserInputError, match=message) as coverage:
+            floor_coverage(survey, ground)
+        assert str(coverage.value) == str(listing.value)
