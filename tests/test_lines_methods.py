@@ -162,3 +162,31 @@ def test_identical_reference_positions():
     for m in METHODS:
         res = solve(m, pairs)
         assert np.isfinite(res.position).all()
+
+
+def test_fused_single_ray_uses_corroborated_weak_pnp_and_soft_lines():
+    # One trusted line (the other pairs have too few inliers): along it only the weak centroid
+    # prior fixed the position. Two reference-pair structures whose PnP poses (below
+    # pnp_min_inliers) agree, or a posed pair below min_inliers, must pin it instead.
+    from surveyor.geometry.structure import PnPPose
+
+    q = np.array([1.2, 2.5, 1.5])
+    pairs, R_q = _pairs(REFS, C_q=q)
+    for p in pairs[1:]:
+        p.pose.inliers = 13  # posed, but below min_inliers (15)
+    params = SolverParams()
+    soft = solve("fused", pairs, params=params)
+    assert soft.method_used == "fused:lines"
+    assert np.linalg.norm(soft.position - q) < 0.1
+    weak = [
+        PnPPose(q + d, R_q, 13, 40, 1.0, a, b, 0.01)
+        for d, (a, b) in zip((np.array([0.01, 0, 0]), np.array([-0.01, 0, 0])), ((0, 1), (1, 2)), strict=True)
+    ]
+    for p in pairs[1:]:
+        p.pose.R = None  # no pose: only the weak PnP can help
+    res = solve("fused", pairs, params=params, pnp=weak)
+    assert res.method_used == "fused:pnp"
+    assert np.linalg.norm(res.position - q) < 0.02
+    # One weak estimate that the trusted line does not pass is not taken.
+    lone = [PnPPose(q + np.array([0.0, 0.0, 0.8]), R_q, 13, 40, 1.0, 0, 1, 0.01)]
+    assert solve("fused", pairs, params=params, pnp=lone).method_used == "fused:ray"

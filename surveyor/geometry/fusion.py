@@ -11,7 +11,11 @@
 3. PnP against the metric structure of reference pairs (:func:`fuse_pnp`) is taken when it agrees
    with those lines (median normalised residual of the lines at the PnP position small), or when
    there are no two lines to check it with but several PnP estimates agree.
-4. Otherwise the centroid, labelled ``centroid`` in ``method_used``.
+4. With at most one line left (its position along the ray held only by the weak centroid prior):
+   PnP estimates below ``pnp_min_inliers`` when corroborated (:func:`_corroborated_weak_pnp`),
+   else the posed pairs below ``min_inliers`` beside that line at a quarter of the weight
+   (:func:`_with_soft_lines`).
+5. Otherwise the centroid, labelled ``centroid`` in ``method_used``.
 
 ``uncertainty_m`` here is the *raw* 3D radius of the evidence: from the line covariance, the
 first-order σ and the spread of the PnP estimates, or the references' spread for the centroid.
@@ -156,14 +160,19 @@ def _line_sigmas(pairs: Sequence[PairEvidence], idx: np.ndarray, params: SolverP
 
 
 def fuse_pnp(
-    estimates: list[PnPPose], pairs, prior_R_wc, params
+    estimates: list[PnPPose], pairs, prior_R_wc, params, min_inliers: int | None = None
 ) -> tuple[np.ndarray, np.ndarray, list] | None:
-    """Weighted medoid of the plausible PnP estimates, then the mean of those near it."""
+    """Weighted medoid of the plausible PnP estimates, then the mean of those near it.
+
+    ``min_inliers`` (default ``params.pnp_min_inliers``) is the fewest PnP inliers an estimate
+    needs to count.
+    """
     good = []
     spread = max((np.linalg.norm(a.C_w - b.C_w) for a in pairs for b in pairs), default=0.0)
     middle = centroid(pairs)
+    floor = params.pnp_min_inliers if min_inliers is None else min_inliers
     for e in estimates:
-        if e.inliers < params.pnp_min_inliers:
+        if e.inliers < floor:
             continue
         if (
             prior_R_wc is not None
@@ -185,6 +194,62 @@ def fuse_pnp(
     position = (w[near, None] * C[near]).sum(0) / w[near].sum()
     R = average_rotation([e.R_wc for e, n in zip(good, near, strict=True) if n], w[near])
     return position, R, [e for e, n in zip(good, near, strict=True) if n]
+
+
+#: A pair with a pose but fewer inliers than ``min_inliers`` counts, beside a single trusted
+#: line, with its direction σ multiplied by this (a quarter of the weight).
+SOFT_LINE_SIGMA_FACTOR = 2.0
+
+
+def _with_soft_lines(pairs, params, keep, fix, idx, middle, spread):
+    """Add the posed pairs below ``min_inliers`` to a single trusted line, with softer weight."""
+    soft = np.array(
+        [
+            not k and p.pose.usable and p.pose.inliers < params.min_inliers
+            for p, k in zip(pairs, keep, strict=True)
+        ],
+        bool,
+    )
+    if not soft.any():
+        return fix, idx, *_line_arrays(pairs, idx, params)
+    one = idx[fix.kept]
+    both = np.concatenate([one, np.flatnonzero(soft)])
+    origins, directions, sigmas = _line_arrays(pairs, both, params)
+    sigmas[1:] *= SOFT_LINE_SIGMA_FACTOR
+    new = metric_line_point(origins, directions, sigmas, middle, 2.0 * spread, params.max_line_sigmas)
+    if not new.kept[0] or new.kept.sum() < 2:
+        return fix, idx, *_line_arrays(pairs, idx, params)
+    note = f"{int(new.kept.sum()) - 1} posed pair(s) below min_inliers at lower weight"
+    new.note = "; ".join(n for n in (new.note, note) if n)
+    return new, both, origins, directions, sigmas
+
+
+def _line_arrays(pairs, idx, params):
+    origins = np.array([pairs[i].C_w for i in idx]).reshape(-1, 3)
+    directions = np.array([pairs[i].line().direction for i in idx]).reshape(-1, 3)
+    return origins, directions, _line_sigmas(pairs, idx, params)
+
+
+def _corroborated_weak_pnp(pnp, pairs, prior_R_wc, params, fix, origins, directions, sigmas):
+    """PnP estimates with fewer inliers than ``pnp_min_inliers``, taken only when corroborated.
+
+    Used when at most one line is left: along one ray (or with none) the position is otherwise
+    pinned only by the weak centroid prior, while a metric pose, even from few inliers, fixes
+    it. A weak estimate alone may be a chance fit, so it counts only if an independent piece of
+    evidence agrees: a second reference-pair structure giving the same position (the fused
+    estimates' own agreement), or the one trusted line passing it within its own σ.
+    """
+    weak = fuse_pnp(pnp, pairs, prior_R_wc, params, min_inliers=0)
+    if weak is None:
+        return None
+    if len({(e.ref_a, e.ref_b) for e in weak[2]}) > 1:
+        return weak
+    if fix is not None and fix.kept.any():
+        k = fix.kept
+        r = _normalised_residuals(weak[0], origins[k], directions[k], sigmas[k])
+        if float(np.max(r)) <= params.pnp_line_agreement:
+            return weak
+    return None
 
 
 def _normalised_residuals(point, origins, directions, sigmas) -> np.ndarray:
@@ -228,12 +293,19 @@ def fused(pairs, params, prior_R_wc=None, pnp=None, method="fused") -> MethodRes
     note = "; ".join(why)
     pnp_fix = fuse_pnp(pnp, pairs, prior_R_wc, params) if pnp else None
     fix, idx = None, np.flatnonzero(keep)
+    origins = directions = sigmas = np.zeros((0, 3))
     if len(idx):
         origins = np.array([pairs[i].C_w for i in idx])
         directions = np.array([pairs[i].line().direction for i in idx])
         sigmas = _line_sigmas(pairs, idx, params)
         fix = metric_line_point(origins, directions, sigmas, middle, 2.0 * spread, params.max_line_sigmas)
     n_lines = int(fix.kept.sum()) if fix is not None else 0
+    if pnp_fix is None and pnp and n_lines < 2:
+        pnp_fix = _corroborated_weak_pnp(pnp, pairs, prior_R_wc, params, fix, origins, directions, sigmas)
+    if pnp_fix is None and n_lines == 1:
+        soft = _with_soft_lines(pairs, params, keep, fix, idx, middle, spread)
+        fix, idx, origins, directions, sigmas = soft
+        n_lines = int(fix.kept.sum())
     if pnp_fix is not None:
         # PnP is refused only when one structure's pose is contradicted by lines that agree among
         # themselves: it is taken when the lines pass it, when several reference-pair structures
