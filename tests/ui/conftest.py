@@ -79,3 +79,25 @@ def make_window(qtbot, tmp_path) -> Callable:
 @pytest.fixture
 def window(make_window):
     return make_window()
+
+
+def _place_plan_by_clicks(site) -> dict:
+    """Scale, origin and axis of the Site tab's loaded 400×300 plan placed by clicks as a user
+    would: (50, 250)–(250, 250) px is 5 m, the origin at (50, 250), +X straight up the image.
+    Returns the placement (40 px/m, rotated 90°)."""
+    site.set_tool("scale")
+    site.scale_distance.setValue(5.0)
+    world = site.floor_plan.pixel_to_world
+    site.view.click_at(*world((50.0, 250.0)))
+    site.view.click_at(*world((250.0, 250.0)))
+    site.set_tool("origin")
+    site.view.click_at(*site.floor_plan.pixel_to_world((50.0, 250.0)))
+    site.set_tool("axis")
+    site.view.click_at(*site.floor_plan.pixel_to_world((50.0, 50.0)))
+    return site.floor_plan.to_dict()
+
+
+@pytest.fixture
+def place_plan_by_clicks() -> Callable:
+    """:func:`_place_plan_by_clicks` for tests that place a plan and go on from there."""
+    return _place_plan_by_clicks

@@ -301,7 +301,8 @@ def test_plan_edits_undo_block_point_edit_and_placement(window, qtbot, tmp_path)
     assert site.floor_plan.origin_px != moved
 
 
-def test_plan_placement_clicks_do_not_rewrite_the_plan_image(window, qtbot, tmp_path, monkeypatch):
+def test_plan_placement_clicks_do_not_rewrite_the_plan_image(window, qtbot, tmp_path, monkeypatch,
+                                                             place_plan_by_clicks):
     """Scale, origin and axis clicks (and their undo/redo) update the placement only: the stored
     image row and its bytes stay, and the image is never re-encoded (it cost ~0.35 s a click)."""
     import cv2
@@ -322,16 +323,7 @@ def test_plan_placement_clicks_do_not_rewrite_the_plan_image(window, qtbot, tmp_
     real_imencode = cv2.imencode
     monkeypatch.setattr(cv2, "imencode", lambda *a, **k: encodes.append(1) or real_imencode(*a, **k))
 
-    site.set_tool("scale")
-    site.scale_distance.setValue(5.0)
-    world = site.floor_plan.pixel_to_world
-    site.view.click_at(*world((50.0, 250.0)))
-    site.view.click_at(*world((250.0, 250.0)))
-    site.set_tool("origin")
-    site.view.click_at(*site.floor_plan.pixel_to_world((50.0, 250.0)))
-    site.set_tool("axis")
-    site.view.click_at(*site.floor_plan.pixel_to_world((50.0, 50.0)))
-    placed = site.floor_plan.to_dict()
+    placed = place_plan_by_clicks(site)
     assert placed["scale_px_per_m"] == pytest.approx(40.0) and placed["rotation_deg"] == pytest.approx(90.0)
     window.context.undo.undo()
     assert site.floor_plan.to_dict()["rotation_deg"] == pytest.approx(0.0)

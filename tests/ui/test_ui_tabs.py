@@ -185,7 +185,8 @@ def test_shutter_remote_key_takes_a_shot(window, qtbot, tmp_path):
     assert stored.rangefinder["sources"] == ["rangefinder"] * 3
 
 
-def test_site_plan_points_planes_and_active_calibration_survive_reopen(window, qtbot, tmp_path):
+def test_site_plan_points_planes_and_active_calibration_survive_reopen(window, qtbot, tmp_path,
+                                                                        place_plan_by_clicks):
     from PySide6.QtWidgets import QMessageBox
 
     from surveyor.ui.cameras_dialog import CamerasDialog
@@ -197,16 +198,7 @@ def test_site_plan_points_planes_and_active_calibration_survive_reopen(window, q
     cv2.imwrite(str(tmp_path / "plan.png"), image)
     with qtbot.waitSignal(site.runner.finished, timeout=5000):
         site.load_image(tmp_path / "plan.png")
-    site.set_tool("scale")
-    site.scale_distance.setValue(5.0)
-    world = site.floor_plan.pixel_to_world
-    site.view.click_at(*world((50.0, 250.0)))
-    site.view.click_at(*world((250.0, 250.0)))
-    site.set_tool("origin")
-    site.view.click_at(*site.floor_plan.pixel_to_world((50.0, 250.0)))
-    site.set_tool("axis")
-    site.view.click_at(*site.floor_plan.pixel_to_world((50.0, 50.0)))  # +X straight up the image
-    placed = site.floor_plan.to_dict()
+    placed = place_plan_by_clicks(site)  # 40 px/m, +X straight up the image
     site.block_nx.setValue(3)
     site.block_ny.setValue(1)
     site.add_block()
