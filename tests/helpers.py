@@ -8,7 +8,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from db import NewCapture
 from surveyor.cli import main
+from surveyor.geometry.attitude import look_rotation
 
 # A COLMAP model written by hand. Poses worked out on paper (R_cw from the quaternion, C = -R_cwᵀ t):
 #   1: q = 1, t = 0                        → R_wc = I, C = (0, 0, 0)
@@ -76,3 +78,10 @@ def run(capsys, *argv) -> tuple[int, str, str]:
     code = main([str(a) for a in argv])
     out, err = capsys.readouterr()
     return code, out, err
+
+
+def shot(name: str, cam: int, seed: int, heading: int | None = 1, point: str | None = "P1",
+         role: str = "reference", spread_m: float = 0.0) -> NewCapture:
+    """A small capture at (1, 2 + spread_m·seed, 1.5) looking along yaw 0.2·seed, image ``jpeg(seed)``."""
+    return NewCapture(name=name, image=jpeg(seed), camera_id=cam, position=[1.0, 2.0 + spread_m * seed, 1.5],
+                      rotation_wc=look_rotation(0.2 * seed), point_label=point, heading=heading, role=role)

@@ -9,10 +9,10 @@ import sqlite3
 
 import numpy as np
 import pytest
-from helpers import digest, jpeg, run
+from helpers import digest, jpeg, run, shot
 
 import db.schema as schema
-from db import NewCapture, create_survey, open_survey
+from db import create_survey, open_survey
 from db.check import check_survey
 from db.colmap import export_colmap
 from db.csvio import export_csv
@@ -26,12 +26,6 @@ from surveyor.workflows.capture import delete_capture, deleted_captures, restore
 from surveyor.workflows.coverage import floor_coverage
 
 
-def shot(name: str, cam: int, seed: int, heading: int | None = 1, point: str | None = "P1",
-         role: str = "reference") -> NewCapture:
-    return NewCapture(name=name, image=jpeg(seed), camera_id=cam, position=[1.0, 2.0 + 0.1 * seed, 1.5],
-                      rotation_wc=look_rotation(0.2 * seed), point_label=point, heading=heading, role=role)
-
-
 @pytest.fixture
 def survey_path(tmp_path):
     """P1 h1 shot twice (``old`` replaced by the retake ``new``), P1 h2 and P2 h1 once, one query."""
@@ -42,8 +36,8 @@ def survey_path(tmp_path):
         survey.add_grid_point("P2", 3.0, 2.0, 1.5)
         for i, (name, heading, point) in enumerate(
                 [("old.jpg", 1, "P1"), ("new.jpg", 1, "P1"), ("h2.jpg", 2, "P1"), ("p2.jpg", 1, "P2")]):
-            survey.add_capture(shot(name, cam, i, heading=heading, point=point))
-        survey.add_capture(shot("q.jpg", cam, 6, heading=None, point=None, role="query"))
+            survey.add_capture(shot(name, cam, i, heading=heading, point=point, spread_m=0.1))
+        survey.add_capture(shot("q.jpg", cam, 6, heading=None, point=None, role="query", spread_m=0.1))
     return path
 
 
@@ -67,7 +61,7 @@ def test_a_deleted_retake_leaves_its_slot_empty_and_the_old_shot_history(survey_
         assert [s.value for s in coverage.rose("P1")][:2] == ["missing", "good"]
         assert check_survey(survey).ok, check_survey(survey).problems
         # The slot is free: a new shot there is a fresh reference, not a retake of anything.
-        fresh = survey.add_capture(shot("fresh.jpg", new.camera_id, 9))
+        fresh = survey.add_capture(shot("fresh.jpg", new.camera_id, 9, spread_m=0.1))
         assert survey.retaken(fresh) == [] and survey.capture(new.id).replaced_by is None
         # …and the deleted one cannot be restored over it: the message names the current one.
         with pytest.raises(UserInputError, match=r"fresh\.jpg is the reference"):
@@ -179,7 +173,8 @@ def test_migration_from_schema_6_keeps_the_current_reference_and_allows_deleting
         delete_capture(survey, "s2.jpg")
         assert survey.captures("reference") == []  # s1.jpg stays history
         cam = survey.cameras()[0].id
-        survey.add_capture(shot("s3.jpg", cam, 3))  # the index lets a new shot take the free slot
+        # The index lets a new shot take the free slot.
+        survey.add_capture(shot("s3.jpg", cam, 3, spread_m=0.1))
         assert names(survey.captures("reference")) == ["s3.jpg"]
         assert check_survey(survey).ok, check_survey(survey).problems
 

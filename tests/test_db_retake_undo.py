@@ -4,19 +4,12 @@ current again, the retake is kept as its history, one current reference per poin
 from __future__ import annotations
 
 import pytest
-from helpers import jpeg
+from helpers import shot
 
-from db import NewCapture, create_survey, open_survey
+from db import create_survey, open_survey
 from db.check import check_survey
 from surveyor.errors import UserInputError
-from surveyor.geometry.attitude import look_rotation
 from surveyor.geometry.camera import paper_camera
-
-
-def shot(name: str, cam: int, seed: int, heading: int | None = 1, point: str | None = "P1",
-         role: str = "reference") -> NewCapture:
-    return NewCapture(name=name, image=jpeg(seed), camera_id=cam, position=[1.0, 2.0, 1.5],
-                      rotation_wc=look_rotation(0.2 * seed), point_label=point, heading=heading, role=role)
 
 
 @pytest.fixture
