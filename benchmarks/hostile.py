@@ -1631,6 +1631,15 @@ def _write_result(args: argparse.Namespace, text: str, started: str, took_s: flo
     return out
 
 
+
+def _print_kills(head: str, copies: str, result, start: float) -> int:
+    """One kill loop's line and its failures; returns how many failed."""
+    print(f"\n{head}; failures: {len(result.failures)}; {copies}: {len(result.raw_copy_failures)} "
+          f"({time.monotonic() - start:.0f} s)")
+    for line in result.failures + result.raw_copy_failures:
+        print(f"  {line}")
+    return len(result.failures) + len(result.raw_copy_failures)
+
 def main(argv: list[str] | None = None) -> int:
     tee = _Tee(sys.stdout)
     started = time.strftime("%Y-%m-%d %H:%M", time.gmtime())
@@ -1668,25 +1677,15 @@ def _run(argv: list[str] | None) -> tuple[int, argparse.Namespace]:
         if args.only in (None, "kill"):
             start = time.monotonic()
             kills = kill_loop(scratch / "kill", kills=10 if args.quick else 50, seed=args.seed)
-            print(
-                f"\nkill loop: {sum(kills.kills.values())} SIGKILLs ({dict(kills.kills)}), {kills.reported} "
-                f"captures reported committed; failures: {len(kills.failures)}; copies of the .survey "
-                f"alone that fail: {len(kills.raw_copy_failures)} ({time.monotonic() - start:.0f} s)"
-            )
-            for line in kills.failures + kills.raw_copy_failures:
-                print(f"  {line}")
-            failures += len(kills.failures) + len(kills.raw_copy_failures)
+            failures += _print_kills(
+                f"kill loop: {sum(kills.kills.values())} SIGKILLs ({dict(kills.kills)}), {kills.reported} "
+                "captures reported committed", "copies of the .survey alone that fail", kills, start)
             start = time.monotonic()
             inside = write_back_kill_loop(scratch / "kill-write-back", kills=10 if args.quick else 40,
                                           seed=args.seed)
-            print(
-                f"\nkills inside the write-back of a 3.5 MiB commit: {sum(inside.kills.values())} SIGKILLs, "
-                f"{inside.reported} copies of the file alone; failures: {len(inside.failures)}; "
-                f"copies that fail: {len(inside.raw_copy_failures)} ({time.monotonic() - start:.0f} s)"
-            )
-            for line in inside.failures + inside.raw_copy_failures:
-                print(f"  {line}")
-            failures += len(inside.failures) + len(inside.raw_copy_failures)
+            failures += _print_kills(
+                f"kills inside the write-back of a 3.5 MiB commit: {sum(inside.kills.values())} SIGKILLs, "
+                f"{inside.reported} copies of the file alone", "copies that fail", inside, start)
         if args.only in (None, "race"):
             start = time.monotonic()
             race = creation_race(scratch / "race", runs=6 if args.quick else 20)
