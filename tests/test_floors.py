@@ -246,6 +246,45 @@ def test_sensor_logger_barometer_csv_gives_pressure_samples(tmp_path):
     assert counts.get("implausible pressure") == 1 and counts.get("bad row", 0) >= 1
 
 
+def test_sensor_logger_http_push_barometer_gives_pressure_samples(no_leaked_threads):
+    """Sensor Logger pushes the same sensors as its CSV export, by lower-case name
+    (``tszheichoi/awesome-sensor-logger`` PUSHING.md schema): ``barometer`` with ``values.pressure``
+    in hPa (mbar) and ``relativeAltitude`` — the ``Barometer.csv`` columns."""
+    import http.client
+    import json
+
+    from surveyor.devices.registry import open_device
+    from tests.polling import poll
+
+    source = open_device("phone", "sensorlogger:http://127.0.0.1:0")
+    try:
+        assert poll(lambda: source.port != 0 and "listening" in source.status.reason, 3.0)
+        t0 = 1_698_501_144_401_773_000
+        acc, mag = expected_phone_readings(look_rotation(0.3), 48.0 * np.array([0.5, 0.0, 0.866]))
+        gravity, field = (dict(zip("xyz", map(float, v), strict=True)) for v in (acc, mag))
+        payload = []
+        for i in range(10):
+            t = t0 + i * 100_000_000
+            payload += [{"name": "gravity", "time": t, "values": gravity},
+                        {"name": "magnetometer", "time": t, "values": field},
+                        {"name": "barometer", "time": t,
+                         "values": {"relativeAltitude": 0.01 * i, "pressure": 1009.8 - 0.001 * i}}]
+        payload.append({"name": "barometer", "time": t0, "values": {"pressure": 100.98}})  # kPa
+        payload.append({"name": "barometer", "time": t0, "values": {"relativeAltitude": 1.0}})
+        body = json.dumps({"messageId": 1, "payload": payload}).encode()
+        connection = http.client.HTTPConnection("127.0.0.1", source.port, timeout=3.0)
+        connection.request("POST", "/data", body, {"Content-Type": "application/json"})
+        assert connection.getresponse().status == 200
+        connection.close()
+        pressure = [s for s in source.samples(-math.inf) if s.sensor == "pressure"]
+        assert [round(s.x, 3) for s in pressure] == [round(1009.8 - 0.001 * i, 3) for i in range(10)]
+        assert source.pressure_at(pressure[4].t, window_s=0.15) == pytest.approx(1009.796)
+        counts = source.rejects.counts()
+        assert counts.get("implausible pressure") == 1 and counts.get("bad sample") == 1
+    finally:
+        source.close()
+
+
 @pytest.mark.parametrize("text", [
     '"Time (s)","Pressure (hPa)"\n0.000000000E0,1.013251953E3\n1.001531250E-1,1.013249878E3\n'
     '2.003052500E-1,1.013246826E3\n',

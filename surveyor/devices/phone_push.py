@@ -6,7 +6,7 @@ import json
 import threading
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
-from surveyor.devices.base import Clock
+from surveyor.devices.base import Clock, SensorSample
 from surveyor.devices.phone import PHONE_PARAMS, phone_options
 from surveyor.devices.phone_net import (
     MAX_REPLY_BYTES,
@@ -14,6 +14,7 @@ from surveyor.devices.phone_net import (
     listen_address,
     no_json_constant,
 )
+from surveyor.devices.phone_pressure import PressureBuffer, merged
 from surveyor.devices.registry import DeviceURL
 from surveyor.devices.worker import ReconnectingWorker
 from surveyor.errors import UserInputError
@@ -30,7 +31,9 @@ class SensorLoggerReceiver(StreamingSource):
 
     Accelerometer samples come from ``totalacceleration`` or ``gravity`` (Android's
     ``accelerometer`` lacks gravity); the magnetometer from ``magnetometer``. ``platform=ios``
-    flips the acceleration sign (iOS without "Standardise Units & Frames").
+    flips the acceleration sign (iOS without "Standardise Units & Frames"). ``barometer`` entries
+    (``values.pressure`` in hPa = mbar, as in the CSV export's ``Barometer.csv``; UNITS.md) are
+    kept as ``"pressure"`` samples for the floor table and :meth:`pressure_at`.
     """
 
     def __init__(
@@ -48,6 +51,7 @@ class SensorLoggerReceiver(StreamingSource):
         self.host, self.port = host, port
         self.ios = ios
         self.messages = 0
+        self.pressure = PressureBuffer(self.rejects)
         self._server: BoundedHTTPServer | None = None
         self._receive_lock = threading.Lock()
         self._worker = ReconnectingWorker(
@@ -93,9 +97,22 @@ class SensorLoggerReceiver(StreamingSource):
             self.messages += 1
             if samples:
                 self.sync.observe(max(t for _, t, _ in samples), arrival)
-            accepted = sum(self._add_sample(kind, self.sync.to_host(t), xyz) for kind, t, xyz in samples)
+            accepted = 0
+            for kind, t, xyz in samples:
+                if kind == "pressure":
+                    self.pressure.add(self.sync.to_host(t), xyz[0])
+                else:
+                    accepted += self._add_sample(kind, self.sync.to_host(t), xyz)
         self._arrived(accepted)
         return True
+
+    def samples(self, since: float) -> list[SensorSample]:
+        """Attitude samples and, when the phone pushes its barometer, ``"pressure"`` samples (hPa)."""
+        return merged(super().samples(since), self.pressure.samples(since, self.url))
+
+    def pressure_at(self, t: float, window_s: float = 1.0) -> float:
+        """Median pressure (hPa) around host time ``t`` (:class:`StaleReadingError` without one)."""
+        return self.pressure.at(t, window_s)
 
     def _push_sample(self, item: object) -> tuple[str, float, tuple[float, float, float]] | None:
         """``(kind, phone time s, xyz)`` of one payload entry we use, None for others (bad ones counted)."""
@@ -103,7 +120,8 @@ class SensorLoggerReceiver(StreamingSource):
             self.rejects.reject("bad sample", str(item)[:80])
             return None
         name = str(item.get("name", "")).lower()
-        kind = "mag" if name == "magnetometer" else "acc" if name in _SENSOR_LOGGER_ACC else None
+        kind = {"magnetometer": "mag", "barometer": "pressure"}.get(name)
+        kind = "acc" if name in _SENSOR_LOGGER_ACC else kind
         if kind is None:
             return None
         values, time_ns = item.get("values"), item.get("time")
@@ -113,6 +131,12 @@ class SensorLoggerReceiver(StreamingSource):
         if not (EPOCH_NS_RANGE[0] < time_ns < EPOCH_NS_RANGE[1]):
             self.rejects.reject("implausible time", f"{name} time={time_ns!r}"[:80])
             return None
+        if kind == "pressure":
+            hpa = values.get("pressure")
+            if not isinstance(hpa, (int, float)) or isinstance(hpa, bool):
+                self.rejects.reject("bad sample", str(item)[:80])
+                return None
+            return kind, time_ns * 1e-9, (float(hpa), 0.0, 0.0)
         xyz = [values.get(axis) for axis in "xyz"]
         numbers = [float(v) for v in xyz if isinstance(v, (int, float)) and not isinstance(v, bool)]
         if len(numbers) != 3:
