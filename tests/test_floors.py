@@ -31,7 +31,13 @@ from surveyor.geometry.results import LocalizationResult, RetrievedReference
 from surveyor.sim.barometer import SURVEY_EPOCH_S, VirtualBarometer, Weather
 from surveyor.sim.floors import FloorSpec, MultiFloorBuilding, make_queries, survey_floors
 from surveyor.survey.barometer import HPA_PER_M, FloorTable, PressureObservation, estimate_offset
-from surveyor.workflows.floors import BarometerSettings, FloorContext, add_floor_survey, localize_on_floors
+from surveyor.workflows.floors import (
+    BarometerSettings,
+    FloorContext,
+    add_floor_survey,
+    localize_on_floors,
+    one_by_one,
+)
 from surveyor.workflows.localize import Query, SurveyLocalizer
 from surveyor.workflows.query_attitude import pressures_from_phone_log
 from surveyor.workflows.settings import solver_params
@@ -139,8 +145,8 @@ def test_session_offset_keeps_every_query_on_its_floor_in_a_repeated_building():
     readings = [(1013.0 - STEP_HPA * f + offset + 0.01 * (i % 3), end + 600 + 20 * i)
                 for i, f in enumerate(truth)]
     solver, calls = _fake_solver(ref_floor, {11, 12}, {10: 1.5, 11: 5.3, 12: 9.1})
-    done = localize_on_floors(len(truth), readings, lambda i, ex: solver(floors[truth[i]], ex), context,
-                              "fused")
+    done = localize_on_floors(len(truth), readings, one_by_one(lambda i, ex: solver(floors[truth[i]], ex)),
+                              context, "fused")
     for (results, decision), f in zip(done, truth, strict=True):
         assert decision.offset_hpa == pytest.approx(offset, abs=0.05)
         assert decision.floor == f"L{f}"
@@ -160,7 +166,7 @@ def test_without_enough_localized_queries_the_barometer_is_not_used():
     context = FloorContext({10: "L0", 11: "L1"}, dict(ref_floor), table)
     solver, _ = _fake_solver(ref_floor, {10, 11}, {10: 1.5, 11: 5.3})
     readings = [(1012.0, end), (None, None)]
-    done = localize_on_floors(2, readings, lambda i, ex: solver(10, ex), context, "fused")
+    done = localize_on_floors(2, readings, one_by_one(lambda i, ex: solver(10, ex)), context, "fused")
     assert done[0][1].status == "not calibrated" and "barometer not used" in done[0][1].note
     assert done[1][1].status == "no barometer"
 
@@ -215,6 +221,33 @@ def test_query_on_the_upper_repeated_floor_never_gets_lower_floor_references(rep
             assert result.floor.to_json()["barometer_floors"] == [building.floors[index].name]
             no_baro = localizer.localize([Query("q", vq.image, None, vq.phone_R_wc, None, camera)])[0]
             assert no_baro.floor is not None and no_baro.floor.status == "no barometer"
+
+
+def test_evaluate_with_pressure_gives_the_same_floors_serially_and_on_two_workers(repeated_survey):
+    """The floor passes run as batches, so a Dask cluster gives the serial decisions and positions."""
+    pytest.importorskip("distributed")
+    from surveyor.workflows.distributed import cluster_options
+    from surveyor.workflows.evaluate import evaluate_queries
+
+    building, survey, barometer, refs, camera, localizer = repeated_survey
+    rng = np.random.default_rng(11)
+    t = float(refs[-1].pressure_t[0]) + 60.0  # type: ignore[index]
+    queries = []
+    for index in (1, 0):
+        for vq in make_queries(building.building(index), [(9.0, 0.2)], rng, headings=(1, 5), camera=camera):
+            z = vq.true_C_w[2] + building.elevation_m(index)
+            _, values = barometer.read(z, t, rng)
+            truth = vq.true_C_w + np.array([0.0, 0.0, building.elevation_m(index)])
+            queries.append(Query(f"q{index}{len(queries)}", vq.image, truth, vq.phone_R_wc, None, camera,
+                                 float(np.median(values)), t))
+    serial = evaluate_queries(survey, queries, methods=("fused",), localizer=localizer)
+    spread = evaluate_queries(survey, queries, methods=("fused",), localizer=localizer,
+                              cluster=cluster_options(2, None))
+    floors = [entry["floor"] for entry in serial.to_json()["per_query"]]
+    assert all(f is not None and f["status"] != "no barometer" for f in floors)
+    assert floors == [entry["floor"] for entry in spread.to_json()["per_query"]]
+    for a, b in zip(serial.queries, spread.queries, strict=True):
+        assert np.array_equal(a.result.position, b.result.position)
 
 
 # --- phone formats ---------------------------------------------------------------------------------

@@ -7,7 +7,7 @@ until :meth:`EvaluationRun.record`: the CLI records a run only after its outputs
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -23,9 +23,17 @@ from surveyor.geometry.pipeline import LocalizerParams
 from surveyor.progress import Progress
 from surveyor.survey.evaluation import Evaluation, MethodSummary, collect, format_table
 from surveyor.survey.localizability import LocalizabilityReport
-from surveyor.workflows.distributed import ClusterOptions, extracting_on, localize_queries_on, open_cluster
+from surveyor.workflows.distributed import Cluster, ClusterOptions, QueryItem, extracting_on, open_cluster
+from surveyor.workflows.floors import Results
 from surveyor.workflows.localizability import check_localizability
-from surveyor.workflows.localize import Query, QueryResult, SurveyLocalizer, stored_queries
+from surveyor.workflows.localize import (
+    JobRunner,
+    LocalizationJob,
+    Query,
+    QueryResult,
+    SurveyLocalizer,
+    stored_queries,
+)
 from surveyor.workflows.settings import params_json, solver_params
 
 
@@ -78,6 +86,10 @@ class EvaluationRun:
         """The ``surveyor evaluate --json`` object (protocols/cli-json.md)."""
         data = (self.leave_one_out.to_json() if self.leave_one_out is not None else self.evaluation.to_json())
         data["default_method"] = self.params.method
+        if any(q.floor is not None and q.floor.status != "single floor" for q in self.queries):
+            per_query: list[dict[str, Any]] = data["per_query"]  # type: ignore[assignment]
+            for entry, q in zip(per_query, self.queries, strict=True):
+                entry["floor"] = q.floor.to_json() if q.floor is not None else None
         return data
 
     def record(self, survey: Survey) -> int | None:
@@ -112,12 +124,9 @@ def evaluate_queries(survey: Survey, queries: Sequence[Query], *, source: str = 
             with extracting_on(engine, survey, progress.sub(0.02, 0.25)):
                 localizer = SurveyLocalizer(survey, solver_params(survey, **overrides),
                                             progress=progress.sub(0.25, 0.3))
-        if engine is None:
-            results = localizer.localize(queries, _methods(methods), intrinsics=intrinsics,
-                                         progress=progress.sub(0.3, 1.0))
-        else:
-            results = localize_queries_on(engine, localizer, queries, _methods(methods),
-                                          intrinsics=intrinsics, progress=progress.sub(0.3, 1.0))
+        on = progress.sub(0.3, 1.0)
+        results = localizer.localize(queries, _methods(methods), intrinsics=intrinsics, progress=on,
+                                     run_jobs=None if engine is None else _on_cluster(engine, localizer, on))
     params = localizer.params
     evaluation = collect([q.name for q in queries], [np.asarray(q.truth) for q in queries],
                          [r.results for r in results], default_method=params.method)
@@ -126,6 +135,19 @@ def evaluate_queries(survey: Survey, queries: Sequence[Query], *, source: str = 
     stats = localizer.references.stats
     return EvaluationRun(source, evaluation, params, localizer.n_references, stats.cached, stats.extracted,
                          rows, results)
+
+
+def _on_cluster(engine: Cluster, localizer: SurveyLocalizer, progress: Progress) -> JobRunner:
+    """Localization jobs on ``engine`` (the reference set sent once), results in the jobs' order."""
+
+    def item(job: LocalizationJob) -> Callable[[], QueryItem]:
+        exclude = frozenset(job.exclude) if job.exclude else None
+        query = job.query
+        return lambda: QueryItem(query.name, job.camera, query.prior_R_wc, exclude, image=query.image)
+
+    def run(jobs: Sequence[LocalizationJob], methods: tuple[str, ...]) -> list[Results]:
+        return engine.localize(localizer.localizer, [item(j) for j in jobs], methods, progress)
+    return run
 
 
 def evaluate_stored(survey: Survey, *, methods: Sequence[str] | None = None, progress: Progress | None = None,

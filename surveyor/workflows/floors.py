@@ -43,9 +43,19 @@ from surveyor.survey.barometer import (
 )
 from surveyor.workflows.virtual import add_virtual_captures
 
-LocalizeFn = Callable[[int, Collection[object] | None], dict[str, LocalizationResult]]
+Results = dict[str, LocalizationResult]
+"""One localization's results by method."""
+LocalizeFn = Callable[[int, Collection[object] | None], Results]
 """``(query index, reference ids to exclude or None) → results by method``."""
+LocalizeBatch = Callable[[Sequence[tuple[int, Collection[object] | None]]], list[Results]]
+"""``[(query index, reference ids to exclude or None), …] → each job's results by method, in order``:
+one call per pass, so a cluster can run a pass's localizations at once."""
+Outcome = tuple[Results, "FloorDecision"]
 
+
+def one_by_one(localize: LocalizeFn) -> LocalizeBatch:
+    """A :data:`LocalizeBatch` that runs the jobs here, one after the other."""
+    return lambda jobs: [localize(i, exclude) for i, exclude in jobs]
 
 @dataclass(frozen=True)
 class BarometerSettings:
@@ -157,51 +167,70 @@ def _excluded(base: Collection[object] | None, extra: set[object]) -> Collection
 
 
 def localize_on_floors(n_queries: int, readings: Sequence[tuple[float | None, float | None]],
-                       localize: LocalizeFn, context: FloorContext, method: str,
+                       localize: LocalizeBatch, context: FloorContext, method: str,
                        settings: BarometerSettings | None = None,
                        base_exclude: Callable[[int], Collection[object] | None] = lambda i: None,
-                       ) -> list[tuple[dict[str, LocalizationResult], FloorDecision]]:
+                       ) -> list[Outcome]:
     """Localize ``n_queries`` queries with their ``(pressure hPa or None, time s or None)`` readings.
 
-    ``localize(i, exclude)`` runs the solver for query ``i``; ``base_exclude(i)`` are ids always
-    left out (leave-one-out). Returns each query's results and its :class:`FloorDecision`.
+    ``localize(jobs)`` runs the solver for a batch of ``(query index, exclude)`` jobs (at most two
+    batches: every query, then the ones the barometer sends to other floors); ``base_exclude(i)``
+    are ids always left out (leave-one-out). Returns each query's results and its
+    :class:`FloorDecision`.
     """
     settings = settings or BarometerSettings()
     table = context.table
     with_pressure = [i for i in range(n_queries) if readings[i][0] is not None]
     if table is None or not with_pressure:
-        out = []
-        for i in range(n_queries):
-            results = localize(i, base_exclude(i))
-            out.append((results, _visual_only(context, results[method], readings[i][0])))
-        return out
+        first = localize([(i, base_exclude(i)) for i in range(n_queries)])
+        return [(results, _visual_only(context, results[method], readings[i][0]))
+                for i, results in enumerate(first)]
     if settings.offset_hpa is not None:
-        return [_restricted(i, readings[i], localize, context, method, settings, base_exclude(i))
-                for i in range(n_queries)]
-    first = [localize(i, base_exclude(i)) for i in range(n_queries)]
+        return _run_plans([_restricted(readings[i], context, method, settings, base_exclude(i))
+                           for i in range(n_queries)], localize)
+    first = localize([(i, base_exclude(i)) for i in range(n_queries)])
     offsets = _session_offsets(first, readings, context, method, settings, with_pressure)
-    out = []
+    plans = []
     for i in range(n_queries):
         offset = offsets.get(i)
         pressure, when = readings[i]
-        visual = context.visual_floor(first[i][method])
         if pressure is None or offset is None or not offset[2]:
             decision = _visual_only(context, first[i][method], pressure)
             if pressure is not None:
                 reason = offset[3] if offset is not None else "no offset"
                 decision = FloorDecision("not calibrated", pressure, (), decision.visual, decision.floor,
                                          None, f"barometer not used: {reason}")
-            out.append((first[i], decision))
+            plans.append(_Plan(None, _as_decided(decision), first[i]))
             continue
         estimate = table.classify(pressure, when, offset_hpa=offset[0], offset_sigma_hpa=offset[1],
                                   query_sigma_hpa=settings.query_sigma_hpa, z_max=settings.z_max,
                                   offset_tracks_weather=True)
-        out.append(_second_pass(i, first[i], estimate, offset[0], pressure, visual, localize, context,
-                                method, base_exclude(i)))
-    return out
+        plans.append(_second_pass(first[i], estimate, offset[0], pressure, context, method, base_exclude(i)))
+    return _run_plans(plans, localize)
 
 
-def _session_offsets(first: Sequence[dict[str, LocalizationResult]],
+@dataclass
+class _Plan:
+    """One query's next step: localize with ``exclude`` (unless ``results`` are final already), then
+    ``finish`` the results into the outcome."""
+
+    exclude: Collection[object] | None
+    finish: Callable[[Results], Outcome]
+    results: Results | None = None
+
+
+def _as_decided(decision: FloorDecision) -> Callable[[Results], Outcome]:
+    return lambda results: (results, decision)
+
+
+def _run_plans(plans: Sequence[_Plan], localize: LocalizeBatch) -> list[Outcome]:
+    """The plans' localizations in one batch, then each plan finished in order."""
+    todo = [i for i, plan in enumerate(plans) if plan.results is None]
+    found = dict(zip(todo, localize([(i, plans[i].exclude) for i in todo]), strict=True)) if todo else {}
+    return [plan.finish(found[i] if plan.results is None else plan.results) for i, plan in enumerate(plans)]
+
+
+def _session_offsets(first: Sequence[Results],
                      readings: Sequence[tuple[float | None, float | None]], context: FloorContext,
                      method: str, settings: BarometerSettings, with_pressure: Sequence[int],
                      ) -> dict[int, tuple[float, float, bool, str]]:
@@ -242,31 +271,32 @@ def _visual_only(context: FloorContext, result: LocalizationResult, pressure: fl
                          note="no pressure reading for this query: floor from the images only")
 
 
-def _restricted(i: int, reading: tuple[float | None, float | None], localize: LocalizeFn,
-                context: FloorContext, method: str, settings: BarometerSettings,
-                base: Collection[object] | None,
-                ) -> tuple[dict[str, LocalizationResult], FloorDecision]:
+def _restricted(reading: tuple[float | None, float | None], context: FloorContext, method: str,
+                settings: BarometerSettings, base: Collection[object] | None) -> _Plan:
+    """A given offset: the query localized on the barometer's floors at once."""
     pressure, when = reading
     table = context.table
     assert table is not None and settings.offset_hpa is not None
     if pressure is None:
-        results = localize(i, base)
-        return results, _visual_only(context, results[method], None)
+        return _Plan(base, lambda results: (results, _visual_only(context, results[method], None)))
     estimate = table.classify(pressure, when, offset_hpa=settings.offset_hpa,
                               query_sigma_hpa=settings.query_sigma_hpa, z_max=settings.z_max)
     if estimate.status == "outside":
-        results = localize(i, base)
-        decision = _visual_only(context, results[method], pressure)
-        return results, FloorDecision("outside", pressure, (), decision.visual, decision.floor,
-                                      settings.offset_hpa, _outside_note(context, estimate))
-    results = localize(i, _excluded(base, context.exclusion(estimate.candidates)))
+        def outside(results: Results) -> Outcome:
+            decision = _visual_only(context, results[method], pressure)
+            return results, FloorDecision("outside", pressure, (), decision.visual, decision.floor,
+                                          settings.offset_hpa, _outside_note(context, estimate))
+        return _Plan(base, outside)
     names = context.floor_names(estimate.candidates)
-    visual = context.visual_floor(results[method]) if results[method].ok else None
-    note = "" if results[method].ok else (
-        f"no confident answer on the barometer's floor(s) {', '.join(names)}: check the pressure offset")
-    visual_name = context.names.get(visual) if visual is not None else None
-    return results, FloorDecision("restricted", pressure, names, visual_name,
-                                  names[0] if len(names) == 1 else None, settings.offset_hpa, note)
+
+    def restricted(results: Results) -> Outcome:
+        visual = context.visual_floor(results[method]) if results[method].ok else None
+        note = "" if results[method].ok else (
+            f"no confident answer on the barometer's floor(s) {', '.join(names)}: check the pressure offset")
+        visual_name = context.names.get(visual) if visual is not None else None
+        return results, FloorDecision("restricted", pressure, names, visual_name,
+                                      names[0] if len(names) == 1 else None, settings.offset_hpa, note)
+    return _Plan(_excluded(base, context.exclusion(estimate.candidates)), restricted)
 
 
 def _outside_note(context: FloorContext, estimate: FloorEstimate) -> str:
@@ -275,28 +305,33 @@ def _outside_note(context: FloorContext, estimate: FloorEstimate) -> str:
             f"{estimate.residuals_hpa[estimate.best]:+.2f} hPa): not restricted")
 
 
-def _second_pass(i: int, results: dict[str, LocalizationResult], estimate: FloorEstimate, offset: float,
-                 pressure: float, visual: int | None, localize: LocalizeFn, context: FloorContext,
-                 method: str, base: Collection[object] | None,
-                 ) -> tuple[dict[str, LocalizationResult], FloorDecision]:
+def _second_pass(results: Results, estimate: FloorEstimate, offset: float,
+                 pressure: float, context: FloorContext, method: str, base: Collection[object] | None,
+                 ) -> _Plan:
     """Keep the images' answer when it rests on the barometer's floors, else localize again on them."""
-    visual_name = context.names.get(visual) if visual is not None and results[method].ok else None
+    visual = context.visual_floor(results[method]) if results[method].ok else None
+    visual_name = context.names.get(visual) if visual is not None else None
     if estimate.status == "outside":
-        return results, FloorDecision("outside", pressure, (), visual_name, visual_name, offset,
-                                      _outside_note(context, estimate))
+        decision = FloorDecision("outside", pressure, (), visual_name, visual_name, offset,
+                                 _outside_note(context, estimate))
+        return _Plan(None, _as_decided(decision), results)
     names = context.floor_names(estimate.candidates)
     exclusion = context.exclusion(estimate.candidates)
     retrieved = {r.id for r in results[method].retrieved}
     agrees = results[method].ok and visual in estimate.candidates
-    if exclusion & retrieved or not agrees:
-        results = localize(i, _excluded(base, exclusion))
-    final = context.visual_floor(results[method]) if results[method].ok else None
-    final_name = context.names.get(final) if final is not None else (names[0] if len(names) == 1 else None)
-    if agrees:
-        return results, FloorDecision("agrees", pressure, names, visual_name, final_name, offset)
-    note = (f"the barometer says {' or '.join(names)}, the images alone said {visual_name or 'nothing'}: "
-            f"localized on {' or '.join(names)}")
-    return results, FloorDecision("disagrees", pressure, names, visual_name, final_name, offset, note)
+
+    def finish(final_results: Results) -> Outcome:
+        final = context.visual_floor(final_results[method]) if final_results[method].ok else None
+        only = names[0] if len(names) == 1 else None
+        final_name = context.names.get(final) if final is not None else only
+        if agrees:
+            return final_results, FloorDecision("agrees", pressure, names, visual_name, final_name, offset)
+        note = (f"the barometer says {' or '.join(names)}, the images alone said {visual_name or 'nothing'}: "
+                f"localized on {' or '.join(names)}")
+        return final_results, FloorDecision("disagrees", pressure, names, visual_name, final_name, offset,
+                                            note)
+    again = bool(exclusion & retrieved) or not agrees
+    return _Plan(_excluded(base, exclusion), finish, None if again else results)
 
 
 def add_floor_survey(survey: Survey, building: MultiFloorBuilding,

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-from collections.abc import Collection, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -29,7 +29,13 @@ from surveyor.geometry.camera import CameraModel
 from surveyor.geometry.pipeline import LocalizationResult, LocalizerParams
 from surveyor.progress import Progress, report
 from surveyor.survey.barometer import check_pressure, window_pressure
-from surveyor.workflows.floors import BarometerSettings, FloorContext, FloorDecision, localize_on_floors
+from surveyor.workflows.floors import (
+    BarometerSettings,
+    FloorContext,
+    FloorDecision,
+    Results,
+    localize_on_floors,
+)
 from surveyor.workflows.references import ReferenceSet
 from surveyor.workflows.settings import params_json, solver_params
 
@@ -201,7 +207,7 @@ class SurveyLocalizer:
                  min_quality: float | None = None, intrinsics: CameraModel | None = None,
                  exclude: Mapping[int, set[object]] | None = None,
                  barometer: BarometerSettings | None = None,
-                 progress: Progress | None = None) -> list[QueryResult]:
+                 progress: Progress | None = None, run_jobs: JobRunner | None = None) -> list[QueryResult]:
         """Localize each query with ``methods`` (default: the params' method); one retrieval and
         one set of pair poses per query serve every method.
 
@@ -209,28 +215,52 @@ class SurveyLocalizer:
         fails fast. ``exclude`` maps a query index to reference ids to leave out (leave-one-out).
         Queries with a pressure reading are localized on the floor(s) it says
         (:func:`~surveyor.workflows.floors.localize_on_floors`, ``barometer`` settings).
+        ``run_jobs``: where the localizations run (default here, one after the other; a Dask
+        cluster's runner gives the same results).
         """
         if min_quality is not None and not (math.isfinite(min_quality) and 0.0 <= min_quality <= 1.0):
             raise UserInputError(f"--min-quality must be within 0…1, got {min_quality}")
         methods = tuple(methods or (self.params.method,))
         cameras = [self.camera_for(q, intrinsics) for q in queries]
         method = self.params.method if self.params.method in methods else methods[0]
-        calls = [0]
+        runner = run_jobs or self._run_here(progress, len(queries))
 
-        def run(i: int, leave_out: Collection[object] | None) -> dict[str, LocalizationResult]:
-            report(progress, min(calls[0] / max(len(queries), 1), 0.99), f"localizing {queries[i].name}")
-            calls[0] += 1
-            q = queries[i]
-            return self.localizer.localize_all(q.image, cameras[i], q.prior_R_wc, q.name, methods,
-                                               exclude=leave_out)
+        def batch(jobs: Sequence[tuple[int, Collection[object] | None]]) -> list[Results]:
+            return runner([LocalizationJob(queries[i], cameras[i], ex) for i, ex in jobs], methods)
 
         readings = [(q.pressure_hpa, q.time_s) for q in queries]
-        done = localize_on_floors(len(queries), readings, run, self.floors, method, barometer,
+        done = localize_on_floors(len(queries), readings, batch, self.floors, method, barometer,
                                   base_exclude=lambda i: (exclude or {}).get(i))
         out = [QueryResult(q, results, method, min_quality, decision)
                for q, (results, decision) in zip(queries, done, strict=True)]
         report(progress, 1.0, f"{len(queries)} queries localized")
         return out
+
+    def _run_here(self, progress: Progress | None, n_queries: int) -> JobRunner:
+        calls = [0]
+
+        def run(jobs: Sequence[LocalizationJob], methods: tuple[str, ...]) -> list[Results]:
+            out = []
+            for job in jobs:
+                report(progress, min(calls[0] / max(n_queries, 1), 0.99), f"localizing {job.query.name}")
+                calls[0] += 1
+                out.append(self.localizer.localize_all(job.query.image, job.camera, job.query.prior_R_wc,
+                                                       job.query.name, methods, exclude=job.exclude))
+            return out
+        return run
+
+
+@dataclass(frozen=True)
+class LocalizationJob:
+    """One localization: the query, its intrinsics and the reference ids left out (or None)."""
+
+    query: Query
+    camera: CameraModel
+    exclude: Collection[object] | None
+
+
+JobRunner = Callable[[Sequence[LocalizationJob], tuple[str, ...]], list[Results]]
+"""``(jobs, methods) → each job's results by method, in order``."""
 
 
 @dataclass
