@@ -13,7 +13,7 @@ from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 import pyqtgraph as pg
-from PySide6.QtCore import QPointF, Qt, Signal
+from PySide6.QtCore import QPointF, QRectF, Qt, Signal
 from PySide6.QtGui import QPainterPath, QTransform
 
 from surveyor.survey.plan import HEADINGS, heading_yaw
@@ -116,6 +116,8 @@ class PlanView(pg.PlotWidget):
         ):
             self.addItem(layer)
         self.scene().sigMouseClicked.connect(self._on_click)
+        item.vb.sigRangeChanged.connect(self._declutter_labels)
+        item.vb.sigResized.connect(self._declutter_labels)
         self.legend: pg.LegendItem | None = None
 
     # -- layers ---------------------------------------------------------------------------
@@ -164,6 +166,28 @@ class PlanView(pg.PlotWidget):
                 text.setPos(p.x, p.y)
                 self.addItem(text)
                 self._labels.append(text)
+            self._declutter_labels()
+
+    def _declutter_labels(self, *_args) -> None:
+        """Show a point's label only where it overlaps no label already shown, in screen pixels:
+        zoomed out on a dense grid the labels would print over each other (unreadable), zoomed in
+        they all appear. The points themselves are always drawn."""
+        view = self.getPlotItem().vb
+        shown: list[QRectF] = []
+        for text in self._labels:
+            size = text.boundingRect()  # pixels: a TextItem ignores the view's scale
+            at = view.mapViewToScene(text.pos())
+            # anchor (-0.2, 1.1): the text sits right of and above its point
+            w, h = size.width(), size.height()
+            box = QRectF(at.x() + 0.2 * w, at.y() - 1.1 * h, w, h)
+            free = not any(box.intersects(other) for other in shown)
+            text.setVisible(free)
+            if free:
+                shown.append(box)
+
+    def visible_labels(self) -> list[str]:
+        """The point labels drawn now (after decluttering)."""
+        return [text.toPlainText() for text in self._labels if text.isVisible()]
 
     def set_selected(self, point, heading: int | None = None, arrow_length_m: float = 0.45) -> None:
         """Highlight ``point`` and draw its 8 heading arrows (the target heading bold)."""

@@ -413,6 +413,36 @@ def test_acceptance_targets_pass_and_fail():
     assert "∞" in acceptance_text(report, bad, Targets(0.95, 0.3))
 
 
+def test_point_labels_never_print_over_each_other_and_all_show_when_zoomed_in(qtbot):
+    """Seen at 1280×720: the Capture tab's small plan printed a dense grid's labels on top of each
+    other. Only labels with room are drawn; zoomed in, every one is."""
+    from surveyor.survey.plan import GridPoint
+    from surveyor.ui.app import make_application
+    from surveyor.ui.plan_view import PlanView
+
+    make_application()
+    view = PlanView()
+    qtbot.addWidget(view)
+    view.resize(600, 160)
+    points = [GridPoint(f"C{i:02d}", 30.0 + 0.9 * (i % 8), -0.9 * (i // 8), 1.5) for i in range(24)]
+    view.set_points(points)
+    view.focus((0.0, 62.0), (-3.0, 1.0), padding=0)
+    view.show()
+    qtbot.waitExposed(view)
+    crowded = view.visible_labels()
+    assert 0 < len(crowded) < len(points)
+    vb = view.getPlotItem().vb
+    boxes = []
+    for text in view._labels:
+        if text.isVisible():
+            boxes.append(text.mapRectToScene(text.boundingRect()))
+    assert not any(a.intersects(b) for i, a in enumerate(boxes) for b in boxes[i + 1:])
+    view.resize(900, 700)
+    view.focus((29.5, 37.0), (-2.5, 0.5), padding=0)
+    qtbot.waitUntil(lambda: len(view.visible_labels()) == len(points), timeout=3000)
+    assert vb.viewRange()[0][1] - vb.viewRange()[0][0] < 10
+
+
 def test_uncertainty_circle_has_the_results_radius(qtbot):
     from surveyor.ui.app import make_application
     from surveyor.ui.plan_view import PlanView
