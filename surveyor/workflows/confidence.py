@@ -18,24 +18,38 @@ import hashlib
 import json
 import math
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import numpy as np
 
 from db import Capture, Survey
-from surveyor import __version__
+from surveyor import __version__, geometry
 from surveyor.errors import UserInputError
-from surveyor.geometry.confidence import Sample, UncertaintyCalibration, calibrate
-from surveyor.geometry.methods import METHODS
+from surveyor.geometry.confidence import Sample, UncertaintyCalibration, calibrate, label_noise_m2
+from surveyor.geometry.methods import DEFAULT_METHOD, METHODS
 from surveyor.geometry.pipeline import Localizer, LocalizerParams, ReferenceView
 from surveyor.progress import Progress, report
 
-#: References localized for a calibration (all of them when the survey has fewer).
+#: References localized for a calibration (all of them when the survey has fewer), each twice:
+#: without and with its labelled attitude as the phone prior.
 SAMPLE_SIZE = 24
 #: Fewer references than this: no calibration, the raw radii (the conformal quantile needs
 #: :data:`~surveyor.geometry.confidence.MIN_SAMPLES` scores of a method).
 MIN_REFERENCES = 8
+#: References drawn per group (grid point) into the sample: two headings of a point give the
+#: label-noise estimate (:func:`~surveyor.geometry.confidence.label_noise_m2`) its pairs.
+PER_GROUP = 2
+#: A reference without a grid point (an imported walk or photo collection) is localized without
+#: its nearest this share of the other references too: such a set is often far denser than the
+#: places queries come from (consecutive video frames 1 cm apart), and a leave-one-out against a
+#: neighbour 1 cm away is easier than any query and ends in other evidence (PnP where queries end
+#: in lines). A grid point is left out whole instead; its neighbours are a spacing away.
+NEIGHBOUR_SHARE = 0.1
 CACHE_PREFIX = "uncertainty-calibration"
+#: Bump when the calibration procedure changes (its stored scales then no longer apply).
+PROCEDURE = 2
 _MEMO: dict[str, UncertaintyCalibration] = {}  # read-only surveys: calibrated once per process
+_SOLVER_CODE: list[str] = []
 
 
 def uncalibrated(params: LocalizerParams) -> LocalizerParams:
@@ -49,62 +63,131 @@ def with_calibration(params: LocalizerParams, calibration: UncertaintyCalibratio
     return dataclasses.replace(params, solver=dataclasses.replace(params.solver, uncertainty_scales=scales))
 
 
+def solver_code_digest() -> str:
+    """SHA-256 of the solver's source (every module of :mod:`surveyor.geometry`): a changed solver
+    changes its errors and raw radii, so a calibration made by another one must not be reused even
+    when the version string is the same (read once per process)."""
+    if not _SOLVER_CODE:
+        digest = hashlib.sha256()
+        for path in sorted(Path(geometry.__file__).resolve().parent.glob("*.py")):
+            digest.update(path.name.encode() + b"\0" + path.read_bytes())
+        _SOLVER_CODE.append(digest.hexdigest())
+    return _SOLVER_CODE[0]
+
+
 def calibration_key(views: Sequence[ReferenceView], captures: Sequence[Capture],
                     params: LocalizerParams) -> str:
-    """Cache key: version, every solver parameter but the scales, and the exact reference set."""
+    """Cache key: version, calibration procedure, solver source, every solver parameter but the
+    scales, and the exact reference set (ids, point labels, feature counts, labels, stated σ)."""
     settings = dataclasses.asdict(uncalibrated(params))
-    digest = hashlib.sha256(f"{__version__}:{json.dumps(settings, sort_keys=True, default=str)}".encode())
+    digest = hashlib.sha256(f"{__version__}:{PROCEDURE}:{solver_code_digest()}:"
+                            f"{json.dumps(settings, sort_keys=True, default=str)}".encode())
     for view, capture in zip(views, captures, strict=True):
         counts = ",".join(f"{d}={len(f)}" for d, f in sorted(view.features.items()))
-        digest.update(f"|{view.id}:{capture.point_label}:{counts}".encode())
+        digest.update(f"|{view.id}:{capture.point_label}:{counts}:{stated_noise_m2(capture)!r}".encode())
         digest.update(np.asarray(view.C_w, float).tobytes() + np.asarray(view.R_wc, float).tobytes())
     return f"{CACHE_PREFIX}:{digest.hexdigest()}"
 
 
-def sample_indices(n: int, size: int, seed: int) -> list[int]:
-    """A seeded sample of ``size`` of ``n`` reference indices (all when ``n <= size``), sorted."""
+def stated_noise_m2(capture: Capture) -> float:
+    """The stated noise energy of a capture's position label (m², sum of the per-axis variances):
+    the rangefinder fix's ``sigma_m`` stored with it by the capture session, else 0 (an imported
+    pose is taken as exact)."""
+    sigma = (getattr(capture, "rangefinder", None) or {}).get("sigma_m")
+    try:
+        values = [float(x) for x in sigma] if sigma is not None else []
+    except (TypeError, ValueError):
+        return 0.0
+    return float(sum(v * v for v in values if math.isfinite(v)))
+
+
+def sample_indices(n: int, size: int, seed: int, groups: Sequence[object | None] | None = None) -> list[int]:
+    """A seeded sample of ``size`` of ``n`` reference indices (all when ``n <= size``), sorted:
+    whole groups in a seeded order, at most :data:`PER_GROUP` references of each while others
+    remain (``None`` or no groups: every reference its own)."""
     if n <= size:
         return list(range(n))
-    return sorted(int(i) for i in np.random.default_rng(seed).choice(n, size, replace=False))
+    rng = np.random.default_rng(seed)
+    keys = [f"#{i}" if groups is None or groups[i] is None else str(groups[i]) for i in range(n)]
+    members: dict[str, list[int]] = {}
+    for i in rng.permutation(n):
+        members.setdefault(keys[int(i)], []).append(int(i))
+    order = list(members)
+    chosen: list[int] = []
+    for take in (slice(0, PER_GROUP), slice(PER_GROUP, None)):
+        for key in order:
+            chosen += members[key][take][: size - len(chosen)]
+    return sorted(chosen)
 
 
 def view_samples(localizer: Localizer, views: Sequence[ReferenceView], image_of: Callable[[int], np.ndarray],
-                 groups: Sequence[object | None],
+                 groups: Sequence[object | None], noise_m2: Sequence[float] | None = None,
                  progress: Progress | None = None) -> tuple[list[Sample], int]:
-    """Localize a seeded sample of ``views`` leave-one-group-out with every method: the samples
-    and how many references were localized. ``image_of(i)``: the image of view ``i``;
-    ``groups[i]``: its grid point (its group is left out with it; ``None``: only itself)."""
-    chosen = sample_indices(len(views), SAMPLE_SIZE, localizer.params.seed)
+    """Localize a seeded sample of ``views`` leave-one-group-out with every method, once without
+    and once with the reference's labelled attitude as the prior: the samples and how many
+    references were localized. ``image_of(i)``: the image of view ``i``; ``groups[i]``: its grid
+    point (its group is left out with it; ``None``: only itself); ``noise_m2[i]``: its label's
+    stated noise energy (default 0). The label noise shared within groups is estimated from the
+    samples (:func:`label_noise_m2`) and the larger of the two is taken out of the scores."""
+    chosen = sample_indices(len(views), SAMPLE_SIZE, localizer.params.seed, groups)
     samples: list[Sample] = []
     for j, i in enumerate(chosen):
         report(progress, j / len(chosen), f"calibrating the uncertainty ({j + 1}/{len(chosen)})")
-        view, point = views[i], groups[i]
-        group = {v.id for v, g in zip(views, groups, strict=True) if point is not None and g == point}
-        prior = view.R_wc if j % 2 else None  # half with the phone attitude the reference was labelled with
+        view = views[i]
+        group = left_out(views, groups, i)
         try:
             image = image_of(i)
         except (UserInputError, KeyError):
             continue  # an unreadable reference image (damaged file) is left out of the sample
-        results = localizer.localize_all(image, view.camera, prior, view.name, METHODS,
-                                         exclude=group | {view.id})
-        for method, r in results.items():
-            if r.position is None or r.method_used is None or not math.isfinite(r.uncertainty_m):
-                continue
-            error = float(np.linalg.norm(np.asarray(r.position) - np.asarray(view.C_w)))
-            samples.append(Sample(method, r.method_used, error, float(r.uncertainty_m)))
+        stated = float(noise_m2[i]) if noise_m2 is not None else 0.0
+        for prior in (None, view.R_wc):
+            results = localizer.localize_all(image, view.camera, prior, view.name, METHODS,
+                                             exclude=group)
+            for method, r in results.items():
+                if r.position is None or r.method_used is None or not math.isfinite(r.uncertainty_m):
+                    continue
+                offset = np.asarray(r.position, float) - np.asarray(view.C_w, float)
+                samples.append(Sample(method, r.method_used, float(np.linalg.norm(offset)),
+                                      float(r.uncertainty_m), stated, i, prior is not None,
+                                      (float(offset[0]), float(offset[1]), float(offset[2]))))
     report(progress, 1.0, f"uncertainty calibrated on {len(chosen)} references")
-    return samples, len(chosen)
+    return with_label_noise(samples, groups), len(chosen)
+
+
+def left_out(views: Sequence[ReferenceView], groups: Sequence[object | None], i: int) -> set[object]:
+    """Ids of the references left out when view ``i`` is localized: its grid point's, or, without
+    one, itself and its nearest :data:`NEIGHBOUR_SHARE` of the others (by labelled position)."""
+    point = groups[i]
+    if point is not None:
+        return {v.id for v, g in zip(views, groups, strict=True) if g == point} | {views[i].id}
+    others = [k for k in range(len(views)) if k != i]
+    drop = int(NEIGHBOUR_SHARE * len(others))
+    C = np.asarray(views[i].C_w, float)
+    near = sorted(others, key=lambda k: float(np.linalg.norm(np.asarray(views[k].C_w, float) - C)))[:drop]
+    return {views[i].id} | {views[k].id for k in near}
+
+
+def with_label_noise(samples: Sequence[Sample], groups: Sequence[object | None]) -> list[Sample]:
+    """``samples`` whose ``noise_m2`` is at least the label noise estimated from their default
+    method's offsets without prior, grouped by grid point (:func:`label_noise_m2`)."""
+    base = [s for s in samples if s.method == DEFAULT_METHOD and not s.prior and s.offset is not None
+            and groups[int(s.ref)] is not None]  # type: ignore[call-overload]
+    estimate = label_noise_m2([s.offset for s in base], [groups[int(s.ref)] for s in base])  # type: ignore
+    grouped = {i for i, g in enumerate(groups) if g is not None}
+    return [dataclasses.replace(s, noise_m2=max(s.noise_m2, estimate)) if s.ref in grouped else s
+            for s in samples]
 
 
 def calibrate_views(localizer: Localizer, views: Sequence[ReferenceView],
                     image_of: Callable[[int], np.ndarray], groups: Sequence[object | None],
-                    progress: Progress | None = None) -> UncertaintyCalibration:
+                    progress: Progress | None = None,
+                    noise_m2: Sequence[float] | None = None) -> UncertaintyCalibration:
     """The calibration of ``localizer`` over ``views`` (run with the raw radii whatever its params
     carry; they are restored after)."""
     kept = localizer.params
     localizer.params = uncalibrated(kept)
     try:
-        samples, n = view_samples(localizer, views, image_of, groups, progress)
+        samples, n = view_samples(localizer, views, image_of, groups, noise_m2, progress)
     finally:
         localizer.params = kept
     return calibrate(samples, references=n)
@@ -116,7 +199,7 @@ def leave_one_out_samples(survey: Survey, localizer: Localizer, views: Sequence[
     """:func:`view_samples` of the survey's references (images read from the file when their turn comes)."""
     by_view = {v.id: c for v, c in zip(views, captures, strict=True)}
     return view_samples(localizer, views, lambda i: survey.image(by_view[views[i].id].id),
-                        [c.point_label for c in captures], progress)
+                        [c.point_label for c in captures], [stated_noise_m2(c) for c in captures], progress)
 
 
 def survey_calibration(survey: Survey, localizer: Localizer, views: Sequence[ReferenceView],
