@@ -11,9 +11,12 @@
 3. PnP against the metric structure of reference pairs (:func:`fuse_pnp`) is taken when it agrees
    with those lines (median normalised residual of the lines at the PnP position small), or when
    there are no two lines to check it with but several PnP estimates agree.
-4. With at most one line left (its position along the ray held only by the weak centroid prior):
-   PnP estimates below ``pnp_min_inliers`` when corroborated (:func:`_corroborated_weak_pnp`),
-   else the posed pairs below ``min_inliers`` beside that line at a quarter of the weight
+4. Without such a PnP pose: PnP estimates below ``pnp_min_inliers`` (down to
+   :func:`~surveyor.geometry.structure.pnp_pose`'s floor) when corroborated and not contradicted
+   (:func:`_corroborated_weak_pnp`), taken where the lines leave a direction to the weak centroid
+   prior (:attr:`LineFix.unresolved`: one ray, or a walk's nearly parallel rays, whose position
+   along the walk only the prior held) or are less precise than it; else, with one line left,
+   the posed pairs below ``min_inliers`` beside it at a quarter of the weight
    (:func:`_with_soft_lines`).
 5. Otherwise the centroid, labelled ``centroid`` in ``method_used``.
 
@@ -54,6 +57,9 @@ PNP_STRUCTURE_FACTOR = math.sqrt(3.0)
 #: The centroid fallback's ``uncertainty_m`` in units of the references' spread (largest distance
 #: from their centroid): a query no pair located lies near them, not necessarily among them.
 CENTROID_UNCERTAINTY = 4.0
+#: The lines leave a direction open when the weak centroid prior carries more than this share
+#: of the information along it (the prior's weight over the total: more than the lines' own).
+PRIOR_DOMINATES = 0.5
 
 
 def trusted_pairs(
@@ -87,6 +93,14 @@ class LineFix:
     kept: np.ndarray
     note: str
     variance_factor: float = 1.0
+    #: Largest share of the information in any direction that came from the weak centroid
+    #: prior rather than the lines (1 along a single ray, ≈ 0 where lines cross well).
+    prior_share: float = 0.0
+
+    @property
+    def unresolved(self) -> bool:
+        """The lines leave a direction to the centroid prior: it weighs more there than they do."""
+        return self.prior_share > PRIOR_DOMINATES
 
     @property
     def sigma_m(self) -> float:
@@ -150,7 +164,8 @@ def metric_line_point(
         # often do) widen the covariance by χ² / degrees of freedom (2 per line, 3 unknowns).
         dof = 2 * len(idx) - 3
         factor = max(1.0, float(np.sum(normalised**2)) / dof) if dof > 0 else 1.0
-        return LineFix(point, cov * factor, kept, "; ".join(notes), factor)
+        share = float(np.max(np.linalg.eigvalsh(cov))) / anchor_sigma**2
+        return LineFix(point, cov * factor, kept, "; ".join(notes), factor, min(share, 1.0))
 
 
 def _line_sigmas(pairs: Sequence[PairEvidence], idx: np.ndarray, params: SolverParams) -> np.ndarray:
@@ -230,25 +245,51 @@ def _line_arrays(pairs, idx, params):
     return origins, directions, _line_sigmas(pairs, idx, params)
 
 
-def _corroborated_weak_pnp(pnp, pairs, prior_R_wc, params, fix, origins, directions, sigmas):
+def _contradicted(e: PnPPose, pairs, keep, params, fix, lines) -> bool:
+    """Whether a weak PnP estimate is contradicted by line evidence that is itself consistent.
+
+    Two kinds: the kept trusted lines, when there are two or more that agree among themselves
+    (χ²/dof within ``pnp_line_agreement²``), pass it at a median of more than
+    ``pnp_line_agreement`` of their σ; or its anchor's own pose, when confident (not flagged
+    near-planar or degenerate), puts it off that ray or behind it. The anchor's essential matrix
+    comes from the same query matches as the 2D–3D correspondences: a PnP pose at the anchor
+    itself or off its ray is a chance fit of few points. (An untrusted anchor's ray counts at the
+    softer σ of :data:`SOFT_LINE_SIGMA_FACTOR`.)
+    """
+    agree = params.pnp_line_agreement
+    consistent = fix is not None and fix.kept.sum() >= 2 and fix.variance_factor <= agree**2
+    if consistent and float(np.median(_normalised_residuals(e.C_w, *lines))) > agree:
+        return True
+    for i, p in enumerate(pairs):
+        if p.ref_id != e.ref_a or not (p.pose.usable and p.pose.success):
+            continue
+        sigma = _line_sigmas(pairs, np.array([i]), params) * (1.0 if keep[i] else SOFT_LINE_SIGMA_FACTOR)
+        if float(_normalised_residuals(e.C_w, p.C_w[None], p.line().direction[None], sigma)[0]) > agree:
+            return True
+    return False
+
+
+def _corroborated_weak_pnp(pnp, pairs, prior_R_wc, params, keep, fix, lines):
     """PnP estimates with fewer inliers than ``pnp_min_inliers``, taken only when corroborated.
 
-    Used when at most one line is left: along one ray (or with none) the position is otherwise
-    pinned only by the weak centroid prior, while a metric pose, even from few inliers, fixes
-    it. A weak estimate alone may be a chance fit, so it counts only if an independent piece of
-    evidence agrees: a second reference-pair structure giving the same position (the fused
-    estimates' own agreement), or the one trusted line passing it within its own σ.
+    Used when the lines leave the position open in some direction (one ray, nearly parallel
+    rays, or none): there it is otherwise pinned only by the weak centroid prior, while a metric
+    pose, even from few inliers, fixes it. A weak estimate may be a chance fit, so estimates
+    that consistent line evidence contradicts are set aside (:func:`_contradicted`) and the
+    rest count only if independent evidence agrees: a second reference-pair structure giving
+    the same position (the fused estimates' own agreement), or every kept trusted line passing
+    it within ``pnp_line_agreement`` of its σ.
     """
-    weak = fuse_pnp(pnp, pairs, prior_R_wc, params, min_inliers=0)
+    k = fix.kept if fix is not None else np.zeros(len(lines[0]), bool)
+    kept_lines = tuple(a[k] for a in lines)
+    admissible = [e for e in pnp if not _contradicted(e, pairs, keep, params, fix, kept_lines)]
+    weak = fuse_pnp(admissible, pairs, prior_R_wc, params, min_inliers=0) if admissible else None
     if weak is None:
         return None
     if len({(e.ref_a, e.ref_b) for e in weak[2]}) > 1:
         return weak
-    if fix is not None and fix.kept.any():
-        k = fix.kept
-        r = _normalised_residuals(weak[0], origins[k], directions[k], sigmas[k])
-        if float(np.max(r)) <= params.pnp_line_agreement:
-            return weak
+    if k.any() and float(np.max(_normalised_residuals(weak[0], *kept_lines))) <= params.pnp_line_agreement:
+        return weak
     return None
 
 
@@ -260,17 +301,22 @@ def _normalised_residuals(point, origins, directions, sigmas) -> np.ndarray:
         return np.where(s > 0, perp / (np.maximum(s, 1e-12) * sigmas), np.inf)
 
 
-def _pnp_result(pairs, pnp_fix, note, method) -> MethodResult:
+def _pnp_sigma(used_est: list[PnPPose]) -> float:
+    """1-σ radius (m) of the fused mean of PnP estimates: their scatter / √n, with each one's own
+    first-order σ (× :data:`PNP_STRUCTURE_FACTOR` for the triangulated points' errors)."""
+    n = len(used_est)
+    scatter = (
+        float(np.linalg.norm(np.std([e.C_w for e in used_est], axis=0))) / math.sqrt(n) if n > 1 else 0.0
+    )
+    return math.hypot(scatter, PNP_STRUCTURE_FACTOR * min(e.sigma_m for e in used_est))
+
+
+def _pnp_result(pairs, pnp_fix, note, method, params) -> MethodResult:
     position, R, used_est = pnp_fix
     ids = {e.ref_a for e in used_est} | {e.ref_b for e in used_est}
     used = np.array([p.ref_id in ids for p in pairs], bool)
     n = len(used_est)
-    # The fused mean of n estimates: their scatter / √n, with each one's own first-order σ.
-    scatter = (
-        float(np.linalg.norm(np.std([e.C_w for e in used_est], axis=0))) / math.sqrt(n) if n > 1 else 0.0
-    )
-    own = min(e.sigma_m for e in used_est)
-    sigma = math.hypot(scatter, PNP_STRUCTURE_FACTOR * own)
+    sigma = _pnp_sigma(used_est)
     return method_result(
         method,
         "fused:pnp",
@@ -278,7 +324,8 @@ def _pnp_result(pairs, pnp_fix, note, method) -> MethodResult:
         pairs,
         used,
         R_wc=R,
-        quality=1.0 if len(used_est) > 1 else 0.8,
+        # Below pnp_min_inliers (a corroborated weak pose) the quality falls with the support.
+        quality=(1.0 if n > 1 else 0.8) * min(1.0, max(e.inliers for e in used_est) / params.pnp_min_inliers),
         uncertainty_m=UNCERTAINTY_FACTOR * sigma,
         note=note,
         extra={"pnp_inliers": [e.inliers for e in used_est]},
@@ -300,8 +347,16 @@ def fused(pairs, params, prior_R_wc=None, pnp=None, method="fused") -> MethodRes
         sigmas = _line_sigmas(pairs, idx, params)
         fix = metric_line_point(origins, directions, sigmas, middle, 2.0 * spread, params.max_line_sigmas)
     n_lines = int(fix.kept.sum()) if fix is not None else 0
-    if pnp_fix is None and pnp and n_lines < 2:
-        pnp_fix = _corroborated_weak_pnp(pnp, pairs, prior_R_wc, params, fix, origins, directions, sigmas)
+    if pnp_fix is None and pnp:
+        lines = (origins, directions, sigmas)
+        weak = _corroborated_weak_pnp(pnp, pairs, prior_R_wc, params, keep, fix, lines)
+        # Taken where the lines leave the position to the centroid prior, or are less precise.
+        if weak is not None and (fix is None or fix.unresolved or _pnp_sigma(weak[2]) < fix.sigma_m):
+            pnp_fix = weak
+            most = max(e.inliers for e in weak[2])
+            note = "; ".join(
+                n for n in (note, f"PnP of {most} inliers (< pnp_min_inliers), corroborated") if n
+            )
     if pnp_fix is None and n_lines == 1:
         soft = _with_soft_lines(pairs, params, keep, fix, idx, middle, spread)
         fix, idx, origins, directions, sigmas = soft
@@ -320,7 +375,7 @@ def fused(pairs, params, prior_R_wc=None, pnp=None, method="fused") -> MethodRes
         else:
             backed = True  # nothing to check it with: the metric pose beats a ray or the centroid
         if backed:
-            return _pnp_result(pairs, pnp_fix, note, method)
+            return _pnp_result(pairs, pnp_fix, note, method, params)
         note = "; ".join(n for n in (note, "PnP disagrees with the lines") if n)
     if fix is not None and n_lines >= 1:
         used = np.zeros(len(pairs), bool)

@@ -7,6 +7,7 @@ points triangulated between them are metric; a query matched to one of them then
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -160,7 +161,7 @@ def pnp_pose(
     R_wc_a: np.ndarray,
     seed: int = 0,
     threshold_px: float = 2.0,
-    min_inliers: int = 12,
+    min_inliers: int = 5,
     query_points: np.ndarray | None = None,
     iterations: int = 300,
 ) -> PnPPose | None:
@@ -170,6 +171,12 @@ def pnp_pose(
     whose reference keypoint was triangulated give the correspondences. ``None`` if fewer than
     ``min_inliers`` survive PnP-RANSAC (EPnP, at most ``iterations`` samples, then LM on the
     inliers). ``query_points``: optional normalised coordinates of all query keypoints.
+
+    The default floor is EPnP-RANSAC's own sample size (5): a pose from few inliers is returned
+    and its ``inliers`` say how weak it is. ``fused`` counts estimates below its
+    ``pnp_min_inliers`` only when independent evidence corroborates them (on tum_fr3_teddy's
+    queries past the end of the walk, 6–11 inliers gave poses 1–8 cm off where every ray was
+    parallel); a fit of 12 or more was required before 2026-12-17.
     """
     lookup = np.full(int(structure.keypoint_index.max()) + 1, -1, np.int64)
     lookup[structure.keypoint_index] = np.arange(len(structure.keypoint_index))
@@ -203,6 +210,9 @@ def pnp_pose(
         return None
     rms = float(np.sqrt(np.mean(np.sum((proj[:, :2] / proj[:, 2:3] - img[inl]) ** 2, 1)))) * focal
     C_q_a = -R_qa.T @ tvec.reshape(3)
+    # The residuals' RMS underestimates the noise by the 6 fitted parameters (2n residuals):
+    # × √(2n / (2n − 6)), 1.4 at 6 inliers, 1.1 at 15.
+    noise = max(rms, 0.5) / focal * math.sqrt(2 * len(inl) / max(2 * len(inl) - 6, 1))
     R_wc_a = np.asarray(R_wc_a, float)
     return PnPPose(
         np.asarray(C_a, float) + R_wc_a @ C_q_a,
@@ -212,7 +222,7 @@ def pnp_pose(
         rms,
         structure.ref_a,
         structure.ref_b,
-        _centre_sigma(obj[inl], rvec, tvec, max(rms, 0.5) / focal),
+        _centre_sigma(obj[inl], rvec, tvec, noise),
     )
 
 
