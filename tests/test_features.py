@@ -114,3 +114,39 @@ def test_bf_matching_equals_opencv_bfmatcher():
     expected = {(m[0].queryIdx, m[0].trainIdx) for m in knn if m[0].distance < 0.8 * m[1].distance}
     got = match_features(a, b, cross_check=False)
     assert {tuple(p) for p in got} <= expected and len(got) >= 0.95 * len(expected)
+
+
+def _float_features(descriptors: np.ndarray) -> Features:
+    n = len(descriptors)
+    zero = np.zeros(n, np.float32)
+    return Features(np.zeros((n, 2), np.float32), zero, zero, zero, np.zeros(n, np.int32),
+                    np.ascontiguousarray(descriptors, np.float32), "sift")
+
+
+@pytest.mark.parametrize("cross_check", [True, False])
+@pytest.mark.parametrize("source", ["sift", "random"])
+def test_float_matching_equals_opencv_brute_force(cross_check, source):
+    """The one-product float matcher gives exactly OpenCV's brute-force ratio-test (and mutual)
+    matches, for the row search and for the cross-check done only on the matched columns; without
+    the cross-check a reference keypoint keeps its first query match."""
+    if source == "sift":
+        a = extract_features(_texture(7), "sift", 400)
+        b = extract_features(_texture(7)[6:, 3:], "sift", 300)
+    else:  # integer-valued descriptors of very different norms (SIFT's are all ≈ 512)
+        rng = np.random.default_rng(3)
+        base = rng.integers(0, 60, (300, 128)).astype(np.float32)
+        scale = rng.integers(1, 4, (300, 1)).astype(np.float32)
+        a, b = (_float_features(base * scale + rng.integers(0, 9, (300, 128))),
+                _float_features(base[::-1] * scale[::-1] + rng.integers(0, 9, (300, 128))))
+    bf = cv2.BFMatcher(cv2.NORM_L2)
+    knn = bf.knnMatch(a.descriptors, b.descriptors, k=2)
+    expected = {(m[0].queryIdx, m[0].trainIdx) for m in knn if m[0].distance < 0.8 * m[1].distance}
+    if cross_check:
+        back = {m.queryIdx: m.trainIdx for m in bf.match(b.descriptors, a.descriptors)}
+        expected = {(i, j) for i, j in expected if back[j] == i}
+    else:  # one query keypoint per reference keypoint: the first
+        expected = {(min(i for i, k in expected if k == j), j) for j in {j for _, j in expected}}
+    got = match_features(a, b, cross_check=cross_check)
+    assert len(expected) > 40
+    assert {tuple(p) for p in got} == expected
+    assert len(np.unique(got[:, 1])) == len(got)
