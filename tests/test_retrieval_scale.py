@@ -183,3 +183,73 @@ def test_stop_words_skip_the_longest_postings():
     stopped = inv.scores(*docs[7])
     assert inv.last_postings_visited < 0.5 * visited
     assert top_k(stopped, 1)[0] == top_k(full, 1)[0] == 7
+
+
+# --------------------------------------------------------------------------- groups (sensor filters)
+
+
+def test_grouped_postings_score_exactly_and_read_only_allowed_groups():
+    rng = np.random.default_rng(5)
+    docs = random_bags(rng, 400, words=3000)
+    groups = rng.integers(0, 12, 400)
+    plain, grouped = InvertedFile(3000), InvertedFile(3000)
+    for w, c in docs:
+        plain.append(w, c)
+        grouped.append(w, c)
+    grouped.set_groups(groups)
+    assert grouped.n_groups == 12
+    q = bag(rng.integers(0, 3000, 500))
+    np.testing.assert_allclose(grouped.scores(*q), plain.scores(*q), atol=1e-12)
+    for allowed in (np.isin(groups, [3, 4, 5]), np.isin(groups, [0, 11]) & (np.arange(400) % 3 > 0),
+                    rng.random(400) < 0.5, np.zeros(400, bool)):
+        expected = plain.scores(*q, allowed)
+        np.testing.assert_allclose(grouped.scores(*q, allowed), expected, atol=1e-12)
+        assert (expected[~allowed] == 0).all()
+    grouped.scores(*q, np.isin(groups, [3, 4, 5]))
+    assert grouped.last_postings_visited < 0.35 * plain.last_postings_visited
+    # Appended documents (group 0 until grouped again) score and filter like the rest, also
+    # once the delta is merged; stored and read back (no groups) the scores are the same.
+    more = random_bags(rng, 300, words=3000)
+    for w, c in more:
+        plain.append(w, c)
+        grouped.append(w, c)
+    allowed = np.concatenate([np.isin(groups, [2, 7]), rng.random(300) < 0.3])
+    np.testing.assert_allclose(grouped.scores(*q, allowed), plain.scores(*q, allowed), atol=1e-12)
+    assert grouped._main_docs == 700  # merged and regrouped
+    np.testing.assert_allclose(grouped.scores(*q, allowed), plain.scores(*q, allowed), atol=1e-12)
+    again = InvertedFile.from_postings(3000, "l1", 700, *grouped.postings())
+    np.testing.assert_allclose(again.scores(*q, allowed), plain.scores(*q, allowed), atol=1e-12)
+    with pytest.raises(ValueError, match="groups"):
+        grouped.set_groups(np.zeros(5, int))
+
+
+def test_reference_groups_by_heading_sector_and_height_band():
+    from surveyor.geometry.partition import reference_groups
+
+    yaws = np.radians([0, 44, 46, 90, 181, 359])
+    R = np.array([look_rotation(float(y)) for y in yaws])
+    axes = R[:, :, 2]
+    sectors = np.floor((np.arctan2(axes[:, 1], axes[:, 0]) % (2 * np.pi)) / (np.pi / 4)).astype(int)
+    C = np.array([[0, 0, 1.5], [0, 0, 1.6], [0, 0, 5.0], [0, 0, 8.5], [0, 0, 1.0], [0, 0, 1.5]])
+    g = reference_groups(R, C)
+    bands = np.array([0, 0, 1, 2, 0, 0])
+    assert g.tolist() == (sectors * 3 + bands).tolist()
+    assert len(set(sectors)) >= 4  # the rotations do span several sectors
+    assert reference_groups(R, C + np.array([0, 0, 99])).tolist() == g.tolist()  # bands from the lowest
+
+
+def test_grouped_index_reads_only_the_facing_references_postings(views):
+    from surveyor.geometry.partition import group_references
+    from surveyor.geometry.shortlist import facing_references
+
+    index = RetrievalIndex.build([v.features["orb"].descriptors for v in views], "orb", 512, rng=0)
+    R, C = np.array([v.R_wc for v in views]), np.array([v.C_w for v in views])
+    q = extract_features(transformed(texture(3), 103), "orb", 500, spread=False).descriptors
+    allowed = facing_references(R, look_rotation(0.0), 75.0)  # yaw <= 75°: sectors 0 and 1
+    plain = index.scores(q, allowed)
+    visited = index.last_postings_visited
+    group_references(index, R, C)
+    assert index._inv.n_groups == 3  # yaws 0 … 2.3 rad: three 45° sectors, one height band
+    np.testing.assert_allclose(index.scores(q, allowed), plain, atol=1e-12)
+    assert index.last_postings_visited < visited
+    assert index.query(q, 1, allowed)[0].reference_index == 3

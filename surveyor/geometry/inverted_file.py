@@ -11,6 +11,14 @@ Weights are TF-IDF, ``tf · log(N / n_w)``, normalised per document (L1 or L2). 
 document norms follow the database: they are recomputed (one pass over the postings) on the first
 query after an :meth:`InvertedFile.append`, so a grown index scores exactly like one that got all
 references at once. A query visits only the postings of its own words.
+
+**Groups** (:meth:`InvertedFile.set_groups`): each document may carry a small group number (the
+pipeline's: the heading sector and height band of the reference, :mod:`.partition`). The main
+segment then keeps every word's postings ordered by group, with an offset per (word, group) (2 bytes),
+so a query whose ``allowed`` mask (heading cone, floor, leave-one-out) leaves out whole groups
+never reads their postings; the mask is still applied to what is read, so the scores are exactly
+those of an ungrouped file. The order within a word is free in the stored CSR arrays, so a
+grouped file stores and reads back like any other (its groups are set again by its user).
 """
 
 from __future__ import annotations
@@ -56,15 +64,19 @@ class _Segment:
 
     def gather(self, words: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Flat posting indices of ``words`` and, per posting, which query word it belongs to."""
-        starts, lengths = self.ptr[words], self.ptr[words + 1] - self.ptr[words]
-        total = int(lengths.sum())
-        owner = np.repeat(np.arange(len(words)), lengths)
-        idx = np.arange(total) + np.repeat(starts - (np.cumsum(lengths) - lengths), lengths)
-        return idx, owner
+        return _ranges(self.ptr[words], self.ptr[words + 1], np.arange(len(words)))
 
     @property
     def nbytes(self) -> int:
         return self.ptr.nbytes + self.doc.nbytes + self.tf.nbytes
+
+
+def _ranges(starts: np.ndarray, ends: np.ndarray, owners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The flat indices of the ranges ``[starts[i], ends[i])`` and, per index, ``owners[i]``."""
+    lengths = ends - starts
+    total = int(lengths.sum())
+    idx = np.arange(total) + np.repeat(starts - (np.cumsum(lengths) - lengths), lengths)
+    return idx, np.repeat(owners, lengths)
 
 
 class InvertedFile:
@@ -86,6 +98,11 @@ class InvertedFile:
         self.last_postings_visited = 0
         #: Skip query words in more than this many times the mean documents per word (None: none).
         self.stop_df: float | None = None
+        # Groups: per document (those appended since set_groups are group 0) and, for the main
+        # segment, where every (word, group) run starts within the word: _gptr[w, g].
+        self.n_groups = 1
+        self._group = np.zeros(0, np.uint8)
+        self._gptr: np.ndarray | None = None
 
     # ---- building
 
@@ -130,10 +147,62 @@ class InvertedFile:
             self._main_docs = self.n_docs
             self._delta_bags = []
             self._delta = _Segment.empty(self.n_words)
+            self._regroup()
 
     def _build_delta(self) -> None:
         if self._delta is None:
             self._delta = _Segment.from_bags(self.n_words, self._main_docs, self._delta_bags)
+
+    def set_groups(self, groups: np.ndarray) -> None:
+        """Group number (``0 <= g < 256``) of every document; reorders the postings by group.
+
+        Documents appended later are in group 0 until the next call."""
+        g = np.asarray(groups)
+        if g.shape != (self.n_docs,) or (len(g) and not (g.min() >= 0 and g.max() < 256)):
+            raise ValueError(f"groups must be {self.n_docs} integers in [0, 256)")
+        self._group = g.astype(np.uint8)
+        self.n_groups = int(g.max()) + 1 if len(g) else 1
+        if self._delta_bags:
+            self._merge()  # regroups
+        else:
+            self._regroup()
+
+    def _regroup(self) -> None:
+        """Order each word's main postings by group (stable) and index the (word, group) runs."""
+        self._group = np.concatenate([self._group[: self._main_docs],
+                                      np.zeros(max(0, self._main_docs - len(self._group)), np.uint8)])
+        if self.n_groups == 1:
+            self._gptr = None
+            return
+        seg, n_g = self._main, self.n_groups
+        g = self._group[seg.doc]
+        word = np.repeat(np.arange(self.n_words, dtype=np.int32), np.diff(seg.ptr))
+        key = word.astype(np.int64) * n_g + g
+        if len(key) > 1 and not (key[1:] >= key[:-1]).all():  # not stored grouped already
+            # By group first (radix sort of uint8), then stably by word: G sorted runs to merge.
+            by_group = np.argsort(g, kind="stable")
+            order = by_group[np.argsort(word[by_group], kind="stable")]
+            seg.doc, seg.tf, key = seg.doc[order], seg.tf[order], key[order]
+        counts = np.bincount(key, minlength=self.n_words * n_g)
+        # Start of every group within its word, relative to the word's start: at most the word's
+        # document count, so uint16 up to 65,535 documents (2 bytes per word and group).
+        rel = (np.cumsum(counts.reshape(self.n_words, n_g), axis=1) - counts.reshape(self.n_words, n_g))
+        self._gptr = rel.astype(np.uint16 if self.n_docs <= np.iinfo(np.uint16).max else np.uint32)
+
+    def _gather_main(self, words: np.ndarray, allowed: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """Main-segment postings of ``words``: only the groups with an allowed document, read as
+        runs of consecutive groups (one range per word and run)."""
+        if allowed is None or self._gptr is None:
+            return self._main.gather(words)
+        n_g = self.n_groups
+        need = np.bincount(self._group[allowed[: self._main_docs]], minlength=n_g) > 0
+        edges = np.flatnonzero(np.diff(np.concatenate(([False], need, [False])).astype(np.int8)))
+        first, stop = edges[0::2], edges[1::2]  # runs [first, stop) of needed groups
+        rel = self._gptr[words]  # (words, groups) starts within each word
+        begin, end = self._main.ptr[words][:, None], self._main.ptr[words + 1][:, None]
+        starts = begin + rel[:, first]
+        ends = np.where(stop < n_g, begin + rel[:, np.minimum(stop, n_g - 1)], end)
+        return _ranges(starts.ravel(), ends.ravel(), np.repeat(np.arange(len(words)), len(first)))
 
     def _refresh(self) -> None:
         """After appends: merge a large delta, then recompute IDF and every document's norm."""
@@ -172,7 +241,7 @@ class InvertedFile:
         visited = 0
         for seg in (self._main, self._delta):
             assert seg is not None
-            idx, owner = seg.gather(words)
+            idx, owner = self._gather_main(words, allowed) if seg is self._main else seg.gather(words)
             visited += len(idx)
             doc = seg.doc[idx]
             if allowed is not None:
@@ -188,7 +257,8 @@ class InvertedFile:
     def nbytes(self) -> int:
         """Bytes of the postings, document frequencies, IDF and norms (not the delta's bags)."""
         delta = self._delta.nbytes if self._delta is not None else 0
-        return self._main.nbytes + delta + self._df.nbytes + self._idf.nbytes + self._norm.nbytes
+        groups = self._group.nbytes + (self._gptr.nbytes if self._gptr is not None else 0)
+        return self._main.nbytes + delta + self._df.nbytes + self._idf.nbytes + self._norm.nbytes + groups
 
     @property
     def total_postings(self) -> int:
