@@ -22,10 +22,17 @@ anything harder than real distractors.
 
 For each size: the vocabulary the index would get for that database
 (:func:`~surveyor.geometry.vocabulary.scaled_vocabulary_size`, trained on a sample of
-:func:`~surveyor.geometry.vocabulary.training_descriptors` of its descriptors), then per query the
-index query (wall and process CPU, one thread), recall@3 (a retrieved survey reference within
-1.5 m and 45°, as ``benchmarks.speed``), the index's bytes, its build time, and the full pipeline
-(:class:`~surveyor.geometry.pipeline.Localizer` with the index, ``LocalizerParams`` defaults,
+:func:`~surveyor.geometry.vocabulary.training_descriptors` of its descriptors), its references
+grouped by heading sector and height band (:mod:`surveyor.geometry.partition`), then per query the
+index query (process CPU and wall, one thread) in three settings — no filter; the pipeline's
+heading filter (the query phone's attitude, 75°); heading + the barometer's floor (here the
+survey's floor: every distractor is on another floor, so this is the best case a barometer can
+give) — with the sizes **interleaved** (every query runs on every size in turn, the order
+alternating, ``--rounds`` times, the least disturbed run kept: the sizes see the same load, which
+the ratio needs on a shared machine), each on a fresh copy of the descriptors (the index's cache
+of the last query's words is not hit, so the tree descent is timed), recall@3 (a retrieved survey
+reference within 1.5 m and 45°, as ``benchmarks.speed``), the index's bytes, its build time, and the
+full pipeline (:class:`~surveyor.geometry.pipeline.Localizer` with the index, ``LocalizerParams`` defaults,
 ``fused``) position error on the same queries; the brute-force baseline (SIFT match counting over
 every reference, the paper's retrieval, then the same pipeline) where affordable. Then the
 incremental path at 20,000: adding 100 references to the stored index against a full build.
@@ -34,6 +41,7 @@ incremental path at 20,000: adding 100 references to the stored index against a 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import sys
@@ -56,11 +64,14 @@ from benchmarks.speed import (
     survey_points,
     world_fingerprint,
 )
+from surveyor.geometry import vocabulary as vocabulary_module
 from surveyor.geometry.attitude import look_rotation
 from surveyor.geometry.camera import paper_camera
 from surveyor.geometry.features import Features, extract_features
+from surveyor.geometry.partition import group_references
 from surveyor.geometry.pipeline import Localizer, LocalizerParams, ReferenceView
 from surveyor.geometry.retrieval import RetrievalIndex
+from surveyor.geometry.shortlist import facing_references
 from surveyor.geometry.vocabulary import scaled_vocabulary_size, training_descriptors
 from surveyor.sim import VirtualBuilding
 from surveyor.survey.plan import heading_yaw
@@ -68,6 +79,8 @@ from surveyor.survey.plan import heading_yaw
 SIZES = (500, 1000, 5000, 20000, 50000)
 STOREY_M = 3.5
 KEEP = 0.55
+#: Timed query settings: the allowed references (see :func:`allowed_mask`).
+MODES = ("all", "heading", "floor")
 
 
 @dataclass
@@ -223,29 +236,62 @@ def pctl(v: list[float]) -> dict:
     return {"median": float(np.median(a)), "p90": float(np.percentile(a, 90))} if len(a) else {}
 
 
-def query_index(index: RetrievalIndex, survey: Survey, k: int = 3) -> dict:
-    cpu, wall, hits, visited = [], [], 0, []
+def allowed_mask(mode: str, survey: Survey, q: int, ref_R_wc: np.ndarray) -> np.ndarray | None:
+    """The references query ``q`` may retrieve: all, those facing its phone's heading (the
+    pipeline's filter), or those and on its floor (the barometer; the survey's 500)."""
+    if mode == "all":
+        return None
+    allowed = facing_references(ref_R_wc, survey.queries.label_R_wc[q], LocalizerParams().max_view_angle_deg)
+    if mode == "floor":
+        allowed &= np.arange(len(ref_R_wc)) < 500
+    return allowed
+
+
+def query_index(indexes: dict[int, tuple[RetrievalIndex, np.ndarray]], survey: Survey, rounds: int,
+                k: int = 16) -> dict[int, dict]:
+    """Timed index queries of every size and :data:`MODES`, interleaved (module docstring)."""
+    sizes = list(indexes)
+    acc = {n: {m: {"cpu": [], "wall": [], "score": [], "visited": [], "hits": 0} for m in MODES}
+           for n in sizes}
     for q, f in enumerate(survey.query_feats):
-        best = np.inf, np.inf
-        for _ in range(3):  # the least disturbed of three runs (a shared machine)
-            c0, t0 = time.process_time(), time.perf_counter()
-            res = index.query(f.descriptors, k)
-            best = min(best[0], time.process_time() - c0), min(best[1], time.perf_counter() - t0)
-        cpu.append(1000 * best[0])
-        wall.append(1000 * best[1])
-        visited.append(index.last_postings_visited)
-        hits += hit(survey, q, [c.reference_index for c in res])
-    return {"cpu_ms": pctl(cpu), "wall_ms": pctl(wall), "recall": hits / len(survey.query_feats),
-            "postings_visited": pctl(visited)}
+        masks = {n: {m: allowed_mask(m, survey, q, R) for m in MODES} for n, (_, R) in indexes.items()}
+        best = {(n, m): (np.inf, np.inf, np.inf) for n in sizes for m in MODES}
+        for r in range(rounds):
+            for n in sizes if r % 2 == 0 else sizes[::-1]:
+                index = indexes[n][0]
+                for m in MODES:
+                    d = f.descriptors.copy()
+                    c0, t0 = time.process_time(), time.perf_counter()
+                    res = index.query(d, k, masks[n][m])
+                    c, w = time.process_time() - c0, time.perf_counter() - t0
+                    c0 = time.process_time()
+                    index.query(d, k, masks[n][m])  # the same array again: its words are cached
+                    sc = time.process_time() - c0  # postings + top-k only (no tree descent)
+                    b = best[n, m]
+                    best[n, m] = min(b[0], c), min(b[1], w), min(b[2], sc)
+                    if r == 0:
+                        a = acc[n][m]
+                        a["visited"].append(index.last_postings_visited)
+                        a["hits"] += hit(survey, q, [c.reference_index for c in res[:3]])
+        for (n, m), (c, w, sc) in best.items():
+            acc[n][m]["cpu"].append(1000 * c)
+            acc[n][m]["wall"].append(1000 * w)
+            acc[n][m]["score"].append(1000 * sc)
+    nq = len(survey.query_feats)
+    return {n: {m: {"cpu_ms": pctl(a["cpu"]), "wall_ms": pctl(a["wall"]), "score_cpu_ms": pctl(a["score"]),
+                    "recall": a["hits"] / nq, "postings_visited": pctl(a["visited"])} for m, a in per.items()}
+            for n, per in acc.items()}
 
 
-def run_pipeline(loc: Localizer, survey: Survey, label: str, every: int = 1) -> dict:
+def run_pipeline(loc: Localizer, survey: Survey, label: str, every: int = 1,
+                 exclude: set[int] | None = None) -> dict:
+    """``fused`` on every ``every``-th query; ``exclude``: reference ids never retrieved."""
     errors, cpu, retrieval_ms, hits, n = [], [], [], 0, 0
     camera = paper_camera()
     for q in range(0, len(survey.queries.images), every):
         c0 = time.process_time()
         res = loc.localize_all(survey.queries.images[q], camera, survey.queries.label_R_wc[q], f"q{q}",
-                               methods=("fused",))["fused"]
+                               methods=("fused",), exclude=exclude)["fused"]
         cpu.append(1000 * (time.process_time() - c0))
         retrieval_ms.append(res.timings_ms.get("retrieval", 0.0))
         retrieved = [r.index for r in res.retrieved]
@@ -283,6 +329,24 @@ def add_100(index: RetrievalIndex, survey: Survey, dis: Distractors, full_build_
     return out
 
 
+def cached_build(survey: Survey, dis: Distractors, n: int, seed: int,
+                 cache: Path | None) -> tuple[RetrievalIndex, dict]:
+    """:func:`build_index`, or the one stored in ``cache`` by an earlier run of the same training
+    code (``--index-cache``: the build columns then repeat that run's timings)."""
+    code = hashlib.sha256(Path(vocabulary_module.__file__).read_bytes()).hexdigest()[:12]
+    path = cache / f"index-{n}-seed{seed}-{code}.npz" if cache else None
+    if path and path.exists() and path.with_suffix(".json").exists():
+        index = RetrievalIndex.from_bytes(path.read_bytes())
+        build = json.loads(path.with_suffix(".json").read_text()) | {"cached": True}
+        return index, build
+    index, build = build_index(survey, dis, n, seed)
+    if path:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(index.to_bytes())
+        path.with_suffix(".json").write_text(json.dumps(build))
+    return index, build
+
+
 def run(args: argparse.Namespace) -> dict:
     cv2.setNumThreads(1)
     args.cache.mkdir(parents=True, exist_ok=True)
@@ -293,32 +357,44 @@ def run(args: argparse.Namespace) -> dict:
     load = [os.getloadavg()[0]]
     result: dict = {"command": "python -m benchmarks.scale " + " ".join(args.argv), "sizes": {},
                     "pool_views": len(pool), "floors": args.floors, "pool_descriptors": len(pool.descriptors),
-                    "survey_descriptors_median": float(np.median([len(f) for f in survey.ref_feats]))}
+                    "survey_descriptors_median": float(np.median([len(f) for f in survey.ref_feats])),
+                    "rounds": args.rounds}
     reused = json.loads(args.reuse.read_text()) if args.reuse else {}
+    indexes: dict[int, tuple[RetrievalIndex, np.ndarray]] = {}
     for n in args.sizes:
-        print(f"== {n} references", file=sys.stderr)
-        index, build = build_index(survey, dis, n, args.seed)
-        row = {"build": build, "index_bytes": index.nbytes, "postings": index._inv.total_postings,
-               "index": query_index(index, survey)}
-        for stop in args.stop_df:  # stop words: skip the query's words in > stop × the mean df
-            index._inv.stop_df = stop
-            row.setdefault("index_stop", {})[str(stop)] = query_index(index, survey)
-        index._inv.stop_df = args.pipeline_stop
+        print(f"== {n} references: index", file=sys.stderr)
+        index, build = cached_build(survey, dis, n, args.seed, args.index_cache)
+        views = ref_views(survey, dis, n)
+        c0 = time.process_time()
+        group_references(index, np.array([v.R_wc for v in views]), np.array([v.C_w for v in views]))
+        build["group_cpu_s"] = time.process_time() - c0
+        indexes[n] = index, np.array([v.R_wc for v in views])
+        result["sizes"][str(n)] = {"build": build, "index_bytes": index.nbytes, "groups": index._inv.n_groups,
+                                   "postings": index._inv.total_postings}
+        load.append(os.getloadavg()[0])
+    print("== timed index queries (sizes interleaved)", file=sys.stderr)
+    for n, timed in query_index(indexes, survey, args.rounds).items():
+        result["sizes"][str(n)]["index"] = timed
+    load.append(os.getloadavg()[0])
+    for n in args.sizes:
+        row, index = result["sizes"][str(n)], indexes[n][0]
         views = ref_views(survey, dis, n)
         if not args.no_pipeline:
-            row["pipeline"] = run_pipeline(Localizer(views, params, index=index), survey, f"{n} index",
-                                           args.pipeline_every)
+            loc = Localizer(views, params, index=index)
+            row["pipeline"] = run_pipeline(loc, survey, f"{n} index", args.pipeline_every)
+            if n > 500 and args.floor_pipeline:  # the barometer says: the survey's floor
+                row["pipeline_floor"] = run_pipeline(loc, survey, f"{n} index, floor", args.pipeline_every,
+                                                     exclude=set(range(500, n)))
         if "brute_force" in reused.get(str(n), {}):  # an earlier run's (--reuse): no index involved
             row["brute_force"] = reused[str(n)]["brute_force"]
             result.setdefault("reused", []).append(n)
-        elif n <= args.brute_force_max:
+        elif n <= args.brute_force_max and not args.no_pipeline:
             bf = Localizer(views, replace(params, index_min_references=n + 1))
             row["brute_force"] = run_pipeline(bf, survey, f"{n} brute force", args.pipeline_every)
-        result["sizes"][str(n)] = row
-        print(json.dumps({k: v for k, v in row.items()}, default=float), file=sys.stderr)
+        print(json.dumps(row, default=float), file=sys.stderr)
         if n == args.add_at:
-            result["add_100"] = add_100(index, survey, dis, build["build_cpu_s"])
-        del index, views
+            result["add_100"] = add_100(index, survey, dis, row["build"]["build_cpu_s"])
+        del views
         load.append(os.getloadavg()[0])
     result["load"] = load
     return result
@@ -336,9 +412,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--add-at", type=int, default=20000)
     ap.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "surveyor-scale-cache")
     ap.add_argument("--speed-cache", type=Path, default=Path(tempfile.gettempdir()) / "surveyor-speed-cache")
-    ap.add_argument("--stop-df", type=lambda s: [float(v) for v in s.split(",")], default=[],
-                    help="also query with these stop-word cuts (multiples of the mean postings per word)")
-    ap.add_argument("--pipeline-stop", type=float, default=None, help="stop-word cut of the pipeline's index")
+    ap.add_argument("--rounds", type=int, default=5,
+                    help="timed runs of every index query (the least disturbed is kept)")
+    ap.add_argument("--floor-pipeline", action="store_true",
+                    help="also run the pipeline with the barometer's floor (the distractors excluded)")
+    ap.add_argument("--index-cache", type=Path, help="store / reuse the built indexes here")
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--reuse", type=Path, help="JSON {size: row}: take the brute-force runs from there")
     args = ap.parse_args(argv)

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import os
 
+MODES = ("all", "heading", "floor")
+MODE_NAMES = {"all": "no filter", "heading": "heading filter", "floor": "heading + barometer floor"}
+
 
 def _f(d: dict, key: str, fmt: str = "{:.1f}") -> str:
     return fmt.format(d[key]) if d and key in d else "–"
@@ -15,6 +18,11 @@ def _pipe(p: dict | None) -> str:
     e = p["error_m"]
     return (f"{_f(e, 'median', '{:.3f}')} / {_f(e, 'p90', '{:.3f}')} m, recall@3 {p['recall']:.3f}, "
             f"{p['over_1m']} > 1 m ({p['queries']} q)")
+
+
+def _ratio(row: dict, base: dict, mode: str, key: str = "cpu_ms") -> float:
+    a, b = row["index"][mode].get(key), base["index"][mode].get(key)
+    return a["median"] / b["median"] if a and b else float("nan")
 
 
 def markdown(r: dict) -> str:
@@ -33,48 +41,51 @@ def markdown(r: dict) -> str:
         f"{r['pool_views']} rendered views of {r['floors']} other floors ({r['pool_descriptors']} SIFT "
         "descriptors; how and why: the module docstring of `benchmarks/scale.py`).",
         "",
-        "| references | words | index query CPU ms, median (p90) | wall ms, median (p90) | recall@3 (index) "
-        "| postings visited, median | index MB (B/ref) | build CPU s (train + quantise) "
-        "| pipeline `fused` error median / p90 | brute-force pipeline |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| references | words | groups | index MB (B/ref) | build CPU s (train + quantise) "
+        "| recall@3 (index): no filter / heading / heading + floor | pipeline `fused` error median / p90 "
+        "| pipeline, barometer floor | brute-force pipeline |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for n, row in sizes.items():
         ix, b = row["index"], row["build"]
+        rec = " / ".join(f"{ix[m]['recall']:.3f}" for m in MODES)
         lines.append(
-            f"| {int(n):,} | {b['vocabulary_size']:,} | {_f(ix['cpu_ms'], 'median', '{:.2f}')} "
-            f"({_f(ix['cpu_ms'], 'p90', '{:.2f}')}) | {_f(ix['wall_ms'], 'median', '{:.2f}')} "
-            f"({_f(ix['wall_ms'], 'p90', '{:.2f}')}) | {ix['recall']:.3f} | "
-            f"{ix['postings_visited']['median']:,.0f} | {row['index_bytes'] / 1e6:.1f} "
+            f"| {int(n):,} | {b['vocabulary_size']:,} | {row.get('groups', 1)} "
+            f"| {row['index_bytes'] / 1e6:.1f} "
             f"({row['index_bytes'] / int(n):,.0f}) | {b['build_cpu_s']:.0f} ({b['train_cpu_s']:.0f} + "
-            f"{b['build_cpu_s'] - b['train_cpu_s']:.0f}) | {_pipe(row.get('pipeline'))} "
-            f"| {_pipe(row.get('brute_force'))} |")
-    stops = sorted({k for row in sizes.values() for k in row.get("index_stop", {})}, key=float)
-    if stops:
-        lines += ["", "Stop words (query words whose postings exceed *s* × the mean postings per word are "
-                  "skipped), same indexes and queries: index query CPU ms median (p90), recall@3, postings "
-                  "visited (median):", "",
-                  "| references | " + " | ".join(f"s = {s}" for s in stops) + " |",
-                  "|---|" + "---|" * len(stops)]
-        for n, row in sizes.items():
-            cells = []
-            for st in stops:
-                ix = row.get("index_stop", {}).get(st)
-                cells.append(f"{ix['cpu_ms']['median']:.2f} ({ix['cpu_ms']['p90']:.2f}), {ix['recall']:.3f}, "
-                             f"{ix['postings_visited']['median']:,.0f}" if ix else "–")
-            lines.append(f"| {int(n):,} | " + " | ".join(cells) + " |")
+            f"{b['build_cpu_s'] - b['train_cpu_s']:.0f}) | {rec} | {_pipe(row.get('pipeline'))} "
+            f"| {_pipe(row.get('pipeline_floor'))} | {_pipe(row.get('brute_force'))} |")
+    lines += ["", "Index query `RetrievalIndex.query(descriptors, 16, allowed)` (RootSIFT, tree descent, "
+              f"postings, top 16), least disturbed of {r.get('rounds', 3)} runs per query, sizes "
+              "interleaved: CPU ms median (p90), wall ms median; *scoring* = CPU ms median of the same "
+              "query again (its words cached: postings and top 16 only, what the former table timed); "
+              "postings read (median):", "",
+              "| references | " + " | ".join(MODE_NAMES[m] for m in MODES) + " |",
+              "|---|" + "---|" * len(MODES)]
+    for n, row in sizes.items():
+        cells = [f"{_f(c['cpu_ms'], 'median', '{:.2f}')} ({_f(c['cpu_ms'], 'p90', '{:.2f}')}), "
+                 f"{_f(c['wall_ms'], 'median', '{:.2f}')} wall; scoring "
+                 f"{_f(c.get('score_cpu_ms', {}), 'median', '{:.2f}')}; "
+                 f"{c['postings_visited']['median']:,.0f}"
+                 for c in (row["index"][m] for m in MODES)]
+        lines.append(f"| {int(n):,} | " + " | ".join(cells) + " |")
     base = sizes.get("500")
     lines.append("")
     if base:
         for n, row in sizes.items():
             if n == "500":
                 continue
-            t = row["index"]["cpu_ms"]["median"] / base["index"]["cpu_ms"]["median"]
-            rec = row["index"]["recall"] / max(base["index"]["recall"], 1e-9)
-            pe = row.get("pipeline", {}).get("error_m", {}).get("median")
-            pb = base.get("pipeline", {}).get("error_m", {}).get("median")
-            err = f", pipeline median error {pe / pb:.2f}× the 500 figure" if pe and pb else ""
-            lines.append(f"- {int(n):,} vs 500: index query CPU {t:.2f}× (target ≤ 3× at 20,000), "
-                         f"recall@3 {rec:.2f}× (target ≥ 0.90×){err}")
+            t = ", ".join(f"{MODE_NAMES[m]} {_ratio(row, base, m):.2f}× (scoring "
+                          f"{_ratio(row, base, m, 'score_cpu_ms'):.2f}×)" for m in MODES)
+            rec = row["index"]["heading"]["recall"] / max(base["index"]["heading"]["recall"], 1e-9)
+            err = ""
+            for key, what in (("pipeline", "pipeline"), ("pipeline_floor", "with the floor")):
+                pe, pb = row.get(key, {}).get("error_m", {}), base.get("pipeline", {}).get("error_m", {})
+                if pe and pb:
+                    err += (f"; {what} error median {pe['median'] / pb['median']:.2f}×, "
+                            f"p90 {pe['p90'] / pb['p90']:.2f}× the 500 figure")
+            lines.append(f"- {int(n):,} vs 500: index query CPU {t} (target ≤ 3× at 20,000); recall@3 "
+                         f"(heading) {rec:.2f}× (target ≥ 0.90×){err}")
     a = r.get("add_100")
     if a:
         lines += [
@@ -90,13 +101,17 @@ def markdown(r: dict) -> str:
         ]
     lines += [
         "",
-        "Columns: *index query* = `RetrievalIndex.query(descriptors, 3)` (tree descent of the query's "
-        "descriptors + postings of its words + top-3), least disturbed of 3 runs per query; *recall@3* = a "
-        "returned survey reference within 1.5 m and 45° of the query; *index MB* = `RetrievalIndex.nbytes` "
-        "(vocabulary, postings, per-descriptor words); *build* = training CPU + the database's "
-        "descriptors at the measured quantisation rate; *pipeline* = `Localizer` with that index and "
-        "`LocalizerParams` defaults (`fused`, SIFT, 16 verified, 5 posed, heading filter from the "
-        "query phone), recall@3 of its first three posed references; *brute force* = the same "
-        "pipeline retrieving by SIFT match counting over every (facing) reference.",
+        "Columns: *groups* = heading sectors × height bands of the grouped postings "
+        "(`surveyor/geometry/partition.py`); *heading filter* = references within 75° of the query "
+        "phone's optical axis (the pipeline's filter); *heading + barometer floor* = those on the query's "
+        "floor too — in this benchmark every distractor is on another floor, so that leaves the 500 survey "
+        "references (the best case for a barometer); *recall@3* = a returned survey reference within 1.5 m "
+        "and 45° of the query; *index MB* = `RetrievalIndex.nbytes` (vocabulary, postings, group offsets, "
+        "per-descriptor words); *build* = training CPU + the database's descriptors at the measured "
+        "quantisation rate (an index cached by an earlier run repeats that run's build times); *pipeline* = "
+        "`Localizer` with that index and `LocalizerParams` defaults (`fused`, SIFT, 16 verified, 5 posed, "
+        "heading filter from the query phone), recall@3 of its first three posed references; *barometer "
+        "floor* = the same with the other floors' references excluded; *brute force* = the same pipeline "
+        "retrieving by SIFT match counting over every (facing) reference.",
     ]
     return "\n".join(lines) + "\n"
