@@ -109,6 +109,14 @@ def test_small_families_shrink_toward_their_method_then_fall_back_to_the_prior()
     assert coverage_of([1.0, 2.0], [None, 3.0]) == 0.5  # a missing radius does not cover
 
 
+def test_small_surveys_spend_the_budget_on_both_prior_conditions():
+    plan = wconf.localization_plan(list(range(10)), 0)
+    assert len(plan) == 20 and sorted(plan) == [(i, p) for i in range(10) for p in (False, True)]
+    plan = wconf.localization_plan(list(range(30)), 0)
+    assert len(plan) == wconf.SAMPLE_SIZE and len(set(plan)) == len(plan)
+    assert len(wconf.localization_plan(list(range(60)), 0)) == 60  # big survey: each once
+
+
 def test_sample_takes_two_headings_per_grid_point_first():
     groups = [f"P{i // 8}" for i in range(80)]  # 10 points × 8 headings
     chosen = wconf.sample_indices(80, 20, 0, groups)
@@ -246,6 +254,7 @@ def _grid_views(points, headings):
 def test_view_samples_leave_groups_and_neighbours_out_and_take_label_noise_out():
     rng = np.random.default_rng(4)
     views = _grid_views(12, 4)
+    assert wconf.SAMPLE_SIZE >= 48
     point_noise = {}
     for p in range(12):
         shared = rng.normal(0.0, 0.01, 3)  # one rangefinder fix per point: 1 cm per axis
@@ -253,7 +262,8 @@ def test_view_samples_leave_groups_and_neighbours_out_and_take_label_noise_out()
     loc = _ScriptedLocalizer(views, point_noise, rng)
     groups = [v.name.split("_")[0] for v in views]
     samples, n = wconf.view_samples(loc, views, lambda i: np.zeros((4, 4, 3), np.uint8), groups)
-    assert n == wconf.SAMPLE_SIZE and len(loc.calls) == 2 * n  # each without and with the prior
+    assert n == len(views) == len(loc.calls)  # 48 references: all of them, once each
+    assert [p for _, p, _ in loc.calls] == [bool(j % 2) for j in range(48)]
     assert {p for _, p, _ in loc.calls} == {False, True}
     name, _, excluded = loc.calls[0]
     point = name.split("_")[0]

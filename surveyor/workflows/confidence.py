@@ -30,9 +30,11 @@ from surveyor.geometry.methods import DEFAULT_METHOD, METHODS
 from surveyor.geometry.pipeline import Localizer, LocalizerParams, ReferenceView
 from surveyor.progress import Progress, report
 
-#: References localized for a calibration (all of them when the survey has fewer), each twice:
-#: without and with its labelled attitude as the phone prior.
-SAMPLE_SIZE = 24
+#: Leave-one-out localizations of a calibration: distinct references first (every other one with
+#: its labelled attitude as the phone prior), then, in a smaller survey, references again under
+#: the other condition (:func:`localization_plan`). Distinct references are worth more to the
+#: quantile than repeats (localizing one both ways mostly gave the same score on the real sets).
+SAMPLE_SIZE = 48
 #: Fewer references than this: no calibration, the raw radii (the conformal quantile needs
 #: :data:`~surveyor.geometry.confidence.MIN_SAMPLES` scores of a method).
 MIN_REFERENCES = 8
@@ -123,35 +125,49 @@ def sample_indices(n: int, size: int, seed: int, groups: Sequence[object | None]
 def view_samples(localizer: Localizer, views: Sequence[ReferenceView], image_of: Callable[[int], np.ndarray],
                  groups: Sequence[object | None], noise_m2: Sequence[float] | None = None,
                  progress: Progress | None = None) -> tuple[list[Sample], int]:
-    """Localize a seeded sample of ``views`` leave-one-group-out with every method, once without
-    and once with the reference's labelled attitude as the prior: the samples and how many
-    references were localized. ``image_of(i)``: the image of view ``i``; ``groups[i]``: its grid
-    point (its group is left out with it; ``None``: only itself); ``noise_m2[i]``: its label's
-    stated noise energy (default 0). The label noise shared within groups is estimated from the
+    """Localize a seeded sample of ``views`` leave-one-group-out with every method, as
+    :func:`localization_plan` says (with or without the reference's labelled attitude as the
+    prior): the samples and how many references were localized. ``image_of(i)``: the image of
+    view ``i``; ``groups[i]``: its grid point (its group is left out with it; ``None``: itself
+    and its nearest neighbours, :func:`left_out`); ``noise_m2[i]``: its label's stated noise
+    energy (default 0). The label noise shared within groups is estimated from the
     samples (:func:`label_noise_m2`) and the larger of the two is taken out of the scores."""
     chosen = sample_indices(len(views), SAMPLE_SIZE, localizer.params.seed, groups)
     samples: list[Sample] = []
-    for j, i in enumerate(chosen):
-        report(progress, j / len(chosen), f"calibrating the uncertainty ({j + 1}/{len(chosen)})")
+    plan = localization_plan(chosen, localizer.params.seed)
+    for j, (i, with_prior) in enumerate(plan):
+        report(progress, j / len(plan), f"calibrating the uncertainty ({j + 1}/{len(plan)})")
         view = views[i]
-        group = left_out(views, groups, i)
         try:
-            image = image_of(i)
+            image = image_of(i)  # read again for a repeat: holding 48 images costs more
         except (UserInputError, KeyError):
             continue  # an unreadable reference image (damaged file) is left out of the sample
         stated = float(noise_m2[i]) if noise_m2 is not None else 0.0
-        for prior in (None, view.R_wc):
-            results = localizer.localize_all(image, view.camera, prior, view.name, METHODS,
-                                             exclude=group)
-            for method, r in results.items():
-                if r.position is None or r.method_used is None or not math.isfinite(r.uncertainty_m):
-                    continue
-                offset = np.asarray(r.position, float) - np.asarray(view.C_w, float)
-                samples.append(Sample(method, r.method_used, float(np.linalg.norm(offset)),
-                                      float(r.uncertainty_m), stated, i, prior is not None,
-                                      (float(offset[0]), float(offset[1]), float(offset[2]))))
+        prior = view.R_wc if with_prior else None
+        results = localizer.localize_all(image, view.camera, prior, view.name, METHODS,
+                                         exclude=left_out(views, groups, i))
+        for method, r in results.items():
+            if r.position is None or r.method_used is None or not math.isfinite(r.uncertainty_m):
+                continue
+            offset = np.asarray(r.position, float) - np.asarray(view.C_w, float)
+            samples.append(Sample(method, r.method_used, float(np.linalg.norm(offset)),
+                                  float(r.uncertainty_m), stated, i, prior is not None,
+                                  (float(offset[0]), float(offset[1]), float(offset[2]))))
     report(progress, 1.0, f"uncertainty calibrated on {len(chosen)} references")
     return with_label_noise(samples, groups), len(chosen)
+
+
+def localization_plan(chosen: Sequence[int], seed: int) -> list[tuple[int, bool]]:
+    """``(reference index, with prior)`` of every calibration localization: each chosen reference
+    once, every other one with its prior; a survey smaller than :data:`SAMPLE_SIZE` spends the
+    rest of that budget on a seeded choice of its references again under the other condition, so
+    its sample holds both conditions of as many references as the budget allows."""
+    plan = [(i, bool(j % 2)) for j, i in enumerate(chosen)]
+    spare = SAMPLE_SIZE - len(chosen)
+    if spare > 0 and chosen:
+        again = sorted(int(j) for j in np.random.default_rng(seed + 1).permutation(len(chosen))[:spare])
+        plan += [(chosen[j], not j % 2) for j in again]
+    return plan
 
 
 def left_out(views: Sequence[ReferenceView], groups: Sequence[object | None], i: int) -> set[object]:
@@ -169,9 +185,13 @@ def left_out(views: Sequence[ReferenceView], groups: Sequence[object | None], i:
 
 def with_label_noise(samples: Sequence[Sample], groups: Sequence[object | None]) -> list[Sample]:
     """``samples`` whose ``noise_m2`` is at least the label noise estimated from their default
-    method's offsets without prior, grouped by grid point (:func:`label_noise_m2`)."""
-    base = [s for s in samples if s.method == DEFAULT_METHOD and not s.prior and s.offset is not None
-            and groups[int(s.ref)] is not None]  # type: ignore[call-overload]
+    method's offsets (the first of each reference: a repeat is not an independent error), grouped
+    by grid point (:func:`label_noise_m2`)."""
+    first: dict[object, Sample] = {}
+    for s in samples:
+        if s.method == DEFAULT_METHOD and s.offset is not None and groups[int(s.ref)] is not None:  # type: ignore
+            first.setdefault(s.ref, s)
+    base = list(first.values())
     estimate = label_noise_m2([s.offset for s in base], [groups[int(s.ref)] for s in base])  # type: ignore
     grouped = {i for i, g in enumerate(groups) if g is not None}
     return [dataclasses.replace(s, noise_m2=max(s.noise_m2, estimate)) if s.ref in grouped else s
