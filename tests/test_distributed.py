@@ -192,3 +192,44 @@ def test_unreachable_scheduler_is_one_line_and_exit_2(survey_file, tmp_path, cap
     code, _, err = run(capsys, "evaluate", "--db", path, "--leave-one-out", "--workers", "2",
                        "--scheduler", "tcp://127.0.0.1:9")
     assert code == 2 and "not allowed with argument" in err
+
+
+def test_local_workers_start_lean_and_deaf_to_ctrl_c():
+    """The workers import the solver, not the project file (cluster_tasks, not db), and ignore
+    SIGINT (Ctrl+C reaches the whole process group; this process cancels and closes them)."""
+    import signal
+
+    with distributed.open_cluster(ClusterOptions(2)) as cluster:
+        assert cluster is not None
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored here
+        client = cluster.client  # waits for the workers
+        found = client.run(eval, "sorted(m for m in ('db', 'sqlite3', 'surveyor.workflows.localize', "
+                                 "'surveyor.geometry.pipeline') if m in __import__('sys').modules)")
+        assert list(found.values()) == [["surveyor.geometry.pipeline"]] * 2, found
+        handlers = client.run(signal.getsignal, signal.SIGINT)
+        assert list(handlers.values()) == [signal.SIG_IGN] * 2
+
+
+def test_cancel_while_the_local_cluster_starts(survey_file, tmp_path):
+    progress = Progress()
+    before = set(threading.enumerate())
+    with distributed.open_cluster(ClusterOptions(2, processes=False), progress) as cluster:
+        assert cluster is not None
+        progress.cancel()
+        with pytest.raises(Cancelled):
+            cluster.client  # noqa: B018  (the first use waits for the start, checking for cancel)
+
+    def left() -> list[threading.Thread]:
+        return [t for t in threading.enumerate()
+                if t not in before and t.is_alive() and not t.name.startswith("Dask-Offload")]
+
+    assert poll(lambda: not left(), 5.0), left()
+
+
+def test_chunk_plan_keeps_item_order_blocks_and_small_tails():
+    plan = distributed._chunk_plan(96, 8, 2)
+    assert [i for part, _ in plan for i in part] == list(range(96))  # results reassemble in order
+    assert [b for _, b in plan] == sorted(b for _, b in plan)  # one contiguous block per worker
+    assert [len(p) for p, b in plan if b == 0] == [8, 8, 8, 8, 8, 4, 2, 1, 1]  # the tail halves
+    order = distributed._block_order([b for _, b in plan])
+    assert sorted(order) == list(range(len(plan))) and [plan[i][1] for i in order[:4]] == [0, 1, 0, 1]

@@ -11,7 +11,9 @@ Localizer` exactly as the serial run does (features from the file's cache, the t
 index from its cache), then *broadcasts* its inputs once — the reference views (features,
 intrinsics, labels), the parameters and the trained index (:class:`ReferencePayload`) — with
 ``client.scatter(..., broadcast=True)``. Each worker builds one Localizer from them, once, and
-keeps it (:func:`_worker_localizer`) for every chunk of queries it is given. The queries travel in
+keeps it (:func:`~surveyor.workflows.cluster_tasks.worker_localizer`) for every chunk of queries it
+is given; what runs on the workers lives in :mod:`surveyor.workflows.cluster_tasks`, which imports
+only the solver (a worker does not import the project file's modules). The queries travel in
 chunks: a stored reference as its encoded image bytes straight from the file (decoded on the worker
 by the same :func:`~surveyor.fileio.decode_image` the file uses), a query image from disk as its
 pixels. So workers never open the project file: its path need not be shared, and SQLite in WAL
@@ -26,6 +28,10 @@ that do not depend on which query computed them first. Results are put back in s
 (On a cluster of *different* CPUs the float kernels of NumPy/OpenCV may round differently; the
 identity is tested on one machine, tests/test_distributed.py.)
 
+A local cluster (``--workers N``) starts on a thread of its own (:class:`_LocalStart`) while the
+client reads the references, the index and the calibration from the file; the first use of
+:attr:`Cluster.client` waits for it. Its Dask housekeeping runs less often (:data:`HOUSEKEEPING`).
+
 Cancelling (:class:`~surveyor.progress.Progress`, Ctrl+C) cancels the outstanding futures and
 closes the client (and a local cluster); the check polls every quarter second, so the GUI's
 cancel is seen promptly even while a chunk runs.
@@ -35,24 +41,30 @@ from __future__ import annotations
 
 import logging
 import math
+import multiprocessing
 import signal
 import threading
+import time
 import uuid
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
 from db import Capture, Survey
 from surveyor.errors import ResourceError, UserInputError
-from surveyor.fileio import decode_image
 from surveyor.geometry.camera import CameraModel
-from surveyor.geometry.features import Features, extract_features
-from surveyor.geometry.pipeline import LocalizationResult, Localizer, LocalizerParams, ReferenceView
+from surveyor.geometry.features import Features
+from surveyor.geometry.pipeline import LocalizationResult, Localizer
 from surveyor.progress import Progress, report
 from surveyor.survey.localizability import LooExecutor, LooJob, SurveyReference
+from surveyor.workflows.cluster_tasks import (
+    QueryItem,
+    ReferencePayload,
+    extract_chunk,
+    localize_chunk,
+    one_opencv_thread,
+)
 from surveyor.workflows.localize import Query, QueryResult, SurveyLocalizer
 
 log = logging.getLogger(__name__)
@@ -63,6 +75,13 @@ INSTALL_HINT = "pip install 'surveyor[cluster]' (dask[distributed])"
 DEFAULT_TIMEOUT_S = 10.0
 #: How often a waiting client checks for cancellation (seconds).
 POLL_S = 0.25
+#: Dask's housekeeping intervals on a local cluster (defaults 20 ms, 500 ms, 100 ms): the
+#: event-loop latency tick, the system monitor (dashboard metrics) and the nannies' memory check
+#: (a worker over its memory limit is still restarted, within a second). Work stealing keeps its
+#: 100 ms: it moves the last chunks to a worker that finished its block.
+HOUSEKEEPING = {"distributed.admin.tick.interval": "1s",
+                "distributed.admin.system-monitor.interval": "5s",
+                "distributed.worker.memory.monitor-interval": "1s"}
 #: The address schemes a Dask scheduler listens on.
 SCHEDULER_SCHEMES = ("tcp://", "tls://", "inproc://", "ucx://", "ws://", "wss://")
 
@@ -124,107 +143,50 @@ def require_dask() -> None:
         raise UserInputError(f"--workers/--scheduler need Dask, not installed: {INSTALL_HINT}") from None
 
 
-@dataclass
-class ReferencePayload:
-    """What every worker needs to localize: broadcast once per run.
-
-    ``key`` names this reference set (a worker keeps one Localizer per key); ``index`` is the
-    client's trained retrieval index itself (pickled by Dask; ``None``: brute-force retrieval,
-    fewer references than ``params.index_min_references``), so no worker trains one.
-    """
-
-    key: str
-    views: list[ReferenceView]
-    params: LocalizerParams
-    index: Any
-
-
-@dataclass
-class QueryItem:
-    """One localization for a worker: the image as pixels or as encoded bytes (decoded there)."""
-
-    name: str
-    camera: CameraModel
-    prior_R_wc: np.ndarray | None
-    exclude: frozenset | None = None
-    image: np.ndarray | None = None
-    encoded: bytes | None = None
-    label: str = ""  # the decoder's name for the image in its error message
-
-    def pixels(self) -> np.ndarray:
-        if self.image is not None:
-            return self.image
-        assert self.encoded is not None
-        return decode_image(self.encoded, self.label or self.name)
-
-
-# -- on the workers -----------------------------------------------------------------------------
-_LOCALIZERS: dict[tuple[str, int], Localizer] = {}
-_LOCALIZERS_LOCK = threading.Lock()
-
-
-def _worker_localizer(payload: ReferencePayload) -> Localizer:
-    """This worker thread's Localizer over the payload's references (built on first use; one
-    reference set per worker at a time, so a new run frees the previous one)."""
-    key = (payload.key, threading.get_ident())
-    with _LOCALIZERS_LOCK:
-        localizer = _LOCALIZERS.get(key)
-        if localizer is None:
-            for old in [k for k in _LOCALIZERS if k[0] != payload.key]:
-                del _LOCALIZERS[old]
-            localizer = Localizer(payload.views, payload.params, index=payload.index)
-            _LOCALIZERS[key] = localizer
-    return localizer
-
-
-def _localize_chunk(items: Sequence[QueryItem], payload: ReferencePayload,
-                    methods: tuple[str, ...]) -> list[dict[str, LocalizationResult]]:
-    localizer = _worker_localizer(payload)
-    return [localizer.localize_all(item.pixels(), item.camera, item.prior_R_wc, item.name, methods,
-                                   exclude=item.exclude) for item in items]
-
-
-def _extract_chunk(items: Sequence[tuple[int, bytes, tuple[str, ...]]], max_features: int,
-                   spread: bool) -> list[dict[str, Features]]:
-    """Features of stored images (capture id, encoded bytes, detectors), decoded as the file does."""
-    out = []
-    for capture_id, data, detectors in items:
-        image = decode_image(data, f"capture {capture_id}")
-        out.append({d: extract_features(image, d, max_features, spread=spread) for d in detectors})
-    return out
-
-
-def _one_opencv_thread() -> None:
-    import cv2
-
-    cv2.setNumThreads(1)
-
-
 # -- on the client ------------------------------------------------------------------------------
 class Cluster:
-    """An open Dask client and what Surveyor runs on it (:func:`open_cluster` makes one)."""
+    """An open Dask client and what Surveyor runs on it (:func:`open_cluster` makes one).
 
-    def __init__(self, client: Any, options: ClusterOptions) -> None:
-        self.client = client
+    A local cluster may still be starting (:class:`_LocalStart`): :attr:`client` waits for it the
+    first time it is needed, so the client's own preparation overlaps the workers' start-up.
+    """
+
+    def __init__(self, client: Any, options: ClusterOptions, starting: _LocalStart | None = None,
+                 progress: Progress | None = None) -> None:
+        self._client = client
+        self._starting = starting
+        self._progress = progress
         self.options = options
+
+    @property
+    def client(self) -> Any:
+        """The Dask client (waits for a local cluster still starting; cancellable)."""
+        if self._client is None:
+            assert self._starting is not None
+            self._client = self._starting.wait(self._progress)
+        return self._client
 
     @property
     def n_workers(self) -> int:
         return max(1, len(self.client.scheduler_info().get("workers", {})))
 
-    def chunk_size(self, n_items: int) -> int:
-        """Items per task: about four tasks per worker (load balance, progress), at most 8."""
-        return max(1, min(8, math.ceil(n_items / (4 * self.n_workers))))
+    def chunk_plan(self, n_items: int) -> list[tuple[range, int]]:
+        """``(items, worker block)`` per task, in item order (:func:`_chunk_plan`): about four
+        tasks per worker, at most 8 items each, the last ones of every block smaller."""
+        workers = self.n_workers
+        return _chunk_plan(n_items, max(1, min(8, math.ceil(n_items / (4 * workers)))), workers)
 
-    def run_chunks(self, fn: Callable[..., list], chunks: Sequence[Callable[[], Sequence[Any]]],
+    def run_chunks(self, fn: Callable[..., list], chunks: Sequence[tuple[int, Callable[[], Sequence[Any]]]],
                    args: tuple, progress: Progress | None, message: str) -> list:
-        """``fn(chunk, *args)`` per chunk on the workers; the flattened results in chunk order.
+        """``fn(chunk, *args)`` per ``(worker block, chunk)`` on the workers; the flattened results
+        in chunk order.
 
         ``chunks`` build their inputs on the client when submitted (so at most a window of about
         three chunks per worker is in memory); ``args`` may hold futures (the broadcast payload).
-        Worker ``w`` of ``W`` is given the ``w``-th contiguous block of the chunks first
-        (:func:`_block_order`): neighbouring queries retrieve the same references, so a worker's
-        Localizer reuses the reference-pair structures it computed for the previous ones.
+        Worker ``w`` of ``W`` is given the chunks of block ``w`` first, taken round-robin across
+        the blocks (:func:`_block_order`): neighbouring queries retrieve the same references, so a
+        worker's Localizer reuses the reference-pair structures it computed for the previous ones;
+        Dask's work stealing moves the last ones to a worker that finished its block.
         Reports per finished chunk; cancelling cancels every outstanding future.
         """
         from distributed import wait
@@ -232,16 +194,16 @@ class Cluster:
         results: list[list | None] = [None] * len(chunks)
         in_flight: dict[Any, int] = {}
         workers = sorted(self.client.scheduler_info().get("workers", {})) or [None]
-        order = _block_order(len(chunks), len(workers))
+        order = _block_order([block % len(workers) for block, _ in chunks])
         window, submitted, finished = 3 * len(workers), 0, 0
         report(progress, 0.0, f"{message} on {len(workers)} workers")
         try:
             while submitted < len(chunks) or in_flight:
                 while submitted < len(chunks) and len(in_flight) < window:
-                    index, block = order[submitted]
-                    where = {} if workers[block] is None else {"workers": [workers[block]],
-                                                                "allow_other_workers": True}
-                    future = self.client.submit(fn, list(chunks[index]()), *args, pure=False, **where)
+                    index = order[submitted]
+                    worker = workers[chunks[index][0] % len(workers)]
+                    where = {} if worker is None else {"workers": [worker], "allow_other_workers": True}
+                    future = self.client.submit(fn, list(chunks[index][1]()), *args, pure=False, **where)
                     in_flight[future] = index
                     submitted += 1
                 try:
@@ -271,9 +233,9 @@ class Cluster:
         """Every item localized by a copy of ``localizer`` on the workers, in the order given."""
         report(progress, 0.0, f"sending {len(localizer.references)} references to the workers")
         payload = self.broadcast(localizer)
-        size = self.chunk_size(len(items))
-        chunks = [_lazy_chunk(items[i:i + size]) for i in range(0, len(items), size)]
-        return self.run_chunks(_localize_chunk, chunks, (payload, methods), progress, "localizing")
+        chunks = [(block, _lazy_chunk([items[i] for i in part]))
+                  for part, block in self.chunk_plan(len(items))]
+        return self.run_chunks(localize_chunk, chunks, (payload, methods), progress, "localizing")
 
     def loo_executor(self, survey: Survey | None = None) -> LooExecutor:
         """A :data:`~surveyor.survey.localizability.LooExecutor` running the check's jobs here.
@@ -316,25 +278,41 @@ class Cluster:
             ids = list(wanted)
             if not ids:
                 return {}
-            size = self.chunk_size(len(ids))
-
             def chunk(part: list[int]) -> Callable[[], list[tuple[int, bytes, tuple[str, ...]]]]:
                 return lambda: [(i, survey.image_bytes(i), tuple(wanted[i])) for i in part]
 
-            chunks = [chunk(ids[i:i + size]) for i in range(0, len(ids), size)]
-            found = self.run_chunks(_extract_chunk, chunks, (max_features, spread), progress,
+            chunks = [(block, chunk([ids[i] for i in part])) for part, block in self.chunk_plan(len(ids))]
+            found = self.run_chunks(extract_chunk, chunks, (max_features, spread), progress,
                                     f"extracting the features of {len(ids)} references")
             return {(i, d): feats for i, per in zip(ids, found, strict=True) for d, feats in per.items()}
 
         return extract
 
 
-def _block_order(n_chunks: int, n_workers: int) -> list[tuple[int, int]]:
-    """``(chunk index, worker block)`` in submission order: chunks split into ``n_workers``
-    contiguous blocks, taken round-robin (the first chunk of every block, then the second, …)."""
-    blocks = [range(b * n_chunks // n_workers, (b + 1) * n_chunks // n_workers) for b in range(n_workers)]
-    longest = max((len(b) for b in blocks), default=0)
-    return [(blocks[b][j], b) for j in range(longest) for b in range(n_workers) if j < len(blocks[b])]
+def _chunk_plan(n_items: int, size: int, n_blocks: int) -> list[tuple[range, int]]:
+    """``(item range, block)`` per chunk, in item order: the items split into ``n_blocks``
+    contiguous blocks (one per worker), each cut into chunks of ``size`` items whose last ones
+    halve down to one item (8, …, 8, 4, 2, 1, 1), so a worker that finishes its block waits for
+    at most a small chunk of another's."""
+    plan = []
+    for block in range(n_blocks):
+        start, stop = block * n_items // n_blocks, (block + 1) * n_items // n_blocks
+        while start < stop:
+            step = min(size, max(1, math.ceil((stop - start) / 2)))
+            plan.append((range(start, start + step), block))
+            start += step
+    return plan
+
+
+def _block_order(blocks: Sequence[int]) -> list[int]:
+    """Chunk indices in submission order, given each chunk's block: round-robin across the
+    blocks (the first chunk of every block, then the second, …), each block in its own order."""
+    per_block: dict[int, list[int]] = {}
+    for index, block in enumerate(blocks):
+        per_block.setdefault(block, []).append(index)
+    lists = [per_block[b] for b in sorted(per_block)]
+    longest = max((len(x) for x in lists), default=0)
+    return [x[j] for j in range(longest) for x in lists if j < len(x)]
 
 
 def _lazy_chunk(items: Sequence[Callable[[], QueryItem]]) -> Callable[[], list[QueryItem]]:
@@ -371,29 +349,100 @@ def open_cluster(options: ClusterOptions | None,
     import distributed
 
     report(progress, 0.0, f"connecting to {options.describe()}")
-    cluster, client = _connect(distributed, options)
+    if not options.scheduler:
+        starting = _LocalStart(distributed, options)
+        try:
+            yield Cluster(None, options, starting, progress)
+        finally:
+            starting.close()
+        return
+    client = _connect(distributed, options)
     try:
-        if options.processes and not options.scheduler:
-            client.run(_one_opencv_thread)  # N one-thread workers on N cores, not N × OpenCV's pool
         yield Cluster(client, options)
     finally:
         client.close()
-        if cluster is not None:
+
+
+class _LocalStart:
+    """A local cluster started on a thread of its own: this thread goes on at once (reading the
+    features, the index and the calibration from the file) while the workers import Python,
+    NumPy, OpenCV and Dask, which takes ~1.6 s of wall time on the 2-core development machine.
+
+    The worker processes must be spawned with SIGINT ignored (:func:`_workers_ignore_ctrl_c`,
+    which only the main thread can set): the constructor waits until they exist (a few tenths
+    of a second: the scheduler starts, then the nannies spawn them), not until they are ready.
+    """
+
+    def __init__(self, distributed: Any, options: ClusterOptions) -> None:
+        self._result: tuple[Any, Any] | None = None
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, args=(distributed, options),
+                                        name="surveyor-cluster-start", daemon=True)
+        before = len(multiprocessing.active_children())
+        with _workers_ignore_ctrl_c():
+            self._thread.start()
+            deadline = time.monotonic() + options.timeout_s
+            while (options.processes and self._thread.is_alive() and time.monotonic() < deadline
+                   and len(multiprocessing.active_children()) < before + (options.workers or 1)):
+                time.sleep(0.02)
+
+    def _run(self, distributed: Any, options: ClusterOptions) -> None:
+        try:
+            where = {"host": "127.0.0.1"} if options.processes else {}  # never beyond this machine
+            with _local_worker_config():
+                cluster = distributed.LocalCluster(n_workers=options.workers, threads_per_worker=1,
+                                                   processes=options.processes, dashboard_address=None,
+                                                   silence_logs=logging.ERROR, **where)
+            try:
+                client = distributed.Client(cluster, set_as_default=False)
+                if options.processes:
+                    client.run(one_opencv_thread)  # N one-thread workers on N cores, not N × OpenCV's pool
+            except BaseException:
+                cluster.close()
+                raise
+            self._result = (cluster, client)
+        except BaseException as error:  # handed to the waiting thread
+            self._error = error
+
+    def wait(self, progress: Progress | None) -> Any:
+        """The client, once the cluster is up (re-raises its start's error); checks ``progress``
+        for cancellation every :data:`POLL_S` (and once even when the start is over)."""
+        if progress is not None:
+            progress.check()
+        while self._thread.is_alive():
+            self._thread.join(POLL_S)
+            if progress is not None:
+                progress.check()
+        if self._error is not None:
+            raise self._error
+        assert self._result is not None
+        return self._result[1]
+
+    def close(self) -> None:
+        """Shut the cluster down (after its start finished, if it was still starting)."""
+        self._thread.join()
+        if self._result is not None:
+            cluster, client = self._result
+            client.close()
             cluster.close()
 
 
 @contextmanager
 def _local_worker_config() -> Iterator[None]:
-    """Dask's worker defaults tuned for the solver, for the local cluster's workers: Dask's
+    """Dask's defaults tuned for the solver, for the local cluster (its scheduler runs in this
+    process; its workers get the configuration when spawned). Dask's
     ``MALLOC_TRIM_THRESHOLD_=65536`` makes every large NumPy temporary a fresh ``mmap`` (2.5× the
     page faults, measured +15–20 % CPU per localization here), and its statistical profiler
-    samples every thread 100 times a second; one BLAS/OpenMP thread per worker is kept."""
+    samples every thread 100 times a second; one BLAS/OpenMP thread per worker is kept. Its
+    housekeeping (:data:`HOUSEKEEPING`) runs every 20–500 ms on the scheduler, the nannies and the
+    workers: an idle 2-worker cluster cost 0.047 s of CPU per second in this process and 0.024 in
+    each worker, 0.008 and 0.003 with these intervals (2026-12-17, load 12)."""
     import dask
 
     environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
                if k != "MALLOC_TRIM_THRESHOLD_"}
     with dask.config.set({"distributed.nanny.pre-spawn-environ": environ,
-                          "distributed.worker.profile.enabled": False}):
+                          "distributed.worker.profile.enabled": False, **HOUSEKEEPING}):
         yield
 
 
@@ -413,15 +462,8 @@ def _workers_ignore_ctrl_c() -> Iterator[None]:
         signal.signal(signal.SIGINT, previous)
 
 
-def _connect(distributed: Any, options: ClusterOptions) -> tuple[Any, Any]:
-    """``(local cluster or None, client)``."""
-    if not options.scheduler:
-        where = {"host": "127.0.0.1"} if options.processes else {}  # never listen beyond this machine
-        with _workers_ignore_ctrl_c(), _local_worker_config():
-            cluster = distributed.LocalCluster(n_workers=options.workers, threads_per_worker=1,
-                                               processes=options.processes, dashboard_address=None,
-                                               silence_logs=logging.ERROR, **where)
-        return cluster, distributed.Client(cluster, set_as_default=False)
+def _connect(distributed: Any, options: ClusterOptions) -> Any:
+    """A client of the scheduler at ``options.scheduler`` with at least one worker."""
     try:
         client = distributed.Client(options.scheduler, timeout=options.timeout_s, set_as_default=False)
     except (OSError, TimeoutError) as error:
@@ -433,7 +475,7 @@ def _connect(distributed: Any, options: ClusterOptions) -> tuple[Any, Any]:
         client.close()
         raise UserInputError(f"the Dask scheduler at {options.scheduler} has no workers "
                              f"(waited {options.timeout_s:g} s)") from None
-    return None, client
+    return client
 
 
 @contextmanager
