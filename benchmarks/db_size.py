@@ -105,7 +105,10 @@ def measure_size(n: int, seed: int, keep: Path | None = None, small: bool = Fals
                          f"(overhead {100 * (size - jpeg_bytes) / jpeg_bytes:.1f} %)")
             print(lines[-1])
         open_list, opens, reads, decodes, coverage, cpu_list, cpu_cov = [], [], [], [], [], [], []
+        cpu_point, cpu_all = [], []
+        captures: list = []
         for _ in range(9):
+            del captures  # the last run's listing is freed here, not inside the next run's timing
             t0, c0 = time.perf_counter(), time.process_time()
             with open_survey(path) as survey:
                 t_open = time.perf_counter()
@@ -114,6 +117,8 @@ def measure_size(n: int, seed: int, keep: Path | None = None, small: bool = Fals
                 cpu_list.append(time.process_time() - c0)
                 open_list.append(t1 - t0)
                 opens.append(t_open - t0)
+                cpu_point.append(_point_lookup_cpu(captures))
+                cpu_all.append(_decode_all_cpu(survey))
                 for cid in rng.choice([c.id for c in captures], 50, replace=False):
                     t2 = time.perf_counter()
                     data = survey.image_bytes(int(cid))
@@ -134,13 +139,38 @@ def measure_size(n: int, seed: int, keep: Path | None = None, small: bool = Fals
             f"coverage of the floor (workflows.coverage.floor_coverage, {len(cov.plan.points)} grid points): "
             f"median {_ms(statistics.median(coverage))}, max {_ms(max(coverage))}, process CPU median "
             f"{_ms(statistics.median(cpu_cov))}   (target < 1 s)",
+            f"after the listing, the 8 references of one point as the Capture tab finds them (filter by "
+            f"point and heading, read their quality): process CPU median "
+            f"{_ms(statistics.median(cpu_point))}; "
+            f"a second listing with every capture's pose, quality and image details read (what loading "
+            f"all references reads): process CPU median {_ms(statistics.median(cpu_all))}",
             f"read one image (bytes):   median {_ms(statistics.median(reads))}, "
             f"p95 {_ms(float(np.percentile(reads, 95)))}   (target < 10 ms)",
             f"decode it (OpenCV, not the file's cost): median {_ms(statistics.median(decodes))}",
         ]
-        for line in lines[-4:]:
+        for line in lines[-5:]:
             print(line)
     return lines
+
+
+def _point_lookup_cpu(captures: list) -> float:
+    """Process CPU seconds of what the Capture tab does with a listing when a point is selected: the
+    current reference per heading of one point, and their quality verdicts."""
+    c0 = time.process_time()
+    label = captures[len(captures) // 2].point_label
+    latest = {c.heading: c for c in captures if c.point_label == label and c.heading is not None}
+    verdicts = [str(c.quality.get("verdict")) for c in latest.values()]
+    assert verdicts, "no references at the point"
+    return time.process_time() - c0
+
+
+def _decode_all_cpu(survey) -> float:
+    """Process CPU seconds of a listing whose every capture's lazily decoded fields are then read."""
+    c0 = time.process_time()
+    read = sum(c.position.size + c.rotation_wc.size + len(c.quality) + len(c.rangefinder) + c.camera_id
+               + c.width + len(c.image_sha256) for c in survey.captures())
+    assert read > 0
+    return time.process_time() - c0
 
 
 def measure_localization(n_points: int, seed: int) -> None:

@@ -11,6 +11,7 @@ import numpy as np
 
 from db.caches import CachesMixin
 from db.core import _json, damaged, probe_image, sha256_hex, utc_now, validate_pose
+from db.listing import LISTING_COLUMNS, ListedCapture, lazy_listing_ok
 from db.models import (
     ROLES,
     Capture,
@@ -112,10 +113,17 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
         "i.format", "i.size_bytes", "i.width", "i.height", "c.replaced_by", "c.deleted_at")
 
     def _select_captures(self, where: str = "", params: Sequence = ()) -> list[Capture]:
-        """Captures of one query. Listing 20,000 should take under 200 ms, so the JSON columns are
-        decoded in one ``json.loads`` per column rather than one per row, and the garbage collector
-        waits until the listing is built."""
+        """Captures of one query. Listing 20,000 should take under 200 ms, so each is a
+        :class:`~db.listing.ListedCapture` (pose, JSON and image fields decoded on first access) and
+        the garbage collector waits until the listing is built. A listing failing the cheap checks
+        is built the full way, which names the damaged capture and column."""
         with _gc_paused():
+            if lazy_listing_ok(self.conn, where, params):
+                path = self.path
+                return [ListedCapture(r, path) for r in self.conn.execute(
+                    f"SELECT {', '.join(LISTING_COLUMNS)} FROM captures c "
+                    "LEFT JOIN images i ON i.id = c.image_id "
+                    f"LEFT JOIN grid_points g ON g.id = c.point_id {where} ORDER BY c.id", params).fetchall()]
             return self._build_captures(where, params)
 
     def _build_captures(self, where: str, params: Sequence) -> list[Capture]:

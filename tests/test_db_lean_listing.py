@@ -7,13 +7,16 @@ full path: same rows, same order, same quality dicts, the same coverage, the sam
 
 from __future__ import annotations
 
+import copy
+import dataclasses
+import pickle
 import sqlite3
 
 import numpy as np
 import pytest
 from helpers import jpeg
 
-from db import NewCapture, create_survey, open_survey
+from db import Capture, NewCapture, create_survey, open_survey
 from surveyor.errors import UserInputError
 from surveyor.geometry.attitude import look_rotation
 from surveyor.geometry.camera import paper_camera
@@ -111,3 +114,105 @@ def test_coverage_names_a_damaged_capture_like_the_listing(mixed, sql, message):
         with pytest.raises(UserInputError, match=message) as coverage:
             floor_coverage(survey, ground)
         assert str(coverage.value) == str(listing.value)
+
+
+_FIELDS = ("id", "name", "role", "floor_id", "point_id", "point_label", "heading", "camera_id",
+           "calibration_id", "image_id", "position", "rotation_wc", "euler_deg", "rangefinder", "quality",
+           "operator", "captured_at", "source", "image_sha256", "image_format", "image_size_bytes", "width",
+           "height", "replaced_by", "deleted_at")
+
+
+def _same(lazy, full):
+    """Every field of a listed capture equals the one built the full way (same types too)."""
+    assert dataclasses.fields(lazy) == dataclasses.fields(full)
+    assert tuple(f.name for f in dataclasses.fields(full)) == _FIELDS
+    for name in _FIELDS:
+        a, b = getattr(lazy, name), getattr(full, name)
+        if isinstance(b, np.ndarray):
+            assert a.dtype == b.dtype and a.shape == b.shape and a.flags.c_contiguous, name
+            assert np.array_equal(a, b), name
+        else:
+            assert type(a) is type(b) and a == b, name
+
+
+def test_the_lazy_listing_equals_the_full_one_for_every_query(mixed):
+    """captures() with every option, capture(), capture_by_name(), retaken(), deleted_captures():
+    the same rows, order and values as the full build (the eager path kept for damaged files)."""
+    path, _ground, _upper = mixed
+    with open_survey(path, readonly=True) as survey:
+        listings = {
+            "current": (survey.captures(), "WHERE c.replaced_by IS NULL AND c.deleted_at IS NULL", ()),
+            "references": (survey.captures("reference"), "WHERE c.replaced_by IS NULL AND "
+                           "c.deleted_at IS NULL AND c.role=?", ("reference",)),
+            "queries": (survey.captures("query"), "WHERE c.replaced_by IS NULL AND c.deleted_at IS NULL "
+                        "AND c.role=?", ("query",)),
+            "history": (survey.captures(history=True), "WHERE c.deleted_at IS NULL", ()),
+            "everything": (survey.captures(history=True, deleted=True), "", ()),
+            "deleted": (survey.deleted_captures(), "WHERE c.deleted_at IS NOT NULL", ()),
+        }
+        for what, (listed, where, params) in listings.items():
+            full = survey._build_captures(where, params)
+            assert [c.id for c in listed] == [c.id for c in full] and full, what
+            for lazy, eager in zip(listed, full, strict=True):
+                assert isinstance(lazy, Capture) and type(eager) is Capture
+                _same(lazy, eager)
+        everything = listings["everything"][0]
+        assert {c.role for c in everything} == {"reference", "query"}
+        assert any(c.replaced_by for c in everything) and any(c.deleted_at for c in everything)
+        assert len(everything) > len(listings["history"][0]) > len(listings["current"][0])
+        for c in everything:
+            _same(survey.capture(c.id), c)
+            _same(survey.capture_by_name(c.name), c)
+        retake = next(c for c in everything if c.replaced_by is not None)
+        _same(survey.retaken(retake.replaced_by)[0], survey._build_captures("WHERE c.id=?", (retake.id,))[0])
+
+
+def test_a_listed_capture_is_a_plain_record(mixed):
+    """Decoded without the file (closed, or in another process), a value set before the decode is
+    kept, repr and pickling show every field."""
+    path, _ground, _upper = mixed
+    with open_survey(path, readonly=True) as survey:
+        listed = survey.captures()
+        full = survey._build_captures("WHERE c.replaced_by IS NULL AND c.deleted_at IS NULL", ())
+    changed = listed[1]
+    changed.quality = {"verdict": "mine"}  # before anything of it was decoded
+    changed.heading = 7
+    assert changed.quality == {"verdict": "mine"} and changed.heading == 7
+    assert np.array_equal(changed.position, full[1].position) and changed.rangefinder == full[1].rangefinder
+    assert changed.quality == {"verdict": "mine"}  # the decode did not overwrite it
+    for lazy, eager in zip(listed[2:], full[2:], strict=True):  # the file is closed
+        _same(pickle.loads(pickle.dumps(lazy)), eager)
+        _same(copy.copy(lazy), eager)
+    assert repr(listed[0]).startswith("Capture(id=") and "quality=" in repr(listed[0])
+    assert repr(listed[0]) == repr(full[0])
+    with pytest.raises(AttributeError):
+        _ = listed[0].no_such_field
+
+
+@pytest.mark.parametrize(("sql", "message"), [
+    ("UPDATE captures SET rotation_wc='[1,2]' WHERE id=3", "capture 3 .*the pose is not 3 numbers"),
+    ("UPDATE captures SET rotation_wc='[[1,0,0],[0,1,0],[0,0,' WHERE id=3",
+     "capture 3 .*rotation_wc is not valid"),
+    ("UPDATE captures SET x='east' WHERE id=3", "capture 3 .*the pose is not 3 numbers"),
+    ("UPDATE captures SET rangefinder=' {\"x\": 1}' WHERE id=3", None),  # valid JSON: listed the full way
+    ("UPDATE captures SET rotation_wc='[[1,0,0],[0,1,0],[0,0,2,3]]' WHERE id=3", "later"),
+])
+def test_a_damaged_pose_is_named(mixed, sql, message):
+    """The listing names a damaged pose at once, as the full build does, except a row of the rotation
+    that is not three numbers (parsing every pose is most of a listing's cost): that one is named,
+    with the same one-line error, when the capture's pose is first read."""
+    path, _ground, _upper = mixed
+    conn = sqlite3.connect(path, isolation_level=None)
+    conn.execute(sql)
+    conn.close()
+    with open_survey(path, readonly=True) as survey:
+        if message is None:
+            assert survey.captures()[2].rangefinder == {"x": 1}
+        elif message != "later":
+            with pytest.raises(UserInputError, match=f"damaged survey file \\({message}"):
+                survey.captures()
+        else:
+            listed = {c.id: c for c in survey.captures()}
+            assert listed[3].point_label == "a" and listed[2].rotation_wc.shape == (3, 3)
+            with pytest.raises(UserInputError, match=r"damaged survey file \(capture 3 .*the pose is not 3"):
+                _ = listed[3].position
