@@ -11,7 +11,7 @@ import numpy as np
 
 from db.caches import CachesMixin
 from db.core import _json, damaged, probe_image, sha256_hex, utc_now, validate_pose
-from db.listing import LISTING_COLUMNS, ListedCapture, lazy_listing_ok
+from db.listing import LISTING_COLUMNS, ListedCapture, lazy_listing_ok, rotations_end_right
 from db.models import (
     ROLES,
     Capture,
@@ -119,11 +119,13 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
         is built the full way, which names the damaged capture and column."""
         with _gc_paused():
             if lazy_listing_ok(self.conn, where, params):
-                path = self.path
-                return [ListedCapture(r, path) for r in self.conn.execute(
+                rows = self.conn.execute(
                     f"SELECT {', '.join(LISTING_COLUMNS)} FROM captures c "
                     "LEFT JOIN images i ON i.id = c.image_id "
-                    f"LEFT JOIN grid_points g ON g.id = c.point_id {where} ORDER BY c.id", params).fetchall()]
+                    f"LEFT JOIN grid_points g ON g.id = c.point_id {where} ORDER BY c.id", params).fetchall()
+                if rotations_end_right(rows):
+                    path = self.path
+                    return [ListedCapture(r, path) for r in rows]
             return self._build_captures(where, params)
 
     def _build_captures(self, where: str, params: Sequence) -> list[Capture]:

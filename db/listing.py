@@ -17,6 +17,7 @@ capture and column (:meth:`db.captures.CapturesMixin._build_captures`) exactly a
 from __future__ import annotations
 
 import gc
+import itertools
 import json
 import sqlite3
 from collections.abc import Sequence
@@ -55,14 +56,14 @@ _STORED = ("c.x", "c.y", "c.z", "c.roll_deg", "c.pitch_deg", "c.yaw_deg", "c.ope
 LISTING_COLUMNS = (*_PLAIN, *_STORED)
 
 # A listing is lazy only when every row has its image row, two JSON objects (text from "{" on that
-# is valid JSON), a rotation that is a JSON array of three and a position of three REALs (SQL is
-# quick at these: about a tenth of the listing). Anything else is listed the full way, which names
-# the damage; what these checks let through (a row of the rotation that is not three numbers) is
-# named when the capture's pose is first read.
+# is valid JSON) and a position of three REALs (quick in SQL), and a rotation that ends as a nested
+# array ("]]", checked in Python: cheaper than a JSON parse in SQL). Anything else is listed the full
+# way, which names the damage; what these checks let through (a rotation that is not 3×3 numbers
+# inside its brackets) is named, with the same one-line error, when the capture's pose is first read.
 _ROW_DAMAGED = ("i.id IS NULL OR NOT json_valid(c.quality) OR c.quality < '{'"
                 " OR NOT json_valid(c.rangefinder) OR c.rangefinder < '{'"
-                " OR json_array_length(c.rotation_wc) IS NOT 3"
                 " OR typeof(c.x) <> 'real' OR typeof(c.y) <> 'real' OR typeof(c.z) <> 'real'")
+_ROTATION_END = "]]" + _SEP
 
 
 class ListedCapture(Capture):
@@ -158,8 +159,10 @@ _UNDECODED_REFERENTS = 1 + len(_PLAIN) + len(ListedCapture.__slots__)
 def lazy_listing_ok(conn: sqlite3.Connection, where: str, params: Sequence) -> bool:
     """Whether the listing of ``where`` may be lazy: no row fails :data:`_ROW_DAMAGED`."""
     check = f"{where} AND ({_ROW_DAMAGED})" if where else f"WHERE {_ROW_DAMAGED}"
-    try:
-        return conn.execute("SELECT c.id FROM captures c LEFT JOIN images i ON i.id = c.image_id "
-                            f"{check} LIMIT 1", params).fetchone() is None
-    except sqlite3.OperationalError:  # json_array_length of text that is not JSON
-        return False
+    return conn.execute("SELECT c.id FROM captures c LEFT JOIN images i ON i.id = c.image_id "
+                        f"{check} LIMIT 1", params).fetchone() is None
+
+
+def rotations_end_right(rows: Sequence[Sequence]) -> bool:
+    """Whether every listed row's rotation ends as a nested array (its first joined field)."""
+    return all(map(str.__contains__, [r[-1] for r in rows], itertools.repeat(_ROTATION_END)))

@@ -196,11 +196,13 @@ def test_a_listed_capture_is_a_plain_record(mixed):
     ("UPDATE captures SET x='east' WHERE id=3", "capture 3 .*the pose is not 3 numbers"),
     ("UPDATE captures SET rangefinder=' {\"x\": 1}' WHERE id=3", None),  # valid JSON: listed the full way
     ("UPDATE captures SET rotation_wc='[[1,0,0],[0,1,0],[0,0,2,3]]' WHERE id=3", "later"),
+    ("UPDATE captures SET rotation_wc='[[1,0,0]]' WHERE id=3", "later"),
+    ("UPDATE captures SET rotation_wc='[[1,0,0],[0,1,0],[0,0,\"one\"]]' WHERE id=3", "later"),
 ])
 def test_a_damaged_pose_is_named(mixed, sql, message):
-    """The listing names a damaged pose at once, as the full build does, except a row of the rotation
-    that is not three numbers (parsing every pose is most of a listing's cost): that one is named,
-    with the same one-line error, when the capture's pose is first read."""
+    """The listing names a damaged pose at once, as the full build does, except a rotation whose
+    brackets are closed but whose inside is not 3×3 numbers (parsing every pose is most of a
+    listing's cost): that one is named, with the same one-line error, when its pose is first read."""
     path, _ground, _upper = mixed
     conn = sqlite3.connect(path, isolation_level=None)
     conn.execute(sql)
