@@ -190,7 +190,9 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
                  deleted: bool = False) -> list[Capture]:
         """The current captures (``role`` ``"reference"``/``"query"`` to filter), by id, without image
         bytes; ``history=True`` adds the references replaced by a retake, ``deleted=True`` the
-        deleted captures (every capture of the file with both)."""
+        deleted captures (every capture of the file with both). Filtering by role, floor, point and
+        heading reads plain values; the pose, JSON and image fields of a capture are decoded when
+        first read (:mod:`db.listing`)."""
         clauses = [] if history else ["c.replaced_by IS NULL"]
         clauses += ([] if deleted else ["c.deleted_at IS NULL"]) + (["c.role=?"] if role else [])
         where = "WHERE " + " AND ".join(clauses) if clauses else ""

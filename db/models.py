@@ -73,6 +73,11 @@ class Capture:
     ``replaced_by`` is the retake that replaced this reference (``None`` while it is current);
     ``deleted_at`` the UTC time it was deleted (``None``: not deleted; a deleted capture is kept,
     restorable, and is never a current capture).
+
+    The listings (:meth:`db.Survey.captures`, :meth:`db.Survey.capture`, …) give a subclass,
+    :class:`db.listing.ListedCapture`, that decodes the pose, JSON and image fields of a capture on
+    the first access of any of them (issue 14: 20,000 listed in under 200 ms); it reads and changes
+    like this class, without the file (it may be closed by then).
     """
 
     id: int
