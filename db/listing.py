@@ -1,18 +1,21 @@
 """The fast listing of captures (issue 14: 20,000 captures opened and listed in under 200 ms).
 
 A listing builds one :class:`~db.models.Capture` per row, but most callers read only a few of its
-fields: the GUI and the workflows filter by role, floor, point and heading and decode the pose,
+fields: the GUI and the workflows filter by role, floor, point and heading and read the pose,
 quality or image details of a handful of captures. So a listed capture is a
 :class:`ListedCapture`: the fields callers filter on are plain values from the query; the others
-(pose arrays, JSON dicts, text, image details) arrive packed in the row, as SQL built them, and are
-decoded on the first access of any of them (one ``json.loads`` of the capture's own row, about
-10 µs). The row is the capture's own copy: decoding needs no connection (the file may be closed, or
-the capture handed to another thread) and sees what the file held when it was listed, as before.
+(pose arrays, JSON dicts, ids, image details) arrive as few values per row, as SQL packed them, and
+are decoded together on the first access of any of them (one JSON decode of the capture's own
+text, about 10 µs). The row is the capture's own copy: decoding needs no connection (the file may
+be closed, or the capture handed to another thread) and sees what the file held when it was listed.
 
-The listing checks at once what it can check cheaply (JSON validity and kinds in SQL, the rotation's
-shape in Python); a listing that fails a check is built the full way, which names the damaged
-capture and column (:meth:`db.captures.CapturesMixin._build_captures`) exactly as before.
-"""
+Reading every field of all 20,000 costs more than the old listing that decoded them in bulk (about
+1.5 times); filtering and reading a few costs a half of it.
+
+The listing checks at once what it can check cheaply (image rows, JSON validity and kinds, the
+position's type in SQL; the rotation's closing brackets in Python); a listing that fails a check is
+built the full way, which names the damaged capture and column
+(:meth:`db.captures.CapturesMixin._build_captures`) as before."""
 
 from __future__ import annotations
 
@@ -30,7 +33,6 @@ from db.core import damaged
 from db.models import Capture
 from surveyor.errors import UserInputError
 
-#: Decoded on first access, from the capture's packed row (every other field is a plain value).
 # The JSON decoder's C scanner itself (json.loads adds two regular-expression matches and two
 # Python calls per value: a third of the decode of one capture).
 _scan_json = json.JSONDecoder().scan_once  # type: ignore[attr-defined]
