@@ -80,6 +80,8 @@ def virtual_set(work: Path, seed: int) -> tuple[dict, list[dict]]:
 
 def summarize(meta: dict, rows: list[dict]) -> dict:
     out = dict(meta)
+    # Every default-method result, for a look at which queries are not covered and why.
+    out["default_rows"] = [r for r in rows if r["method"] == "fused"]
     for label, with_prior in (("no_prior", False), ("prior", True)):
         block = {}
         for m in METHODS:
