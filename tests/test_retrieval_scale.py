@@ -253,3 +253,16 @@ def test_grouped_index_reads_only_the_facing_references_postings(views):
     np.testing.assert_allclose(index.scores(q, allowed), plain, atol=1e-12)
     assert index.last_postings_visited < visited
     assert index.query(q, 1, allowed)[0].reference_index == 3
+
+
+def test_diverse_selection_leaves_a_far_look_alike_for_last():
+    from surveyor.geometry.shortlist import diverse_selection
+
+    # Strong candidates 0.3 m around the query's place and a far one (another floor's look-alike)
+    # that clears the absolute floor (16 >= 15) but has a twentieth of the best one's inliers.
+    positions = np.array([[0.0, 0, 0], [0.3, 0, 0], [0, 0.3, 0], [0.3, 0.3, 0], [2.0, 0, 3.5]])
+    inliers = [300, 280, 250, 200, 16]
+    assert diverse_selection(positions, inliers, 4, min_inliers=15) == [0, 1, 2, 3]
+    # Without the relative floor the far one is taken second, for being far.
+    assert diverse_selection(positions, inliers, 4, min_inliers=15, strong_share=0.0)[1] == 4
+    assert diverse_selection(positions, inliers, 5, min_inliers=15)[-1] == 4  # still used last

@@ -40,6 +40,7 @@ def diverse_selection(
     *,
     min_inliers: int = 15,
     spread_share: float = 0.2,
+    strong_share: float = 0.25,
 ) -> list[int]:
     """Indices (into ``positions``) of up to ``count`` candidates, best first, spread in space.
 
@@ -53,6 +54,10 @@ def diverse_selection(
         How many to return (fewer only if there are fewer candidates).
     min_inliers:
         Candidates below this are "weak": used only when the strong ones run out.
+    strong_share:
+        Candidates below this share of the best-verified one's inliers are weak too: a handful of
+        inliers beside hundreds is a look-alike (another floor, a repeated texture), and the
+        spread must not be measured from it (it would be chosen first, for being far).
     spread_share:
         A strong candidate closer than this share of the strong candidates' spread (largest
         distance from the best one) to an already chosen one waits until no farther one is left.
@@ -69,8 +74,9 @@ def diverse_selection(
     order = [int(i) for i in np.argsort(-inl, kind="stable")]
     if not order:
         return []
-    strong = [i for i in order if inl[i] >= min_inliers]
-    weak = [i for i in order if inl[i] < min_inliers]
+    floor = max(min_inliers, strong_share * inl.max())
+    strong = [i for i in order if inl[i] >= floor]
+    weak = [i for i in order if inl[i] < floor]
     if not strong:
         return order[:count]
     best = strong[0]
