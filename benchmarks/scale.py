@@ -390,7 +390,8 @@ def run(args: argparse.Namespace) -> dict:
             result.setdefault("reused", []).append(n)
         elif n <= args.brute_force_max and not args.no_pipeline:
             bf = Localizer(views, replace(params, index_min_references=n + 1))
-            row["brute_force"] = run_pipeline(bf, survey, f"{n} brute force", args.pipeline_every)
+            row["brute_force"] = run_pipeline(bf, survey, f"{n} brute force",
+                                              args.brute_force_every or args.pipeline_every)
         print(json.dumps(row, default=float), file=sys.stderr)
         if n == args.add_at:
             result["add_100"] = add_100(index, survey, dis, row["build"]["build_cpu_s"])
@@ -409,6 +410,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pipeline-every", type=int, default=2, help="full pipeline on every n-th query")
     ap.add_argument("--no-pipeline", action="store_true")
     ap.add_argument("--brute-force-max", type=int, default=500)
+    ap.add_argument("--brute-force-every", type=int,
+                    help="brute force on every n-th query (default: as the pipeline)")
     ap.add_argument("--add-at", type=int, default=20000)
     ap.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "surveyor-scale-cache")
     ap.add_argument("--speed-cache", type=Path, default=Path(tempfile.gettempdir()) / "surveyor-speed-cache")
