@@ -187,16 +187,21 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
         return rotations_array, positions, rangefinders, qualities
 
     def captures(self, role: str | None = None, *, history: bool = False,
-                 deleted: bool = False) -> list[Capture]:
+                 deleted: bool = False, point: tuple[int | None, str] | None = None) -> list[Capture]:
         """The current captures (``role`` ``"reference"``/``"query"`` to filter), by id, without image
         bytes; ``history=True`` adds the references replaced by a retake, ``deleted=True`` the
-        deleted captures (every capture of the file with both). Filtering by role, floor, point and
-        heading reads plain values; the pose, JSON and image fields of a capture are decoded when
-        first read (:mod:`db.listing`)."""
+        deleted captures (every capture of the file with both); ``point=(floor id, label)`` only
+        those at that grid point (in SQL: the Capture tab asks on every target change). Filtering by
+        role, floor, point and heading reads plain values; the pose, JSON and image fields of a
+        capture are decoded when first read (:mod:`db.listing`)."""
         clauses = [] if history else ["c.replaced_by IS NULL"]
         clauses += ([] if deleted else ["c.deleted_at IS NULL"]) + (["c.role=?"] if role else [])
+        params: list = [role] if role else []
+        if point is not None:
+            clauses += ["c.floor_id IS ?", "c.point_id IN (SELECT id FROM grid_points WHERE label=?)"]
+            params += list(point)
         where = "WHERE " + " AND ".join(clauses) if clauses else ""
-        return self._select_captures(where, (role,) if role else ())
+        return self._select_captures(where, params)
 
     def coverage_rows(self, floor_id: int) -> list[tuple[int, str | None, int | None, dict]]:
         """``(id, point label, heading, quality dict)`` of the current references of the floor and of

@@ -167,6 +167,23 @@ def test_the_lazy_listing_equals_the_full_one_for_every_query(mixed):
         _same(survey.retaken(retake.replaced_by)[0], survey._build_captures("WHERE c.id=?", (retake.id,))[0])
 
 
+def test_captures_at_a_point_are_that_floor_s_current_ones(mixed):
+    """``captures(point=(floor, label))``: what filtering the whole listing gives, per floor (the
+    same label on two floors never mixes); retaken and deleted shots stay out unless asked for."""
+    path, ground, upper = mixed
+    with open_survey(path, readonly=True) as survey:
+        for floor in (ground, upper, None):
+            for label in ("a", "b", "nowhere"):
+                want = [c.id for c in survey.captures("reference")
+                        if c.floor_id == floor and c.point_label == label]
+                got = survey.captures("reference", point=(floor, label))
+                assert [c.id for c in got] == want, (floor, label)
+        assert len(survey.captures("reference", point=(ground, "a"))) == 7  # one of its 8 deleted
+        assert len(survey.captures("reference", point=(ground, "a"), deleted=True)) == 8
+        assert [c.heading for c in survey.captures("reference", point=(upper, "a"))] == [1]
+        assert len(survey.captures("reference", point=(ground, "b"), history=True)) == 2
+
+
 def test_a_listed_capture_is_a_plain_record(mixed):
     """Decoded without the file (closed, or in another process), a value set before the decode is
     kept, repr and pickling show every field."""

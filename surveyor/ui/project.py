@@ -144,6 +144,10 @@ class ProjectModel(QObject):
     def captures(self, role: str | None = None) -> list:
         return [] if self.store is None else self.store.captures(role)
 
+    def captures_at(self, label: str, role: str = "reference") -> list:
+        """The current captures at this floor's grid point ``label`` (one SQL query)."""
+        return [] if self.store is None else self.store.captures(role, point=(self.floor_id, label))
+
     # -- writing -------------------------------------------------------------------------
     def add_points(self, points) -> None:
         """Store new planned points (all or none)."""

@@ -557,8 +557,8 @@ class CaptureTab(Tab):
             self.strip.select(None)
         self._thumbs_point = label
         latest = {}
-        for capture in self.project.captures("reference"):
-            if capture.point_label == label and capture.heading is not None:
+        for capture in self.project.captures_at(label):
+            if capture.heading is not None:
                 latest[capture.heading] = capture
         for h in self.strip.thumbs:
             capture = latest.get(h)
