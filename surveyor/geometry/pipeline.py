@@ -55,7 +55,7 @@ from surveyor.geometry.results import (
     to_localization_result,
 )
 from surveyor.geometry.retrieval import RetrievalIndex, match_count_retrieval, verify_candidates
-from surveyor.geometry.shortlist import diverse_selection, facing_references
+from surveyor.geometry.shortlist import diverse_selection, facing_references, verification_stop
 from surveyor.geometry.structure import PairStructure, PnPPose, pnp_pose, reference_pair_structure
 from surveyor.geometry.vocabulary import scaled_vocabulary_size, training_descriptors
 from surveyor.progress import Progress, report
@@ -114,7 +114,7 @@ class LocalizerParams:
     features:
         Detector for the pose step (``"orb"`` or ``"sift"``).
     retrieval_features:
-        Detector for retrieval (ORB is cheap and good enough).
+        Detector for retrieval.
     pose:
         Essential-matrix estimator of the query–reference pairs: ``"usac"`` (default,
         USAC_DEFAULT: about 6× faster than RANSAC per pair, and on the paper protocol as
@@ -126,10 +126,8 @@ class LocalizerParams:
     seed:
         Seed of every random step (retrieval vocabulary, RANSAC).
     max_features:
-        Keypoints per query image (and what the benchmarks extract per reference). Brute-force
-        matching is quadratic in it; with ORB's spread selection
-        (:func:`~surveyor.geometry.features.extract_features`) 500 gave `fused` a lower paper-
-        protocol error than 2000 strongest-first keypoints did, at a fraction of the cost.
+        Keypoints per query image (and what the benchmarks extract per reference); brute-force
+        matching is quadratic in it.
     spread:
         ORB query keypoints spread over the image (``extract_features(..., spread=)``); the
         references' features should be extracted the same way.
@@ -154,6 +152,10 @@ class LocalizerParams:
         (:meth:`~surveyor.geometry.retrieval.RetrievalIndex.match`) instead of full matching:
         cheaper, but on tum_fr3_teddy the fewer inliers ranked worse (lines 8–21 cm off where full
         verification found PnP to 1 cm), so it is off by default.
+    adaptive_verification:
+        Stop verifying the shortlist (ranking order) once it offers what the pose step chooses
+        from (:func:`~surveyor.geometry.shortlist.verified_enough`): virtual speed set 16 → 11.3
+        fits per query, but p90 0.038 → 0.043 m, teddy unchanged; off until measured on all sets.
     use_pnp:
         Let ``fused`` triangulate between retrieved references and run PnP.
     solver:
@@ -176,6 +178,7 @@ class LocalizerParams:
     pnp_references: int = 4
     max_view_angle_deg: float = 75.0
     guided_verification: bool = False
+    adaptive_verification: bool = False
     use_pnp: bool = True
     solver: SolverParams = field(default_factory=SolverParams)
 
@@ -330,7 +333,9 @@ class Localizer:
         # only: a fraction of the cost, fewer but enough inliers to rank by); the references
         # finally posed are then matched in full by the pose step.
         guided = self._index if self.params.guided_verification else None
-        verified = verify_candidates(feats[rdet], refs, shortlist, len(shortlist), index=guided)
+        stop = verification_stop(self._ref_C_w, shortlist, k, 2 * self.params.solver.min_inliers)
+        verified = verify_candidates(feats[rdet], refs, shortlist, len(shortlist), index=guided,
+                                     enough=stop if self.params.adaptive_verification else None)
         pick = diverse_selection(
             self._ref_C_w[[v.reference_index for v in verified]],
             [v.inliers for v in verified],

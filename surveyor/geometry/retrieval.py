@@ -25,7 +25,7 @@ for ``"sift"`` (L2 distance). Keypoints are ``(N, 2)`` pixel coordinates.
 from __future__ import annotations
 
 import io
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -48,8 +48,6 @@ __all__ = [
 #: Detector names and whether their descriptors are binary (Hamming) or float (L2).
 _BINARY = {"orb": True, "sift": False}
 _FORMAT_VERSION = 2
-# Distances are computed in chunks of about this many bytes of gathered centres, so that training
-# on 10^5 descriptors or a flat vocabulary of 10^4 words does not allocate gigabytes.
 
 
 class Candidate(NamedTuple):
@@ -525,6 +523,7 @@ def verify_candidates(
     confidence: float = 0.99,
     min_matches: int = 8,
     estimator: str = "usac",
+    enough: Callable[[list[VerifiedCandidate]], bool] | None = None,
 ) -> list[VerifiedCandidate]:
     """Re-rank a retrieval shortlist by geometric consistency and keep the best ``k``.
 
@@ -540,32 +539,33 @@ def verify_candidates(
         Query features.
     references:
         Features of every reference; ``candidates`` index into it.
-    candidates:
-        The shortlist (:class:`Candidate` or plain indices), usually ``index.query(d, m)`` with
-        ``m > k``.
-    k:
-        How many to keep (clamped to the shortlist length).
+    candidates, k:
+        The shortlist (:class:`Candidate` or indices, e.g. ``index.query(d, m)``, ``m > k``);
+        how many to keep (clamped to its length).
     ratio, cross_check:
         Passed to the matcher.
     index:
         The index the shortlist came from: match with :meth:`RetrievalIndex.match` (same-node
         pairs only, several times faster than brute force) instead of ``match_features``. The
         reference features must be the ones the index was built with.
-    ransac_threshold_px, confidence:
-        RANSAC inlier threshold (pixels) and confidence.
-    estimator:
+    ransac_threshold_px, confidence, estimator:
+        RANSAC inlier threshold (pixels) and confidence;
         ``"usac"`` (default, ``USAC_FM_8PTS``: ~1 ms per tum_fr3_teddy candidate) or
         ``"ransac"`` (``FM_RANSAC``: ~6 ms, up to 20 ms on hopeless ones); at most 1000 samples.
     min_matches:
         Below this many matches (at least 8) no fundamental matrix is fitted and inliers are 0.
+    enough:
+        Called before each candidate with those verified so far (shortlist order); ``True`` stops.
 
     Returns up to ``k`` :class:`VerifiedCandidate`, best first.
     """
     k = _check_k(k)
     if estimator not in _FM_METHODS:
         raise UserInputError(f"unknown verification estimator {estimator!r}; choose usac or ransac")
-    out = []
+    out: list[tuple[int, VerifiedCandidate]] = []
     for rank, cand in enumerate(candidates):
+        if enough is not None and enough([v for _, v in out]):
+            break
         idx, score = (cand.reference_index, cand.score) if isinstance(cand, Candidate) else (int(cand), 0.0)
         if not 0 <= idx < len(references):
             raise UserInputError(f"candidate {idx} is not a reference index (0..{len(references) - 1})")

@@ -12,12 +12,14 @@ Two steps between the ranking of :mod:`surveyor.geometry.retrieval` and the pose
   nearly parallel and their baseline too short to triangulate, so the best ``k`` by score carry
   almost no geometry. The minimum distance is a share of the verified candidates' own spread, so
   the rule is scale-free.
+* :func:`verified_enough`, :func:`verification_stop` — when the verification of a shortlist may
+  stop early.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -90,3 +92,50 @@ def diverse_selection(
             chosen.append(i)
     rest = [i for i in strong if i not in chosen] + weak
     return (chosen + rest)[:count]
+
+
+def verified_enough(
+    positions: np.ndarray, inliers: Sequence[float], count: int, *, min_inliers: float, min_dist: float
+) -> bool:
+    """Whether the candidates verified so far leave nothing for the rest of the shortlist to add.
+
+    ``True`` once ``2 × count`` of them have ``min_inliers`` and ``count`` of those strong ones are
+    at least ``min_dist`` apart from each other (taken greedily in verification order), so the
+    spatial diversity of :func:`diverse_selection` is already available. ``positions``: ``(M, 3)``
+    labelled centres of the verified candidates, ``inliers`` theirs.
+    """
+    inl = np.asarray(inliers, float)
+    strong = np.asarray(positions, float).reshape(-1, 3)[inl >= min_inliers]
+    if len(strong) < 2 * count:
+        return False
+    apart = [strong[0]]
+    for p in strong[1:]:
+        if len(apart) >= count:
+            break
+        if np.min(np.linalg.norm(np.asarray(apart) - p, axis=1)) >= min_dist:
+            apart.append(p)
+    return len(apart) >= count
+
+
+def verification_stop(
+    reference_C_w: np.ndarray,
+    shortlist: Sequence[int],
+    count: int,
+    min_inliers: float,
+    spread_share: float = 0.2,
+) -> Callable[[list], bool]:
+    """The ``enough`` rule of :func:`~surveyor.geometry.retrieval.verify_candidates` for a
+    shortlist (indices into ``reference_C_w``, best-ranked first): :func:`verified_enough` with
+    ``count`` (the references to pose), ``min_inliers`` (strong: the pipeline gives twice what a
+    trusted pair needs) and a distance of ``spread_share`` (that of :func:`diverse_selection`) of
+    the shortlist's own spread (largest distance from its first candidate), fixed before any
+    verification so that the rule cannot be moved by what is verified."""
+    pos = np.asarray(reference_C_w, float)[list(shortlist)]
+    min_dist = spread_share * float(np.max(np.linalg.norm(pos - pos[0], axis=1))) if len(pos) else 0.0
+
+    def enough(done: list) -> bool:
+        positions = np.asarray(reference_C_w, float)[[v.reference_index for v in done]]
+        return verified_enough(positions, [v.inliers for v in done], count, min_inliers=min_inliers,
+                               min_dist=min_dist)
+
+    return enough
