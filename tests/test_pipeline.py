@@ -205,9 +205,9 @@ def test_old_method_name_ours_is_read_as_fused():
 
 
 def test_adaptive_verification_stops_the_shortlist_by_the_shortlist_rule(scene, monkeypatch):
-    """With ``adaptive_verification`` the shortlist's verification gets
-    ``shortlist.verification_stop`` (posed count, twice a trusted pair's inliers); off (the
-    default), none: every candidate is verified."""
+    """By default (``adaptive_verification``) the shortlist's verification gets
+    ``shortlist.verification_stop`` (posed count, twice a trusted pair's inliers); switched off,
+    none: every candidate is verified."""
     import surveyor.geometry.pipeline as pipeline
 
     refs, query = scene
@@ -217,7 +217,7 @@ def test_adaptive_verification_stops_the_shortlist_by_the_shortlist_rule(scene, 
                         lambda *a, **kw: seen.append(kw.get("enough")) or real_verify(*a, **kw))
     monkeypatch.setattr(pipeline, "verification_stop",
                         lambda *a: rules.append(a[2:]) or real_rule(*a))
-    Localizer(refs, LocalizerParams(k=2, pose_references=3, adaptive_verification=True)).localize(query, CAM)
-    Localizer(refs, LocalizerParams(k=2)).localize(query, CAM)
+    Localizer(refs, LocalizerParams(k=2, pose_references=3)).localize(query, CAM)
+    Localizer(refs, LocalizerParams(k=2, adaptive_verification=False)).localize(query, CAM)
     assert callable(seen[0]) and seen[1] is None
     assert rules[0] == (3, 2 * LocalizerParams().solver.min_inliers)

@@ -154,8 +154,8 @@ class LocalizerParams:
         verification found PnP to 1 cm), so it is off by default.
     adaptive_verification:
         Stop verifying the shortlist (ranking order) once it offers what the pose step chooses
-        from (:func:`~surveyor.geometry.shortlist.verified_enough`): virtual speed set 16 → 11.3
-        fits per query, but p90 0.038 → 0.043 m, teddy unchanged; off until measured on all sets.
+        from (:func:`~surveyor.geometry.shortlist.verified_enough`). Same-tree A/B: virtual speed
+        set 16 → 11.3 fits per query (p90 0.038 → 0.043 m), tum_fr1_rpy 0.030 → 0.028 m median.
     use_pnp:
         Let ``fused`` triangulate between retrieved references and run PnP.
     solver:
@@ -178,7 +178,7 @@ class LocalizerParams:
     pnp_references: int = 4
     max_view_angle_deg: float = 75.0
     guided_verification: bool = False
-    adaptive_verification: bool = False
+    adaptive_verification: bool = True
     use_pnp: bool = True
     solver: SolverParams = field(default_factory=SolverParams)
 
