@@ -13,7 +13,7 @@ they exit), the load average before and after, and whether every method's positi
 bit-identical to the serial run's. Starting and stopping the 2-worker cluster alone is measured
 too.
 
-The default survey, 64 points (512 references, ~40 s serially on the idle 2-core development
+The default survey, 64 points (512 references, ~60 s serially on the idle 2-core development
 machine), is about the size from which the 2-worker run should be ≥ 1.7× faster there
 (docs/cluster.md); the motivating case, a building of 10,000+ references, only spreads the
 cluster's fixed start-up (~1.5 s) over more work. The first, cold check (feature extraction,
@@ -163,7 +163,7 @@ def table(rows: list[dict[str, Any]]) -> str:
 
 def summary(rows: list[dict[str, Any]], workers: int, overhead: dict[str, float],
             n_references: int) -> dict[str, float]:
-    """Medians per side, and where the speed-up target should be met on an idle machine."""
+    """Medians per side; ``cpu_ratio``: the cluster's CPU (start-up aside) per serial CPU."""
     one = [r for r in rows if r["workers"] == 1]
     two = [r for r in rows if r["workers"] == workers]
     serial_wall = statistics.median(r["wall_s"] for r in one)
@@ -171,17 +171,11 @@ def summary(rows: list[dict[str, Any]], workers: int, overhead: dict[str, float]
     serial_cpu = statistics.median(r["client_cpu_s"] for r in one)
     cluster_cpu = statistics.median(r["client_cpu_s"] + r["worker_cpu_s"] for r in two)
     startup_cpu = overhead["worker_cpu_s"] + overhead["client_cpu_s"]
-    # Idle machine, linear in the references: serial s·n, cluster f + s·n·ratio/workers, where
-    # ratio is the cluster's CPU per unit of serial CPU (start-up aside) and f the fixed start-up.
     ratio = max(cluster_cpu - startup_cpu, 0.0) / serial_cpu
-    per_ref = serial_cpu / n_references
-    fixed = overhead["wall_s"]
-    denominator = 1.0 - TARGET * ratio / workers
-    need = TARGET * fixed / (per_ref * denominator) if denominator > 0 else float("inf")
     return {"serial_wall_s": serial_wall, "cluster_wall_s": cluster_wall,
             "speedup": serial_wall / cluster_wall, "serial_cpu_s": serial_cpu,
             "cluster_cpu_s": cluster_cpu, "startup_cpu_s": startup_cpu, "cpu_ratio": ratio,
-            "serial_cpu_per_reference_s": per_ref, "references_for_target": need}
+            "serial_cpu_per_reference_s": serial_cpu / n_references}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -239,8 +233,6 @@ def report(args: argparse.Namespace, rows: list[dict[str, Any]], got: dict[str, 
 
     s = warm.summaries()["fused"]
     w = args.workers
-    n = got["references_for_target"]
-    need = f"from about {n:.0f} references" if n < 1e9 else "never, with this CPU ratio"
     met = "met" if got["speedup"] >= TARGET else "NOT met here"
     return f"""# Leave-one-out on a local Dask cluster
 
@@ -273,10 +265,8 @@ workers): serial {got['serial_cpu_s']:.1f} s, {w} workers {got['cluster_cpu_s']:
 {got['startup_cpu_s']:.1f} s is the cluster's start-up: the check itself costs
 {got['cpu_ratio']:.2f}× the serial CPU on the cluster.
 
-Extrapolated (linear in the references: {got['serial_cpu_per_reference_s'] * 1000:.0f} ms of serial CPU
-per reference, the cluster's {got['cpu_ratio']:.2f}× of it spread over {w} free cores, plus the
-{overhead['wall_s']:.1f} s start-up; meaningful at a load below the core count only): {TARGET}×
-{need}.
+The survey size from which the target holds on an idle machine is measured, not extrapolated:
+a fresh worker's CPU beyond its share is not only the start-up above (docs/cluster.md, "Measured").
 
 **Read with care**: this machine has {os.cpu_count()} cores shared by several agents; the load
 average above says how many processes competed for them. With a load above the core count
