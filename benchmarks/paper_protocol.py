@@ -398,6 +398,7 @@ def main(argv: list[str] | None = None) -> int:
         + ("_quick" if args.quick else "")
         + ("" if args.features == "orb" else f"_{args.features}")
         + (f"_strongest{args.max_features}" if args.no_spread else "")
+        + (f"_{args.estimators.replace(',', '_')}" if args.estimators else "")  # one file per configuration
     )
     (RESULTS / f"{stem}.md").write_text("\n".join(md) + "\n")
     (RESULTS / f"{stem}.json").write_text(json.dumps(report, indent=2))
