@@ -53,7 +53,6 @@ from typing import Any
 
 from db import Capture, Survey
 from surveyor.errors import ResourceError, UserInputError
-from surveyor.geometry.camera import CameraModel
 from surveyor.geometry.features import Features
 from surveyor.geometry.pipeline import LocalizationResult, Localizer
 from surveyor.progress import Progress, report
@@ -65,7 +64,6 @@ from surveyor.workflows.cluster_tasks import (
     localize_chunk,
     one_opencv_thread,
 )
-from surveyor.workflows.localize import Query, QueryResult, SurveyLocalizer
 
 log = logging.getLogger(__name__)
 
@@ -494,24 +492,6 @@ def extracting_on(cluster: Cluster | None, survey: Survey,
         yield
     finally:
         EXTRACTOR.reset(token)
-
-
-def localize_queries_on(cluster: Cluster, localizer: SurveyLocalizer, queries: Sequence[Query],
-                        methods: Sequence[str] | None = None, *, intrinsics: CameraModel | None = None,
-                        progress: Progress | None = None) -> list[QueryResult]:
-    """:meth:`SurveyLocalizer.localize` (no ``min_quality``, no ``exclude``) with the
-    localizations on ``cluster``; the same results in the same order."""
-    methods = tuple(methods or (localizer.params.method,))
-    cameras = [localizer.camera_for(q, intrinsics) for q in queries]  # a bad query fails before any work
-
-    def item(query: Query, camera: CameraModel) -> Callable[[], QueryItem]:
-        return lambda: QueryItem(query.name, camera, query.prior_R_wc, image=query.image)
-
-    found = cluster.localize(localizer.localizer, [item(q, c) for q, c in zip(queries, cameras, strict=True)],
-                             methods, progress)
-    method = localizer.params.method
-    return [QueryResult(q, results, method if method in results else methods[0])
-            for q, results in zip(queries, found, strict=True)]
 
 
 def parse_cluster(text: str) -> ClusterOptions | None:
