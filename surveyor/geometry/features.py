@@ -303,9 +303,9 @@ def _match_float(a: np.ndarray, b: np.ndarray, ratio: float, cross_check: bool) 
         sub = s[:, cols]
         sub += na[:, None]  # column j: |a_i|² − 2 a_i·b_j (+ the column's constant |b_j|²)
         back = np.argmin(sub, axis=0)
-        result = result[back[where.reshape(-1)] == result[:, 0]]
+        return result[back[where] == result[:, 0]]  # mutual: one row per column already
     _, unique = np.unique(result[:, 1], return_index=True)
-    return result[np.sort(unique)].reshape(-1, 2)
+    return result[np.sort(unique)]
 
 
 def match_features(
