@@ -204,10 +204,18 @@ def calibrate_views(localizer: Localizer, views: Sequence[ReferenceView],
                     noise_m2: Sequence[float] | None = None) -> UncertaintyCalibration:
     """The calibration of ``localizer`` over ``views`` (run with the raw radii whatever its params
     carry; they are restored after)."""
+    return _raw_calibration(
+        localizer, lambda: view_samples(localizer, views, image_of, groups, noise_m2, progress))
+
+
+def _raw_calibration(localizer: Localizer,
+                     collect: Callable[[], tuple[list[Sample], int]]) -> UncertaintyCalibration:
+    """:func:`calibrate` of the samples ``collect()`` localizes with ``localizer`` at the raw radii
+    (its params are restored after)."""
     kept = localizer.params
     localizer.params = uncalibrated(kept)
     try:
-        samples, n = view_samples(localizer, views, image_of, groups, noise_m2, progress)
+        samples, n = collect()
     finally:
         localizer.params = kept
     return calibrate(samples, references=n)
@@ -235,13 +243,8 @@ def survey_calibration(survey: Survey, localizer: Localizer, views: Sequence[Ref
     blob = survey.cache(key)
     calibration = UncertaintyCalibration.from_bytes(blob) if blob is not None else None
     if calibration is None:
-        kept = localizer.params
-        localizer.params = uncalibrated(kept)
-        try:
-            samples, n = leave_one_out_samples(survey, localizer, views, captures, progress)
-        finally:
-            localizer.params = kept
-        calibration = calibrate(samples, references=n)
+        calibration = _raw_calibration(
+            localizer, lambda: leave_one_out_samples(survey, localizer, views, captures, progress))
         if not survey.readonly:
             survey.put_cache(key, calibration.to_bytes())
     _MEMO[key] = calibration
