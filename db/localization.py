@@ -151,17 +151,15 @@ def load_references(survey: Survey, detectors: Sequence[str], *, params: Localiz
                     stats.cached += 1
                 except UserInputError:
                     feats = None  # a stale/foreign cache entry: extract again
-            if feats is None and (capture.id, detector) in prefetched:  # extracted by EXTRACTOR
-                feats = prefetched[(capture.id, detector)]
-                if not survey.readonly:
-                    survey.put_features(capture.id, keys[detector], feats.to_bytes(), len(feats))
-                stats.extracted += 1
             if feats is None:
-                if image is None:
-                    image = survey.image(capture.id)
+                feats = prefetched.get((capture.id, detector))  # extracted by EXTRACTOR
+                if feats is None:
                     if image is None:
-                        raise UserInputError(f"{survey.path}: stored image of {capture.name} does not decode")
-                feats = extract_features(image, detector, max_features, spread=params.spread)
+                        image = survey.image(capture.id)
+                        if image is None:
+                            raise UserInputError(
+                                f"{survey.path}: stored image of {capture.name} does not decode")
+                    feats = extract_features(image, detector, max_features, spread=params.spread)
                 if not survey.readonly:  # a read-only file (shared data set) is used without a cache
                     survey.put_features(capture.id, keys[detector], feats.to_bytes(), len(feats))
                 stats.extracted += 1
