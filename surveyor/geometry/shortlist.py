@@ -81,17 +81,22 @@ def diverse_selection(
     weak = [i for i in order if inl[i] < floor]
     if not strong:
         return order[:count]
-    best = strong[0]
-    spread = float(np.max(np.linalg.norm(positions[strong] - positions[best], axis=1)))
-    min_dist = spread_share * spread
-    chosen = [best]
-    for i in strong[1:]:
+    spread = float(np.max(np.linalg.norm(positions[strong] - positions[strong[0]], axis=1)))
+    chosen = _spaced(positions, strong, count, spread_share * spread)
+    rest = [i for i in strong if i not in chosen] + weak
+    return (chosen + rest)[:count]
+
+
+def _spaced(positions: np.ndarray, order: list[int], count: int, min_dist: float) -> list[int]:
+    """The first of ``order``, then each next one at least ``min_dist`` from every one taken,
+    up to ``count`` (greedily, in that order)."""
+    chosen = order[:1]
+    for i in order[1:]:
         if len(chosen) >= count:
             break
         if np.min(np.linalg.norm(positions[chosen] - positions[i], axis=1)) >= min_dist:
             chosen.append(i)
-    rest = [i for i in strong if i not in chosen] + weak
-    return (chosen + rest)[:count]
+    return chosen
 
 
 def verified_enough(
@@ -104,17 +109,10 @@ def verified_enough(
     spatial diversity of :func:`diverse_selection` is already available. ``positions``: ``(M, 3)``
     labelled centres of the verified candidates, ``inliers`` theirs.
     """
-    inl = np.asarray(inliers, float)
-    strong = np.asarray(positions, float).reshape(-1, 3)[inl >= min_inliers]
+    strong = [int(i) for i in np.flatnonzero(np.asarray(inliers, float) >= min_inliers)]
     if len(strong) < 2 * count:
         return False
-    apart = [strong[0]]
-    for p in strong[1:]:
-        if len(apart) >= count:
-            break
-        if np.min(np.linalg.norm(np.asarray(apart) - p, axis=1)) >= min_dist:
-            apart.append(p)
-    return len(apart) >= count
+    return len(_spaced(np.asarray(positions, float).reshape(-1, 3), strong, count, min_dist)) >= count
 
 
 def verification_stop(
