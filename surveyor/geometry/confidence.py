@@ -83,8 +83,8 @@ class Sample:
 
     ``noise_m2``: expected squared norm of the held-out reference's label error (the sum of its
     per-axis variances), subtracted from the squared error (:data:`NOISE_SHARE`); 0 for exact
-    labels. ``ref``, ``prior``, ``offset``: which reference, whether with the attitude prior, and
-    the 3D vector estimate − label (used to estimate the label noise, :func:`label_noise_m2`).
+    labels. ``ref``, ``offset``: the index of the reference and the 3D vector estimate − label
+    (used to estimate the label noise, :func:`label_noise_m2`).
     """
 
     method: str
@@ -92,8 +92,7 @@ class Sample:
     error_m: float
     raw_m: float
     noise_m2: float = 0.0
-    ref: object = None
-    prior: bool = False
+    ref: int | None = None
     offset: tuple[float, float, float] | None = None
 
     @property

@@ -151,7 +151,7 @@ def view_samples(localizer: Localizer, views: Sequence[ReferenceView], image_of:
                 continue
             offset = np.asarray(r.position, float) - np.asarray(view.C_w, float)
             samples.append(Sample(method, r.method_used, float(np.linalg.norm(offset)),
-                                  float(r.uncertainty_m), stated, i, prior is not None,
+                                  float(r.uncertainty_m), stated, i,
                                   (float(offset[0]), float(offset[1]), float(offset[2]))))
     report(progress, 1.0, f"uncertainty calibrated on {len(chosen)} references")
     return with_label_noise(samples, groups), len(chosen)
@@ -187,12 +187,12 @@ def with_label_noise(samples: Sequence[Sample], groups: Sequence[object | None])
     """``samples`` whose ``noise_m2`` is at least the label noise estimated from their default
     method's offsets (the first of each reference: a repeat is not an independent error), grouped
     by grid point (:func:`label_noise_m2`)."""
-    first: dict[object, Sample] = {}
+    first: dict[int, tuple[float, float, float]] = {}  # reference → its first default-method offset
     for s in samples:
-        if s.method == DEFAULT_METHOD and s.offset is not None and groups[int(s.ref)] is not None:  # type: ignore
-            first.setdefault(s.ref, s)
-    base = list(first.values())
-    estimate = label_noise_m2([s.offset for s in base], [groups[int(s.ref)] for s in base])  # type: ignore
+        if (s.method == DEFAULT_METHOD and s.offset is not None and s.ref is not None
+                and groups[s.ref] is not None):
+            first.setdefault(s.ref, s.offset)
+    estimate = label_noise_m2(list(first.values()), [groups[i] for i in first])
     grouped = {i for i, g in enumerate(groups) if g is not None}
     return [dataclasses.replace(s, noise_m2=max(s.noise_m2, estimate)) if s.ref in grouped else s
             for s in samples]
