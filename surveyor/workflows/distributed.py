@@ -49,7 +49,7 @@ import uuid
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from db import Capture, Survey
 from surveyor.errors import ResourceError, UserInputError
@@ -64,6 +64,9 @@ from surveyor.workflows.cluster_tasks import (
     localize_chunk,
     one_opencv_thread,
 )
+
+if TYPE_CHECKING:
+    from db.localization import FeatureExtractor
 
 log = logging.getLogger(__name__)
 
@@ -262,10 +265,8 @@ class Cluster:
 
         return execute
 
-    def feature_extractor(self, survey: Survey, progress: Progress | None = None,
-                          ) -> Callable[[Sequence[tuple[Capture, str]], int, bool],
-                                        Mapping[tuple[int, str], Features]]:
-        """The ``extract=`` hook of :func:`db.localization.load_references`: the missing
+    def feature_extractor(self, survey: Survey, progress: Progress | None = None) -> FeatureExtractor:
+        """The :data:`db.localization.EXTRACTOR` of :func:`db.localization.load_references`: the missing
         ``(capture, detector)`` feature sets extracted on the workers from the stored images."""
 
         def extract(missing: Sequence[tuple[Capture, str]], max_features: int,
