@@ -27,7 +27,7 @@ import numpy as np
 
 from db.repository import open_survey
 from surveyor.geometry.confidence import coverage_of, family, scale_for
-from surveyor.geometry.methods import METHODS
+from surveyor.geometry.methods import DEFAULT_METHOD, METHODS
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -81,7 +81,7 @@ def virtual_set(work: Path, seed: int) -> tuple[dict, list[dict]]:
 def summarize(meta: dict, rows: list[dict]) -> dict:
     out = dict(meta)
     # Every default-method result, for a look at which queries are not covered and why.
-    out["default_rows"] = [r for r in rows if r["method"] == "fused"]
+    out["default_rows"] = [r for r in rows if r["method"] == DEFAULT_METHOD]
     for label, with_prior in (("no_prior", False), ("prior", True)):
         block = {}
         for m in METHODS:
