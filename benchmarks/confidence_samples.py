@@ -139,11 +139,11 @@ def main(argv: list[str] | None = None) -> int:
     cv2.setNumThreads(1)
     out = {"command": "python -m benchmarks.confidence_samples " + " ".join(argv or sys.argv[1:]),
            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "load": os.getloadavg()[0], "sets": {}}
+    levels = tuple(float(x) for x in args.levels.split(","))
     with tempfile.TemporaryDirectory(prefix="surveyor-conf-samples-") as tmp:
+        work = Path(tmp)
         for name in [s.strip() for s in args.sets.split(",") if s.strip()]:
             print(f"{name} …", file=sys.stderr, flush=True)
-            work = Path(tmp)
-            levels = tuple(float(x) for x in args.levels.split(","))
             if name == "virtual":
                 out["sets"][name] = virtual(work, args.refs, args.seed, not args.full_demo)
             else:
