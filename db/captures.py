@@ -22,6 +22,10 @@ from db.sites import SitesMixin
 from surveyor.errors import UserInputError
 from surveyor.fileio import safe_relative_path
 
+#: The listing queries' tables: each capture with its image row and grid point (either may be missing).
+_FROM = ("FROM captures c LEFT JOIN images i ON i.id = c.image_id "
+         "LEFT JOIN grid_points g ON g.id = c.point_id")
+
 
 @contextmanager
 def _gc_paused() -> Iterator[None]:
@@ -120,9 +124,7 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
         with _gc_paused():
             if lazy_listing_ok(self.conn, where, params):
                 rows = self.conn.execute(
-                    f"SELECT {', '.join(LISTING_COLUMNS)} FROM captures c "
-                    "LEFT JOIN images i ON i.id = c.image_id "
-                    f"LEFT JOIN grid_points g ON g.id = c.point_id {where} ORDER BY c.id", params).fetchall()
+                    f"SELECT {', '.join(LISTING_COLUMNS)} {_FROM} {where} ORDER BY c.id", params).fetchall()
                 if rotations_end_right(rows):
                     path = self.path
                     return [ListedCapture(r, path) for r in rows]
@@ -130,9 +132,7 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
 
     def _build_captures(self, where: str, params: Sequence) -> list[Capture]:
         rows = self.conn.execute(
-            f"SELECT {', '.join(self._CAPTURE_COLUMNS)} FROM captures c "
-            "LEFT JOIN images i ON i.id = c.image_id "
-            f"LEFT JOIN grid_points g ON g.id = c.point_id {where} ORDER BY c.id", params).fetchall()
+            f"SELECT {', '.join(self._CAPTURE_COLUMNS)} {_FROM} {where} ORDER BY c.id", params).fetchall()
         if not rows:
             return []
         # Only the columns decoded in bulk are transposed (the pose and the JSON columns).
@@ -211,9 +211,8 @@ class CapturesMixin(SitesMixin, SamplesMixin, CachesMixin):
                  "AND (c.floor_id=? OR c.floor_id IS NULL)")
         with _gc_paused():
             rows = self.conn.execute(
-                "SELECT c.id, c.name, g.label, c.heading, c.quality, i.id FROM captures c "
-                "LEFT JOIN images i ON i.id = c.image_id "
-                f"LEFT JOIN grid_points g ON g.id = c.point_id {where} ORDER BY c.id", (floor_id,)).fetchall()
+                f"SELECT c.id, c.name, g.label, c.heading, c.quality, i.id {_FROM} {where} ORDER BY c.id",
+                (floor_id,)).fetchall()
             if not rows:
                 return []
             try:
