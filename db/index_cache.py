@@ -24,11 +24,13 @@ from surveyor.geometry.vocabulary import scaled_vocabulary_size, training_descri
 from surveyor.progress import Progress, report
 
 PREFIX = "retrieval-index"
+#: The keys of this format (:func:`index_key`); other keys under :data:`PREFIX` are older formats.
+_CURRENT = f"{PREFIX}:v2:"
 
 
 def index_key(params: LocalizerParams) -> str:
     """The cache key of the index for these parameters (the reference set is not part of it)."""
-    return f"{PREFIX}:v2:{params.retrieval_features}:{params.max_features}:{int(params.spread)}:{params.seed}"
+    return f"{_CURRENT}{params.retrieval_features}:{params.max_features}:{int(params.spread)}:{params.seed}"
 
 
 def fingerprints(views: Sequence[ReferenceView], detector: str) -> np.ndarray:
@@ -102,6 +104,6 @@ def cached_index(survey: Survey, views: Sequence[ReferenceView], params: Localiz
         survey.put_cache(key, index.to_bytes())
         survey.put_cache(key + ":refs", keys.tobytes())
         for old in survey.cache_keys(PREFIX):
-            if old not in (key, key + ":refs") and not old.startswith(f"{PREFIX}:v2:"):
+            if not old.startswith(_CURRENT):
                 survey.delete_cache(old)  # the former one-entry-per-reference-set blobs
     return index, how
