@@ -257,6 +257,7 @@ class Localizer:
                     raise UserInputError(f"reference {ref.name!r} has no {det} features")
         self._ref_C_w = np.array([r.C_w for r in self.references])
         self._ref_R_wc = np.array([r.R_wc for r in self.references])
+        self._ref_retrieval = [r.features[self.params.retrieval_features] for r in self.references]
         self._structures: dict[tuple[int, int], PairStructure | None] = {}
         self._ref_points: dict[tuple[str, int], np.ndarray] = {}
         self._index: RetrievalIndex | None = None
@@ -268,12 +269,13 @@ class Localizer:
             self._index = index
         elif len(self.references) >= self.params.index_min_references:
             report(progress, 0.0, "building the retrieval index")
+            # ~32 words per reference up to 4096, then 8 (docs/retrieval.md, "At scale").
+            size = scaled_vocabulary_size(len(self.references))
             self._index = RetrievalIndex.build(
-                [r.features[self.params.retrieval_features].descriptors for r in self.references],
+                [f.descriptors for f in self._ref_retrieval],
                 detector=self.params.retrieval_features,
-                # ~32 words per reference up to 4096, then 8 (docs/retrieval.md, "At scale").
-                vocabulary_size=scaled_vocabulary_size(len(self.references)),
-                max_training_descriptors=training_descriptors(scaled_vocabulary_size(len(self.references))),
+                vocabulary_size=size,
+                max_training_descriptors=training_descriptors(size),
                 rng=self.params.seed,
             )
         report(progress, 1.0, "retrieval ready")
@@ -328,14 +330,14 @@ class Localizer:
         shortlist = self._shortlist(feats[rdet], exclude, prior_R_wc, max(self.params.shortlist, k))
         if not shortlist:
             return []
-        refs = [r.features[rdet] for r in self.references]
         # With an index, the shortlist is verified by vocabulary-guided matching (same-node pairs
         # only: a fraction of the cost, fewer but enough inliers to rank by); the references
         # finally posed are then matched in full by the pose step.
         guided = self._index if self.params.guided_verification else None
-        stop = verification_stop(self._ref_C_w, shortlist, k, 2 * self.params.solver.min_inliers)
-        verified = verify_candidates(feats[rdet], refs, shortlist, len(shortlist), index=guided,
-                                     enough=stop if self.params.adaptive_verification else None)
+        stop = (verification_stop(self._ref_C_w, shortlist, k, 2 * self.params.solver.min_inliers)
+                if self.params.adaptive_verification else None)
+        verified = verify_candidates(feats[rdet], self._ref_retrieval, shortlist, len(shortlist),
+                                     index=guided, enough=stop)
         pick = diverse_selection(
             self._ref_C_w[[v.reference_index for v in verified]],
             [v.inliers for v in verified],
@@ -358,7 +360,6 @@ class Localizer:
         want: int,
     ) -> list[int]:
         """The first ``want`` allowed references by the index's score (or match counting)."""
-        rdet = self.params.retrieval_features
         allowed = np.ones(len(self.references), bool)
         if exclude:
             allowed &= [r.id not in exclude for r in self.references]
@@ -368,12 +369,8 @@ class Localizer:
             return []
         if self._index is None:
             ids = np.flatnonzero(allowed)
-            ranked = match_count_retrieval(
-                q.descriptors,
-                [self.references[i].features[rdet].descriptors for i in ids],
-                want,
-                detector=rdet,
-            )
+            ranked = match_count_retrieval(q.descriptors, [self._ref_retrieval[i].descriptors for i in ids],
+                                           want, detector=self.params.retrieval_features)
             return [int(ids[c.reference_index]) for c in ranked]
         scores = self._index.scores(q.descriptors)
         scores[~allowed] = -np.inf
