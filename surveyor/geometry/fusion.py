@@ -217,7 +217,11 @@ SOFT_LINE_SIGMA_FACTOR = 2.0
 
 
 def _with_soft_lines(pairs, params, keep, fix, idx, middle, spread):
-    """Add the posed pairs below ``min_inliers`` to a single trusted line, with softer weight."""
+    """Add the posed pairs below ``min_inliers`` to a single trusted line, with softer weight.
+
+    The new fix and the indices of its lines into ``pairs``, or ``None`` (none to add, or the
+    trusted line would not stay with at least one of them).
+    """
     soft = np.array(
         [
             not k and p.pose.usable and p.pose.inliers < params.min_inliers
@@ -226,17 +230,17 @@ def _with_soft_lines(pairs, params, keep, fix, idx, middle, spread):
         bool,
     )
     if not soft.any():
-        return fix, idx, *_line_arrays(pairs, idx, params)
+        return None
     one = idx[fix.kept]
     both = np.concatenate([one, np.flatnonzero(soft)])
     origins, directions, sigmas = _line_arrays(pairs, both, params)
     sigmas[1:] *= SOFT_LINE_SIGMA_FACTOR
     new = metric_line_point(origins, directions, sigmas, middle, 2.0 * spread, params.max_line_sigmas)
     if not new.kept[0] or new.kept.sum() < 2:
-        return fix, idx, *_line_arrays(pairs, idx, params)
+        return None
     note = f"{int(new.kept.sum()) - 1} posed pair(s) below min_inliers at lower weight"
     new.note = "; ".join(n for n in (new.note, note) if n)
-    return new, both, origins, directions, sigmas
+    return new, both
 
 
 def _line_arrays(pairs, idx, params):
@@ -257,8 +261,7 @@ def _contradicted(e: PnPPose, pairs, keep, params, fix, lines) -> bool:
     softer σ of :data:`SOFT_LINE_SIGMA_FACTOR`.)
     """
     agree = params.pnp_line_agreement
-    consistent = fix is not None and fix.kept.sum() >= 2 and fix.variance_factor <= agree**2
-    if consistent and float(np.median(_normalised_residuals(e.C_w, *lines))) > agree:
+    if _lines_contradict(e.C_w, fix, lines, params):
         return True
     for i, p in enumerate(pairs):
         if p.ref_id != e.ref_a or not (p.pose.usable and p.pose.success):
@@ -269,7 +272,17 @@ def _contradicted(e: PnPPose, pairs, keep, params, fix, lines) -> bool:
     return False
 
 
-def _corroborated_weak_pnp(pnp, pairs, prior_R_wc, params, keep, fix, lines):
+def _lines_contradict(point, fix, kept_lines, params) -> bool:
+    """Whether two or more kept trusted lines (``kept_lines``: their origins, directions and σ)
+    that agree among themselves (χ²/dof within ``pnp_line_agreement²``) pass ``point`` at a
+    median of more than ``pnp_line_agreement`` of their σ."""
+    agree = params.pnp_line_agreement
+    if fix is None or fix.kept.sum() < 2 or fix.variance_factor > agree**2:
+        return False
+    return float(np.median(_normalised_residuals(point, *kept_lines))) > agree
+
+
+def _corroborated_weak_pnp(pnp, pairs, prior_R_wc, params, keep, fix, kept_lines):
     """PnP estimates with fewer inliers than ``pnp_min_inliers``, taken only when corroborated.
 
     Used when the lines leave the position open in some direction (one ray, nearly parallel
@@ -278,19 +291,15 @@ def _corroborated_weak_pnp(pnp, pairs, prior_R_wc, params, keep, fix, lines):
     that consistent line evidence contradicts are set aside (:func:`_contradicted`) and the
     rest count only if independent evidence agrees: a second reference-pair structure giving
     the same position (the fused estimates' own agreement), or every kept trusted line passing
-    it within ``pnp_line_agreement`` of its σ.
+    it within ``pnp_line_agreement`` of its σ. ``kept_lines``: the origins, directions and σ of
+    ``fix``'s kept lines.
     """
-    k = fix.kept if fix is not None else np.zeros(len(lines[0]), bool)
-    kept_lines = tuple(a[k] for a in lines)
     admissible = [e for e in pnp if not _contradicted(e, pairs, keep, params, fix, kept_lines)]
     weak = fuse_pnp(admissible, pairs, prior_R_wc, params, min_inliers=0) if admissible else None
-    if weak is None:
-        return None
-    if len({(e.ref_a, e.ref_b) for e in weak[2]}) > 1:
+    if weak is None or len({(e.ref_a, e.ref_b) for e in weak[2]}) > 1:
         return weak
-    if k.any() and float(np.max(_normalised_residuals(weak[0], *kept_lines))) <= params.pnp_line_agreement:
-        return weak
-    return None
+    residuals = _normalised_residuals(weak[0], *kept_lines)
+    return weak if len(residuals) and float(np.max(residuals)) <= params.pnp_line_agreement else None
 
 
 def _normalised_residuals(point, origins, directions, sigmas) -> np.ndarray:
@@ -340,16 +349,13 @@ def fused(pairs, params, prior_R_wc=None, pnp=None, method="fused") -> MethodRes
     note = "; ".join(why)
     pnp_fix = fuse_pnp(pnp, pairs, prior_R_wc, params) if pnp else None
     fix, idx = None, np.flatnonzero(keep)
-    origins = directions = sigmas = np.zeros((0, 3))
+    origins, directions, sigmas = lines = _line_arrays(pairs, idx, params)
     if len(idx):
-        origins = np.array([pairs[i].C_w for i in idx])
-        directions = np.array([pairs[i].line().direction for i in idx])
-        sigmas = _line_sigmas(pairs, idx, params)
         fix = metric_line_point(origins, directions, sigmas, middle, 2.0 * spread, params.max_line_sigmas)
     n_lines = int(fix.kept.sum()) if fix is not None else 0
+    kept_lines = tuple(a[fix.kept] for a in lines) if fix is not None else lines
     if pnp_fix is None and pnp:
-        lines = (origins, directions, sigmas)
-        weak = _corroborated_weak_pnp(pnp, pairs, prior_R_wc, params, keep, fix, lines)
+        weak = _corroborated_weak_pnp(pnp, pairs, prior_R_wc, params, keep, fix, kept_lines)
         # Taken where the lines leave the position to the centroid prior, or are less precise.
         if weak is not None and (fix is None or fix.unresolved or _pnp_sigma(weak[2]) < fix.sigma_m):
             pnp_fix = weak
@@ -359,22 +365,16 @@ def fused(pairs, params, prior_R_wc=None, pnp=None, method="fused") -> MethodRes
             )
     if pnp_fix is None and n_lines == 1:
         soft = _with_soft_lines(pairs, params, keep, fix, idx, middle, spread)
-        fix, idx, origins, directions, sigmas = soft
-        n_lines = int(fix.kept.sum())
+        if soft is not None:
+            fix, idx = soft
+            n_lines = int(fix.kept.sum())
     if pnp_fix is not None:
         # PnP is refused only when one structure's pose is contradicted by lines that agree among
         # themselves: it is taken when the lines pass it, when several reference-pair structures
-        # gave the same pose, or when the lines scatter beyond their own σ (then they cannot
-        # speak against it).
-        several = len(pnp_fix[2]) > 1
-        if fix is not None and n_lines >= 2:
-            k = fix.kept
-            r = _normalised_residuals(pnp_fix[0], origins[k], directions[k], sigmas[k])
-            lines_ok = fix.variance_factor <= params.pnp_line_agreement**2
-            backed = float(np.median(r)) <= params.pnp_line_agreement or several or not lines_ok
-        else:
-            backed = True  # nothing to check it with: the metric pose beats a ray or the centroid
-        if backed:
+        # gave the same pose, when the lines scatter beyond their own σ (then they cannot speak
+        # against it) or when there are no two lines to check it with (the metric pose beats a
+        # ray or the centroid).
+        if len(pnp_fix[2]) > 1 or not _lines_contradict(pnp_fix[0], fix, kept_lines, params):
             return _pnp_result(pairs, pnp_fix, note, method, params)
         note = "; ".join(n for n in (note, "PnP disagrees with the lines") if n)
     if fix is not None and n_lines >= 1:
