@@ -169,7 +169,7 @@ def test_prebuilt_index_is_used(scene, monkeypatch):
     reused = Localizer(refs, LocalizerParams(k=3), index=index)
     assert reused.index is index and reused._index is index
     calls = []
-    monkeypatch.setattr(index, "scores", lambda d: calls.append(len(d)) or np.zeros(len(index)))
+    monkeypatch.setattr(index, "scores", lambda d, allowed=None: calls.append(len(d)) or np.zeros(len(index)))
     reused.localize(query, CAM)
     assert len(calls) == 1  # the given index ranked the references
     assert Localizer(refs, LocalizerParams(k=3)).index is None

@@ -372,7 +372,7 @@ class Localizer:
             ranked = match_count_retrieval(q.descriptors, [self._ref_retrieval[i].descriptors for i in ids],
                                            want, detector=self.params.retrieval_features)
             return [int(ids[c.reference_index]) for c in ranked]
-        scores = self._index.scores(q.descriptors)
+        scores = self._index.scores(q.descriptors, allowed)  # the others' postings are not weighed
         scores[~allowed] = -np.inf
         order = np.argsort(-scores, kind="stable")[: min(want, int(allowed.sum()))]
         return [int(i) for i in order]
