@@ -92,6 +92,33 @@ def read_attitude_csv(csv_path: str | Path) -> dict[str, np.ndarray]:
     return _read(csv_path, attitudes)
 
 
+def read_pressure_csv(csv_path: str | Path) -> dict[str, tuple[float, float | None]]:
+    """The query phone's barometer per image: ``image,pressure_hpa[,time]`` (hPa; time in POSIX
+    seconds, optional). Returns image file name → ``(hPa, time or None)``.
+
+    The rows are checked as :func:`read_pose_csv` checks them (one parser for every CSV); the
+    pressure's plausibility is the caller's (:func:`surveyor.workflows.localize.with_pressures`).
+    """
+    csv_path = Path(csv_path)
+
+    def pressures(reader: csv.DictReader, columns: list[str]) -> dict[str, tuple[float, float | None]]:
+        if "image" not in columns or "pressure_hpa" not in columns:
+            raise UserInputError(f"{csv_path}: needs columns image,pressure_hpa[,time]; "
+                                 f"found {','.join(columns) or 'nothing'}")
+        table = _RowParser(csv_path, columns)
+        out: dict[str, tuple[float, float | None]] = {}
+        for line, row in enumerate(reader, start=2):
+            name = table.name(row, line)
+            if name is not None:
+                when = table.number(row, "time", line) if (row.get("time") or "").strip() else None
+                out[Path(name).name] = (table.number(row, "pressure_hpa", line), when)
+        if not out:
+            raise UserInputError(f"{csv_path}: no rows")
+        return out
+
+    return _read(csv_path, pressures)
+
+
 def _read(csv_path: Path, parse):
     reader = csv.DictReader(io.StringIO(read_text_file(csv_path, "no such CSV file")))
     try:

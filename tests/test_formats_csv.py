@@ -167,3 +167,23 @@ def test_the_attitude_csv_gets_the_pose_csv_checks(tmp_path):
         path.write_text(body)
         with pytest.raises(UserInputError, match=re.escape(said)):
             read_attitude_csv(path)
+
+
+def test_the_pressure_csv_gets_the_pose_csv_checks(tmp_path):
+    """`surveyor localize --pressure p.csv` reads ``image,pressure_hpa[,time]`` with the same row
+    checks as the pose and attitude CSVs (one parser)."""
+    from db.csvio import read_pressure_csv
+
+    path = tmp_path / "p.csv"
+    path.write_text("image,pressure_hpa,time\nq1.jpg,1009.8,1700000000\nsub/q2.jpg,1009.5,\n\n")
+    assert read_pressure_csv(path) == {"q1.jpg": (1009.8, 1700000000.0), "q2.jpg": (1009.5, None)}
+    for body, said in (
+        ("image,pressure_hpa\nq1.jpg,1009\nq1.jpg,1010\n", "duplicate image name 'q1.jpg'"),
+        ("image,pressure_hpa\nq1.jpg,high\n", "line 2: column 'pressure_hpa' is not a number"),
+        ("image,pressure_hpa,time\nq1.jpg,1009,inf\n", "not finite"),
+        ("image,pressure\nq1.jpg,1009\n", "needs columns image,pressure_hpa"),
+        ("image,pressure_hpa\n", "no rows"),
+    ):
+        path.write_text(body)
+        with pytest.raises(UserInputError, match=re.escape(said)):
+            read_pressure_csv(path)

@@ -14,7 +14,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from db.csvio import read_attitude_csv
+from db.csvio import read_attitude_csv, read_pressure_csv
 from db.intrinsics import load_intrinsics
 from db.repository import damage_as_user_error
 from surveyor.commands.argtypes import bounded_float, bounded_int, scheduler_address
@@ -39,7 +39,6 @@ from surveyor.workflows.floors import BarometerSettings
 from surveyor.workflows.localize import (
     QueryResult,
     localize_queries,
-    read_pressure_csv,
     read_query_csv,
     read_query_images,
     with_attitudes,

@@ -10,7 +10,6 @@ the CLI uses. Queries come from image files, a folder, the one query CSV reader
 
 from __future__ import annotations
 
-import contextlib
 import math
 from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -28,13 +27,14 @@ from surveyor.fileio import read_image
 from surveyor.geometry.camera import CameraModel
 from surveyor.geometry.pipeline import LocalizationResult, LocalizerParams
 from surveyor.progress import Progress, report
-from surveyor.survey.barometer import check_pressure, window_pressure
+from surveyor.survey.barometer import check_pressure
 from surveyor.workflows.floors import (
     BarometerSettings,
     FloorContext,
     FloorDecision,
     Results,
     localize_on_floors,
+    stored_pressure,
 )
 from surveyor.workflows.references import ReferenceSet
 from surveyor.workflows.settings import params_json, solver_params
@@ -105,11 +105,7 @@ def stored_queries(survey: Survey) -> list[Query]:
         raise UserInputError(f"{survey.path}: no query captures stored (import some with --role query)")
     out = []
     for c in captures:
-        pressure = survey.sensor_samples(capture_id=c.id, sensor="pressure")
-        t, hpa = None, None
-        if pressure:
-            with contextlib.suppress(ValueError):  # no plausible reading: the query has no barometer
-                t, hpa, _ = window_pressure([p.t for p in pressure], [p.x for p in pressure])  # type: ignore[misc]
+        t, hpa = stored_pressure(survey, c.id) or (None, None)  # none plausible: no barometer
         out.append(Query(Path(c.name).stem, survey.image(c.id), c.position, c.rotation_wc, c.id,
                          survey.camera(c.camera_id), hpa, t))
     return out
@@ -338,29 +334,3 @@ def with_pressures(queries: Sequence[Query], pressures: Mapping[str, tuple[float
             raise UserInputError(f"{source}: {name}: {problem}")
     return [replace(q, pressure_hpa=pressures[q.name][0], time_s=pressures[q.name][1])
             if q.name in pressures else q for q in queries]
-
-
-def read_pressure_csv(path: Path) -> dict[str, tuple[float, float | None]]:
-    """``image,pressure_hpa[,time]`` (time: POSIX seconds) → image name → ``(hPa, time or None)``."""
-    import csv
-
-    try:
-        with open(path, newline="", encoding="utf-8-sig") as f:
-            rows = list(csv.DictReader(f))
-    except (OSError, UnicodeDecodeError) as error:
-        raise UserInputError(f"{path}: cannot read ({error})") from None
-    out: dict[str, tuple[float, float | None]] = {}
-    for n, row in enumerate(rows, start=2):
-        try:
-            name = (row.get("image") or "").strip()
-            hpa = float(row["pressure_hpa"])
-            when = float(row["time"]) if (row.get("time") or "").strip() else None
-        except (KeyError, TypeError, ValueError):
-            raise UserInputError(f"{path}:{n}: expected columns image,pressure_hpa[,time] with numbers"
-                                 ) from None
-        if not name:
-            raise UserInputError(f"{path}:{n}: no image name")
-        out[Path(name).name] = (hpa, when)
-    if not out:
-        raise UserInputError(f"{path}: no rows (expected image,pressure_hpa[,time])")
-    return out
