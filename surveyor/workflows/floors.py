@@ -103,6 +103,19 @@ class FloorDecision:
                 "offset_hpa": num(self.offset_hpa), "note": self.note}
 
 
+def stored_pressure(survey: Survey, capture_id: int) -> tuple[float, float] | None:
+    """A capture's barometer reading ``(time s, hPa)``: the median of its stored ``"pressure"``
+    samples' window; ``None`` when it has none or none is plausible."""
+    samples = survey.sensor_samples(capture_id=capture_id, sensor="pressure")
+    if not samples:
+        return None
+    try:
+        t, hpa, _ = window_pressure([s.t for s in samples], [s.x for s in samples])  # type: ignore[misc]
+    except ValueError:
+        return None
+    return t, hpa
+
+
 @dataclass
 class FloorContext:
     """The survey's floors, which floor each reference is on, and the pressure table (if any)."""
@@ -122,14 +135,9 @@ class FloorContext:
             return cls(names, ref_floor, None, "one floor")
         observations = []
         for c in captures:
-            samples = survey.sensor_samples(capture_id=c.id, sensor="pressure")
-            if not samples:
-                continue
-            try:
-                t, hpa, _ = window_pressure([s.t for s in samples], [s.x for s in samples])  # type: ignore[misc]
-            except ValueError:
-                continue
-            observations.append(PressureObservation(c.floor_id, t, hpa))
+            reading = stored_pressure(survey, c.id)
+            if reading is not None:
+                observations.append(PressureObservation(c.floor_id, *reading))
         try:
             table = FloorTable.calibrate(observations)
         except ValueError:
