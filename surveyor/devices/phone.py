@@ -32,6 +32,7 @@ from surveyor.devices.base import (
     SensorSample,
     StaleReadingError,
 )
+from surveyor.devices.phone_pressure import PressureBuffer, merged
 from surveyor.errors import UserInputError
 from surveyor.geometry.attitude import (
     MOUNTS,
@@ -295,6 +296,9 @@ class PhoneSourceBase(DeviceBase):
         self._lock = threading.Lock()
         self._series = {"acc": _Series(), "mag": _Series()}
         self.accepted = 0
+        # Sources with a barometer (phyphox, Sensor Logger, SensorStream, logs, the virtual phone)
+        # feed it; the others leave it empty.
+        self.pressure = PressureBuffer(self.rejects)
 
     def _add_sample(self, sensor: str, t: float, xyz: tuple[float, float, float]) -> bool:
         """Validate and store one sample (host time ``t``); False when it was rejected."""
@@ -323,7 +327,15 @@ class PhoneSourceBase(DeviceBase):
             return min((s.t[-1] if s.t else -math.inf) for s in self._series.values())
 
     def samples(self, since: float) -> list[SensorSample]:
-        """All samples with ``t > since``, oldest first (both sensors interleaved)."""
+        """All samples with ``t > since``, oldest first: ``acc``/``mag`` interleaved and, when the
+        source has a barometer, ``"pressure"`` samples (hPa)."""
+        return merged(self._attitude_samples(since), self.pressure.samples(since, self.url))
+
+    def pressure_at(self, t: float, window_s: float = 1.0) -> float:
+        """Median pressure (hPa) around host time ``t`` (:class:`StaleReadingError` without samples there)."""
+        return self.pressure.at(t, window_s)
+
+    def _attitude_samples(self, since: float) -> list[SensorSample]:
         out: list[SensorSample] = []
         with self._lock:
             for sensor, series in self._series.items():

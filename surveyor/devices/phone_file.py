@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from surveyor.devices.base import Clock, DeviceState, SensorSample
+from surveyor.devices.base import Clock, DeviceState
 from surveyor.devices.phone import (
     PHONE_PARAMS,
     UPSIDE_DOWN_DEG,
@@ -40,7 +40,6 @@ from surveyor.devices.phone_logs import (
     read_sensor_logger_json,
     read_zip,
 )
-from surveyor.devices.phone_pressure import PressureBuffer, merged
 from surveyor.devices.registry import DeviceURL
 from surveyor.errors import UserInputError
 
@@ -120,7 +119,6 @@ class PhoneLogFile(PhoneSourceBase):
                 self.rejects.reject("bad row", f"{kind} row that is not numbers")
             for t, xyz in zip(series.t, series.xyz, strict=True):
                 self._add_sample(kind, t, xyz)
-        self.pressure = PressureBuffer(self.rejects)
         for _ in range(log.pressure.bad_rows):
             self.rejects.reject("bad row", "pressure row that is not numbers")
         for t, hpa in zip(log.pressure.t, log.pressure.hpa, strict=True):
@@ -132,14 +130,6 @@ class PhoneLogFile(PhoneSourceBase):
                 f"magnetometer samples ({self._reject_summary()}); nothing to take an attitude from"
             )
         self._set_status(DeviceState.READY, f"{self.format} log, {self.accepted} samples")
-
-    def samples(self, since: float) -> list[SensorSample]:
-        """Attitude samples and, when the log has a barometer, ``"pressure"`` samples (hPa)."""
-        return merged(super().samples(since), self.pressure.samples(since, self.url))
-
-    def pressure_at(self, t: float, window_s: float = 1.0) -> float:
-        """Median pressure (hPa) around ``t``; :class:`StaleReadingError` without samples there."""
-        return self.pressure.at(t, window_s)
 
     def _reject_summary(self) -> str:
         counts = self.rejects.counts()

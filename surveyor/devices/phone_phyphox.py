@@ -7,7 +7,7 @@ import json
 import math
 import urllib.parse
 
-from surveyor.devices.base import Clock, DeviceError, DeviceState, SensorSample
+from surveyor.devices.base import Clock, DeviceError, DeviceState
 from surveyor.devices.phone import PHONE_PARAMS, phone_options
 from surveyor.devices.phone_net import (
     MAX_REPLY_BYTES,
@@ -16,7 +16,6 @@ from surveyor.devices.phone_net import (
     http_get,
     no_json_constant,
 )
-from surveyor.devices.phone_pressure import PressureBuffer, merged
 from surveyor.devices.registry import DeviceURL
 from surveyor.devices.worker import ReconnectingWorker
 from surveyor.errors import UserInputError
@@ -60,7 +59,6 @@ class PhyphoxSource(StreamingSource):
         self._after = {"acc": math.nan, "mag": math.nan, "pressure": math.nan}
         self._started = False
         self._pressure_names: tuple[str, str] | None = None
-        self.pressure = PressureBuffer(self.rejects)
         self._worker = ReconnectingWorker(
             self, self._connect, self._serve_once, lambda: None, describe=self.base_url
         )
@@ -165,13 +163,6 @@ class PhyphoxSource(StreamingSource):
             rows.append(tuple(float(v) for v in values))
         keep = self._plausible(kind, [row[0] for row in rows])
         return [row for row, ok in zip(rows, keep, strict=True) if ok]
-
-    def samples(self, since: float) -> list[SensorSample]:
-        return merged(super().samples(since), self.pressure.samples(since, self.url))
-
-    def pressure_at(self, t: float, window_s: float = 1.0) -> float:
-        """Median pressure (hPa) around host time ``t`` (:class:`StaleReadingError` without a barometer)."""
-        return self.pressure.at(t, window_s)
 
     def close(self) -> None:
         super().close()

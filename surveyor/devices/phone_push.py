@@ -6,7 +6,7 @@ import json
 import threading
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
-from surveyor.devices.base import Clock, SensorSample
+from surveyor.devices.base import Clock
 from surveyor.devices.phone import PHONE_PARAMS, phone_options
 from surveyor.devices.phone_net import (
     MAX_REPLY_BYTES,
@@ -14,7 +14,6 @@ from surveyor.devices.phone_net import (
     listen_address,
     no_json_constant,
 )
-from surveyor.devices.phone_pressure import PressureBuffer, merged
 from surveyor.devices.registry import DeviceURL
 from surveyor.devices.worker import ReconnectingWorker
 from surveyor.errors import UserInputError
@@ -51,7 +50,6 @@ class SensorLoggerReceiver(StreamingSource):
         self.host, self.port = host, port
         self.ios = ios
         self.messages = 0
-        self.pressure = PressureBuffer(self.rejects)
         self._server: BoundedHTTPServer | None = None
         self._receive_lock = threading.Lock()
         self._worker = ReconnectingWorker(
@@ -105,14 +103,6 @@ class SensorLoggerReceiver(StreamingSource):
                     accepted += self._add_sample(kind, self.sync.to_host(t), xyz)
         self._arrived(accepted)
         return True
-
-    def samples(self, since: float) -> list[SensorSample]:
-        """Attitude samples and, when the phone pushes its barometer, ``"pressure"`` samples (hPa)."""
-        return merged(super().samples(since), self.pressure.samples(since, self.url))
-
-    def pressure_at(self, t: float, window_s: float = 1.0) -> float:
-        """Median pressure (hPa) around host time ``t`` (:class:`StaleReadingError` without one)."""
-        return self.pressure.at(t, window_s)
 
     def _push_sample(self, item: object) -> tuple[str, float, tuple[float, float, float]] | None:
         """``(kind, phone time s, xyz)`` of one payload entry we use, None for others (bad ones counted)."""

@@ -5,13 +5,12 @@ from __future__ import annotations
 import math
 import socket
 
-from surveyor.devices.base import Clock, SensorSample
+from surveyor.devices.base import Clock
 from surveyor.devices.phone import PHONE_PARAMS, phone_options
 from surveyor.devices.phone_net import (
     StreamingSource,
     listen_address,
 )
-from surveyor.devices.phone_pressure import PressureBuffer, merged
 from surveyor.devices.registry import DeviceURL
 from surveyor.devices.worker import ReconnectingWorker
 
@@ -59,7 +58,6 @@ class SensorStreamReceiver(StreamingSource):
         super().__init__(url, clock, silence_s, **options)
         self.host, self.port = host, port
         self._socket: socket.socket | None = None
-        self.pressure = PressureBuffer(self.rejects)
         self._worker = ReconnectingWorker(
             self, self._connect, self._serve_once, self._disconnect, describe=f"udp://{host}:{port}"
         )
@@ -118,13 +116,6 @@ class SensorStreamReceiver(StreamingSource):
             if SENSORSTREAM_PRESSURE in sensors:
                 self.pressure.add(self.sync.to_host(phone_t), sensors[SENSORSTREAM_PRESSURE][0])
         self._arrived(accepted)
-
-    def samples(self, since: float) -> list[SensorSample]:
-        return merged(super().samples(since), self.pressure.samples(since, self.url))
-
-    def pressure_at(self, t: float, window_s: float = 1.0) -> float:
-        """Median pressure (hPa) around host time ``t`` (:class:`StaleReadingError` without id 85)."""
-        return self.pressure.at(t, window_s)
 
 
 def open_sensorstream(url: DeviceURL, clock: Clock | None = None, **context) -> SensorStreamReceiver:

@@ -24,7 +24,6 @@ import numpy as np
 
 from surveyor.devices.base import Clock, DeviceBase, DeviceError, DeviceState, DistanceReading, Frame
 from surveyor.devices.phone import PHONE_PARAMS, PhoneSourceBase, phone_options
-from surveyor.devices.phone_pressure import PressureBuffer, merged
 from surveyor.devices.rangefinder import RangefinderBase
 from surveyor.devices.registry import DeviceURL
 from surveyor.errors import UserInputError
@@ -278,7 +277,6 @@ class VirtualPhoneSource(_Virtual, PhoneSourceBase):
     ) -> None:
         PhoneSourceBase.__init__(self, url, clock, **options)
         self.barometer = barometer
-        self.pressure = PressureBuffer(self.rejects)
         self._next_pressure_t: float | None = None
         # Its own noise stream: the attitude samples stay exactly what they were without a barometer.
         self._pressure_rng = np.random.default_rng(0x6261_726F)
@@ -349,7 +347,7 @@ class VirtualPhoneSource(_Virtual, PhoneSourceBase):
     def pressure_at(self, t: float, window_s: float = 1.0) -> float:
         """Median pressure (hPa) around ``t`` (:class:`StaleReadingError` without a barometer)."""
         self._refresh()
-        return self.pressure.at(t, window_s)
+        return super().pressure_at(t, window_s)
 
     def _refresh(self) -> bool:
         self._generate()
@@ -357,7 +355,7 @@ class VirtualPhoneSource(_Virtual, PhoneSourceBase):
 
     def samples(self, since: float):
         self._refresh()
-        return merged(super().samples(since), self.pressure.samples(since, self.url))
+        return super().samples(since)
 
     def attitude_at(self, t: float, window_s: float = 0.6):
         self._refresh()
