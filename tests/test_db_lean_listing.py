@@ -1,8 +1,8 @@
 """The building-scale listing paths (issue 14) give what the full capture objects give.
 
 Coverage reads a lean query (:meth:`db.Survey.coverage_rows`) instead of every :class:`Capture`;
-``captures()`` shares one position and one rotation array per listing. Both must stay equal to the
-full path: same rows, same order, same quality dicts, the same coverage, the same damage errors.
+``captures()`` lists lazily decoded captures (:mod:`db.listing`). Both must stay equal to the full
+path: same rows, same order, same quality dicts, the same coverage, the same damage errors.
 """
 
 from __future__ import annotations
