@@ -59,4 +59,4 @@ def reference_groups(
 def group_references(index: RetrievalIndex, reference_R_wc: np.ndarray, reference_C_w: np.ndarray) -> None:
     """Group ``index``'s references by :func:`reference_groups` (reference ``i`` of the index is
     the ``i``-th pose); its scores are unchanged, a filtered query reads fewer postings."""
-    index._inv.set_groups(reference_groups(reference_R_wc, reference_C_w))
+    index.set_groups(reference_groups(reference_R_wc, reference_C_w))

@@ -309,6 +309,11 @@ class RetrievalIndex:
         index.trained_references = self.trained_references
         return index
 
+    def set_groups(self, groups: np.ndarray) -> None:
+        """Group number (``0 <= g < 256``) of every reference (:mod:`.partition`): a query's
+        ``allowed`` mask then reads only the postings of its groups; the scores are unchanged."""
+        self._inv.set_groups(groups)
+
     def __len__(self) -> int:
         return len(self._words)
 
@@ -441,18 +446,8 @@ class RetrievalIndex:
         r_node = r_words // shift
         if max_distance is None:
             max_distance = 64.0 if binary else -1.0
-
-        return same_node_matches(
-            q,
-            r,
-            q_node,
-            r_node,
-            self._voc,
-            level,
-            ratio=ratio,
-            cross_check=cross_check,
-            max_distance=max_distance,
-        )
+        return same_node_matches(q, r, q_node, r_node, self._voc, level, ratio=ratio,
+                                 cross_check=cross_check, max_distance=max_distance)
 
     # ---- serialisation
 
