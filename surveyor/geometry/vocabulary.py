@@ -65,11 +65,9 @@ class Vocabulary:
         return x
 
     def _distances(self, x: np.ndarray, centres: np.ndarray) -> np.ndarray:
-        """``(n, b)`` distances between rows ``x`` (n, D) and their candidate centres (n, b, D)."""
-        if self.binary:
-            return _popcount_rows(np.bitwise_xor(x[:, None, :], centres))
-        diff = centres - x[:, None, :]
-        return np.einsum("nbd,nbd->nb", diff, diff)
+        """``(n, b)`` Hamming distances between binary rows ``x`` (n, D) and their candidate centres
+        (n, b, D); float descriptors are ranked by ``|c|² − 2 x·c`` in :meth:`_descend`."""
+        return _popcount_rows(np.bitwise_xor(x[:, None, :], centres))
 
     def _descend(self, x: np.ndarray, node: np.ndarray, centres: np.ndarray,
                  sq: np.ndarray | None = None) -> np.ndarray:
@@ -98,9 +96,8 @@ class Vocabulary:
         if not self.binary and self._sq is None:
             # Per level once: a query's 1000 descriptors touch 7 of a level's 117,649 centres each.
             self._sq = [np.einsum("kd,kd->k", c, c) for c in self.levels]
-        norms: list[np.ndarray | None] = list(self._sq) if self._sq else [None] * len(self.levels)
-        for centres, sq in zip(self.levels, norms, strict=True):
-            node = self._descend(x, node, self._prepare(centres), sq)
+        for i, centres in enumerate(self.levels):
+            node = self._descend(x, node, self._prepare(centres), self._sq[i] if self._sq else None)
         return node
 
     @classmethod
