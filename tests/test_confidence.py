@@ -66,7 +66,7 @@ def test_calibrated_scale_covers_the_target_share_of_fresh_errors(n):
 
 
 def test_label_noise_is_taken_out_of_the_scores():
-    """Leave-one-out errors against labels 1 cm noisy per axis (as large as the errors): without
+    """Leave-one-out errors against labels noisy by σ = 0.3 per axis (as large as the errors): without
     the correction the scale covers nearly everything; with it, the target share."""
     rng = np.random.default_rng(2)
     sigma = 0.3
