@@ -1,11 +1,17 @@
 """Features: extraction, validation, serialisation, matching."""
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
 
 from surveyor.errors import UserInputError
 from surveyor.geometry.features import Features, extract_features, match_features
+
+#: Real images (TUM RGB-D fr3/teddy, CC BY 4.0, ../shared/data/loc/README.md).
+SHARED_LOC = Path(__file__).resolve().parents[2] / "shared" / "data" / "loc"
+TEDDY_QUERY = "1341841878.126808.jpg"
 
 
 def _texture(seed=0, size=(240, 320)):
@@ -150,3 +156,38 @@ def test_float_matching_equals_opencv_brute_force(cross_check, source):
     assert len(expected) > 40
     assert {tuple(p) for p in got} == expected
     assert len(np.unique(got[:, 1])) == len(got)
+
+
+def test_sift_scale_caps_the_finest_octave():
+    """Small images keep OpenCV's doubling; larger ones are searched at a power-of-two scale whose
+    longer side fits SIFT_MAX_SIDE (a 12 MP phone photo at a quarter, not doubled to 8064 px)."""
+    from surveyor.geometry.features import SIFT_MAX_SIDE, sift_scale
+
+    assert SIFT_MAX_SIDE == 1600
+    assert sift_scale(640, 480) == 2.0
+    assert sift_scale(800, 600) == 2.0
+    assert sift_scale(912, 684) == 1.0
+    assert sift_scale(1536, 1024) == 1.0
+    assert sift_scale(4032, 3024) == 0.25
+    assert sift_scale(480, 640) == 2.0  # portrait: the longer side counts
+
+
+@pytest.mark.skipif(not SHARED_LOC.exists(), reason="shared/data/loc not present")
+def test_sift_on_a_large_image_maps_keypoints_back_to_it():
+    """A 2× nearest-neighbour enlargement of an image (1280 × 960) is searched at scale 1, i.e.
+    OpenCV's doubling of its area-averaged half, which is the original image exactly: the same
+    keypoints (in the large image's pixel-centre coordinates), sizes and descriptors as the
+    original's, octaves one up."""
+    image = cv2.imread(str(SHARED_LOC / "tum_fr3_teddy" / "queries" / TEDDY_QUERY), cv2.IMREAD_GRAYSCALE)
+    large = cv2.resize(image, None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST)
+    small, big = extract_features(image, "sift", 500), extract_features(large, "sift", 500)
+    assert big.image_size == (1280, 960) and len(big) == len(small) > 400
+    np.testing.assert_allclose(big.keypoints, 2 * (small.keypoints + 0.5) - 0.5, atol=1e-3)
+    np.testing.assert_allclose(big.size, 2 * small.size, rtol=1e-6)
+    np.testing.assert_array_equal(big.descriptors, small.descriptors)
+    np.testing.assert_array_equal(_signed_octave(big), _signed_octave(small) + 1)
+
+
+def _signed_octave(feats):
+    low = feats.octave & 255  # OpenCV packs the octave as a signed byte (-1: the doubled image)
+    return np.where(low >= 128, low - 256, low)

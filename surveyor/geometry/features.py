@@ -6,6 +6,7 @@ vectorise, and can be cached in the project file as one BLOB per image.
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import math
 from dataclasses import dataclass, field
@@ -18,6 +19,9 @@ from surveyor.errors import UserInputError
 DETECTORS: tuple[str, ...] = ("orb", "sift")
 #: Keypoints per image unless a caller says otherwise (also the pipeline's default).
 DEFAULT_MAX_FEATURES = 1000
+#: SIFT's finest octave sees the image at a power-of-two scale (at most 2, OpenCV's own doubling)
+#: that keeps it within this many pixels on the longer side (:func:`sift_scale`).
+SIFT_MAX_SIDE = 1600
 MATCHERS: tuple[str, ...] = ("bf", "flann")
 FORMAT_VERSION = 1
 _MAGIC = "surveyor-features"
@@ -227,10 +231,58 @@ def extract_features(
         algo = _detector(detector, 3 * max_features)
         keypoints = _spread(algo.detect(gray, mask), max_features, gray.shape)
         keypoints, descriptors = algo.compute(gray, keypoints)
+    elif detector == "sift":
+        return _sift_features(gray, max_features, mask)
     else:
         algo = _detector(detector, max_features)
         keypoints, descriptors = algo.detectAndCompute(gray, mask)
-    size = (gray.shape[1], gray.shape[0])
+    return _as_features(keypoints, descriptors, detector, (gray.shape[1], gray.shape[0]))
+
+
+def sift_scale(width: int, height: int, max_side: int = SIFT_MAX_SIDE) -> float:
+    """The scale of SIFT's finest octave for an image: 2 (OpenCV's doubling, what small images
+    need for enough keypoints) halved until the longer side fits ``max_side``.
+
+    OpenCV always doubles the image first, so a 912 × 684 query was searched at 1824 × 1368 and a
+    12 MP phone photo at 8064 × 6048 (seconds and gigabytes). The doubled octave holds 3/4 of the
+    pyramid's pixels and, at a 1000-keypoint budget on a large image, detail the strongest
+    keypoints do not come from (COLMAP and hloc cap SIFT's image at 1600–3200 px likewise).
+    """
+    scale = 2.0
+    while max(width, height) * scale > max_side and scale > 1 / 64:
+        scale /= 2
+    return scale
+
+
+def _sift_features(gray: np.ndarray, max_features: int, mask: np.ndarray | None) -> Features:
+    """SIFT with its finest octave at :func:`sift_scale`: OpenCV's own doubling of an image
+    shrunk by half that scale (area-averaged), keypoints mapped back to the full image."""
+    h, w = gray.shape[:2]
+    shrink = sift_scale(w, h) / 2
+    small, small_mask = gray, mask
+    if shrink < 1:
+        dsize = (max(1, round(w * shrink)), max(1, round(h * shrink)))
+        small = cv2.resize(gray, dsize, interpolation=cv2.INTER_AREA)
+        if mask is not None:
+            small_mask = cv2.resize(mask, dsize, interpolation=cv2.INTER_NEAREST)
+    keypoints, descriptors = _detector("sift", max_features).detectAndCompute(small, small_mask)
+    feats = _as_features(keypoints, descriptors, "sift", (w, h))
+    if shrink >= 1 or not len(feats):
+        return feats
+    sx, sy = w / small.shape[1], h / small.shape[0]
+    # Pixel centres: full (u + 0.5) = small (u + 0.5) · s, as cv2.resize maps them.
+    keypoints_full = (feats.keypoints + 0.5) * np.array([sx, sy], np.float32) - 0.5
+    octaves = feats.octave & 255
+    octaves = np.where(octaves >= 128, octaves - 256, octaves) + round(math.log2(1 / shrink))
+    return dataclasses.replace(
+        feats,
+        keypoints=keypoints_full.astype(np.float32),
+        size=(feats.size * sx).astype(np.float32),
+        octave=((feats.octave & ~255) | (octaves & 255)).astype(np.int32),
+    )
+
+
+def _as_features(keypoints, descriptors, detector: str, size: tuple[int, int]) -> Features:
     if descriptors is None or not keypoints:
         return Features.empty(detector, size)
     return Features(
