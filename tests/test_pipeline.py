@@ -222,15 +222,3 @@ def test_adaptive_verification_stops_the_shortlist_by_the_shortlist_rule(scene, 
     assert callable(seen[0]) and seen[1] is None
     assert rules[0] == (3, 2 * LocalizerParams().solver.min_inliers)
 
-
-def test_threads_give_the_one_thread_result(scene):
-    """``LocalizerParams.threads`` runs a query's verification, pair poses, structures and PnP on
-    a pool; every fit seeds its own (per-thread) OpenCV generator, so the result is the same."""
-    refs, query = scene
-    one, two = (Localizer(refs, LocalizerParams(k=2, threads=n)).localize(query, CAM, name="q")
-                for n in (1, 2))
-    assert one.method_used == two.method_used == "fused:pnp"
-    np.testing.assert_array_equal(one.position, two.position)
-    np.testing.assert_array_equal(one.R_wc, two.R_wc)
-    assert one.uncertainty_m == two.uncertainty_m
-    assert [r.index for r in one.retrieved] == [r.index for r in two.retrieved]

@@ -83,32 +83,3 @@ def test_verification_stops_once_enough_candidates_are_strong(scene):
     # Never reached: the whole shortlist, as without it.
     again = verify_candidates(query, refs, [3, 2, 0, 1], 4, enough=strong_ones(3))
     assert [(v.reference_index, v.inliers) for v in again] == [(v.reference_index, v.inliers) for v in full]
-
-
-@pytest.mark.parametrize("threads", [2, 3])
-def test_verification_on_threads_stops_where_the_serial_one_does(scene, threads):
-    """Batches of candidates on a thread pool (``parallel.ordered_map``) give the serial result:
-    ``enough`` still decides candidate by candidate, fits past the stop are dropped."""
-    from surveyor.geometry.parallel import ordered_map
-
-    query, refs = scene
-    full = verify_candidates(query, refs, [3, 2, 0, 1], 4)
-    strong = min(v.inliers for v in full[:2])
-    calls = []
-
-    def strong_ones(done):
-        calls.append(len(done))
-        return sum(v.inliers >= strong for v in done) >= 1
-
-    serial = verify_candidates(query, refs, [3, 2, 0, 1], 4, enough=strong_ones)
-    serial_calls, calls[:] = list(calls), []
-    fits = ordered_map(threads)
-    pooled = verify_candidates(query, refs, [3, 2, 0, 1], 4, enough=strong_ones, map_in_order=fits,
-                               batch=threads)
-    assert [(v.reference_index, v.inliers, v.matches) for v in pooled] == [
-        (v.reference_index, v.inliers, v.matches) for v in serial]
-    assert sorted(v.reference_index for v in pooled) == [0, 2, 3]
-    assert calls == serial_calls == [0, 1, 2, 3]
-    unbounded = verify_candidates(query, refs, [3, 2, 0, 1], 4, map_in_order=fits, batch=threads)
-    assert [(v.reference_index, v.inliers) for v in unbounded] == [
-        (v.reference_index, v.inliers) for v in full]

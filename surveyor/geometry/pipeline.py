@@ -40,7 +40,6 @@ from surveyor.geometry.methods import (
     canonical_method,
     solve,
 )
-from surveyor.geometry.parallel import ordered_map, thread_count
 from surveyor.geometry.relpose import (
     ESTIMATORS,
     PoseOptions,
@@ -159,12 +158,6 @@ class LocalizerParams:
         set 16 → 11.3 fits per query (p90 0.038 → 0.043 m), tum_fr1_rpy 0.030 → 0.028 m median.
     use_pnp:
         Let ``fused`` triangulate between retrieved references and run PnP.
-    threads:
-        Threads for one query's independent fits (shortlist verification, pair poses, reference
-        structures, PnP), results identical to one thread
-        (:func:`~surveyor.geometry.parallel.ordered_map`); 0 (default): OpenCV's thread count, i.e.
-        every core unless ``cv2.setNumThreads`` says otherwise (cluster workers and the CPU-time
-        benchmarks set 1). SIFT extraction uses OpenCV's own threads.
     solver:
         :class:`~surveyor.geometry.methods.SolverParams` (``threshold_m`` overrides its own).
     """
@@ -187,7 +180,6 @@ class LocalizerParams:
     guided_verification: bool = False
     adaptive_verification: bool = True
     use_pnp: bool = True
-    threads: int = 0
     solver: SolverParams = field(default_factory=SolverParams)
 
     def validated(self) -> LocalizerParams:
@@ -344,10 +336,8 @@ class Localizer:
         guided = self._index if self.params.guided_verification else None
         stop = (verification_stop(self._ref_C_w, shortlist, k, 2 * self.params.solver.min_inliers)
                 if self.params.adaptive_verification else None)
-        fits = ordered_map(self.params.threads)
         verified = verify_candidates(feats[rdet], self._ref_retrieval, shortlist, len(shortlist),
-                                     index=guided, enough=stop, map_in_order=fits,
-                                     batch=thread_count(self.params.threads))
+                                     index=guided, enough=stop)
         pick = diverse_selection(
             self._ref_C_w[[v.reference_index for v in verified]],
             [v.inliers for v in verified],
@@ -429,31 +419,27 @@ class Localizer:
         """Metric structure between references ``a`` and ``b`` (cached; query-independent)."""
         key = (a, b)
         if key not in self._structures:
-            self._structures[key] = self._pair_structure(key)
+            ra, rb = self.references[a], self.references[b]
+            det = self.params.features
+            if (det, a, b) not in self._ref_matches:
+                self._ref_matches[(det, a, b)] = match_features(rb.features[det], ra.features[det])
+            self._structures[key] = reference_pair_structure(
+                ra.features[det],
+                ra.camera,
+                ra.C_w,
+                ra.R_wc,
+                rb.features[det],
+                rb.camera,
+                rb.C_w,
+                ref_a=a,
+                ref_b=b,
+                estimator=self.params.structure_pose,
+                seed=self.params.seed,
+                matches=self._ref_matches[(det, a, b)],
+                points_a=self.reference_points(a),
+                points_b=self.reference_points(b),
+            )
         return self._structures[key]
-
-    def _pair_structure(self, key: tuple[int, int]) -> PairStructure | None:
-        a, b = key
-        ra, rb = self.references[a], self.references[b]
-        det = self.params.features
-        if (det, a, b) not in self._ref_matches:
-            self._ref_matches[(det, a, b)] = match_features(rb.features[det], ra.features[det])
-        return reference_pair_structure(
-            ra.features[det],
-            ra.camera,
-            ra.C_w,
-            ra.R_wc,
-            rb.features[det],
-            rb.camera,
-            rb.C_w,
-            ref_a=a,
-            ref_b=b,
-            estimator=self.params.structure_pose,
-            seed=self.params.seed,
-            matches=self._ref_matches[(det, a, b)],
-            points_a=self.reference_points(a),
-            points_b=self.reference_points(b),
-        )
 
     def pnp_for_pair(
         self,
@@ -468,12 +454,11 @@ class Localizer:
         The anchor is the reference with more query inliers (its matches are the more
         trustworthy 2D–2D links to the triangulated points).
         """
-        key = _structure_key(pa, pb)
-        if key is None:
-            return None
-        if key[0] != pa.ref_id:
+        if pb.pose.inliers > pa.pose.inliers:
             pa, pb = pb, pa
-        s = self.structure(*key)
+        if len(pa.pose.matches) == 0 or pa.ref_id == pb.ref_id:
+            return None
+        s = self.structure(int(pa.ref_id), int(pb.ref_id))  # type: ignore[call-overload]
         if s is None:
             return None
         return pnp_pose(
@@ -494,18 +479,14 @@ class Localizer:
         pairs: Sequence[PairEvidence],
         query_points: np.ndarray | None = None,
     ) -> list[PnPPose]:
-        """:meth:`pnp_for_pair` over every pair of retrieved references (successes only); the
-        structures not yet cached are computed first, on :attr:`LocalizerParams.threads`."""
-        combos = [(pairs[i], pairs[j]) for i in range(len(pairs)) for j in range(i + 1, len(pairs))]
-        fits = ordered_map(self.params.threads)
-        missing = list(dict.fromkeys(
-            key for key in (_structure_key(pa, pb) for pa, pb in combos)
-            if key is not None and key not in self._structures
-        ))
-        for key, s in zip(missing, fits(self._pair_structure, missing), strict=True):
-            self._structures[key] = s
-        found = fits(lambda ab: self.pnp_for_pair(query_feats, camera, ab[0], ab[1], query_points), combos)
-        return [est for est in found if est is not None]
+        """:meth:`pnp_for_pair` over every pair of retrieved references (successes only)."""
+        out = []
+        for i in range(len(pairs)):
+            for j in range(i + 1, len(pairs)):
+                est = self.pnp_for_pair(query_feats, camera, pairs[i], pairs[j], query_points)
+                if est is not None:
+                    out.append(est)
+        return out
 
     # ---------------------------------------------------------------- public API
 
@@ -584,9 +565,7 @@ class Localizer:
         t2 = time.perf_counter()
         # The query's keypoints undistorted once for all its pairs and the PnP.
         q_points = normalized_points(qf.keypoints, camera)
-        poses = ordered_map(self.params.threads)(
-            lambda hit: self.pair_pose(qf, camera, hit[0], hit[2], q_points, hit[3]), hits
-        )
+        poses = [self.pair_pose(qf, camera, i, matches, q_points, mask) for i, _, matches, mask in hits]
         pairs = self.evidence([h[0] for h in hits], poses, [h[1] for h in hits])
         use_pnp = self.params.use_pnp and "fused" in methods
         pnp = (
@@ -616,14 +595,3 @@ class Localizer:
             ids = [self.references[int(p.ref_id)].id for p in evidence]  # type: ignore[call-overload]
             out[m] = to_localization_result(name, res, evidence, t, ids=ids, raw=solver.paper_poses)
         return out
-
-
-def _structure_key(pa: PairEvidence, pb: PairEvidence) -> tuple[int, int] | None:
-    """``(anchor, other)`` reference indices of the structure PnP uses for a pair of posed
-    references: the anchor has more query inliers (ties: the first); ``None`` when the anchor has
-    no matches or both are the same reference."""
-    if pb.pose.inliers > pa.pose.inliers:
-        pa, pb = pb, pa
-    if len(pa.pose.matches) == 0 or pa.ref_id == pb.ref_id:
-        return None
-    return int(pa.ref_id), int(pb.ref_id)  # type: ignore[call-overload]

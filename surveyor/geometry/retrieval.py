@@ -35,7 +35,6 @@ import numpy as np
 from surveyor.errors import UserInputError
 from surveyor.geometry.features import Features, match_features
 from surveyor.geometry.inverted_file import InvertedFile, top_k
-from surveyor.geometry.parallel import OrderedMap, serial_map
 from surveyor.geometry.vocabulary import Vocabulary, bag, root_sift, same_node_matches, train_vocabulary
 
 __all__ = [
@@ -520,8 +519,6 @@ def verify_candidates(
     min_matches: int = 8,
     estimator: str = "usac",
     enough: Callable[[list[VerifiedCandidate]], bool] | None = None,
-    map_in_order: OrderedMap = serial_map,
-    batch: int = 1,
 ) -> list[VerifiedCandidate]:
     """Re-rank a retrieval shortlist by geometric consistency and keep the best ``k``.
 
@@ -554,27 +551,19 @@ def verify_candidates(
         Below this many matches (at least 8) no fundamental matrix is fitted and inliers are 0.
     enough:
         Called before each candidate with those verified so far (shortlist order); ``True`` stops.
-    map_in_order, batch:
-        Verify ``batch`` candidates at a time through ``map_in_order``
-        (:func:`~surveyor.geometry.parallel.ordered_map`: one per thread); the result is the serial
-        one, ``enough`` still decides candidate by candidate (a batch's fits after the stop are
-        dropped).
 
     Returns up to ``k`` :class:`VerifiedCandidate`, best first.
     """
     k = _check_k(k)
     if estimator not in _FM_METHODS:
         raise UserInputError(f"unknown verification estimator {estimator!r}; choose usac or ransac")
-    shortlist = [
-        (cand.reference_index, cand.score) if isinstance(cand, Candidate) else (int(cand), 0.0)
-        for cand in candidates
-    ]
-    for idx, _ in shortlist:
+    out: list[tuple[int, VerifiedCandidate]] = []
+    for rank, cand in enumerate(candidates):
+        if enough is not None and enough([v for _, v in out]):
+            break
+        idx, score = (cand.reference_index, cand.score) if isinstance(cand, Candidate) else (int(cand), 0.0)
         if not 0 <= idx < len(references):
             raise UserInputError(f"candidate {idx} is not a reference index (0..{len(references) - 1})")
-
-    def verify(candidate: tuple[int, float]) -> VerifiedCandidate:
-        idx, score = candidate
         ref = references[idx]
         if index is None:
             pairs = match_features(query, ref, ratio=ratio, cross_check=cross_check)
@@ -586,20 +575,7 @@ def verify_candidates(
             m = _fundamental_inliers(p, q, _FM_METHODS[estimator], ransac_threshold_px, confidence)
             if m is not None and len(m) == len(pairs):
                 mask = m.ravel().astype(bool)
-        return VerifiedCandidate(idx, float(score), len(pairs), int(mask.sum()), pairs, mask)
-
-    verified: list[VerifiedCandidate] = []
-    step = max(1, batch) if enough is not None else max(1, len(shortlist))
-    for start in range(0, len(shortlist), step):
-        if enough is not None and enough(verified):
-            break
-        wave = map_in_order(verify, shortlist[start:start + step])
-        verified.append(wave[0])
-        for v in wave[1:]:
-            if enough is not None and enough(verified):
-                break
-            verified.append(v)
-    out = list(enumerate(verified))
+        out.append((rank, VerifiedCandidate(idx, float(score), len(pairs), int(mask.sum()), pairs, mask)))
     out.sort(key=lambda rv: (-rv[1].inliers, -rv[1].matches, rv[0]))
     return [v for _, v in out[:k]]
 
