@@ -52,6 +52,7 @@ from db.repository import open_survey
 from surveyor.geometry.attitude import quaternion_to_matrix
 from surveyor.geometry.camera import CameraModel
 from surveyor.geometry.methods import METHODS
+from surveyor.memory import keep_freed_memory
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "loc"
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -588,6 +589,7 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         parser.error(f"unknown set(s) {', '.join(unknown)}; choose from {', '.join(known)}")
     cv2.setNumThreads(1)
+    keep_freed_memory()  # as the command line does
     load_before = os.getloadavg()[0]
     t0 = time.perf_counter()
     results = []

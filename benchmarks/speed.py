@@ -50,6 +50,7 @@ from surveyor.geometry.attitude import look_rotation
 from surveyor.geometry.camera import CameraModel, paper_camera
 from surveyor.geometry.features import extract_features
 from surveyor.geometry.pipeline import Localizer, LocalizerParams, ReferenceView
+from surveyor.memory import keep_freed_memory
 from surveyor.sim import BENCHMARK_NOISE, VirtualBuilding, capture_references, make_queries, off_grid_points
 from surveyor.sim.building import CORRIDOR, HALL
 from surveyor.survey.plan import HEADINGS, GridPoint, line_of_points, rectangular_block
@@ -274,7 +275,7 @@ def markdown(result: dict) -> str:
         "",
         f"Machine load (1-min load average) before / after: {result['load'][0]:.1f} / "
         f"{result['load'][1]:.1f} on {os.cpu_count()} cores: wall times on this shared machine grow "
-        "with it; the process CPU time (one OpenCV thread) much less.",
+        "with it; the process CPU time (all threads) much less.",
         "",
         "| stage, median (p90) ms | " + " | ".join(f"`{n}`" for n in names) + " |",
         "|---|" + "---|" * len(names),
@@ -340,11 +341,13 @@ def main(argv: list[str] | None = None) -> int:
         "--threads",
         type=int,
         default=1,
-        help="cv2.setNumThreads; 1 (default) makes CPU time comparable on a shared machine, 0 = OpenCV's",
+        help="cv2.setNumThreads; 1 (default) makes CPU time comparable on a shared machine, "
+        "0 = OpenCV's (every core, what the product uses)",
     )
     ap.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "surveyor-speed-cache")
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args(argv)
+    keep_freed_memory()  # as the command line does
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     if args.threads > 0:
         cv2.setNumThreads(args.threads)

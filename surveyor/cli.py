@@ -15,6 +15,7 @@ from typing import NoReturn
 
 from surveyor import __version__
 from surveyor.errors import UserInputError
+from surveyor.memory import keep_freed_memory
 
 # Each module defines ``register(subparsers)`` adding its parser(s) with ``func=handler``; the
 # modules import their heavy dependencies inside the handlers so ``surveyor --help`` stays fast.
@@ -54,6 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    keep_freed_memory()  # every command (and the GUI) runs image work: keep its buffers
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
