@@ -121,6 +121,18 @@ def test_match_count_baseline_agrees(refs, queries):
         assert res[0].score == int(res[0].score) > 20
 
 
+def test_sift_match_counts_are_opencvs_ratio_test_counts(images):
+    """SIFT match counting (one matrix product) counts what OpenCV's brute-force knnMatch + ratio
+    test counts, reference by reference."""
+    refs = [extract_features(im, "sift", max_features=400).descriptors for im in images[:6]]
+    q = extract_features(transformed(images[2], 9), "sift", max_features=400).descriptors
+    bf = cv2.BFMatcher(cv2.NORM_L2)
+    expected = [sum(m[0].distance < 0.8 * m[1].distance for m in bf.knnMatch(q, r, k=2)) for r in refs]
+    res = match_count_retrieval(q, refs, k=6, detector="sift")
+    assert {c.reference_index: int(c.score) for c in res} == dict(enumerate(expected))
+    assert top1(res) == 2 and expected[2] > 2 * sorted(expected)[-2]
+
+
 def test_sift_index_with_rootsift(images):
     n = 10
     refs = [extract_features(im, "sift", max_features=400).descriptors for im in images[:n]]

@@ -318,20 +318,10 @@ def _nearest(feats: Features, train: np.ndarray, query: np.ndarray, k: int) -> t
     return cv2.batchDistance(query, train, dtype, normType=norm, K=k)
 
 
-def _match_float(a: np.ndarray, b: np.ndarray, ratio: float, cross_check: bool) -> np.ndarray:
-    """Ratio-test (and mutual) nearest neighbours of float descriptors from one matrix product.
-
-    ``|a_i − b_j|² = |a_i|² + |b_j|² − 2 a_i·b_j``. The row search ranks ``|b_j|² − 2 a_i·b_j``
-    (the row's ``|a_i|²`` does not change its ranking), which one product of ``[a, 1]`` with
-    ``[−2b, |b|²]`` gives directly (no pass over the ``(N, M)`` array to scale and shift it); the
-    column search (cross-check) ranks ``|a_i|² − 2 a_i·b_j`` (``|b_j|²`` is constant down a
-    column), and only for the columns a row match points to. The ratio test is on squared
-    distances, no full distance matrix, no square roots. OpenCV's SIFT descriptors are small
-    integers (norm ≈ 512), so every sum here is exact in float32 and the matches are those of
-    the distance matrix whatever the summation order (``tests/test_features.py`` compares with
-    OpenCV's brute force). 1000 × 1000 SIFT: ~4.6 ms CPU with one BLAS thread, of which ~3.9 ms
-    is the product itself (7.4 ms when the array was scaled, shifted and searched in full).
-    """
+def _ratio_test_float(a: np.ndarray, b: np.ndarray, ratio: float
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The row search of :func:`_match_float`: ``(s, |a|², nearest b per row, ratio test passed)``
+    with ``s[i, j] = |b_j|² − 2 a_i·b_j``."""
     a = np.asarray(a, np.float32)
     b = np.asarray(b, np.float32)
     na = np.einsum("ij,ij->i", a, a)
@@ -349,6 +339,32 @@ def _match_float(a: np.ndarray, b: np.ndarray, ratio: float, cross_check: bool) 
     d_second = s.min(axis=1)
     s[rows, first] = d_first
     good = np.maximum(d_first + na, 0.0) < ratio * ratio * np.maximum(d_second + na, 0.0)
+    return s, na, first, good
+
+
+def ratio_test_count(a: np.ndarray, b: np.ndarray, ratio: float = 0.8) -> int:
+    """How many rows of the float descriptors ``a`` pass Lowe's ratio test against ``b`` (at
+    least two rows), from the one product of :func:`match_features`: the count OpenCV's
+    brute-force ``knnMatch`` gives, several times faster (``tests/test_retrieval.py``)."""
+    return int(np.count_nonzero(_ratio_test_float(a, b, ratio)[3]))
+
+
+def _match_float(a: np.ndarray, b: np.ndarray, ratio: float, cross_check: bool) -> np.ndarray:
+    """Ratio-test (and mutual) nearest neighbours of float descriptors from one matrix product.
+
+    ``|a_i − b_j|² = |a_i|² + |b_j|² − 2 a_i·b_j``. The row search ranks ``|b_j|² − 2 a_i·b_j``
+    (the row's ``|a_i|²`` does not change its ranking), which one product of ``[a, 1]`` with
+    ``[−2b, |b|²]`` gives directly (no pass over the ``(N, M)`` array to scale and shift it); the
+    column search (cross-check) ranks ``|a_i|² − 2 a_i·b_j`` (``|b_j|²`` is constant down a
+    column), and only for the columns a row match points to. The ratio test is on squared
+    distances, no full distance matrix, no square roots. OpenCV's SIFT descriptors are small
+    integers (norm ≈ 512), so every sum here is exact in float32 and the matches are those of
+    the distance matrix whatever the summation order (``tests/test_features.py`` compares with
+    OpenCV's brute force). 1000 × 1000 SIFT: ~4.6 ms CPU with one BLAS thread, of which ~3.9 ms
+    is the product itself (7.4 ms when the array was scaled, shifted and searched in full).
+    """
+    s, na, first, good = _ratio_test_float(a, b, ratio)
+    rows = np.arange(len(s))
     result = np.c_[rows[good], first[good]].astype(np.int32)
     if cross_check and len(result):
         cols, where = np.unique(result[:, 1], return_inverse=True)

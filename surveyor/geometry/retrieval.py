@@ -33,7 +33,7 @@ import cv2
 import numpy as np
 
 from surveyor.errors import UserInputError
-from surveyor.geometry.features import Features, match_features
+from surveyor.geometry.features import Features, match_features, ratio_test_count
 from surveyor.geometry.inverted_file import InvertedFile, top_k
 from surveyor.geometry.vocabulary import Vocabulary, bag, root_sift, same_node_matches, train_vocabulary
 
@@ -170,13 +170,17 @@ def match_count_retrieval(
         return []
     # Only counts are needed here, not pairs, so this does not go through match_features (which
     # also cross-checks): the paper ranks by plain ratio-test matches.
-    matcher = cv2.BFMatcher(cv2.NORM_HAMMING if binary else cv2.NORM_L2)
+    matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
     counts = np.zeros(len(reference_descriptor_sets))
     for i, ref in enumerate(reference_descriptor_sets):
         r = _check_descriptors(ref, binary, f"reference {i}")
-        if len(r) >= 2:
+        if len(r) < 2:
+            continue
+        if binary:
             knn = matcher.knnMatch(q, r, k=2)
             counts[i] = sum(1 for m in knn if len(m) == 2 and m[0].distance < ratio * m[1].distance)
+        else:  # SIFT: one matrix product (castle-P30's 29 references: ~15 → ~3 ms each)
+            counts[i] = ratio_test_count(q, r, ratio)
     return _top(counts, k)
 
 
