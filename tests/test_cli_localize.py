@@ -411,3 +411,13 @@ def test_a_query_csvs_attitude_is_truth_not_the_phone_prior(tmp_path):
     [query] = read_query_csv(tmp_path / "truth.csv")
     assert query.prior_R_wc is None
     assert list(query.truth) == [1, 2, 3]
+
+
+def test_sift_features_of_the_doubling_extractor_are_not_served():
+    """SIFT features cached before the finest octave was capped (``"sift:1000"``: every image
+    doubled) are under another key than today's, so they are extracted again, not mixed with
+    queries extracted the new way."""
+    from surveyor.geometry.features import SIFT_MAX_SIDE
+
+    key = db.localization.feature_key("sift", 1000)
+    assert key == f"sift:1000:{SIFT_MAX_SIDE}px" != "sift:1000"
