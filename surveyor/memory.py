@@ -2,10 +2,11 @@
 
 SIFT builds a pyramid of float images per query (about 100 MB for a 1600 px image). glibc's
 malloc hands buffers over 128 KB (at most 32 MB, adjusted as they are freed) straight back to
-the kernel and trims the heap top beyond twice that, so every query faulted its pyramid's pages
-in again: in a fresh process SIFT on a tum_fr3_teddy query image took 109–112 ms CPU, 57–75 ms
-with the buffers kept (docs/solver.md, Speed). :func:`keep_freed_memory` is called once at
-start-up by the command line and so the GUI (and by the benchmarks, which measure what they run).
+the kernel and trims the heap top beyond twice that, so, depending on what the process allocated
+before, a query may fault its pyramid's pages in again: in a fresh process SIFT on a
+tum_fr3_teddy query image took 109–112 ms CPU, 57–75 ms with the buffers kept (docs/solver.md,
+Speed). :func:`keep_freed_memory` is called once at start-up by the command line and so the GUI
+(and by the benchmarks, which measure what they run).
 """
 
 from __future__ import annotations
