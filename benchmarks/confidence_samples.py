@@ -97,7 +97,7 @@ def collect(survey, queries, n_refs: int, true_of=None, levels=LEVELS) -> dict:
 
 
 def real(name: str, work: Path, n_refs: int, every: int, seed: int, levels=LEVELS) -> dict:
-    from benchmarks.real import DATA, SETS, load_set, noisy_prior
+    from benchmarks.real import DATA, SETS, load_set, query_priors
 
     spec = {s.name: s for s in SETS}[name]
     db_path = work / f"{name}.survey"
@@ -105,10 +105,9 @@ def real(name: str, work: Path, n_refs: int, every: int, seed: int, levels=LEVEL
     with open_survey(db_path) as survey:
         def queries(views):
             qs = load_set(spec, survey, views)[:: max(1, every)]
-            up = np.array([0.0, 0.0, 1.0]) if spec.z_up else -np.mean([v.R_wc[:, 1] for v in views], axis=0)
-            rng = np.random.default_rng(seed)
-            return [(q.name, q.image, q.camera, q.C_w, noisy_prior(q.R_wc, up, rng), q.exclude)
-                    for q in qs]
+            priors = query_priors(spec, views, qs, seed)
+            return [(q.name, q.image, q.camera, q.C_w, prior, q.exclude)
+                    for q, prior in zip(qs, priors, strict=True)]
         return collect(survey, queries, n_refs, levels=levels)
 
 

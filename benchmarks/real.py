@@ -274,11 +274,15 @@ def prepare_set(spec: RealSet, work: Path, seed: int, params_override: dict | No
         queries = load_set(spec, survey, views)[:: max(1, every)]
     finally:
         survey.close()
-    # The vertical of the heading noise: world z, or the references' mean image-up axis.
+    return PreparedSet(params, views, localizer, queries, query_priors(spec, views, queries, seed), build_s)
+
+
+def query_priors(spec: RealSet, views, queries: list[Query], seed: int) -> list[np.ndarray]:
+    """One seeded noisy phone prior per query (:func:`noisy_prior`), the heading noise about world
+    z or, where the set's world is not gravity-aligned, the references' mean image-up axis."""
     up = np.array([0.0, 0.0, 1.0]) if spec.z_up else -np.mean([v.R_wc[:, 1] for v in views], axis=0)
     rng = np.random.default_rng(seed)
-    priors = [noisy_prior(q.R_wc, up, rng) for q in queries]
-    return PreparedSet(params, views, localizer, queries, priors, build_s)
+    return [noisy_prior(q.R_wc, up, rng) for q in queries]
 
 
 def run_set(
