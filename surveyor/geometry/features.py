@@ -205,7 +205,8 @@ def extract_features(
     image:
         ``(H, W)`` gray or ``(H, W, 3)`` BGR uint8 image.
     detector:
-        ``"orb"`` (fast, binary, default) or ``"sift"`` (slower, better for relative pose).
+        ``"orb"`` (fast, binary, default) or ``"sift"`` (slower, better for relative pose; its
+        finest octave at :func:`sift_scale`, not always OpenCV's doubled image).
     max_features:
         Upper bound on the number of keypoints kept (strongest first).
     mask:
@@ -244,9 +245,11 @@ def sift_scale(width: int, height: int, max_side: int = SIFT_MAX_SIDE) -> float:
     need for enough keypoints) halved until the longer side fits ``max_side``.
 
     OpenCV always doubles the image first, so a 912 × 684 query was searched at 1824 × 1368 and a
-    12 MP phone photo at 8064 × 6048 (seconds and gigabytes). The doubled octave holds 3/4 of the
-    pyramid's pixels and, at a 1000-keypoint budget on a large image, detail the strongest
-    keypoints do not come from (COLMAP and hloc cap SIFT's image at 1600–3200 px likewise).
+    12 MP phone photo at 8064 × 6048 (seconds and gigabytes); the doubled octave holds 3/4 of the
+    pyramid's pixels (COLMAP and hloc cap SIFT's image at 1600–3200 px likewise). Measured
+    (docs/solver.md, "Speed", third pass): SIFT on a 912 × 684 render 111 → 33 ms; the virtual
+    references keep a median 362 keypoints instead of 859 at an unchanged localization error;
+    the 1536 × 1024 Strecha scenes stay within their targets.
     """
     scale = 2.0
     while max(width, height) * scale > max_side and scale > 1 / 64:
@@ -343,8 +346,8 @@ def _ratio_test_float(a: np.ndarray, b: np.ndarray, ratio: float
 
 
 def ratio_test_count(a: np.ndarray, b: np.ndarray, ratio: float = 0.8) -> int:
-    """How many rows of the float descriptors ``a`` pass Lowe's ratio test against ``b`` (at
-    least two rows), from the one product of :func:`match_features`: the count OpenCV's
+    """How many rows of the float descriptors ``a`` pass Lowe's ratio test against ``b`` (which
+    needs at least two rows), from the one product of :func:`match_features`: the count OpenCV's
     brute-force ``knnMatch`` gives, several times faster (``tests/test_retrieval.py``)."""
     return int(np.count_nonzero(_ratio_test_float(a, b, ratio)[3]))
 
