@@ -23,7 +23,7 @@ from db.models import Capture, ResultRow
 from db.repository import Survey
 from surveyor.errors import UserInputError
 from surveyor.geometry.camera import CameraModel
-from surveyor.geometry.features import SIFT_MAX_SIDE, Features, extract_features
+from surveyor.geometry.features import Features, extract_features, feature_key
 from surveyor.geometry.pipeline import LocalizationResult, Localizer, LocalizerParams, ReferenceView
 from surveyor.progress import Progress, report
 from surveyor.survey.localizability import SurveyReference
@@ -74,21 +74,6 @@ def survey_params(survey: Survey, **overrides: Any) -> LocalizerParams:
 def params_json(params: LocalizerParams) -> dict[str, Any]:
     """The settable fields, as stored with a run."""
     return {k: getattr(params, k) for k in SETTABLE}
-
-
-def feature_key(detector: str, max_features: int, spread: bool = True) -> str:
-    """The ``features`` table's key: the detector and every extractor setting that changes what
-    it extracts, e.g. ``"orb:500:spread"``, ``"orb:2000:strongest"``, ``"sift:500:1600px"``.
-
-    Entries written under the earlier keys (``"orb"``, ``"orb@1000"``: strongest-first keypoints,
-    2000 by default; ``"sift:1000"``: SIFT always on the doubled image) never match, so features
-    of the old extractor are extracted again rather than served as the new ones.
-    """
-    if detector == "orb":  # only ORB has the spread selection (extract_features(spread=))
-        return f"orb:{max_features}:{'spread' if spread else 'strongest'}"
-    if detector == "sift":  # the finest octave's size cap (features.sift_scale)
-        return f"sift:{max_features}:{SIFT_MAX_SIDE}px"
-    return f"{detector}:{max_features}"
 
 
 #: ``extract(missing (capture, detector) pairs, max_features, spread)`` → ``{(capture id, detector):

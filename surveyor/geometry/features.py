@@ -240,6 +240,22 @@ def extract_features(
     return _as_features(keypoints, descriptors, detector, (gray.shape[1], gray.shape[0]))
 
 
+def feature_key(detector: str, max_features: int, spread: bool = True) -> str:
+    """A key naming every setting of :func:`extract_features` that changes what it extracts (the
+    project file's feature cache is keyed by it), e.g. ``"orb:500:spread"``,
+    ``"orb:2000:strongest"``, ``"sift:500:1600px"``.
+
+    Entries written under the earlier keys (``"orb"``, ``"orb@1000"``: strongest-first keypoints,
+    2000 by default; ``"sift:1000"``: SIFT always on the doubled image) never match, so features
+    of the old extractor are extracted again rather than served as the new ones.
+    """
+    if detector == "orb":  # only ORB has the spread selection
+        return f"orb:{max_features}:{'spread' if spread else 'strongest'}"
+    if detector == "sift":  # the finest octave's size cap (sift_scale)
+        return f"sift:{max_features}:{SIFT_MAX_SIDE}px"
+    return f"{detector}:{max_features}"
+
+
 def sift_scale(width: int, height: int, max_side: int = SIFT_MAX_SIDE) -> float:
     """The scale of SIFT's finest octave for an image: 2 (OpenCV's doubling, what small images
     need for enough keypoints) halved until the longer side fits ``max_side``.
