@@ -263,9 +263,9 @@ def sift_scale(width: int, height: int, max_side: int = SIFT_MAX_SIDE) -> float:
     OpenCV always doubles the image first, so a 912 × 684 query was searched at 1824 × 1368 and a
     12 MP phone photo at 8064 × 6048 (seconds and gigabytes); the doubled octave holds 3/4 of the
     pyramid's pixels (COLMAP and hloc cap SIFT's image at 1600–3200 px likewise). Measured
-    (docs/solver.md, "Speed", third pass): SIFT on a 912 × 684 render 111 → 33 ms; the virtual
-    references keep a median 362 keypoints instead of 859 at an unchanged localization error;
-    the 1536 × 1024 Strecha scenes stay within their targets.
+    (docs/solver.md, "Speed", third pass): the speed benchmark's SIFT stage on 912 × 684 renders
+    124.6 → 31.0 ms; the virtual references keep a median 362 keypoints instead of 859 at an
+    unchanged localization error; the 1536 × 1024 Strecha scenes stay within their targets.
     """
     scale = 2.0
     while max(width, height) * scale > max_side and scale > 1 / 64:
