@@ -221,4 +221,3 @@ def test_adaptive_verification_stops_the_shortlist_by_the_shortlist_rule(scene, 
     Localizer(refs, LocalizerParams(k=2, adaptive_verification=False)).localize(query, CAM)
     assert callable(seen[0]) and seen[1] is None
     assert rules[0] == (3, 2 * LocalizerParams().solver.min_inliers)
-
