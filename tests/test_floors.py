@@ -31,13 +31,7 @@ from surveyor.geometry.results import LocalizationResult, RetrievedReference
 from surveyor.sim.barometer import SURVEY_EPOCH_S, VirtualBarometer, Weather
 from surveyor.sim.floors import FloorSpec, MultiFloorBuilding, make_queries, survey_floors
 from surveyor.survey.barometer import HPA_PER_M, FloorTable, PressureObservation, estimate_offset
-from surveyor.workflows.floors import (
-    BarometerSettings,
-    FloorContext,
-    add_floor_survey,
-    localize_on_floors,
-    one_by_one,
-)
+from surveyor.workflows.floors import BarometerSettings, FloorContext, add_floor_survey, localize_on_floors
 from surveyor.workflows.localize import Query, SurveyLocalizer
 from surveyor.workflows.query_attitude import pressures_from_phone_log
 from surveyor.workflows.settings import solver_params
@@ -132,6 +126,11 @@ def _fake_solver(ref_floor: dict[int, int], look_alike: set[int], z_of: dict[int
                                             0.01, 0.9, 0.05, {})}
 
     return localize, calls
+
+
+def one_by_one(localize):
+    """A batch runner for :func:`localize_on_floors`: ``localize(i, exclude)`` per job, in order."""
+    return lambda jobs: [localize(i, exclude) for i, exclude in jobs]
 
 
 def test_session_offset_keeps_every_query_on_its_floor_in_a_repeated_building():

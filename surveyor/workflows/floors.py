@@ -45,17 +45,11 @@ from surveyor.workflows.virtual import add_virtual_captures
 
 Results = dict[str, LocalizationResult]
 """One localization's results by method."""
-LocalizeFn = Callable[[int, Collection[object] | None], Results]
-"""``(query index, reference ids to exclude or None) → results by method``."""
 LocalizeBatch = Callable[[Sequence[tuple[int, Collection[object] | None]]], list[Results]]
 """``[(query index, reference ids to exclude or None), …] → each job's results by method, in order``:
 one call per pass, so a cluster can run a pass's localizations at once."""
 Outcome = tuple[Results, "FloorDecision"]
 
-
-def one_by_one(localize: LocalizeFn) -> LocalizeBatch:
-    """A :data:`LocalizeBatch` that runs the jobs here, one after the other."""
-    return lambda jobs: [localize(i, exclude) for i, exclude in jobs]
 
 @dataclass(frozen=True)
 class BarometerSettings:
