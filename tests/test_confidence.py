@@ -206,7 +206,7 @@ def test_calibration_is_cached_in_the_file_and_invalidated_by_references_and_par
         other = dataclasses.replace(params, max_features=params.max_features + 1)
         wconf.survey_calibration(survey, _FakeLocalizer(other), views, captures)  # a setting changed
         assert calls == [10, 10, 10]
-        monkeypatch.setattr(wconf, "_SOLVER_CODE", ["another solver"])
+        monkeypatch.setattr(wconf, "solver_code_digest", lambda: "another solver")
         wconf.survey_calibration(survey, _FakeLocalizer(params), views, captures)  # the solver changed
         assert calls == [10, 10, 10, 10]
         assert wconf.survey_calibration(survey, _FakeLocalizer(params), views[:5], captures[:5]) is None

@@ -1,12 +1,15 @@
 """The survey's own calibration of ``uncertainty_m``, cached in the project file.
 
-A seeded sample of the survey's references is localized leave-one-out (each from the others, its
-grid point left out) with every method, half of them with the reference's labelled attitude as the
-query phone's prior, and :func:`surveyor.geometry.confidence.calibrate` turns the errors against
-the raw radii into conformal scales per evidence family. The scales are stored in the ``caches``
-table under a key of the reference set (ids, labels, features) and every solver parameter except
-the scales themselves, so they are recomputed only when those change, and they reach the solver
-through :class:`~surveyor.geometry.evidence.SolverParams` (``uncertainty_scales``) in
+A seeded sample of the survey's references is localized leave-one-out with every method (a
+reference with a grid point without its whole point, one without a point without its nearest
+neighbours too: :func:`left_out`), every other one with the reference's labelled attitude as the
+query phone's prior (:func:`localization_plan`), and
+:func:`surveyor.geometry.confidence.calibrate` turns the errors, freed of the labels' own noise
+(:func:`with_label_noise`), against the raw radii into conformal scales per evidence family. The
+scales are stored in the ``caches`` table under a key of the reference set, every solver parameter
+except the scales themselves, the calibration procedure and the solver's source
+(:func:`calibration_key`), so they are recomputed only when those change, and they reach the
+solver through :class:`~surveyor.geometry.evidence.SolverParams` (``uncertainty_scales``) in
 :meth:`surveyor.workflows.references.ReferenceSet.localizer`, where every workflow (CLI, GUI,
 demo, benchmarks) builds its localizer.
 """
@@ -14,6 +17,7 @@ demo, benchmarks) builds its localizer.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -43,15 +47,15 @@ MIN_REFERENCES = 8
 PER_GROUP = 2
 #: A reference without a grid point (an imported walk or photo collection) is localized without
 #: its nearest this share of the other references too: such a set is often far denser than the
-#: places queries come from (consecutive video frames 1 cm apart), and a leave-one-out against a
-#: neighbour 1 cm away is easier than any query and ends in other evidence (PnP where queries end
-#: in lines). A grid point is left out whole instead; its neighbours are a spacing away.
+#: places queries come from (a video walk's consecutive frames: docs/uncertainty.md), and a
+#: leave-one-out against a neighbour that close is easier than any query and ends in other evidence
+#: (PnP where queries end in lines). A grid point is left out whole instead; its neighbours are a
+#: spacing away.
 NEIGHBOUR_SHARE = 0.1
 CACHE_PREFIX = "uncertainty-calibration"
 #: Bump when the calibration procedure changes (its stored scales then no longer apply).
 PROCEDURE = 2
 _MEMO: dict[str, UncertaintyCalibration] = {}  # read-only surveys: calibrated once per process
-_SOLVER_CODE: list[str] = []
 
 
 def uncalibrated(params: LocalizerParams) -> LocalizerParams:
@@ -65,16 +69,15 @@ def with_calibration(params: LocalizerParams, calibration: UncertaintyCalibratio
     return dataclasses.replace(params, solver=dataclasses.replace(params.solver, uncertainty_scales=scales))
 
 
+@functools.cache
 def solver_code_digest() -> str:
     """SHA-256 of the solver's source (every module of :mod:`surveyor.geometry`): a changed solver
     changes its errors and raw radii, so a calibration made by another one must not be reused even
     when the version string is the same (read once per process)."""
-    if not _SOLVER_CODE:
-        digest = hashlib.sha256()
-        for path in sorted(Path(geometry.__file__).resolve().parent.glob("*.py")):
-            digest.update(path.name.encode() + b"\0" + path.read_bytes())
-        _SOLVER_CODE.append(digest.hexdigest())
-    return _SOLVER_CODE[0]
+    digest = hashlib.sha256()
+    for path in sorted(Path(geometry.__file__).resolve().parent.glob("*.py")):
+        digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()
 
 
 def calibration_key(views: Sequence[ReferenceView], captures: Sequence[Capture],
