@@ -21,8 +21,10 @@ from surveyor.errors import UserInputError
 # --------------------------------------------------------------------------------------------
 # Sensor Logger HTTP push
 
-# Sensor names carrying gravity (tilt needs it; Android "accelerometer" is without gravity).
-_SENSOR_LOGGER_ACC = ("totalacceleration", "gravity")
+# The push entries used, by sensor name: accelerometers carrying gravity (tilt needs it; Android
+# "accelerometer" is without gravity), the magnetometer and the barometer.
+_SENSOR_LOGGER_KINDS = {"totalacceleration": "acc", "gravity": "acc", "magnetometer": "mag",
+                        "barometer": "pressure"}
 
 
 class SensorLoggerReceiver(StreamingSource):
@@ -110,8 +112,7 @@ class SensorLoggerReceiver(StreamingSource):
             self.rejects.reject("bad sample", str(item)[:80])
             return None
         name = str(item.get("name", "")).lower()
-        kind = {"magnetometer": "mag", "barometer": "pressure"}.get(name)
-        kind = "acc" if name in _SENSOR_LOGGER_ACC else kind
+        kind = _SENSOR_LOGGER_KINDS.get(name)
         if kind is None:
             return None
         values, time_ns = item.get("values"), item.get("time")
