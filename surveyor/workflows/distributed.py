@@ -78,8 +78,9 @@ DEFAULT_TIMEOUT_S = 10.0
 POLL_S = 0.25
 #: Dask's housekeeping intervals on a local cluster (defaults 20 ms, 500 ms, 100 ms): the
 #: event-loop latency tick, the system monitor (dashboard metrics) and the nannies' memory check
-#: (a worker over its memory limit is still restarted, within a second). Work stealing keeps its
-#: 100 ms: it moves the last chunks to a worker that finished its block.
+#: (a worker over its memory limit is still restarted, within a second). Work stealing keeps
+#: Dask's default interval (1 s in distributed 2026.11): it moves the last chunks to a worker that
+#: finished its block.
 HOUSEKEEPING = {"distributed.admin.tick.interval": "1s",
                 "distributed.admin.system-monitor.interval": "5s",
                 "distributed.worker.memory.monitor-interval": "1s"}
