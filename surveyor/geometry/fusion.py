@@ -8,9 +8,9 @@
    nearly parallel rays). Solved by iteratively reweighted least squares; a line whose residual
    is many σ off, or that has the query behind its reference, is dropped
    (:func:`metric_line_point`). The inverse normal matrix is the position covariance.
-3. PnP against the metric structure of reference pairs (:func:`fuse_pnp`) is taken when it agrees
-   with those lines (median normalised residual of the lines at the PnP position small), or when
-   there are no two lines to check it with but several PnP estimates agree.
+3. PnP against the metric structure of reference pairs (:func:`fuse_pnp`) is taken unless it
+   rests on a single estimate that two or more lines agreeing among themselves contradict
+   (median normalised residual of the lines at the PnP position large: :func:`_lines_contradict`).
 4. Without such a PnP pose: PnP estimates below ``pnp_min_inliers`` (down to
    :func:`~surveyor.geometry.structure.pnp_pose`'s floor) when corroborated and not contradicted
    (:func:`_corroborated_weak_pnp`), taken where the lines leave a direction to the weak centroid
@@ -23,8 +23,9 @@
 ``uncertainty_m`` here is the *raw* 3D radius of the evidence: from the line covariance, the
 first-order σ and the spread of the PnP estimates, or the references' spread for the centroid.
 :func:`surveyor.geometry.methods.solve` scales it by the survey's calibration
-(:mod:`surveyor.geometry.confidence`, ``SolverParams.uncertainty_scales``) so that about nine
-errors in ten fall below it; without a calibration the raw radius is reported.
+(:mod:`surveyor.geometry.confidence`, ``SolverParams.uncertainty_scales``) so that its target
+share of the errors (:data:`~surveyor.geometry.confidence.COVERAGE`) falls below it; without a
+calibration the raw radius is reported.
 """
 
 from __future__ import annotations
