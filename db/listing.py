@@ -6,11 +6,12 @@ quality or image details of a handful of captures. So a listed capture is a
 :class:`ListedCapture`: the fields callers filter on are plain values from the query; the others
 (pose arrays, JSON dicts, ids, image details) arrive as few values per row, as SQL packed them, and
 are decoded together on the first access of any of them (one JSON decode of the capture's own
-text, about 10 µs). The row is the capture's own copy: decoding needs no connection (the file may
-be closed, or the capture handed to another thread) and sees what the file held when it was listed.
+text). The row is the capture's own copy: decoding needs no connection (the file may be closed, or
+the capture handed to another thread) and sees what the file held when it was listed.
 
-Reading every field of all 20,000 costs more than the old listing that decoded them in bulk (about
-1.5 times); filtering and reading a few costs a half of it.
+Measured at 20,000 captures (``benchmarks/results/db_size_20k.md``, process CPU): open + list
+136 ms (586 ms with the bulk decode it replaced); a listing whose every capture's pose, quality and
+image details are then read, 469 ms.
 
 The listing checks at once what it can check cheaply (image rows, JSON validity and kinds, the
 position's type in SQL; the rotation's closing brackets in Python); a listing that fails a check is
@@ -34,7 +35,7 @@ from db.models import Capture
 from surveyor.errors import UserInputError
 
 # The JSON decoder's C scanner itself (json.loads adds two regular-expression matches and two
-# Python calls per value: a third of the decode of one capture).
+# Python calls per value).
 _scan_json = json.JSONDecoder().scan_once  # type: ignore[attr-defined]
 
 #: The order of :meth:`ListedCapture._decode`'s values.
@@ -46,10 +47,10 @@ LAZY_FIELDS = frozenset(_DECODED)
 #: The plain columns, in :class:`ListedCapture`'s order (the fields callers filter on).
 _PLAIN = ("c.id", "c.name", "c.role", "c.floor_id", "c.point_id", "g.label", "c.heading", "c.replaced_by",
           "c.deleted_at")
-# Each value crosses from SQLite to Python at a cost (about 1 µs at 20,000 rows: it is most of the
-# listing's time), so the lazy fields come as few values: the REALs as themselves (SQLite's text of
-# a REAL has 15 digits, not the stored double), the free text as itself, and the rest as ONE text
-# joined by SQL with the ASCII unit separator, which valid JSON, hex digests and numbers never hold.
+# Each value crosses from SQLite to Python at a cost (per row and column), so the lazy fields come
+# as few values: the REALs as themselves (SQLite's text of a REAL has 15 digits, not the stored
+# double), the free text as itself, and the rest as ONE text joined by SQL with the ASCII unit
+# separator, which valid JSON, hex digests and numbers never hold.
 _SEP = "\x1f"
 _JOINED = ("c.rotation_wc", "c.rangefinder", "c.quality", "c.camera_id", "c.calibration_id", "c.image_id",
            "i.sha256", "i.format", "i.size_bytes", "i.width", "i.height")
