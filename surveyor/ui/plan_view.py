@@ -21,6 +21,8 @@ from surveyor.survey.plan import HEADINGS, heading_yaw
 #: Coverage colours by state.
 STATE_COLOURS = {"missing": "#d0d0d0", "poor": "#f0a020", "good": "#30a040"}
 TARGET_COLOUR = "#1060ff"
+#: A point label's TextItem anchor: the text sits right of and above its point.
+LABEL_ANCHOR = (-0.2, 1.1)
 
 
 def rose_sector(heading: int, half_width_deg: float = 21.0, steps: int = 8) -> np.ndarray:
@@ -162,7 +164,7 @@ class PlanView(pg.PlotWidget):
         self._points.setData(spots)
         if labels and len(points) <= 80:
             for p in points:
-                text = pg.TextItem(p.label, color="#202020", anchor=(-0.2, 1.1))
+                text = pg.TextItem(p.label, color="#202020", anchor=LABEL_ANCHOR)
                 text.setPos(p.x, p.y)
                 self.addItem(text)
                 self._labels.append(text)
@@ -177,9 +179,8 @@ class PlanView(pg.PlotWidget):
         for text in self._labels:
             size = text.boundingRect()  # pixels: a TextItem ignores the view's scale
             at = view.mapViewToScene(text.pos())
-            # anchor (-0.2, 1.1): the text sits right of and above its point
             w, h = size.width(), size.height()
-            box = QRectF(at.x() + 0.2 * w, at.y() - 1.1 * h, w, h)
+            box = QRectF(at.x() - LABEL_ANCHOR[0] * w, at.y() - LABEL_ANCHOR[1] * h, w, h)
             free = not any(box.intersects(other) for other in shown)
             text.setVisible(free)
             if free:
