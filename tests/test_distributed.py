@@ -210,7 +210,7 @@ def test_local_workers_start_lean_and_deaf_to_ctrl_c():
         assert list(handlers.values()) == [signal.SIG_IGN] * 2
 
 
-def test_cancel_while_the_local_cluster_starts(survey_file, tmp_path):
+def test_cancel_while_the_local_cluster_starts():
     progress = Progress()
     before = set(threading.enumerate())
     with distributed.open_cluster(ClusterOptions(2, processes=False), progress) as cluster:

@@ -196,14 +196,15 @@ class Cluster:
         results: list[list | None] = [None] * len(chunks)
         in_flight: dict[Any, int] = {}
         workers = sorted(self.client.scheduler_info().get("workers", {})) or [None]
-        order = _block_order([block % len(workers) for block, _ in chunks])
+        blocks = [block % len(workers) for block, _ in chunks]  # the cluster may have shrunk since
+        order = _block_order(blocks)
         window, submitted, finished = 3 * len(workers), 0, 0
         report(progress, 0.0, f"{message} on {len(workers)} workers")
         try:
             while submitted < len(chunks) or in_flight:
                 while submitted < len(chunks) and len(in_flight) < window:
                     index = order[submitted]
-                    worker = workers[chunks[index][0] % len(workers)]
+                    worker = workers[blocks[index]]
                     where = {} if worker is None else {"workers": [worker], "allow_other_workers": True}
                     future = self.client.submit(fn, list(chunks[index][1]()), *args, pure=False, **where)
                     in_flight[future] = index
@@ -369,8 +370,9 @@ class _LocalStart:
     NumPy, OpenCV and Dask, which takes ~1.6 s of wall time on the 2-core development machine.
 
     The worker processes must be spawned with SIGINT ignored (:func:`_workers_ignore_ctrl_c`,
-    which only the main thread can set): the constructor waits until they exist (a few tenths
-    of a second: the scheduler starts, then the nannies spawn them), not until they are ready.
+    which only the main thread can set): there the constructor waits until they exist (the
+    scheduler starts, then the nannies spawn them), not until they are ready; on another thread
+    (the GUI's worker) there is nothing to wait for.
     """
 
     def __init__(self, distributed: Any, options: ClusterOptions) -> None:
@@ -379,10 +381,11 @@ class _LocalStart:
         self._thread = threading.Thread(target=self._run, args=(distributed, options),
                                         name="surveyor-cluster-start", daemon=True)
         before = len(multiprocessing.active_children())
-        with _workers_ignore_ctrl_c():
+        with _workers_ignore_ctrl_c() as ignoring:
             self._thread.start()
             deadline = time.monotonic() + options.timeout_s
-            while (options.processes and self._thread.is_alive() and time.monotonic() < deadline
+            while (ignoring and options.processes and self._thread.is_alive()
+                   and time.monotonic() < deadline
                    and len(multiprocessing.active_children()) < before + (options.workers or 1)):
                 time.sleep(0.02)
 
@@ -447,17 +450,17 @@ def _local_worker_config() -> Iterator[None]:
 
 
 @contextmanager
-def _workers_ignore_ctrl_c() -> Iterator[None]:
+def _workers_ignore_ctrl_c() -> Iterator[bool]:
     """Ctrl+C goes to the terminal's whole process group, the local workers included: started
     with SIGINT ignored (inherited across exec), they do not die with a traceback each; this
     process cancels and closes them instead. (From the main thread only; the GUI's worker thread
-    has no Ctrl+C.)"""
+    has no Ctrl+C.) Yields whether SIGINT is ignored within the block."""
     if threading.current_thread() is not threading.main_thread():
-        yield
+        yield False
         return
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        yield
+        yield True
     finally:
         signal.signal(signal.SIGINT, previous)
 
