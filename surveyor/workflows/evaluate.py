@@ -138,7 +138,8 @@ def evaluate_queries(survey: Survey, queries: Sequence[Query], *, source: str = 
 
 
 def _on_cluster(engine: Cluster, localizer: SurveyLocalizer, progress: Progress) -> JobRunner:
-    """Localization jobs on ``engine`` (the reference set sent once), results in the jobs' order."""
+    """Localization jobs on ``engine``, results in the jobs' order. Each call (a floor pass) is one
+    :meth:`Cluster.localize`, which sends the reference set to the workers again."""
 
     def item(job: LocalizationJob) -> Callable[[], QueryItem]:
         exclude = frozenset(job.exclude) if job.exclude else None
