@@ -13,11 +13,10 @@ they exit), the load average before and after, and whether every method's positi
 bit-identical to the serial run's. Starting and stopping the 2-worker cluster alone is measured
 too.
 
-The default survey, 64 points (512 references, ~60 s serially on the idle 2-core development
-machine), is about the size from which the 2-worker run should be ≥ 1.7× faster there
-(docs/cluster.md); the motivating case, a building of 10,000+ references, only spreads the
-cluster's fixed start-up (~1.5 s) over more work. The first, cold check (feature extraction,
-index, calibration) runs on the cluster too, to save time; it is not in the table.
+The default survey, 64 points (512 references), took 54.5–64.9 s serially on the nearly idle
+2-core development machine, and 2 workers were 1.81× and 1.95× faster there (at 96 references:
+0.90×; docs/cluster.md, "Measured"); larger surveys were not measured. The first, cold check
+(feature extraction, index, calibration) runs on the cluster too; it is not in the table.
 
 The machine this was written on has 2 cores shared by several agents: the speed-up here is
 bounded by the CPU the other jobs leave (see the load average), not by the code; the CPU times
@@ -50,7 +49,6 @@ from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
-SPACING_M = 0.6  # the paper's dense-block spacing
 TARGET = 1.7
 
 
@@ -60,17 +58,19 @@ def _cpu() -> tuple[float, float]:
     return me.ru_utime + me.ru_stime, kids.ru_utime + kids.ru_stime
 
 
-def hall_grid(building: Any, n: int, z: float = 1.5) -> list[Any]:
-    """The first ``n`` points of a 0.6 m grid across the virtual hall (clear of the walls and
-    columns by 0.4 m), column after column, each column walked the other way from the last: the
-    order a surveyor walks it, so neighbouring references are neighbours in the file."""
+def hall_grid(building: Any, n: int) -> list[Any]:
+    """The first ``n`` points of a grid at the dense block's spacing (0.6 m) across the virtual
+    hall at camera height (clear of the walls and columns by 0.4 m), column after column, each
+    column walked the other way from the last: the order a surveyor walks it, so neighbouring
+    references are neighbours in the file."""
     import numpy as np
 
     from surveyor.sim.building import HALL
-    from surveyor.survey.plan import GridPoint
+    from surveyor.survey.plan import DEFAULT_CAMERA_HEIGHT_M, DENSE_SPACING_M, GridPoint
 
-    xs = np.arange(HALL[0] + SPACING_M, HALL[1] - SPACING_M / 2, SPACING_M)
-    ys = np.arange(HALL[2] + SPACING_M, HALL[3] - SPACING_M / 2, SPACING_M)
+    step, z = DENSE_SPACING_M, DEFAULT_CAMERA_HEIGHT_M
+    xs = np.arange(HALL[0] + step, HALL[1] - step / 2, step)
+    ys = np.arange(HALL[2] + step, HALL[3] - step / 2, step)
     points: list[GridPoint] = []
     for i, x in enumerate(xs):
         for y in ys if i % 2 == 0 else ys[::-1]:
@@ -200,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
     path = survey_file(args.points, args.scale)
     t0 = time.perf_counter()
     with open_survey(path) as survey:
-        # fills the caches (features, index, calibration); on the cluster: half the time
+        # fills the caches (features, index, calibration)
         warm = evaluate_leave_one_out(survey, cluster=ClusterOptions(args.workers))
     warm_s = time.perf_counter() - t0
     overhead = cluster_overhead(args.workers)
@@ -265,8 +265,8 @@ workers): serial {got['serial_cpu_s']:.1f} s, {w} workers {got['cluster_cpu_s']:
 {got['startup_cpu_s']:.1f} s is the cluster's start-up: the check itself costs
 {got['cpu_ratio']:.2f}× the serial CPU on the cluster.
 
-The survey size from which the target holds on an idle machine is measured, not extrapolated:
-a fresh worker's CPU beyond its share is not only the start-up above (docs/cluster.md, "Measured").
+This run does not say from which survey size the target holds: a fresh worker's CPU beyond its
+share is not only the start-up above (docs/cluster.md, "Measured").
 
 **Read with care**: this machine has {os.cpu_count()} cores shared by several agents; the load
 average above says how many processes competed for them. With a load above the core count
