@@ -135,7 +135,7 @@ MAX_FIELD = 4096
 
 
 class _RowParser:
-    """The checks every row of a pose or attitude CSV gets: numbers, names, attitudes."""
+    """The checks every row of a pose, attitude or pressure CSV gets: numbers, names, attitudes."""
 
     def __init__(self, csv_path: Path, columns: list[str]) -> None:
         self.csv_path = csv_path
