@@ -12,8 +12,9 @@ document norms follow the database: they are recomputed (one pass over the posti
 query after an :meth:`InvertedFile.append`, so a grown index scores exactly like one that got all
 references at once. A query visits only the postings of its own words.
 
-**Groups** (:meth:`InvertedFile.set_groups`): each document may carry a small group number (the
-pipeline's: the heading sector and height band of the reference, :mod:`.partition`). The main
+**Groups** (:meth:`InvertedFile.set_groups`): each document may carry a small group number (e.g.
+the heading sector and height band of the reference, :mod:`.partition`; ``benchmarks.scale``
+groups its indexes so, the :class:`~surveyor.geometry.pipeline.Localizer` does not). The main
 segment then keeps every word's postings ordered by group, with an offset per (word, group) (2 bytes),
 so a query whose ``allowed`` mask (heading cone, floor, leave-one-out) leaves out whole groups
 never reads their postings; the mask is still applied to what is read, so the scores are exactly

@@ -8,7 +8,9 @@ group number from its pose so that the inverted file
 (:meth:`~surveyor.geometry.inverted_file.InvertedFile.set_groups`) keeps each word's postings by
 group and a filtered query reads only the groups that hold an allowed reference. The grouping
 decides only what is *read*; which references score is still the exact ``allowed`` mask, so the
-result does not depend on the sector or band boundaries.
+result does not depend on the sector or band boundaries. ``benchmarks.scale`` groups its indexes;
+the :class:`~surveyor.geometry.pipeline.Localizer` and the survey file's cached index
+(:mod:`db.index_cache`) are not grouped.
 
 * **heading sector**: the yaw of the optical axis (camera +z in the world, z up), in
   ``sectors`` equal sectors; a 75° cone allows 4–5 of 8.

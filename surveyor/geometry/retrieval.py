@@ -179,7 +179,7 @@ def match_count_retrieval(
         if binary:
             knn = matcher.knnMatch(q, r, k=2)
             counts[i] = sum(1 for m in knn if len(m) == 2 and m[0].distance < ratio * m[1].distance)
-        else:  # SIFT: one matrix product (castle-P30's 29 references: ~15 → ~3 ms each)
+        else:  # SIFT: one matrix product (a castle-P30 query: 999 → 331 ms CPU in all)
             counts[i] = ratio_test_count(q, r, ratio)
     return _top(counts, k)
 
