@@ -3,9 +3,10 @@
 A worker unpickles the task functions and their inputs by module, so every module named here is
 imported by every worker process when it starts: this one imports only the solver
 (:mod:`surveyor.geometry`) and the image decoder, not the project file (:mod:`db`, SQLite), the
-workflows or Dask. Measured on the 2-core development machine: a worker that imports
-:mod:`surveyor.workflows.distributed` spends about 0.35 s more CPU before its first task than one
-that imports this module (db, sqlite_utils, the calibration store, the workflows).
+workflows or Dask. Measured on the 2-core development machine (2026-12-17, load 2–3, user +
+system CPU of ``python -c "import distributed, MODULE"``, the medians of two rounds of 5): 0.69 and
+0.81 s with this module, 0.86 and 0.97 s with :mod:`surveyor.workflows.distributed` (db,
+sqlite_utils, the calibration store, the workflows), so about 0.17 s less per worker process.
 """
 
 from __future__ import annotations

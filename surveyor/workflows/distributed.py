@@ -367,7 +367,8 @@ def open_cluster(options: ClusterOptions | None,
 class _LocalStart:
     """A local cluster started on a thread of its own: this thread goes on at once (reading the
     features, the index and the calibration from the file) while the workers import Python,
-    NumPy, OpenCV and Dask, which takes ~1.6 s of wall time on the 2-core development machine.
+    NumPy, OpenCV and Dask (starting and stopping an idle 2-worker cluster took 0.9–1.2 s of wall
+    time on the 2-core development machine, docs/cluster.md).
 
     The worker processes must be spawned with SIGINT ignored (:func:`_workers_ignore_ctrl_c`,
     which only the main thread can set): there the constructor waits until they exist (the
