@@ -173,8 +173,9 @@ class Cluster:
         return max(1, len(self.client.scheduler_info().get("workers", {})))
 
     def chunk_plan(self, n_items: int) -> list[tuple[range, int]]:
-        """``(items, worker block)`` per task, in item order (:func:`_chunk_plan`): about four
-        tasks per worker, at most 8 items each, the last ones of every block smaller."""
+        """``(items, worker block)`` per task, in item order (:func:`_chunk_plan`): chunks of a
+        quarter of a worker's share of the items, at most 8, the last ones of every block smaller
+        (so a few more than four tasks per worker)."""
         workers = self.n_workers
         return _chunk_plan(n_items, max(1, min(8, math.ceil(n_items / (4 * workers)))), workers)
 
