@@ -174,8 +174,8 @@ class Cluster:
 
     def chunk_plan(self, n_items: int) -> list[tuple[range, int]]:
         """``(items, worker block)`` per task, in item order (:func:`_chunk_plan`): chunks of a
-        quarter of a worker's share of the items, at most 8, the last ones of every block smaller
-        (so a few more than four tasks per worker)."""
+        quarter of a worker's share of the items but at most 8 (so a large run has many more than
+        four tasks per worker), the last ones of every block smaller."""
         workers = self.n_workers
         return _chunk_plan(n_items, max(1, min(8, math.ceil(n_items / (4 * workers)))), workers)
 
