@@ -23,6 +23,10 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+#: The share of the candidates' spread that :func:`diverse_selection` wants between the posed ones
+#: (and :func:`verification_stop` waits for).
+SPREAD_SHARE = 0.2
+
 
 def facing_references(reference_R_wc: np.ndarray, prior_R_wc: np.ndarray, max_angle_deg: float) -> np.ndarray:
     """``(N,)`` bool: references whose optical axis is within ``max_angle_deg`` of the query's.
@@ -41,7 +45,7 @@ def diverse_selection(
     count: int,
     *,
     min_inliers: int = 15,
-    spread_share: float = 0.2,
+    spread_share: float = SPREAD_SHARE,
     strong_share: float = 0.25,
 ) -> list[int]:
     """Indices (into ``positions``) of up to ``count`` candidates, best first, spread in space.
@@ -120,7 +124,7 @@ def verification_stop(
     shortlist: Sequence[int],
     count: int,
     min_inliers: float,
-    spread_share: float = 0.2,
+    spread_share: float = SPREAD_SHARE,
 ) -> Callable[[list], bool]:
     """The ``enough`` rule of :func:`~surveyor.geometry.retrieval.verify_candidates` for a
     shortlist (indices into ``reference_C_w``, best-ranked first): :func:`verified_enough` with
@@ -128,11 +132,12 @@ def verification_stop(
     trusted pair needs) and a distance of ``spread_share`` (that of :func:`diverse_selection`) of
     the shortlist's own spread (largest distance from its first candidate), fixed before any
     verification so that the rule cannot be moved by what is verified."""
-    pos = np.asarray(reference_C_w, float)[list(shortlist)]
+    C_w = np.asarray(reference_C_w, float)
+    pos = C_w[list(shortlist)]
     min_dist = spread_share * float(np.max(np.linalg.norm(pos - pos[0], axis=1))) if len(pos) else 0.0
 
     def enough(done: list) -> bool:
-        positions = np.asarray(reference_C_w, float)[[v.reference_index for v in done]]
+        positions = C_w[[v.reference_index for v in done]]
         return verified_enough(positions, [v.inliers for v in done], count, min_inliers=min_inliers,
                                min_dist=min_dist)
 
