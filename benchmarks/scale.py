@@ -54,6 +54,7 @@ import cv2
 import numpy as np
 
 from benchmarks.scale_pool import FLOORS, HALF, Pool, load_pool
+from benchmarks.scale_report import MODES, markdown
 from benchmarks.speed import (
     RESULTS,
     Views,
@@ -79,8 +80,6 @@ from surveyor.survey.plan import heading_yaw
 SIZES = (500, 1000, 5000, 20000, 50000)
 STOREY_M = 3.5
 KEEP = 0.55
-#: Timed query settings: the allowed references (see :func:`allowed_mask`).
-MODES = ("all", "heading", "floor")
 
 
 @dataclass
@@ -366,9 +365,10 @@ def run(args: argparse.Namespace) -> dict:
         index, build = cached_build(survey, dis, n, args.seed, args.index_cache)
         views = ref_views(survey, dis, n)
         c0 = time.process_time()
-        group_references(index, np.array([v.R_wc for v in views]), np.array([v.C_w for v in views]))
+        R_wc = np.array([v.R_wc for v in views])
+        group_references(index, R_wc, np.array([v.C_w for v in views]))
         build["group_cpu_s"] = time.process_time() - c0
-        indexes[n] = index, np.array([v.R_wc for v in views])
+        indexes[n] = index, R_wc
         result["sizes"][str(n)] = {"build": build, "index_bytes": index.nbytes, "groups": index._inv.n_groups,
                                    "postings": index._inv.total_postings}
         load.append(os.getloadavg()[0])
@@ -427,8 +427,6 @@ def main(argv: list[str] | None = None) -> int:
     t0, c0 = time.perf_counter(), time.process_time()
     result = run(args)
     result["total_wall_s"], result["total_cpu_s"] = time.perf_counter() - t0, time.process_time() - c0
-    from benchmarks.scale_report import markdown
-
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "scale.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
     text = markdown(result)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 
+#: Timed index-query settings of ``benchmarks.scale`` (the allowed references: its ``allowed_mask``).
 MODES = ("all", "heading", "floor")
 MODE_NAMES = {"all": "no filter", "heading": "heading filter", "floor": "heading + barometer floor"}
 
