@@ -139,8 +139,8 @@ def measure_size(n: int, seed: int, keep: Path | None = None, small: bool = Fals
             f"coverage of the floor (workflows.coverage.floor_coverage, {len(cov.plan.points)} grid points): "
             f"median {_ms(statistics.median(coverage))}, max {_ms(max(coverage))}, process CPU median "
             f"{_ms(statistics.median(cpu_cov))}   (target < 1 s)",
-            f"after the listing, the 8 references of one point as the Capture tab finds them (filter by "
-            f"point and heading, read their quality): process CPU median "
+            f"after the listing, the 8 references of one point found in it (filter by point and heading, "
+            f"read their quality): process CPU median "
             f"{_ms(statistics.median(cpu_point))}; "
             f"a second listing with every capture's pose, quality and image details read (what loading "
             f"all references reads): process CPU median {_ms(statistics.median(cpu_all))}",
@@ -154,8 +154,9 @@ def measure_size(n: int, seed: int, keep: Path | None = None, small: bool = Fals
 
 
 def _point_lookup_cpu(captures: list) -> float:
-    """Process CPU seconds of what the Capture tab does with a listing when a point is selected: the
-    current reference per heading of one point, and their quality verdicts."""
+    """Process CPU seconds of finding one point's current reference per heading in a listing, and
+    reading their quality verdicts (what the Capture tab did before it asked the file for one point,
+    ``Survey.captures(point=...)``)."""
     c0 = time.process_time()
     label = captures[len(captures) // 2].point_label
     latest = {c.heading: c for c in captures if c.point_label == label and c.heading is not None}
