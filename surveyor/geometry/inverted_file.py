@@ -15,11 +15,12 @@ references at once. A query visits only the postings of its own words.
 **Groups** (:meth:`InvertedFile.set_groups`): each document may carry a small group number (e.g.
 the heading sector and height band of the reference, :mod:`.partition`; ``benchmarks.scale``
 groups its indexes so, the :class:`~surveyor.geometry.pipeline.Localizer` does not). The main
-segment then keeps every word's postings ordered by group, with an offset per (word, group) (2 bytes),
-so a query whose ``allowed`` mask (heading cone, floor, leave-one-out) leaves out whole groups
-never reads their postings; the mask is still applied to what is read, so the scores are exactly
-those of an ungrouped file. The order within a word is free in the stored CSR arrays, so a
-grouped file stores and reads back like any other (its groups are set again by its user).
+segment then keeps every word's postings ordered by group, with an offset per (word, group) (2 bytes
+up to 65,535 documents, 4 beyond), so a query whose ``allowed`` mask (heading cone, floor,
+leave-one-out) leaves out whole groups never reads their postings; the mask is still applied to
+what is read, so the scores are exactly those of an ungrouped file. The order within a word is
+free in the stored CSR arrays, so a grouped file stores and reads back like any other (its groups
+are set again by its user).
 """
 
 from __future__ import annotations
