@@ -218,8 +218,8 @@ def test_a_listed_capture_is_a_plain_record(mixed):
 ])
 def test_a_damaged_pose_is_named(mixed, sql, message):
     """The listing names a damaged pose at once, as the full build does, except a rotation whose
-    brackets are closed but whose inside is not 3×3 numbers (parsing every pose is most of a
-    listing's cost): that one is named, with the same one-line error, when its pose is first read."""
+    brackets are closed but whose inside is not 3×3 numbers (the listing does not parse the poses):
+    that one is named, with the same one-line error, when its pose is first read."""
     path, _ground, _upper = mixed
     conn = sqlite3.connect(path, isolation_level=None)
     conn.execute(sql)
