@@ -255,6 +255,26 @@ def test_grouped_index_reads_only_the_facing_references_postings(views):
     assert index.query(q, 1, allowed)[0].reference_index == 3
 
 
+def test_the_localizer_groups_its_index_trained_or_given(views, queries):
+    """The Localizer groups the postings of the index it trains and of one it is given (the survey
+    file's cached index), so the heading and floor filters of ``surveyor localize`` read only the
+    allowed groups; the ranking is that of the ungrouped index."""
+    from surveyor.geometry.pipeline import Localizer
+    from surveyor.geometry.shortlist import facing_references
+
+    trained = Localizer(views, PARAMS)
+    assert trained.index is not None and trained.index._inv.n_groups > 1
+    given = RetrievalIndex.build([v.features["orb"].descriptors for v in views], "orb", 512, rng=0)
+    plain = RetrievalIndex.from_bytes(given.to_bytes())
+    assert given._inv.n_groups == 1
+    localizer = Localizer(views, PARAMS, index=given)
+    assert localizer.index is given and given._inv.n_groups == trained.index._inv.n_groups
+    allowed = facing_references(np.array([v.R_wc for v in views]), look_rotation(0.0), 75.0)
+    for q in queries[:4]:
+        np.testing.assert_allclose(given.scores(q, allowed), plain.scores(q, allowed), atol=1e-12)
+        assert given.last_postings_visited < plain.last_postings_visited
+
+
 def test_diverse_selection_leaves_a_far_look_alike_for_last():
     from surveyor.geometry.shortlist import diverse_selection
 

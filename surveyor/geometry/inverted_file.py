@@ -13,8 +13,8 @@ query after an :meth:`InvertedFile.append`, so a grown index scores exactly like
 references at once. A query visits only the postings of its own words.
 
 **Groups** (:meth:`InvertedFile.set_groups`): each document may carry a small group number (e.g.
-the heading sector and height band of the reference, :mod:`.partition`; ``benchmarks.scale``
-groups its indexes so, the :class:`~surveyor.geometry.pipeline.Localizer` does not). The main
+the heading sector and height band of the reference, :mod:`.partition`; the
+:class:`~surveyor.geometry.pipeline.Localizer` groups every index it uses so). The main
 segment then keeps every word's postings ordered by group, with an offset per (word, group) (2 bytes
 up to 65,535 documents, 4 beyond), so a query whose ``allowed`` mask (heading cone, floor,
 leave-one-out) leaves out whole groups never reads their postings; the mask is still applied to

@@ -8,9 +8,9 @@ group number from its pose so that the inverted file
 (:meth:`~surveyor.geometry.inverted_file.InvertedFile.set_groups`) keeps each word's postings by
 group and a filtered query reads only the groups that hold an allowed reference. The grouping
 decides only what is *read*; which references score is still the exact ``allowed`` mask, so the
-result does not depend on the sector or band boundaries. ``benchmarks.scale`` groups its indexes;
-the :class:`~surveyor.geometry.pipeline.Localizer` and the survey file's cached index
-(:mod:`db.index_cache`) are not grouped.
+result does not depend on the sector or band boundaries. The
+:class:`~surveyor.geometry.pipeline.Localizer` groups the index it trains or is given (the survey
+file's cached one, :mod:`db.index_cache`, included); ``benchmarks.scale`` measures it.
 
 * **heading sector**: the yaw of the optical axis (camera +z in the world, z up), in
   ``sectors`` equal sectors; a 75° cone allows 4–5 of 8.

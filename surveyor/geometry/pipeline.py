@@ -40,6 +40,7 @@ from surveyor.geometry.methods import (
     canonical_method,
     solve,
 )
+from surveyor.geometry.partition import group_references
 from surveyor.geometry.relpose import (
     ESTIMATORS,
     PoseOptions,
@@ -220,7 +221,9 @@ class Localizer:
     index:
         A prebuilt :class:`~surveyor.geometry.retrieval.RetrievalIndex` over exactly these
         references (e.g. loaded from the project file's cache) instead of training one; used
-        whatever ``params.index_min_references`` says.
+        whatever ``params.index_min_references`` says. Its postings are grouped by these
+        references' poses (:func:`~surveyor.geometry.partition.group_references`), as a
+        trained one's are.
 
     The metric structure between two references (their relative pose and triangulated points)
     does not depend on the query: it is computed on first use and kept per ``(anchor, other)``
@@ -278,6 +281,10 @@ class Localizer:
                 max_training_descriptors=training_descriptors(size),
                 rng=self.params.seed,
             )
+        if self._index is not None:
+            # By heading sector × height band: the heading and floor filters then read only the
+            # postings of groups that hold an allowed reference (same scores; partition.py).
+            group_references(self._index, self._ref_R_wc, self._ref_C_w)
         report(progress, 1.0, "retrieval ready")
 
     @property
