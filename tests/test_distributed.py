@@ -233,3 +233,26 @@ def test_chunk_plan_keeps_item_order_blocks_and_small_tails():
     assert [len(p) for p, b in plan if b == 0] == [8, 8, 8, 8, 8, 4, 2, 1, 1]  # the tail halves
     order = distributed._block_order([b for _, b in plan])
     assert sorted(order) == list(range(len(plan))) and [plan[i][1] for i in order[:4]] == [0, 1, 0, 1]
+
+
+def test_a_second_pass_with_the_same_localizer_reuses_the_broadcast():
+    """The references go to the workers once per localizer: a second call (an evaluation's second
+    floor pass) gets the same payload, so the workers keep their Localizers and structures; another
+    localizer is sent anew."""
+    from surveyor.geometry.attitude import look_rotation
+    from surveyor.geometry.features import extract_features
+    from surveyor.geometry.pipeline import Localizer, LocalizerParams, ReferenceView
+
+    rng = np.random.default_rng(0)
+    image = cv2.GaussianBlur(cv2.resize(rng.integers(0, 256, (30, 40), dtype=np.uint8), (320, 240),
+                                        interpolation=cv2.INTER_NEAREST), (3, 3), 0)
+    views = [ReferenceView(i, f"r{i}", paper_camera(), look_rotation(0.0), np.array([i, 0.0, 1.5]),
+                           {"orb": extract_features(image, "orb", 200)}) for i in range(2)]
+    params = LocalizerParams(k=1, features="orb", retrieval_features="orb")
+    first, other = Localizer(views, params), Localizer(views, params)
+    with distributed.open_cluster(ClusterOptions(2, processes=False)) as cluster:
+        assert cluster is not None
+        sent = cluster.broadcast(first)
+        assert cluster.broadcast(first) is sent
+        assert cluster.broadcast(other) is not sent
+        assert cluster.broadcast(other) is cluster.broadcast(other)

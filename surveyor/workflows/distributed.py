@@ -159,6 +159,7 @@ class Cluster:
         self._starting = starting
         self._progress = progress
         self.options = options
+        self._sent: tuple[Localizer, Any] | None = None  # the last broadcast and its localizer
 
     @property
     def client(self) -> Any:
@@ -226,10 +227,16 @@ class Cluster:
         return [x for part in results for x in (part or [])]
 
     def broadcast(self, localizer: Localizer) -> Any:
-        """Send the localizer's references, parameters and index to every worker once."""
+        """Send the localizer's references, parameters and index to every worker once: a later
+        call with the same localizer (the second floor pass of an evaluation) reuses the payload, so
+        the workers keep their Localizers and the reference-pair structures they computed."""
+        if self._sent is not None and self._sent[0] is localizer:
+            return self._sent[1]
         payload = ReferencePayload(uuid.uuid4().hex, list(localizer.references), localizer.params,
                                    localizer.index)
-        return self.client.scatter(payload, broadcast=True, hash=False)
+        future = self.client.scatter(payload, broadcast=True, hash=False)
+        self._sent = (localizer, future)
+        return future
 
     def localize(self, localizer: Localizer, items: Sequence[Callable[[], QueryItem]],
                  methods: tuple[str, ...], progress: Progress | None = None,

@@ -139,7 +139,7 @@ def evaluate_queries(survey: Survey, queries: Sequence[Query], *, source: str = 
 
 def _on_cluster(engine: Cluster, localizer: SurveyLocalizer, progress: Progress) -> JobRunner:
     """Localization jobs on ``engine``, results in the jobs' order. Each call (a floor pass) is one
-    :meth:`Cluster.localize`, which sends the reference set to the workers again."""
+    :meth:`Cluster.localize`; the reference set is sent to the workers once (:meth:`Cluster.broadcast`)."""
 
     def item(job: LocalizationJob) -> Callable[[], QueryItem]:
         exclude = frozenset(job.exclude) if job.exclude else None
