@@ -155,8 +155,7 @@ class LocalizerParams:
         verification found PnP to 1 cm), so it is off by default.
     adaptive_verification:
         Stop verifying the shortlist (ranking order) once it offers what the pose step chooses
-        from (:func:`~surveyor.geometry.shortlist.verified_enough`). Same-tree A/B: virtual speed
-        set 16 → 11.3 fits per query (p90 0.038 → 0.043 m), tum_fr1_rpy 0.030 → 0.028 m median.
+        from (:func:`~surveyor.geometry.shortlist.verified_enough`; measured: docs/solver.md, Speed).
     use_pnp:
         Let ``fused`` triangulate between retrieved references and run PnP.
     solver:
@@ -221,9 +220,8 @@ class Localizer:
     index:
         A prebuilt :class:`~surveyor.geometry.retrieval.RetrievalIndex` over exactly these
         references (e.g. loaded from the project file's cache) instead of training one; used
-        whatever ``params.index_min_references`` says. Its postings are grouped by these
-        references' poses (:func:`~surveyor.geometry.partition.group_references`), as a
-        trained one's are.
+        whatever ``params.index_min_references`` says; grouped by the references' poses
+        (:func:`~surveyor.geometry.partition.group_references`) like a trained one.
 
     The metric structure between two references (their relative pose and triangulated points)
     does not depend on the query: it is computed on first use and kept per ``(anchor, other)``
@@ -281,9 +279,7 @@ class Localizer:
                 max_training_descriptors=training_descriptors(size),
                 rng=self.params.seed,
             )
-        if self._index is not None:
-            # By heading sector × height band: the heading and floor filters then read only the
-            # postings of groups that hold an allowed reference (same scores; partition.py).
+        if self._index is not None:  # the heading/floor filters then read fewer postings
             group_references(self._index, self._ref_R_wc, self._ref_C_w)
         report(progress, 1.0, "retrieval ready")
 
