@@ -53,6 +53,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+import benchmarks.scale_pool
 from benchmarks.scale_pool import FLOORS, HALF, Pool, load_pool
 from benchmarks.scale_report import MODES, markdown
 from benchmarks.speed import (
@@ -65,7 +66,7 @@ from benchmarks.speed import (
     survey_points,
     world_fingerprint,
 )
-from surveyor.geometry import vocabulary as vocabulary_module
+from surveyor.geometry import inverted_file, retrieval, vocabulary
 from surveyor.geometry.attitude import look_rotation
 from surveyor.geometry.camera import paper_camera
 from surveyor.geometry.features import Features, extract_features
@@ -330,9 +331,12 @@ def add_100(index: RetrievalIndex, survey: Survey, dis: Distractors, full_build_
 
 def cached_build(survey: Survey, dis: Distractors, n: int, seed: int,
                  cache: Path | None) -> tuple[RetrievalIndex, dict]:
-    """:func:`build_index`, or the one stored in ``cache`` by an earlier run of the same training
+    """:func:`build_index`, or the one stored in ``cache`` by an earlier run of the same building
     code (``--index-cache``: the build columns then repeat that run's timings)."""
-    code = hashlib.sha256(Path(vocabulary_module.__file__).read_bytes()).hexdigest()[:12]
+    # Keyed by the sources of every module whose code decides the stored index (sorted by path).
+    sources = sorted(Path(str(f)) for f in (__file__, benchmarks.scale_pool.__file__, inverted_file.__file__,
+                                            retrieval.__file__, vocabulary.__file__))
+    code = hashlib.sha256(b"".join(p.read_bytes() for p in sources)).hexdigest()[:12]
     path = cache / f"index-{n}-seed{seed}-{code}.npz" if cache else None
     if path and path.exists() and path.with_suffix(".json").exists():
         index = RetrievalIndex.from_bytes(path.read_bytes())
