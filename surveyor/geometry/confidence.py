@@ -173,10 +173,6 @@ class UncertaintyCalibration:
         except (ValueError, KeyError, TypeError, UnicodeDecodeError):
             return None
 
-    def sources(self) -> dict[str, str]:
-        """Key → ``"n scores"`` for the table of the calibration."""
-        return {k: f"{n} scores" for k, n in self.counts}
-
 
 def _valid(s: Sample) -> bool:
     return math.isfinite(s.error_m) and math.isfinite(s.raw_m) and s.raw_m > 0
