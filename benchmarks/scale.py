@@ -54,9 +54,10 @@ import cv2
 import numpy as np
 
 import benchmarks.scale_pool
-from benchmarks.scale_pool import FLOORS, HALF, Pool, load_pool
+from benchmarks.scale_pool import FLOORS, HALF, Pool, extraction_key, load_pool
 from benchmarks.scale_report import MODES, markdown
 from benchmarks.speed import (
+    CACHE_VERSION,
     RESULTS,
     Views,
     cached_views,
@@ -89,6 +90,7 @@ class Survey:
     queries: Views
     ref_feats: list[Features]
     query_feats: list[Features]
+    key: str  # the renders' and the extraction's inputs (keys the feature files and the index cache)
 
 
 def _features_cached(path: Path, images: list[np.ndarray], max_features: int) -> list[Features]:
@@ -110,9 +112,11 @@ def load_survey(speed_cache: Path, cache: Path, seed: int) -> Survey:
     queries = cached_views(speed_cache, {"what": "queries", "seed": seed, "places": 5, "world": fp},
                            lambda: render_queries(building, 5, seed + 1))
     mf = LocalizerParams().max_features
+    # The renders' inputs and the extraction settings: a changed extractor's features are not served.
+    key = f"{fp}-seed{seed}-v{CACHE_VERSION}-{extraction_key(mf)}"
     print("survey features (SIFT)", file=sys.stderr)
-    return Survey(refs, queries, _features_cached(cache / f"survey-refs-{fp}-{mf}.npz", refs.images, mf),
-                  _features_cached(cache / f"survey-queries-{fp}-{mf}.npz", queries.images, mf))
+    return Survey(refs, queries, _features_cached(cache / f"survey-refs-{key}.npz", refs.images, mf),
+                  _features_cached(cache / f"survey-queries-{key}.npz", queries.images, mf), key)
 
 
 class Distractors:
@@ -329,15 +333,23 @@ def add_100(index: RetrievalIndex, survey: Survey, dis: Distractors, full_build_
     return out
 
 
-def cached_build(survey: Survey, dis: Distractors, n: int, seed: int,
-                 cache: Path | None) -> tuple[RetrievalIndex, dict]:
-    """:func:`build_index`, or the one stored in ``cache`` by an earlier run of the same building
-    code (``--index-cache``: the build columns then repeat that run's timings)."""
-    # Keyed by the sources of every module whose code decides the stored index (sorted by path).
+def index_path(cache: Path, survey: Survey, dis: Distractors, n: int, seed: int) -> Path:
+    """Where ``--index-cache`` keeps :func:`build_index` of ``(survey, dis, n, seed)``."""
+    # Keyed by every input of the stored index: its size and seeds, the survey's and the pool's
+    # keys (renders, floors, extraction settings), and the sources of every module whose code
+    # decides it (sorted by path).
     sources = sorted(Path(str(f)) for f in (__file__, benchmarks.scale_pool.__file__, inverted_file.__file__,
                                             retrieval.__file__, vocabulary.__file__))
-    code = hashlib.sha256(b"".join(p.read_bytes() for p in sources)).hexdigest()[:12]
-    path = cache / f"index-{n}-seed{seed}-{code}.npz" if cache else None
+    inputs = f"{n}-seed{seed}-{dis.seed}-{survey.key}-{dis.pool.key}\0".encode()
+    digest = hashlib.sha256(inputs + b"".join(p.read_bytes() for p in sources)).hexdigest()[:12]
+    return cache / f"index-{n}-seed{seed}-{digest}.npz"
+
+
+def cached_build(survey: Survey, dis: Distractors, n: int, seed: int,
+                 cache: Path | None) -> tuple[RetrievalIndex, dict]:
+    """:func:`build_index`, or the one stored in ``cache`` by an earlier run with the same inputs
+    and building code (``--index-cache``: the build columns then repeat that run's timings)."""
+    path = index_path(cache, survey, dis, n, seed) if cache else None
     if path and path.exists() and path.with_suffix(".json").exists():
         index = RetrievalIndex.from_bytes(path.read_bytes())
         build = json.loads(path.with_suffix(".json").read_text()) | {"cached": True}

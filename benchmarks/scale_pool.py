@@ -14,7 +14,8 @@
   full-size render plus SIFT costs ~0.5 s CPU and a half-size one ~0.1 s;
 * **features**: SIFT (the pipeline's retrieval detector), budget 1000 (a half-size view gives
   ~400), stored as uint8 (OpenCV's SIFT values are integers 0…255, so this is lossless) with
-  keypoints and responses in one ``.npz`` per floor under the cache folder.
+  keypoints and responses in one ``.npz`` per floor under the cache folder, named by
+  :data:`POOL_VERSION` and :func:`extraction_key`.
 """
 
 from __future__ import annotations
@@ -30,10 +31,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from surveyor.geometry.features import FORMAT_VERSION, feature_key
+
 FLOORS = 8
 HALF = (456, 342)
 POOL_VERSION = 1
 JITTER_M = 0.45
+MAX_FEATURES = 1000
 
 
 @dataclass
@@ -45,13 +49,20 @@ class Pool:
     response: np.ndarray  # (T,) float32
     ptr: np.ndarray  # (V + 1,) int64
     floor: np.ndarray  # (V,) int32 seed of the view's floor
+    key: str  # the floors and their files' key (benchmarks.scale's index cache is keyed by it)
 
     def __len__(self) -> int:
         return len(self.ptr) - 1
 
 
+def extraction_key(max_features: int) -> str:
+    """SIFT's extraction settings and the feature format, for file names (``sift-1000-1600px-fmt2``):
+    in the feature caches' keys, so features of a changed extractor are extracted again, not served."""
+    return f"{feature_key('sift', max_features)}-fmt{FORMAT_VERSION}".replace(":", "-")
+
+
 def _floor_path(cache: Path, seed: int) -> Path:
-    return cache / f"pool-v{POOL_VERSION}-floor{seed:02d}.npz"
+    return cache / f"pool-v{POOL_VERSION}-{extraction_key(MAX_FEATURES)}-floor{seed:02d}.npz"
 
 
 def render_floor(seed: int, cache: Path) -> Path:
@@ -80,7 +91,7 @@ def render_floor(seed: int, cache: Path) -> Path:
     caps = capture_references(building, points, rng=rng, camera=camera)
     desc, kps, resp, counts = [], [], [], []
     for c in caps:
-        f = extract_features(cv2.cvtColor(c.image, cv2.COLOR_BGR2GRAY), "sift", 1000)
+        f = extract_features(cv2.cvtColor(c.image, cv2.COLOR_BGR2GRAY), "sift", MAX_FEATURES)
         desc.append(np.clip(np.rint(f.descriptors), 0, 255).astype(np.uint8))
         kps.append(f.keypoints.astype(np.float32))
         resp.append(f.response.astype(np.float32))
@@ -112,6 +123,7 @@ def load_pool(cache: Path, workers: int = 2, floors: int = FLOORS) -> Pool:
         np.concatenate([p["response"] for p in parts]),
         np.concatenate(([0], np.cumsum(counts))).astype(np.int64),
         np.concatenate([np.full(len(p["counts"]), s, np.int32) for s, p in zip(seeds, parts, strict=True)]),
+        f"floors{floors}-v{POOL_VERSION}-{extraction_key(MAX_FEATURES)}",  # the floors and _floor_path's key
     )
 
 
