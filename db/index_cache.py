@@ -34,12 +34,15 @@ def index_key(params: LocalizerParams) -> str:
 
 
 def fingerprints(views: Sequence[ReferenceView], detector: str) -> np.ndarray:
-    """One uint64 per reference: its id, feature count and the first 4 kB of its descriptors."""
+    """One uint64 per reference: its id, feature count and the first 4 kB of its descriptors
+    (float ones as float32: compact uint8 SIFT fingerprints as the float32 SIFT stored before, so
+    an upgraded file keeps its index)."""
     out = np.empty(len(views), np.uint64)
     for i, view in enumerate(views):
         f = view.features[detector]
         digest = hashlib.blake2b(f"{view.id}:{len(f)}".encode(), digest_size=8)
-        digest.update(np.ascontiguousarray(f.descriptors).tobytes()[:4096])
+        head = f.descriptors if detector == "orb" else np.asarray(f.descriptors[:32], np.float32)
+        digest.update(np.ascontiguousarray(head).tobytes()[:4096])
         out[i] = int.from_bytes(digest.digest(), "little")
     return out
 

@@ -1,5 +1,6 @@
 """Features: extraction, validation, serialisation, matching."""
 
+import dataclasses
 from pathlib import Path
 
 import cv2
@@ -32,7 +33,7 @@ def test_extract_gray_and_bgr(detector):
     assert 50 < len(a) <= 300 + 10
     assert a.keypoints.shape == (len(a), 2) and a.keypoints.dtype == np.float32
     assert a.descriptors.shape[0] == len(a)
-    assert a.descriptors.dtype == (np.uint8 if detector == "orb" else np.float32)
+    assert a.descriptors.dtype == np.uint8  # SIFT compact (compact_sift)
     assert np.allclose(a.keypoints, b.keypoints)
     assert a.image_size == (320, 240)
 
@@ -191,3 +192,44 @@ def test_sift_on_a_large_image_maps_keypoints_back_to_it():
 def _signed_octave(feats):
     low = feats.octave & 255  # OpenCV packs the octave as a signed byte (-1: the doubled image)
     return np.where(low >= 128, low - 256, low)
+
+
+def _teddy_gray():
+    return cv2.imread(str(SHARED_LOC / "tum_fr3_teddy" / "queries" / TEDDY_QUERY), cv2.IMREAD_GRAYSCALE)
+
+
+@pytest.mark.skipif(not SHARED_LOC.exists(), reason="shared/data/loc not present")
+def test_sift_descriptors_are_opencvs_float_ones_in_a_quarter_of_the_space():
+    """On a real image (TUM fr3/teddy, 640 × 480: OpenCV's own doubling, sift_scale 2) the compact
+    uint8 descriptors are exactly OpenCV's float32 SIFT descriptors, and the cached blob is about a
+    quarter of the float one's size."""
+    image = _teddy_gray()
+    ours = extract_features(image, "sift", 1000)
+    keypoints, opencv = cv2.SIFT.create(1000).detectAndCompute(image, None)
+    assert ours.descriptors.dtype == np.uint8 and opencv.dtype == np.float32 and len(ours) > 400
+    np.testing.assert_array_equal(ours.descriptors.astype(np.float32), opencv)
+    np.testing.assert_allclose(ours.keypoints, [k.pt for k in keypoints])
+    as_float = dataclasses.replace(ours, descriptors=opencv)
+    assert len(ours.to_bytes()) < 0.35 * len(as_float.to_bytes())
+
+
+@pytest.mark.skipif(not SHARED_LOC.exists(), reason="shared/data/loc not present")
+def test_float32_sift_of_an_earlier_version_loads_compact_and_matches_the_same():
+    """A feature blob written with float32 SIFT descriptors (what earlier versions cached) comes
+    back uint8 with the same values; float descriptors that are not whole numbers stay float.
+    Matching compact, float32 or mixed descriptors gives the same pairs (brute force and FLANN)."""
+    image = _teddy_gray()
+    compact = extract_features(image, "sift", 600)
+    other = extract_features(image[8:, 5:], "sift", 600)
+    old = dataclasses.replace(compact, descriptors=compact.descriptors.astype(np.float32))
+    loaded = Features.from_bytes(old.to_bytes())
+    assert loaded.descriptors.dtype == np.uint8
+    np.testing.assert_array_equal(loaded.descriptors, compact.descriptors)
+    fractional = dataclasses.replace(compact, descriptors=old.descriptors + np.float32(0.25))
+    assert Features.from_bytes(fractional.to_bytes()).descriptors.dtype == np.float32
+    other_float = dataclasses.replace(other, descriptors=other.descriptors.astype(np.float32))
+    for method in ("bf", "flann"):
+        expected = match_features(old, other_float, method=method)
+        assert len(expected) > 100
+        for a, b in ((compact, other), (compact, other_float), (old, other)):
+            np.testing.assert_array_equal(match_features(a, b, method=method), expected)

@@ -3,6 +3,8 @@ up to date in the survey file without retraining."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from test_retrieval import texture, transformed
@@ -286,3 +288,28 @@ def test_diverse_selection_leaves_a_far_look_alike_for_last():
     # Without the relative floor the far one is taken second, for being far.
     assert diverse_selection(positions, inliers, 4, min_inliers=15, strong_share=0.0)[1] == 4
     assert diverse_selection(positions, inliers, 5, min_inliers=15)[-1] == 4  # still used last
+
+
+def test_compact_sift_keeps_the_fingerprints_and_scores_of_float32_sift():
+    """Compact (uint8) SIFT, as extracted now, fingerprints as the float32 SIFT that earlier
+    versions cached, so an upgraded survey file keeps its stored index; an index built on either
+    scores a query in either form identically."""
+    from db.index_cache import fingerprints
+
+    cam = paper_camera()
+    compact = [extract_features(texture(i), "sift", 300) for i in range(6)]
+    assert all(f.descriptors.dtype == np.uint8 for f in compact)
+    as_float = [dataclasses.replace(f, descriptors=f.descriptors.astype(np.float32)) for f in compact]
+
+    def views_of(feats):
+        return [ReferenceView(i, f"r{i}", cam, np.eye(3), np.zeros(3), {"sift": f})
+                for i, f in enumerate(feats)]
+
+    np.testing.assert_array_equal(fingerprints(views_of(compact), "sift"),
+                                  fingerprints(views_of(as_float), "sift"))
+    built = [RetrievalIndex.build([f.descriptors for f in feats], "sift", vocabulary_size=64, rng=0)
+             for feats in (compact, as_float)]
+    query = extract_features(transformed(texture(3), 7), "sift", 300).descriptors
+    for index in built:
+        for q in (query, query.astype(np.float32)):
+            np.testing.assert_array_equal(index.scores(q), built[1].scores(query.astype(np.float32)))

@@ -23,7 +23,10 @@ DEFAULT_MAX_FEATURES = 1000
 #: that keeps it within this many pixels on the longer side (:func:`sift_scale`).
 SIFT_MAX_SIDE = 1600
 MATCHERS: tuple[str, ...] = ("bf", "flann")
-FORMAT_VERSION = 1
+#: 2: SIFT descriptors stored as uint8 (:func:`compact_sift`); version 1 blobs (float32 SIFT) are
+#: read as well, and an older Surveyor refuses version 2 (and extracts again) instead of failing
+#: on uint8 SIFT.
+FORMAT_VERSION = 2
 _MAGIC = "surveyor-features"
 
 
@@ -40,7 +43,8 @@ class Features:
     octave:
         ``(N,)`` int32 pyramid octave as OpenCV packs it.
     descriptors:
-        ``(N, 32)`` uint8 for ORB, ``(N, 128)`` float32 for SIFT.
+        ``(N, 32)`` uint8 for ORB; ``(N, 128)`` uint8 for SIFT as extracted (OpenCV's float SIFT
+        values are whole numbers 0–255, :func:`compact_sift`), float32 from other sources.
     detector:
         ``"orb"`` or ``"sift"``.
     image_size:
@@ -63,7 +67,6 @@ class Features:
     def empty(cls, detector: str, image_size: tuple[int, int] = (0, 0)) -> Features:
         """Features of an image where nothing was detected."""
         width = 32 if detector == "orb" else 128
-        dtype = np.uint8 if detector == "orb" else np.float32
         zero = np.zeros(0, np.float32)
         return cls(
             np.zeros((0, 2), np.float32),
@@ -71,7 +74,7 @@ class Features:
             zero,
             zero,
             np.zeros(0, np.int32),
-            np.zeros((0, width), dtype),
+            np.zeros((0, width), np.uint8),
             detector,
             image_size,
         )
@@ -107,14 +110,16 @@ class Features:
                         f"feature blob version {version} is newer than this Surveyor ({FORMAT_VERSION})"
                     )
                 size = z["image_size"]
+                detector = str(z["detector"])
+                descriptors = z["descriptors"]
                 return cls(
                     z["keypoints"],
                     z["size"],
                     z["angle"],
                     z["response"],
                     z["octave"],
-                    z["descriptors"],
-                    str(z["detector"]),
+                    compact_sift(descriptors) if detector == "sift" else descriptors,
+                    detector,
                     (int(size[0]), int(size[1])),
                 )
         except (ValueError, KeyError, OSError) as error:
@@ -301,9 +306,26 @@ def _sift_features(gray: np.ndarray, max_features: int, mask: np.ndarray | None)
     )
 
 
+def compact_sift(descriptors: np.ndarray) -> np.ndarray:
+    """SIFT descriptors as uint8 when that loses nothing, else unchanged.
+
+    OpenCV's float SIFT descriptors are whole numbers 0–255 (it rounds and saturates them as for
+    its 8-bit ones), so uint8 holds them exactly in a quarter of the memory and project-file
+    space: 0.5 MB → 128 kB per 1000-keypoint image, 10 → 2.5 GB for 20,000 references. Matching
+    and retrieval compute in float32 as before, so every distance is the same. Features cached
+    as float32 by an earlier version come back compact; other float descriptors stay float.
+    """
+    if descriptors.dtype == np.uint8:
+        return descriptors
+    compact = descriptors.astype(np.uint8)
+    return compact if np.array_equal(compact, descriptors) else descriptors
+
+
 def _as_features(keypoints, descriptors, detector: str, size: tuple[int, int]) -> Features:
     if descriptors is None or not keypoints:
         return Features.empty(detector, size)
+    if detector == "sift":
+        descriptors = compact_sift(descriptors)
     return Features(
         keypoints=np.array([k.pt for k in keypoints], np.float32).reshape(-1, 2),
         size=np.array([k.size for k in keypoints], np.float32),
@@ -333,23 +355,29 @@ def _matcher(detector: str, method: str):
 
 def _nearest(feats: Features, train: np.ndarray, query: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """Exhaustive ``k`` nearest ``train`` rows of each ``query`` row: ``(distances, indices)``."""
-    norm, dtype = (cv2.NORM_HAMMING, cv2.CV_32S) if feats.detector == "orb" else (cv2.NORM_L2, cv2.CV_32F)
-    return cv2.batchDistance(query, train, dtype, normType=norm, K=k)
+    if feats.detector == "orb":
+        return cv2.batchDistance(query, train, cv2.CV_32S, normType=cv2.NORM_HAMMING, K=k)
+    return cv2.batchDistance(_float(query), _float(train), cv2.CV_32F, normType=cv2.NORM_L2, K=k)
+
+
+def _float(descriptors: np.ndarray) -> np.ndarray:
+    """Float descriptors as the float32 OpenCV's L2 matchers take (compact SIFT is uint8)."""
+    return np.asarray(descriptors, np.float32)
 
 
 def _ratio_test_float(a: np.ndarray, b: np.ndarray, ratio: float
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The row search of :func:`_match_float`: ``(s, |a|², nearest b per row, ratio test passed)``
     with ``s[i, j] = |b_j|² − 2 a_i·b_j``."""
-    a = np.asarray(a, np.float32)
-    b = np.asarray(b, np.float32)
-    na = np.einsum("ij,ij->i", a, a)
+    # uint8 (compact SIFT) or float rows, cast to float32 while the padded copies are filled;
+    # the squared norms are summed in float32 (exact: whole numbers below 2^24).
+    na = np.einsum("ij,ij->i", a, a, dtype=np.float32, casting="same_kind")
     a1 = np.empty((len(a), a.shape[1] + 1), np.float32)
     a1[:, :-1] = a
     a1[:, -1] = 1.0
     b1 = np.empty((len(b), b.shape[1] + 1), np.float32)
-    np.multiply(b, -2.0, out=b1[:, :-1])
-    b1[:, -1] = np.einsum("ij,ij->i", b, b)
+    np.multiply(b, np.float32(-2.0), out=b1[:, :-1])
+    b1[:, -1] = np.einsum("ij,ij->i", b, b, dtype=np.float32, casting="same_kind")
     s = a1 @ b1.T  # row i: |b_j|² − 2 a_i·b_j
     rows = np.arange(len(a))
     first = np.argmin(s, axis=1)
@@ -431,7 +459,9 @@ def match_features(
     else:
         matcher = _matcher(a.detector, method)
         pairs = []
-        for candidates in matcher.knnMatch(a.descriptors, b.descriptors, k=2):
+        da, db = (a.descriptors, b.descriptors) if a.detector == "orb" else (_float(a.descriptors),
+                                                                             _float(b.descriptors))
+        for candidates in matcher.knnMatch(da, db, k=2):
             # A lone candidate (tiny train set) has no second best to test against: keep it.
             if len(candidates) == 1 or (
                 len(candidates) == 2 and candidates[0].distance < ratio * candidates[1].distance

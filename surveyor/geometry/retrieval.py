@@ -18,8 +18,9 @@ Three pieces, composed by the localization pipeline:
 
 ``docs/retrieval.md`` has the design choices and the measurements.
 
-Descriptors are ``(N, D)`` arrays: ``uint8`` bytes for ``"orb"`` (Hamming distance), ``float32``
-for ``"sift"`` (L2 distance). Keypoints are ``(N, 2)`` pixel coordinates.
+Descriptors are ``(N, D)`` arrays: ``uint8`` bytes for ``"orb"`` (Hamming distance); for
+``"sift"`` (L2 distance) ``uint8`` as extracted (:func:`~surveyor.geometry.features.compact_sift`) or
+float, computed on in ``float32``. Keypoints are ``(N, 2)`` pixel coordinates.
 """
 
 from __future__ import annotations
@@ -112,9 +113,9 @@ def _check_descriptors(descriptors: np.ndarray | None, binary: bool, what: str) 
         raise UserInputError(f"{what}: descriptors must be an (N, D) array, got shape {d.shape}")
     if binary and d.dtype != np.uint8:
         raise UserInputError(f"{what}: binary (ORB) descriptors must be uint8, got {d.dtype}")
-    if not binary and not np.issubdtype(d.dtype, np.floating):
-        raise UserInputError(f"{what}: SIFT descriptors must be floating point, got {d.dtype}")
-    return np.ascontiguousarray(d, dtype=dtype)
+    if not binary and not (np.issubdtype(d.dtype, np.floating) or d.dtype == np.uint8):
+        raise UserInputError(f"{what}: SIFT descriptors must be uint8 or floating point, got {d.dtype}")
+    return np.ascontiguousarray(d, dtype=dtype)  # compact (uint8) SIFT is computed on in float32
 
 
 def _check_k(k: int) -> int:
