@@ -1,8 +1,9 @@
 """An evaluation's progress on a cluster never goes back, also over two floor passes.
 
 ``SurveyLocalizer.localize`` calls its job runner once per floor pass (:mod:`surveyor.workflows.
-floors`); the cluster runner of :mod:`surveyor.workflows.evaluate` must give each pass its own part
-of the bar, as the serial runner does, instead of the whole bar again. The engine here is a stand-in
+floors`) with that pass's part of the bar (``localize.pass_progress``); the cluster runner of
+:mod:`surveyor.workflows.evaluate` must report within it, as the serial runner does, instead of
+over the whole bar again. The engine here is a stand-in
 for :class:`~surveyor.workflows.distributed.Cluster` that localizes in this process (no Dask), so
 the test needs neither the ``cluster`` extra nor worker processes.
 """
@@ -25,7 +26,7 @@ from surveyor.sim.floors import FloorSpec, MultiFloorBuilding, make_queries, sur
 from surveyor.workflows import evaluate
 from surveyor.workflows.distributed import ClusterOptions, QueryItem
 from surveyor.workflows.floors import add_floor_survey
-from surveyor.workflows.localize import LocalizationJob, Query, SurveyLocalizer
+from surveyor.workflows.localize import LocalizationJob, Query, SurveyLocalizer, pass_progress
 from surveyor.workflows.settings import solver_params
 
 
@@ -71,10 +72,11 @@ def test_the_cluster_runner_gives_each_pass_its_part_of_the_bar():
     """Passes of 4 and 2 jobs for 4 queries: the second stays where the first ended (99 %)."""
     fractions: list[float] = []
     engine = ThreeReports()
-    run = evaluate._on_cluster(engine, engine, Progress(lambda f, m: fractions.append(f)), 4)  # type: ignore[arg-type]
+    bar = Progress(lambda f, m: fractions.append(f))
+    run = evaluate._on_cluster(engine, engine)  # type: ignore[arg-type]
     job = LocalizationJob(Query("q", np.zeros((2, 2, 3), np.uint8)), paper_camera(), None)
-    assert len(run([job] * 4, ("fused",))) == 4
-    assert len(run([job] * 2, ("fused",))) == 2
+    assert len(run([job] * 4, ("fused",), pass_progress(bar, 0, 4, 4))) == 4
+    assert len(run([job] * 2, ("fused",), pass_progress(bar, 4, 2, 4))) == 2
     _never_back(fractions)
     assert fractions == pytest.approx([0.0, 0.495, 0.99, 0.99, 0.99, 0.99])
 

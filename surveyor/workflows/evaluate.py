@@ -125,9 +125,8 @@ def evaluate_queries(survey: Survey, queries: Sequence[Query], *, source: str = 
                 localizer = SurveyLocalizer(survey, solver_params(survey, **overrides),
                                             progress=progress.sub(0.25, 0.3))
         on = progress.sub(0.3, 1.0)
-        runner = None if engine is None else _on_cluster(engine, localizer, on, len(queries))
         results = localizer.localize(queries, _methods(methods), intrinsics=intrinsics, progress=on,
-                                     run_jobs=runner)
+                                     run_jobs=None if engine is None else _on_cluster(engine, localizer))
     params = localizer.params
     evaluation = collect([q.name for q in queries], [np.asarray(q.truth) for q in queries],
                          [r.results for r in results], default_method=params.method)
@@ -138,26 +137,19 @@ def evaluate_queries(survey: Survey, queries: Sequence[Query], *, source: str = 
                          rows, results)
 
 
-def _on_cluster(engine: Cluster, localizer: SurveyLocalizer, progress: Progress, n_queries: int) -> JobRunner:
+def _on_cluster(engine: Cluster, localizer: SurveyLocalizer) -> JobRunner:
     """Localization jobs on ``engine``, results in the jobs' order. Each call (a floor pass) is one
-    :meth:`Cluster.localize`; the reference set is sent to the workers once (:meth:`Cluster.broadcast`).
-    A pass reports on its share of ``progress`` (the jobs of the passes so far over ``n_queries``, as
-    the serial runner counts), so the bar never goes back: the first pass cannot know whether a
-    second follows, so it takes the bar to 99 % and a second pass stays there, as in the serial run."""
-    done = [0]
+    :meth:`Cluster.localize` reporting on that pass's share of the bar; the reference set is sent
+    to the workers once (:meth:`Cluster.broadcast`)."""
 
     def item(job: LocalizationJob) -> Callable[[], QueryItem]:
         exclude = frozenset(job.exclude) if job.exclude else None
         query = job.query
         return lambda: QueryItem(query.name, job.camera, query.prior_R_wc, exclude, image=query.image)
 
-    def fraction(jobs: int) -> float:
-        return min(jobs / max(n_queries, 1), 0.99)
-
-    def run(jobs: Sequence[LocalizationJob], methods: tuple[str, ...]) -> list[Results]:
-        share = progress.sub(fraction(done[0]), fraction(done[0] + len(jobs)))
-        done[0] += len(jobs)
-        return engine.localize(localizer.localizer, [item(j) for j in jobs], methods, share)
+    def run(jobs: Sequence[LocalizationJob], methods: tuple[str, ...],
+            progress: Progress | None) -> list[Results]:
+        return engine.localize(localizer.localizer, [item(j) for j in jobs], methods, progress)
     return run
 
 

@@ -212,17 +212,21 @@ class SurveyLocalizer:
         Queries with a pressure reading are localized on the floor(s) it says
         (:func:`~surveyor.workflows.floors.localize_on_floors`, ``barometer`` settings).
         ``run_jobs``: where the localizations run (default here, one after the other; a Dask
-        cluster's runner gives the same results).
+        cluster's runner gives the same results); each call (a floor pass) gets its share of
+        ``progress`` (:func:`pass_progress`).
         """
         if min_quality is not None and not (math.isfinite(min_quality) and 0.0 <= min_quality <= 1.0):
             raise UserInputError(f"--min-quality must be within 0…1, got {min_quality}")
         methods = tuple(methods or (self.params.method,))
         cameras = [self.camera_for(q, intrinsics) for q in queries]
         method = self.params.method if self.params.method in methods else methods[0]
-        runner = run_jobs or self._run_here(progress, len(queries))
+        runner = run_jobs or self._run_here
+        passed = [0]  # jobs of the passes so far
 
         def batch(jobs: Sequence[tuple[int, Collection[object] | None]]) -> list[Results]:
-            return runner([LocalizationJob(queries[i], cameras[i], ex) for i, ex in jobs], methods)
+            share = pass_progress(progress, passed[0], len(jobs), len(queries))
+            passed[0] += len(jobs)
+            return runner([LocalizationJob(queries[i], cameras[i], ex) for i, ex in jobs], methods, share)
 
         readings = [(q.pressure_hpa, q.time_s) for q in queries]
         done = localize_on_floors(len(queries), readings, batch, self.floors, method, barometer,
@@ -232,18 +236,27 @@ class SurveyLocalizer:
         report(progress, 1.0, f"{len(queries)} queries localized")
         return out
 
-    def _run_here(self, progress: Progress | None, n_queries: int) -> JobRunner:
-        calls = [0]
+    def _run_here(self, jobs: Sequence[LocalizationJob], methods: tuple[str, ...],
+                  progress: Progress | None) -> list[Results]:
+        """The default :data:`JobRunner`: the jobs one after the other in this process."""
+        out = []
+        for i, job in enumerate(jobs):
+            report(progress, i / len(jobs), f"localizing {job.query.name}")
+            out.append(self.localizer.localize_all(job.query.image, job.camera, job.query.prior_R_wc,
+                                                   job.query.name, methods, exclude=job.exclude))
+        return out
 
-        def run(jobs: Sequence[LocalizationJob], methods: tuple[str, ...]) -> list[Results]:
-            out = []
-            for job in jobs:
-                report(progress, min(calls[0] / max(n_queries, 1), 0.99), f"localizing {job.query.name}")
-                calls[0] += 1
-                out.append(self.localizer.localize_all(job.query.image, job.camera, job.query.prior_R_wc,
-                                                       job.query.name, methods, exclude=job.exclude))
-            return out
-        return run
+
+def pass_progress(progress: Progress | None, done: int, jobs: int, total: int) -> Progress | None:
+    """The share of ``progress`` for a pass of ``jobs`` localizations after ``done`` of ``total``
+    queries: the bar never goes back, and it stops at 99 % because a pass cannot know whether a
+    second one (another floor) follows."""
+    if progress is None:
+        return None
+
+    def at(n: int) -> float:
+        return min(n / max(total, 1), 0.99)
+    return progress.sub(at(done), at(done + jobs))
 
 
 @dataclass(frozen=True)
@@ -255,8 +268,8 @@ class LocalizationJob:
     exclude: Collection[object] | None
 
 
-JobRunner = Callable[[Sequence[LocalizationJob], tuple[str, ...]], list[Results]]
-"""``(jobs, methods) → each job's results by method, in order``."""
+JobRunner = Callable[[Sequence[LocalizationJob], tuple[str, ...], Progress | None], list[Results]]
+"""``(jobs, methods, progress of this pass) → each job's results by method, in order``."""
 
 
 @dataclass
