@@ -99,7 +99,8 @@ def _detector_is_binary(detector: str) -> bool:
 
 
 def _check_descriptors(descriptors: np.ndarray | None, binary: bool, what: str) -> np.ndarray:
-    """Return ``descriptors`` as a C-contiguous ``(N, D)`` array of the detector's dtype.
+    """Return ``descriptors`` as a C-contiguous ``(N, D)`` array: uint8 as given, other float
+    descriptors as float32.
 
     ``None`` (what OpenCV returns for an image without keypoints) becomes an empty array.
     """
@@ -115,7 +116,12 @@ def _check_descriptors(descriptors: np.ndarray | None, binary: bool, what: str) 
         raise UserInputError(f"{what}: binary (ORB) descriptors must be uint8, got {d.dtype}")
     if not binary and not (np.issubdtype(d.dtype, np.floating) or d.dtype == np.uint8):
         raise UserInputError(f"{what}: SIFT descriptors must be uint8 or floating point, got {d.dtype}")
-    return np.ascontiguousarray(d, dtype=dtype)  # compact (uint8) SIFT is computed on in float32
+    if d.dtype == np.uint8:
+        # ORB, or compact SIFT (features.compact_sift): kept as it is, not copied to float32 for
+        # every reference of an index build; the float arithmetic casts it (root_sift,
+        # ratio_test_count), so the values computed are the same.
+        return np.ascontiguousarray(d)
+    return np.ascontiguousarray(d, dtype=dtype)
 
 
 def _check_k(k: int) -> int:
