@@ -459,8 +459,10 @@ def match_features(
     else:
         matcher = _matcher(a.detector, method)
         pairs = []
-        da, db = (a.descriptors, b.descriptors) if a.detector == "orb" else (_float(a.descriptors),
-                                                                             _float(b.descriptors))
+        if a.detector == "orb":
+            da, db = a.descriptors, b.descriptors
+        else:  # FLANN's k-d tree takes float32
+            da, db = _float(a.descriptors), _float(b.descriptors)
         for candidates in matcher.knnMatch(da, db, k=2):
             # A lone candidate (tiny train set) has no second best to test against: keep it.
             if len(candidates) == 1 or (
