@@ -309,8 +309,9 @@ def _sift_features(gray: np.ndarray, max_features: int, mask: np.ndarray | None)
 def compact_sift(descriptors: np.ndarray) -> np.ndarray:
     """SIFT descriptors as uint8 when that loses nothing, else unchanged.
 
-    OpenCV's float SIFT descriptors are whole numbers 0–255 (it rounds and saturates them as for
-    its 8-bit ones), so uint8 holds them exactly in a quarter of the memory and project-file
+    OpenCV's float SIFT descriptors are whole numbers 0–255 (``calcSIFTDescriptor`` in its
+    ``sift.simd.hpp`` rounds and clamps the float ones as it saturates the 8-bit ones), so uint8
+    holds them exactly in a quarter of the memory and project-file
     space: 0.5 MB → 128 kB per 1000-keypoint image, 10 → 2.5 GB for 20,000 references. Matching
     and retrieval compute in float32 as before, so every distance is the same. Features cached
     as float32 by an earlier version come back compact; other float descriptors stay float.
