@@ -149,7 +149,7 @@ class Distractors:
         n = len(idx)
         return Features(kp, np.full(n, 3.0, np.float32), np.zeros(n, np.float32),
                         self.pool.response[idx], np.zeros(n, np.int32),
-                        self.pool.descriptors[idx].astype(np.float32), "sift", (2 * HALF[0], 2 * HALF[1]))
+                        self.pool.descriptors[idx], "sift", (2 * HALF[0], 2 * HALF[1]))  # uint8, as extracted
 
     def words(self, j: int) -> np.ndarray:
         assert self.pool_words is not None
@@ -203,7 +203,7 @@ def build_index(survey: Survey, dis: Distractors, n: int, seed: int) -> tuple[Re
         index.add_words(w)
     if n > 500:
         pool_desc = dis.pool.descriptors
-        dis.pool_words = np.concatenate([index.words(pool_desc[s:s + 200_000].astype(np.float32))
+        dis.pool_words = np.concatenate([index.words(pool_desc[s:s + 200_000])
                                          for s in range(0, len(pool_desc), 200_000)])
         for j in range(n - 500):
             w = dis.words(j)
