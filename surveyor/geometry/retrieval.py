@@ -99,11 +99,8 @@ def _detector_is_binary(detector: str) -> bool:
 
 
 def _check_descriptors(descriptors: np.ndarray | None, binary: bool, what: str) -> np.ndarray:
-    """Return ``descriptors`` as a C-contiguous ``(N, D)`` array: uint8 as given, other float
-    descriptors as float32.
-
-    ``None`` (what OpenCV returns for an image without keypoints) becomes an empty array.
-    """
+    """``descriptors`` as a C-contiguous ``(N, D)`` array, uint8 (ORB, compact SIFT) as given, float
+    as float32; ``None`` (OpenCV's for an image without keypoints) becomes an empty array."""
     dtype = np.uint8 if binary else np.float32
     if descriptors is None:
         return np.zeros((0, 0), dtype)
@@ -116,11 +113,8 @@ def _check_descriptors(descriptors: np.ndarray | None, binary: bool, what: str) 
         raise UserInputError(f"{what}: binary (ORB) descriptors must be uint8, got {d.dtype}")
     if not binary and not (np.issubdtype(d.dtype, np.floating) or d.dtype == np.uint8):
         raise UserInputError(f"{what}: SIFT descriptors must be uint8 or floating point, got {d.dtype}")
-    if d.dtype == np.uint8:
-        # ORB, or compact SIFT (features.compact_sift): kept as it is, not copied to float32 for
-        # every reference of an index build; the float arithmetic casts it (root_sift,
-        # ratio_test_count), so the values computed are the same.
-        return np.ascontiguousarray(d)
+    if d.dtype == np.uint8:  # no float32 copy per indexed reference: root_sift and
+        return np.ascontiguousarray(d)  # ratio_test_count cast it, to the same values
     return np.ascontiguousarray(d, dtype=dtype)
 
 
