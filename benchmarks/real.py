@@ -322,9 +322,16 @@ def run_set(
         row["paper_cpu_ms"] = pp["cpu_ms"]
         row["bf_top"] = pp["top"]
         for label, p in (("no_prior", None), ("prior", prior)):
+            # The default alone, as `surveyor localize` runs it (fused may skip the pair poses),
+            # then every method on one retrieval and pose set (what the other columns report).
+            cpu0 = time.process_time()
+            alone = localizer.localize(q.image, q.camera, p, q.name, exclude=q.exclude or None)
+            row[label + "_cpu_ms"] = 1000 * (time.process_time() - cpu0)
+            row[label + "_ms"] = alone.timings_ms["total"]
             cpu0 = time.process_time()
             res = localizer.localize_all(q.image, q.camera, p, q.name, METHODS, exclude=q.exclude or None)
-            row[label + "_cpu_ms"] = 1000 * (time.process_time() - cpu0)
+            row[label + "_all_cpu_ms"] = 1000 * (time.process_time() - cpu0)
+            row[label + "_alone_same"] = _same_position(alone, res[params.method])
             row[label] = {
                 m: {
                     "error": None if r.position is None else float(np.linalg.norm(r.position - q.C_w)),
@@ -347,6 +354,12 @@ def run_set(
     made = len(localizer.structures) - known_before
     return summarize_set(spec, params, per_query, len(views), build_s,
                          dict(prepared.structures, made_by_queries=made))
+
+
+def _same_position(a, b) -> bool:
+    return (a.position is None and b.position is None) or (
+        a.position is not None and b.position is not None and bool(np.array_equal(a.position, b.position))
+    )
 
 
 def summarize_set(spec: RealSet, params, per_query: list[dict], n_refs: int, build_s: float,
@@ -386,6 +399,9 @@ def summarize_set(spec: RealSet, params, per_query: list[dict], n_refs: int, bui
         recall = [len(set(r[label][params.method]["retrieved"]) & set(r["bf_top"])) / K for r in per_query]
         top1 = [r["bf_top"][0] in r[label][params.method]["retrieved"] for r in per_query]
         block["cpu_ms_median"] = float(np.median([r[label + "_cpu_ms"] for r in per_query]))
+        block["ms_median"] = float(np.median([r[label + "_ms"] for r in per_query]))
+        block["all_methods_cpu_ms_median"] = float(np.median([r[label + "_all_cpu_ms"] for r in per_query]))
+        block["default_alone_same_position"] = sum(bool(r[label + "_alone_same"]) for r in per_query)
         block["recall_at_k_vs_brute_force"] = float(np.mean(recall))
         block["brute_force_top1_retrieved"] = float(np.mean(top1))
         out[label] = block
@@ -493,23 +509,28 @@ def write_markdown(results: list[dict], meta: dict, path: Path) -> None:
     lines += [
         "## Time per query (median; the machine is shared, so CPU time too)",
         "",
-        "| set | image size | default wall / CPU ms (no prior) | with prior | paper-style wall / CPU ms "
-        "| CPU ratio |",
-        "|---|---|---|---|---|---|",
+        "| set | image size | default wall / CPU ms (no prior) | with prior | every method, CPU ms "
+        "(no prior / prior) | paper-style wall / CPU ms | CPU ratio | same answer alone |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
-        dm = r["default_method"]
         a, b = r["no_prior"], r["prior"]
         ratio = r["paper_cpu_ms_median"] / a["cpu_ms_median"] if a["cpu_ms_median"] else float("nan")
+        same = a["default_alone_same_position"] + b["default_alone_same_position"]
         lines.append(
-            f"| {r['set']} | {r['image_size']} | {_f(a[dm]['ms_median'], 0)} / {_f(a['cpu_ms_median'], 0)} | "
-            f"{_f(b[dm]['ms_median'], 0)} / {_f(b['cpu_ms_median'], 0)} | "
-            f"{_f(r['paper']['rlm']['ms_median'], 0)} / {_f(r['paper_cpu_ms_median'], 0)} | {_f(ratio, 1)}× |"
+            f"| {r['set']} | {r['image_size']} | {_f(a['ms_median'], 0)} / {_f(a['cpu_ms_median'], 0)} | "
+            f"{_f(b['ms_median'], 0)} / {_f(b['cpu_ms_median'], 0)} | "
+            f"{_f(a['all_methods_cpu_ms_median'], 0)} / {_f(b['all_methods_cpu_ms_median'], 0)} | "
+            f"{_f(r['paper']['rlm']['ms_median'], 0)} / {_f(r['paper_cpu_ms_median'], 0)} | "
+            f"{_f(ratio, 1)}× | {same} of {2 * r['queries']} |"
         )
     lines += [
         "",
-        "Default CPU time: one `localize_all` of every method on one retrieval and pose set (what the "
-        "default costs, plus < 1 ms per other method).",
+        "Default: `Localizer.localize` of the default method alone, as `surveyor localize` runs it "
+        "(`fused` skips the pair poses when its PnP structures agree, `LocalizerParams.pnp_first`); "
+        "every method: one `localize_all` of all of them on one retrieval and pose set, whose errors "
+        "the tables above report. Same answer alone: queries whose default position alone is "
+        "bit-identical to its position among every method.",
         "",
     ]
     lines += calibration_section(results, path.parent / "confidence.json")

@@ -1,5 +1,6 @@
 """The Localizer on noise-free renders of the virtual hall, its JSON, and bad input."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -122,11 +123,40 @@ def test_identical_reference_positions_do_not_crash(scene):
         assert r.position is None or np.isfinite(r.position).all()
 
 
+def test_pnp_first_skips_the_pair_poses_and_gives_the_same_answer(scene, monkeypatch):
+    refs, query = scene
+    params = LocalizerParams(k=3, method="fused", features="sift", max_features=1500)
+    posed = Localizer(refs, dataclasses.replace(params, pnp_first=False))
+    full = posed.localize(query, CAM, prior_R_wc=QUERY_R)
+    assert full.method_used == "fused:pnp" and len(full.lines) >= 3
+
+    loc = Localizer(refs, params)
+    loc.structures.update(posed.structures.known())
+    monkeypatch.setattr(loc, "pair_pose", lambda *a, **k: pytest.fail("a pair was posed"))
+    fast = loc.localize(query, CAM, prior_R_wc=QUERY_R)
+    assert fast.method_used == "fused:pnp"
+    np.testing.assert_array_equal(fast.position, full.position)
+    np.testing.assert_array_equal(fast.R_wc, full.R_wc)
+    assert (fast.quality, fast.uncertainty_m) == (full.quality, full.uncertainty_m)
+    assert fast.lines == [] and np.isnan(fast.residual_m)
+    # The references say what they were verified with, and why they have no pose.
+    for r in fast.retrieved:
+        assert r.inliers == r.score > 0 and r.pose_reason.startswith("not posed")
+    assert [r.id for r in fast.retrieved] == [r.id for r in full.retrieved]
+    # Several methods need the poses: the same localizer poses every pair for them.
+    monkeypatch.undo()
+    both = loc.localize_all(query, CAM, QUERY_R, methods=("fused", "tds"))
+    np.testing.assert_array_equal(both["fused"].position, full.position)
+    assert len(both["fused"].lines) == len(full.lines)
+
+
 def test_retrieved_ids_lines_and_exclude(scene):
     refs, query = scene
     # Ids that are not list positions, as the project file's capture ids.
     views = [ReferenceView(100 + r.id, r.name, r.camera, r.R_wc, r.C_w, r.features) for r in refs]
-    loc = Localizer(views, LocalizerParams(k=3, method="fused", features="sift", max_features=1500))
+    # Every pair posed (pnp_first would skip the poses here: test_pnp_first_...).
+    loc = Localizer(views, LocalizerParams(k=3, method="fused", features="sift", max_features=1500,
+                                           pnp_first=False))
     res = loc.localize(query, CAM, prior_R_wc=QUERY_R, name="q.png")
     assert np.linalg.norm(res.position - QUERY_C) < 0.01  # the default estimator (USAC)
     obj = json.loads(json.dumps(res.to_json()))

@@ -11,6 +11,8 @@
 3. PnP against the metric structure of reference pairs (:func:`fuse_pnp`) is taken unless it
    rests on a single estimate that two or more lines agreeing among themselves contradict
    (median normalised residual of the lines at the PnP position large: :func:`_lines_contradict`).
+   Resting on two or more structures that agree, it is taken before any line is looked at
+   (:func:`conclusive_pnp`): the pipeline then skips the pair poses altogether.
 4. Without such a PnP pose: PnP estimates below ``pnp_min_inliers`` (down to
    :func:`~surveyor.geometry.structure.pnp_pose`'s floor) when corroborated and not contradicted
    (:func:`_corroborated_weak_pnp`), taken where the lines leave a direction to the weak centroid
@@ -212,6 +214,18 @@ def fuse_pnp(
     return position, R, [e for e, n in zip(good, near, strict=True) if n]
 
 
+def conclusive_pnp(
+    estimates: list[PnPPose] | None, pairs, prior_R_wc, params
+) -> tuple[np.ndarray, np.ndarray, list] | None:
+    """:func:`fuse_pnp`'s fix when it rests on two or more reference-pair structures, which
+    ``fused`` takes whatever the pair poses say (so they need not be estimated), else ``None``.
+
+    It reads only the references' positions from ``pairs``, not their poses.
+    """
+    fix = fuse_pnp(estimates, pairs, prior_R_wc, params) if estimates else None
+    return fix if fix is not None and len(fix[2]) > 1 else None
+
+
 #: A pair with a pose but fewer inliers than ``min_inliers`` counts, beside a single trusted
 #: line, with its direction σ multiplied by this (a quarter of the weight).
 SOFT_LINE_SIGMA_FACTOR = 2.0
@@ -344,6 +358,10 @@ def _pnp_result(pairs, pnp_fix, note, method, params) -> MethodResult:
 
 def fused(pairs, params, prior_R_wc=None, pnp=None, method="fused") -> MethodResult:
     """The ``fused`` method (see the module docstring)."""
+    conclusive = conclusive_pnp(pnp, pairs, prior_R_wc, params)
+    if conclusive is not None:  # what it says of the pairs could not change the answer
+        note = f"PnP of {len(conclusive[2])} reference-pair structures that agree"
+        return _pnp_result(pairs, conclusive, note, method, params)
     keep, why = trusted_pairs(pairs, prior_R_wc, params)
     middle = centroid(pairs)
     spread = max(float(np.max(np.linalg.norm([p.C_w - middle for p in pairs], axis=1))), 1e-3)
@@ -372,9 +390,9 @@ def fused(pairs, params, prior_R_wc=None, pnp=None, method="fused") -> MethodRes
     if pnp_fix is not None:
         # PnP is refused only when one structure's pose is contradicted by lines that agree among
         # themselves: it is taken when the lines pass it, when several reference-pair structures
-        # gave the same pose, when the lines scatter beyond their own σ (then they cannot speak
-        # against it) or when there are no two lines to check it with (the metric pose beats a
-        # ray or the centroid).
+        # gave the same pose (here: corroborated weak ones; strong ones were taken above), when
+        # the lines scatter beyond their own σ (then they cannot speak against it) or when there
+        # are no two lines to check it with (the metric pose beats a ray or the centroid).
         if len(pnp_fix[2]) > 1 or not _lines_contradict(pnp_fix[0], fix, kept_lines, params):
             return _pnp_result(pairs, pnp_fix, note, method, params)
         note = "; ".join(n for n in (note, "PnP disagrees with the lines") if n)

@@ -15,38 +15,30 @@ result with ``position = None`` and ``error`` (a query that cannot be localized)
 
 from __future__ import annotations
 
-import dataclasses
-import math
 import time
 from collections.abc import Collection, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from surveyor.errors import UserInputError
 from surveyor.geometry.camera import CameraModel
-from surveyor.geometry.features import (
-    DEFAULT_MAX_FEATURES,
-    DETECTORS,
-    Features,
-    extract_features,
-    match_features,
-)
+from surveyor.geometry.features import Features, extract_features, match_features
+from surveyor.geometry.fusion import conclusive_pnp
+from surveyor.geometry.localizer_params import LocalizerParams
 from surveyor.geometry.methods import (
-    DEFAULT_METHOD,
     METHODS,
     PairEvidence,
-    SolverParams,
     canonical_method,
     solve,
 )
 from surveyor.geometry.partition import group_references
 from surveyor.geometry.relpose import (
-    ESTIMATORS,
     PoseOptions,
     RelativePose,
     estimate_relative_pose,
     normalized_points,
+    not_posed,
 )
 from surveyor.geometry.results import (
     LocalizationResult,
@@ -99,113 +91,6 @@ class ReferenceView:
     R_wc: np.ndarray
     C_w: np.ndarray
     features: dict[str, Features]
-
-
-@dataclass(frozen=True)
-class LocalizerParams:
-    """Parameters of :class:`Localizer`.
-
-    Attributes
-    ----------
-    k:
-        Number of references used per query (the paper: 3).
-    method:
-        Default position method (:data:`~surveyor.geometry.methods.METHODS`).
-    threshold_m:
-        ``tds`` switch distance.
-    features:
-        Detector for the pose step (``"orb"`` or ``"sift"``).
-    retrieval_features:
-        Detector for retrieval.
-    pose:
-        Essential-matrix estimator of the query–reference pairs: ``"usac"`` (default,
-        USAC_DEFAULT: about 6× faster than RANSAC per pair, and on the paper protocol as
-        accurate for `fused` and more accurate for the paper's line methods), or the paper's
-        ``"ransac"``, ``"lmeds"``, ``"magsac"`` (what ``benchmarks.paper_protocol`` evaluates).
-    structure_pose:
-        Estimator of the reference–reference poses behind ``fused``' metric structure
-        (internal to ``fused``; ``"usac"`` = USAC_ACCURATE, about 6× faster than RANSAC per pair).
-    seed:
-        Seed of every random step (retrieval vocabulary, RANSAC).
-    max_features:
-        Keypoints per query image (and what the benchmarks extract per reference); brute-force
-        matching is quadratic in it.
-    spread:
-        ORB query keypoints spread over the image (``extract_features(..., spread=)``); the
-        references' features should be extracted the same way.
-    index_min_references:
-        From this many references on, retrieval uses the visual-word index (plus geometric
-        verification of a shortlist) instead of brute-force match counting.
-    shortlist:
-        Candidates (from the index, or from match counting) verified geometrically per query;
-        each costs one match of the retrieval features and one fundamental-matrix RANSAC.
-    pose_references:
-        References posed per query (at least ``k``), chosen among the verified candidates best
-        first and spread in space (:func:`~surveyor.geometry.shortlist.diverse_selection`):
-        ``fused`` uses all of them, the paper's methods the first ``k``.
-    pnp_references:
-        ``fused`` runs PnP against the structure of every pair among the first this-many posed
-        references.
-    max_view_angle_deg:
-        With a query attitude prior, references whose optical axis is farther than this from the
-        query's are not retrieved.
-    guided_verification:
-        Verify the index's shortlist with vocabulary-guided matching
-        (:meth:`~surveyor.geometry.retrieval.RetrievalIndex.match`) instead of full matching:
-        cheaper, but on tum_fr3_teddy the fewer inliers ranked worse (lines 8–21 cm off where full
-        verification found PnP to 1 cm), so it is off by default.
-    adaptive_verification:
-        Stop verifying the shortlist (ranking order) once it offers what the pose step chooses
-        from (:func:`~surveyor.geometry.shortlist.verified_enough`; measured: docs/solver.md, Speed).
-    use_pnp:
-        Let ``fused`` triangulate between retrieved references and run PnP.
-    structure_neighbours:
-        :meth:`Localizer.prepare_structures` computes in advance the metric structure of each
-        reference with this many of its most similar others (0: none, each on first use).
-    solver:
-        :class:`~surveyor.geometry.methods.SolverParams` (``threshold_m`` overrides its own).
-    """
-
-    k: int = 3
-    method: str = DEFAULT_METHOD
-    threshold_m: float = 0.3
-    features: str = "sift"
-    retrieval_features: str = "sift"
-    pose: str = "usac"
-    structure_pose: str = "usac"
-    seed: int = 0
-    max_features: int = DEFAULT_MAX_FEATURES
-    spread: bool = True
-    index_min_references: int = 40
-    shortlist: int = 16
-    pose_references: int = 5
-    pnp_references: int = 4
-    max_view_angle_deg: float = 75.0
-    guided_verification: bool = False
-    adaptive_verification: bool = True
-    use_pnp: bool = True
-    structure_neighbours: int = 12
-    solver: SolverParams = field(default_factory=SolverParams)
-
-    def validated(self) -> LocalizerParams:
-        if isinstance(self.k, bool) or not isinstance(self.k, int) or self.k < 1:
-            raise UserInputError(f"k must be a positive integer, got {self.k!r}")
-        method = canonical_method(self.method)
-        for name in (self.features, self.retrieval_features):
-            if name not in DETECTORS:
-                raise UserInputError(f"unknown features {name!r}; choose one of {', '.join(DETECTORS)}")
-        for pose in (self.pose, self.structure_pose):
-            if pose not in ESTIMATORS:
-                raise UserInputError(
-                    f"unknown pose estimator {pose!r}; choose one of {', '.join(ESTIMATORS)}"
-                )
-        if not (math.isfinite(self.threshold_m) and self.threshold_m > 0):
-            raise UserInputError(f"threshold must be a positive number of metres, got {self.threshold_m}")
-        return self if method == self.method else dataclasses.replace(self, method=method)
-
-    def solver_params(self) -> SolverParams:
-        s = self.solver
-        return SolverParams(**{**s.__dict__, "threshold_m": self.threshold_m})
 
 
 class Localizer:
@@ -462,10 +347,10 @@ class Localizer:
     ) -> PnPPose | None:
         """6-DoF query pose by PnP against the metric structure of references ``pa``, ``pb``.
 
-        The anchor is the reference with more query inliers (its matches are the more
-        trustworthy 2D–2D links to the triangulated points).
+        The anchor is the reference with more verified query inliers (``score``: its matches are
+        the more trustworthy 2D–2D links to the triangulated points), known before any pair pose.
         """
-        if pb.pose.inliers > pa.pose.inliers:
+        if pb.score > pa.score:
             pa, pb = pb, pa
         if len(pa.pose.matches) == 0 or pa.ref_id == pb.ref_id:
             return None
@@ -568,15 +453,28 @@ class Localizer:
         t2 = time.perf_counter()
         # The query's keypoints undistorted once for all its pairs and the PnP.
         q_points = normalized_points(qf.keypoints, camera)
-        poses = [self.pair_pose(qf, camera, i, matches, q_points, mask) for i, _, matches, mask in hits]
-        pairs = self.evidence([h[0] for h in hits], poses, [h[1] for h in hits])
-        use_pnp = self.params.use_pnp and "fused" in methods
-        pnp = (
-            self.pnp_estimates(qf, camera, pairs[: self.params.pnp_references], q_points) if use_pnp else None
-        )
+        refs, scores, verified = [h[0] for h in hits], [h[1] for h in hits], [h[3] for h in hits]
+        matches = [self._pose_matches(qf, i, m) for i, _, m, _ in hits]
+        # PnP needs the pairs' matches, not their poses: when its structures agree, fused is
+        # decided (fusion.conclusive_pnp) and the pair poses, a third of a query, are skipped.
+        unposed = [not_posed(m, v, self.params.pose) for m, v in zip(matches, verified, strict=True)]
+        pairs = self.evidence(refs, unposed, scores)
+        pnp = (self.pnp_estimates(qf, camera, pairs[: self.params.pnp_references], q_points)
+               if self.params.use_pnp and "fused" in methods else None)
+        if not (self.params.pnp_first and methods == ["fused"]
+                and conclusive_pnp(pnp, pairs, prior_R_wc, self.params.solver_params())):
+            poses = [self.pair_pose(qf, camera, i, m, q_points, v)
+                     for i, m, v in zip(refs, matches, verified, strict=True)]
+            pairs = self.evidence(refs, poses, scores)
         timings["pose"] = 1000 * (time.perf_counter() - t2)
 
         return self._solve_all(name, methods, pairs, prior_R_wc, pnp, timings)
+
+    def _pose_matches(self, query_feats: Features, ref_index: int, matches: np.ndarray | None) -> np.ndarray:
+        """The retrieval's matches of a hit, or (its detector differs) those of the pose features."""
+        if matches is not None:
+            return np.asarray(matches, np.int32).reshape(-1, 2)
+        return match_features(query_feats, self.references[ref_index].features[self.params.features])
 
     def _solve_all(
         self,

@@ -168,6 +168,16 @@ def _failure(reason: str, matches: np.ndarray, estimator: str, **extra) -> Relat
     )
 
 
+def not_posed(matches: np.ndarray, verified: np.ndarray | None, estimator: str) -> RelativePose:
+    """A pair left unposed because PnP decided the query (``Localizer.localize_all``): no ``R``/``t``
+    (not ``usable``), its matches, and as inliers those the retrieval verified (``verified``)."""
+    pose = _failure("not posed: the PnP pose of the reference-pair structures decided", matches, estimator)
+    if verified is not None and len(verified) == len(matches):
+        pose.inlier_mask = np.asarray(verified, bool).copy()
+        pose.inliers = int(pose.inlier_mask.sum())
+    return pose
+
+
 @dataclass(frozen=True)
 class PoseOptions:
     """Settings of :func:`estimate_relative_pose`.
