@@ -337,20 +337,23 @@ def test_failed_check_blocks_the_shot_until_capture_anyway(window, qtbot, tmp_pa
 
 def test_localization_plan_draws_the_solvers_lines(window):
     """The solver's lines, not rays to the estimate: used solid (the tab's item), every line
-    dashed on the plan, each from its reference centre along the solver's direction."""
-    from surveyor.geometry.pipeline import LocalizationResult, PairLine
+    dashed on the plan, each from its reference centre along the solver's direction; every
+    retrieved reference is marked, also one without a pose (no ray: fused's PnP decided)."""
+    from surveyor.geometry.pipeline import LocalizationResult, PairLine, RetrievedReference
     from surveyor.workflows.localize import Query
 
     tab = window.tab_by_name["localizationTab"]
     used = PairLine(7, np.array([0.0, 0.0, 1.5]), np.array([0.0, 1.0, 0.0]), 80.0, True, 0.2)
     unused = PairLine(9, np.array([4.0, 0.0, 1.5]), np.array([0.6, 0.8, 0.0]), 20.0, False, 1.5)
+    retrieved = [RetrievedReference(i, f"r{i}", 50.0, np.array([x, 0.0, 1.5]), 50, True)
+                 for i, x in ((7, 0.0), (9, 4.0), (11, -3.0))]
     result = LocalizationResult(
         "q",
         np.array([0.2, 2.0, 1.5]),
         np.eye(3),
         "fused",
         "fused:lines",
-        [],
+        retrieved,
         0.2,
         0.8,
         0.1,
@@ -363,6 +366,9 @@ def test_localization_plan_draws_the_solvers_lines(window):
     assert segment.shape == (2, 2) and np.allclose(segment[0], [0.0, 0.0])
     assert np.allclose(segment[1, 0], 0.0) and segment[1, 1] > 2.0  # along +y past the estimate, not to it
     dashed = np.c_[tab.view._lines.getData()]
-    assert dashed.shape == (4, 2) and np.allclose(dashed[2], [4.0, 0.0])
+    assert dashed.shape == (6, 2) and np.allclose(dashed[2], [4.0, 0.0])
     step = dashed[3] - dashed[2]
     assert np.allclose(step / np.linalg.norm(step), [0.6, 0.8])
+    assert np.allclose(dashed[4], [-3.0, 0.0]) and np.allclose(dashed[5], dashed[4])  # no ray
+    marked = np.c_[tab.view._refs.getData()]
+    assert np.allclose(marked, [[0.0, 0.0], [4.0, 0.0], [-3.0, 0.0]])

@@ -435,10 +435,13 @@ class LocalizationTab(Tab):
         self._draw(result, query)
 
     def _draw(self, result, query) -> None:
-        lines = result.lines  # the solver's lines (PairLine), one per retrieved reference with a pose
-        origins = np.array([line.origin for line in lines], dtype=np.float64).reshape(-1, 3)
-        directions = np.array([line.direction for line in lines], dtype=np.float64).reshape(-1, 3)
-        used = np.array([bool(line.used) for line in lines], dtype=bool)
+        # Every retrieved reference is drawn; a ray only where its pair has a pose (the solver's
+        # PairLine): fused leaves the pairs unposed when its PnP structures agree.
+        rays = {line.ref_id: line for line in result.lines}
+        origins = np.array([r.position for r in result.retrieved], dtype=np.float64).reshape(-1, 3)
+        directions = np.array([rays[r.id].direction if r.id in rays else np.zeros(3)
+                               for r in result.retrieved], dtype=np.float64).reshape(-1, 3)
+        used = np.array([r.id in rays and bool(rays[r.id].used) for r in result.retrieved], dtype=bool)
         estimate = None if result.position is None else np.asarray(result.position, dtype=np.float64)
         # Long enough to pass the estimate, so a line's miss (its residual) shows.
         length = (
@@ -454,8 +457,7 @@ class LocalizationTab(Tab):
         self.view.set_estimates(estimates, METHOD_COLOURS, None if query.truth is None else query.truth)
         self.view.set_uncertainty(estimate, result.uncertainty_m if estimate is not None else None)
         self.side.set_scene(origins, directions, estimate, query.truth, length_m=length)
-        retrieved = np.array([r.position for r in result.retrieved], dtype=np.float64).reshape(-1, 3)
-        self._fit(np.vstack([origins, retrieved]), estimate, query.truth)
+        self._fit(origins, estimate, query.truth)
         self.thumbs.clear()
         store = self.context.project.store
         for ref in result.retrieved:
