@@ -604,7 +604,7 @@ def calibration_section(results: list[dict], confidence_json: Path | None = None
 def _structures_text(s: dict | None) -> str:
     if not s:
         return ""
-    if not s.get("prepared", s["pairs"]):  # results of before the flag: pairs 0 meant --no-prepare
+    if not s["prepared"]:
         return "No reference structures made in advance (`--no-prepare`)."
     return (f"`surveyor prepare` made {s['pairs']} reference structures in {s['cpu_s']:.1f} s CPU before the "
             f"queries; the queries made {s['made_by_queries']} more.")

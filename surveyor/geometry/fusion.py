@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TypeGuard
 
 import numpy as np
 
@@ -50,6 +51,8 @@ from surveyor.geometry.evidence import (
 )
 from surveyor.geometry.structure import PnPPose
 
+#: A fused PnP pose: position, rotation and the estimates it rests on (:func:`fuse_pnp`).
+PnPFix = tuple[np.ndarray, np.ndarray, list[PnPPose]]
 #: Raw radius = this × the 1-σ radius: the 3D error of an isotropic Gaussian is below
 #: 2.5 σ_r (σ_r = √trace Σ) with probability ≈ 0.95 and below 1.3 σ_r with ≈ 0.8. Real pose
 #: errors have heavier tails, by a survey-dependent amount: the calibration's scale corrects it.
@@ -179,14 +182,16 @@ def _line_sigmas(pairs: Sequence[PairEvidence], idx: np.ndarray, params: SolverP
 
 def fuse_pnp(
     estimates: list[PnPPose], pairs, prior_R_wc, params, min_inliers: int | None = None
-) -> tuple[np.ndarray, np.ndarray, list] | None:
+) -> PnPFix | None:
     """Weighted medoid of the plausible PnP estimates, then the mean of those near it.
 
     ``min_inliers`` (default ``params.pnp_min_inliers``) is the fewest PnP inliers an estimate
     needs to count.
     """
     good = []
-    spread = max((np.linalg.norm(a.C_w - b.C_w) for a in pairs for b in pairs), default=0.0)
+    refs = np.array([p.C_w for p in pairs], float).reshape(-1, 3)
+    gaps = refs[:, None] - refs[None]
+    spread = float(np.sqrt((gaps * gaps).sum(-1)).max()) if len(refs) else 0.0  # largest pair distance
     middle = centroid(pairs)
     floor = params.pnp_min_inliers if min_inliers is None else min_inliers
     for e in estimates:
@@ -216,14 +221,19 @@ def fuse_pnp(
 
 def conclusive_pnp(
     estimates: list[PnPPose] | None, pairs, prior_R_wc, params
-) -> tuple[np.ndarray, np.ndarray, list] | None:
+) -> PnPFix | None:
     """:func:`fuse_pnp`'s fix when it rests on two or more reference-pair structures, which
     ``fused`` takes whatever the pair poses say (so they need not be estimated), else ``None``.
 
     It reads only the references' positions from ``pairs``, not their poses.
     """
     fix = fuse_pnp(estimates, pairs, prior_R_wc, params) if estimates else None
-    return fix if fix is not None and len(fix[2]) > 1 else None
+    return fix if _agreed(fix) else None
+
+
+def _agreed(fix: PnPFix | None) -> TypeGuard[PnPFix]:
+    """Whether a fused PnP fix rests on two or more reference-pair structures."""
+    return fix is not None and len(fix[2]) > 1
 
 
 #: A pair with a pose but fewer inliers than ``min_inliers`` counts, beside a single trusted
@@ -358,15 +368,14 @@ def _pnp_result(pairs, pnp_fix, note, method, params) -> MethodResult:
 
 def fused(pairs, params, prior_R_wc=None, pnp=None, method="fused") -> MethodResult:
     """The ``fused`` method (see the module docstring)."""
-    conclusive = conclusive_pnp(pnp, pairs, prior_R_wc, params)
-    if conclusive is not None:  # what it says of the pairs could not change the answer
-        note = f"PnP of {len(conclusive[2])} reference-pair structures that agree"
-        return _pnp_result(pairs, conclusive, note, method, params)
+    pnp_fix = fuse_pnp(pnp, pairs, prior_R_wc, params) if pnp else None
+    if _agreed(pnp_fix):  # conclusive_pnp: what the pairs say could not change the answer
+        note = f"PnP of {len(pnp_fix[2])} reference-pair structures that agree"
+        return _pnp_result(pairs, pnp_fix, note, method, params)
     keep, why = trusted_pairs(pairs, prior_R_wc, params)
     middle = centroid(pairs)
     spread = max(float(np.max(np.linalg.norm([p.C_w - middle for p in pairs], axis=1))), 1e-3)
     note = "; ".join(why)
-    pnp_fix = fuse_pnp(pnp, pairs, prior_R_wc, params) if pnp else None
     fix, idx = None, np.flatnonzero(keep)
     origins, directions, sigmas = lines = _line_arrays(pairs, idx, params)
     if len(idx):
@@ -393,7 +402,7 @@ def fused(pairs, params, prior_R_wc=None, pnp=None, method="fused") -> MethodRes
         # gave the same pose (here: corroborated weak ones; strong ones were taken above), when
         # the lines scatter beyond their own σ (then they cannot speak against it) or when there
         # are no two lines to check it with (the metric pose beats a ray or the centroid).
-        if len(pnp_fix[2]) > 1 or not _lines_contradict(pnp_fix[0], fix, kept_lines, params):
+        if _agreed(pnp_fix) or not _lines_contradict(pnp_fix[0], fix, kept_lines, params):
             return _pnp_result(pairs, pnp_fix, note, method, params)
         note = "; ".join(n for n in (note, "PnP disagrees with the lines") if n)
     if fix is not None and n_lines >= 1:

@@ -462,7 +462,7 @@ class Localizer:
         pnp = (self.pnp_estimates(qf, camera, pairs[: self.params.pnp_references], q_points)
                if self.params.use_pnp and "fused" in methods else None)
         if not (self.params.pnp_first and methods == ["fused"]
-                and conclusive_pnp(pnp, pairs, prior_R_wc, self.params.solver_params())):
+                and conclusive_pnp(pnp, pairs, prior_R_wc, self.params.solver_params()) is not None):
             poses = [self.pair_pose(qf, camera, i, m, q_points, v)
                      for i, m, v in zip(refs, matches, verified, strict=True)]
             pairs = self.evidence(refs, poses, scores)
@@ -473,7 +473,7 @@ class Localizer:
     def _pose_matches(self, query_feats: Features, ref_index: int, matches: np.ndarray | None) -> np.ndarray:
         """The retrieval's matches of a hit, or (its detector differs) those of the pose features."""
         if matches is not None:
-            return np.asarray(matches, np.int32).reshape(-1, 2)
+            return matches
         return match_features(query_feats, self.references[ref_index].features[self.params.features])
 
     def _solve_all(
